@@ -1,0 +1,620 @@
+//! Camera models with COLMAP's names, ids and parameter orders.
+//!
+//! Every model maps a point `X` in the camera frame to the normalised image
+//! point `(u, v) = (X/Z, Y/Z)`, distorts it to `(ud, vd)`, and then to pixels
+//! `(fx ud + cx, fy vd + cy)` (see the crate docs for the pixel convention).
+//!
+//! | id | name            | parameters                         |
+//! |----|-----------------|------------------------------------|
+//! | 0  | SIMPLE_PINHOLE  | f, cx, cy                          |
+//! | 1  | PINHOLE         | fx, fy, cx, cy                     |
+//! | 2  | SIMPLE_RADIAL   | f, cx, cy, k                       |
+//! | 3  | RADIAL          | f, cx, cy, k1, k2                  |
+//! | 4  | OPENCV          | fx, fy, cx, cy, k1, k2, p1, p2     |
+//! | 5  | OPENCV_FISHEYE  | fx, fy, cx, cy, k1, k2, k3, k4     |
+//! | 7  | FOV             | fx, fy, cx, cy, omega              |
+//!
+//! FOV is the field-of-view model of Devernay & Faugeras, "Straight lines have
+//! to be straight" (MVA 2001); OPENCV_FISHEYE is the equidistant model with a
+//! polynomial in the angle (Kannala & Brandt 2006).
+
+use nalgebra::{Matrix2, Matrix2x3, SMatrix, Vector2, Vector3};
+use std::fmt;
+use std::str::FromStr;
+
+/// Largest number of parameters of any supported model.
+pub const MAX_PARAMS: usize = 8;
+
+/// The camera model, with COLMAP's numeric id.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum CameraModel {
+    SimplePinhole,
+    Pinhole,
+    SimpleRadial,
+    Radial,
+    OpenCv,
+    OpenCvFisheye,
+    Fov,
+}
+
+impl CameraModel {
+    pub const ALL: [CameraModel; 7] = [
+        CameraModel::SimplePinhole,
+        CameraModel::Pinhole,
+        CameraModel::SimpleRadial,
+        CameraModel::Radial,
+        CameraModel::OpenCv,
+        CameraModel::OpenCvFisheye,
+        CameraModel::Fov,
+    ];
+
+    /// COLMAP's model id.
+    pub fn id(self) -> i32 {
+        match self {
+            CameraModel::SimplePinhole => 0,
+            CameraModel::Pinhole => 1,
+            CameraModel::SimpleRadial => 2,
+            CameraModel::Radial => 3,
+            CameraModel::OpenCv => 4,
+            CameraModel::OpenCvFisheye => 5,
+            CameraModel::Fov => 7,
+        }
+    }
+
+    pub fn from_id(id: i32) -> Option<Self> {
+        Self::ALL.into_iter().find(|m| m.id() == id)
+    }
+
+    /// COLMAP's model name.
+    pub fn name(self) -> &'static str {
+        match self {
+            CameraModel::SimplePinhole => "SIMPLE_PINHOLE",
+            CameraModel::Pinhole => "PINHOLE",
+            CameraModel::SimpleRadial => "SIMPLE_RADIAL",
+            CameraModel::Radial => "RADIAL",
+            CameraModel::OpenCv => "OPENCV",
+            CameraModel::OpenCvFisheye => "OPENCV_FISHEYE",
+            CameraModel::Fov => "FOV",
+        }
+    }
+
+    pub fn num_params(self) -> usize {
+        self.param_names().len()
+    }
+
+    /// Parameter names in COLMAP's order.
+    pub fn param_names(self) -> &'static [&'static str] {
+        match self {
+            CameraModel::SimplePinhole => &["f", "cx", "cy"],
+            CameraModel::Pinhole => &["fx", "fy", "cx", "cy"],
+            CameraModel::SimpleRadial => &["f", "cx", "cy", "k"],
+            CameraModel::Radial => &["f", "cx", "cy", "k1", "k2"],
+            CameraModel::OpenCv => &["fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2"],
+            CameraModel::OpenCvFisheye => &["fx", "fy", "cx", "cy", "k1", "k2", "k3", "k4"],
+            CameraModel::Fov => &["fx", "fy", "cx", "cy", "omega"],
+        }
+    }
+
+    /// True when one focal length serves both axes.
+    pub fn single_focal(self) -> bool {
+        matches!(self, CameraModel::SimplePinhole | CameraModel::SimpleRadial | CameraModel::Radial)
+    }
+
+    /// Index of the first distortion parameter.
+    fn extra_start(self) -> usize {
+        if self.single_focal() {
+            3
+        } else {
+            4
+        }
+    }
+}
+
+impl fmt::Display for CameraModel {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl FromStr for CameraModel {
+    type Err = CameraError;
+    fn from_str(s: &str) -> Result<Self, CameraError> {
+        let upper = s.trim().to_ascii_uppercase();
+        Self::ALL
+            .into_iter()
+            .find(|m| m.name() == upper)
+            .ok_or_else(|| CameraError::UnknownModel(s.to_string()))
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum CameraError {
+    #[error("unknown camera model '{0}' (expected one of SIMPLE_PINHOLE, PINHOLE, SIMPLE_RADIAL, RADIAL, OPENCV, OPENCV_FISHEYE, FOV)")]
+    UnknownModel(String),
+    #[error("camera model {model} takes {expected} parameters ({names}), got {got}")]
+    WrongParamCount { model: CameraModel, expected: usize, got: usize, names: String },
+    #[error("camera parameter {name} = {value} is invalid: {why}")]
+    InvalidParam { name: &'static str, value: f64, why: &'static str },
+    #[error("malformed camera spec '{0}': expected MODEL:p1,p2,... (e.g. PINHOLE:800,800,320,240)")]
+    MalformedSpec(String),
+    #[error("undistortion did not converge at normalised point ({0:.6}, {1:.6})")]
+    UndistortionFailed(f64, f64),
+    #[error("point is outside the domain of the camera model")]
+    OutOfDomain,
+}
+
+/// A projection with its analytic Jacobians.
+#[derive(Clone, Copy, Debug)]
+pub struct Projection {
+    pub pixel: Vector2<f64>,
+    /// d pixel / d point (camera frame).
+    pub d_point: Matrix2x3<f64>,
+    /// d pixel / d params; only the first `num_params` columns are meaningful.
+    pub d_params: SMatrix<f64, 2, MAX_PARAMS>,
+}
+
+/// A camera: model, image size and parameters (COLMAP order).
+#[derive(Clone, Debug, PartialEq)]
+pub struct Camera {
+    pub model: CameraModel,
+    pub width: u32,
+    pub height: u32,
+    params: [f64; MAX_PARAMS],
+}
+
+/// Distortion of a normalised point, with Jacobians w.r.t. the point and the
+/// distortion parameters.
+struct Distorted {
+    p: Vector2<f64>,
+    d_uv: Matrix2<f64>,
+    d_extra: SMatrix<f64, 2, 4>,
+}
+
+impl Camera {
+    /// A camera with validated parameters. `width`/`height` may be 0 when unknown.
+    pub fn new(model: CameraModel, width: u32, height: u32, params: &[f64]) -> Result<Self, CameraError> {
+        let names = model.param_names();
+        if params.len() != names.len() {
+            return Err(CameraError::WrongParamCount {
+                model,
+                expected: names.len(),
+                got: params.len(),
+                names: names.join(","),
+            });
+        }
+        for (name, &value) in names.iter().zip(params) {
+            if !value.is_finite() {
+                return Err(CameraError::InvalidParam { name, value, why: "not finite" });
+            }
+        }
+        let nf = if model.single_focal() { 1 } else { 2 };
+        for i in 0..nf {
+            if params[i] <= 0.0 {
+                return Err(CameraError::InvalidParam { name: names[i], value: params[i], why: "focal length must be positive" });
+            }
+        }
+        if model == CameraModel::Fov && !(0.0..std::f64::consts::PI).contains(&params[4]) {
+            return Err(CameraError::InvalidParam { name: "omega", value: params[4], why: "must be in [0, pi)" });
+        }
+        let mut p = [0.0; MAX_PARAMS];
+        p[..params.len()].copy_from_slice(params);
+        Ok(Self { model, width, height, params: p })
+    }
+
+    /// A pinhole camera from a calibration matrix's entries.
+    pub fn pinhole(fx: f64, fy: f64, cx: f64, cy: f64) -> Self {
+        Self::new(CameraModel::Pinhole, 0, 0, &[fx, fy, cx, cy]).expect("valid pinhole parameters")
+    }
+
+    /// Parses `MODEL:p1,p2,...` (the command-line form), e.g. `PINHOLE:800,800,320,240`.
+    pub fn parse_spec(spec: &str) -> Result<Self, CameraError> {
+        let (name, rest) = spec.split_once(':').ok_or_else(|| CameraError::MalformedSpec(spec.to_string()))?;
+        let model: CameraModel = name.parse()?;
+        let params: Result<Vec<f64>, _> = rest.split(',').map(|s| s.trim().parse::<f64>()).collect();
+        let params = params.map_err(|_| CameraError::MalformedSpec(spec.to_string()))?;
+        Self::new(model, 0, 0, &params)
+    }
+
+    pub fn params(&self) -> &[f64] {
+        &self.params[..self.model.num_params()]
+    }
+
+    pub fn params_mut(&mut self) -> &mut [f64] {
+        let n = self.model.num_params();
+        &mut self.params[..n]
+    }
+
+    pub fn fx(&self) -> f64 {
+        self.params[0]
+    }
+
+    pub fn fy(&self) -> f64 {
+        if self.model.single_focal() {
+            self.params[0]
+        } else {
+            self.params[1]
+        }
+    }
+
+    pub fn principal_point(&self) -> Vector2<f64> {
+        let i = if self.model.single_focal() { 1 } else { 2 };
+        Vector2::new(self.params[i], self.params[i + 1])
+    }
+
+    /// The distortion parameters (after focal lengths and principal point).
+    pub fn extra_params(&self) -> &[f64] {
+        &self.params[self.model.extra_start()..self.model.num_params()]
+    }
+
+    /// The calibration matrix `K` (ignoring distortion).
+    pub fn calibration_matrix(&self) -> nalgebra::Matrix3<f64> {
+        let c = self.principal_point();
+        nalgebra::Matrix3::new(self.fx(), 0.0, c.x, 0.0, self.fy(), c.y, 0.0, 0.0, 1.0)
+    }
+
+    /// True when the model has no distortion.
+    pub fn is_pinhole(&self) -> bool {
+        matches!(self.model, CameraModel::SimplePinhole | CameraModel::Pinhole)
+    }
+
+    /// Mean focal length, used to convert pixel thresholds to normalised units.
+    pub fn mean_focal(&self) -> f64 {
+        0.5 * (self.fx() + self.fy())
+    }
+
+    fn distort(&self, u: f64, v: f64) -> Distorted {
+        let e = self.extra_params();
+        let mut d_extra = SMatrix::<f64, 2, 4>::zeros();
+        let r2 = u * u + v * v;
+        let uv = Vector2::new(u, v);
+        let outer = uv * uv.transpose();
+        match self.model {
+            CameraModel::SimplePinhole | CameraModel::Pinhole => {
+                Distorted { p: uv, d_uv: Matrix2::identity(), d_extra }
+            }
+            CameraModel::SimpleRadial | CameraModel::Radial => {
+                let (k1, k2) = (e[0], if e.len() > 1 { e[1] } else { 0.0 });
+                let s = 1.0 + k1 * r2 + k2 * r2 * r2;
+                let g = 2.0 * k1 + 4.0 * k2 * r2;
+                d_extra.set_column(0, &(uv * r2));
+                if e.len() > 1 {
+                    d_extra.set_column(1, &(uv * r2 * r2));
+                }
+                Distorted { p: uv * s, d_uv: Matrix2::identity() * s + outer * g, d_extra }
+            }
+            CameraModel::OpenCv => {
+                let (k1, k2, p1, p2) = (e[0], e[1], e[2], e[3]);
+                let s = 1.0 + k1 * r2 + k2 * r2 * r2;
+                let g = 2.0 * k1 + 4.0 * k2 * r2;
+                let p = Vector2::new(
+                    u * s + 2.0 * p1 * u * v + p2 * (r2 + 2.0 * u * u),
+                    v * s + p1 * (r2 + 2.0 * v * v) + 2.0 * p2 * u * v,
+                );
+                let cross = g * u * v + 2.0 * p1 * u + 2.0 * p2 * v;
+                let d_uv = Matrix2::new(
+                    s + g * u * u + 2.0 * p1 * v + 6.0 * p2 * u,
+                    cross,
+                    cross,
+                    s + g * v * v + 6.0 * p1 * v + 2.0 * p2 * u,
+                );
+                d_extra.set_column(0, &(uv * r2));
+                d_extra.set_column(1, &(uv * r2 * r2));
+                d_extra.set_column(2, &Vector2::new(2.0 * u * v, r2 + 2.0 * v * v));
+                d_extra.set_column(3, &Vector2::new(r2 + 2.0 * u * u, 2.0 * u * v));
+                Distorted { p, d_uv, d_extra }
+            }
+            CameraModel::OpenCvFisheye => {
+                let r = r2.sqrt();
+                let (s, h, theta_over_r, theta) = if r < 1e-8 {
+                    (1.0, 2.0 * (e[0] - 1.0 / 3.0), 1.0, r)
+                } else {
+                    let theta = r.atan();
+                    let t2 = theta * theta;
+                    let poly = 1.0 + t2 * (e[0] + t2 * (e[1] + t2 * (e[2] + t2 * e[3])));
+                    let dpoly = 1.0 + t2 * (3.0 * e[0] + t2 * (5.0 * e[1] + t2 * (7.0 * e[2] + t2 * 9.0 * e[3])));
+                    let thetad = theta * poly;
+                    let dthetad_dr = dpoly / (1.0 + r2);
+                    let s = thetad / r;
+                    let ds_dr = (dthetad_dr * r - thetad) / r2;
+                    (s, ds_dr / r, theta / r, theta)
+                };
+                let t2 = theta * theta;
+                let mut tp = theta_over_r * t2;
+                for i in 0..4 {
+                    d_extra.set_column(i, &(uv * tp));
+                    tp *= t2;
+                }
+                Distorted { p: uv * s, d_uv: Matrix2::identity() * s + outer * h, d_extra }
+            }
+            CameraModel::Fov => {
+                let w = e[0];
+                let (f, h, df_dw) = fov_factor(w, r2);
+                d_extra.set_column(0, &(uv * df_dw));
+                Distorted { p: uv * f, d_uv: Matrix2::identity() * f + outer * h, d_extra }
+            }
+        }
+    }
+
+    /// Projects a point in the camera frame to pixels. `None` behind the camera.
+    pub fn project(&self, p: &Vector3<f64>) -> Option<Vector2<f64>> {
+        if p.z <= 0.0 {
+            return None;
+        }
+        Some(self.image_from_normalized(&Vector2::new(p.x / p.z, p.y / p.z)))
+    }
+
+    /// Distorts a normalised point and maps it to pixels.
+    pub fn image_from_normalized(&self, uv: &Vector2<f64>) -> Vector2<f64> {
+        let d = self.distort(uv.x, uv.y).p;
+        let c = self.principal_point();
+        Vector2::new(self.fx() * d.x + c.x, self.fy() * d.y + c.y)
+    }
+
+    /// Projection with Jacobians w.r.t. the point and all parameters. `None` behind the camera.
+    pub fn project_with_jacobians(&self, p: &Vector3<f64>) -> Option<Projection> {
+        if p.z <= 0.0 {
+            return None;
+        }
+        let iz = 1.0 / p.z;
+        let (u, v) = (p.x * iz, p.y * iz);
+        let d = self.distort(u, v);
+        let (fx, fy) = (self.fx(), self.fy());
+        let c = self.principal_point();
+        let pixel = Vector2::new(fx * d.p.x + c.x, fy * d.p.y + c.y);
+        let d_uv_d_p = Matrix2x3::new(iz, 0.0, -u * iz, 0.0, iz, -v * iz);
+        let f = Matrix2::new(fx, 0.0, 0.0, fy);
+        let d_point = f * d.d_uv * d_uv_d_p;
+        let mut d_params = SMatrix::<f64, 2, MAX_PARAMS>::zeros();
+        let es = self.model.extra_start();
+        if self.model.single_focal() {
+            d_params.set_column(0, &d.p);
+            d_params[(0, 1)] = 1.0;
+            d_params[(1, 2)] = 1.0;
+        } else {
+            d_params[(0, 0)] = d.p.x;
+            d_params[(1, 1)] = d.p.y;
+            d_params[(0, 2)] = 1.0;
+            d_params[(1, 3)] = 1.0;
+        }
+        let de = f * d.d_extra;
+        for i in 0..(self.model.num_params() - es) {
+            d_params.set_column(es + i, &de.column(i));
+        }
+        Some(Projection { pixel, d_point, d_params })
+    }
+
+    /// Maps a pixel to its undistorted normalised image point `(X/Z, Y/Z)`.
+    /// Iterative models report when the inversion does not converge.
+    pub fn unproject(&self, pixel: &Vector2<f64>) -> Result<Vector2<f64>, CameraError> {
+        let c = self.principal_point();
+        let d = Vector2::new((pixel.x - c.x) / self.fx(), (pixel.y - c.y) / self.fy());
+        self.undistort(&d)
+    }
+
+    /// The unit bearing vector of a pixel in the camera frame.
+    pub fn unproject_bearing(&self, pixel: &Vector2<f64>) -> Result<Vector3<f64>, CameraError> {
+        let n = self.unproject(pixel)?;
+        Ok(Vector3::new(n.x, n.y, 1.0).normalize())
+    }
+
+    /// Inverts the distortion of a normalised point.
+    pub fn undistort(&self, d: &Vector2<f64>) -> Result<Vector2<f64>, CameraError> {
+        let e = self.extra_params();
+        match self.model {
+            CameraModel::SimplePinhole | CameraModel::Pinhole => Ok(*d),
+            CameraModel::Fov => {
+                let w = e[0];
+                let rd2 = d.norm_squared();
+                let factor = if w < 1e-4 {
+                    // Series of tan(rd w) / (2 tan(w/2) rd) about w = 0.
+                    1.0 + w * w * (rd2 / 3.0 - 1.0 / 12.0)
+                } else if rd2 < 1e-16 {
+                    w / (2.0 * (0.5 * w).tan())
+                } else {
+                    let rd = rd2.sqrt();
+                    if rd * w >= std::f64::consts::FRAC_PI_2 {
+                        return Err(CameraError::OutOfDomain);
+                    }
+                    (rd * w).tan() / (2.0 * (0.5 * w).tan() * rd)
+                };
+                Ok(d * factor)
+            }
+            CameraModel::OpenCvFisheye => {
+                let thetad = d.norm();
+                if thetad < 1e-12 {
+                    return Ok(*d);
+                }
+                // Newton on theta * poly(theta) = thetad.
+                let mut theta = thetad;
+                let mut converged = false;
+                for _ in 0..100 {
+                    let t2 = theta * theta;
+                    let poly = 1.0 + t2 * (e[0] + t2 * (e[1] + t2 * (e[2] + t2 * e[3])));
+                    let dpoly = 1.0 + t2 * (3.0 * e[0] + t2 * (5.0 * e[1] + t2 * (7.0 * e[2] + t2 * 9.0 * e[3])));
+                    if dpoly <= 0.0 {
+                        break;
+                    }
+                    let step = (theta * poly - thetad) / dpoly;
+                    theta -= step;
+                    if step.abs() < 1e-15 * (1.0 + theta.abs()) {
+                        converged = true;
+                        break;
+                    }
+                }
+                if !converged || !theta.is_finite() || theta < 0.0 {
+                    return Err(CameraError::UndistortionFailed(d.x, d.y));
+                }
+                if theta >= std::f64::consts::FRAC_PI_2 {
+                    return Err(CameraError::OutOfDomain);
+                }
+                Ok(d * (theta.tan() / thetad))
+            }
+            CameraModel::SimpleRadial | CameraModel::Radial | CameraModel::OpenCv => {
+                // Newton's method on distort(u) = d, started at u = d.
+                let mut u = *d;
+                for _ in 0..100 {
+                    let dist = self.distort(u.x, u.y);
+                    let r = dist.p - d;
+                    if r.norm() < 1e-14 * (1.0 + d.norm()) {
+                        return Self::on_monotone_branch(&dist.d_uv, &u, d);
+                    }
+                    let Some(inv) = dist.d_uv.try_inverse() else { break };
+                    u -= inv * r;
+                    if !u.x.is_finite() || !u.y.is_finite() {
+                        break;
+                    }
+                }
+                let r = self.distort(u.x, u.y).p - d;
+                if r.norm() < 1e-10 * (1.0 + d.norm()) {
+                    Self::on_monotone_branch(&self.distort(u.x, u.y).d_uv, &u, d)
+                } else {
+                    Err(CameraError::UndistortionFailed(d.x, d.y))
+                }
+            }
+        }
+    }
+}
+
+impl Camera {
+    /// An undistorted point is only valid on the branch of the distortion that is
+    /// connected to the principal point (positive Jacobian, same direction as the
+    /// distorted point); past a fold-over, Newton's method can land on another root.
+    fn on_monotone_branch(d_uv: &Matrix2<f64>, u: &Vector2<f64>, d: &Vector2<f64>) -> Result<Vector2<f64>, CameraError> {
+        if d_uv.determinant() > 0.0 && u.dot(d) >= 0.0 {
+            Ok(*u)
+        } else {
+            Err(CameraError::OutOfDomain)
+        }
+    }
+}
+
+/// FOV distortion factor `atan(2 r tan(w/2)) / (w r)` at `r^2`, with
+/// `(1/r) d factor/dr` and `d factor/dw`; series where it is singular.
+fn fov_factor(w: f64, r2: f64) -> (f64, f64, f64) {
+    if w < 1e-4 {
+        // factor = 1 + w^2 (1/12 - r^2/3) + O(w^4)
+        let f = 1.0 + w * w * (1.0 / 12.0 - r2 / 3.0);
+        return (f, -2.0 * w * w / 3.0, 2.0 * w * (1.0 / 12.0 - r2 / 3.0));
+    }
+    let tan_half = (0.5 * w).tan();
+    let a = 2.0 * tan_half;
+    let da_dw = 1.0 + tan_half * tan_half;
+    if r2 < 1e-16 {
+        let f = a / w;
+        return (f, -2.0 * a * a * a / (3.0 * w), (da_dw * w - a) / (w * w));
+    }
+    let r = r2.sqrt();
+    let at = (a * r).atan();
+    let f = at / (w * r);
+    let q = 1.0 / (1.0 + a * a * r2);
+    let df_dr = (a * r * q - at) / (w * r2);
+    let df_dw = (da_dw * r * q * w - at) / (w * w * r);
+    (f, df_dr / r, df_dw)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    fn cameras() -> Vec<Camera> {
+        let (w, h) = (640, 480);
+        vec![
+            Camera::new(CameraModel::SimplePinhole, w, h, &[500.0, 320.0, 240.0]).unwrap(),
+            Camera::new(CameraModel::Pinhole, w, h, &[510.0, 495.0, 322.0, 238.0]).unwrap(),
+            Camera::new(CameraModel::SimpleRadial, w, h, &[500.0, 320.0, 240.0, -0.08]).unwrap(),
+            Camera::new(CameraModel::Radial, w, h, &[500.0, 320.0, 240.0, -0.1, 0.02]).unwrap(),
+            Camera::new(CameraModel::OpenCv, w, h, &[505.0, 498.0, 321.0, 241.0, -0.12, 0.03, 0.001, -0.0015])
+                .unwrap(),
+            Camera::new(CameraModel::OpenCvFisheye, w, h, &[300.0, 301.0, 320.0, 240.0, 0.05, -0.01, 0.002, -0.0005])
+                .unwrap(),
+            Camera::new(CameraModel::Fov, w, h, &[400.0, 402.0, 320.0, 240.0, 0.9]).unwrap(),
+            Camera::new(CameraModel::Fov, w, h, &[400.0, 402.0, 320.0, 240.0, 3e-5]).unwrap(),
+        ]
+    }
+
+    #[test]
+    fn ids_names_and_parsing() {
+        for m in CameraModel::ALL {
+            assert_eq!(CameraModel::from_id(m.id()), Some(m));
+            assert_eq!(m.name().parse::<CameraModel>().unwrap(), m);
+        }
+        let c = Camera::parse_spec("pinhole:800,810,320,240").unwrap();
+        assert_eq!(c.params(), &[800.0, 810.0, 320.0, 240.0]);
+        assert!(matches!(Camera::parse_spec("PINHOLE:800,320"), Err(CameraError::WrongParamCount { .. })));
+        assert!(matches!(Camera::parse_spec("PINHOLE"), Err(CameraError::MalformedSpec(_))));
+        assert!(matches!(Camera::parse_spec("PINHOLE:a,b,c,d"), Err(CameraError::MalformedSpec(_))));
+        assert!(matches!(Camera::parse_spec("FISH:1,2"), Err(CameraError::UnknownModel(_))));
+        assert!(matches!(Camera::parse_spec("PINHOLE:-1,1,0,0"), Err(CameraError::InvalidParam { .. })));
+    }
+
+    #[test]
+    fn round_trip_over_whole_image() {
+        for cam in cameras() {
+            for i in 0..=32 {
+                for j in 0..=24 {
+                    let px = Vector2::new(cam.width as f64 * i as f64 / 32.0, cam.height as f64 * j as f64 / 24.0);
+                    let n = cam.unproject(&px).unwrap_or_else(|e| panic!("{}: {e} at {px:?}", cam.model));
+                    let back = cam.image_from_normalized(&n);
+                    assert!((back - px).norm() < 1e-9, "{} {px:?} -> {back:?}", cam.model);
+                    let bearing = cam.unproject_bearing(&px).unwrap();
+                    let back = cam.project(&(bearing * 3.7)).unwrap();
+                    assert!((back - px).norm() < 1e-9, "{}", cam.model);
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn undistortion_reports_failure() {
+        // Strong barrel distortion folds over: beyond the fold there is no inverse.
+        let cam = Camera::new(CameraModel::SimpleRadial, 640, 480, &[100.0, 320.0, 240.0, -0.5]).unwrap();
+        assert!(cam.unproject(&Vector2::new(640.0 + 1e4, 240.0)).is_err());
+        let fov = Camera::new(CameraModel::Fov, 640, 480, &[100.0, 100.0, 320.0, 240.0, 1.0]).unwrap();
+        assert_eq!(fov.unproject(&Vector2::new(320.0 + 1e4, 240.0)), Err(CameraError::OutOfDomain));
+    }
+
+    #[test]
+    fn jacobians_match_central_differences() {
+        let mut rng = ChaCha8Rng::seed_from_u64(7);
+        for cam in cameras() {
+            for _ in 0..200 {
+                let p = Vector3::new(rng.random_range(-0.6..0.6), rng.random_range(-0.45..0.45), 1.0)
+                    * rng.random_range(0.5..20.0);
+                let j = cam.project_with_jacobians(&p).unwrap();
+                assert!((j.pixel - cam.project(&p).unwrap()).norm() < 1e-12);
+                for k in 0..3 {
+                    let h = 1e-6 * p.norm();
+                    let mut a = p;
+                    let mut b = p;
+                    a[k] += h;
+                    b[k] -= h;
+                    let fd = (cam.project(&a).unwrap() - cam.project(&b).unwrap()) / (2.0 * h);
+                    let an = j.d_point.column(k);
+                    assert!((fd - an).norm() < 1e-5 * (1.0 + an.norm()), "{} d/dX{k}: {fd:?} vs {an:?}", cam.model);
+                }
+                for k in 0..cam.model.num_params() {
+                    let h = 1e-6 * (1.0 + cam.params()[k].abs());
+                    let mut a = cam.clone();
+                    let mut b = cam.clone();
+                    a.params_mut()[k] += h;
+                    b.params_mut()[k] -= h;
+                    if cam.model == CameraModel::Fov && b.params()[4] < 0.0 {
+                        b.params_mut()[4] = 0.0;
+                        a.params_mut()[4] = 2.0 * h;
+                    }
+                    let hh = a.params()[k] - b.params()[k];
+                    let fd = (a.project(&p).unwrap() - b.project(&p).unwrap()) / hh;
+                    let an = j.d_params.column(k);
+                    assert!(
+                        (fd - an).norm() < 1e-5 * (1.0 + an.norm()),
+                        "{} d/d{}: {fd:?} vs {an:?}",
+                        cam.model,
+                        cam.model.param_names()[k]
+                    );
+                }
+            }
+        }
+    }
+}
