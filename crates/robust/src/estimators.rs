@@ -1,0 +1,675 @@
+//! RANSAC estimators and their maximum-likelihood refinements:
+//! relative pose from the essential matrix and the fundamental matrix by Sampson
+//! error, homographies by symmetric transfer error, absolute pose by
+//! reprojection error — each refined by Levenberg–Marquardt on the inliers.
+
+use crate::lm::{levenberg_marquardt, LeastSquares, LmOptions};
+use crate::Estimator;
+use nalgebra::{Matrix2x3, Matrix3, SMatrix, SVector, Vector2, Vector3};
+use parallax_geometry::{exp_so3, skew, Camera, Rigid3};
+use parallax_solvers as solvers;
+use solvers::RelativePose;
+
+/// Cauchy loss `rho(s) = c^2 ln(1 + s / c^2)` of a squared residual `s`, and its
+/// derivative (the IRLS weight). `c = inf` is plain least squares.
+#[inline]
+fn cauchy(s: f64, c: f64) -> (f64, f64) {
+    if !c.is_finite() {
+        return (s, 1.0);
+    }
+    let c2 = c * c;
+    (c2 * (s / c2).ln_1p(), 1.0 / (1.0 + s / c2))
+}
+
+fn lm_options() -> LmOptions {
+    LmOptions { max_iterations: 200, function_tolerance: 1e-15, ..Default::default() }
+}
+
+/// Squared Sampson error in pixels of `x2^T E x1 = 0` for normalised points,
+/// with `w1 = 1/f1^2` and `w2 = 1/f2^2` converting the gradients to pixels.
+#[inline]
+fn sampson_px_sq(e: &Matrix3<f64>, x1: &Vector2<f64>, x2: &Vector2<f64>, w1: f64, w2: f64) -> f64 {
+    let p = Vector3::new(x1.x, x1.y, 1.0);
+    let q = Vector3::new(x2.x, x2.y, 1.0);
+    let g = e * p;
+    let h = e.tr_mul(&q);
+    let c = q.dot(&g);
+    let den = (g.x * g.x + g.y * g.y) * w2 + (h.x * h.x + h.y * h.y) * w1;
+    if den <= 0.0 {
+        return if c == 0.0 { 0.0 } else { f64::INFINITY };
+    }
+    c * c / den
+}
+
+/// Residual and gradient w.r.t. the 9 entries (row-major) of the matrix of the
+/// pixel-weighted Sampson error `C / sqrt(D)`.
+#[inline]
+fn sampson_residual_grad(e: &Matrix3<f64>, x1: &Vector2<f64>, x2: &Vector2<f64>, w1: f64, w2: f64) -> Option<(f64, [f64; 9])> {
+    let p = [x1.x, x1.y, 1.0];
+    let q = [x2.x, x2.y, 1.0];
+    let pv = Vector3::new(p[0], p[1], p[2]);
+    let qv = Vector3::new(q[0], q[1], q[2]);
+    let g = e * pv;
+    let h = e.tr_mul(&qv);
+    let c = qv.dot(&g);
+    let d = (g.x * g.x + g.y * g.y) * w2 + (h.x * h.x + h.y * h.y) * w1;
+    if d <= 1e-300 {
+        return None;
+    }
+    let sd = d.sqrt();
+    let r = c / sd;
+    let k = 0.5 * c / (d * sd);
+    let mut grad = [0.0; 9];
+    for a in 0..3 {
+        for b in 0..3 {
+            let mut dd = 0.0;
+            if a < 2 {
+                dd += 2.0 * w2 * g[a] * p[b];
+            }
+            if b < 2 {
+                dd += 2.0 * w1 * h[b] * q[a];
+            }
+            grad[3 * a + b] = q[a] * p[b] / sd - k * dd;
+        }
+    }
+    Some((r, grad))
+}
+
+fn frob_dot(a: &[f64; 9], m: &Matrix3<f64>) -> f64 {
+    let mut s = 0.0;
+    for r in 0..3 {
+        for c in 0..3 {
+            s += a[3 * r + c] * m[(r, c)];
+        }
+    }
+    s
+}
+
+fn tangent_basis(t: &Vector3<f64>) -> (Vector3<f64>, Vector3<f64>) {
+    let helper = if t.x.abs() < 0.8 { Vector3::x() } else { Vector3::y() };
+    let b1 = t.cross(&helper).normalize();
+    let b2 = t.cross(&b1);
+    (b1, b2)
+}
+
+// ---------------------------------------------------------------------------
+// Essential matrix / relative pose
+
+/// Relative pose from normalised correspondences by the 5-point solver, scored
+/// and refined by the Sampson error expressed in pixels.
+/// A relative pose with its essential matrix `E = [t]x R` (kept for scoring).
+#[derive(Clone, Debug)]
+pub struct EssentialModel {
+    pub pose: RelativePose,
+    pub e: Matrix3<f64>,
+}
+
+impl EssentialModel {
+    pub fn new(pose: RelativePose) -> Self {
+        Self { e: solvers::essential_from_pose(&pose), pose }
+    }
+}
+
+pub struct EssentialEstimator {
+    pub x1: Vec<Vector2<f64>>,
+    pub x2: Vec<Vector2<f64>>,
+    w1: f64,
+    w2: f64,
+}
+
+impl EssentialEstimator {
+    /// `x1`, `x2`: normalised image points; `f1`, `f2`: focal lengths (pixels)
+    /// converting the threshold and residuals to pixels.
+    pub fn new(x1: Vec<Vector2<f64>>, x2: Vec<Vector2<f64>>, f1: f64, f2: f64) -> Self {
+        Self { x1, x2, w1: 1.0 / (f1 * f1), w2: 1.0 / (f2 * f2) }
+    }
+}
+
+struct RelPoseProblem<'a> {
+    loss: f64,
+    est: &'a EssentialEstimator,
+    inliers: &'a [usize],
+}
+
+impl LeastSquares<5> for RelPoseProblem<'_> {
+    type State = RelativePose;
+    fn linearize(&self, s: &RelativePose, jtj: &mut SMatrix<f64, 5, 5>, jtr: &mut SVector<f64, 5>) -> f64 {
+        let r = s.rotation_matrix();
+        let t = s.translation;
+        let e = skew(&t) * r;
+        let (b1, b2) = tangent_basis(&t);
+        let de: [Matrix3<f64>; 5] = [
+            skew(&t) * r * skew(&Vector3::x()),
+            skew(&t) * r * skew(&Vector3::y()),
+            skew(&t) * r * skew(&Vector3::z()),
+            skew(&b1) * r,
+            skew(&b2) * r,
+        ];
+        let mut cost = 0.0;
+        for &i in self.inliers {
+            let Some((res, g)) = sampson_residual_grad(&e, &self.est.x1[i], &self.est.x2[i], self.est.w1, self.est.w2) else {
+                continue;
+            };
+            let j = SVector::<f64, 5>::from_fn(|k, _| frob_dot(&g, &de[k]));
+            let (rho, w) = cauchy(res * res, self.loss);
+            jtj.syger(w, &j, &j, 1.0);
+            *jtr += j * (w * res);
+            cost += 0.5 * rho;
+        }
+        jtj.fill_upper_triangle_with_lower_triangle();
+        cost
+    }
+    fn cost(&self, s: &RelativePose) -> f64 {
+        let e = solvers::essential_from_pose(s);
+        self.inliers
+            .iter()
+            .map(|&i| 0.5 * cauchy(sampson_px_sq(&e, &self.est.x1[i], &self.est.x2[i], self.est.w1, self.est.w2), self.loss).0)
+            .sum()
+    }
+    fn retract(&self, s: &RelativePose, d: &SVector<f64, 5>) -> RelativePose {
+        let r = s.rotation_matrix() * exp_so3(&Vector3::new(d[0], d[1], d[2]));
+        let (b1, b2) = tangent_basis(&s.translation);
+        let t = (s.translation + b1 * d[3] + b2 * d[4]).normalize();
+        Rigid3::from_rt(&r, &t)
+    }
+}
+
+impl Estimator for EssentialEstimator {
+    type Model = EssentialModel;
+    fn sample_size(&self) -> usize {
+        5
+    }
+    fn num_data(&self) -> usize {
+        self.x1.len()
+    }
+    fn minimal_solve(&self, sample: &[usize], models: &mut Vec<EssentialModel>) {
+        let a: [Vector2<f64>; 5] = std::array::from_fn(|k| self.x1[sample[k]]);
+        let b: [Vector2<f64>; 5] = std::array::from_fn(|k| self.x2[sample[k]]);
+        for e in solvers::essential_five_point(&a, &b) {
+            // Keep the candidate pose that puts all five points in front (cheirality).
+            if let Some((pose, count)) = solvers::pose_from_essential(&e, &a, &b) {
+                if count == 5 {
+                    models.push(EssentialModel::new(pose));
+                }
+            }
+        }
+    }
+    fn residual_sq(&self, m: &EssentialModel, i: usize) -> f64 {
+        sampson_px_sq(&m.e, &self.x1[i], &self.x2[i], self.w1, self.w2)
+    }
+    fn refine(&self, m: &EssentialModel, inliers: &[usize], loss_scale: f64) -> Option<EssentialModel> {
+        if inliers.len() < 5 {
+            return None;
+        }
+        let (s, _) = levenberg_marquardt(&RelPoseProblem { est: self, inliers, loss: loss_scale }, &m.pose, &lm_options());
+        Some(EssentialModel::new(s))
+    }
+}
+
+// ---------------------------------------------------------------------------
+// Fundamental matrix
+
+/// Hartley normalisation of both point sets, kept for well-conditioned refinement.
+struct Normalized {
+    n1: Vec<Vector2<f64>>,
+    n2: Vec<Vector2<f64>>,
+    t1: Matrix3<f64>,
+    t2: Matrix3<f64>,
+}
+
+impl Normalized {
+    fn new(x1: &[Vector2<f64>], x2: &[Vector2<f64>]) -> Self {
+        let t1 = solvers::linalg::normalizing_transform(x1).unwrap_or_else(Matrix3::identity);
+        let t2 = solvers::linalg::normalizing_transform(x2).unwrap_or_else(Matrix3::identity);
+        let n1 = x1.iter().map(|p| solvers::linalg::transform2(&t1, p)).collect();
+        let n2 = x2.iter().map(|p| solvers::linalg::transform2(&t2, p)).collect();
+        Self { n1, n2, t1, t2 }
+    }
+    /// Isotropic scales (normalised units per pixel).
+    fn scales(&self) -> (f64, f64) {
+        (self.t1[(0, 0)], self.t2[(0, 0)])
+    }
+}
+
+/// Fundamental matrix from pixel correspondences by the 7-point solver, scored by
+/// Sampson error and refined over the rank-2 manifold `F = U diag(1, s, 0) V^T`
+/// (in Hartley-normalised coordinates, with the error still measured in pixels).
+pub struct FundamentalEstimator {
+    pub x1: Vec<Vector2<f64>>,
+    pub x2: Vec<Vector2<f64>>,
+    norm: Normalized,
+}
+
+impl FundamentalEstimator {
+    pub fn new(x1: Vec<Vector2<f64>>, x2: Vec<Vector2<f64>>) -> Self {
+        let norm = Normalized::new(&x1, &x2);
+        Self { x1, x2, norm }
+    }
+}
+
+#[derive(Clone)]
+struct FactorizedF {
+    u: Matrix3<f64>,
+    v: Matrix3<f64>,
+    s: f64,
+}
+
+impl FactorizedF {
+    fn from_f(f: &Matrix3<f64>) -> Option<Self> {
+        let svd = f.svd(true, true);
+        let (mut u, vt) = (svd.u?, svd.v_t?);
+        let mut v = vt.transpose();
+        let sv = svd.singular_values;
+        // nalgebra sorts singular values in decreasing order.
+        if u.determinant() < 0.0 {
+            u.column_mut(2).neg_mut();
+        }
+        if v.determinant() < 0.0 {
+            v.column_mut(2).neg_mut();
+        }
+        (sv[0] > 0.0).then(|| Self { u, v, s: sv[1] / sv[0] })
+    }
+    fn matrix(&self) -> Matrix3<f64> {
+        self.u * Matrix3::from_diagonal(&Vector3::new(1.0, self.s, 0.0)) * self.v.transpose()
+    }
+}
+
+struct FProblem<'a> {
+    loss: f64,
+    est: &'a FundamentalEstimator,
+    inliers: &'a [usize],
+}
+
+impl LeastSquares<7> for FProblem<'_> {
+    type State = FactorizedF;
+    fn linearize(&self, st: &FactorizedF, jtj: &mut SMatrix<f64, 7, 7>, jtr: &mut SVector<f64, 7>) -> f64 {
+        let f = st.matrix();
+        let sm = Matrix3::from_diagonal(&Vector3::new(1.0, st.s, 0.0));
+        let vt = st.v.transpose();
+        let ek = [skew(&Vector3::x()), skew(&Vector3::y()), skew(&Vector3::z())];
+        let df: [Matrix3<f64>; 7] = [
+            st.u * ek[0] * sm * vt,
+            st.u * ek[1] * sm * vt,
+            st.u * ek[2] * sm * vt,
+            -(st.u * sm * ek[0] * vt),
+            -(st.u * sm * ek[1] * vt),
+            -(st.u * sm * ek[2] * vt),
+            st.u * Matrix3::from_diagonal(&Vector3::new(0.0, 1.0, 0.0)) * vt,
+        ];
+        let (s1, s2) = self.est.norm.scales();
+        let (w1, w2) = (s1 * s1, s2 * s2);
+        let mut cost = 0.0;
+        for &i in self.inliers {
+            let Some((res, g)) = sampson_residual_grad(&f, &self.est.norm.n1[i], &self.est.norm.n2[i], w1, w2) else {
+                continue;
+            };
+            let j = SVector::<f64, 7>::from_fn(|k, _| frob_dot(&g, &df[k]));
+            let (rho, w) = cauchy(res * res, self.loss);
+            jtj.syger(w, &j, &j, 1.0);
+            *jtr += j * (w * res);
+            cost += 0.5 * rho;
+        }
+        jtj.fill_upper_triangle_with_lower_triangle();
+        cost
+    }
+    fn cost(&self, st: &FactorizedF) -> f64 {
+        let f = st.matrix();
+        let (s1, s2) = self.est.norm.scales();
+        let (w1, w2) = (s1 * s1, s2 * s2);
+        self.inliers
+            .iter()
+            .map(|&i| 0.5 * cauchy(sampson_px_sq(&f, &self.est.norm.n1[i], &self.est.norm.n2[i], w1, w2), self.loss).0)
+            .sum()
+    }
+    fn retract(&self, st: &FactorizedF, d: &SVector<f64, 7>) -> FactorizedF {
+        FactorizedF {
+            u: st.u * exp_so3(&Vector3::new(d[0], d[1], d[2])),
+            v: st.v * exp_so3(&Vector3::new(d[3], d[4], d[5])),
+            s: st.s + d[6],
+        }
+    }
+}
+
+impl Estimator for FundamentalEstimator {
+    type Model = Matrix3<f64>;
+    fn sample_size(&self) -> usize {
+        7
+    }
+    fn num_data(&self) -> usize {
+        self.x1.len()
+    }
+    fn minimal_solve(&self, sample: &[usize], models: &mut Vec<Matrix3<f64>>) {
+        let a: [Vector2<f64>; 7] = std::array::from_fn(|k| self.x1[sample[k]]);
+        let b: [Vector2<f64>; 7] = std::array::from_fn(|k| self.x2[sample[k]]);
+        models.extend(solvers::fundamental_seven_point(&a, &b));
+    }
+    fn residual_sq(&self, f: &Matrix3<f64>, i: usize) -> f64 {
+        solvers::sampson_error_sq(f, &self.x1[i], &self.x2[i])
+    }
+    fn refine(&self, f: &Matrix3<f64>, inliers: &[usize], loss_scale: f64) -> Option<Matrix3<f64>> {
+        if inliers.len() < 8 {
+            return None;
+        }
+        let (t1, t2) = (&self.norm.t1, &self.norm.t2);
+        let fnorm = t2.try_inverse()?.transpose() * f * t1.try_inverse()?;
+        let init = FactorizedF::from_f(&fnorm)?;
+        let (s, _) = levenberg_marquardt(&FProblem { est: self, inliers, loss: loss_scale }, &init, &lm_options());
+        let f = t2.transpose() * s.matrix() * t1;
+        Some(f / f.norm())
+    }
+}
+
+// ---------------------------------------------------------------------------
+// Homography
+
+/// A homography with its inverse (both needed for the symmetric transfer error).
+#[derive(Clone, Debug)]
+pub struct HomographyModel {
+    pub h: Matrix3<f64>,
+    pub h_inv: Matrix3<f64>,
+}
+
+impl HomographyModel {
+    pub fn new(h: Matrix3<f64>) -> Option<Self> {
+        let h = h / h.norm();
+        let h_inv = h.try_inverse()?;
+        h_inv.iter().all(|v| v.is_finite()).then_some(Self { h, h_inv })
+    }
+}
+
+/// Homography from pixel correspondences by the 4-point DLT, scored by half the
+/// symmetric transfer error and refined by LM on the full symmetric transfer error
+/// (in Hartley-normalised coordinates, with the error still measured in pixels).
+pub struct HomographyEstimator {
+    pub x1: Vec<Vector2<f64>>,
+    pub x2: Vec<Vector2<f64>>,
+    norm: Normalized,
+}
+
+impl HomographyEstimator {
+    pub fn new(x1: Vec<Vector2<f64>>, x2: Vec<Vector2<f64>>) -> Self {
+        let norm = Normalized::new(&x1, &x2);
+        Self { x1, x2, norm }
+    }
+}
+
+struct HProblem<'a> {
+    loss: f64,
+    est: &'a HomographyEstimator,
+    inliers: &'a [usize],
+}
+
+/// Orthonormal basis (columns) of the complement of the unit 9-vector `h` (Householder).
+fn sphere_tangent9(h: &SVector<f64, 9>) -> SMatrix<f64, 9, 8> {
+    let sign = if h[8] >= 0.0 { 1.0 } else { -1.0 };
+    let mut w = *h;
+    w[8] += sign;
+    let q = SMatrix::<f64, 9, 9>::identity() - w * w.transpose() * (2.0 / w.norm_squared());
+    q.fixed_view::<9, 8>(0, 0).into_owned()
+}
+
+#[inline]
+fn proj_jac(p: &Vector3<f64>) -> Matrix2x3<f64> {
+    let iz = 1.0 / p.z;
+    Matrix2x3::new(iz, 0.0, -p.x * iz * iz, 0.0, iz, -p.y * iz * iz)
+}
+
+impl LeastSquares<8> for HProblem<'_> {
+    type State = HomographyModel;
+    fn linearize(&self, st: &HomographyModel, jtj: &mut SMatrix<f64, 8, 8>, jtr: &mut SVector<f64, 8>) -> f64 {
+        let hv = SVector::<f64, 9>::from_fn(|k, _| st.h[(k / 3, k % 3)]);
+        let basis = sphere_tangent9(&hv);
+        let g = st.h_inv;
+        let (s1, s2) = self.est.norm.scales();
+        let mut cost = 0.0;
+        for &i in self.inliers {
+            let (x1, x2) = (&self.est.norm.n1[i], &self.est.norm.n2[i]);
+            let a = Vector3::new(x1.x, x1.y, 1.0);
+            let b = Vector3::new(x2.x, x2.y, 1.0);
+            let p = st.h * a;
+            let q = g * b;
+            if p.z.abs() < 1e-300 || q.z.abs() < 1e-300 {
+                continue;
+            }
+            let e1 = Vector2::new(p.x / p.z - b.x, p.y / p.z - b.y);
+            let e2 = Vector2::new(q.x / q.z - a.x, q.y / q.z - a.y);
+            let jp = proj_jac(&p);
+            let jq = proj_jac(&q);
+            // d e1 / d H_rc = jp[:, r] a_c ; d e2 / d H_rc = -(jq G)[:, r] q_c
+            let jqg = jq * g;
+            let mut jh = SMatrix::<f64, 4, 9>::zeros();
+            for r in 0..3 {
+                for c in 0..3 {
+                    let k = 3 * r + c;
+                    jh[(0, k)] = jp[(0, r)] * a[c];
+                    jh[(1, k)] = jp[(1, r)] * a[c];
+                    jh[(2, k)] = -jqg[(0, r)] * q[c];
+                    jh[(3, k)] = -jqg[(1, r)] * q[c];
+                }
+            }
+            // Back to pixels: image-2 errors divide by s2, image-1 errors by s1.
+            let px = nalgebra::Vector4::new(1.0 / s2, 1.0 / s2, 1.0 / s1, 1.0 / s1);
+            let j = SMatrix::<f64, 4, 4>::from_diagonal(&px) * jh * basis;
+            let res = nalgebra::Vector4::new(e1.x / s2, e1.y / s2, e2.x / s1, e2.y / s1);
+            let (rho, w) = cauchy(res.norm_squared(), self.loss);
+            *jtj += j.transpose() * j * w;
+            *jtr += j.transpose() * res * w;
+            cost += 0.5 * rho;
+        }
+        cost
+    }
+    fn cost(&self, st: &HomographyModel) -> f64 {
+        let (s1, s2) = self.est.norm.scales();
+        self.inliers
+            .iter()
+            .map(|&i| {
+                let (a, b) = (&self.est.norm.n1[i], &self.est.norm.n2[i]);
+                let p = st.h * Vector3::new(a.x, a.y, 1.0);
+                let q = st.h_inv * Vector3::new(b.x, b.y, 1.0);
+                let e1 = (Vector2::new(p.x / p.z, p.y / p.z) - b) / s2;
+                let e2 = (Vector2::new(q.x / q.z, q.y / q.z) - a) / s1;
+                0.5 * cauchy(e1.norm_squared() + e2.norm_squared(), self.loss).0
+            })
+            .sum()
+    }
+    fn retract(&self, st: &HomographyModel, d: &SVector<f64, 8>) -> HomographyModel {
+        let hv = SVector::<f64, 9>::from_fn(|k, _| st.h[(k / 3, k % 3)]);
+        let n = hv + sphere_tangent9(&hv) * d;
+        let h = Matrix3::from_fn(|r, c| n[3 * r + c]);
+        HomographyModel::new(h).unwrap_or_else(|| st.clone())
+    }
+}
+
+impl HomographyEstimator {
+    fn collinear(a: &Vector2<f64>, b: &Vector2<f64>, c: &Vector2<f64>) -> bool {
+        let (u, v) = (b - a, c - a);
+        let cross = (u.x * v.y - u.y * v.x).abs();
+        cross <= 1e-6 * u.norm() * v.norm() + 1e-12
+    }
+}
+
+impl Estimator for HomographyEstimator {
+    type Model = HomographyModel;
+    fn sample_size(&self) -> usize {
+        4
+    }
+    fn num_data(&self) -> usize {
+        self.x1.len()
+    }
+    fn is_degenerate(&self, s: &[usize]) -> bool {
+        for pts in [&self.x1, &self.x2] {
+            for skip in 0..4 {
+                let idx: Vec<usize> = (0..4).filter(|&k| k != skip).map(|k| s[k]).collect();
+                if Self::collinear(&pts[idx[0]], &pts[idx[1]], &pts[idx[2]]) {
+                    return true;
+                }
+            }
+        }
+        false
+    }
+    fn minimal_solve(&self, sample: &[usize], models: &mut Vec<HomographyModel>) {
+        let a: [Vector2<f64>; 4] = std::array::from_fn(|k| self.x1[sample[k]]);
+        let b: [Vector2<f64>; 4] = std::array::from_fn(|k| self.x2[sample[k]]);
+        if let Some(m) = solvers::homography_dlt(&a, &b).and_then(HomographyModel::new) {
+            models.push(m);
+        }
+    }
+    fn residual_sq(&self, m: &HomographyModel, i: usize) -> f64 {
+        0.5 * solvers::symmetric_transfer_error_sq(&m.h, &m.h_inv, &self.x1[i], &self.x2[i])
+    }
+    fn refine(&self, m: &HomographyModel, inliers: &[usize], loss_scale: f64) -> Option<HomographyModel> {
+        if inliers.len() < 4 {
+            return None;
+        }
+        let (t1, t2) = (&self.norm.t1, &self.norm.t2);
+        let hn = HomographyModel::new(t2 * m.h * t1.try_inverse()?)?;
+        let (s, _) = levenberg_marquardt(&HProblem { est: self, inliers, loss: loss_scale }, &hn, &lm_options());
+        HomographyModel::new(t2.try_inverse()? * s.h * t1)
+    }
+}
+
+// ---------------------------------------------------------------------------
+// Absolute pose
+
+/// `cam_from_world` pose from 2D–3D correspondences by P3P, scored and refined by
+/// reprojection error in pixels through the camera model.
+pub struct AbsolutePoseEstimator {
+    pub points: Vec<Vector3<f64>>,
+    pub pixels: Vec<Vector2<f64>>,
+    bearings: Vec<Vector3<f64>>,
+    pub camera: Camera,
+}
+
+impl AbsolutePoseEstimator {
+    /// Fails with the index of the first pixel that the camera cannot unproject.
+    pub fn new(points: Vec<Vector3<f64>>, pixels: Vec<Vector2<f64>>, camera: Camera) -> Result<Self, usize> {
+        let bearings = pixels
+            .iter()
+            .enumerate()
+            .map(|(i, p)| camera.unproject_bearing(p).map_err(|_| i))
+            .collect::<Result<Vec<_>, _>>()?;
+        Ok(Self { points, pixels, bearings, camera })
+    }
+}
+
+struct PnpProblem<'a> {
+    loss: f64,
+    est: &'a AbsolutePoseEstimator,
+    inliers: &'a [usize],
+}
+
+impl LeastSquares<6> for PnpProblem<'_> {
+    type State = Rigid3;
+    fn linearize(&self, s: &Rigid3, jtj: &mut SMatrix<f64, 6, 6>, jtr: &mut SVector<f64, 6>) -> f64 {
+        let r = s.rotation_matrix();
+        let mut cost = 0.0;
+        for &i in self.inliers {
+            let rx = r * self.est.points[i];
+            let xc = rx + s.translation;
+            let Some(p) = self.est.camera.project_with_jacobians(&xc) else { continue };
+            let res = p.pixel - self.est.pixels[i];
+            let mut dxc = SMatrix::<f64, 3, 6>::zeros();
+            dxc.fixed_view_mut::<3, 3>(0, 0).copy_from(&(-skew(&rx)));
+            dxc.fixed_view_mut::<3, 3>(0, 3).copy_from(&Matrix3::identity());
+            let j = p.d_point * dxc;
+            let (rho, w) = cauchy(res.norm_squared(), self.loss);
+            *jtj += j.transpose() * j * w;
+            *jtr += j.transpose() * res * w;
+            cost += 0.5 * rho;
+        }
+        cost
+    }
+    fn cost(&self, s: &Rigid3) -> f64 {
+        self.inliers.iter().map(|&i| 0.5 * cauchy(self.est.residual_sq(s, i).min(1e30), self.loss).0).sum()
+    }
+    fn retract(&self, s: &Rigid3, d: &SVector<f64, 6>) -> Rigid3 {
+        let r = exp_so3(&Vector3::new(d[0], d[1], d[2])) * s.rotation_matrix();
+        Rigid3::from_rt(&r, &(s.translation + Vector3::new(d[3], d[4], d[5])))
+    }
+}
+
+impl Estimator for AbsolutePoseEstimator {
+    type Model = Rigid3;
+    fn sample_size(&self) -> usize {
+        3
+    }
+    fn num_data(&self) -> usize {
+        self.points.len()
+    }
+    fn is_degenerate(&self, s: &[usize]) -> bool {
+        let (a, b, c) = (self.points[s[0]], self.points[s[1]], self.points[s[2]]);
+        let (u, v) = (b - a, c - a);
+        u.cross(&v).norm() <= 1e-9 * u.norm() * v.norm()
+    }
+    fn minimal_solve(&self, sample: &[usize], models: &mut Vec<Rigid3>) {
+        let b: [Vector3<f64>; 3] = std::array::from_fn(|k| self.bearings[sample[k]]);
+        let x: [Vector3<f64>; 3] = std::array::from_fn(|k| self.points[sample[k]]);
+        models.extend(solvers::p3p(&b, &x));
+    }
+    fn residual_sq(&self, m: &Rigid3, i: usize) -> f64 {
+        match self.camera.project(&m.transform_point(&self.points[i])) {
+            Some(p) => (p - self.pixels[i]).norm_squared(),
+            None => f64::INFINITY,
+        }
+    }
+    fn refine(&self, m: &Rigid3, inliers: &[usize], loss_scale: f64) -> Option<Rigid3> {
+        if inliers.len() < 3 {
+            return None;
+        }
+        let (s, _) = levenberg_marquardt(&PnpProblem { est: self, inliers, loss: loss_scale }, m, &lm_options());
+        Some(s)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use parallax_synthetic as synth;
+
+    /// The gradient `J^T r` of every refinement problem matches central
+    /// differences of its cost along each local parameter.
+    fn check_gradient<const P: usize, L: LeastSquares<P>>(problem: &L, state: &L::State, name: &str) {
+        let mut jtj = SMatrix::<f64, P, P>::zeros();
+        let mut jtr = SVector::<f64, P>::zeros();
+        let c0 = problem.linearize(state, &mut jtj, &mut jtr);
+        assert!((c0 - problem.cost(state)).abs() < 1e-9 * (1.0 + c0), "{name}: cost mismatch");
+        for k in 0..P {
+            let h = 1e-6;
+            let mut d = SVector::<f64, P>::zeros();
+            d[k] = h;
+            let cp = problem.cost(&problem.retract(state, &d));
+            d[k] = -h;
+            let cm = problem.cost(&problem.retract(state, &d));
+            let fd = (cp - cm) / (2.0 * h);
+            assert!((fd - jtr[k]).abs() < 1e-4 * (1.0 + fd.abs()), "{name} param {k}: fd {fd} vs analytic {} (cost {c0}, {cp}, {cm})", jtr[k]);
+        }
+    }
+
+    #[test]
+    fn refinement_gradients_match_finite_differences() {
+        let mut rng = synth::rng(5);
+        let s = synth::two_view(&mut rng, &synth::TwoViewOptions { num_points: 50, noise_px: 2.0, ..Default::default() });
+        let n1: Vec<_> = s.x1.iter().map(|p| s.camera1.unproject(p).unwrap()).collect();
+        let n2: Vec<_> = s.x2.iter().map(|p| s.camera2.unproject(p).unwrap()).collect();
+        let idx: Vec<usize> = (0..50).collect();
+        let est = EssentialEstimator::new(n1, n2, 554.0, 554.0);
+        let pose = Rigid3::from_rt(&s.cam2_from_cam1.rotation_matrix(), &s.cam2_from_cam1.translation.normalize());
+        check_gradient(&RelPoseProblem { est: &est, inliers: &idx, loss: 3.0 }, &pose, "relative pose");
+
+        let fe = FundamentalEstimator::new(s.x1.clone(), s.x2.clone());
+        let f = solvers::fundamental_eight_point(&fe.norm.n1, &fe.norm.n2).unwrap();
+        check_gradient(&FProblem { est: &fe, inliers: &idx, loss: 3.0 }, &FactorizedF::from_f(&f).unwrap(), "fundamental");
+
+        let p = synth::two_view(
+            &mut rng,
+            &synth::TwoViewOptions { num_points: 50, noise_px: 2.0, layout: synth::Layout::Planar, ..Default::default() },
+        );
+        let he = HomographyEstimator::new(p.x1.clone(), p.x2.clone());
+        let h = HomographyModel::new(solvers::homography_dlt(&he.norm.n1, &he.norm.n2).unwrap()).unwrap();
+        check_gradient(&HProblem { est: &he, inliers: &idx, loss: 3.0 }, &h, "homography");
+
+        let a = synth::absolute_pose(&mut rng, &synth::AbsolutePoseOptions { num_points: 50, noise_px: 2.0, ..Default::default() });
+        let ae = AbsolutePoseEstimator::new(a.points.clone(), a.pixels.clone(), a.camera.clone()).unwrap();
+        check_gradient(&PnpProblem { est: &ae, inliers: &idx, loss: 3.0 }, &a.cam_from_world, "absolute pose");
+    }
+}
