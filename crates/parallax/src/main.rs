@@ -1,1 +1,50 @@
-fn main(){}
+//! `parallax`: structure from motion from the command line.
+
+mod geometry_cmd;
+mod textio;
+
+use clap::{Parser, Subcommand};
+use std::process::ExitCode;
+
+#[derive(Parser)]
+#[command(name = "parallax", version, about = "Structure from motion: camera poses, intrinsics and 3D points from photographs")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Robust two-view and absolute-pose geometry from correspondence files.
+    Geometry {
+        #[command(subcommand)]
+        command: geometry_cmd::GeometryCommand,
+    },
+}
+
+fn main() -> ExitCode {
+    let cli = match Cli::try_parse() {
+        Ok(cli) => cli,
+        Err(e) => {
+            use clap::error::ErrorKind;
+            if matches!(e.kind(), ErrorKind::DisplayHelp | ErrorKind::DisplayVersion | ErrorKind::DisplayHelpOnMissingArgumentOrSubcommand) {
+                e.exit();
+            }
+            // Keep usage errors to one line: the message without clap's hint lines.
+            let text = e.render().to_string();
+            eprintln!("{}", text.lines().next().unwrap_or("error: invalid arguments"));
+            return ExitCode::from(2);
+        }
+    };
+    let result = match cli.command {
+        Command::Geometry { command } => geometry_cmd::run(command),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            // One line, naming the problem (anyhow's alternate form joins the causes).
+            eprintln!("error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
