@@ -97,7 +97,10 @@ impl CameraModel {
 
     /// True when one focal length serves both axes.
     pub fn single_focal(self) -> bool {
-        matches!(self, CameraModel::SimplePinhole | CameraModel::SimpleRadial | CameraModel::Radial)
+        matches!(
+            self,
+            CameraModel::SimplePinhole | CameraModel::SimpleRadial | CameraModel::Radial
+        )
     }
 
     /// Index of the first distortion parameter.
@@ -132,10 +135,21 @@ pub enum CameraError {
     #[error("unknown camera model '{0}' (expected one of SIMPLE_PINHOLE, PINHOLE, SIMPLE_RADIAL, RADIAL, OPENCV, OPENCV_FISHEYE, FOV)")]
     UnknownModel(String),
     #[error("camera model {model} takes {expected} parameters ({names}), got {got}")]
-    WrongParamCount { model: CameraModel, expected: usize, got: usize, names: String },
+    WrongParamCount {
+        model: CameraModel,
+        expected: usize,
+        got: usize,
+        names: String,
+    },
     #[error("camera parameter {name} = {value} is invalid: {why}")]
-    InvalidParam { name: &'static str, value: f64, why: &'static str },
-    #[error("malformed camera spec '{0}': expected MODEL:p1,p2,... (e.g. PINHOLE:800,800,320,240)")]
+    InvalidParam {
+        name: &'static str,
+        value: f64,
+        why: &'static str,
+    },
+    #[error(
+        "malformed camera spec '{0}': expected MODEL:p1,p2,... (e.g. PINHOLE:800,800,320,240)"
+    )]
     MalformedSpec(String),
     #[error("undistortion did not converge at normalised point ({0:.6}, {1:.6})")]
     UndistortionFailed(f64, f64),
@@ -172,7 +186,12 @@ struct Distorted {
 
 impl Camera {
     /// A camera with validated parameters. `width`/`height` may be 0 when unknown.
-    pub fn new(model: CameraModel, width: u32, height: u32, params: &[f64]) -> Result<Self, CameraError> {
+    pub fn new(
+        model: CameraModel,
+        width: u32,
+        height: u32,
+        params: &[f64],
+    ) -> Result<Self, CameraError> {
         let names = model.param_names();
         if params.len() != names.len() {
             return Err(CameraError::WrongParamCount {
@@ -184,21 +203,38 @@ impl Camera {
         }
         for (name, &value) in names.iter().zip(params) {
             if !value.is_finite() {
-                return Err(CameraError::InvalidParam { name, value, why: "not finite" });
+                return Err(CameraError::InvalidParam {
+                    name,
+                    value,
+                    why: "not finite",
+                });
             }
         }
         let nf = if model.single_focal() { 1 } else { 2 };
         for i in 0..nf {
             if params[i] <= 0.0 {
-                return Err(CameraError::InvalidParam { name: names[i], value: params[i], why: "focal length must be positive" });
+                return Err(CameraError::InvalidParam {
+                    name: names[i],
+                    value: params[i],
+                    why: "focal length must be positive",
+                });
             }
         }
         if model == CameraModel::Fov && !(0.0..std::f64::consts::PI).contains(&params[4]) {
-            return Err(CameraError::InvalidParam { name: "omega", value: params[4], why: "must be in [0, pi)" });
+            return Err(CameraError::InvalidParam {
+                name: "omega",
+                value: params[4],
+                why: "must be in [0, pi)",
+            });
         }
         let mut p = [0.0; MAX_PARAMS];
         p[..params.len()].copy_from_slice(params);
-        Ok(Self { model, width, height, params: p })
+        Ok(Self {
+            model,
+            width,
+            height,
+            params: p,
+        })
     }
 
     /// A pinhole camera from a calibration matrix's entries.
@@ -208,9 +244,12 @@ impl Camera {
 
     /// Parses `MODEL:p1,p2,...` (the command-line form), e.g. `PINHOLE:800,800,320,240`.
     pub fn parse_spec(spec: &str) -> Result<Self, CameraError> {
-        let (name, rest) = spec.split_once(':').ok_or_else(|| CameraError::MalformedSpec(spec.to_string()))?;
+        let (name, rest) = spec
+            .split_once(':')
+            .ok_or_else(|| CameraError::MalformedSpec(spec.to_string()))?;
         let model: CameraModel = name.parse()?;
-        let params: Result<Vec<f64>, _> = rest.split(',').map(|s| s.trim().parse::<f64>()).collect();
+        let params: Result<Vec<f64>, _> =
+            rest.split(',').map(|s| s.trim().parse::<f64>()).collect();
         let params = params.map_err(|_| CameraError::MalformedSpec(spec.to_string()))?;
         Self::new(model, 0, 0, &params)
     }
@@ -254,7 +293,10 @@ impl Camera {
 
     /// True when the model has no distortion.
     pub fn is_pinhole(&self) -> bool {
-        matches!(self.model, CameraModel::SimplePinhole | CameraModel::Pinhole)
+        matches!(
+            self.model,
+            CameraModel::SimplePinhole | CameraModel::Pinhole
+        )
     }
 
     /// Mean focal length, used to convert pixel thresholds to normalised units.
@@ -269,9 +311,11 @@ impl Camera {
         let uv = Vector2::new(u, v);
         let outer = uv * uv.transpose();
         match self.model {
-            CameraModel::SimplePinhole | CameraModel::Pinhole => {
-                Distorted { p: uv, d_uv: Matrix2::identity(), d_extra }
-            }
+            CameraModel::SimplePinhole | CameraModel::Pinhole => Distorted {
+                p: uv,
+                d_uv: Matrix2::identity(),
+                d_extra,
+            },
             CameraModel::SimpleRadial | CameraModel::Radial => {
                 let (k1, k2) = (e[0], if e.len() > 1 { e[1] } else { 0.0 });
                 let s = 1.0 + k1 * r2 + k2 * r2 * r2;
@@ -280,7 +324,11 @@ impl Camera {
                 if e.len() > 1 {
                     d_extra.set_column(1, &(uv * r2 * r2));
                 }
-                Distorted { p: uv * s, d_uv: Matrix2::identity() * s + outer * g, d_extra }
+                Distorted {
+                    p: uv * s,
+                    d_uv: Matrix2::identity() * s + outer * g,
+                    d_extra,
+                }
             }
             CameraModel::OpenCv => {
                 let (k1, k2, p1, p2) = (e[0], e[1], e[2], e[3]);
@@ -311,7 +359,9 @@ impl Camera {
                     let theta = r.atan();
                     let t2 = theta * theta;
                     let poly = 1.0 + t2 * (e[0] + t2 * (e[1] + t2 * (e[2] + t2 * e[3])));
-                    let dpoly = 1.0 + t2 * (3.0 * e[0] + t2 * (5.0 * e[1] + t2 * (7.0 * e[2] + t2 * 9.0 * e[3])));
+                    let dpoly = 1.0
+                        + t2 * (3.0 * e[0]
+                            + t2 * (5.0 * e[1] + t2 * (7.0 * e[2] + t2 * 9.0 * e[3])));
                     let thetad = theta * poly;
                     let dthetad_dr = dpoly / (1.0 + r2);
                     let s = thetad / r;
@@ -324,13 +374,21 @@ impl Camera {
                     d_extra.set_column(i, &(uv * tp));
                     tp *= t2;
                 }
-                Distorted { p: uv * s, d_uv: Matrix2::identity() * s + outer * h, d_extra }
+                Distorted {
+                    p: uv * s,
+                    d_uv: Matrix2::identity() * s + outer * h,
+                    d_extra,
+                }
             }
             CameraModel::Fov => {
                 let w = e[0];
                 let (f, h, df_dw) = fov_factor(w, r2);
                 d_extra.set_column(0, &(uv * df_dw));
-                Distorted { p: uv * f, d_uv: Matrix2::identity() * f + outer * h, d_extra }
+                Distorted {
+                    p: uv * f,
+                    d_uv: Matrix2::identity() * f + outer * h,
+                    d_extra,
+                }
             }
         }
     }
@@ -380,7 +438,11 @@ impl Camera {
         for i in 0..(self.model.num_params() - es) {
             d_params.set_column(es + i, &de.column(i));
         }
-        Some(Projection { pixel, d_point, d_params })
+        Some(Projection {
+            pixel,
+            d_point,
+            d_params,
+        })
     }
 
     /// Maps a pixel to its undistorted normalised image point `(X/Z, Y/Z)`.
@@ -430,7 +492,9 @@ impl Camera {
                 for _ in 0..100 {
                     let t2 = theta * theta;
                     let poly = 1.0 + t2 * (e[0] + t2 * (e[1] + t2 * (e[2] + t2 * e[3])));
-                    let dpoly = 1.0 + t2 * (3.0 * e[0] + t2 * (5.0 * e[1] + t2 * (7.0 * e[2] + t2 * 9.0 * e[3])));
+                    let dpoly = 1.0
+                        + t2 * (3.0 * e[0]
+                            + t2 * (5.0 * e[1] + t2 * (7.0 * e[2] + t2 * 9.0 * e[3])));
                     if dpoly <= 0.0 {
                         break;
                     }
@@ -458,7 +522,9 @@ impl Camera {
                     if r.norm() < 1e-14 * (1.0 + d.norm()) {
                         return Self::on_monotone_branch(&dist.d_uv, &u, d);
                     }
-                    let Some(inv) = dist.d_uv.try_inverse() else { break };
+                    let Some(inv) = dist.d_uv.try_inverse() else {
+                        break;
+                    };
                     u -= inv * r;
                     if !u.x.is_finite() || !u.y.is_finite() {
                         break;
@@ -479,7 +545,11 @@ impl Camera {
     /// An undistorted point is only valid on the branch of the distortion that is
     /// connected to the principal point (positive Jacobian, same direction as the
     /// distorted point); past a fold-over, Newton's method can land on another root.
-    fn on_monotone_branch(d_uv: &Matrix2<f64>, u: &Vector2<f64>, d: &Vector2<f64>) -> Result<Vector2<f64>, CameraError> {
+    fn on_monotone_branch(
+        d_uv: &Matrix2<f64>,
+        u: &Vector2<f64>,
+        d: &Vector2<f64>,
+    ) -> Result<Vector2<f64>, CameraError> {
         if d_uv.determinant() > 0.0 && u.dot(d) >= 0.0 {
             Ok(*u)
         } else {
@@ -523,12 +593,34 @@ mod tests {
         vec![
             Camera::new(CameraModel::SimplePinhole, w, h, &[500.0, 320.0, 240.0]).unwrap(),
             Camera::new(CameraModel::Pinhole, w, h, &[510.0, 495.0, 322.0, 238.0]).unwrap(),
-            Camera::new(CameraModel::SimpleRadial, w, h, &[500.0, 320.0, 240.0, -0.08]).unwrap(),
-            Camera::new(CameraModel::Radial, w, h, &[500.0, 320.0, 240.0, -0.1, 0.02]).unwrap(),
-            Camera::new(CameraModel::OpenCv, w, h, &[505.0, 498.0, 321.0, 241.0, -0.12, 0.03, 0.001, -0.0015])
-                .unwrap(),
-            Camera::new(CameraModel::OpenCvFisheye, w, h, &[300.0, 301.0, 320.0, 240.0, 0.05, -0.01, 0.002, -0.0005])
-                .unwrap(),
+            Camera::new(
+                CameraModel::SimpleRadial,
+                w,
+                h,
+                &[500.0, 320.0, 240.0, -0.08],
+            )
+            .unwrap(),
+            Camera::new(
+                CameraModel::Radial,
+                w,
+                h,
+                &[500.0, 320.0, 240.0, -0.1, 0.02],
+            )
+            .unwrap(),
+            Camera::new(
+                CameraModel::OpenCv,
+                w,
+                h,
+                &[505.0, 498.0, 321.0, 241.0, -0.12, 0.03, 0.001, -0.0015],
+            )
+            .unwrap(),
+            Camera::new(
+                CameraModel::OpenCvFisheye,
+                w,
+                h,
+                &[300.0, 301.0, 320.0, 240.0, 0.05, -0.01, 0.002, -0.0005],
+            )
+            .unwrap(),
             Camera::new(CameraModel::Fov, w, h, &[400.0, 402.0, 320.0, 240.0, 0.9]).unwrap(),
             Camera::new(CameraModel::Fov, w, h, &[400.0, 402.0, 320.0, 240.0, 3e-5]).unwrap(),
         ]
@@ -542,11 +634,26 @@ mod tests {
         }
         let c = Camera::parse_spec("pinhole:800,810,320,240").unwrap();
         assert_eq!(c.params(), &[800.0, 810.0, 320.0, 240.0]);
-        assert!(matches!(Camera::parse_spec("PINHOLE:800,320"), Err(CameraError::WrongParamCount { .. })));
-        assert!(matches!(Camera::parse_spec("PINHOLE"), Err(CameraError::MalformedSpec(_))));
-        assert!(matches!(Camera::parse_spec("PINHOLE:a,b,c,d"), Err(CameraError::MalformedSpec(_))));
-        assert!(matches!(Camera::parse_spec("FISH:1,2"), Err(CameraError::UnknownModel(_))));
-        assert!(matches!(Camera::parse_spec("PINHOLE:-1,1,0,0"), Err(CameraError::InvalidParam { .. })));
+        assert!(matches!(
+            Camera::parse_spec("PINHOLE:800,320"),
+            Err(CameraError::WrongParamCount { .. })
+        ));
+        assert!(matches!(
+            Camera::parse_spec("PINHOLE"),
+            Err(CameraError::MalformedSpec(_))
+        ));
+        assert!(matches!(
+            Camera::parse_spec("PINHOLE:a,b,c,d"),
+            Err(CameraError::MalformedSpec(_))
+        ));
+        assert!(matches!(
+            Camera::parse_spec("FISH:1,2"),
+            Err(CameraError::UnknownModel(_))
+        ));
+        assert!(matches!(
+            Camera::parse_spec("PINHOLE:-1,1,0,0"),
+            Err(CameraError::InvalidParam { .. })
+        ));
     }
 
     #[test]
@@ -554,10 +661,19 @@ mod tests {
         for cam in cameras() {
             for i in 0..=32 {
                 for j in 0..=24 {
-                    let px = Vector2::new(cam.width as f64 * i as f64 / 32.0, cam.height as f64 * j as f64 / 24.0);
-                    let n = cam.unproject(&px).unwrap_or_else(|e| panic!("{}: {e} at {px:?}", cam.model));
+                    let px = Vector2::new(
+                        cam.width as f64 * i as f64 / 32.0,
+                        cam.height as f64 * j as f64 / 24.0,
+                    );
+                    let n = cam
+                        .unproject(&px)
+                        .unwrap_or_else(|e| panic!("{}: {e} at {px:?}", cam.model));
                     let back = cam.image_from_normalized(&n);
-                    assert!((back - px).norm() < 1e-9, "{} {px:?} -> {back:?}", cam.model);
+                    assert!(
+                        (back - px).norm() < 1e-9,
+                        "{} {px:?} -> {back:?}",
+                        cam.model
+                    );
                     let bearing = cam.unproject_bearing(&px).unwrap();
                     let back = cam.project(&(bearing * 3.7)).unwrap();
                     assert!((back - px).norm() < 1e-9, "{}", cam.model);
@@ -569,10 +685,25 @@ mod tests {
     #[test]
     fn undistortion_reports_failure() {
         // Strong barrel distortion folds over: beyond the fold there is no inverse.
-        let cam = Camera::new(CameraModel::SimpleRadial, 640, 480, &[100.0, 320.0, 240.0, -0.5]).unwrap();
+        let cam = Camera::new(
+            CameraModel::SimpleRadial,
+            640,
+            480,
+            &[100.0, 320.0, 240.0, -0.5],
+        )
+        .unwrap();
         assert!(cam.unproject(&Vector2::new(640.0 + 1e4, 240.0)).is_err());
-        let fov = Camera::new(CameraModel::Fov, 640, 480, &[100.0, 100.0, 320.0, 240.0, 1.0]).unwrap();
-        assert_eq!(fov.unproject(&Vector2::new(320.0 + 1e4, 240.0)), Err(CameraError::OutOfDomain));
+        let fov = Camera::new(
+            CameraModel::Fov,
+            640,
+            480,
+            &[100.0, 100.0, 320.0, 240.0, 1.0],
+        )
+        .unwrap();
+        assert_eq!(
+            fov.unproject(&Vector2::new(320.0 + 1e4, 240.0)),
+            Err(CameraError::OutOfDomain)
+        );
     }
 
     #[test]
@@ -580,8 +711,11 @@ mod tests {
         let mut rng = ChaCha8Rng::seed_from_u64(7);
         for cam in cameras() {
             for _ in 0..200 {
-                let p = Vector3::new(rng.random_range(-0.6..0.6), rng.random_range(-0.45..0.45), 1.0)
-                    * rng.random_range(0.5..20.0);
+                let p = Vector3::new(
+                    rng.random_range(-0.6..0.6),
+                    rng.random_range(-0.45..0.45),
+                    1.0,
+                ) * rng.random_range(0.5..20.0);
                 let j = cam.project_with_jacobians(&p).unwrap();
                 assert!((j.pixel - cam.project(&p).unwrap()).norm() < 1e-12);
                 for k in 0..3 {
@@ -592,7 +726,11 @@ mod tests {
                     b[k] -= h;
                     let fd = (cam.project(&a).unwrap() - cam.project(&b).unwrap()) / (2.0 * h);
                     let an = j.d_point.column(k);
-                    assert!((fd - an).norm() < 1e-5 * (1.0 + an.norm()), "{} d/dX{k}: {fd:?} vs {an:?}", cam.model);
+                    assert!(
+                        (fd - an).norm() < 1e-5 * (1.0 + an.norm()),
+                        "{} d/dX{k}: {fd:?} vs {an:?}",
+                        cam.model
+                    );
                 }
                 for k in 0..cam.model.num_params() {
                     let h = 1e-6 * (1.0 + cam.params()[k].abs());

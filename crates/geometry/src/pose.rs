@@ -20,11 +20,23 @@ impl Default for Rigid3 {
 
 impl Rigid3 {
     pub fn identity() -> Self {
-        Self { rotation: UnitQuaternion::identity(), translation: Vector3::zeros() }
+        Self {
+            rotation: UnitQuaternion::identity(),
+            translation: Vector3::zeros(),
+        }
     }
 
-    /// From a rotation matrix (projected onto SO(3)) and a translation.
+    /// From a rotation matrix and a translation. The matrix must be a rotation up
+    /// to rounding (the quaternion is renormalised); use
+    /// [`Rigid3::from_rt_orthonormalized`] for a matrix that is only near one.
     pub fn from_rt(r: &Matrix3<f64>, t: &Vector3<f64>) -> Self {
+        let rot = nalgebra::Rotation3::from_matrix_unchecked(*r);
+        let q = UnitQuaternion::from_rotation_matrix(&rot);
+        Self { rotation: UnitQuaternion::new_normalize(q.into_inner()), translation: *t }
+    }
+
+    /// From any matrix near a rotation (projected onto SO(3) first) and a translation.
+    pub fn from_rt_orthonormalized(r: &Matrix3<f64>, t: &Vector3<f64>) -> Self {
         let rot = nalgebra::Rotation3::from_matrix_eps(r, 1e-15, 100, nalgebra::Rotation3::identity());
         Self { rotation: UnitQuaternion::from_rotation_matrix(&rot), translation: *t }
     }
@@ -36,7 +48,8 @@ impl Rigid3 {
     /// `[R | t]` as a 3x4 matrix.
     pub fn matrix3x4(&self) -> Matrix3x4<f64> {
         let mut m = Matrix3x4::zeros();
-        m.fixed_view_mut::<3, 3>(0, 0).copy_from(&self.rotation_matrix());
+        m.fixed_view_mut::<3, 3>(0, 0)
+            .copy_from(&self.rotation_matrix());
         m.set_column(3, &self.translation);
         m
     }
@@ -52,7 +65,10 @@ impl Rigid3 {
     /// `a_from_b` given `b_from_a`.
     pub fn inverse(&self) -> Self {
         let inv = self.rotation.inverse();
-        Self { rotation: inv, translation: -(inv * self.translation) }
+        Self {
+            rotation: inv,
+            translation: -(inv * self.translation),
+        }
     }
 
     /// `c_from_a = self(c_from_b) * b_from_a`.
@@ -83,11 +99,20 @@ mod tests {
 
     #[test]
     fn inverse_and_compose() {
-        let a = Rigid3::from_rt(&exp_so3(&Vector3::new(0.3, -0.2, 0.9)), &Vector3::new(1.0, 2.0, -3.0));
-        let b = Rigid3::from_rt(&exp_so3(&Vector3::new(-1.1, 0.4, 0.2)), &Vector3::new(-0.5, 0.1, 4.0));
+        let a = Rigid3::from_rt(
+            &exp_so3(&Vector3::new(0.3, -0.2, 0.9)),
+            &Vector3::new(1.0, 2.0, -3.0),
+        );
+        let b = Rigid3::from_rt(
+            &exp_so3(&Vector3::new(-1.1, 0.4, 0.2)),
+            &Vector3::new(-0.5, 0.1, 4.0),
+        );
         let p = Vector3::new(0.7, -1.3, 2.2);
         assert!((a.inverse().transform_point(&a.transform_point(&p)) - p).norm() < 1e-14);
-        assert!(((a * b).transform_point(&p) - a.transform_point(&b.transform_point(&p))).norm() < 1e-13);
+        assert!(
+            ((a * b).transform_point(&p) - a.transform_point(&b.transform_point(&p))).norm()
+                < 1e-13
+        );
         assert!(a.transform_point(&a.center()).norm() < 1e-14);
         let m = a.matrix3x4();
         assert!((m * p.push(1.0) - a.transform_point(&p)).norm() < 1e-14);

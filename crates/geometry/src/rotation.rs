@@ -24,13 +24,21 @@ pub fn exp_so3(w: &Vector3<f64>) -> Matrix3<f64> {
 /// Logarithm map of SO(3): the axis-angle vector of a rotation matrix,
 /// with angle in `[0, pi]`. Accurate at small angles and near `pi`.
 pub fn log_so3(r: &Matrix3<f64>) -> Vector3<f64> {
-    let v = Vector3::new(r[(2, 1)] - r[(1, 2)], r[(0, 2)] - r[(2, 0)], r[(1, 0)] - r[(0, 1)]) * 0.5;
+    let v = Vector3::new(
+        r[(2, 1)] - r[(1, 2)],
+        r[(0, 2)] - r[(2, 0)],
+        r[(1, 0)] - r[(0, 1)],
+    ) * 0.5;
     let sin = v.norm();
     let cos = (r.trace() - 1.0) * 0.5;
     if cos > -0.9 {
         let theta = sin.atan2(cos);
         // theta / sin(theta), with its series near zero.
-        let k = if sin < 1e-8 { 1.0 + theta * theta / 6.0 } else { theta / sin };
+        let k = if sin < 1e-8 {
+            1.0 + theta * theta / 6.0
+        } else {
+            theta / sin
+        };
         return v * k;
     }
     // Near pi: the axis from the symmetric part, R + R^T = 2 cos I + 2 (1 - cos) a a^T.

@@ -7,8 +7,8 @@ use clap::{Args, Subcommand};
 use nalgebra::{Matrix3, Vector2, Vector3};
 use parallax_geometry::Camera;
 use parallax_robust::{
-    ransac, AbsolutePoseEstimator, EssentialEstimator, FundamentalEstimator, HomographyEstimator, RansacOptions,
-    RansacReport,
+    ransac, AbsolutePoseEstimator, EssentialEstimator, FundamentalEstimator, HomographyEstimator,
+    RansacOptions, RansacReport,
 };
 use serde_json::{json, Value};
 use std::path::{Path, PathBuf};
@@ -82,7 +82,10 @@ fn parse_camera(s: &str) -> Result<Camera, String> {
 impl CommonArgs {
     fn options(&self) -> Result<RansacOptions> {
         if !(self.threshold > 0.0 && self.threshold.is_finite()) {
-            bail!("--threshold must be a positive number of pixels, got {}", self.threshold);
+            bail!(
+                "--threshold must be a positive number of pixels, got {}",
+                self.threshold
+            );
         }
         if !(self.confidence > 0.0 && self.confidence < 1.0) {
             bail!("--confidence must be in (0, 1), got {}", self.confidence);
@@ -99,16 +102,26 @@ impl CommonArgs {
 }
 
 fn mat_json(m: &Matrix3<f64>) -> Value {
-    json!([[m[(0, 0)], m[(0, 1)], m[(0, 2)]], [m[(1, 0)], m[(1, 1)], m[(1, 2)]], [m[(2, 0)], m[(2, 1)], m[(2, 2)]]])
+    json!([
+        [m[(0, 0)], m[(0, 1)], m[(0, 2)]],
+        [m[(1, 0)], m[(1, 1)], m[(1, 2)]],
+        [m[(2, 0)], m[(2, 1)], m[(2, 2)]]
+    ])
 }
 
 fn vec_json(v: &Vector3<f64>) -> Value {
     json!([v.x, v.y, v.z])
 }
 
-fn read_matches(path: &Path) -> Result<(Vec<Vector2<f64>>, Vec<Vector2<f64>>)> {
+/// Points of image 1 and image 2, in pixels.
+type Matches = (Vec<Vector2<f64>>, Vec<Vector2<f64>>);
+
+fn read_matches(path: &Path) -> Result<Matches> {
     let rows = read_rows(path, 4, "x1 y1 x2 y2")?;
-    Ok(rows.iter().map(|r| (Vector2::new(r[0], r[1]), Vector2::new(r[2], r[3]))).unzip())
+    Ok(rows
+        .iter()
+        .map(|r| (Vector2::new(r[0], r[1]), Vector2::new(r[2], r[3])))
+        .unzip())
 }
 
 fn base_json<M>(rep: &RansacReport<M>, time_ms: f64) -> serde_json::Map<String, Value> {
@@ -137,15 +150,32 @@ fn describe(e: parallax_robust::RansacError, what: &str) -> anyhow::Error {
 
 pub fn run(cmd: GeometryCommand) -> Result<()> {
     match cmd {
-        GeometryCommand::Essential { matches, camera, camera2, common } => {
+        GeometryCommand::Essential {
+            matches,
+            camera,
+            camera2,
+            common,
+        } => {
             let opt = common.options()?;
             let camera2 = camera2.unwrap_or_else(|| camera.clone());
             let (p1, p2) = read_matches(&matches)?;
             let mut x1 = Vec::with_capacity(p1.len());
             let mut x2 = Vec::with_capacity(p2.len());
             for (i, (a, b)) in p1.iter().zip(&p2).enumerate() {
-                let na = camera.unproject(a).with_context(|| format!("{}: correspondence {} (0-based): image 1 point", matches.display(), i))?;
-                let nb = camera2.unproject(b).with_context(|| format!("{}: correspondence {} (0-based): image 2 point", matches.display(), i))?;
+                let na = camera.unproject(a).with_context(|| {
+                    format!(
+                        "{}: correspondence {} (0-based): image 1 point",
+                        matches.display(),
+                        i
+                    )
+                })?;
+                let nb = camera2.unproject(b).with_context(|| {
+                    format!(
+                        "{}: correspondence {} (0-based): image 2 point",
+                        matches.display(),
+                        i
+                    )
+                })?;
                 x1.push(na);
                 x2.push(nb);
             }
@@ -193,8 +223,17 @@ pub fn run(cmd: GeometryCommand) -> Result<()> {
             // (a planar scene or a rotating camera), which leaves a family of F's.
             let inl = rep.inlier_indices();
             if inl.len() >= 8 {
-                let h = HomographyEstimator::new(inl.iter().map(|&i| est.x1[i]).collect(), inl.iter().map(|&i| est.x2[i]).collect());
-                if let Ok(hr) = ransac(&h, &RansacOptions { max_iterations: 2000, ..opt.clone() }) {
+                let h = HomographyEstimator::new(
+                    inl.iter().map(|&i| est.x1[i]).collect(),
+                    inl.iter().map(|&i| est.x2[i]).collect(),
+                );
+                if let Ok(hr) = ransac(
+                    &h,
+                    &RansacOptions {
+                        max_iterations: 2000,
+                        ..opt.clone()
+                    },
+                ) {
                     if hr.num_inliers * 10 >= inl.len() * 9 {
                         warnings.push(format!(
                             "planar or rotation-only: {} of {} inliers fit one homography, so F is not uniquely determined",
@@ -213,22 +252,31 @@ pub fn run(cmd: GeometryCommand) -> Result<()> {
             let (x1, x2) = read_matches(&matches)?;
             let t0 = Instant::now();
             let est = HomographyEstimator::new(x1, x2);
-            let rep = ransac(&est, &opt).map_err(|e| describe(e, "a homography (are the points collinear?)"))?;
+            let rep = ransac(&est, &opt)
+                .map_err(|e| describe(e, "a homography (are the points collinear?)"))?;
             let time_ms = t0.elapsed().as_secs_f64() * 1e3;
             let mut o = base_json(&rep, time_ms);
             o.insert("H".into(), mat_json(&rep.model.h));
             finish(&common.json, o, Vec::new())
         }
-        GeometryCommand::Pnp { correspondences, camera, common } => {
+        GeometryCommand::Pnp {
+            correspondences,
+            camera,
+            common,
+        } => {
             let opt = common.options()?;
             let rows = read_rows(&correspondences, 5, "X Y Z x y")?;
-            let points: Vec<Vector3<f64>> = rows.iter().map(|r| Vector3::new(r[0], r[1], r[2])).collect();
+            let points: Vec<Vector3<f64>> = rows
+                .iter()
+                .map(|r| Vector3::new(r[0], r[1], r[2]))
+                .collect();
             let pixels: Vec<Vector2<f64>> = rows.iter().map(|r| Vector2::new(r[3], r[4])).collect();
             let t0 = Instant::now();
             let est = AbsolutePoseEstimator::new(points, pixels, camera).map_err(|i| {
                 anyhow::anyhow!("{}: correspondence {i} (0-based): the pixel cannot be unprojected by the camera", correspondences.display())
             })?;
-            let rep = ransac(&est, &opt).map_err(|e| describe(e, "the camera pose (are the 3D points collinear?)"))?;
+            let rep = ransac(&est, &opt)
+                .map_err(|e| describe(e, "the camera pose (are the 3D points collinear?)"))?;
             let time_ms = t0.elapsed().as_secs_f64() * 1e3;
             let mut o = base_json(&rep, time_ms);
             o.insert("R".into(), mat_json(&rep.model.rotation_matrix()));

@@ -4,7 +4,7 @@
 //! reprojection error — each refined by Levenberg–Marquardt on the inliers.
 
 use crate::lm::{levenberg_marquardt, LeastSquares, LmOptions};
-use crate::Estimator;
+use crate::{Estimator, RefineOptions};
 use nalgebra::{Matrix2x3, Matrix3, SMatrix, SVector, Vector2, Vector3};
 use parallax_geometry::{exp_so3, skew, Camera, Rigid3};
 use parallax_solvers as solvers;
@@ -21,8 +21,8 @@ fn cauchy(s: f64, c: f64) -> (f64, f64) {
     (c2 * (s / c2).ln_1p(), 1.0 / (1.0 + s / c2))
 }
 
-fn lm_options() -> LmOptions {
-    LmOptions { max_iterations: 200, function_tolerance: 1e-15, ..Default::default() }
+fn lm_options(opt: &RefineOptions) -> LmOptions {
+    LmOptions { max_iterations: opt.max_iterations, function_tolerance: 1e-10, ..Default::default() }
 }
 
 /// Squared Sampson error in pixels of `x2^T E x1 = 0` for normalised points,
@@ -44,7 +44,13 @@ fn sampson_px_sq(e: &Matrix3<f64>, x1: &Vector2<f64>, x2: &Vector2<f64>, w1: f64
 /// Residual and gradient w.r.t. the 9 entries (row-major) of the matrix of the
 /// pixel-weighted Sampson error `C / sqrt(D)`.
 #[inline]
-fn sampson_residual_grad(e: &Matrix3<f64>, x1: &Vector2<f64>, x2: &Vector2<f64>, w1: f64, w2: f64) -> Option<(f64, [f64; 9])> {
+fn sampson_residual_grad(
+    e: &Matrix3<f64>,
+    x1: &Vector2<f64>,
+    x2: &Vector2<f64>,
+    w1: f64,
+    w2: f64,
+) -> Option<(f64, [f64; 9])> {
     let p = [x1.x, x1.y, 1.0];
     let q = [x2.x, x2.y, 1.0];
     let pv = Vector3::new(p[0], p[1], p[2]);
@@ -86,7 +92,11 @@ fn frob_dot(a: &[f64; 9], m: &Matrix3<f64>) -> f64 {
 }
 
 fn tangent_basis(t: &Vector3<f64>) -> (Vector3<f64>, Vector3<f64>) {
-    let helper = if t.x.abs() < 0.8 { Vector3::x() } else { Vector3::y() };
+    let helper = if t.x.abs() < 0.8 {
+        Vector3::x()
+    } else {
+        Vector3::y()
+    };
     let b1 = t.cross(&helper).normalize();
     let b2 = t.cross(&b1);
     (b1, b2)
@@ -106,7 +116,10 @@ pub struct EssentialModel {
 
 impl EssentialModel {
     pub fn new(pose: RelativePose) -> Self {
-        Self { e: solvers::essential_from_pose(&pose), pose }
+        Self {
+            e: solvers::essential_from_pose(&pose),
+            pose,
+        }
     }
 }
 
@@ -121,7 +134,12 @@ impl EssentialEstimator {
     /// `x1`, `x2`: normalised image points; `f1`, `f2`: focal lengths (pixels)
     /// converting the threshold and residuals to pixels.
     pub fn new(x1: Vec<Vector2<f64>>, x2: Vec<Vector2<f64>>, f1: f64, f2: f64) -> Self {
-        Self { x1, x2, w1: 1.0 / (f1 * f1), w2: 1.0 / (f2 * f2) }
+        Self {
+            x1,
+            x2,
+            w1: 1.0 / (f1 * f1),
+            w2: 1.0 / (f2 * f2),
+        }
     }
 }
 
@@ -133,7 +151,12 @@ struct RelPoseProblem<'a> {
 
 impl LeastSquares<5> for RelPoseProblem<'_> {
     type State = RelativePose;
-    fn linearize(&self, s: &RelativePose, jtj: &mut SMatrix<f64, 5, 5>, jtr: &mut SVector<f64, 5>) -> f64 {
+    fn linearize(
+        &self,
+        s: &RelativePose,
+        jtj: &mut SMatrix<f64, 5, 5>,
+        jtr: &mut SVector<f64, 5>,
+    ) -> f64 {
         let r = s.rotation_matrix();
         let t = s.translation;
         let e = skew(&t) * r;
@@ -147,7 +170,13 @@ impl LeastSquares<5> for RelPoseProblem<'_> {
         ];
         let mut cost = 0.0;
         for &i in self.inliers {
-            let Some((res, g)) = sampson_residual_grad(&e, &self.est.x1[i], &self.est.x2[i], self.est.w1, self.est.w2) else {
+            let Some((res, g)) = sampson_residual_grad(
+                &e,
+                &self.est.x1[i],
+                &self.est.x2[i],
+                self.est.w1,
+                self.est.w2,
+            ) else {
                 continue;
             };
             let j = SVector::<f64, 5>::from_fn(|k, _| frob_dot(&g, &de[k]));
@@ -163,7 +192,19 @@ impl LeastSquares<5> for RelPoseProblem<'_> {
         let e = solvers::essential_from_pose(s);
         self.inliers
             .iter()
-            .map(|&i| 0.5 * cauchy(sampson_px_sq(&e, &self.est.x1[i], &self.est.x2[i], self.est.w1, self.est.w2), self.loss).0)
+            .map(|&i| {
+                0.5 * cauchy(
+                    sampson_px_sq(
+                        &e,
+                        &self.est.x1[i],
+                        &self.est.x2[i],
+                        self.est.w1,
+                        self.est.w2,
+                    ),
+                    self.loss,
+                )
+                .0
+            })
             .sum()
     }
     fn retract(&self, s: &RelativePose, d: &SVector<f64, 5>) -> RelativePose {
@@ -197,11 +238,24 @@ impl Estimator for EssentialEstimator {
     fn residual_sq(&self, m: &EssentialModel, i: usize) -> f64 {
         sampson_px_sq(&m.e, &self.x1[i], &self.x2[i], self.w1, self.w2)
     }
-    fn refine(&self, m: &EssentialModel, inliers: &[usize], loss_scale: f64) -> Option<EssentialModel> {
+    fn refine(
+        &self,
+        m: &EssentialModel,
+        inliers: &[usize],
+        opt: &RefineOptions,
+    ) -> Option<EssentialModel> {
         if inliers.len() < 5 {
             return None;
         }
-        let (s, _) = levenberg_marquardt(&RelPoseProblem { est: self, inliers, loss: loss_scale }, &m.pose, &lm_options());
+        let (s, _) = levenberg_marquardt(
+            &RelPoseProblem {
+                est: self,
+                inliers,
+                loss: opt.loss_scale,
+            },
+            &m.pose,
+            &lm_options(opt),
+        );
         Some(EssentialModel::new(s))
     }
 }
@@ -221,8 +275,14 @@ impl Normalized {
     fn new(x1: &[Vector2<f64>], x2: &[Vector2<f64>]) -> Self {
         let t1 = solvers::linalg::normalizing_transform(x1).unwrap_or_else(Matrix3::identity);
         let t2 = solvers::linalg::normalizing_transform(x2).unwrap_or_else(Matrix3::identity);
-        let n1 = x1.iter().map(|p| solvers::linalg::transform2(&t1, p)).collect();
-        let n2 = x2.iter().map(|p| solvers::linalg::transform2(&t2, p)).collect();
+        let n1 = x1
+            .iter()
+            .map(|p| solvers::linalg::transform2(&t1, p))
+            .collect();
+        let n2 = x2
+            .iter()
+            .map(|p| solvers::linalg::transform2(&t2, p))
+            .collect();
         Self { n1, n2, t1, t2 }
     }
     /// Isotropic scales (normalised units per pixel).
@@ -267,7 +327,11 @@ impl FactorizedF {
         if v.determinant() < 0.0 {
             v.column_mut(2).neg_mut();
         }
-        (sv[0] > 0.0).then(|| Self { u, v, s: sv[1] / sv[0] })
+        (sv[0] > 0.0).then(|| Self {
+            u,
+            v,
+            s: sv[1] / sv[0],
+        })
     }
     fn matrix(&self) -> Matrix3<f64> {
         self.u * Matrix3::from_diagonal(&Vector3::new(1.0, self.s, 0.0)) * self.v.transpose()
@@ -282,11 +346,20 @@ struct FProblem<'a> {
 
 impl LeastSquares<7> for FProblem<'_> {
     type State = FactorizedF;
-    fn linearize(&self, st: &FactorizedF, jtj: &mut SMatrix<f64, 7, 7>, jtr: &mut SVector<f64, 7>) -> f64 {
+    fn linearize(
+        &self,
+        st: &FactorizedF,
+        jtj: &mut SMatrix<f64, 7, 7>,
+        jtr: &mut SVector<f64, 7>,
+    ) -> f64 {
         let f = st.matrix();
         let sm = Matrix3::from_diagonal(&Vector3::new(1.0, st.s, 0.0));
         let vt = st.v.transpose();
-        let ek = [skew(&Vector3::x()), skew(&Vector3::y()), skew(&Vector3::z())];
+        let ek = [
+            skew(&Vector3::x()),
+            skew(&Vector3::y()),
+            skew(&Vector3::z()),
+        ];
         let df: [Matrix3<f64>; 7] = [
             st.u * ek[0] * sm * vt,
             st.u * ek[1] * sm * vt,
@@ -300,7 +373,9 @@ impl LeastSquares<7> for FProblem<'_> {
         let (w1, w2) = (s1 * s1, s2 * s2);
         let mut cost = 0.0;
         for &i in self.inliers {
-            let Some((res, g)) = sampson_residual_grad(&f, &self.est.norm.n1[i], &self.est.norm.n2[i], w1, w2) else {
+            let Some((res, g)) =
+                sampson_residual_grad(&f, &self.est.norm.n1[i], &self.est.norm.n2[i], w1, w2)
+            else {
                 continue;
             };
             let j = SVector::<f64, 7>::from_fn(|k, _| frob_dot(&g, &df[k]));
@@ -318,7 +393,13 @@ impl LeastSquares<7> for FProblem<'_> {
         let (w1, w2) = (s1 * s1, s2 * s2);
         self.inliers
             .iter()
-            .map(|&i| 0.5 * cauchy(sampson_px_sq(&f, &self.est.norm.n1[i], &self.est.norm.n2[i], w1, w2), self.loss).0)
+            .map(|&i| {
+                0.5 * cauchy(
+                    sampson_px_sq(&f, &self.est.norm.n1[i], &self.est.norm.n2[i], w1, w2),
+                    self.loss,
+                )
+                .0
+            })
             .sum()
     }
     fn retract(&self, st: &FactorizedF, d: &SVector<f64, 7>) -> FactorizedF {
@@ -346,14 +427,22 @@ impl Estimator for FundamentalEstimator {
     fn residual_sq(&self, f: &Matrix3<f64>, i: usize) -> f64 {
         solvers::sampson_error_sq(f, &self.x1[i], &self.x2[i])
     }
-    fn refine(&self, f: &Matrix3<f64>, inliers: &[usize], loss_scale: f64) -> Option<Matrix3<f64>> {
+    fn refine(&self, f: &Matrix3<f64>, inliers: &[usize], opt: &RefineOptions) -> Option<Matrix3<f64>> {
         if inliers.len() < 8 {
             return None;
         }
         let (t1, t2) = (&self.norm.t1, &self.norm.t2);
         let fnorm = t2.try_inverse()?.transpose() * f * t1.try_inverse()?;
         let init = FactorizedF::from_f(&fnorm)?;
-        let (s, _) = levenberg_marquardt(&FProblem { est: self, inliers, loss: loss_scale }, &init, &lm_options());
+        let (s, _) = levenberg_marquardt(
+            &FProblem {
+                est: self,
+                inliers,
+                loss: opt.loss_scale,
+            },
+            &init,
+            &lm_options(opt),
+        );
         let f = t2.transpose() * s.matrix() * t1;
         Some(f / f.norm())
     }
@@ -373,7 +462,10 @@ impl HomographyModel {
     pub fn new(h: Matrix3<f64>) -> Option<Self> {
         let h = h / h.norm();
         let h_inv = h.try_inverse()?;
-        h_inv.iter().all(|v| v.is_finite()).then_some(Self { h, h_inv })
+        h_inv
+            .iter()
+            .all(|v| v.is_finite())
+            .then_some(Self { h, h_inv })
     }
 }
 
@@ -416,7 +508,12 @@ fn proj_jac(p: &Vector3<f64>) -> Matrix2x3<f64> {
 
 impl LeastSquares<8> for HProblem<'_> {
     type State = HomographyModel;
-    fn linearize(&self, st: &HomographyModel, jtj: &mut SMatrix<f64, 8, 8>, jtr: &mut SVector<f64, 8>) -> f64 {
+    fn linearize(
+        &self,
+        st: &HomographyModel,
+        jtj: &mut SMatrix<f64, 8, 8>,
+        jtr: &mut SVector<f64, 8>,
+    ) -> f64 {
         let hv = SVector::<f64, 9>::from_fn(|k, _| st.h[(k / 3, k % 3)]);
         let basis = sphere_tangent9(&hv);
         let g = st.h_inv;
@@ -437,23 +534,25 @@ impl LeastSquares<8> for HProblem<'_> {
             let jq = proj_jac(&q);
             // d e1 / d H_rc = jp[:, r] a_c ; d e2 / d H_rc = -(jq G)[:, r] q_c
             let jqg = jq * g;
-            let mut jh = SMatrix::<f64, 4, 9>::zeros();
+            // d e1 / d H_rc = jp[:, r] a_c and d e2 / d H_rc = -(jq G)[:, r] q_c, so with
+            // the basis split into row blocks B_r (3x8): J = sum_r jp[:, r] (B_r^T a), etc.
+            let mut j = SMatrix::<f64, 4, 8>::zeros();
             for r in 0..3 {
-                for c in 0..3 {
-                    let k = 3 * r + c;
-                    jh[(0, k)] = jp[(0, r)] * a[c];
-                    jh[(1, k)] = jp[(1, r)] * a[c];
-                    jh[(2, k)] = -jqg[(0, r)] * q[c];
-                    jh[(3, k)] = -jqg[(1, r)] * q[c];
+                let br = basis.fixed_view::<3, 8>(3 * r, 0);
+                let ma = br.tr_mul(&a);
+                let mq = br.tr_mul(&q);
+                for k in 0..8 {
+                    j[(0, k)] += jp[(0, r)] * ma[k] / s2;
+                    j[(1, k)] += jp[(1, r)] * ma[k] / s2;
+                    j[(2, k)] -= jqg[(0, r)] * mq[k] / s1;
+                    j[(3, k)] -= jqg[(1, r)] * mq[k] / s1;
                 }
             }
-            // Back to pixels: image-2 errors divide by s2, image-1 errors by s1.
-            let px = nalgebra::Vector4::new(1.0 / s2, 1.0 / s2, 1.0 / s1, 1.0 / s1);
-            let j = SMatrix::<f64, 4, 4>::from_diagonal(&px) * jh * basis;
+            // Back to pixels: image-2 errors divide by s2, image-1 errors by s1 (above).
             let res = nalgebra::Vector4::new(e1.x / s2, e1.y / s2, e2.x / s1, e2.y / s1);
             let (rho, w) = cauchy(res.norm_squared(), self.loss);
-            *jtj += j.transpose() * j * w;
-            *jtr += j.transpose() * res * w;
+            jtj.gemm_tr(w, &j, &j, 1.0);
+            jtr.gemv_tr(w, &j, &res, 1.0);
             cost += 0.5 * rho;
         }
         cost
@@ -497,15 +596,10 @@ impl Estimator for HomographyEstimator {
         self.x1.len()
     }
     fn is_degenerate(&self, s: &[usize]) -> bool {
-        for pts in [&self.x1, &self.x2] {
-            for skip in 0..4 {
-                let idx: Vec<usize> = (0..4).filter(|&k| k != skip).map(|k| s[k]).collect();
-                if Self::collinear(&pts[idx[0]], &pts[idx[1]], &pts[idx[2]]) {
-                    return true;
-                }
-            }
-        }
-        false
+        const TRIPLES: [[usize; 3]; 4] = [[1, 2, 3], [0, 2, 3], [0, 1, 3], [0, 1, 2]];
+        [&self.x1, &self.x2].iter().any(|pts| {
+            TRIPLES.iter().any(|t| Self::collinear(&pts[s[t[0]]], &pts[s[t[1]]], &pts[s[t[2]]]))
+        })
     }
     fn minimal_solve(&self, sample: &[usize], models: &mut Vec<HomographyModel>) {
         let a: [Vector2<f64>; 4] = std::array::from_fn(|k| self.x1[sample[k]]);
@@ -517,13 +611,26 @@ impl Estimator for HomographyEstimator {
     fn residual_sq(&self, m: &HomographyModel, i: usize) -> f64 {
         0.5 * solvers::symmetric_transfer_error_sq(&m.h, &m.h_inv, &self.x1[i], &self.x2[i])
     }
-    fn refine(&self, m: &HomographyModel, inliers: &[usize], loss_scale: f64) -> Option<HomographyModel> {
+    fn refine(
+        &self,
+        m: &HomographyModel,
+        inliers: &[usize],
+        opt: &RefineOptions,
+    ) -> Option<HomographyModel> {
         if inliers.len() < 4 {
             return None;
         }
         let (t1, t2) = (&self.norm.t1, &self.norm.t2);
         let hn = HomographyModel::new(t2 * m.h * t1.try_inverse()?)?;
-        let (s, _) = levenberg_marquardt(&HProblem { est: self, inliers, loss: loss_scale }, &hn, &lm_options());
+        let (s, _) = levenberg_marquardt(
+            &HProblem {
+                est: self,
+                inliers,
+                loss: opt.loss_scale,
+            },
+            &hn,
+            &lm_options(opt),
+        );
         HomographyModel::new(t2.try_inverse()? * s.h * t1)
     }
 }
@@ -542,13 +649,22 @@ pub struct AbsolutePoseEstimator {
 
 impl AbsolutePoseEstimator {
     /// Fails with the index of the first pixel that the camera cannot unproject.
-    pub fn new(points: Vec<Vector3<f64>>, pixels: Vec<Vector2<f64>>, camera: Camera) -> Result<Self, usize> {
+    pub fn new(
+        points: Vec<Vector3<f64>>,
+        pixels: Vec<Vector2<f64>>,
+        camera: Camera,
+    ) -> Result<Self, usize> {
         let bearings = pixels
             .iter()
             .enumerate()
             .map(|(i, p)| camera.unproject_bearing(p).map_err(|_| i))
             .collect::<Result<Vec<_>, _>>()?;
-        Ok(Self { points, pixels, bearings, camera })
+        Ok(Self {
+            points,
+            pixels,
+            bearings,
+            camera,
+        })
     }
 }
 
@@ -560,17 +676,25 @@ struct PnpProblem<'a> {
 
 impl LeastSquares<6> for PnpProblem<'_> {
     type State = Rigid3;
-    fn linearize(&self, s: &Rigid3, jtj: &mut SMatrix<f64, 6, 6>, jtr: &mut SVector<f64, 6>) -> f64 {
+    fn linearize(
+        &self,
+        s: &Rigid3,
+        jtj: &mut SMatrix<f64, 6, 6>,
+        jtr: &mut SVector<f64, 6>,
+    ) -> f64 {
         let r = s.rotation_matrix();
         let mut cost = 0.0;
         for &i in self.inliers {
             let rx = r * self.est.points[i];
             let xc = rx + s.translation;
-            let Some(p) = self.est.camera.project_with_jacobians(&xc) else { continue };
+            let Some(p) = self.est.camera.project_with_jacobians(&xc) else {
+                continue;
+            };
             let res = p.pixel - self.est.pixels[i];
             let mut dxc = SMatrix::<f64, 3, 6>::zeros();
             dxc.fixed_view_mut::<3, 3>(0, 0).copy_from(&(-skew(&rx)));
-            dxc.fixed_view_mut::<3, 3>(0, 3).copy_from(&Matrix3::identity());
+            dxc.fixed_view_mut::<3, 3>(0, 3)
+                .copy_from(&Matrix3::identity());
             let j = p.d_point * dxc;
             let (rho, w) = cauchy(res.norm_squared(), self.loss);
             *jtj += j.transpose() * j * w;
@@ -580,7 +704,10 @@ impl LeastSquares<6> for PnpProblem<'_> {
         cost
     }
     fn cost(&self, s: &Rigid3) -> f64 {
-        self.inliers.iter().map(|&i| 0.5 * cauchy(self.est.residual_sq(s, i).min(1e30), self.loss).0).sum()
+        self.inliers
+            .iter()
+            .map(|&i| 0.5 * cauchy(self.est.residual_sq(s, i).min(1e30), self.loss).0)
+            .sum()
     }
     fn retract(&self, s: &Rigid3, d: &SVector<f64, 6>) -> Rigid3 {
         let r = exp_so3(&Vector3::new(d[0], d[1], d[2])) * s.rotation_matrix();
@@ -612,11 +739,19 @@ impl Estimator for AbsolutePoseEstimator {
             None => f64::INFINITY,
         }
     }
-    fn refine(&self, m: &Rigid3, inliers: &[usize], loss_scale: f64) -> Option<Rigid3> {
+    fn refine(&self, m: &Rigid3, inliers: &[usize], opt: &RefineOptions) -> Option<Rigid3> {
         if inliers.len() < 3 {
             return None;
         }
-        let (s, _) = levenberg_marquardt(&PnpProblem { est: self, inliers, loss: loss_scale }, m, &lm_options());
+        let (s, _) = levenberg_marquardt(
+            &PnpProblem {
+                est: self,
+                inliers,
+                loss: opt.loss_scale,
+            },
+            m,
+            &lm_options(opt),
+        );
         Some(s)
     }
 }
@@ -628,11 +763,18 @@ mod tests {
 
     /// The gradient `J^T r` of every refinement problem matches central
     /// differences of its cost along each local parameter.
-    fn check_gradient<const P: usize, L: LeastSquares<P>>(problem: &L, state: &L::State, name: &str) {
+    fn check_gradient<const P: usize, L: LeastSquares<P>>(
+        problem: &L,
+        state: &L::State,
+        name: &str,
+    ) {
         let mut jtj = SMatrix::<f64, P, P>::zeros();
         let mut jtr = SVector::<f64, P>::zeros();
         let c0 = problem.linearize(state, &mut jtj, &mut jtr);
-        assert!((c0 - problem.cost(state)).abs() < 1e-9 * (1.0 + c0), "{name}: cost mismatch");
+        assert!(
+            (c0 - problem.cost(state)).abs() < 1e-9 * (1.0 + c0),
+            "{name}: cost mismatch"
+        );
         for k in 0..P {
             let h = 1e-6;
             let mut d = SVector::<f64, P>::zeros();
@@ -641,35 +783,101 @@ mod tests {
             d[k] = -h;
             let cm = problem.cost(&problem.retract(state, &d));
             let fd = (cp - cm) / (2.0 * h);
-            assert!((fd - jtr[k]).abs() < 1e-4 * (1.0 + fd.abs()), "{name} param {k}: fd {fd} vs analytic {} (cost {c0}, {cp}, {cm})", jtr[k]);
+            assert!(
+                (fd - jtr[k]).abs() < 1e-4 * (1.0 + fd.abs()),
+                "{name} param {k}: fd {fd} vs analytic {} (cost {c0}, {cp}, {cm})",
+                jtr[k]
+            );
         }
     }
 
     #[test]
     fn refinement_gradients_match_finite_differences() {
         let mut rng = synth::rng(5);
-        let s = synth::two_view(&mut rng, &synth::TwoViewOptions { num_points: 50, noise_px: 2.0, ..Default::default() });
-        let n1: Vec<_> = s.x1.iter().map(|p| s.camera1.unproject(p).unwrap()).collect();
-        let n2: Vec<_> = s.x2.iter().map(|p| s.camera2.unproject(p).unwrap()).collect();
+        let s = synth::two_view(
+            &mut rng,
+            &synth::TwoViewOptions {
+                num_points: 50,
+                noise_px: 2.0,
+                ..Default::default()
+            },
+        );
+        let n1: Vec<_> =
+            s.x1.iter()
+                .map(|p| s.camera1.unproject(p).unwrap())
+                .collect();
+        let n2: Vec<_> =
+            s.x2.iter()
+                .map(|p| s.camera2.unproject(p).unwrap())
+                .collect();
         let idx: Vec<usize> = (0..50).collect();
         let est = EssentialEstimator::new(n1, n2, 554.0, 554.0);
-        let pose = Rigid3::from_rt(&s.cam2_from_cam1.rotation_matrix(), &s.cam2_from_cam1.translation.normalize());
-        check_gradient(&RelPoseProblem { est: &est, inliers: &idx, loss: 3.0 }, &pose, "relative pose");
+        let pose = Rigid3::from_rt(
+            &s.cam2_from_cam1.rotation_matrix(),
+            &s.cam2_from_cam1.translation.normalize(),
+        );
+        check_gradient(
+            &RelPoseProblem {
+                est: &est,
+                inliers: &idx,
+                loss: 3.0,
+            },
+            &pose,
+            "relative pose",
+        );
 
         let fe = FundamentalEstimator::new(s.x1.clone(), s.x2.clone());
         let f = solvers::fundamental_eight_point(&fe.norm.n1, &fe.norm.n2).unwrap();
-        check_gradient(&FProblem { est: &fe, inliers: &idx, loss: 3.0 }, &FactorizedF::from_f(&f).unwrap(), "fundamental");
+        check_gradient(
+            &FProblem {
+                est: &fe,
+                inliers: &idx,
+                loss: 3.0,
+            },
+            &FactorizedF::from_f(&f).unwrap(),
+            "fundamental",
+        );
 
         let p = synth::two_view(
             &mut rng,
-            &synth::TwoViewOptions { num_points: 50, noise_px: 2.0, layout: synth::Layout::Planar, ..Default::default() },
+            &synth::TwoViewOptions {
+                num_points: 50,
+                noise_px: 2.0,
+                layout: synth::Layout::Planar,
+                ..Default::default()
+            },
         );
         let he = HomographyEstimator::new(p.x1.clone(), p.x2.clone());
-        let h = HomographyModel::new(solvers::homography_dlt(&he.norm.n1, &he.norm.n2).unwrap()).unwrap();
-        check_gradient(&HProblem { est: &he, inliers: &idx, loss: 3.0 }, &h, "homography");
+        let h = HomographyModel::new(solvers::homography_dlt(&he.norm.n1, &he.norm.n2).unwrap())
+            .unwrap();
+        check_gradient(
+            &HProblem {
+                est: &he,
+                inliers: &idx,
+                loss: 3.0,
+            },
+            &h,
+            "homography",
+        );
 
-        let a = synth::absolute_pose(&mut rng, &synth::AbsolutePoseOptions { num_points: 50, noise_px: 2.0, ..Default::default() });
-        let ae = AbsolutePoseEstimator::new(a.points.clone(), a.pixels.clone(), a.camera.clone()).unwrap();
-        check_gradient(&PnpProblem { est: &ae, inliers: &idx, loss: 3.0 }, &a.cam_from_world, "absolute pose");
+        let a = synth::absolute_pose(
+            &mut rng,
+            &synth::AbsolutePoseOptions {
+                num_points: 50,
+                noise_px: 2.0,
+                ..Default::default()
+            },
+        );
+        let ae = AbsolutePoseEstimator::new(a.points.clone(), a.pixels.clone(), a.camera.clone())
+            .unwrap();
+        check_gradient(
+            &PnpProblem {
+                est: &ae,
+                inliers: &idx,
+                loss: 3.0,
+            },
+            &a.cam_from_world,
+            "absolute pose",
+        );
     }
 }

@@ -10,7 +10,8 @@ pub mod estimators;
 pub mod lm;
 
 pub use estimators::{
-    AbsolutePoseEstimator, EssentialEstimator, EssentialModel, FundamentalEstimator, HomographyEstimator, HomographyModel,
+    AbsolutePoseEstimator, EssentialEstimator, EssentialModel, FundamentalEstimator,
+    HomographyEstimator, HomographyModel,
 };
 pub use lm::{levenberg_marquardt, LeastSquares, LmOptions, LmSummary};
 
@@ -32,10 +33,22 @@ pub trait Estimator {
     fn is_degenerate(&self, _sample: &[usize]) -> bool {
         false
     }
-    /// Non-linear refinement on the given inliers with a Cauchy loss of scale
-    /// `loss_scale` (same units as the threshold; infinity for plain least squares).
-    /// `None` if it fails.
-    fn refine(&self, model: &Self::Model, inliers: &[usize], loss_scale: f64) -> Option<Self::Model>;
+    /// Non-linear refinement on the given inliers; `None` if it fails.
+    fn refine(&self, model: &Self::Model, inliers: &[usize], opt: &RefineOptions) -> Option<Self::Model>;
+}
+
+/// Options of a refinement: the scale of its Cauchy loss (in the units of the
+/// threshold; infinity for plain least squares) and its iteration budget.
+#[derive(Clone, Copy, Debug)]
+pub struct RefineOptions {
+    pub loss_scale: f64,
+    pub max_iterations: usize,
+}
+
+impl Default for RefineOptions {
+    fn default() -> Self {
+        Self { loss_scale: f64::INFINITY, max_iterations: 30 }
+    }
 }
 
 /// RANSAC options. Defaults: threshold 4 px, confidence 0.9999, 100 to 10 000
@@ -89,7 +102,11 @@ pub struct RansacReport<M> {
 
 impl<M> RansacReport<M> {
     pub fn inlier_indices(&self) -> Vec<usize> {
-        self.inliers.iter().enumerate().filter_map(|(i, &b)| b.then_some(i)).collect()
+        self.inliers
+            .iter()
+            .enumerate()
+            .filter_map(|(i, &b)| b.then_some(i))
+            .collect()
     }
 
     pub fn inlier_ratio(&self) -> f64 {
@@ -155,7 +172,10 @@ fn score<E: Estimator>(est: &E, model: &E::Model, t2: f64, best: f64) -> Option<
             return None; // cannot beat the best model any more
         }
     }
-    Some(Scored { score: s, num_inliers: n })
+    Some(Scored {
+        score: s,
+        num_inliers: n,
+    })
 }
 
 fn inliers_of<E: Estimator>(est: &E, model: &E::Model, t2: f64, out: &mut Vec<usize>) {
@@ -163,7 +183,7 @@ fn inliers_of<E: Estimator>(est: &E, model: &E::Model, t2: f64, out: &mut Vec<us
     out.extend((0..est.num_data()).filter(|&i| est.residual_sq(model, i) < t2));
 }
 
-/// Local optimisation of a new best model (Chum et al. 2003, Lebeda et al. 2012):
+/// Full local optimisation of the best model (Chum et al. 2003, Lebeda et al. 2012):
 /// iterated refinement on its inliers, then an inner RANSAC that refines from
 /// random non-minimal subsets of the inliers to escape the basin of the minimal
 /// sample. Returns the number of improvements.
@@ -171,7 +191,7 @@ fn local_optimization<E: Estimator>(
     est: &E,
     cand: &mut (E::Model, Scored),
     t2: f64,
-    loss: f64,
+    ropt: &RefineOptions,
     rng: &mut ChaCha8Rng,
     inl: &mut Vec<usize>,
 ) -> usize {
@@ -179,9 +199,11 @@ fn local_optimization<E: Estimator>(
     let mut improvements = 0;
     let iterate = |m: E::Model, s: Scored, inl: &mut Vec<usize>| -> (E::Model, Scored, usize) {
         let (mut m, mut s, mut imp) = (m, s, 0);
-        for _ in 0..4 {
+        for _ in 0..3 {
             inliers_of(est, &m, t2, inl);
-            let Some(r) = est.refine(&m, inl, loss) else { break };
+            let Some(r) = est.refine(&m, inl, ropt) else {
+                break;
+            };
             match score(est, &r, t2, s.score) {
                 Some(sr) if sr.score < s.score => {
                     m = r;
@@ -193,7 +215,14 @@ fn local_optimization<E: Estimator>(
         }
         (m, s, imp)
     };
-    let (m, s, imp) = iterate(cand.0.clone(), Scored { score: cand.1.score, num_inliers: cand.1.num_inliers }, inl);
+    let (m, s, imp) = iterate(
+        cand.0.clone(),
+        Scored {
+            score: cand.1.score,
+            num_inliers: cand.1.num_inliers,
+        },
+        inl,
+    );
     *cand = (m, s);
     improvements += imp;
     inliers_of(est, &cand.0, t2, inl);
@@ -203,38 +232,45 @@ fn local_optimization<E: Estimator>(
         return improvements;
     }
     let mut subset = Vec::with_capacity(subset_size);
+    let probe = RefineOptions { max_iterations: 10, ..*ropt };
     for _ in 0..10 {
         subset.clear();
         draw_sample(rng, pool.len(), subset_size, &mut subset);
         for s in subset.iter_mut() {
             *s = pool[*s];
         }
-        let Some(r) = est.refine(&cand.0, &subset, loss) else { continue };
-        let Some(sr) = score(est, &r, t2, f64::INFINITY) else { continue };
+        let Some(r) = est.refine(&cand.0, &subset, &probe) else { continue };
+        // Only a subset fit that beats the current model is worth iterating.
+        let Some(sr) = score(est, &r, t2, cand.1.score) else { continue };
         let (m, s, _) = iterate(r, sr, inl);
-        if s.score < cand.1.score {
-            *cand = (m, s);
-            improvements += 1;
-        }
+        *cand = (m, s);
+        improvements += 1;
     }
     improvements
 }
 
 /// LO-RANSAC with MSAC scoring over any [`Estimator`].
-pub fn ransac<E: Estimator>(est: &E, opt: &RansacOptions) -> Result<RansacReport<E::Model>, RansacError> {
+pub fn ransac<E: Estimator>(
+    est: &E,
+    opt: &RansacOptions,
+) -> Result<RansacReport<E::Model>, RansacError> {
     let n = est.num_data();
     let k = est.sample_size();
     if n < k {
         return Err(RansacError::TooFewData { needed: k, got: n });
     }
     if !(opt.threshold > 0.0 && opt.threshold.is_finite()) {
-        return Err(RansacError::InvalidOptions("threshold must be positive and finite"));
+        return Err(RansacError::InvalidOptions(
+            "threshold must be positive and finite",
+        ));
     }
     if !(opt.confidence > 0.0 && opt.confidence < 1.0) {
         return Err(RansacError::InvalidOptions("confidence must be in (0, 1)"));
     }
     let t2 = opt.threshold * opt.threshold;
     let loss = opt.threshold * opt.loss_scale_fraction;
+    let light = RefineOptions { loss_scale: loss, max_iterations: 5 };
+    let full = RefineOptions { loss_scale: loss, max_iterations: 30 };
     let mut rng = ChaCha8Rng::seed_from_u64(opt.seed);
     let mut sample = Vec::with_capacity(k);
     let mut models = Vec::with_capacity(10);
@@ -261,19 +297,34 @@ pub fn ransac<E: Estimator>(est: &E, opt: &RansacOptions) -> Result<RansacReport
         est.minimal_solve(&sample, &mut models);
         for m in models.drain(..) {
             let bound = best.as_ref().map_or(f64::INFINITY, |b| b.1.score);
-            let Some(s) = score(est, &m, t2, bound) else { continue };
+            let Some(s) = score(est, &m, t2, bound) else {
+                continue;
+            };
             let mut cand = (m, s);
             if opt.local_optimization && cand.1.num_inliers > k {
-                lo_improvements += local_optimization(est, &mut cand, t2, loss, &mut rng, &mut inl);
+                // Light local optimisation of each new best model: a few LM steps on its inliers.
+                inliers_of(est, &cand.0, t2, &mut inl);
+                if let Some(r) = est.refine(&cand.0, &inl, &light) {
+                    if let Some(s) = score(est, &r, t2, cand.1.score) {
+                        cand = (r, s);
+                        lo_improvements += 1;
+                    }
+                }
             }
             let w = cand.1.num_inliers as f64 / n as f64;
-            needed = required_iterations(w, k, opt.confidence, opt.min_iterations, opt.max_iterations).min(needed);
+            needed =
+                required_iterations(w, k, opt.confidence, opt.min_iterations, opt.max_iterations)
+                    .min(needed);
             best = Some(cand);
         }
     }
-    let Some((mut model, mut sc)) = best else {
+    let Some(mut best) = best else {
         return Err(RansacError::NoModel("the correspondences may be degenerate"));
     };
+    if opt.local_optimization && best.1.num_inliers > k {
+        lo_improvements += local_optimization(est, &mut best, t2, &full, &mut rng, &mut inl);
+    }
+    let (mut model, mut sc) = best;
     if opt.final_refinement {
         // Least squares on the inliers is the maximum-likelihood estimate under
         // Gaussian noise; it may raise the truncated (MSAC) score slightly, so it is
@@ -281,8 +332,12 @@ pub fn ransac<E: Estimator>(est: &E, opt: &RansacOptions) -> Result<RansacReport
         for _ in 0..3 {
             inliers_of(est, &model, t2, &mut inl);
             let before = inl.len();
-            let Some(r) = est.refine(&model, &inl, loss) else { break };
-            let Some(s) = score(est, &r, t2, f64::INFINITY) else { break };
+            let Some(r) = est.refine(&model, &inl, &full) else {
+                break;
+            };
+            let Some(s) = score(est, &r, t2, f64::INFINITY) else {
+                break;
+            };
             if 10 * s.num_inliers < 9 * before {
                 break;
             }
@@ -296,7 +351,14 @@ pub fn ransac<E: Estimator>(est: &E, opt: &RansacOptions) -> Result<RansacReport
     }
     let inliers: Vec<bool> = (0..n).map(|i| est.residual_sq(&model, i) < t2).collect();
     let num_inliers = inliers.iter().filter(|&&b| b).count();
-    Ok(RansacReport { model, inliers, num_inliers, iterations, score: sc.score, lo_improvements })
+    Ok(RansacReport {
+        model,
+        inliers,
+        num_inliers,
+        iterations,
+        score: sc.score,
+        lo_improvements,
+    })
 }
 
 #[cfg(test)]

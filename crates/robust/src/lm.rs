@@ -8,7 +8,12 @@ pub trait LeastSquares<const P: usize> {
     type State: Clone;
     /// Accumulates `J^T J` and `J^T r` at `state` into the zeroed outputs and
     /// returns the cost `1/2 sum r^2`.
-    fn linearize(&self, state: &Self::State, jtj: &mut SMatrix<f64, P, P>, jtr: &mut SVector<f64, P>) -> f64;
+    fn linearize(
+        &self,
+        state: &Self::State,
+        jtj: &mut SMatrix<f64, P, P>,
+        jtr: &mut SVector<f64, P>,
+    ) -> f64;
     /// The cost `1/2 sum r^2` at `state`.
     fn cost(&self, state: &Self::State) -> f64;
     /// Moves `state` by the local step `delta`.
@@ -27,7 +32,12 @@ pub struct LmOptions {
 
 impl Default for LmOptions {
     fn default() -> Self {
-        Self { max_iterations: 30, initial_lambda: 1e-4, function_tolerance: 1e-10, step_tolerance: 1e-12 }
+        Self {
+            max_iterations: 30,
+            initial_lambda: 1e-4,
+            function_tolerance: 1e-10,
+            step_tolerance: 1e-12,
+        }
     }
 }
 
@@ -53,7 +63,14 @@ pub fn levenberg_marquardt<const P: usize, L: LeastSquares<P>>(
     let mut lambda = opt.initial_lambda;
     let mut iterations = 0;
     if !cost.is_finite() {
-        return (state, LmSummary { initial_cost, final_cost: cost, iterations });
+        return (
+            state,
+            LmSummary {
+                initial_cost,
+                final_cost: cost,
+                iterations,
+            },
+        );
     }
     while iterations < opt.max_iterations {
         iterations += 1;
@@ -88,5 +105,12 @@ pub fn levenberg_marquardt<const P: usize, L: LeastSquares<P>>(
             }
         }
     }
-    (state, LmSummary { initial_cost, final_cost: cost, iterations })
+    (
+        state,
+        LmSummary {
+            initial_cost,
+            final_cost: cost,
+            iterations,
+        },
+    )
 }

@@ -18,7 +18,11 @@ fn recall_precision(found: &[bool], truth: &[bool]) -> (f64, f64) {
 }
 
 fn true_inlier_indices(truth: &[bool]) -> Vec<usize> {
-    truth.iter().enumerate().filter_map(|(i, &b)| b.then_some(i)).collect()
+    truth
+        .iter()
+        .enumerate()
+        .filter_map(|(i, &b)| b.then_some(i))
+        .collect()
 }
 
 /// The best a thresholded least-squares fit can do: start from the truth, take
@@ -28,8 +32,10 @@ fn true_inlier_indices(truth: &[bool]) -> Vec<usize> {
 fn oracle<E: Estimator>(est: &E, truth: &E::Model) -> E::Model {
     let mut m = truth.clone();
     for _ in 0..3 {
-        let inl: Vec<usize> = (0..est.num_data()).filter(|&i| est.residual_sq(&m, i) < 16.0).collect();
-        m = est.refine(&m, &inl, 2.0).unwrap();
+        let inl: Vec<usize> = (0..est.num_data())
+            .filter(|&i| est.residual_sq(&m, i) < 16.0)
+            .collect();
+        m = est.refine(&m, &inl, &RefineOptions { loss_scale: 2.0, max_iterations: 30 }).unwrap();
     }
     m
 }
@@ -37,16 +43,29 @@ fn oracle<E: Estimator>(est: &E, truth: &E::Model) -> E::Model {
 /// Sum of squared residuals over the true inliers: the (Gaussian) likelihood
 /// that a model reaches on the data it should explain.
 fn cost_on_true_inliers<E: Estimator>(est: &E, m: &E::Model, truth: &[bool]) -> f64 {
-    true_inlier_indices(truth).iter().map(|&i| est.residual_sq(m, i)).sum()
+    true_inlier_indices(truth)
+        .iter()
+        .map(|&i| est.residual_sq(m, i))
+        .sum()
 }
 
 fn options(seed: u64) -> RansacOptions {
-    RansacOptions { threshold: 4.0, seed, ..Default::default() }
+    RansacOptions {
+        threshold: 4.0,
+        seed,
+        ..Default::default()
+    }
 }
 
 fn noisy_scene(seed: u64, layout: Layout) -> synth::TwoViewScene {
     let mut rng = synth::rng(seed);
-    let cam = Camera::new(CameraModel::Pinhole, 1280, 960, &[1100.0, 1100.0, 640.0, 480.0]).unwrap();
+    let cam = Camera::new(
+        CameraModel::Pinhole,
+        1280,
+        960,
+        &[1100.0, 1100.0, 640.0, 480.0],
+    )
+    .unwrap();
     synth::two_view(
         &mut rng,
         &TwoViewOptions {
@@ -62,34 +81,64 @@ fn noisy_scene(seed: u64, layout: Layout) -> synth::TwoViewScene {
 }
 
 fn translation_angle_deg(a: &nalgebra::Vector3<f64>, b: &nalgebra::Vector3<f64>) -> f64 {
-    a.normalize().dot(&b.normalize()).clamp(-1.0, 1.0).acos().to_degrees()
+    a.normalize()
+        .dot(&b.normalize())
+        .clamp(-1.0, 1.0)
+        .acos()
+        .to_degrees()
 }
 
 #[test]
 fn essential_recovers_inliers_and_pose() {
     for seed in 0..5 {
         let s = noisy_scene(100 + seed, Layout::General);
-        let x1: Vec<_> = s.x1.iter().map(|p| s.camera1.unproject(p).unwrap()).collect();
-        let x2: Vec<_> = s.x2.iter().map(|p| s.camera2.unproject(p).unwrap()).collect();
+        let x1: Vec<_> =
+            s.x1.iter()
+                .map(|p| s.camera1.unproject(p).unwrap())
+                .collect();
+        let x2: Vec<_> =
+            s.x2.iter()
+                .map(|p| s.camera2.unproject(p).unwrap())
+                .collect();
         let est = EssentialEstimator::new(x1, x2, s.camera1.mean_focal(), s.camera2.mean_focal());
         let rep = ransac(&est, &options(seed)).unwrap();
         let (rec, prec) = recall_precision(&rep.inliers, &s.is_inlier);
-        assert!(rec >= 0.95 && prec >= 0.95, "seed {seed}: recall {rec} precision {prec}");
-        let r_err = angle_between_deg(&rep.model.pose.rotation_matrix(), &s.cam2_from_cam1.rotation_matrix());
-        let t_err = translation_angle_deg(&rep.model.pose.translation, &s.cam2_from_cam1.translation);
+        assert!(
+            rec >= 0.95 && prec >= 0.95,
+            "seed {seed}: recall {rec} precision {prec}"
+        );
+        let r_err = angle_between_deg(
+            &rep.model.pose.rotation_matrix(),
+            &s.cam2_from_cam1.rotation_matrix(),
+        );
+        let t_err =
+            translation_angle_deg(&rep.model.pose.translation, &s.cam2_from_cam1.translation);
         // Oracle: the same refinement on the true inliers from the true pose.
         let truth = EssentialModel::new(parallax_geometry::Rigid3::from_rt(
             &s.cam2_from_cam1.rotation_matrix(),
             &s.cam2_from_cam1.translation.normalize(),
         ));
         let oracle = oracle(&est, &truth);
-        let r_or = angle_between_deg(&oracle.pose.rotation_matrix(), &s.cam2_from_cam1.rotation_matrix());
+        let r_or = angle_between_deg(
+            &oracle.pose.rotation_matrix(),
+            &s.cam2_from_cam1.rotation_matrix(),
+        );
         let t_or = translation_angle_deg(&oracle.pose.translation, &s.cam2_from_cam1.translation);
-        let (c, c_or) = (cost_on_true_inliers(&est, &rep.model, &s.is_inlier), cost_on_true_inliers(&est, &oracle, &s.is_inlier));
-        assert!(c <= 1.05 * c_or, "seed {seed}: cost on true inliers {c} vs oracle {c_or}");
+        let (c, c_or) = (
+            cost_on_true_inliers(&est, &rep.model, &s.is_inlier),
+            cost_on_true_inliers(&est, &oracle, &s.is_inlier),
+        );
+        assert!(
+            c <= 1.05 * c_or,
+            "seed {seed}: cost on true inliers {c} vs oracle {c_or}"
+        );
         eprintln!("E seed {seed}: rotation {r_err:.4} deg (oracle {r_or:.4}), translation {t_err:.4} deg (oracle {t_or:.4})");
         assert!(r_err < 0.1 && t_err < 1.0, "seed {seed}: {r_err} {t_err}");
-        assert!(rep.iterations >= 100 && rep.iterations < 2000, "{}", rep.iterations);
+        assert!(
+            rep.iterations >= 100 && rep.iterations < 2000,
+            "{}",
+            rep.iterations
+        );
     }
 }
 
@@ -100,7 +149,10 @@ fn rel_f_error(f: &Matrix3<f64>, g: &Matrix3<f64>, s: &synth::TwoViewScene) -> f
     let mut sum = 0.0;
     for &i in &idx {
         let p1 = s.camera1.project(&s.points[i]).unwrap();
-        let p2 = s.camera2.project(&s.cam2_from_cam1.transform_point(&s.points[i])).unwrap();
+        let p2 = s
+            .camera2
+            .project(&s.cam2_from_cam1.transform_point(&s.points[i]))
+            .unwrap();
         sum += solvers::sampson_error_sq(f, &p1, &p2).sqrt();
     }
     sum / idx.len() as f64
@@ -113,14 +165,23 @@ fn fundamental_recovers_inliers_and_geometry() {
         let est = FundamentalEstimator::new(s.x1.clone(), s.x2.clone());
         let rep = ransac(&est, &options(seed)).unwrap();
         let (rec, prec) = recall_precision(&rep.inliers, &s.is_inlier);
-        assert!(rec >= 0.95 && prec >= 0.95, "seed {seed}: recall {rec} precision {prec}");
+        assert!(
+            rec >= 0.95 && prec >= 0.95,
+            "seed {seed}: recall {rec} precision {prec}"
+        );
         let k = s.camera1.calibration_matrix().try_inverse().unwrap();
         let f_true = k.transpose() * solvers::essential_from_pose(&s.cam2_from_cam1) * k;
         let err = rel_f_error(&rep.model, &f_true, &s);
         let oracle = oracle(&est, &f_true);
         let err_or = rel_f_error(&oracle, &f_true, &s);
-        let (c, c_or) = (cost_on_true_inliers(&est, &rep.model, &s.is_inlier), cost_on_true_inliers(&est, &oracle, &s.is_inlier));
-        assert!(c <= 1.05 * c_or, "seed {seed}: cost on true inliers {c} vs oracle {c_or}");
+        let (c, c_or) = (
+            cost_on_true_inliers(&est, &rep.model, &s.is_inlier),
+            cost_on_true_inliers(&est, &oracle, &s.is_inlier),
+        );
+        assert!(
+            c <= 1.05 * c_or,
+            "seed {seed}: cost on true inliers {c} vs oracle {c_or}"
+        );
         // Mean epipolar distance of the noise-free points.
         eprintln!("F seed {seed}: {err:.3} px (oracle {err_or:.3} px)");
         assert!(err < 0.5, "seed {seed}: {err} px");
@@ -134,13 +195,19 @@ fn homography_recovers_inliers_and_geometry() {
         let est = HomographyEstimator::new(s.x1.clone(), s.x2.clone());
         let rep = ransac(&est, &options(seed)).unwrap();
         let (rec, prec) = recall_precision(&rep.inliers, &s.is_inlier);
-        assert!(rec >= 0.95 && prec >= 0.95, "seed {seed}: recall {rec} precision {prec}");
+        assert!(
+            rec >= 0.95 && prec >= 0.95,
+            "seed {seed}: recall {rec} precision {prec}"
+        );
         let transfer = |h: &Matrix3<f64>| {
             let idx = true_inlier_indices(&s.is_inlier);
             idx.iter()
                 .map(|&i| {
                     let p1 = s.camera1.project(&s.points[i]).unwrap();
-                    let p2 = s.camera2.project(&s.cam2_from_cam1.transform_point(&s.points[i])).unwrap();
+                    let p2 = s
+                        .camera2
+                        .project(&s.cam2_from_cam1.transform_point(&s.points[i]))
+                        .unwrap();
                     let q = h * p1.push(1.0);
                     (Vector2::new(q.x / q.z, q.y / q.z) - p2).norm()
                 })
@@ -149,11 +216,21 @@ fn homography_recovers_inliers_and_geometry() {
         };
         let (nrm, d) = s.plane.unwrap();
         let k = s.camera1.calibration_matrix();
-        let hn = s.cam2_from_cam1.rotation_matrix() + s.cam2_from_cam1.translation * nrm.transpose() / d;
-        let oracle = oracle(&est, &HomographyModel::new(k * hn * k.try_inverse().unwrap()).unwrap());
+        let hn =
+            s.cam2_from_cam1.rotation_matrix() + s.cam2_from_cam1.translation * nrm.transpose() / d;
+        let oracle = oracle(
+            &est,
+            &HomographyModel::new(k * hn * k.try_inverse().unwrap()).unwrap(),
+        );
         let (e, e_or) = (transfer(&rep.model.h), transfer(&oracle.h));
-        let (c, c_or) = (cost_on_true_inliers(&est, &rep.model, &s.is_inlier), cost_on_true_inliers(&est, &oracle, &s.is_inlier));
-        assert!(c <= 1.05 * c_or, "seed {seed}: cost on true inliers {c} vs oracle {c_or}");
+        let (c, c_or) = (
+            cost_on_true_inliers(&est, &rep.model, &s.is_inlier),
+            cost_on_true_inliers(&est, &oracle, &s.is_inlier),
+        );
+        assert!(
+            c <= 1.05 * c_or,
+            "seed {seed}: cost on true inliers {c} vs oracle {c_or}"
+        );
         assert!(e <= 1.2 * e_or + 0.02, "seed {seed}: {e} vs {e_or}");
         assert!(e < 0.2, "seed {seed}: {e}");
     }
@@ -163,21 +240,53 @@ fn homography_recovers_inliers_and_geometry() {
 fn absolute_pose_recovers_inliers_and_pose() {
     for seed in 0..5 {
         let mut rng = synth::rng(400 + seed);
-        let cam = Camera::new(CameraModel::SimpleRadial, 1280, 960, &[1100.0, 640.0, 480.0, -0.05]).unwrap();
+        let cam = Camera::new(
+            CameraModel::SimpleRadial,
+            1280,
+            960,
+            &[1100.0, 640.0, 480.0, -0.05],
+        )
+        .unwrap();
         let s = synth::absolute_pose(
             &mut rng,
-            &synth::AbsolutePoseOptions { num_points: 1200, noise_px: 1.0, outlier_ratio: 0.5, layout: Layout::General, camera: cam },
+            &synth::AbsolutePoseOptions {
+                num_points: 1200,
+                noise_px: 1.0,
+                outlier_ratio: 0.5,
+                layout: Layout::General,
+                camera: cam,
+            },
         );
-        let est = AbsolutePoseEstimator::new(s.points.clone(), s.pixels.clone(), s.camera.clone()).unwrap();
+        let est = AbsolutePoseEstimator::new(s.points.clone(), s.pixels.clone(), s.camera.clone())
+            .unwrap();
         let rep = ransac(&est, &options(seed)).unwrap();
         let (rec, prec) = recall_precision(&rep.inliers, &s.is_inlier);
-        assert!(rec >= 0.95 && prec >= 0.95, "seed {seed}: recall {rec} precision {prec}");
+        assert!(
+            rec >= 0.95 && prec >= 0.95,
+            "seed {seed}: recall {rec} precision {prec}"
+        );
         let oracle = oracle(&est, &s.cam_from_world);
         let err = |p: &parallax_geometry::Rigid3| (p.center() - s.cam_from_world.center()).norm();
-        let (c, c_or) = (cost_on_true_inliers(&est, &rep.model, &s.is_inlier), cost_on_true_inliers(&est, &oracle, &s.is_inlier));
-        assert!(c <= 1.05 * c_or, "seed {seed}: cost on true inliers {c} vs oracle {c_or}");
-        assert!(err(&rep.model) <= 1.2 * err(&oracle) + 1e-3, "seed {seed}: {} vs {}", err(&rep.model), err(&oracle));
-        assert!(angle_between_deg(&rep.model.rotation_matrix(), &s.cam_from_world.rotation_matrix()) < 0.05);
+        let (c, c_or) = (
+            cost_on_true_inliers(&est, &rep.model, &s.is_inlier),
+            cost_on_true_inliers(&est, &oracle, &s.is_inlier),
+        );
+        assert!(
+            c <= 1.05 * c_or,
+            "seed {seed}: cost on true inliers {c} vs oracle {c_or}"
+        );
+        assert!(
+            err(&rep.model) <= 1.2 * err(&oracle) + 1e-3,
+            "seed {seed}: {} vs {}",
+            err(&rep.model),
+            err(&oracle)
+        );
+        assert!(
+            angle_between_deg(
+                &rep.model.rotation_matrix(),
+                &s.cam_from_world.rotation_matrix()
+            ) < 0.05
+        );
     }
 }
 
@@ -196,22 +305,47 @@ fn deterministic_for_a_seed() {
 fn bad_input_gives_errors_not_panics() {
     let s = noisy_scene(600, Layout::General);
     let est = FundamentalEstimator::new(s.x1[..6].to_vec(), s.x2[..6].to_vec());
-    assert_eq!(ransac(&est, &options(0)).unwrap_err(), RansacError::TooFewData { needed: 7, got: 6 });
+    assert_eq!(
+        ransac(&est, &options(0)).unwrap_err(),
+        RansacError::TooFewData { needed: 7, got: 6 }
+    );
     let est = FundamentalEstimator::new(s.x1.clone(), s.x2.clone());
     assert!(matches!(
-        ransac(&est, &RansacOptions { threshold: -1.0, ..Default::default() }),
+        ransac(
+            &est,
+            &RansacOptions {
+                threshold: -1.0,
+                ..Default::default()
+            }
+        ),
         Err(RansacError::InvalidOptions(_))
     ));
     // All points collinear: every homography sample is degenerate.
-    let c = synth::two_view(&mut synth::rng(1), &TwoViewOptions { num_points: 50, layout: Layout::Collinear, ..Default::default() });
+    let c = synth::two_view(
+        &mut synth::rng(1),
+        &TwoViewOptions {
+            num_points: 50,
+            layout: Layout::Collinear,
+            ..Default::default()
+        },
+    );
     let est = HomographyEstimator::new(c.x1.clone(), c.x2.clone());
-    assert!(matches!(ransac(&est, &options(0)), Err(RansacError::NoModel(_))));
+    assert!(matches!(
+        ransac(&est, &options(0)),
+        Err(RansacError::NoModel(_))
+    ));
     // NaN coordinates: the solvers reject the samples, no panic.
     let mut x1 = s.x1[..20].to_vec();
     for p in x1.iter_mut() {
         p.x = f64::NAN;
     }
     let est = FundamentalEstimator::new(x1, s.x2[..20].to_vec());
-    assert!(ransac(&est, &RansacOptions { max_iterations: 200, ..options(0) }).is_err());
+    assert!(ransac(
+        &est,
+        &RansacOptions {
+            max_iterations: 200,
+            ..options(0)
+        }
+    )
+    .is_err());
 }
-

@@ -20,7 +20,11 @@ impl Similarity3 {
 
 /// Least-squares similarity (or rigid transform when `with_scale` is false)
 /// with `dst ≈ s R src + t` (Umeyama 1991). Needs 3 non-collinear points.
-pub fn umeyama(src: &[Vector3<f64>], dst: &[Vector3<f64>], with_scale: bool) -> Option<Similarity3> {
+pub fn umeyama(
+    src: &[Vector3<f64>],
+    dst: &[Vector3<f64>],
+    with_scale: bool,
+) -> Option<Similarity3> {
     if src.len() < 3 || src.len() != dst.len() {
         return None;
     }
@@ -54,9 +58,17 @@ pub fn umeyama(src: &[Vector3<f64>], dst: &[Vector3<f64>], with_scale: bool) -> 
         d[(2, 2)] = -1.0;
     }
     let r = u * d * vt;
-    let scale = if with_scale { (Matrix3::from_diagonal(&sv) * d).trace() / var_s } else { 1.0 };
+    let scale = if with_scale {
+        (Matrix3::from_diagonal(&sv) * d).trace() / var_s
+    } else {
+        1.0
+    };
     let t = md - r * ms * scale;
-    Some(Similarity3 { scale, rotation: r, translation: t })
+    Some(Similarity3 {
+        scale,
+        rotation: r,
+        translation: t,
+    })
 }
 
 /// Kabsch / orthogonal Procrustes: the rigid transform with `dst ≈ R src + t`.
@@ -77,7 +89,11 @@ pub struct IcpOptions {
 
 impl Default for IcpOptions {
     fn default() -> Self {
-        Self { max_iterations: 50, tolerance: 1e-10, max_distance: f64::INFINITY }
+        Self {
+            max_iterations: 50,
+            tolerance: 1e-10,
+            max_distance: f64::INFINITY,
+        }
     }
 }
 
@@ -94,7 +110,12 @@ pub struct IcpResult {
 /// destination point and solves Kabsch, from `initial`. Nearest neighbours are
 /// found by brute force (O(n m) per iteration), suitable for up to a few
 /// thousand points.
-pub fn icp(src: &[Vector3<f64>], dst: &[Vector3<f64>], initial: &Rigid3, opt: &IcpOptions) -> Option<IcpResult> {
+pub fn icp(
+    src: &[Vector3<f64>],
+    dst: &[Vector3<f64>],
+    initial: &Rigid3,
+    opt: &IcpOptions,
+) -> Option<IcpResult> {
     if src.len() < 3 || dst.is_empty() {
         return None;
     }
@@ -130,9 +151,19 @@ pub fn icp(src: &[Vector3<f64>], dst: &[Vector3<f64>], initial: &Rigid3, opt: &I
         tf = kabsch(&a, &b)?;
         let settled = prev.is_finite() && (prev - rms).abs() <= opt.tolerance * prev;
         if settled || rms <= 1e-14 * extent.max(1e-300) {
-            return Some(IcpResult { transform: tf, rms, iterations: it, converged: true });
+            return Some(IcpResult {
+                transform: tf,
+                rms,
+                iterations: it,
+                converged: true,
+            });
         }
         prev = rms;
     }
-    Some(IcpResult { transform: tf, rms: prev, iterations: opt.max_iterations, converged: false })
+    Some(IcpResult {
+        transform: tf,
+        rms: prev,
+        iterations: opt.max_iterations,
+        converged: false,
+    })
 }

@@ -18,8 +18,18 @@ pub fn essential_from_pose(pose: &RelativePose) -> Matrix3<f64> {
 
 // Monomials in (x, y, z): degree 3 first, then the 10 of degree <= 2 (the quotient basis).
 const E1: [(u8, u8, u8); 4] = [(1, 0, 0), (0, 1, 0), (0, 0, 1), (0, 0, 0)];
-const E2: [(u8, u8, u8); 10] =
-    [(2, 0, 0), (1, 1, 0), (1, 0, 1), (0, 2, 0), (0, 1, 1), (0, 0, 2), (1, 0, 0), (0, 1, 0), (0, 0, 1), (0, 0, 0)];
+const E2: [(u8, u8, u8); 10] = [
+    (2, 0, 0),
+    (1, 1, 0),
+    (1, 0, 1),
+    (0, 2, 0),
+    (0, 1, 1),
+    (0, 0, 2),
+    (1, 0, 0),
+    (0, 1, 0),
+    (0, 0, 1),
+    (0, 0, 0),
+];
 const E3: [(u8, u8, u8); 20] = [
     (3, 0, 0),
     (2, 1, 0),
@@ -203,7 +213,9 @@ pub fn essential_five_point(x1: &[Vector2<f64>], x2: &[Vector2<f64>]) -> Vec<Mat
         if lambda.im.abs() > 1e-8 * (1.0 + lambda.re.abs()) {
             continue;
         }
-        let Some(v) = eigenvector_by_inverse_iteration(&m, lambda.re, scale) else { continue };
+        let Some(v) = eigenvector_by_inverse_iteration(&m, lambda.re, scale) else {
+            continue;
+        };
         if v[9].abs() < 1e-12 * v.norm() {
             continue;
         }
@@ -225,17 +237,27 @@ pub fn essential_five_point(x1: &[Vector2<f64>], x2: &[Vector2<f64>]) -> Vec<Mat
 /// Newton's method on the five epipolar equations over the 5-dof manifold of
 /// essential matrices (`R <- R exp(w)`, `t` on the unit sphere): removes the
 /// round-off of the eigen decomposition. Returns E with unit Frobenius norm.
-fn polish_essential(e: &Matrix3<f64>, x1: &[Vector2<f64>], x2: &[Vector2<f64>]) -> Option<Matrix3<f64>> {
+fn polish_essential(
+    e: &Matrix3<f64>,
+    x1: &[Vector2<f64>],
+    x2: &[Vector2<f64>],
+) -> Option<Matrix3<f64>> {
     let n = e.norm();
     if !(n.is_finite() && n > 0.0) {
         return None;
     }
     let e0 = e / n;
-    let Some(cands) = decompose_essential(&e0) else { return Some(e0) };
+    let Some(cands) = decompose_essential(&e0) else {
+        return Some(e0);
+    };
     let mut r = cands[0].rotation_matrix();
     let mut t = cands[0].translation;
     for _ in 0..4 {
-        let helper = if t.x.abs() < 0.8 { Vector3::x() } else { Vector3::y() };
+        let helper = if t.x.abs() < 0.8 {
+            Vector3::x()
+        } else {
+            Vector3::y()
+        };
         let b1 = t.cross(&helper).normalize();
         let b2 = t.cross(&b1);
         let mut jac = nalgebra::Matrix5::<f64>::zeros();
@@ -257,7 +279,9 @@ fn polish_essential(e: &Matrix3<f64>, x1: &[Vector2<f64>], x2: &[Vector2<f64>]) 
         if res.amax() < 1e-16 {
             break;
         }
-        let Some(step) = jac.lu().solve(&res) else { break };
+        let Some(step) = jac.lu().solve(&res) else {
+            break;
+        };
         if !step.iter().all(|v| v.is_finite()) || step.norm() > 0.1 {
             break;
         }
@@ -267,11 +291,19 @@ fn polish_essential(e: &Matrix3<f64>, x1: &[Vector2<f64>], x2: &[Vector2<f64>]) 
     let e = skew(&t) * r;
     let n = e.norm();
     // Keep the sign of the unpolished solution.
-    let e = if (e / n - e0).norm() > (e / n + e0).norm() { -e / n } else { e / n };
+    let e = if (e / n - e0).norm() > (e / n + e0).norm() {
+        -e / n
+    } else {
+        e / n
+    };
     Some(e)
 }
 
-fn eigenvector_by_inverse_iteration(m: &SMatrix<f64, 10, 10>, lambda: f64, scale: f64) -> Option<SVector<f64, 10>> {
+fn eigenvector_by_inverse_iteration(
+    m: &SMatrix<f64, 10, 10>,
+    lambda: f64,
+    scale: f64,
+) -> Option<SVector<f64, 10>> {
     let shift = lambda + 1e-11 * (scale + lambda.abs());
     let a = m - SMatrix::<f64, 10, 10>::identity() * shift;
     let lu = a.lu();
@@ -314,7 +346,12 @@ pub fn decompose_essential(e: &Matrix3<f64>) -> Option<[RelativePose; 4]> {
 /// Depths `(z1, z2)` of the point closest to both rays of a correspondence under `pose`,
 /// or `None` when the rays are parallel.
 #[inline]
-pub fn point_in_front(r: &Matrix3<f64>, t: &Vector3<f64>, x1: &Vector2<f64>, x2: &Vector2<f64>) -> Option<(f64, f64)> {
+pub fn point_in_front(
+    r: &Matrix3<f64>,
+    t: &Vector3<f64>,
+    x1: &Vector2<f64>,
+    x2: &Vector2<f64>,
+) -> Option<(f64, f64)> {
     // lambda2 b2 = lambda1 R b1 + t
     let a = r * Vector3::new(x1.x, x1.y, 1.0);
     let b = Vector3::new(x2.x, x2.y, 1.0);
@@ -331,7 +368,11 @@ pub fn point_in_front(r: &Matrix3<f64>, t: &Vector3<f64>, x1: &Vector2<f64>, x2:
 
 /// The relative pose of an essential matrix whose triangulated correspondences
 /// lie in front of both cameras most often (the cheirality test), with that count.
-pub fn pose_from_essential(e: &Matrix3<f64>, x1: &[Vector2<f64>], x2: &[Vector2<f64>]) -> Option<(RelativePose, usize)> {
+pub fn pose_from_essential(
+    e: &Matrix3<f64>,
+    x1: &[Vector2<f64>],
+    x2: &[Vector2<f64>],
+) -> Option<(RelativePose, usize)> {
     let cands = decompose_essential(e)?;
     let mut best: Option<(RelativePose, usize)> = None;
     for cand in cands {

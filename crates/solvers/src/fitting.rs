@@ -52,19 +52,37 @@ pub fn fit_line_2d(points: &[Vector2<f64>]) -> Option<Line2> {
     }
     let direction: Vector2<f64> = v.column(1).into_owned();
     let normal = Vector2::new(-direction.y, direction.x);
-    let rms = (points.iter().map(|p| (p - c).dot(&normal).powi(2)).sum::<f64>() / n).sqrt();
-    Some(Line2 { point: c, direction, rms })
+    let rms = (points
+        .iter()
+        .map(|p| (p - c).dot(&normal).powi(2))
+        .sum::<f64>()
+        / n)
+        .sqrt();
+    Some(Line2 {
+        point: c,
+        direction,
+        rms,
+    })
 }
 
 /// TLS line through 2 or more distinct 3D points.
 pub fn fit_line_3d(points: &[Vector3<f64>]) -> Option<Line3> {
     let (c, v, l, n) = scatter(points, 2)?;
-    if !(l[2] > 0.0) {
+    if l[2].partial_cmp(&0.0) != Some(std::cmp::Ordering::Greater) {
         return None;
     }
     let direction: Vector3<f64> = v.column(2).into_owned();
-    let rms = (points.iter().map(|p| (p - c).cross(&direction).norm_squared()).sum::<f64>() / n).sqrt();
-    Some(Line3 { point: c, direction, rms })
+    let rms = (points
+        .iter()
+        .map(|p| (p - c).cross(&direction).norm_squared())
+        .sum::<f64>()
+        / n)
+        .sqrt();
+    Some(Line3 {
+        point: c,
+        direction,
+        rms,
+    })
 }
 
 /// TLS plane through 3 or more non-collinear points.
@@ -74,8 +92,17 @@ pub fn fit_plane(points: &[Vector3<f64>]) -> Option<Plane> {
         return None; // collinear
     }
     let normal: Vector3<f64> = v.column(0).into_owned();
-    let rms = (points.iter().map(|p| (p - c).dot(&normal).powi(2)).sum::<f64>() / n).sqrt();
-    Some(Plane { normal, offset: normal.dot(&c), rms })
+    let rms = (points
+        .iter()
+        .map(|p| (p - c).dot(&normal).powi(2))
+        .sum::<f64>()
+        / n)
+        .sqrt();
+    Some(Plane {
+        normal,
+        offset: normal.dot(&c),
+        rms,
+    })
 }
 
 type Scatter = (Vector3<f64>, Matrix3<f64>, Vector3<f64>, f64);

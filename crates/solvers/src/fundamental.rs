@@ -1,18 +1,35 @@
 //! The fundamental matrix: normalised 8-point and 7-point algorithms
 //! (Hartley & Zisserman, alg. 11.1 and §11.1.2), and the Sampson error.
 
-use crate::linalg::{all_finite2, normalizing_transform, null_space9, sorted_symmetric_eigen, transform2};
+use crate::linalg::{
+    all_finite2, normalizing_transform, null_space9, sorted_symmetric_eigen, transform2,
+};
 use crate::polynomial::solve_cubic;
 use nalgebra::{Matrix3, SMatrix, SVector, Vector2, Vector3};
 
 /// The epipolar constraint `x2^T F x1 = 0` as a row acting on row-major F.
 #[inline]
 pub(crate) fn epipolar_row(p: &Vector2<f64>, q: &Vector2<f64>) -> SVector<f64, 9> {
-    SVector::<f64, 9>::from([q.x * p.x, q.x * p.y, q.x, q.y * p.x, q.y * p.y, q.y, p.x, p.y, 1.0])
+    SVector::<f64, 9>::from([
+        q.x * p.x,
+        q.x * p.y,
+        q.x,
+        q.y * p.x,
+        q.y * p.y,
+        q.y,
+        p.x,
+        p.y,
+        1.0,
+    ])
 }
 
 /// Accumulates `A^T A` of the epipolar constraints (row-major F).
-fn epipolar_normal_matrix(x1: &[Vector2<f64>], x2: &[Vector2<f64>], t1: &Matrix3<f64>, t2: &Matrix3<f64>) -> SMatrix<f64, 9, 9> {
+fn epipolar_normal_matrix(
+    x1: &[Vector2<f64>],
+    x2: &[Vector2<f64>],
+    t1: &Matrix3<f64>,
+    t2: &Matrix3<f64>,
+) -> SMatrix<f64, 9, 9> {
     let mut ata = SMatrix::<f64, 9, 9>::zeros();
     for (a, b) in x1.iter().zip(x2) {
         let row = epipolar_row(&transform2(t1, a), &transform2(t2, b));
@@ -23,7 +40,12 @@ fn epipolar_normal_matrix(x1: &[Vector2<f64>], x2: &[Vector2<f64>], t1: &Matrix3
 }
 
 /// Normalised constraint rows for a minimal problem.
-fn epipolar_rows<const N: usize>(x1: &[Vector2<f64>], x2: &[Vector2<f64>], t1: &Matrix3<f64>, t2: &Matrix3<f64>) -> [SVector<f64, 9>; N] {
+fn epipolar_rows<const N: usize>(
+    x1: &[Vector2<f64>],
+    x2: &[Vector2<f64>],
+    t1: &Matrix3<f64>,
+    t2: &Matrix3<f64>,
+) -> [SVector<f64, 9>; N] {
     std::array::from_fn(|i| epipolar_row(&transform2(t1, &x1[i]), &transform2(t2, &x2[i])))
 }
 

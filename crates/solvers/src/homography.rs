@@ -4,7 +4,10 @@
 //! rotating camera ("visual compass", `H = K2 R K1^-1`).
 
 use crate::essential::point_in_front;
-use crate::linalg::{all_finite2, nearest_rotation, normalizing_transform, null_space9, sorted_symmetric_eigen, transform2};
+use crate::linalg::{
+    all_finite2, nearest_rotation, normalizing_transform, null_space9, sorted_symmetric_eigen,
+    transform2,
+};
 use nalgebra::{Matrix3, SMatrix, SVector, Vector2, Vector3};
 
 /// Normalised DLT for `x2 ~ H x1` from 4 or more correspondences. `None` when
@@ -61,7 +64,12 @@ pub fn homography_dlt(x1: &[Vector2<f64>], x2: &[Vector2<f64>]) -> Option<Matrix
 
 /// Symmetric transfer error `|x2 - H x1|^2 + |x1 - H^-1 x2|^2` (H&Z eq. 4.7).
 #[inline]
-pub fn symmetric_transfer_error_sq(h: &Matrix3<f64>, h_inv: &Matrix3<f64>, x1: &Vector2<f64>, x2: &Vector2<f64>) -> f64 {
+pub fn symmetric_transfer_error_sq(
+    h: &Matrix3<f64>,
+    h_inv: &Matrix3<f64>,
+    x1: &Vector2<f64>,
+    x2: &Vector2<f64>,
+) -> f64 {
     let p = h * Vector3::new(x1.x, x1.y, 1.0);
     let q = h_inv * Vector3::new(x2.x, x2.y, 1.0);
     if p.z == 0.0 || q.z == 0.0 {
@@ -96,18 +104,34 @@ pub fn decompose_homography(hn: &Matrix3<f64>) -> Vec<HomographyPose> {
         return vec![];
     }
     // A physical homography has det > 0 (both cameras on the same side of the plane).
-    let h = if hn.determinant() < 0.0 { -hn / s2 } else { hn / s2 };
+    let h = if hn.determinant() < 0.0 {
+        -hn / s2
+    } else {
+        hn / s2
+    };
     let (v, l) = sorted_symmetric_eigen(&(h.transpose() * h));
     // Descending: sigma1^2 >= 1 >= sigma3^2.
-    let (v1, v2, v3) = (v.column(2).into_owned(), v.column(1).into_owned(), v.column(0).into_owned());
+    let (v1, v2, v3) = (
+        v.column(2).into_owned(),
+        v.column(1).into_owned(),
+        v.column(0).into_owned(),
+    );
     let (s1, s3) = (l[2], l[0]);
     if s1 - s3 < 1e-12 {
         if let Some(r) = nearest_rotation(&h) {
-            return vec![HomographyPose { rotation: r, translation: Vector3::zeros(), normal: Vector3::z() }];
+            return vec![HomographyPose {
+                rotation: r,
+                translation: Vector3::zeros(),
+                normal: Vector3::z(),
+            }];
         }
         return vec![];
     }
-    let (v1, v3) = if v1.cross(&v2).dot(&v3) < 0.0 { (v1, -v3) } else { (v1, v3) };
+    let (v1, v3) = if v1.cross(&v2).dot(&v3) < 0.0 {
+        (v1, -v3)
+    } else {
+        (v1, v3)
+    };
     let a = (1.0 - s3).max(0.0).sqrt();
     let b = (s1 - 1.0).max(0.0).sqrt();
     let norm = (s1 - s3).sqrt();
@@ -122,8 +146,16 @@ pub fn decompose_homography(hn: &Matrix3<f64>) -> Vec<HomographyPose> {
         let r = w * uu.transpose();
         let n = v2.cross(&u);
         let t = (h - r) * n;
-        out.push(HomographyPose { rotation: r, translation: t, normal: n });
-        out.push(HomographyPose { rotation: r, translation: -t, normal: -n });
+        out.push(HomographyPose {
+            rotation: r,
+            translation: t,
+            normal: n,
+        });
+        out.push(HomographyPose {
+            rotation: r,
+            translation: -t,
+            normal: -n,
+        });
     }
     out
 }
@@ -131,7 +163,11 @@ pub fn decompose_homography(hn: &Matrix3<f64>) -> Vec<HomographyPose> {
 /// The relative pose of a calibrated homography from normalised correspondences:
 /// the candidate with the most points in front of both cameras and of the plane.
 /// Returns the candidate and that count.
-pub fn pose_from_homography(hn: &Matrix3<f64>, x1: &[Vector2<f64>], x2: &[Vector2<f64>]) -> Option<(HomographyPose, usize)> {
+pub fn pose_from_homography(
+    hn: &Matrix3<f64>,
+    x1: &[Vector2<f64>],
+    x2: &[Vector2<f64>],
+) -> Option<(HomographyPose, usize)> {
     let positive = x1
         .iter()
         .zip(x2)
@@ -160,7 +196,11 @@ pub fn pose_from_homography(hn: &Matrix3<f64>, x1: &[Vector2<f64>], x2: &[Vector
 
 /// The rotation of a camera that only rotates: `H = K2 R K1^-1` (H&Z §8.4.2),
 /// projected onto SO(3).
-pub fn rotation_from_homography(h: &Matrix3<f64>, k1: &Matrix3<f64>, k2: &Matrix3<f64>) -> Option<Matrix3<f64>> {
+pub fn rotation_from_homography(
+    h: &Matrix3<f64>,
+    k1: &Matrix3<f64>,
+    k2: &Matrix3<f64>,
+) -> Option<Matrix3<f64>> {
     let m = k2.try_inverse()? * h * k1;
     let d = m.determinant();
     if !d.is_finite() || d == 0.0 {

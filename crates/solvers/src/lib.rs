@@ -22,13 +22,14 @@ pub mod triangulation;
 
 pub use alignment::{icp, kabsch, umeyama, IcpOptions, IcpResult, Similarity3};
 pub use essential::{
-    decompose_essential, essential_five_point, essential_from_pose, pose_from_essential, point_in_front, RelativePose,
+    decompose_essential, essential_five_point, essential_from_pose, point_in_front,
+    pose_from_essential, RelativePose,
 };
 pub use fitting::{fit_line_2d, fit_line_3d, fit_plane, Line2, Line3, Plane};
 pub use fundamental::{fundamental_eight_point, fundamental_seven_point, sampson_error_sq};
 pub use homography::{
-    decompose_homography, homography_dlt, pose_from_homography, rotation_from_homography, symmetric_transfer_error_sq,
-    HomographyPose,
+    decompose_homography, homography_dlt, pose_from_homography, rotation_from_homography,
+    symmetric_transfer_error_sq, HomographyPose,
 };
 pub use pnp::{dlt_resection, p3p, pnp_dlt, pose_from_projection};
 pub use triangulation::{triangulate_dlt, triangulate_midpoint, triangulation_angle};

@@ -5,7 +5,9 @@ use nalgebra::{Const, DefaultAllocator, DimDiff, DimSub, Matrix3, SMatrix, SVect
 
 /// Eigenvectors of a symmetric matrix sorted by increasing eigenvalue
 /// (columns of the returned matrix) and the sorted eigenvalues.
-pub fn sorted_symmetric_eigen<const N: usize>(a: &SMatrix<f64, N, N>) -> (SMatrix<f64, N, N>, SVector<f64, N>)
+pub fn sorted_symmetric_eigen<const N: usize>(
+    a: &SMatrix<f64, N, N>,
+) -> (SMatrix<f64, N, N>, SVector<f64, N>)
 where
     Const<N>: DimSub<U1>,
     DefaultAllocator: Allocator<DimDiff<Const<N>, U1>>,
@@ -36,7 +38,17 @@ pub fn normalizing_transform(points: &[Vector2<f64>]) -> Option<Matrix3<f64>> {
         return None;
     }
     let s = std::f64::consts::SQRT_2 / mean_dist;
-    Some(Matrix3::new(s, 0.0, -s * c.x, 0.0, s, -s * c.y, 0.0, 0.0, 1.0))
+    Some(Matrix3::new(
+        s,
+        0.0,
+        -s * c.x,
+        0.0,
+        s,
+        -s * c.y,
+        0.0,
+        0.0,
+        1.0,
+    ))
 }
 
 /// Applies a 2D projective transform to an inhomogeneous point.

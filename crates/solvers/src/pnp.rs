@@ -13,7 +13,10 @@ use parallax_geometry::Rigid3;
 pub fn p3p(bearings: &[Vector3<f64>; 3], points: &[Vector3<f64>; 3]) -> Vec<Rigid3> {
     let y: [Vector3<f64>; 3] = std::array::from_fn(|i| bearings[i].normalize());
     let x = points;
-    if y.iter().chain(x.iter()).any(|v| !v.iter().all(|c| c.is_finite())) {
+    if y.iter()
+        .chain(x.iter())
+        .any(|v| !v.iter().all(|c| c.is_finite()))
+    {
         return vec![];
     }
     let b12 = -2.0 * y[0].dot(&y[1]);
@@ -44,8 +47,16 @@ pub fn p3p(bearings: &[Vector3<f64>; 3], points: &[Vector3<f64>; 3]) -> Vec<Rigi
         let d0 = d1 + d2 * g;
         let eig = d0.symmetric_eigen();
         let mut idx = [0usize, 1, 2];
-        idx.sort_by(|&i, &j| eig.eigenvalues[j].abs().total_cmp(&eig.eigenvalues[i].abs()));
-        let (l0, l1, l2) = (eig.eigenvalues[idx[0]], eig.eigenvalues[idx[1]], eig.eigenvalues[idx[2]]);
+        idx.sort_by(|&i, &j| {
+            eig.eigenvalues[j]
+                .abs()
+                .total_cmp(&eig.eigenvalues[i].abs())
+        });
+        let (l0, l1, l2) = (
+            eig.eigenvalues[idx[0]],
+            eig.eigenvalues[idx[1]],
+            eig.eigenvalues[idx[2]],
+        );
         if l0 == 0.0 {
             continue;
         }
@@ -59,7 +70,9 @@ pub fn p3p(bearings: &[Vector3<f64>; 3], points: &[Vector3<f64>; 3]) -> Vec<Rigi
             best = Some((g, e, Vector3::new(l0, l1, l2), quality));
         }
     }
-    let Some((g, e, sig, _)) = best else { return vec![] };
+    let Some((g, e, sig, _)) = best else {
+        return vec![];
+    };
     let dq = if g.abs() < 1.0 { d2 } else { d1 };
     let s = (-sig[1] / sig[0]).sqrt();
     let (e1, e2) = (e.column(0).into_owned(), e.column(1).into_owned());
@@ -68,14 +81,24 @@ pub fn p3p(bearings: &[Vector3<f64>; 3], points: &[Vector3<f64>; 3]) -> Vec<Rigi
         let n = e1 + e2 * (sign * s);
         // Orthonormal basis of the plane n . lambda = 0.
         let nn = n.normalize();
-        let helper = if nn.x.abs() < 0.8 { Vector3::x() } else { Vector3::y() };
+        let helper = if nn.x.abs() < 0.8 {
+            Vector3::x()
+        } else {
+            Vector3::y()
+        };
         let p = nn.cross(&helper).normalize();
         let q = nn.cross(&p);
         let (qa, qb, qc) = (p.dot(&(dq * p)), p.dot(&(dq * q)), q.dot(&(dq * q)));
         let dirs: Vec<Vector3<f64>> = if qa.abs() >= qc.abs() {
-            solve_quadratic(qa, 2.0 * qb, qc).into_iter().map(|r| p * r + q).collect()
+            solve_quadratic(qa, 2.0 * qb, qc)
+                .into_iter()
+                .map(|r| p * r + q)
+                .collect()
         } else {
-            solve_quadratic(qc, 2.0 * qb, qa).into_iter().map(|r| q * r + p).collect()
+            solve_quadratic(qc, 2.0 * qb, qa)
+                .into_iter()
+                .map(|r| q * r + p)
+                .collect()
         };
         for d in dirs {
             let den = d.dot(&(msum * d));
@@ -91,19 +114,31 @@ pub fn p3p(bearings: &[Vector3<f64>; 3], points: &[Vector3<f64>; 3]) -> Vec<Rigi
             }
             refine_depths(&mut l, b12, b13, b23, a12, a13, a23);
             if l.iter().all(|&v| v > 0.0 && v.is_finite())
-                && !lambdas.iter().any(|o: &Vector3<f64>| (o - l).norm() < 1e-9 * l.norm())
+                && !lambdas
+                    .iter()
+                    .any(|o: &Vector3<f64>| (o - l).norm() < 1e-9 * l.norm())
             {
                 lambdas.push(l);
             }
         }
     }
-    let xm = Matrix3::from_columns(&[x[0] - x[1], x[0] - x[2], (x[0] - x[1]).cross(&(x[0] - x[2]))]);
-    let Some(xinv) = xm.try_inverse() else { return vec![] };
+    let xm = Matrix3::from_columns(&[
+        x[0] - x[1],
+        x[0] - x[2],
+        (x[0] - x[1]).cross(&(x[0] - x[2])),
+    ]);
+    let Some(xinv) = xm.try_inverse() else {
+        return vec![];
+    };
     lambdas
         .into_iter()
         .filter_map(|l| {
             let yy: [Vector3<f64>; 3] = std::array::from_fn(|i| y[i] * l[i]);
-            let ym = Matrix3::from_columns(&[yy[0] - yy[1], yy[0] - yy[2], (yy[0] - yy[1]).cross(&(yy[0] - yy[2]))]);
+            let ym = Matrix3::from_columns(&[
+                yy[0] - yy[1],
+                yy[0] - yy[2],
+                (yy[0] - yy[1]).cross(&(yy[0] - yy[2])),
+            ]);
             let r = nearest_rotation(&(ym * xinv))?;
             let t = yy[0] - r * x[0];
             Some(Rigid3::from_rt(&r, &t))
@@ -146,7 +181,9 @@ pub fn dlt_resection(points: &[Vector3<f64>], image: &[Vector2<f64>]) -> Option<
     if points.len() < 6 || points.len() != image.len() {
         return None;
     }
-    if points.iter().any(|p| !p.iter().all(|v| v.is_finite())) || image.iter().any(|p| !p.x.is_finite() || !p.y.is_finite()) {
+    if points.iter().any(|p| !p.iter().all(|v| v.is_finite()))
+        || image.iter().any(|p| !p.x.is_finite() || !p.y.is_finite())
+    {
         return None;
     }
     let n = points.len() as f64;

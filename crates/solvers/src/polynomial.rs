@@ -13,7 +13,11 @@ pub fn solve_quadratic(a: f64, b: f64, c: f64) -> Vec<f64> {
         return vec![];
     }
     let sq = disc.sqrt();
-    let q = if b >= 0.0 { -0.5 * (b + sq) } else { -0.5 * (b - sq) };
+    let q = if b >= 0.0 {
+        -0.5 * (b + sq)
+    } else {
+        -0.5 * (b - sq)
+    };
     if q == 0.0 {
         return vec![0.0];
     }
@@ -47,7 +51,9 @@ pub fn solve_cubic(c3: f64, c2: f64, c1: f64, c0: f64) -> Vec<f64> {
         let m = 2.0 * (-p / 3.0).sqrt();
         let arg = (3.0 * q / (p * m)).clamp(-1.0, 1.0);
         let theta = arg.acos() / 3.0;
-        (0..3).map(|k| m * (theta - 2.0 * std::f64::consts::PI * k as f64 / 3.0).cos() + shift).collect()
+        (0..3)
+            .map(|k| m * (theta - 2.0 * std::f64::consts::PI * k as f64 / 3.0).cos() + shift)
+            .collect()
     };
     for r in roots.iter_mut() {
         for _ in 0..3 {

@@ -8,7 +8,10 @@ use nalgebra::{Matrix3x4, SMatrix, Vector2, Vector3, Vector4};
 /// for two or more views. Points are in the units of the `P_i` (normalised
 /// points with `P = [R | t]`, or pixels with `P = K [R | t]`). `None` for a
 /// point at infinity or degenerate rays.
-pub fn triangulate_dlt(projections: &[Matrix3x4<f64>], points: &[Vector2<f64>]) -> Option<Vector3<f64>> {
+pub fn triangulate_dlt(
+    projections: &[Matrix3x4<f64>],
+    points: &[Vector2<f64>],
+) -> Option<Vector3<f64>> {
     if projections.len() < 2 || projections.len() != points.len() {
         return None;
     }
@@ -38,7 +41,12 @@ pub fn triangulate_dlt(projections: &[Matrix3x4<f64>], points: &[Vector2<f64>]) 
 
 /// Midpoint triangulation: the midpoint of the shortest segment between the rays
 /// `c1 + s d1` and `c2 + u d2` (world frame). `None` for parallel rays.
-pub fn triangulate_midpoint(c1: &Vector3<f64>, d1: &Vector3<f64>, c2: &Vector3<f64>, d2: &Vector3<f64>) -> Option<Vector3<f64>> {
+pub fn triangulate_midpoint(
+    c1: &Vector3<f64>,
+    d1: &Vector3<f64>,
+    c2: &Vector3<f64>,
+    d2: &Vector3<f64>,
+) -> Option<Vector3<f64>> {
     let w = c1 - c2;
     let (a, b, c) = (d1.dot(d1), d1.dot(d2), d2.dot(d2));
     let (d, e) = (d1.dot(&w), d2.dot(&w));

@@ -23,7 +23,9 @@ fn normalized(cam: &Camera, pts: &[Vector2<f64>]) -> Vec<Vector2<f64>> {
 fn true_fundamental(s: &synth::TwoViewScene) -> Matrix3<f64> {
     let k1 = s.camera1.calibration_matrix();
     let k2 = s.camera2.calibration_matrix();
-    k2.try_inverse().unwrap().transpose() * essential_from_pose(&s.cam2_from_cam1) * k1.try_inverse().unwrap()
+    k2.try_inverse().unwrap().transpose()
+        * essential_from_pose(&s.cam2_from_cam1)
+        * k1.try_inverse().unwrap()
 }
 
 fn varied_cameras(rng: &mut synth::SceneRng) -> TwoViewOptions {
@@ -31,7 +33,13 @@ fn varied_cameras(rng: &mut synth::SceneRng) -> TwoViewOptions {
     let f1 = rng.random_range(300.0..1500.0);
     let f2 = rng.random_range(300.0..1500.0);
     TwoViewOptions {
-        camera1: Camera::new(CameraModel::Pinhole, 640, 480, &[f1, f1 * 1.01, 310.0, 250.0]).unwrap(),
+        camera1: Camera::new(
+            CameraModel::Pinhole,
+            640,
+            480,
+            &[f1, f1 * 1.01, 310.0, 250.0],
+        )
+        .unwrap(),
         camera2: Camera::new(CameraModel::Pinhole, 800, 600, &[f2, f2, 405.0, 295.0]).unwrap(),
         baseline: rng.random_range(0.2..3.0),
         ..Default::default()
@@ -43,7 +51,10 @@ fn eight_point_recovers_fundamental() {
     let mut rng = synth::rng(11);
     for i in 0..INSTANCES {
         let n = if i % 2 == 0 { 8 } else { 50 };
-        let opt = TwoViewOptions { num_points: n, ..varied_cameras(&mut rng) };
+        let opt = TwoViewOptions {
+            num_points: n,
+            ..varied_cameras(&mut rng)
+        };
         let s = synth::two_view(&mut rng, &opt);
         let f = fundamental_eight_point(&s.x1, &s.x2).expect("non-degenerate");
         let err = rel_dist_up_to_scale(&f, &true_fundamental(&s));
@@ -59,12 +70,18 @@ fn eight_point_recovers_fundamental() {
 fn seven_point_recovers_fundamental() {
     let mut rng = synth::rng(12);
     for i in 0..INSTANCES {
-        let opt = TwoViewOptions { num_points: 7, ..varied_cameras(&mut rng) };
+        let opt = TwoViewOptions {
+            num_points: 7,
+            ..varied_cameras(&mut rng)
+        };
         let s = synth::two_view(&mut rng, &opt);
         let sols = fundamental_seven_point(&s.x1, &s.x2);
         assert!(!sols.is_empty() && sols.len() <= 3);
         let ft = true_fundamental(&s);
-        let best = sols.iter().map(|f| rel_dist_up_to_scale(f, &ft)).fold(f64::INFINITY, f64::min);
+        let best = sols
+            .iter()
+            .map(|f| rel_dist_up_to_scale(f, &ft))
+            .fold(f64::INFINITY, f64::min);
         assert!(best < TOL, "instance {i}: {best:e}");
         for f in &sols {
             assert!(f.determinant().abs() < 1e-12);
@@ -77,17 +94,27 @@ fn five_point_recovers_essential_and_pose() {
     let mut rng = synth::rng(13);
     let mut max_err: f64 = 0.0;
     for i in 0..INSTANCES {
-        let opt = TwoViewOptions { num_points: 5, ..varied_cameras(&mut rng) };
+        let opt = TwoViewOptions {
+            num_points: 5,
+            ..varied_cameras(&mut rng)
+        };
         let s = synth::two_view(&mut rng, &opt);
         let (n1, n2) = (normalized(&s.camera1, &s.x1), normalized(&s.camera2, &s.x2));
         let sols = essential_five_point(&n1, &n2);
-        assert!(!sols.is_empty() && sols.len() <= 10, "instance {i}: {} solutions", sols.len());
+        assert!(
+            !sols.is_empty() && sols.len() <= 10,
+            "instance {i}: {} solutions",
+            sols.len()
+        );
         let et = essential_from_pose(&s.cam2_from_cam1);
         let (best_i, best) = sols
             .iter()
             .map(|e| rel_dist_up_to_scale(e, &et))
             .enumerate()
-            .fold((0, f64::INFINITY), |a, (k, e)| if e < a.1 { (k, e) } else { a });
+            .fold(
+                (0, f64::INFINITY),
+                |a, (k, e)| if e < a.1 { (k, e) } else { a },
+            );
         max_err = max_err.max(best);
         assert!(best < TOL, "instance {i}: {best:e}");
         // Residuals vanish on the inputs for every solution.
@@ -100,7 +127,9 @@ fn five_point_recovers_essential_and_pose() {
         let (pose, count) = pose_from_essential(&sols[best_i], &n1, &n2).unwrap();
         assert_eq!(count, 5);
         let t_true = s.cam2_from_cam1.translation.normalize();
-        assert!(angle_between_deg(&pose.rotation_matrix(), &s.cam2_from_cam1.rotation_matrix()) < 1e-7);
+        assert!(
+            angle_between_deg(&pose.rotation_matrix(), &s.cam2_from_cam1.rotation_matrix()) < 1e-7
+        );
         assert!((pose.translation - t_true).norm() < 1e-8, "instance {i}");
     }
     eprintln!("five-point: max relative error {max_err:e}");
@@ -110,7 +139,13 @@ fn five_point_recovers_essential_and_pose() {
 fn five_point_invariances() {
     let mut rng = synth::rng(14);
     for _ in 0..200 {
-        let s = synth::two_view(&mut rng, &TwoViewOptions { num_points: 5, ..Default::default() });
+        let s = synth::two_view(
+            &mut rng,
+            &TwoViewOptions {
+                num_points: 5,
+                ..Default::default()
+            },
+        );
         let (n1, n2) = (normalized(&s.camera1, &s.x1), normalized(&s.camera2, &s.x2));
         let a = essential_five_point(&n1, &n2);
         // Point order.
@@ -148,7 +183,11 @@ fn homography_dlt_and_decomposition() {
     let mut rng = synth::rng(16);
     for i in 0..INSTANCES {
         let n = if i % 2 == 0 { 4 } else { 30 };
-        let opt = TwoViewOptions { num_points: n, layout: Layout::Planar, ..varied_cameras(&mut rng) };
+        let opt = TwoViewOptions {
+            num_points: n,
+            layout: Layout::Planar,
+            ..varied_cameras(&mut rng)
+        };
         let s = synth::two_view(&mut rng, &opt);
         let (nrm, d) = s.plane.unwrap();
         let r = s.cam2_from_cam1.rotation_matrix();
@@ -169,7 +208,14 @@ fn homography_dlt_and_decomposition() {
         let (n1, n2) = (normalized(&s.camera1, &s.x1), normalized(&s.camera2, &s.x2));
         let cands = decompose_homography(&hn);
         let ok = cands.iter().any(|c| {
-            eprintln!("cand R err {:e} t {:?} vs {:?} n {:?} vs {:?}", angle_between_deg(&c.rotation, &r), c.translation, t/d, c.normal, nrm);
+            eprintln!(
+                "cand R err {:e} t {:?} vs {:?} n {:?} vs {:?}",
+                angle_between_deg(&c.rotation, &r),
+                c.translation,
+                t / d,
+                c.normal,
+                nrm
+            );
             angle_between_deg(&c.rotation, &r) < 1e-7
                 && (c.translation - t / d).norm() < 1e-8 * (1.0 + (t / d).norm())
                 && (c.normal - nrm).norm() < 1e-8
@@ -189,10 +235,19 @@ fn homography_dlt_and_decomposition() {
 fn rotation_from_homography_of_rotating_camera() {
     let mut rng = synth::rng(17);
     for _ in 0..INSTANCES {
-        let opt = TwoViewOptions { num_points: 4, baseline: 0.0, ..varied_cameras(&mut rng) };
+        let opt = TwoViewOptions {
+            num_points: 4,
+            baseline: 0.0,
+            ..varied_cameras(&mut rng)
+        };
         let s = synth::two_view(&mut rng, &opt);
         let h = homography_dlt(&s.x1, &s.x2).unwrap();
-        let r = rotation_from_homography(&h, &s.camera1.calibration_matrix(), &s.camera2.calibration_matrix()).unwrap();
+        let r = rotation_from_homography(
+            &h,
+            &s.camera1.calibration_matrix(),
+            &s.camera2.calibration_matrix(),
+        )
+        .unwrap();
         let e = angle_between_deg(&r, &s.cam2_from_cam1.rotation_matrix()).to_radians();
         assert!(e < TOL, "{e:e}");
     }
@@ -203,8 +258,15 @@ fn p3p_recovers_pose() {
     let mut rng = synth::rng(18);
     let mut counts = [0usize; 5];
     for i in 0..INSTANCES {
-        let s = synth::absolute_pose(&mut rng, &synth::AbsolutePoseOptions { num_points: 3, ..Default::default() });
-        let b: [Vector3<f64>; 3] = std::array::from_fn(|k| s.camera.unproject_bearing(&s.pixels[k]).unwrap());
+        let s = synth::absolute_pose(
+            &mut rng,
+            &synth::AbsolutePoseOptions {
+                num_points: 3,
+                ..Default::default()
+            },
+        );
+        let b: [Vector3<f64>; 3] =
+            std::array::from_fn(|k| s.camera.unproject_bearing(&s.pixels[k]).unwrap());
         let x: [Vector3<f64>; 3] = std::array::from_fn(|k| s.points[k]);
         let sols = p3p(&b, &x);
         counts[sols.len().min(4)] += 1;
@@ -212,12 +274,18 @@ fn p3p_recovers_pose() {
         let best = sols
             .iter()
             .map(|p| {
-                let dr = angle_between_deg(&p.rotation_matrix(), &truth.rotation_matrix()).to_radians();
-                let dt = (p.translation - truth.translation).norm() / truth.translation.norm().max(1.0);
+                let dr =
+                    angle_between_deg(&p.rotation_matrix(), &truth.rotation_matrix()).to_radians();
+                let dt =
+                    (p.translation - truth.translation).norm() / truth.translation.norm().max(1.0);
                 dr.max(dt)
             })
             .fold(f64::INFINITY, f64::min);
-        assert!(best < TOL, "instance {i}: {best:e} ({} solutions)", sols.len());
+        assert!(
+            best < TOL,
+            "instance {i}: {best:e} ({} solutions)",
+            sols.len()
+        );
         for p in &sols {
             for k in 0..3 {
                 let xc = p.transform_point(&x[k]);
@@ -233,7 +301,13 @@ fn dlt_resection_recovers_projection_and_pose() {
     let mut rng = synth::rng(19);
     for i in 0..INSTANCES {
         let n = if i % 2 == 0 { 6 } else { 40 };
-        let s = synth::absolute_pose(&mut rng, &synth::AbsolutePoseOptions { num_points: n, ..Default::default() });
+        let s = synth::absolute_pose(
+            &mut rng,
+            &synth::AbsolutePoseOptions {
+                num_points: n,
+                ..Default::default()
+            },
+        );
         let p = dlt_resection(&s.points, &s.pixels).expect("non-degenerate");
         let k = s.camera.calibration_matrix();
         let pt = k * s.cam_from_world.matrix3x4();
@@ -241,13 +315,31 @@ fn dlt_resection_recovers_projection_and_pose() {
         let err = (pn - ptn).norm().min((pn + ptn).norm());
         assert!(err < TOL, "instance {i}: {err:e}");
         let pose = pose_from_projection(&p, &k).unwrap();
-        assert!(angle_between_deg(&pose.rotation_matrix(), &s.cam_from_world.rotation_matrix()).to_radians() < 1e-8);
-        let norm: Vec<_> = s.pixels.iter().map(|q| s.camera.unproject(q).unwrap()).collect();
+        assert!(
+            angle_between_deg(&pose.rotation_matrix(), &s.cam_from_world.rotation_matrix())
+                .to_radians()
+                < 1e-8
+        );
+        let norm: Vec<_> = s
+            .pixels
+            .iter()
+            .map(|q| s.camera.unproject(q).unwrap())
+            .collect();
         let pose2 = pnp_dlt(&s.points, &norm).unwrap();
-        assert!((pose2.translation - s.cam_from_world.translation).norm() < 1e-8 * (1.0 + s.cam_from_world.translation.norm()));
+        assert!(
+            (pose2.translation - s.cam_from_world.translation).norm()
+                < 1e-8 * (1.0 + s.cam_from_world.translation.norm())
+        );
     }
     // Coplanar points leave the DLT undetermined.
-    let s = synth::absolute_pose(&mut rng, &synth::AbsolutePoseOptions { num_points: 20, layout: Layout::Planar, ..Default::default() });
+    let s = synth::absolute_pose(
+        &mut rng,
+        &synth::AbsolutePoseOptions {
+            num_points: 20,
+            layout: Layout::Planar,
+            ..Default::default()
+        },
+    );
     assert!(dlt_resection(&s.points, &s.pixels).is_none());
 }
 
@@ -261,12 +353,20 @@ fn triangulation_exact() {
         for (x, obs) in s.points.iter().zip(&s.observations) {
             let y = triangulate_dlt(&ps, obs).unwrap();
             assert!((y - x).norm() < TOL * x.norm().max(1.0));
-            let (c1, c2) = (s.cam_from_world[0].center(), s.cam_from_world[views - 1].center());
+            let (c1, c2) = (
+                s.cam_from_world[0].center(),
+                s.cam_from_world[views - 1].center(),
+            );
             let ray = |pose: &Rigid3, px: &Vector2<f64>| {
                 pose.rotation.inverse() * s.camera.unproject_bearing(px).unwrap()
             };
-            let m = triangulate_midpoint(&c1, &ray(&s.cam_from_world[0], &obs[0]), &c2, &ray(&s.cam_from_world[views - 1], &obs[views - 1]))
-                .unwrap();
+            let m = triangulate_midpoint(
+                &c1,
+                &ray(&s.cam_from_world[0], &obs[0]),
+                &c2,
+                &ray(&s.cam_from_world[views - 1], &obs[views - 1]),
+            )
+            .unwrap();
             assert!((m - x).norm() < TOL * x.norm().max(1.0));
             let ang = triangulation_angle(&c1, &c2, x);
             assert!(ang > 0.0 && ang < std::f64::consts::PI);
@@ -286,7 +386,13 @@ fn umeyama_kabsch_icp() {
     use rand::Rng;
     for _ in 0..INSTANCES {
         let src: Vec<Vector3<f64>> = (0..10)
-            .map(|_| Vector3::new(rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0)))
+            .map(|_| {
+                Vector3::new(
+                    rng.random_range(-1.0..1.0),
+                    rng.random_range(-1.0..1.0),
+                    rng.random_range(-1.0..1.0),
+                )
+            })
             .collect();
         let r = synth::random_rotation(&mut rng);
         let t = synth::random_unit_vector(&mut rng) * 3.0;
@@ -301,18 +407,27 @@ fn umeyama_kabsch_icp() {
         assert!(angle_between_deg(&k.rotation_matrix(), &r).to_radians() < TOL);
     }
     // Collinear points: no unique rotation.
-    let line: Vec<_> = (0..5).map(|i| Vector3::new(i as f64, 2.0 * i as f64, 0.0)).collect();
+    let line: Vec<_> = (0..5)
+        .map(|i| Vector3::new(i as f64, 2.0 * i as f64, 0.0))
+        .collect();
     assert!(umeyama(&line, &line, true).is_none());
     // ICP from a perturbed start, with the destination in another order.
     // Well-separated points (at least 0.25 apart), moved by less than half that.
     let mut src: Vec<Vector3<f64>> = Vec::new();
     while src.len() < 80 {
-        let p = Vector3::new(rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0), rng.random_range(-0.5..0.5));
+        let p = Vector3::new(
+            rng.random_range(-1.0..1.0),
+            rng.random_range(-1.0..1.0),
+            rng.random_range(-0.5..0.5),
+        );
         if src.iter().all(|q| (q - p).norm() > 0.25) {
             src.push(p);
         }
     }
-    let truth = Rigid3::from_rt(&synth::random_rotation_of_angle(&mut rng, 0.03), &Vector3::new(0.02, -0.01, 0.01));
+    let truth = Rigid3::from_rt(
+        &synth::random_rotation_of_angle(&mut rng, 0.03),
+        &Vector3::new(0.02, -0.01, 0.01),
+    );
     let mut dst: Vec<_> = src.iter().map(|p| truth.transform_point(p)).collect();
     dst.reverse();
     let res = icp(&src, &dst, &Rigid3::identity(), &IcpOptions::default()).unwrap();
@@ -330,17 +445,27 @@ fn tls_line_and_plane_fits() {
         let d = rng.random_range(-5.0..5.0);
         let u = n.cross(&Vector3::new(0.3, 0.5, 0.7)).normalize();
         let v = n.cross(&u);
-        let pts: Vec<_> = (0..20).map(|_| n * d + u * rng.random_range(-3.0..3.0) + v * rng.random_range(-3.0..3.0)).collect();
+        let pts: Vec<_> = (0..20)
+            .map(|_| n * d + u * rng.random_range(-3.0..3.0) + v * rng.random_range(-3.0..3.0))
+            .collect();
         let p = fit_plane(&pts).unwrap();
         let sign = p.normal.dot(&n).signum();
         assert!((p.normal * sign - n).norm() < TOL);
         assert!((p.offset * sign - d).abs() < TOL * 5.0);
         assert!(p.rms < 1e-9);
-        let l = fit_line_3d(&pts.iter().map(|q| n * d + u * q.dot(&u)).collect::<Vec<_>>()).unwrap();
+        let l = fit_line_3d(
+            &pts.iter()
+                .map(|q| n * d + u * q.dot(&u))
+                .collect::<Vec<_>>(),
+        )
+        .unwrap();
         assert!(l.direction.cross(&u).norm() < TOL);
-        let dir = Vector2::new(rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0)).normalize();
+        let dir =
+            Vector2::new(rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0)).normalize();
         let p0 = Vector2::new(rng.random_range(-9.0..9.0), rng.random_range(-9.0..9.0));
-        let l2: Vec<_> = (0..10).map(|_| p0 + dir * rng.random_range(-5.0..5.0)).collect();
+        let l2: Vec<_> = (0..10)
+            .map(|_| p0 + dir * rng.random_range(-5.0..5.0))
+            .collect();
         let f = fit_line_2d(&l2).unwrap();
         assert!((f.direction.x * dir.y - f.direction.y * dir.x).abs() < TOL);
         assert!(f.rms < 1e-9);
@@ -353,13 +478,33 @@ fn tls_line_and_plane_fits() {
 fn degenerate_inputs_are_rejected() {
     let mut rng = synth::rng(23);
     // All points on a plane: F is not determined by the 8-point algorithm.
-    let s = synth::two_view(&mut rng, &TwoViewOptions { num_points: 30, layout: Layout::Planar, ..Default::default() });
+    let s = synth::two_view(
+        &mut rng,
+        &TwoViewOptions {
+            num_points: 30,
+            layout: Layout::Planar,
+            ..Default::default()
+        },
+    );
     assert!(fundamental_eight_point(&s.x1, &s.x2).is_none());
     // Collinear points: no homography.
-    let s = synth::two_view(&mut rng, &TwoViewOptions { num_points: 10, layout: Layout::Collinear, ..Default::default() });
+    let s = synth::two_view(
+        &mut rng,
+        &TwoViewOptions {
+            num_points: 10,
+            layout: Layout::Collinear,
+            ..Default::default()
+        },
+    );
     assert!(homography_dlt(&s.x1, &s.x2).is_none());
     // Too few points, NaN, infinity.
-    let s = synth::two_view(&mut rng, &TwoViewOptions { num_points: 8, ..Default::default() });
+    let s = synth::two_view(
+        &mut rng,
+        &TwoViewOptions {
+            num_points: 8,
+            ..Default::default()
+        },
+    );
     assert!(fundamental_eight_point(&s.x1[..7], &s.x2[..7]).is_none());
     assert!(fundamental_seven_point(&s.x1[..6], &s.x2[..6]).is_empty());
     assert!(essential_five_point(&s.x1[..4], &s.x2[..4]).is_empty());
@@ -374,6 +519,14 @@ fn degenerate_inputs_are_rejected() {
     let b = [Vector3::new(f64::NAN, 0.0, 1.0), Vector3::z(), Vector3::x()];
     assert!(p3p(&b, &[Vector3::x(), Vector3::y(), Vector3::z()]).is_empty());
     // Coincident world points.
-    assert!(p3p(&[Vector3::z(), Vector3::new(0.1, 0.0, 1.0), Vector3::new(0.0, 0.1, 1.0)], &[Vector3::x(); 3]).is_empty());
+    assert!(p3p(
+        &[
+            Vector3::z(),
+            Vector3::new(0.1, 0.0, 1.0),
+            Vector3::new(0.0, 0.1, 1.0)
+        ],
+        &[Vector3::x(); 3]
+    )
+    .is_empty());
     let _ = skew(&Vector3::x());
 }

@@ -40,7 +40,9 @@ pub fn random_unit_vector(rng: &mut SceneRng) -> Vector3<f64> {
 /// A uniformly random rotation matrix.
 pub fn random_rotation(rng: &mut SceneRng) -> Matrix3<f64> {
     let q = nalgebra::Quaternion::new(gaussian(rng), gaussian(rng), gaussian(rng), gaussian(rng));
-    nalgebra::UnitQuaternion::from_quaternion(q).to_rotation_matrix().into_inner()
+    nalgebra::UnitQuaternion::from_quaternion(q)
+        .to_rotation_matrix()
+        .into_inner()
 }
 
 /// A rotation of exactly `angle` radians about a random axis.
@@ -51,7 +53,11 @@ pub fn random_rotation_of_angle(rng: &mut SceneRng, angle: f64) -> Matrix3<f64> 
 /// A rotation whose optical axis (+z) points along `dir`, with a random roll.
 pub fn look_along(rng: &mut SceneRng, dir: &Vector3<f64>) -> Matrix3<f64> {
     let z = dir.normalize();
-    let helper = if z.x.abs() < 0.9 { Vector3::x() } else { Vector3::y() };
+    let helper = if z.x.abs() < 0.9 {
+        Vector3::x()
+    } else {
+        Vector3::y()
+    };
     let x0 = helper.cross(&z).normalize();
     let y0 = z.cross(&x0);
     let roll: f64 = rng.random_range(-std::f64::consts::PI..std::f64::consts::PI);
@@ -64,8 +70,13 @@ pub fn look_along(rng: &mut SceneRng, dir: &Vector3<f64>) -> Matrix3<f64> {
 
 /// A 640x480 pinhole camera with a 60-degree horizontal field of view.
 pub fn default_camera() -> Camera {
-    Camera::new(parallax_geometry::CameraModel::Pinhole, 640, 480, &[554.0, 554.0, 320.0, 240.0])
-        .expect("valid camera")
+    Camera::new(
+        parallax_geometry::CameraModel::Pinhole,
+        640,
+        480,
+        &[554.0, 554.0, 320.0, 240.0],
+    )
+    .expect("valid camera")
 }
 
 /// How the points of a scene are laid out.
@@ -134,8 +145,13 @@ fn in_image(cam: &Camera, p: &Vector2<f64>) -> bool {
 }
 
 fn sample_point(rng: &mut SceneRng, cam: &Camera, depth: (f64, f64)) -> Vector3<f64> {
-    let px = Vector2::new(rng.random_range(0.0..cam.width as f64), rng.random_range(0.0..cam.height as f64));
-    let n = cam.unproject(&px).expect("camera is invertible over its image");
+    let px = Vector2::new(
+        rng.random_range(0.0..cam.width as f64),
+        rng.random_range(0.0..cam.height as f64),
+    );
+    let n = cam
+        .unproject(&px)
+        .expect("camera is invertible over its image");
     Vector3::new(n.x, n.y, 1.0) * rng.random_range(depth.0..depth.1)
 }
 
@@ -194,7 +210,9 @@ pub fn two_view(rng: &mut SceneRng, opt: &TwoViewOptions) -> TwoViewScene {
                 Layout::Collinear => line.0 + line.1 * rng.random_range(-3.0..3.0),
             };
             let x2c = pose.transform_point(&x);
-            let (Some(p1), Some(p2)) = (c1.project(&x), c2.project(&x2c)) else { continue };
+            let (Some(p1), Some(p2)) = (c1.project(&x), c2.project(&x2c)) else {
+                continue;
+            };
             if !in_image(c1, &p1) || !in_image(c2, &p2) || x.z < 0.5 || x2c.z < 0.5 {
                 continue;
             }
@@ -204,7 +222,10 @@ pub fn two_view(rng: &mut SceneRng, opt: &TwoViewOptions) -> TwoViewScene {
             let p1n = noisy(rng, p1);
             let outlier = rng.random::<f64>() < opt.outlier_ratio;
             let p2n = if outlier {
-                Vector2::new(rng.random_range(0.0..c2.width as f64), rng.random_range(0.0..c2.height as f64))
+                Vector2::new(
+                    rng.random_range(0.0..c2.width as f64),
+                    rng.random_range(0.0..c2.height as f64),
+                )
             } else {
                 noisy(rng, p2)
             };
@@ -229,7 +250,13 @@ pub struct AbsolutePoseOptions {
 
 impl Default for AbsolutePoseOptions {
     fn default() -> Self {
-        Self { num_points: 200, noise_px: 0.0, outlier_ratio: 0.0, layout: Layout::General, camera: default_camera() }
+        Self {
+            num_points: 200,
+            noise_px: 0.0,
+            outlier_ratio: 0.0,
+            layout: Layout::General,
+            camera: default_camera(),
+        }
     }
 }
 
@@ -257,7 +284,10 @@ pub fn absolute_pose(rng: &mut SceneRng, opt: &AbsolutePoseOptions) -> AbsoluteP
             camera2: opt.camera.clone(),
         },
     );
-    let world_from_cam = Rigid3::from_rt(&random_rotation(rng), &(random_unit_vector(rng) * rng.random_range(0.0..10.0)));
+    let world_from_cam = Rigid3::from_rt(
+        &random_rotation(rng),
+        &(random_unit_vector(rng) * rng.random_range(0.0..10.0)),
+    );
     let cam_from_world = world_from_cam.inverse();
     let mut scene = AbsolutePoseScene {
         camera: opt.camera.clone(),
@@ -270,7 +300,10 @@ pub fn absolute_pose(rng: &mut SceneRng, opt: &AbsolutePoseOptions) -> AbsoluteP
         scene.points.push(world_from_cam.transform_point(x));
         let outlier = rng.random::<f64>() < opt.outlier_ratio;
         let px = if outlier {
-            Vector2::new(rng.random_range(0.0..opt.camera.width as f64), rng.random_range(0.0..opt.camera.height as f64))
+            Vector2::new(
+                rng.random_range(0.0..opt.camera.width as f64),
+                rng.random_range(0.0..opt.camera.height as f64),
+            )
         } else {
             p + Vector2::new(gaussian(rng), gaussian(rng)) * opt.noise_px
         };
@@ -291,11 +324,21 @@ pub struct MultiViewScene {
 }
 
 /// `num_views` cameras on an arc of radius 10 looking at points near the origin.
-pub fn multi_view(rng: &mut SceneRng, num_views: usize, num_points: usize, noise_px: f64, arc_deg: f64) -> MultiViewScene {
+pub fn multi_view(
+    rng: &mut SceneRng,
+    num_views: usize,
+    num_points: usize,
+    noise_px: f64,
+    arc_deg: f64,
+) -> MultiViewScene {
     let camera = default_camera();
     let mut poses = Vec::with_capacity(num_views);
     for i in 0..num_views {
-        let a = if num_views > 1 { (i as f64 / (num_views - 1) as f64 - 0.5) * arc_deg.to_radians() } else { 0.0 };
+        let a = if num_views > 1 {
+            (i as f64 / (num_views - 1) as f64 - 0.5) * arc_deg.to_radians()
+        } else {
+            0.0
+        };
         let c = Vector3::new(10.0 * a.sin(), rng.random_range(-0.5..0.5), -10.0 * a.cos());
         let dir = -c + random_unit_vector(rng) * 0.3;
         let r = look_along(rng, &dir);
@@ -304,17 +347,34 @@ pub fn multi_view(rng: &mut SceneRng, num_views: usize, num_points: usize, noise
     let mut points = Vec::with_capacity(num_points);
     let mut observations = Vec::with_capacity(num_points);
     while points.len() < num_points {
-        let x = Vector3::new(rng.random_range(-2.0..2.0), rng.random_range(-2.0..2.0), rng.random_range(-2.0..2.0));
+        let x = Vector3::new(
+            rng.random_range(-2.0..2.0),
+            rng.random_range(-2.0..2.0),
+            rng.random_range(-2.0..2.0),
+        );
         let obs: Option<Vec<_>> = poses
             .iter()
-            .map(|p: &Rigid3| camera.project(&p.transform_point(&x)).filter(|q| in_image(&camera, q)))
+            .map(|p: &Rigid3| {
+                camera
+                    .project(&p.transform_point(&x))
+                    .filter(|q| in_image(&camera, q))
+            })
             .collect();
         if let Some(obs) = obs {
             points.push(x);
-            observations.push(obs.into_iter().map(|q| q + Vector2::new(gaussian(rng), gaussian(rng)) * noise_px).collect());
+            observations.push(
+                obs.into_iter()
+                    .map(|q| q + Vector2::new(gaussian(rng), gaussian(rng)) * noise_px)
+                    .collect(),
+            );
         }
     }
-    MultiViewScene { camera, cam_from_world: poses, points, observations }
+    MultiViewScene {
+        camera,
+        cam_from_world: poses,
+        points,
+        observations,
+    }
 }
 
 #[cfg(test)]
@@ -324,7 +384,14 @@ mod tests {
     #[test]
     fn two_view_truth_is_consistent() {
         let mut r = rng(3);
-        let s = two_view(&mut r, &TwoViewOptions { outlier_ratio: 0.3, num_points: 500, ..Default::default() });
+        let s = two_view(
+            &mut r,
+            &TwoViewOptions {
+                outlier_ratio: 0.3,
+                num_points: 500,
+                ..Default::default()
+            },
+        );
         assert_eq!(s.points.len(), 500);
         let frac = s.num_inliers() as f64 / 500.0;
         assert!((0.6..0.8).contains(&frac), "{frac}");
@@ -332,18 +399,34 @@ mod tests {
             let p1 = s.camera1.project(&s.points[i]).unwrap();
             assert!((p1 - s.x1[i]).norm() < 1e-9);
             if s.is_inlier[i] {
-                let p2 = s.camera2.project(&s.cam2_from_cam1.transform_point(&s.points[i])).unwrap();
+                let p2 = s
+                    .camera2
+                    .project(&s.cam2_from_cam1.transform_point(&s.points[i]))
+                    .unwrap();
                 assert!((p2 - s.x2[i]).norm() < 1e-9);
             }
         }
         // Same seed, same scene.
-        let s2 = two_view(&mut rng(3), &TwoViewOptions { outlier_ratio: 0.3, num_points: 500, ..Default::default() });
+        let s2 = two_view(
+            &mut rng(3),
+            &TwoViewOptions {
+                outlier_ratio: 0.3,
+                num_points: 500,
+                ..Default::default()
+            },
+        );
         assert_eq!(s.x2, s2.x2);
     }
 
     #[test]
     fn planar_points_lie_on_plane() {
-        let s = two_view(&mut rng(4), &TwoViewOptions { layout: Layout::Planar, ..Default::default() });
+        let s = two_view(
+            &mut rng(4),
+            &TwoViewOptions {
+                layout: Layout::Planar,
+                ..Default::default()
+            },
+        );
         let (n, d) = s.plane.unwrap();
         assert!(s.points.iter().all(|x| (n.dot(x) - d).abs() < 1e-9));
     }
