@@ -32,13 +32,20 @@ impl Rigid3 {
     pub fn from_rt(r: &Matrix3<f64>, t: &Vector3<f64>) -> Self {
         let rot = nalgebra::Rotation3::from_matrix_unchecked(*r);
         let q = UnitQuaternion::from_rotation_matrix(&rot);
-        Self { rotation: UnitQuaternion::new_normalize(q.into_inner()), translation: *t }
+        Self {
+            rotation: UnitQuaternion::new_normalize(q.into_inner()),
+            translation: *t,
+        }
     }
 
     /// From any matrix near a rotation (projected onto SO(3) first) and a translation.
     pub fn from_rt_orthonormalized(r: &Matrix3<f64>, t: &Vector3<f64>) -> Self {
-        let rot = nalgebra::Rotation3::from_matrix_eps(r, 1e-15, 100, nalgebra::Rotation3::identity());
-        Self { rotation: UnitQuaternion::from_rotation_matrix(&rot), translation: *t }
+        let rot =
+            nalgebra::Rotation3::from_matrix_eps(r, 1e-15, 100, nalgebra::Rotation3::identity());
+        Self {
+            rotation: UnitQuaternion::from_rotation_matrix(&rot),
+            translation: *t,
+        }
     }
 
     pub fn rotation_matrix(&self) -> Matrix3<f64> {

@@ -22,7 +22,11 @@ fn cauchy(s: f64, c: f64) -> (f64, f64) {
 }
 
 fn lm_options(opt: &RefineOptions) -> LmOptions {
-    LmOptions { max_iterations: opt.max_iterations, function_tolerance: 1e-10, ..Default::default() }
+    LmOptions {
+        max_iterations: opt.max_iterations,
+        function_tolerance: 1e-10,
+        ..Default::default()
+    }
 }
 
 /// Squared Sampson error in pixels of `x2^T E x1 = 0` for normalised points,
@@ -427,7 +431,12 @@ impl Estimator for FundamentalEstimator {
     fn residual_sq(&self, f: &Matrix3<f64>, i: usize) -> f64 {
         solvers::sampson_error_sq(f, &self.x1[i], &self.x2[i])
     }
-    fn refine(&self, f: &Matrix3<f64>, inliers: &[usize], opt: &RefineOptions) -> Option<Matrix3<f64>> {
+    fn refine(
+        &self,
+        f: &Matrix3<f64>,
+        inliers: &[usize],
+        opt: &RefineOptions,
+    ) -> Option<Matrix3<f64>> {
         if inliers.len() < 8 {
             return None;
         }
@@ -598,7 +607,9 @@ impl Estimator for HomographyEstimator {
     fn is_degenerate(&self, s: &[usize]) -> bool {
         const TRIPLES: [[usize; 3]; 4] = [[1, 2, 3], [0, 2, 3], [0, 1, 3], [0, 1, 2]];
         [&self.x1, &self.x2].iter().any(|pts| {
-            TRIPLES.iter().any(|t| Self::collinear(&pts[s[t[0]]], &pts[s[t[1]]], &pts[s[t[2]]]))
+            TRIPLES
+                .iter()
+                .any(|t| Self::collinear(&pts[s[t[0]]], &pts[s[t[1]]], &pts[s[t[2]]]))
         })
     }
     fn minimal_solve(&self, sample: &[usize], models: &mut Vec<HomographyModel>) {

@@ -34,7 +34,12 @@ pub trait Estimator {
         false
     }
     /// Non-linear refinement on the given inliers; `None` if it fails.
-    fn refine(&self, model: &Self::Model, inliers: &[usize], opt: &RefineOptions) -> Option<Self::Model>;
+    fn refine(
+        &self,
+        model: &Self::Model,
+        inliers: &[usize],
+        opt: &RefineOptions,
+    ) -> Option<Self::Model>;
 }
 
 /// Options of a refinement: the scale of its Cauchy loss (in the units of the
@@ -47,7 +52,10 @@ pub struct RefineOptions {
 
 impl Default for RefineOptions {
     fn default() -> Self {
-        Self { loss_scale: f64::INFINITY, max_iterations: 30 }
+        Self {
+            loss_scale: f64::INFINITY,
+            max_iterations: 30,
+        }
     }
 }
 
@@ -232,16 +240,23 @@ fn local_optimization<E: Estimator>(
         return improvements;
     }
     let mut subset = Vec::with_capacity(subset_size);
-    let probe = RefineOptions { max_iterations: 10, ..*ropt };
+    let probe = RefineOptions {
+        max_iterations: 10,
+        ..*ropt
+    };
     for _ in 0..10 {
         subset.clear();
         draw_sample(rng, pool.len(), subset_size, &mut subset);
         for s in subset.iter_mut() {
             *s = pool[*s];
         }
-        let Some(r) = est.refine(&cand.0, &subset, &probe) else { continue };
+        let Some(r) = est.refine(&cand.0, &subset, &probe) else {
+            continue;
+        };
         // Only a subset fit that beats the current model is worth iterating.
-        let Some(sr) = score(est, &r, t2, cand.1.score) else { continue };
+        let Some(sr) = score(est, &r, t2, cand.1.score) else {
+            continue;
+        };
         let (m, s, _) = iterate(r, sr, inl);
         *cand = (m, s);
         improvements += 1;
@@ -269,8 +284,14 @@ pub fn ransac<E: Estimator>(
     }
     let t2 = opt.threshold * opt.threshold;
     let loss = opt.threshold * opt.loss_scale_fraction;
-    let light = RefineOptions { loss_scale: loss, max_iterations: 5 };
-    let full = RefineOptions { loss_scale: loss, max_iterations: 30 };
+    let light = RefineOptions {
+        loss_scale: loss,
+        max_iterations: 5,
+    };
+    let full = RefineOptions {
+        loss_scale: loss,
+        max_iterations: 30,
+    };
     let mut rng = ChaCha8Rng::seed_from_u64(opt.seed);
     let mut sample = Vec::with_capacity(k);
     let mut models = Vec::with_capacity(10);
@@ -319,7 +340,9 @@ pub fn ransac<E: Estimator>(
         }
     }
     let Some(mut best) = best else {
-        return Err(RansacError::NoModel("the correspondences may be degenerate"));
+        return Err(RansacError::NoModel(
+            "the correspondences may be degenerate",
+        ));
     };
     if opt.local_optimization && best.1.num_inliers > k {
         lo_improvements += local_optimization(est, &mut best, t2, &full, &mut rng, &mut inl);

@@ -35,7 +35,16 @@ fn oracle<E: Estimator>(est: &E, truth: &E::Model) -> E::Model {
         let inl: Vec<usize> = (0..est.num_data())
             .filter(|&i| est.residual_sq(&m, i) < 16.0)
             .collect();
-        m = est.refine(&m, &inl, &RefineOptions { loss_scale: 2.0, max_iterations: 30 }).unwrap();
+        m = est
+            .refine(
+                &m,
+                &inl,
+                &RefineOptions {
+                    loss_scale: 2.0,
+                    max_iterations: 30,
+                },
+            )
+            .unwrap();
     }
     m
 }
