@@ -559,10 +559,12 @@ impl LeastSquares<8> for HProblem<'_> {
             }
             // Back to pixels: image-2 errors divide by s2, image-1 errors by s1 (above).
             let res = nalgebra::Vector4::new(e1.x / s2, e1.y / s2, e2.x / s1, e2.y / s1);
-            let (rho, w) = cauchy(res.norm_squared(), self.loss);
+            // The loss acts on the scored residual, half the symmetric transfer error,
+            // so that its scale means the same as for the threshold.
+            let (rho, w) = cauchy(0.5 * res.norm_squared(), self.loss);
             jtj.gemm_tr(w, &j, &j, 1.0);
             jtr.gemv_tr(w, &j, &res, 1.0);
-            cost += 0.5 * rho;
+            cost += rho;
         }
         cost
     }
@@ -576,7 +578,7 @@ impl LeastSquares<8> for HProblem<'_> {
                 let q = st.h_inv * Vector3::new(b.x, b.y, 1.0);
                 let e1 = (Vector2::new(p.x / p.z, p.y / p.z) - b) / s2;
                 let e2 = (Vector2::new(q.x / q.z, q.y / q.z) - a) / s1;
-                0.5 * cauchy(e1.norm_squared() + e2.norm_squared(), self.loss).0
+                cauchy(0.5 * (e1.norm_squared() + e2.norm_squared()), self.loss).0
             })
             .sum()
     }
