@@ -1,0 +1,166 @@
+//! A single-channel floating-point image and the filters the scale space needs.
+
+use rayon::prelude::*;
+
+/// A grey image with intensities in `[0, 1]`, stored row-major.
+#[derive(Clone, Debug, PartialEq)]
+pub struct GrayImage {
+    pub width: usize,
+    pub height: usize,
+    pub data: Vec<f32>,
+}
+
+impl GrayImage {
+    pub fn new(width: usize, height: usize) -> Self {
+        Self { width, height, data: vec![0.0; width * height] }
+    }
+
+    /// Wraps row-major data; `None` if the size does not match.
+    pub fn from_data(width: usize, height: usize, data: Vec<f32>) -> Option<Self> {
+        (data.len() == width * height).then_some(Self { width, height, data })
+    }
+
+    #[inline]
+    pub fn at(&self, x: usize, y: usize) -> f32 {
+        self.data[y * self.width + x]
+    }
+
+    #[inline]
+    pub fn row(&self, y: usize) -> &[f32] {
+        &self.data[y * self.width..(y + 1) * self.width]
+    }
+
+    /// Bilinear sample at continuous array coordinates (pixel centres at integers), clamped.
+    pub fn sample(&self, x: f32, y: f32) -> f32 {
+        let x = x.clamp(0.0, (self.width - 1) as f32);
+        let y = y.clamp(0.0, (self.height - 1) as f32);
+        let (x0, y0) = (x.floor() as usize, y.floor() as usize);
+        let (x1, y1) = ((x0 + 1).min(self.width - 1), (y0 + 1).min(self.height - 1));
+        let (fx, fy) = (x - x0 as f32, y - y0 as f32);
+        let a = self.at(x0, y0) * (1.0 - fx) + self.at(x1, y0) * fx;
+        let b = self.at(x0, y1) * (1.0 - fx) + self.at(x1, y1) * fx;
+        a * (1.0 - fy) + b * fy
+    }
+
+    /// Standard deviation of the intensities (a measure of texture).
+    pub fn std_dev(&self) -> f32 {
+        let n = self.data.len().max(1) as f64;
+        let mean = self.data.iter().map(|&v| v as f64).sum::<f64>() / n;
+        let var = self.data.iter().map(|&v| (v as f64 - mean).powi(2)).sum::<f64>() / n;
+        var.sqrt() as f32
+    }
+
+    /// Every second pixel in both directions (the SIFT octave step, after blurring).
+    pub fn decimate(&self) -> GrayImage {
+        let (w, h) = (self.width.div_ceil(2), self.height.div_ceil(2));
+        let mut out = GrayImage::new(w, h);
+        out.data.par_chunks_mut(w).enumerate().for_each(|(y, row)| {
+            let src = self.row(2 * y);
+            for (x, v) in row.iter_mut().enumerate() {
+                *v = src[2 * x];
+            }
+        });
+        out
+    }
+
+    /// Mean of 2x2 blocks (anti-aliased halving, used to downscale large inputs).
+    pub fn half_box(&self) -> GrayImage {
+        let (w, h) = (self.width / 2, self.height / 2);
+        let mut out = GrayImage::new(w.max(1), h.max(1));
+        out.data.par_chunks_mut(w.max(1)).enumerate().for_each(|(y, row)| {
+            let (a, b) = (self.row((2 * y).min(self.height - 1)), self.row((2 * y + 1).min(self.height - 1)));
+            for (x, v) in row.iter_mut().enumerate() {
+                *v = 0.25 * (a[2 * x] + a[2 * x + 1] + b[2 * x] + b[2 * x + 1]);
+            }
+        });
+        out
+    }
+
+    /// Bilinear upsampling by 2 (array coordinates: output pixel i sits at input i/2).
+    pub fn upsample2(&self) -> GrayImage {
+        let (w, h) = (self.width * 2, self.height * 2);
+        let mut out = GrayImage::new(w, h);
+        out.data.par_chunks_mut(w).enumerate().for_each(|(y, row)| {
+            let sy = y as f32 * 0.5;
+            for (x, v) in row.iter_mut().enumerate() {
+                *v = self.sample(x as f32 * 0.5, sy);
+            }
+        });
+        out
+    }
+
+    /// Separable Gaussian blur with standard deviation `sigma` (pixels), edges clamped.
+    pub fn gaussian_blur(&self, sigma: f32) -> GrayImage {
+        if sigma <= 0.0 {
+            return self.clone();
+        }
+        let kernel = gaussian_kernel(sigma);
+        let r = kernel.len() / 2;
+        let (w, h) = (self.width, self.height);
+        // Horizontal pass into a temporary image: each row padded by clamping, then
+        // accumulated tap by tap so that the inner loop vectorises.
+        let mut tmp = GrayImage::new(w, h);
+        tmp.data.par_chunks_mut(w).enumerate().for_each_init(
+            || vec![0f32; w + 2 * r],
+            |padded, (y, out)| {
+                let src = self.row(y);
+                for (i, p) in padded.iter_mut().enumerate() {
+                    *p = src[i.saturating_sub(r).min(w - 1)];
+                }
+                out.fill(0.0);
+                for (k, &kv) in kernel.iter().enumerate() {
+                    let seg = &padded[k..k + w];
+                    for (o, &s) in out.iter_mut().zip(seg) {
+                        *o += kv * s;
+                    }
+                }
+            },
+        );
+        // Vertical pass: output row y accumulates kernel-weighted input rows.
+        let mut out = GrayImage::new(w, h);
+        out.data.par_chunks_mut(w).enumerate().for_each(|(y, orow)| {
+            for (k, &kv) in kernel.iter().enumerate() {
+                let sy = (y + k).saturating_sub(r).min(h - 1);
+                let src = tmp.row(sy);
+                for (o, &s) in orow.iter_mut().zip(src) {
+                    *o += kv * s;
+                }
+            }
+        });
+        out
+    }
+}
+
+/// Normalised Gaussian kernel of radius `ceil(4 sigma)`.
+pub fn gaussian_kernel(sigma: f32) -> Vec<f32> {
+    let r = (4.0 * sigma).ceil().max(1.0) as i32;
+    let mut k: Vec<f32> = (-r..=r).map(|i| (-(i * i) as f32 / (2.0 * sigma * sigma)).exp()).collect();
+    let s: f32 = k.iter().sum();
+    for v in k.iter_mut() {
+        *v /= s;
+    }
+    k
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn blur_preserves_mean_and_smooths() {
+        let mut img = GrayImage::new(64, 48);
+        for y in 0..48 {
+            for x in 0..64 {
+                img.data[y * 64 + x] = if (x / 4 + y / 4) % 2 == 0 { 1.0 } else { 0.0 };
+            }
+        }
+        let b = img.gaussian_blur(2.0);
+        let m0: f32 = img.data.iter().sum::<f32>() / img.data.len() as f32;
+        let m1: f32 = b.data.iter().sum::<f32>() / b.data.len() as f32;
+        assert!((m0 - m1).abs() < 0.01);
+        assert!(b.std_dev() < 0.2 * img.std_dev());
+        // A constant image stays constant.
+        let c = GrayImage::from_data(10, 10, vec![0.3; 100]).unwrap().gaussian_blur(1.5);
+        assert!(c.data.iter().all(|&v| (v - 0.3).abs() < 1e-6));
+    }
+}

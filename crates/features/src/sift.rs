@@ -1,0 +1,469 @@
+//! SIFT (Lowe 2004): DoG extrema in a Gaussian scale space with an optionally
+//! upsampled first octave, sub-pixel/sub-scale refinement by a quadratic fit,
+//! contrast and edge rejection, orientation histograms (every peak above 80 %),
+//! and 4x4x8 descriptors with trilinear binning, normalisation and clipping
+//! (RootSIFT optional, Arandjelović & Zisserman 2012). Defaults follow COLMAP's
+//! CPU SIFT (VLFeat) where they matter for matching quality.
+
+use crate::image::GrayImage;
+use rayon::prelude::*;
+
+/// Length of a SIFT descriptor.
+pub const DESCRIPTOR_SIZE: usize = 128;
+
+/// Options of [`extract_sift`].
+#[derive(Clone, Debug)]
+pub struct SiftOptions {
+    /// Keep at most this many features (the strongest, spread over the image). Default 8192.
+    pub max_features: usize,
+    /// First octave: -1 upsamples the image by 2 (more, finer features), 0 starts at the
+    /// input resolution. `None` (default): -1 for images up to 2000 px on the long side, else 0.
+    pub first_octave: Option<i32>,
+    /// Scales per octave. Default 3.
+    pub octave_resolution: usize,
+    /// DoG contrast threshold on [0, 1] intensities. Default 0.02 / octave_resolution.
+    pub peak_threshold: f32,
+    /// Ratio of principal curvatures above which a keypoint is an edge. Default 10.
+    pub edge_threshold: f32,
+    /// Orientations kept per keypoint (peaks above 80 % of the maximum). Default 2.
+    pub max_orientations: usize,
+    /// RootSIFT (L1 normalisation then square root). Default true.
+    pub root_sift: bool,
+}
+
+impl Default for SiftOptions {
+    fn default() -> Self {
+        Self {
+            max_features: 8192,
+            first_octave: None,
+            octave_resolution: 3,
+            peak_threshold: 0.02 / 3.0,
+            edge_threshold: 10.0,
+            max_orientations: 2,
+            root_sift: true,
+        }
+    }
+}
+
+/// A keypoint in the pixels of the input image (centre of the top-left pixel at (0.5, 0.5)).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Keypoint {
+    pub x: f32,
+    pub y: f32,
+    /// Gaussian scale (sigma) in input pixels.
+    pub scale: f32,
+    /// Orientation in radians (image axes: x right, y down).
+    pub orientation: f32,
+    /// |DoG| at the refined extremum (used to keep the strongest).
+    pub response: f32,
+}
+
+/// Keypoints with their descriptors, stored as one contiguous array
+/// (`descriptors[i * 128 .. (i + 1) * 128]`, unit L2 norm scaled by 512 and clamped to u8).
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Features {
+    pub keypoints: Vec<Keypoint>,
+    pub descriptors: Vec<u8>,
+}
+
+impl Features {
+    pub fn len(&self) -> usize {
+        self.keypoints.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.keypoints.is_empty()
+    }
+
+    pub fn descriptor(&self, i: usize) -> &[u8] {
+        &self.descriptors[i * DESCRIPTOR_SIZE..(i + 1) * DESCRIPTOR_SIZE]
+    }
+}
+
+const SIGMA0: f32 = 1.6;
+const ASSUMED_BLUR: f32 = 0.5;
+const BORDER: usize = 5;
+
+struct Octave {
+    /// Octave index relative to the input (`o + first_octave`): pixel size 2^index.
+    index: i32,
+    gauss: Vec<GrayImage>,
+    dog: Vec<GrayImage>,
+}
+
+fn build_octaves(image: &GrayImage, first_octave: i32, s: usize) -> Vec<Octave> {
+    let mut base = match first_octave {
+        -1 => image.upsample2(),
+        _ => {
+            let mut b = image.clone();
+            for _ in 0..first_octave.max(0) {
+                b = b.half_box();
+            }
+            b
+        }
+    };
+    let sigma_in = ASSUMED_BLUR * 2f32.powi(-first_octave);
+    base = base.gaussian_blur((SIGMA0 * SIGMA0 - sigma_in * sigma_in).max(0.01).sqrt());
+    let k = 2f32.powf(1.0 / s as f32);
+    let mut octaves = Vec::new();
+    let mut index = first_octave;
+    while base.width >= 2 * BORDER + 8 && base.height >= 2 * BORDER + 8 {
+        let mut gauss = Vec::with_capacity(s + 3);
+        gauss.push(base);
+        for i in 1..s + 3 {
+            let prev = SIGMA0 * k.powi(i as i32 - 1);
+            let cur = prev * k;
+            let g = gauss[i - 1].gaussian_blur((cur * cur - prev * prev).sqrt());
+            gauss.push(g);
+        }
+        let dog: Vec<GrayImage> = (0..s + 2)
+            .into_par_iter()
+            .map(|i| {
+                let (a, b) = (&gauss[i], &gauss[i + 1]);
+                let data = b.data.iter().zip(&a.data).map(|(x, y)| x - y).collect();
+                GrayImage::from_data(a.width, a.height, data).expect("same size")
+            })
+            .collect();
+        base = gauss[s].decimate();
+        octaves.push(Octave { index, gauss, dog });
+        index += 1;
+    }
+    octaves
+}
+
+/// A refined extremum in octave coordinates.
+#[derive(Clone, Copy)]
+struct Extremum {
+    octave: usize,
+    x: f32,
+    y: f32,
+    /// Continuous scale index within the octave (1..=s).
+    s: f32,
+    response: f32,
+}
+
+fn is_extremum(dog: &[GrayImage], si: usize, x: usize, y: usize, v: f32) -> bool {
+    let w = dog[si].width;
+    for d in &dog[si - 1..=si + 1] {
+        let rows = [&d.data[(y - 1) * w..], &d.data[y * w..], &d.data[(y + 1) * w..]];
+        for r in rows {
+            for &n in &r[x - 1..=x + 1] {
+                if (v > 0.0 && n > v) || (v < 0.0 && n < v) {
+                    return false;
+                }
+            }
+        }
+    }
+    // Strictly the extreme value: reject plateaus equal to a neighbour at the same scale.
+    let c = &dog[si];
+    for (dx, dy) in [(0, 1), (2, 1), (1, 0), (1, 2)] {
+        if c.at(x + dx - 1, y + dy - 1) == v {
+            return false;
+        }
+    }
+    true
+}
+
+fn refine(oct: &Octave, o: usize, mut x: usize, mut y: usize, mut si: usize, s: usize, opt: &SiftOptions) -> Option<Extremum> {
+    let dog = &oct.dog;
+    let (w, h) = (dog[0].width, dog[0].height);
+    for _ in 0..5 {
+        let d = |ds: isize, dx: isize, dy: isize| {
+            dog[(si as isize + ds) as usize].at((x as isize + dx) as usize, (y as isize + dy) as usize)
+        };
+        let v = d(0, 0, 0);
+        let gx = 0.5 * (d(0, 1, 0) - d(0, -1, 0));
+        let gy = 0.5 * (d(0, 0, 1) - d(0, 0, -1));
+        let gs = 0.5 * (d(1, 0, 0) - d(-1, 0, 0));
+        let hxx = d(0, 1, 0) + d(0, -1, 0) - 2.0 * v;
+        let hyy = d(0, 0, 1) + d(0, 0, -1) - 2.0 * v;
+        let hss = d(1, 0, 0) + d(-1, 0, 0) - 2.0 * v;
+        let hxy = 0.25 * (d(0, 1, 1) - d(0, -1, 1) - d(0, 1, -1) + d(0, -1, -1));
+        let hxs = 0.25 * (d(1, 1, 0) - d(1, -1, 0) - d(-1, 1, 0) + d(-1, -1, 0));
+        let hys = 0.25 * (d(1, 0, 1) - d(1, 0, -1) - d(-1, 0, 1) + d(-1, 0, -1));
+        // Solve H * off = -g (3x3, Cramer's rule).
+        let det = hxx * (hyy * hss - hys * hys) - hxy * (hxy * hss - hys * hxs) + hxs * (hxy * hys - hyy * hxs);
+        if det.abs() < 1e-12 {
+            return None;
+        }
+        let inv = |a: f32, b: f32, c: f32| {
+            // Solves with right-hand side (a, b, c).
+            let ox = (a * (hyy * hss - hys * hys) - hxy * (b * hss - hys * c) + hxs * (b * hys - hyy * c)) / det;
+            let oy = (hxx * (b * hss - hys * c) - a * (hxy * hss - hys * hxs) + hxs * (hxy * c - b * hxs)) / det;
+            let os = (hxx * (hyy * c - b * hys) - hxy * (hxy * c - b * hxs) + a * (hxy * hys - hyy * hxs)) / det;
+            (ox, oy, os)
+        };
+        let (ox, oy, os) = inv(-gx, -gy, -gs);
+        if ox.abs() > 0.6 || oy.abs() > 0.6 || os.abs() > 0.6 {
+            let nx = x as isize + ox.round() as isize;
+            let ny = y as isize + oy.round() as isize;
+            let ns = si as isize + os.round() as isize;
+            if nx < BORDER as isize || ny < BORDER as isize || nx >= (w - BORDER) as isize || ny >= (h - BORDER) as isize {
+                return None;
+            }
+            if ns < 1 || ns > s as isize {
+                return None;
+            }
+            x = nx as usize;
+            y = ny as usize;
+            si = ns as usize;
+            continue;
+        }
+        let response = v + 0.5 * (gx * ox + gy * oy + gs * os);
+        if response.abs() < opt.peak_threshold {
+            return None;
+        }
+        // Edge test on the 2x2 spatial Hessian (Lowe §4.1).
+        let tr = hxx + hyy;
+        let det2 = hxx * hyy - hxy * hxy;
+        let r = opt.edge_threshold;
+        if det2 <= 0.0 || tr * tr * r >= (r + 1.0) * (r + 1.0) * det2 {
+            return None;
+        }
+        return Some(Extremum { octave: o, x: x as f32 + ox, y: y as f32 + oy, s: si as f32 + os, response: response.abs() });
+    }
+    None
+}
+
+fn detect(octaves: &[Octave], s: usize, opt: &SiftOptions) -> Vec<Extremum> {
+    let prefilter = 0.8 * opt.peak_threshold;
+    let mut tasks = Vec::new();
+    for (o, oct) in octaves.iter().enumerate() {
+        for si in 1..=s {
+            tasks.push((o, oct, si));
+        }
+    }
+    tasks
+        .into_par_iter()
+        .flat_map_iter(|(o, oct, si)| {
+            let d = &oct.dog[si];
+            let (w, h) = (d.width, d.height);
+            let mut out = Vec::new();
+            for y in BORDER..h - BORDER {
+                let row = d.row(y);
+                for x in BORDER..w - BORDER {
+                    let v = row[x];
+                    if v.abs() > prefilter && is_extremum(&oct.dog, si, x, y, v) {
+                        if let Some(e) = refine(oct, o, x, y, si, s, opt) {
+                            out.push(e);
+                        }
+                    }
+                }
+            }
+            out
+        })
+        .collect()
+}
+
+/// Gradient (magnitude, angle) at integer array coordinates of a Gaussian image.
+#[inline]
+fn gradient(g: &GrayImage, x: usize, y: usize) -> (f32, f32) {
+    let dx = g.at(x + 1, y) - g.at(x - 1, y);
+    let dy = g.at(x, y + 1) - g.at(x, y - 1);
+    ((dx * dx + dy * dy).sqrt(), dy.atan2(dx))
+}
+
+/// Dominant orientations (radians) of an extremum: peaks of a 36-bin histogram
+/// above 80 % of its maximum, parabolically interpolated.
+fn orientations(g: &GrayImage, x: f32, y: f32, sigma: f32, max: usize) -> Vec<f32> {
+    const BINS: usize = 36;
+    let sw = 1.5 * sigma;
+    let radius = (3.0 * sw).round() as isize;
+    let (xi, yi) = (x.round() as isize, y.round() as isize);
+    let mut hist = [0f32; BINS];
+    for dy in -radius..=radius {
+        for dx in -radius..=radius {
+            let (px, py) = (xi + dx, yi + dy);
+            if px < 1 || py < 1 || px >= g.width as isize - 1 || py >= g.height as isize - 1 {
+                continue;
+            }
+            let (rx, ry) = (px as f32 - x, py as f32 - y);
+            let r2 = rx * rx + ry * ry;
+            if r2 > (radius * radius) as f32 + 0.5 {
+                continue;
+            }
+            let (m, a) = gradient(g, px as usize, py as usize);
+            let wgt = (-r2 / (2.0 * sw * sw)).exp();
+            let b = ((a / std::f32::consts::TAU) * BINS as f32).rem_euclid(BINS as f32);
+            hist[(b as usize) % BINS] += wgt * m;
+        }
+    }
+    for _ in 0..6 {
+        let prev = hist;
+        for i in 0..BINS {
+            hist[i] = (prev[(i + BINS - 1) % BINS] + prev[i] + prev[(i + 1) % BINS]) / 3.0;
+        }
+    }
+    let hmax = hist.iter().cloned().fold(0.0, f32::max);
+    if hmax <= 0.0 {
+        return vec![];
+    }
+    let mut peaks: Vec<(f32, f32)> = Vec::new();
+    for i in 0..BINS {
+        let (l, c, r) = (hist[(i + BINS - 1) % BINS], hist[i], hist[(i + 1) % BINS]);
+        if c > l && c > r && c >= 0.8 * hmax {
+            let off = 0.5 * (l - r) / (l - 2.0 * c + r);
+            let ang = (i as f32 + 0.5 + off) / BINS as f32 * std::f32::consts::TAU;
+            peaks.push((c, ang));
+        }
+    }
+    peaks.sort_by(|a, b| b.0.total_cmp(&a.0));
+    peaks.truncate(max);
+    peaks.into_iter().map(|p| p.1).collect()
+}
+
+/// The 4x4x8 descriptor (Lowe §6.1) with trilinear interpolation, Gaussian
+/// weighting, normalisation and clipping at 0.2.
+fn descriptor(g: &GrayImage, x: f32, y: f32, sigma: f32, angle: f32, root: bool, out: &mut [u8]) {
+    const D: usize = 4;
+    const N: usize = 8;
+    let hist_width = 3.0 * sigma;
+    let radius = (hist_width * std::f32::consts::SQRT_2 * (D as f32 + 1.0) * 0.5).round() as isize;
+    let (c, s) = (angle.cos(), angle.sin());
+    let mut hist = [0f32; D * D * N];
+    let (xi, yi) = (x.round() as isize, y.round() as isize);
+    for dy in -radius..=radius {
+        for dx in -radius..=radius {
+            let (px, py) = (xi + dx, yi + dy);
+            if px < 1 || py < 1 || px >= g.width as isize - 1 || py >= g.height as isize - 1 {
+                continue;
+            }
+            let (ox, oy) = (px as f32 - x, py as f32 - y);
+            // Rotate into the keypoint frame, in histogram-bin units.
+            let rx = (c * ox + s * oy) / hist_width;
+            let ry = (-s * ox + c * oy) / hist_width;
+            let (cb, rb) = (rx + D as f32 / 2.0 - 0.5, ry + D as f32 / 2.0 - 0.5);
+            if cb <= -1.0 || rb <= -1.0 || cb >= D as f32 || rb >= D as f32 {
+                continue;
+            }
+            let (m, a) = gradient(g, px as usize, py as usize);
+            let wgt = (-(rx * rx + ry * ry) / (2.0 * (0.5 * D as f32).powi(2))).exp();
+            let ob = ((a - angle) / std::f32::consts::TAU * N as f32).rem_euclid(N as f32);
+            let (r0, c0, o0) = (rb.floor(), cb.floor(), ob.floor());
+            let (fr, fc, fo) = (rb - r0, cb - c0, ob - o0);
+            let v = m * wgt;
+            for (ir, wr) in [(0, 1.0 - fr), (1, fr)] {
+                let r = r0 as isize + ir;
+                if r < 0 || r >= D as isize {
+                    continue;
+                }
+                for (ic, wc) in [(0, 1.0 - fc), (1, fc)] {
+                    let cc = c0 as isize + ic;
+                    if cc < 0 || cc >= D as isize {
+                        continue;
+                    }
+                    for (io, wo) in [(0, 1.0 - fo), (1, fo)] {
+                        let o = (o0 as usize + io) % N;
+                        hist[(r as usize * D + cc as usize) * N + o] += v * wr * wc * wo;
+                    }
+                }
+            }
+        }
+    }
+    let norm = hist.iter().map(|v| v * v).sum::<f32>().sqrt().max(1e-12);
+    for v in hist.iter_mut() {
+        *v = (*v / norm).min(0.2);
+    }
+    if root {
+        let l1 = hist.iter().sum::<f32>().max(1e-12);
+        for v in hist.iter_mut() {
+            *v = (*v / l1).sqrt();
+        }
+    } else {
+        let norm = hist.iter().map(|v| v * v).sum::<f32>().sqrt().max(1e-12);
+        for v in hist.iter_mut() {
+            *v /= norm;
+        }
+    }
+    for (o, v) in out.iter_mut().zip(hist) {
+        *o = (512.0 * v).round().min(255.0) as u8;
+    }
+}
+
+/// Keeps at most `max` candidates, the strongest first, spread over a grid so that
+/// textured regions do not take every feature.
+fn select_spread(cands: &mut Vec<(Extremum, f32, f32, f32)>, max: usize, w: f32, h: f32) {
+    if cands.len() <= max {
+        return;
+    }
+    cands.sort_by(|a, b| b.0.response.total_cmp(&a.0.response).then(a.1.total_cmp(&b.1)).then(a.2.total_cmp(&b.2)));
+    const G: usize = 8;
+    let quota = max / (G * G) / 2;
+    let mut counts = [0usize; G * G];
+    let mut keep = vec![false; cands.len()];
+    let mut kept = 0;
+    for (i, c) in cands.iter().enumerate() {
+        let gx = ((c.1 / w * G as f32) as usize).min(G - 1);
+        let gy = ((c.2 / h * G as f32) as usize).min(G - 1);
+        if counts[gy * G + gx] < quota {
+            counts[gy * G + gx] += 1;
+            keep[i] = true;
+            kept += 1;
+        }
+    }
+    for k in keep.iter_mut() {
+        if kept >= max {
+            break;
+        }
+        if !*k {
+            *k = true;
+            kept += 1;
+        }
+    }
+    let mut i = 0;
+    cands.retain(|_| {
+        i += 1;
+        keep[i - 1]
+    });
+}
+
+/// Extracts SIFT features from a grey image. Deterministic for a given input,
+/// whatever the number of threads.
+pub fn extract_sift(image: &GrayImage, opt: &SiftOptions) -> Features {
+    let s = opt.octave_resolution.max(1);
+    if image.width < 16 || image.height < 16 {
+        return Features::default();
+    }
+    let first = opt.first_octave.unwrap_or(if image.width.max(image.height) <= 2000 { -1 } else { 0 });
+    let octaves = build_octaves(image, first, s);
+    let extrema = detect(&octaves, s, opt);
+    // Orientation assignment on the Gaussian image nearest in scale.
+    let oriented: Vec<(Extremum, f32, f32, f32)> = extrema
+        .par_iter()
+        .flat_map_iter(|e| {
+            let oct = &octaves[e.octave];
+            let si = (e.s.round() as usize).clamp(1, s);
+            let sigma = SIGMA0 * 2f32.powf(e.s / s as f32);
+            let pix = 2f32.powi(oct.index);
+            // Octave pixel u sits at input array coordinate pix * u + offset (the offset
+            // comes from 2x2 box halving when the first octave is above 0); +0.5 converts
+            // array coordinates to Parallax's pixel convention.
+            let offset = if first > 0 { (2f32.powi(first) - 1.0) * 0.5 } else { 0.0 };
+            let (ix, iy) = (e.x * pix + offset + 0.5, e.y * pix + offset + 0.5);
+            orientations(&oct.gauss[si], e.x, e.y, sigma, opt.max_orientations)
+                .into_iter()
+                .map(move |a| (*e, ix, iy, a))
+                .collect::<Vec<_>>()
+        })
+        .collect();
+    let mut oriented = oriented;
+    select_spread(&mut oriented, opt.max_features, image.width as f32, image.height as f32);
+    let computed: Vec<(Keypoint, [u8; DESCRIPTOR_SIZE])> = oriented
+        .par_iter()
+        .map(|(e, ix, iy, a)| {
+            let oct = &octaves[e.octave];
+            let si = (e.s.round() as usize).clamp(1, s);
+            let sigma = SIGMA0 * 2f32.powf(e.s / s as f32);
+            let mut d = [0u8; DESCRIPTOR_SIZE];
+            descriptor(&oct.gauss[si], e.x, e.y, sigma, *a, opt.root_sift, &mut d);
+            let pix = 2f32.powi(oct.index);
+            (Keypoint { x: *ix, y: *iy, scale: sigma * pix, orientation: *a, response: e.response }, d)
+        })
+        .collect();
+    let mut f = Features { keypoints: Vec::with_capacity(computed.len()), descriptors: Vec::with_capacity(computed.len() * DESCRIPTOR_SIZE) };
+    for (k, d) in computed {
+        f.keypoints.push(k);
+        f.descriptors.extend_from_slice(&d);
+    }
+    f
+}

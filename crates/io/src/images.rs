@@ -1,0 +1,94 @@
+//! Image decoding: JPEG straight to luma with zune-jpeg; PNG (8/16-bit, grey or
+//! colour) and other formats through the `image` crate.
+
+use parallax_features::GrayImage;
+use std::path::{Path, PathBuf};
+
+#[derive(Debug, thiserror::Error)]
+pub enum ImageError {
+    #[error("cannot read {path}: {source}")]
+    Read { path: PathBuf, source: std::io::Error },
+    #[error("cannot decode {path}: {why}")]
+    Decode { path: PathBuf, why: String },
+    #[error("{path}: image is empty ({width}x{height})")]
+    Empty { path: PathBuf, width: usize, height: usize },
+}
+
+/// An 8-bit RGB image, row-major.
+#[derive(Clone, Debug)]
+pub struct RgbImage {
+    pub width: usize,
+    pub height: usize,
+    pub data: Vec<[u8; 3]>,
+}
+
+impl RgbImage {
+    /// The colour at Parallax pixel coordinates (nearest pixel, clamped).
+    pub fn color_at(&self, x: f64, y: f64) -> [u8; 3] {
+        let xi = (x.floor().max(0.0) as usize).min(self.width.saturating_sub(1));
+        let yi = (y.floor().max(0.0) as usize).min(self.height.saturating_sub(1));
+        self.data[yi * self.width + xi]
+    }
+}
+
+/// True for file names Parallax reads as images.
+pub fn is_image_path(p: &Path) -> bool {
+    matches!(
+        p.extension().and_then(|e| e.to_str()).map(|e| e.to_ascii_lowercase()).as_deref(),
+        Some("jpg" | "jpeg" | "png" | "tif" | "tiff" | "bmp" | "pgm" | "ppm")
+    )
+}
+
+/// The image files of a folder, sorted by name (deterministic order).
+pub fn list_images(dir: &Path) -> std::io::Result<Vec<PathBuf>> {
+    let mut v: Vec<PathBuf> = std::fs::read_dir(dir)?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.is_file() && is_image_path(p))
+        .collect();
+    v.sort();
+    Ok(v)
+}
+
+fn is_jpeg(bytes: &[u8]) -> bool {
+    bytes.len() > 3 && bytes[0] == 0xFF && bytes[1] == 0xD8
+}
+
+/// Decodes an image to grey intensities in [0, 1].
+pub fn load_gray(path: &Path) -> Result<GrayImage, ImageError> {
+    let bytes = std::fs::read(path).map_err(|source| ImageError::Read { path: path.to_path_buf(), source })?;
+    let decode_err = |why: String| ImageError::Decode { path: path.to_path_buf(), why };
+    let img = if is_jpeg(&bytes) {
+        use zune_core::colorspace::ColorSpace;
+        use zune_core::options::DecoderOptions;
+        let opts = DecoderOptions::default().jpeg_set_out_colorspace(ColorSpace::Luma);
+        let mut dec = zune_jpeg::JpegDecoder::new_with_options(zune_core::bytestream::ZCursor::new(&bytes), opts);
+        let px = dec.decode().map_err(|e| decode_err(format!("{e:?}")))?;
+        let info = dec.info().ok_or_else(|| decode_err("no image information".into()))?;
+        let (w, h) = (info.width as usize, info.height as usize);
+        if px.len() != w * h {
+            return Err(decode_err(format!("decoder returned {} values for {w}x{h}", px.len())));
+        }
+        let data = px.iter().map(|&v| v as f32 * (1.0 / 255.0)).collect();
+        GrayImage::from_data(w, h, data).expect("size checked")
+    } else {
+        let dynimg = image::load_from_memory(&bytes).map_err(|e| decode_err(e.to_string()))?;
+        let luma = dynimg.to_luma32f();
+        let (w, h) = (luma.width() as usize, luma.height() as usize);
+        GrayImage::from_data(w, h, luma.into_raw()).expect("size matches")
+    };
+    if img.width == 0 || img.height == 0 {
+        return Err(ImageError::Empty { path: path.to_path_buf(), width: img.width, height: img.height });
+    }
+    Ok(img)
+}
+
+/// Decodes an image to 8-bit RGB (for colouring points).
+pub fn load_rgb(path: &Path) -> Result<RgbImage, ImageError> {
+    let bytes = std::fs::read(path).map_err(|source| ImageError::Read { path: path.to_path_buf(), source })?;
+    let img = image::load_from_memory(&bytes)
+        .map_err(|e| ImageError::Decode { path: path.to_path_buf(), why: e.to_string() })?
+        .to_rgb8();
+    let (w, h) = (img.width() as usize, img.height() as usize);
+    let data = img.pixels().map(|p| p.0).collect();
+    Ok(RgbImage { width: w, height: h, data })
+}

@@ -1,0 +1,31 @@
+//! Input and output: image decoding and EXIF, the embedded SQLite store of
+//! features, matches and verified two-view geometries, and export formats.
+//! Algorithms never read files; this crate is where files are read and written.
+
+pub mod exif;
+pub mod images;
+pub mod ply;
+pub mod store;
+
+pub use exif::ExifInfo;
+pub use images::{is_image_path, list_images, load_gray, load_rgb, ImageError, RgbImage};
+pub use store::{pair_id, Database, StoreError, TwoViewRecord};
+
+/// Writes `contents` to `path` through a temporary file and a rename, so that a
+/// reader never sees a half-written file.
+pub fn write_atomic(path: &std::path::Path, contents: &[u8]) -> std::io::Result<()> {
+    use std::io::Write;
+    let dir = path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(std::path::Path::new("."));
+    let name = path.file_name().ok_or_else(|| std::io::Error::other(format!("{} is not a file path", path.display())))?;
+    let tmp = dir.join(format!(".{}.{}.tmp", name.to_string_lossy(), std::process::id()));
+    let result = (|| {
+        let mut f = std::fs::File::create(&tmp)?;
+        f.write_all(contents)?;
+        f.sync_all()?;
+        std::fs::rename(&tmp, path)
+    })();
+    if result.is_err() {
+        let _ = std::fs::remove_file(&tmp);
+    }
+    result
+}

@@ -1,0 +1,321 @@
+//! The embedded SQLite store: images, SIFT features, putative matches and
+//! verified two-view geometries, written one transaction per image or pair so
+//! that an interrupted run leaves only complete records and a rerun resumes.
+//!
+//! Schema (COLMAP-like; blobs are little-endian):
+//!
+//! | table | columns |
+//! |---|---|
+//! | `images` | `image_id` INTEGER PRIMARY KEY, `name` TEXT UNIQUE (file name), `width`, `height` INTEGER, `make`, `model` TEXT, `focal_length_mm`, `focal_length_35mm` REAL, `settings` TEXT (the extraction settings that produced the features) |
+//! | `keypoints` | `image_id` PRIMARY KEY, `rows`, `cols` = 4, `data` BLOB of f32 `x y scale orientation` (Parallax pixel convention) |
+//! | `descriptors` | `image_id` PRIMARY KEY, `rows`, `cols` = 128, `data` BLOB of u8 |
+//! | `matches` | `pair_id` PRIMARY KEY, `rows`, `cols` = 2, `data` BLOB of u32 feature indices (image 1, image 2) |
+//! | `two_view_geometries` | `pair_id` PRIMARY KEY, `rows`, `cols` = 2, `data` BLOB of u32 inlier matches, `config` TEXT, `F`, `E`, `H` BLOB of 9 f64 (row-major), `R` BLOB of 9 f64, `t` BLOB of 3 f64 |
+//!
+//! `pair_id = 2147483647 * id1 + id2` with `id1 < id2`, as in COLMAP.
+
+use parallax_features::{Features, Keypoint, DESCRIPTOR_SIZE};
+use rusqlite::{params, Connection, OptionalExtension};
+use std::path::Path;
+
+#[derive(Debug, thiserror::Error)]
+pub enum StoreError {
+    #[error("database {path}: {source}")]
+    Sql { path: String, source: rusqlite::Error },
+    #[error("database {path}: corrupt record: {why}")]
+    Corrupt { path: String, why: String },
+}
+
+/// COLMAP's pair id of two image ids (order-independent).
+pub fn pair_id(a: i64, b: i64) -> i64 {
+    let (a, b) = if a < b { (a, b) } else { (b, a) };
+    2147483647 * a + b
+}
+
+/// A verified two-view geometry as stored.
+#[derive(Clone, Debug, PartialEq)]
+pub struct TwoViewRecord {
+    pub config: String,
+    pub inlier_matches: Vec<[u32; 2]>,
+    pub f: Option<[f64; 9]>,
+    pub e: Option<[f64; 9]>,
+    pub h: Option<[f64; 9]>,
+    pub r: Option<[f64; 9]>,
+    pub t: Option<[f64; 3]>,
+}
+
+pub struct Database {
+    conn: Connection,
+    path: String,
+}
+
+fn f64_blob(v: &[f64]) -> Vec<u8> {
+    v.iter().flat_map(|x| x.to_le_bytes()).collect()
+}
+
+fn blob_f64<const N: usize>(b: &[u8]) -> Option<[f64; N]> {
+    (b.len() == 8 * N).then(|| std::array::from_fn(|i| f64::from_le_bytes(b[8 * i..8 * i + 8].try_into().unwrap())))
+}
+
+impl Database {
+    /// Opens (creating if needed) the store at `path`.
+    pub fn open(path: &Path) -> Result<Self, StoreError> {
+        let p = path.display().to_string();
+        let sql = |source| StoreError::Sql { path: p.clone(), source };
+        let conn = Connection::open(path).map_err(sql)?;
+        conn.execute_batch(
+            "PRAGMA journal_mode = WAL;
+             PRAGMA synchronous = NORMAL;
+             CREATE TABLE IF NOT EXISTS images (
+                image_id INTEGER PRIMARY KEY, name TEXT NOT NULL UNIQUE, width INTEGER NOT NULL,
+                height INTEGER NOT NULL, make TEXT, model TEXT, focal_length_mm REAL,
+                focal_length_35mm REAL, settings TEXT NOT NULL);
+             CREATE TABLE IF NOT EXISTS keypoints (image_id INTEGER PRIMARY KEY, rows INTEGER NOT NULL,
+                cols INTEGER NOT NULL, data BLOB);
+             CREATE TABLE IF NOT EXISTS descriptors (image_id INTEGER PRIMARY KEY, rows INTEGER NOT NULL,
+                cols INTEGER NOT NULL, data BLOB);
+             CREATE TABLE IF NOT EXISTS matches (pair_id INTEGER PRIMARY KEY, rows INTEGER NOT NULL,
+                cols INTEGER NOT NULL, data BLOB);
+             CREATE TABLE IF NOT EXISTS two_view_geometries (pair_id INTEGER PRIMARY KEY,
+                rows INTEGER NOT NULL, cols INTEGER NOT NULL, data BLOB, config TEXT NOT NULL,
+                F BLOB, E BLOB, H BLOB, R BLOB, t BLOB);",
+        )
+        .map_err(sql)?;
+        Ok(Self { conn, path: p })
+    }
+
+    fn sql(&self, source: rusqlite::Error) -> StoreError {
+        StoreError::Sql { path: self.path.clone(), source }
+    }
+
+    /// The id of an image by file name, if it has features extracted with `settings`.
+    pub fn image_with_features(&self, name: &str, settings: &str) -> Result<Option<i64>, StoreError> {
+        self.conn
+            .query_row(
+                "SELECT i.image_id FROM images i JOIN descriptors d ON d.image_id = i.image_id
+                 WHERE i.name = ?1 AND i.settings = ?2",
+                params![name, settings],
+                |r| r.get(0),
+            )
+            .optional()
+            .map_err(|e| self.sql(e))
+    }
+
+    /// Stores an image and its features in one transaction (replacing older ones).
+    pub fn put_image_features(
+        &mut self,
+        name: &str,
+        width: usize,
+        height: usize,
+        exif: Option<&crate::ExifInfo>,
+        settings: &str,
+        features: &Features,
+    ) -> Result<i64, StoreError> {
+        let path = self.path.clone();
+        let sql = |source| StoreError::Sql { path: path.clone(), source };
+        let tx = self.conn.transaction().map_err(sql)?;
+        let existing: Option<i64> =
+            tx.query_row("SELECT image_id FROM images WHERE name = ?1", params![name], |r| r.get(0)).optional().map_err(sql)?;
+        let e = exif.cloned().unwrap_or_default();
+        let id = match existing {
+            Some(id) => {
+                tx.execute(
+                    "UPDATE images SET width=?2, height=?3, make=?4, model=?5, focal_length_mm=?6, focal_length_35mm=?7, settings=?8 WHERE image_id=?1",
+                    params![id, width as i64, height as i64, e.make, e.model, e.focal_length_mm, e.focal_length_35mm, settings],
+                )
+                .map_err(sql)?;
+                // Features changed: matches involving this image are stale.
+                tx.execute("DELETE FROM matches WHERE pair_id / 2147483647 = ?1 OR pair_id % 2147483647 = ?1", params![id])
+                    .map_err(sql)?;
+                tx.execute(
+                    "DELETE FROM two_view_geometries WHERE pair_id / 2147483647 = ?1 OR pair_id % 2147483647 = ?1",
+                    params![id],
+                )
+                .map_err(sql)?;
+                id
+            }
+            None => {
+                tx.execute(
+                    "INSERT INTO images (name, width, height, make, model, focal_length_mm, focal_length_35mm, settings) VALUES (?1,?2,?3,?4,?5,?6,?7,?8)",
+                    params![name, width as i64, height as i64, e.make, e.model, e.focal_length_mm, e.focal_length_35mm, settings],
+                )
+                .map_err(sql)?;
+                tx.last_insert_rowid()
+            }
+        };
+        let kp: Vec<u8> = features
+            .keypoints
+            .iter()
+            .flat_map(|k| [k.x, k.y, k.scale, k.orientation].into_iter().flat_map(|v| v.to_le_bytes()))
+            .collect();
+        tx.execute(
+            "INSERT OR REPLACE INTO keypoints (image_id, rows, cols, data) VALUES (?1, ?2, 4, ?3)",
+            params![id, features.len() as i64, kp],
+        )
+        .map_err(sql)?;
+        tx.execute(
+            "INSERT OR REPLACE INTO descriptors (image_id, rows, cols, data) VALUES (?1, ?2, 128, ?3)",
+            params![id, features.len() as i64, features.descriptors],
+        )
+        .map_err(sql)?;
+        tx.commit().map_err(sql)?;
+        Ok(id)
+    }
+
+    /// All images: (id, name, width, height), by id.
+    pub fn images(&self) -> Result<Vec<(i64, String, usize, usize)>, StoreError> {
+        let mut st = self.conn.prepare("SELECT image_id, name, width, height FROM images ORDER BY image_id").map_err(|e| self.sql(e))?;
+        let rows = st
+            .query_map([], |r| Ok((r.get::<_, i64>(0)?, r.get::<_, String>(1)?, r.get::<_, i64>(2)? as usize, r.get::<_, i64>(3)? as usize)))
+            .map_err(|e| self.sql(e))?
+            .collect::<Result<Vec<_>, _>>()
+            .map_err(|e| self.sql(e))?;
+        Ok(rows)
+    }
+
+    /// The features of an image.
+    pub fn features(&self, image_id: i64) -> Result<Features, StoreError> {
+        let corrupt = |why: String| StoreError::Corrupt { path: self.path.clone(), why };
+        let (n, kp): (i64, Vec<u8>) = self
+            .conn
+            .query_row("SELECT rows, data FROM keypoints WHERE image_id = ?1", params![image_id], |r| Ok((r.get(0)?, r.get(1)?)))
+            .map_err(|e| self.sql(e))?;
+        let desc: Vec<u8> = self
+            .conn
+            .query_row("SELECT data FROM descriptors WHERE image_id = ?1", params![image_id], |r| r.get(0))
+            .map_err(|e| self.sql(e))?;
+        let n = n as usize;
+        if kp.len() != n * 16 || desc.len() != n * DESCRIPTOR_SIZE {
+            return Err(corrupt(format!("image {image_id}: {n} features but blobs of {} and {} bytes", kp.len(), desc.len())));
+        }
+        let f = |i: usize| f32::from_le_bytes(kp[4 * i..4 * i + 4].try_into().unwrap());
+        let keypoints = (0..n)
+            .map(|i| Keypoint { x: f(4 * i), y: f(4 * i + 1), scale: f(4 * i + 2), orientation: f(4 * i + 3), response: 0.0 })
+            .collect();
+        Ok(Features { keypoints, descriptors: desc })
+    }
+
+    /// True when the pair has been matched and verified already.
+    pub fn has_two_view(&self, id1: i64, id2: i64) -> Result<bool, StoreError> {
+        let n: i64 = self
+            .conn
+            .query_row("SELECT COUNT(*) FROM two_view_geometries WHERE pair_id = ?1", params![pair_id(id1, id2)], |r| r.get(0))
+            .map_err(|e| self.sql(e))?;
+        Ok(n > 0)
+    }
+
+    /// Stores putative matches and the verified geometry of a pair in one transaction.
+    /// Indices are (feature in the lower image id, feature in the higher).
+    pub fn put_pair(&mut self, id1: i64, id2: i64, matches: &[[u32; 2]], geom: &TwoViewRecord) -> Result<(), StoreError> {
+        let path = self.path.clone();
+        let sql = |source| StoreError::Sql { path: path.clone(), source };
+        let swap = id1 > id2;
+        let flip = |m: &[[u32; 2]]| -> Vec<u8> {
+            m.iter().flat_map(|p| {
+                let p = if swap { [p[1], p[0]] } else { *p };
+                p.into_iter().flat_map(|v| v.to_le_bytes())
+            })
+            .collect()
+        };
+        let pid = pair_id(id1, id2);
+        let tx = self.conn.transaction().map_err(sql)?;
+        tx.execute("INSERT OR REPLACE INTO matches (pair_id, rows, cols, data) VALUES (?1, ?2, 2, ?3)", params![pid, matches.len() as i64, flip(matches)])
+            .map_err(sql)?;
+        tx.execute(
+            "INSERT OR REPLACE INTO two_view_geometries (pair_id, rows, cols, data, config, F, E, H, R, t) VALUES (?1, ?2, 2, ?3, ?4, ?5, ?6, ?7, ?8, ?9)",
+            params![
+                pid,
+                geom.inlier_matches.len() as i64,
+                flip(&geom.inlier_matches),
+                geom.config,
+                geom.f.map(|v| f64_blob(&v)),
+                geom.e.map(|v| f64_blob(&v)),
+                geom.h.map(|v| f64_blob(&v)),
+                geom.r.map(|v| f64_blob(&v)),
+                geom.t.map(|v| f64_blob(&v)),
+            ],
+        )
+        .map_err(sql)?;
+        tx.commit().map_err(sql)
+    }
+
+    /// The verified geometry of a pair, with matches as (feature in id1, feature in id2).
+    pub fn two_view(&self, id1: i64, id2: i64) -> Result<Option<TwoViewRecord>, StoreError> {
+        let row = self
+            .conn
+            .query_row(
+                "SELECT data, config, F, E, H, R, t FROM two_view_geometries WHERE pair_id = ?1",
+                params![pair_id(id1, id2)],
+                |r| {
+                    Ok((
+                        r.get::<_, Vec<u8>>(0)?,
+                        r.get::<_, String>(1)?,
+                        r.get::<_, Option<Vec<u8>>>(2)?,
+                        r.get::<_, Option<Vec<u8>>>(3)?,
+                        r.get::<_, Option<Vec<u8>>>(4)?,
+                        r.get::<_, Option<Vec<u8>>>(5)?,
+                        r.get::<_, Option<Vec<u8>>>(6)?,
+                    ))
+                },
+            )
+            .optional()
+            .map_err(|e| self.sql(e))?;
+        let Some((data, config, f, e, h, r, t)) = row else { return Ok(None) };
+        let swap = id1 > id2;
+        let inlier_matches = data
+            .chunks_exact(8)
+            .map(|c| {
+                let a = u32::from_le_bytes(c[..4].try_into().unwrap());
+                let b = u32::from_le_bytes(c[4..].try_into().unwrap());
+                if swap {
+                    [b, a]
+                } else {
+                    [a, b]
+                }
+            })
+            .collect();
+        Ok(Some(TwoViewRecord {
+            config,
+            inlier_matches,
+            f: f.as_deref().and_then(blob_f64),
+            e: e.as_deref().and_then(blob_f64),
+            h: h.as_deref().and_then(blob_f64),
+            r: r.as_deref().and_then(blob_f64),
+            t: t.as_deref().and_then(blob_f64),
+        }))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn round_trip_and_resume() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("db.sqlite");
+        let feats = Features {
+            keypoints: vec![Keypoint { x: 1.5, y: 2.5, scale: 3.0, orientation: 0.5, response: 0.0 }; 3],
+            descriptors: (0..3 * 128).map(|i| (i % 251) as u8).collect(),
+        };
+        let (a, b);
+        {
+            let mut db = Database::open(&path).unwrap();
+            a = db.put_image_features("a.jpg", 640, 480, None, "s1", &feats).unwrap();
+            b = db.put_image_features("b.jpg", 640, 480, None, "s1", &feats).unwrap();
+            let rec = TwoViewRecord { config: "calibrated".into(), inlier_matches: vec![[0, 2], [1, 1]], f: Some([1.0; 9]), e: None, h: None, r: None, t: Some([0.0, 0.0, 1.0]) };
+            db.put_pair(b, a, &[[0, 2], [1, 1], [2, 0]], &rec).unwrap();
+        }
+        let db = Database::open(&path).unwrap();
+        assert_eq!(db.image_with_features("a.jpg", "s1").unwrap(), Some(a));
+        assert_eq!(db.image_with_features("a.jpg", "s2").unwrap(), None);
+        assert_eq!(db.features(a).unwrap(), Features { keypoints: feats.keypoints.clone(), descriptors: feats.descriptors.clone() });
+        assert!(db.has_two_view(a, b).unwrap());
+        let r = db.two_view(b, a).unwrap().unwrap();
+        assert_eq!(r.inlier_matches, vec![[0, 2], [1, 1]]);
+        let r2 = db.two_view(a, b).unwrap().unwrap();
+        assert_eq!(r2.inlier_matches, vec![[2, 0], [1, 1]]);
+        assert_eq!(r.t, Some([0.0, 0.0, 1.0]));
+        assert_eq!(db.images().unwrap().len(), 2);
+    }
+}

@@ -1,0 +1,231 @@
+//! Exact descriptor matching by blocked matrix products.
+
+use faer::linalg::matmul::matmul;
+use faer::{Accum, Mat, MatRef, Par};
+use parallax_features::{Features, DESCRIPTOR_SIZE};
+use rayon::prelude::*;
+
+/// Candidates kept per query for guided matching.
+pub const NUM_CANDIDATES: usize = 8;
+
+/// Options of [`match_descriptors`]. Defaults (COLMAP's): ratio 0.8, maximum
+/// descriptor distance 0.7 (unit descriptors), mutual check on.
+#[derive(Clone, Debug)]
+pub struct MatchOptions {
+    pub ratio: f32,
+    pub max_distance: f32,
+    pub mutual: bool,
+}
+
+impl Default for MatchOptions {
+    fn default() -> Self {
+        Self { ratio: 0.8, max_distance: 0.7, mutual: true }
+    }
+}
+
+/// The nearest descriptors in image 2 of every feature of image 1, best first:
+/// `(index in image 2, squared distance)`; unused slots have index `u32::MAX`.
+#[derive(Clone, Debug, Default)]
+pub struct Candidates {
+    pub lists: Vec<[(u32, f32); NUM_CANDIDATES]>,
+}
+
+fn to_unit_f32(f: &Features) -> Vec<f32> {
+    let mut out = vec![0f32; f.len() * DESCRIPTOR_SIZE];
+    out.par_chunks_mut(DESCRIPTOR_SIZE).enumerate().for_each(|(i, row)| {
+        let d = f.descriptor(i);
+        let n = d.iter().map(|&v| (v as f32) * (v as f32)).sum::<f32>().sqrt().max(1e-12);
+        for (o, &v) in row.iter_mut().zip(d) {
+            *o = v as f32 / n;
+        }
+    });
+    out
+}
+
+const BLOCK: usize = 256;
+
+/// Matches the features of two images. Returns the matches `(i1, i2)` (sorted by
+/// `i1`) and each feature's nearest candidates for guided matching.
+/// Deterministic at any thread count.
+pub fn match_descriptors(a: &Features, b: &Features, opt: &MatchOptions) -> (Vec<[u32; 2]>, Candidates) {
+    let (n1, n2) = (a.len(), b.len());
+    if n1 == 0 || n2 == 0 {
+        return (vec![], Candidates { lists: vec![[(u32::MAX, f32::INFINITY); NUM_CANDIDATES]; n1] });
+    }
+    let da = to_unit_f32(a);
+    let db = to_unit_f32(b);
+    let bm = MatRef::from_row_major_slice(&db, n2, DESCRIPTOR_SIZE);
+    // Per block of queries: S^T = B A_blk^T (n2 x blk, column-major, so each query's
+    // similarities are contiguous), then top-K per query and best query per B row.
+    let blocks: Vec<(Vec<[(u32, f32); NUM_CANDIDATES]>, Vec<(f32, u32)>)> = (0..n1.div_ceil(BLOCK))
+        .into_par_iter()
+        .map(|blk| {
+            let start = blk * BLOCK;
+            let len = BLOCK.min(n1 - start);
+            let am = MatRef::from_row_major_slice(&da[start * DESCRIPTOR_SIZE..(start + len) * DESCRIPTOR_SIZE], len, DESCRIPTOR_SIZE);
+            let mut s = Mat::<f32>::zeros(n2, len);
+            matmul(s.as_mut(), Accum::Replace, bm, am.transpose(), 1.0f32, Par::Seq);
+            let mut tops = Vec::with_capacity(len);
+            let mut best_rev = vec![(f32::NEG_INFINITY, u32::MAX); n2];
+            for q in 0..len {
+                let col = s.col(q);
+                let col = col.try_as_col_major().expect("column-major").as_slice();
+                let mut top = [(u32::MAX, f32::NEG_INFINITY); NUM_CANDIDATES];
+                let mut worst = f32::NEG_INFINITY;
+                for (j, &v) in col.iter().enumerate() {
+                    if v > worst {
+                        // Insert, keeping the list sorted by decreasing similarity.
+                        let mut k = NUM_CANDIDATES - 1;
+                        while k > 0 && top[k - 1].1 < v {
+                            top[k] = top[k - 1];
+                            k -= 1;
+                        }
+                        top[k] = (j as u32, v);
+                        worst = top[NUM_CANDIDATES - 1].1;
+                    }
+                    let r = &mut best_rev[j];
+                    if v > r.0 {
+                        *r = (v, (start + q) as u32);
+                    }
+                }
+                let mut out = [(u32::MAX, f32::INFINITY); NUM_CANDIDATES];
+                for (o, t) in out.iter_mut().zip(top) {
+                    if t.0 != u32::MAX {
+                        *o = (t.0, (2.0 - 2.0 * t.1).max(0.0));
+                    }
+                }
+                tops.push(out);
+            }
+            (tops, best_rev)
+        })
+        .collect();
+    let mut lists = Vec::with_capacity(n1);
+    let mut best_rev = vec![(f32::NEG_INFINITY, u32::MAX); n2];
+    for (tops, rev) in blocks {
+        lists.extend(tops);
+        for (r, b) in best_rev.iter_mut().zip(rev) {
+            // Blocks come in query order, so ties keep the lowest query index.
+            if b.0 > r.0 {
+                *r = b;
+            }
+        }
+    }
+    let max_d2 = opt.max_distance * opt.max_distance;
+    let ratio2 = opt.ratio * opt.ratio;
+    let mut matches = Vec::new();
+    for (i, l) in lists.iter().enumerate() {
+        let (j, d1) = l[0];
+        if j == u32::MAX || d1 > max_d2 {
+            continue;
+        }
+        let d2 = l[1].1;
+        if d1 >= ratio2 * d2 {
+            continue;
+        }
+        if opt.mutual && best_rev[j as usize].1 != i as u32 {
+            continue;
+        }
+        matches.push([i as u32, j]);
+    }
+    (matches, Candidates { lists })
+}
+
+/// Guided matching: for each feature of image 1, the best of its descriptor
+/// candidates that satisfies the geometry (`consistent(i1, i2)`), accepted when
+/// it passes the ratio test against the next consistent candidate; each feature
+/// of image 2 is used at most once (the closest descriptor wins).
+pub fn guided_matches(cands: &Candidates, ratio: f32, max_distance: f32, consistent: impl Fn(u32, u32) -> bool + Sync) -> Vec<[u32; 2]> {
+    let ratio2 = ratio * ratio;
+    let max_d2 = max_distance * max_distance;
+    let picks: Vec<Option<(u32, u32, f32)>> = cands
+        .lists
+        .par_iter()
+        .enumerate()
+        .map(|(i, l)| {
+            let mut best: Option<(u32, f32)> = None;
+            let mut second = f32::INFINITY;
+            for &(j, d) in l {
+                if j == u32::MAX || !consistent(i as u32, j) {
+                    continue;
+                }
+                match best {
+                    None => best = Some((j, d)),
+                    Some(_) => {
+                        second = second.min(d);
+                        break;
+                    }
+                }
+            }
+            let (j, d) = best?;
+            (d <= max_d2 && d < ratio2 * second).then_some((i as u32, j, d))
+        })
+        .collect();
+    let mut owner: std::collections::HashMap<u32, (u32, f32)> = std::collections::HashMap::new();
+    for (i, j, d) in picks.into_iter().flatten() {
+        let e = owner.entry(j).or_insert((i, d));
+        if d < e.1 {
+            *e = (i, d);
+        }
+    }
+    let mut out: Vec<[u32; 2]> = owner.into_iter().map(|(j, (i, _))| [i, j]).collect();
+    out.sort_unstable();
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use parallax_features::Keypoint;
+
+    fn features(desc: Vec<[u8; 128]>) -> Features {
+        let n = desc.len();
+        Features {
+            keypoints: vec![Keypoint { x: 0.0, y: 0.0, scale: 1.0, orientation: 0.0, response: 1.0 }; n],
+            descriptors: desc.into_iter().flatten().collect(),
+        }
+    }
+
+    #[test]
+    fn exact_nearest_neighbours_ratio_and_mutual() {
+        // Pseudo-random descriptors; image 2 holds permuted, slightly perturbed copies
+        // of image 1's first 600, plus 400 unrelated ones.
+        let mut state = 12345u64;
+        let mut next = || {
+            state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            (state >> 33) as u32
+        };
+        let a: Vec<[u8; 128]> = (0..1000).map(|_| std::array::from_fn(|_| (next() % 120) as u8)).collect();
+        let perm: Vec<usize> = {
+            let mut p: Vec<usize> = (0..600).collect();
+            for i in (1..p.len()).rev() {
+                p.swap(i, next() as usize % (i + 1));
+            }
+            p
+        };
+        let mut b: Vec<[u8; 128]> = perm.iter().map(|&i| std::array::from_fn(|k| a[i][k].saturating_add((next() % 3) as u8))).collect();
+        b.extend((0..400).map(|_| std::array::from_fn::<u8, 128, _>(|_| (next() % 120) as u8)));
+        let (fa, fb) = (features(a), features(b));
+        let (m, c) = match_descriptors(&fa, &fb, &MatchOptions::default());
+        assert_eq!(c.lists.len(), 1000);
+        let correct = m.iter().filter(|p| (p[1] as usize) < 600 && perm[p[1] as usize] == p[0] as usize).count();
+        assert!(correct >= 590, "{correct} correct of {}", m.len());
+        assert_eq!(correct, m.len(), "no wrong matches");
+        // The candidate lists are exact: compare with brute force for a few queries.
+        for q in [0usize, 17, 599, 999] {
+            let da = to_unit_f32(&fa);
+            let dbv = to_unit_f32(&fb);
+            let mut all: Vec<(f32, usize)> = (0..1000)
+                .map(|j| {
+                    let d: f32 = (0..128).map(|k| (da[q * 128 + k] - dbv[j * 128 + k]).powi(2)).sum();
+                    (d, j)
+                })
+                .collect();
+            all.sort_by(|x, y| x.0.total_cmp(&y.0));
+            assert_eq!(c.lists[q][0].0 as usize, all[0].1);
+            assert!((c.lists[q][0].1 - all[0].0).abs() < 1e-4);
+        }
+        // Guided matching with an oracle geometry recovers the same pairs.
+        let g = guided_matches(&c, 0.9, 0.7, |i, j| (j as usize) < 600 && perm[j as usize] == i as usize);
+        assert!(g.len() >= 595);
+    }
+}
