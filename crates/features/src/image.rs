@@ -76,6 +76,31 @@ impl GrayImage {
         out
     }
 
+    /// Resizes so that the longer side is at most `max_size` (anti-aliased by a
+    /// Gaussian prefilter, then bilinear sampling). Returns the image and the scale
+    /// factors `(sx, sy)` from new to original pixel coordinates.
+    pub fn downscale_to(&self, max_size: usize) -> (GrayImage, f64, f64) {
+        let long = self.width.max(self.height);
+        if max_size == 0 || long <= max_size {
+            return (self.clone(), 1.0, 1.0);
+        }
+        let s = max_size as f64 / long as f64;
+        let (w, h) = (((self.width as f64 * s).round() as usize).max(1), ((self.height as f64 * s).round() as usize).max(1));
+        let (sx, sy) = (self.width as f64 / w as f64, self.height as f64 / h as f64);
+        let f = sx.max(sy);
+        let sigma = (0.5 * (f * f - 1.0).max(0.0).sqrt()) as f32;
+        let blurred = self.gaussian_blur(sigma.max(0.3));
+        let mut out = GrayImage::new(w, h);
+        out.data.par_chunks_mut(w).enumerate().for_each(|(y, row)| {
+            // Pixel centres: new (x + 0.5) maps to original (x + 0.5) * sx, array coordinate minus 0.5.
+            let oy = ((y as f64 + 0.5) * sy - 0.5) as f32;
+            for (x, v) in row.iter_mut().enumerate() {
+                *v = blurred.sample(((x as f64 + 0.5) * sx - 0.5) as f32, oy);
+            }
+        });
+        (out, sx, sy)
+    }
+
     /// Bilinear upsampling by 2 (array coordinates: output pixel i sits at input i/2).
     pub fn upsample2(&self) -> GrayImage {
         let (w, h) = (self.width * 2, self.height * 2);

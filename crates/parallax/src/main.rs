@@ -1,7 +1,9 @@
 //! `parallax`: structure from motion from the command line.
 
+mod extract;
 mod geometry_cmd;
 mod textio;
+mod two_view_cmd;
 
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
@@ -24,6 +26,13 @@ enum Command {
         #[command(subcommand)]
         command: geometry_cmd::GeometryCommand,
     },
+    /// Features, matches, verified geometry and relative pose of two photos.
+    TwoView(two_view_cmd::TwoViewArgs),
+}
+
+/// Parses a `--camera MODEL:p1,p2,...` value.
+pub fn parse_camera(s: &str) -> Result<parallax_geometry::Camera, String> {
+    parallax_geometry::Camera::parse_spec(s).map_err(|e| e.to_string())
 }
 
 fn main() -> ExitCode {
@@ -50,6 +59,7 @@ fn main() -> ExitCode {
     };
     let result = match cli.command {
         Command::Geometry { command } => geometry_cmd::run(command),
+        Command::TwoView(args) => two_view_cmd::run(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -1,0 +1,401 @@
+//! Verified two-view geometry (the first half of the seeds' pipeline, 000 slides
+//! 24–43, 003 §5.1): from putative matches estimate E (both cameras known) or F,
+//! and H; grow the match set by guided matching along the epipolar lines until it
+//! stabilises; classify the pair as COLMAP's two-view geometry does; recover the
+//! relative pose and triangulate the inliers.
+
+use nalgebra::{Matrix3, Matrix3x4, Vector2, Vector3};
+use parallax_geometry::{Camera, Rigid3};
+use parallax_matching::{guided_matches, Candidates};
+use parallax_robust::{ransac, EssentialEstimator, FundamentalEstimator, HomographyEstimator, RansacOptions};
+use parallax_solvers as solvers;
+
+/// What kind of geometry relates two images.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Configuration {
+    /// Known intrinsics, general motion: E and the relative pose are determined.
+    Calibrated,
+    /// Unknown intrinsics, general motion: F is determined.
+    Uncalibrated,
+    /// The inliers lie on (nearly) one plane: H explains them.
+    Planar,
+    /// Pure rotation (no baseline): H explains the inliers, translation is undetermined.
+    Panoramic,
+    /// Enough matches but no consistent geometry (or identical images).
+    Degenerate,
+    /// Too few matches: the images do not overlap.
+    Unrelated,
+}
+
+impl Configuration {
+    pub fn name(self) -> &'static str {
+        match self {
+            Configuration::Calibrated => "calibrated",
+            Configuration::Uncalibrated => "uncalibrated",
+            Configuration::Planar => "planar",
+            Configuration::Panoramic => "panoramic",
+            Configuration::Degenerate => "degenerate",
+            Configuration::Unrelated => "unrelated",
+        }
+    }
+}
+
+/// Options of [`estimate_two_view`]. Defaults: 4 px threshold (COLMAP's), at least
+/// 15 inliers, E/F ratio 0.95 and H/F ratio 0.8 for the classification (COLMAP's),
+/// up to 4 rounds of guided matching with ratio 0.9.
+#[derive(Clone, Debug)]
+pub struct TwoViewOptions {
+    pub threshold: f64,
+    pub min_inliers: usize,
+    pub min_e_f_inlier_ratio: f64,
+    pub max_h_inlier_ratio: f64,
+    /// Median triangulation angle (degrees) below which a homography pair is panoramic.
+    pub min_triangulation_angle_deg: f64,
+    pub guided_rounds: usize,
+    pub guided_ratio: f32,
+    pub seed: u64,
+}
+
+impl Default for TwoViewOptions {
+    fn default() -> Self {
+        Self {
+            threshold: 4.0,
+            min_inliers: 15,
+            min_e_f_inlier_ratio: 0.95,
+            max_h_inlier_ratio: 0.8,
+            min_triangulation_angle_deg: 1.0,
+            guided_rounds: 4,
+            guided_ratio: 0.9,
+            seed: 0,
+        }
+    }
+}
+
+/// The verified geometry of a pair.
+#[derive(Clone, Debug)]
+pub struct TwoViewGeometry {
+    pub configuration: Configuration,
+    pub num_putative: usize,
+    /// Inlier matches `(i1, i2)` of the final model.
+    pub inliers: Vec<[u32; 2]>,
+    /// `x2^T F x1 = 0` in pixels.
+    pub f: Option<Matrix3<f64>>,
+    pub e: Option<Matrix3<f64>>,
+    pub h: Option<Matrix3<f64>>,
+    /// `X2 = R X1 + t`, `|t| = 1` (t = 0 for panoramic pairs).
+    pub pose: Option<Rigid3>,
+    /// Triangulated inliers in the frame of camera 1, with their match index.
+    pub points: Vec<(usize, Vector3<f64>)>,
+    /// Triangulation angle of each point (degrees).
+    pub angles_deg: Vec<f64>,
+    pub num_guided_rounds: usize,
+    pub warnings: Vec<String>,
+}
+
+impl TwoViewGeometry {
+    fn empty(config: Configuration, num_putative: usize, why: String) -> Self {
+        Self {
+            configuration: config,
+            num_putative,
+            inliers: vec![],
+            f: None,
+            e: None,
+            h: None,
+            pose: None,
+            points: vec![],
+            angles_deg: vec![],
+            num_guided_rounds: 0,
+            warnings: vec![why],
+        }
+    }
+
+    pub fn median_triangulation_angle_deg(&self) -> Option<f64> {
+        median(&self.angles_deg)
+    }
+}
+
+fn median(v: &[f64]) -> Option<f64> {
+    if v.is_empty() {
+        return None;
+    }
+    let mut s = v.to_vec();
+    s.sort_by(f64::total_cmp);
+    Some(s[s.len() / 2])
+}
+
+fn pick(m: &[[u32; 2]], p1: &[Vector2<f64>], p2: &[Vector2<f64>]) -> (Vec<Vector2<f64>>, Vec<Vector2<f64>>) {
+    m.iter().map(|x| (p1[x[0] as usize], p2[x[1] as usize])).unzip()
+}
+
+fn select(m: &[[u32; 2]], mask: &[bool]) -> Vec<[u32; 2]> {
+    m.iter().zip(mask).filter(|(_, &b)| b).map(|(x, _)| *x).collect()
+}
+
+/// Triangulates inliers under `pose` (normalised points), keeping those in front of
+/// both cameras with reprojection error below `max_err_px`.
+fn triangulate(
+    pose: &Rigid3,
+    n1: &[Vector2<f64>],
+    n2: &[Vector2<f64>],
+    m: &[[u32; 2]],
+    f1: f64,
+    f2: f64,
+    max_err_px: f64,
+) -> (Vec<(usize, Vector3<f64>)>, Vec<f64>) {
+    let p1 = Matrix3x4::identity();
+    let p2 = pose.matrix3x4();
+    let c2 = pose.center();
+    let mut pts = Vec::new();
+    let mut angles = Vec::new();
+    for (k, x) in m.iter().enumerate() {
+        let (a, b) = (n1[x[0] as usize], n2[x[1] as usize]);
+        let Some(xw) = solvers::triangulate_dlt(&[p1, p2], &[a, b]) else { continue };
+        let x2 = pose.transform_point(&xw);
+        if xw.z <= 0.0 || x2.z <= 0.0 {
+            continue;
+        }
+        let e1 = (Vector2::new(xw.x / xw.z, xw.y / xw.z) - a).norm() * f1;
+        let e2 = (Vector2::new(x2.x / x2.z, x2.y / x2.z) - b).norm() * f2;
+        if e1 > max_err_px || e2 > max_err_px {
+            continue;
+        }
+        pts.push((k, xw));
+        angles.push(solvers::triangulation_angle(&Vector3::zeros(), &c2, &xw).to_degrees());
+    }
+    (pts, angles)
+}
+
+/// Estimates and classifies the geometry of an image pair.
+///
+/// `p1`, `p2`: keypoints in pixels; `putative`: descriptor matches; `cands`: the
+/// descriptor candidates of image 1's features for guided matching (optional);
+/// `cameras`: both cameras when the intrinsics are known.
+pub fn estimate_two_view(
+    p1: &[Vector2<f64>],
+    p2: &[Vector2<f64>],
+    putative: &[[u32; 2]],
+    cands: Option<&Candidates>,
+    cameras: Option<(&Camera, &Camera)>,
+    opt: &TwoViewOptions,
+) -> TwoViewGeometry {
+    let n_put = putative.len();
+    if n_put < opt.min_inliers {
+        return TwoViewGeometry::empty(
+            Configuration::Unrelated,
+            n_put,
+            format!("only {n_put} putative matches (at least {} needed): the images do not seem to overlap", opt.min_inliers),
+        );
+    }
+    let ropt = RansacOptions { threshold: opt.threshold, seed: opt.seed, ..Default::default() };
+    // Identical images: every match has (almost) no displacement.
+    let disp: Vec<f64> = putative.iter().map(|m| (p1[m[0] as usize] - p2[m[1] as usize]).norm()).collect();
+    let still = disp.iter().filter(|&&d| d < 0.5).count();
+    if still * 10 >= n_put * 9 {
+        return TwoViewGeometry::empty(
+            Configuration::Degenerate,
+            n_put,
+            format!("{still} of {n_put} matches do not move: the images are identical (no parallax)"),
+        );
+    }
+    // Normalised coordinates when the cameras are known.
+    let normalized = cameras.map(|(c1, c2)| {
+        let n1: Vec<Vector2<f64>> = p1.iter().map(|p| c1.unproject(p).unwrap_or(Vector2::new(f64::NAN, f64::NAN))).collect();
+        let n2: Vec<Vector2<f64>> = p2.iter().map(|p| c2.unproject(p).unwrap_or(Vector2::new(f64::NAN, f64::NAN))).collect();
+        (n1, n2, c1.mean_focal(), c2.mean_focal())
+    });
+    let mut matches: Vec<[u32; 2]> = putative.to_vec();
+    let mut rounds = 0;
+    let mut e_best: Option<(parallax_robust::EssentialModel, Vec<[u32; 2]>)> = None;
+    let mut f_best: Option<(Matrix3<f64>, Vec<[u32; 2]>)>;
+    loop {
+        // F (always) and E (when calibrated) on the current match set.
+        let (a, b) = pick(&matches, p1, p2);
+        let f_rep = ransac(&FundamentalEstimator::new(a, b), &ropt).ok();
+        f_best = f_rep.map(|r| (r.model, select(&matches, &r.inliers)));
+        if let Some((n1, n2, f1, f2)) = &normalized {
+            let (a, b) = pick(&matches, n1, n2);
+            let valid: Vec<bool> = a.iter().zip(&b).map(|(x, y)| x.x.is_finite() && y.x.is_finite()).collect();
+            let sel = select(&matches, &valid);
+            let (a, b) = pick(&sel, n1, n2);
+            let est = EssentialEstimator::new(a, b, *f1, *f2);
+            e_best = ransac(&est, &ropt).ok().map(|r| (r.model.clone(), select(&sel, &r.inliers)));
+        }
+        let count = match (&e_best, &f_best) {
+            (Some(e), _) => e.1.len(),
+            (None, Some(f)) => f.1.len(),
+            _ => 0,
+        };
+        if rounds >= opt.guided_rounds || count < opt.min_inliers {
+            break;
+        }
+        let Some(cands) = cands else { break };
+        // Guided matching along the epipolar lines of the current geometry, with a
+        // looser ratio test among the geometrically consistent candidates.
+        let t2 = opt.threshold * opt.threshold;
+        let grown = match (&e_best, &normalized) {
+            (Some((e, _)), Some((n1, n2, f1, f2))) => {
+                let (w1, w2) = (1.0 / (f1 * f1), 1.0 / (f2 * f2));
+                guided_matches(cands, opt.guided_ratio, 0.7, |i, j| {
+                    let (x, y) = (&n1[i as usize], &n2[j as usize]);
+                    x.x.is_finite() && y.x.is_finite() && sampson_weighted(&e.e, x, y, w1, w2) < t2
+                })
+            }
+            _ => {
+                let f = f_best.as_ref().map(|f| f.0).unwrap();
+                guided_matches(cands, opt.guided_ratio, 0.7, |i, j| {
+                    solvers::sampson_error_sq(&f, &p1[i as usize], &p2[j as usize]) < t2
+                })
+            }
+        };
+        rounds += 1;
+        // Stop when guided matching no longer adds matches (within 1 %).
+        let stable = grown.len() as f64 <= count as f64 * 1.01;
+        matches = grown;
+        if stable && rounds > 1 {
+            // Estimate once more on the final set, then stop.
+            let (a, b) = pick(&matches, p1, p2);
+            f_best = ransac(&FundamentalEstimator::new(a, b), &ropt).ok().map(|r| (r.model, select(&matches, &r.inliers)));
+            if let Some((n1, n2, f1, f2)) = &normalized {
+                let (a, b) = pick(&matches, n1, n2);
+                let est = EssentialEstimator::new(a, b, *f1, *f2);
+                e_best = ransac(&est, &ropt).ok().map(|r| (r.model.clone(), select(&matches, &r.inliers)));
+            }
+            break;
+        }
+    }
+    let nf = f_best.as_ref().map_or(0, |f| f.1.len());
+    let ne = e_best.as_ref().map_or(0, |e| e.1.len());
+    let h_rep = {
+        let base: &[[u32; 2]] = f_best.as_ref().map(|f| f.1.as_slice()).unwrap_or(&matches);
+        let (a, b) = pick(base, p1, p2);
+        ransac(&HomographyEstimator::new(a, b), &ropt).ok().map(|r| (r.model.h, select(base, &r.inliers)))
+    };
+    let nh = h_rep.as_ref().map_or(0, |h| h.1.len());
+    let mut g = TwoViewGeometry {
+        configuration: Configuration::Degenerate,
+        num_putative: n_put,
+        inliers: vec![],
+        f: f_best.as_ref().map(|f| f.0),
+        e: e_best.as_ref().map(|e| e.0.e),
+        h: h_rep.as_ref().map(|h| h.0),
+        pose: None,
+        points: vec![],
+        angles_deg: vec![],
+        num_guided_rounds: rounds,
+        warnings: vec![],
+    };
+    let h_dominant = nf > 0 && nh as f64 >= opt.max_h_inlier_ratio * nf as f64;
+    let max_err = opt.threshold * 2.0;
+    if ne >= opt.min_inliers && ne as f64 >= opt.min_e_f_inlier_ratio * nf as f64 {
+        let (e, inl) = e_best.unwrap();
+        let (n1, n2, f1, f2) = normalized.as_ref().unwrap();
+        let (pts, angles) = triangulate(&e.pose, n1, n2, &inl, *f1, *f2, max_err);
+        g.configuration = Configuration::Calibrated;
+        if h_dominant {
+            let med = median(&angles).unwrap_or(0.0);
+            g.configuration = if med < opt.min_triangulation_angle_deg { Configuration::Panoramic } else { Configuration::Planar };
+        }
+        g.pose = Some(e.pose);
+        g.inliers = inl;
+        g.points = pts;
+        g.angles_deg = angles;
+        if g.configuration == Configuration::Panoramic {
+            g.warnings.push("the inliers fit one homography with almost no parallax: the motion is (nearly) a pure rotation and the translation is not determined".into());
+        }
+    } else if nf >= opt.min_inliers {
+        g.inliers = f_best.unwrap().1;
+        g.configuration = if h_dominant { Configuration::Planar } else { Configuration::Uncalibrated };
+        if normalized.is_some() {
+            g.warnings.push(format!("only {ne} of {nf} fundamental-matrix inliers fit an essential matrix: check the camera intrinsics"));
+        }
+        if h_dominant {
+            // Pose from the homography when calibrated; planar or panoramic by the parallax.
+            if let (Some((n1, n2, f1, f2)), Some((h, hinl))) = (&normalized, &h_rep) {
+                let (c1, c2) = cameras.unwrap();
+                let hn = c2.calibration_matrix().try_inverse().unwrap_or_else(Matrix3::identity) * h * c1.calibration_matrix();
+                let (a, b) = pick(hinl, n1, n2);
+                if let Some((hp, _)) = solvers::pose_from_homography(&hn, &a, &b) {
+                    let t = if hp.translation.norm() > 0.0 { hp.translation.normalize() } else { hp.translation };
+                    let pose = Rigid3::from_rt(&hp.rotation, &t);
+                    let (pts, angles) = triangulate(&pose, n1, n2, hinl, *f1, *f2, max_err);
+                    let med = median(&angles).unwrap_or(0.0);
+                    if hp.translation.norm() == 0.0 || med < opt.min_triangulation_angle_deg {
+                        g.configuration = Configuration::Panoramic;
+                        g.pose = Some(Rigid3::from_rt(&hp.rotation, &Vector3::zeros()));
+                    } else {
+                        g.pose = Some(pose);
+                        g.points = pts;
+                        g.angles_deg = angles;
+                    }
+                    g.inliers = hinl.clone();
+                }
+            }
+        }
+    } else if nh >= opt.min_inliers {
+        g.inliers = h_rep.unwrap().1;
+        g.configuration = Configuration::Planar;
+    } else {
+        g.configuration = if nf == 0 && nh == 0 { Configuration::Unrelated } else { Configuration::Degenerate };
+        g.warnings.push(format!(
+            "no geometry with at least {} inliers (F: {nf}, E: {ne}, H: {nh} of {n_put} putative matches)",
+            opt.min_inliers
+        ));
+    }
+    g
+}
+
+#[inline]
+fn sampson_weighted(e: &Matrix3<f64>, x1: &Vector2<f64>, x2: &Vector2<f64>, w1: f64, w2: f64) -> f64 {
+    let p = Vector3::new(x1.x, x1.y, 1.0);
+    let q = Vector3::new(x2.x, x2.y, 1.0);
+    let g = e * p;
+    let h = e.tr_mul(&q);
+    let c = q.dot(&g);
+    let den = (g.x * g.x + g.y * g.y) * w2 + (h.x * h.x + h.y * h.y) * w1;
+    if den <= 0.0 {
+        f64::INFINITY
+    } else {
+        c * c / den
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use parallax_geometry::angle_between_deg;
+    use parallax_synthetic as synth;
+
+    fn run(layout: synth::Layout, baseline: f64, calibrated: bool) -> (TwoViewGeometry, synth::TwoViewScene) {
+        let s = synth::two_view(
+            &mut synth::rng(9),
+            &synth::TwoViewOptions { num_points: 800, noise_px: 0.5, outlier_ratio: 0.3, layout, baseline, ..Default::default() },
+        );
+        let m: Vec<[u32; 2]> = (0..s.x1.len() as u32).map(|i| [i, i]).collect();
+        let cams = (&s.camera1, &s.camera2);
+        let g = estimate_two_view(&s.x1, &s.x2, &m, None, calibrated.then_some(cams), &TwoViewOptions::default());
+        (g, s)
+    }
+
+    #[test]
+    fn classifies_synthetic_pairs() {
+        let (g, s) = run(synth::Layout::General, 1.0, true);
+        assert_eq!(g.configuration, Configuration::Calibrated);
+        let pose = g.pose.unwrap();
+        assert!(angle_between_deg(&pose.rotation_matrix(), &s.cam2_from_cam1.rotation_matrix()) < 0.1);
+        assert!(g.points.len() > 500 && g.median_triangulation_angle_deg().unwrap() > 1.0);
+        let (g, _) = run(synth::Layout::General, 1.0, false);
+        assert_eq!(g.configuration, Configuration::Uncalibrated);
+        let (g, _) = run(synth::Layout::Planar, 1.0, false);
+        assert_eq!(g.configuration, Configuration::Planar);
+        let (g, _) = run(synth::Layout::General, 0.0, true);
+        assert_eq!(g.configuration, Configuration::Panoramic);
+        let (g, _) = run(synth::Layout::General, 0.0, false);
+        assert_eq!(g.configuration, Configuration::Planar, "uncalibrated pure rotation fits one homography");
+        // Unrelated: random matches.
+        let s = synth::two_view(&mut synth::rng(3), &synth::TwoViewOptions { num_points: 300, outlier_ratio: 1.0, ..Default::default() });
+        let m: Vec<[u32; 2]> = (0..300).map(|i| [i, i]).collect();
+        let g = estimate_two_view(&s.x1, &s.x2, &m, None, None, &TwoViewOptions::default());
+        assert!(matches!(g.configuration, Configuration::Degenerate | Configuration::Unrelated | Configuration::Uncalibrated), "{:?}", g.configuration);
+        assert!(g.inliers.len() < 40, "{}", g.inliers.len());
+    }
+}
