@@ -27,15 +27,16 @@ def mv(a, v):
 
 
 def rot_err_deg(a, b):
+    # atan2 of the skew and symmetric parts: accurate at small angles, unlike acos.
     m = mm(mt(a), b)
     c = (m[0][0] + m[1][1] + m[2][2] - 1) / 2
-    return math.degrees(math.acos(max(-1.0, min(1.0, c))))
+    v = [(m[2][1] - m[1][2]) / 2, (m[0][2] - m[2][0]) / 2, (m[1][0] - m[0][1]) / 2]
+    return math.degrees(math.atan2(math.sqrt(sum(x * x for x in v)), c))
 
 
 def ang_deg(a, b):
-    na, nb = math.sqrt(sum(x * x for x in a)), math.sqrt(sum(x * x for x in b))
-    c = sum(x * y for x, y in zip(a, b)) / na / nb
-    return math.degrees(math.acos(max(-1.0, min(1.0, c))))
+    cross = [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+    return math.degrees(math.atan2(math.sqrt(sum(x * x for x in cross)), sum(x * y for x, y in zip(a, b))))
 
 
 def main():

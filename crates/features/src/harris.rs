@@ -19,7 +19,14 @@ pub struct HarrisOptions {
 
 impl Default for HarrisOptions {
     fn default() -> Self {
-        Self { derivative_sigma: 1.0, integration_sigma: 2.0, k: 0.04, max_corners: 4000, min_distance: 5.0, relative_threshold: 1e-3 }
+        Self {
+            derivative_sigma: 1.0,
+            integration_sigma: 2.0,
+            k: 0.04,
+            max_corners: 4000,
+            min_distance: 5.0,
+            relative_threshold: 1e-3,
+        }
     }
 }
 
@@ -79,7 +86,10 @@ pub fn harris_corners(image: &GrayImage, opt: &HarrisOptions) -> Vec<(f32, f32, 
                 }
                 for dy in -1isize..=1 {
                     for dx in -1isize..=1 {
-                        if (dx, dy) != (0, 0) && resp[(y as isize + dy) as usize * w + (x as isize + dx) as usize] >= v {
+                        if (dx, dy) != (0, 0)
+                            && resp[(y as isize + dy) as usize * w + (x as isize + dx) as usize]
+                                >= v
+                        {
                             return None;
                         }
                     }
@@ -89,11 +99,19 @@ pub fn harris_corners(image: &GrayImage, opt: &HarrisOptions) -> Vec<(f32, f32, 
                 let (u, d) = (resp[(y - 1) * w + x], resp[(y + 1) * w + x]);
                 let ox = 0.5 * (l - r) / (l - 2.0 * v + r);
                 let oy = 0.5 * (u - d) / (u - 2.0 * v + d);
-                Some((x as f32 + ox.clamp(-0.5, 0.5) + 0.5, y as f32 + oy.clamp(-0.5, 0.5) + 0.5, v))
+                Some((
+                    x as f32 + ox.clamp(-0.5, 0.5) + 0.5,
+                    y as f32 + oy.clamp(-0.5, 0.5) + 0.5,
+                    v,
+                ))
             })
         })
         .collect();
-    cands.sort_by(|a, b| b.2.total_cmp(&a.2).then(a.1.total_cmp(&b.1)).then(a.0.total_cmp(&b.0)));
+    cands.sort_by(|a, b| {
+        b.2.total_cmp(&a.2)
+            .then(a.1.total_cmp(&b.1))
+            .then(a.0.total_cmp(&b.0))
+    });
     // Greedy minimum-distance suppression on a coarse grid.
     let cell = opt.min_distance.max(1.0);
     let gw = (w as f32 / cell).ceil() as usize + 1;
@@ -139,7 +157,11 @@ fn refine_corner(g: &GrayImage, x: f32, y: f32, r: isize) -> (f32, f32) {
     let (sx, sy) = (qx, qy);
     for _ in 0..5 {
         let (cx, cy) = (qx.round() as isize, qy.round() as isize);
-        if cx - r < 1 || cy - r < 1 || cx + r >= g.width as isize - 1 || cy + r >= g.height as isize - 1 {
+        if cx - r < 1
+            || cy - r < 1
+            || cx + r >= g.width as isize - 1
+            || cy + r >= g.height as isize - 1
+        {
             break;
         }
         let (mut a, mut b, mut c, mut bx, mut by) = (0f64, 0f64, 0f64, 0f64, 0f64);
@@ -198,7 +220,10 @@ mod tests {
         let c = harris_corners(&img, &HarrisOptions::default());
         assert!(c.len() >= 4);
         for (tx, ty) in [(x0, y0), (x1, y0), (x0, y1), (x1, y1)] {
-            let best = c.iter().map(|p| ((p.0 - tx).powi(2) + (p.1 - ty).powi(2)).sqrt()).fold(f32::INFINITY, f32::min);
+            let best = c
+                .iter()
+                .map(|p| ((p.0 - tx).powi(2) + (p.1 - ty).powi(2)).sqrt())
+                .fold(f32::INFINITY, f32::min);
             assert!(best < 0.3, "corner ({tx}, {ty}): nearest {best}");
         }
     }

@@ -12,12 +12,20 @@ pub struct GrayImage {
 
 impl GrayImage {
     pub fn new(width: usize, height: usize) -> Self {
-        Self { width, height, data: vec![0.0; width * height] }
+        Self {
+            width,
+            height,
+            data: vec![0.0; width * height],
+        }
     }
 
     /// Wraps row-major data; `None` if the size does not match.
     pub fn from_data(width: usize, height: usize, data: Vec<f32>) -> Option<Self> {
-        (data.len() == width * height).then_some(Self { width, height, data })
+        (data.len() == width * height).then_some(Self {
+            width,
+            height,
+            data,
+        })
     }
 
     #[inline]
@@ -46,7 +54,12 @@ impl GrayImage {
     pub fn std_dev(&self) -> f32 {
         let n = self.data.len().max(1) as f64;
         let mean = self.data.iter().map(|&v| v as f64).sum::<f64>() / n;
-        let var = self.data.iter().map(|&v| (v as f64 - mean).powi(2)).sum::<f64>() / n;
+        let var = self
+            .data
+            .iter()
+            .map(|&v| (v as f64 - mean).powi(2))
+            .sum::<f64>()
+            / n;
         var.sqrt() as f32
     }
 
@@ -67,12 +80,18 @@ impl GrayImage {
     pub fn half_box(&self) -> GrayImage {
         let (w, h) = (self.width / 2, self.height / 2);
         let mut out = GrayImage::new(w.max(1), h.max(1));
-        out.data.par_chunks_mut(w.max(1)).enumerate().for_each(|(y, row)| {
-            let (a, b) = (self.row((2 * y).min(self.height - 1)), self.row((2 * y + 1).min(self.height - 1)));
-            for (x, v) in row.iter_mut().enumerate() {
-                *v = 0.25 * (a[2 * x] + a[2 * x + 1] + b[2 * x] + b[2 * x + 1]);
-            }
-        });
+        out.data
+            .par_chunks_mut(w.max(1))
+            .enumerate()
+            .for_each(|(y, row)| {
+                let (a, b) = (
+                    self.row((2 * y).min(self.height - 1)),
+                    self.row((2 * y + 1).min(self.height - 1)),
+                );
+                for (x, v) in row.iter_mut().enumerate() {
+                    *v = 0.25 * (a[2 * x] + a[2 * x + 1] + b[2 * x] + b[2 * x + 1]);
+                }
+            });
         out
     }
 
@@ -85,7 +104,10 @@ impl GrayImage {
             return (self.clone(), 1.0, 1.0);
         }
         let s = max_size as f64 / long as f64;
-        let (w, h) = (((self.width as f64 * s).round() as usize).max(1), ((self.height as f64 * s).round() as usize).max(1));
+        let (w, h) = (
+            ((self.width as f64 * s).round() as usize).max(1),
+            ((self.height as f64 * s).round() as usize).max(1),
+        );
         let (sx, sy) = (self.width as f64 / w as f64, self.height as f64 / h as f64);
         let f = sx.max(sy);
         let sigma = (0.5 * (f * f - 1.0).max(0.0).sqrt()) as f32;
@@ -122,36 +144,41 @@ impl GrayImage {
         let kernel = gaussian_kernel(sigma);
         let r = kernel.len() / 2;
         let (w, h) = (self.width, self.height);
-        // Horizontal pass into a temporary image: each row padded by clamping, then
-        // accumulated tap by tap so that the inner loop vectorises.
-        let mut tmp = GrayImage::new(w, h);
-        tmp.data.par_chunks_mut(w).enumerate().for_each_init(
-            || vec![0f32; w + 2 * r],
-            |padded, (y, out)| {
-                let src = self.row(y);
-                for (i, p) in padded.iter_mut().enumerate() {
-                    *p = src[i.saturating_sub(r).min(w - 1)];
+        // Bands of rows in parallel: each band filters the rows it needs horizontally
+        // into a band-local buffer (reused per thread), then vertically into the
+        // output; the inner loops run tap by tap over contiguous rows so they vectorise.
+        const BAND: usize = 32;
+        let mut out = GrayImage::new(w, h);
+        out.data.par_chunks_mut(w * BAND).enumerate().for_each_init(
+            || (vec![0f32; w + 2 * r], Vec::<f32>::new()),
+            |(padded, horiz), (band, orows)| {
+                let y0 = band * BAND;
+                let rows = orows.len() / w;
+                let (src0, src1) = (y0 as isize - r as isize, (y0 + rows + r) as isize);
+                horiz.clear();
+                horiz.resize(((src1 - src0) as usize) * w, 0.0);
+                for (k, sy) in (src0..src1).enumerate() {
+                    let src = self.row(sy.clamp(0, h as isize - 1) as usize);
+                    for (i, p) in padded.iter_mut().enumerate() {
+                        *p = src[i.saturating_sub(r).min(w - 1)];
+                    }
+                    let out = &mut horiz[k * w..(k + 1) * w];
+                    for (t, &kv) in kernel.iter().enumerate() {
+                        for (o, &s) in out.iter_mut().zip(&padded[t..t + w]) {
+                            *o += kv * s;
+                        }
+                    }
                 }
-                out.fill(0.0);
-                for (k, &kv) in kernel.iter().enumerate() {
-                    let seg = &padded[k..k + w];
-                    for (o, &s) in out.iter_mut().zip(seg) {
-                        *o += kv * s;
+                for (yy, orow) in orows.chunks_mut(w).enumerate() {
+                    for (t, &kv) in kernel.iter().enumerate() {
+                        let src = &horiz[(yy + t) * w..(yy + t + 1) * w];
+                        for (o, &s) in orow.iter_mut().zip(src) {
+                            *o += kv * s;
+                        }
                     }
                 }
             },
         );
-        // Vertical pass: output row y accumulates kernel-weighted input rows.
-        let mut out = GrayImage::new(w, h);
-        out.data.par_chunks_mut(w).enumerate().for_each(|(y, orow)| {
-            for (k, &kv) in kernel.iter().enumerate() {
-                let sy = (y + k).saturating_sub(r).min(h - 1);
-                let src = tmp.row(sy);
-                for (o, &s) in orow.iter_mut().zip(src) {
-                    *o += kv * s;
-                }
-            }
-        });
         out
     }
 }
@@ -159,7 +186,9 @@ impl GrayImage {
 /// Normalised Gaussian kernel of radius `ceil(4 sigma)`.
 pub fn gaussian_kernel(sigma: f32) -> Vec<f32> {
     let r = (4.0 * sigma).ceil().max(1.0) as i32;
-    let mut k: Vec<f32> = (-r..=r).map(|i| (-(i * i) as f32 / (2.0 * sigma * sigma)).exp()).collect();
+    let mut k: Vec<f32> = (-r..=r)
+        .map(|i| (-(i * i) as f32 / (2.0 * sigma * sigma)).exp())
+        .collect();
     let s: f32 = k.iter().sum();
     for v in k.iter_mut() {
         *v /= s;
@@ -185,7 +214,9 @@ mod tests {
         assert!((m0 - m1).abs() < 0.01);
         assert!(b.std_dev() < 0.2 * img.std_dev());
         // A constant image stays constant.
-        let c = GrayImage::from_data(10, 10, vec![0.3; 100]).unwrap().gaussian_blur(1.5);
+        let c = GrayImage::from_data(10, 10, vec![0.3; 100])
+            .unwrap()
+            .gaussian_blur(1.5);
         assert!(c.data.iter().all(|&v| (v - 0.3).abs() < 1e-6));
     }
 }

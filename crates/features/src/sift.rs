@@ -14,7 +14,9 @@ pub const DESCRIPTOR_SIZE: usize = 128;
 /// Options of [`extract_sift`].
 #[derive(Clone, Debug)]
 pub struct SiftOptions {
-    /// Keep at most this many features (the strongest, spread over the image). Default 8192.
+    /// Keep at most this many keypoint locations (the strongest, spread over the
+    /// image); each carries up to `max_orientations` descriptors, as in VLFeat and
+    /// COLMAP. Default 8192.
     pub max_features: usize,
     /// First octave: -1 upsamples the image by 2 (more, finer features), 0 starts at the
     /// input resolution. `None` (default): -1 for images up to 2000 px on the long side, else 0.
@@ -91,6 +93,50 @@ struct Octave {
     dog: Vec<GrayImage>,
 }
 
+/// Gradient magnitude and angle of a Gaussian image, precomputed once because
+/// the windows of neighbouring keypoints overlap.
+struct GradientMap {
+    width: usize,
+    height: usize,
+    mag: Vec<f32>,
+    ang: Vec<f32>,
+}
+
+impl GradientMap {
+    fn new(g: &GrayImage) -> Self {
+        let (w, h) = (g.width, g.height);
+        let mut mag = vec![0f32; w * h];
+        let mut ang = vec![0f32; w * h];
+        mag.par_chunks_mut(w)
+            .zip(ang.par_chunks_mut(w))
+            .enumerate()
+            .for_each(|(y, (m, a))| {
+                if y == 0 || y + 1 >= h {
+                    return;
+                }
+                let (up, row, down) = (g.row(y - 1), g.row(y), g.row(y + 1));
+                for x in 1..w - 1 {
+                    let dx = row[x + 1] - row[x - 1];
+                    let dy = down[x] - up[x];
+                    m[x] = (dx * dx + dy * dy).sqrt();
+                    a[x] = dy.atan2(dx);
+                }
+            });
+        Self {
+            width: w,
+            height: h,
+            mag,
+            ang,
+        }
+    }
+
+    #[inline]
+    fn at(&self, x: usize, y: usize) -> (f32, f32) {
+        let i = y * self.width + x;
+        (self.mag[i], self.ang[i])
+    }
+}
+
 fn build_octaves(image: &GrayImage, first_octave: i32, s: usize) -> Vec<Octave> {
     let mut base = match first_octave {
         -1 => image.upsample2(),
@@ -145,7 +191,11 @@ struct Extremum {
 fn is_extremum(dog: &[GrayImage], si: usize, x: usize, y: usize, v: f32) -> bool {
     let w = dog[si].width;
     for d in &dog[si - 1..=si + 1] {
-        let rows = [&d.data[(y - 1) * w..], &d.data[y * w..], &d.data[(y + 1) * w..]];
+        let rows = [
+            &d.data[(y - 1) * w..],
+            &d.data[y * w..],
+            &d.data[(y + 1) * w..],
+        ];
         for r in rows {
             for &n in &r[x - 1..=x + 1] {
                 if (v > 0.0 && n > v) || (v < 0.0 && n < v) {
@@ -164,12 +214,21 @@ fn is_extremum(dog: &[GrayImage], si: usize, x: usize, y: usize, v: f32) -> bool
     true
 }
 
-fn refine(oct: &Octave, o: usize, mut x: usize, mut y: usize, mut si: usize, s: usize, opt: &SiftOptions) -> Option<Extremum> {
+fn refine(
+    oct: &Octave,
+    o: usize,
+    mut x: usize,
+    mut y: usize,
+    mut si: usize,
+    s: usize,
+    opt: &SiftOptions,
+) -> Option<Extremum> {
     let dog = &oct.dog;
     let (w, h) = (dog[0].width, dog[0].height);
     for _ in 0..5 {
         let d = |ds: isize, dx: isize, dy: isize| {
-            dog[(si as isize + ds) as usize].at((x as isize + dx) as usize, (y as isize + dy) as usize)
+            dog[(si as isize + ds) as usize]
+                .at((x as isize + dx) as usize, (y as isize + dy) as usize)
         };
         let v = d(0, 0, 0);
         let gx = 0.5 * (d(0, 1, 0) - d(0, -1, 0));
@@ -182,15 +241,22 @@ fn refine(oct: &Octave, o: usize, mut x: usize, mut y: usize, mut si: usize, s: 
         let hxs = 0.25 * (d(1, 1, 0) - d(1, -1, 0) - d(-1, 1, 0) + d(-1, -1, 0));
         let hys = 0.25 * (d(1, 0, 1) - d(1, 0, -1) - d(-1, 0, 1) + d(-1, 0, -1));
         // Solve H * off = -g (3x3, Cramer's rule).
-        let det = hxx * (hyy * hss - hys * hys) - hxy * (hxy * hss - hys * hxs) + hxs * (hxy * hys - hyy * hxs);
+        let det = hxx * (hyy * hss - hys * hys) - hxy * (hxy * hss - hys * hxs)
+            + hxs * (hxy * hys - hyy * hxs);
         if det.abs() < 1e-12 {
             return None;
         }
         let inv = |a: f32, b: f32, c: f32| {
             // Solves with right-hand side (a, b, c).
-            let ox = (a * (hyy * hss - hys * hys) - hxy * (b * hss - hys * c) + hxs * (b * hys - hyy * c)) / det;
-            let oy = (hxx * (b * hss - hys * c) - a * (hxy * hss - hys * hxs) + hxs * (hxy * c - b * hxs)) / det;
-            let os = (hxx * (hyy * c - b * hys) - hxy * (hxy * c - b * hxs) + a * (hxy * hys - hyy * hxs)) / det;
+            let ox = (a * (hyy * hss - hys * hys) - hxy * (b * hss - hys * c)
+                + hxs * (b * hys - hyy * c))
+                / det;
+            let oy = (hxx * (b * hss - hys * c) - a * (hxy * hss - hys * hxs)
+                + hxs * (hxy * c - b * hxs))
+                / det;
+            let os = (hxx * (hyy * c - b * hys) - hxy * (hxy * c - b * hxs)
+                + a * (hxy * hys - hyy * hxs))
+                / det;
             (ox, oy, os)
         };
         let (ox, oy, os) = inv(-gx, -gy, -gs);
@@ -198,7 +264,11 @@ fn refine(oct: &Octave, o: usize, mut x: usize, mut y: usize, mut si: usize, s: 
             let nx = x as isize + ox.round() as isize;
             let ny = y as isize + oy.round() as isize;
             let ns = si as isize + os.round() as isize;
-            if nx < BORDER as isize || ny < BORDER as isize || nx >= (w - BORDER) as isize || ny >= (h - BORDER) as isize {
+            if nx < BORDER as isize
+                || ny < BORDER as isize
+                || nx >= (w - BORDER) as isize
+                || ny >= (h - BORDER) as isize
+            {
                 return None;
             }
             if ns < 1 || ns > s as isize {
@@ -220,7 +290,13 @@ fn refine(oct: &Octave, o: usize, mut x: usize, mut y: usize, mut si: usize, s: 
         if det2 <= 0.0 || tr * tr * r >= (r + 1.0) * (r + 1.0) * det2 {
             return None;
         }
-        return Some(Extremum { octave: o, x: x as f32 + ox, y: y as f32 + oy, s: si as f32 + os, response: response.abs() });
+        return Some(Extremum {
+            octave: o,
+            x: x as f32 + ox,
+            y: y as f32 + oy,
+            s: si as f32 + os,
+            response: response.abs(),
+        });
     }
     None
 }
@@ -255,17 +331,9 @@ fn detect(octaves: &[Octave], s: usize, opt: &SiftOptions) -> Vec<Extremum> {
         .collect()
 }
 
-/// Gradient (magnitude, angle) at integer array coordinates of a Gaussian image.
-#[inline]
-fn gradient(g: &GrayImage, x: usize, y: usize) -> (f32, f32) {
-    let dx = g.at(x + 1, y) - g.at(x - 1, y);
-    let dy = g.at(x, y + 1) - g.at(x, y - 1);
-    ((dx * dx + dy * dy).sqrt(), dy.atan2(dx))
-}
-
 /// Dominant orientations (radians) of an extremum: peaks of a 36-bin histogram
 /// above 80 % of its maximum, parabolically interpolated.
-fn orientations(g: &GrayImage, x: f32, y: f32, sigma: f32, max: usize) -> Vec<f32> {
+fn orientations(g: &GradientMap, x: f32, y: f32, sigma: f32, max: usize) -> Vec<f32> {
     const BINS: usize = 36;
     let sw = 1.5 * sigma;
     let radius = (3.0 * sw).round() as isize;
@@ -282,7 +350,7 @@ fn orientations(g: &GrayImage, x: f32, y: f32, sigma: f32, max: usize) -> Vec<f3
             if r2 > (radius * radius) as f32 + 0.5 {
                 continue;
             }
-            let (m, a) = gradient(g, px as usize, py as usize);
+            let (m, a) = g.at(px as usize, py as usize);
             let wgt = (-r2 / (2.0 * sw * sw)).exp();
             let b = ((a / std::f32::consts::TAU) * BINS as f32).rem_euclid(BINS as f32);
             hist[(b as usize) % BINS] += wgt * m;
@@ -314,7 +382,7 @@ fn orientations(g: &GrayImage, x: f32, y: f32, sigma: f32, max: usize) -> Vec<f3
 
 /// The 4x4x8 descriptor (Lowe §6.1) with trilinear interpolation, Gaussian
 /// weighting, normalisation and clipping at 0.2.
-fn descriptor(g: &GrayImage, x: f32, y: f32, sigma: f32, angle: f32, root: bool, out: &mut [u8]) {
+fn descriptor(g: &GradientMap, x: f32, y: f32, sigma: f32, angle: f32, root: bool, out: &mut [u8]) {
     const D: usize = 4;
     const N: usize = 8;
     let hist_width = 3.0 * sigma;
@@ -336,7 +404,7 @@ fn descriptor(g: &GrayImage, x: f32, y: f32, sigma: f32, angle: f32, root: bool,
             if cb <= -1.0 || rb <= -1.0 || cb >= D as f32 || rb >= D as f32 {
                 continue;
             }
-            let (m, a) = gradient(g, px as usize, py as usize);
+            let (m, a) = g.at(px as usize, py as usize);
             let wgt = (-(rx * rx + ry * ry) / (2.0 * (0.5 * D as f32).powi(2))).exp();
             let ob = ((a - angle) / std::f32::consts::TAU * N as f32).rem_euclid(N as f32);
             let (r0, c0, o0) = (rb.floor(), cb.floor(), ob.floor());
@@ -386,7 +454,12 @@ fn select_spread(cands: &mut Vec<(Extremum, f32, f32, f32)>, max: usize, w: f32,
     if cands.len() <= max {
         return;
     }
-    cands.sort_by(|a, b| b.0.response.total_cmp(&a.0.response).then(a.1.total_cmp(&b.1)).then(a.2.total_cmp(&b.2)));
+    cands.sort_by(|a, b| {
+        b.0.response
+            .total_cmp(&a.0.response)
+            .then(a.1.total_cmp(&b.1))
+            .then(a.2.total_cmp(&b.2))
+    });
     const G: usize = 8;
     let quota = max / (G * G) / 2;
     let mut counts = [0usize; G * G];
@@ -424,30 +497,68 @@ pub fn extract_sift(image: &GrayImage, opt: &SiftOptions) -> Features {
     if image.width < 16 || image.height < 16 {
         return Features::default();
     }
-    let first = opt.first_octave.unwrap_or(if image.width.max(image.height) <= 2000 { -1 } else { 0 });
+    let first = opt
+        .first_octave
+        .unwrap_or(if image.width.max(image.height) <= 2000 {
+            -1
+        } else {
+            0
+        });
     let octaves = build_octaves(image, first, s);
     let extrema = detect(&octaves, s, opt);
+    // Input-image coordinates: octave pixel u sits at input array coordinate
+    // pix * u + offset (the offset comes from 2x2 box halving when the first octave
+    // is above 0); +0.5 converts array coordinates to Parallax's pixel convention.
+    let offset = if first > 0 {
+        (2f32.powi(first) - 1.0) * 0.5
+    } else {
+        0.0
+    };
+    let mut located: Vec<(Extremum, f32, f32, f32)> = extrema
+        .iter()
+        .map(|e| {
+            let pix = 2f32.powi(octaves[e.octave].index);
+            (*e, e.x * pix + offset + 0.5, e.y * pix + offset + 0.5, 0.0)
+        })
+        .collect();
+    // The cap applies to keypoint locations, before orientations (as in VLFeat/COLMAP).
+    select_spread(
+        &mut located,
+        opt.max_features,
+        image.width as f32,
+        image.height as f32,
+    );
+    // Gradient maps of the scales that hold keypoints.
+    let mut needed = vec![vec![false; s + 1]; octaves.len()];
+    for (e, ..) in &located {
+        needed[e.octave][(e.s.round() as usize).clamp(1, s)] = true;
+    }
+    let grads: Vec<Vec<Option<GradientMap>>> = octaves
+        .iter()
+        .zip(&needed)
+        .map(|(oct, need)| {
+            (0..=s)
+                .map(|si| need[si].then(|| GradientMap::new(&oct.gauss[si])))
+                .collect()
+        })
+        .collect();
+    let grad = |o: usize, si: usize| {
+        grads[o][si]
+            .as_ref()
+            .expect("gradient map of a scale with keypoints")
+    };
     // Orientation assignment on the Gaussian image nearest in scale.
-    let oriented: Vec<(Extremum, f32, f32, f32)> = extrema
+    let oriented: Vec<(Extremum, f32, f32, f32)> = located
         .par_iter()
-        .flat_map_iter(|e| {
-            let oct = &octaves[e.octave];
+        .flat_map_iter(|&(e, ix, iy, _)| {
             let si = (e.s.round() as usize).clamp(1, s);
             let sigma = SIGMA0 * 2f32.powf(e.s / s as f32);
-            let pix = 2f32.powi(oct.index);
-            // Octave pixel u sits at input array coordinate pix * u + offset (the offset
-            // comes from 2x2 box halving when the first octave is above 0); +0.5 converts
-            // array coordinates to Parallax's pixel convention.
-            let offset = if first > 0 { (2f32.powi(first) - 1.0) * 0.5 } else { 0.0 };
-            let (ix, iy) = (e.x * pix + offset + 0.5, e.y * pix + offset + 0.5);
-            orientations(&oct.gauss[si], e.x, e.y, sigma, opt.max_orientations)
+            orientations(grad(e.octave, si), e.x, e.y, sigma, opt.max_orientations)
                 .into_iter()
-                .map(move |a| (*e, ix, iy, a))
+                .map(move |a| (e, ix, iy, a))
                 .collect::<Vec<_>>()
         })
         .collect();
-    let mut oriented = oriented;
-    select_spread(&mut oriented, opt.max_features, image.width as f32, image.height as f32);
     let computed: Vec<(Keypoint, [u8; DESCRIPTOR_SIZE])> = oriented
         .par_iter()
         .map(|(e, ix, iy, a)| {
@@ -455,12 +566,32 @@ pub fn extract_sift(image: &GrayImage, opt: &SiftOptions) -> Features {
             let si = (e.s.round() as usize).clamp(1, s);
             let sigma = SIGMA0 * 2f32.powf(e.s / s as f32);
             let mut d = [0u8; DESCRIPTOR_SIZE];
-            descriptor(&oct.gauss[si], e.x, e.y, sigma, *a, opt.root_sift, &mut d);
+            descriptor(
+                grad(e.octave, si),
+                e.x,
+                e.y,
+                sigma,
+                *a,
+                opt.root_sift,
+                &mut d,
+            );
             let pix = 2f32.powi(oct.index);
-            (Keypoint { x: *ix, y: *iy, scale: sigma * pix, orientation: *a, response: e.response }, d)
+            (
+                Keypoint {
+                    x: *ix,
+                    y: *iy,
+                    scale: sigma * pix,
+                    orientation: *a,
+                    response: e.response,
+                },
+                d,
+            )
         })
         .collect();
-    let mut f = Features { keypoints: Vec::with_capacity(computed.len()), descriptors: Vec::with_capacity(computed.len() * DESCRIPTOR_SIZE) };
+    let mut f = Features {
+        keypoints: Vec::with_capacity(computed.len()),
+        descriptors: Vec::with_capacity(computed.len() * DESCRIPTOR_SIZE),
+    };
     for (k, d) in computed {
         f.keypoints.push(k);
         f.descriptors.extend_from_slice(&d);

@@ -23,15 +23,22 @@ pub fn read_exif(path: &Path) -> Option<ExifInfo> {
     let mut reader = std::io::BufReader::new(file);
     let ex = exif::Reader::new().read_from_container(&mut reader).ok()?;
     let text = |tag| {
-        ex.get_field(tag, exif::In::PRIMARY).map(|f| f.display_value().to_string().trim_matches('"').trim().to_string())
+        ex.get_field(tag, exif::In::PRIMARY).map(|f| {
+            f.display_value()
+                .to_string()
+                .trim_matches('"')
+                .trim()
+                .to_string()
+        })
     };
     let num = |tag| {
-        ex.get_field(tag, exif::In::PRIMARY).and_then(|f| match &f.value {
-            exif::Value::Rational(v) if !v.is_empty() => Some(v[0].to_f64()),
-            exif::Value::Short(v) if !v.is_empty() => Some(v[0] as f64),
-            exif::Value::Long(v) if !v.is_empty() => Some(v[0] as f64),
-            _ => None,
-        })
+        ex.get_field(tag, exif::In::PRIMARY)
+            .and_then(|f| match &f.value {
+                exif::Value::Rational(v) if !v.is_empty() => Some(v[0].to_f64()),
+                exif::Value::Short(v) if !v.is_empty() => Some(v[0] as f64),
+                exif::Value::Long(v) if !v.is_empty() => Some(v[0] as f64),
+                _ => None,
+            })
     };
     let info = ExifInfo {
         make: text(exif::Tag::Make).filter(|s| !s.is_empty()),

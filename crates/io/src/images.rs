@@ -7,11 +7,18 @@ use std::path::{Path, PathBuf};
 #[derive(Debug, thiserror::Error)]
 pub enum ImageError {
     #[error("cannot read {path}: {source}")]
-    Read { path: PathBuf, source: std::io::Error },
+    Read {
+        path: PathBuf,
+        source: std::io::Error,
+    },
     #[error("cannot decode {path}: {why}")]
     Decode { path: PathBuf, why: String },
     #[error("{path}: image is empty ({width}x{height})")]
-    Empty { path: PathBuf, width: usize, height: usize },
+    Empty {
+        path: PathBuf,
+        width: usize,
+        height: usize,
+    },
 }
 
 /// An 8-bit RGB image, row-major.
@@ -34,7 +41,10 @@ impl RgbImage {
 /// True for file names Parallax reads as images.
 pub fn is_image_path(p: &Path) -> bool {
     matches!(
-        p.extension().and_then(|e| e.to_str()).map(|e| e.to_ascii_lowercase()).as_deref(),
+        p.extension()
+            .and_then(|e| e.to_str())
+            .map(|e| e.to_ascii_lowercase())
+            .as_deref(),
         Some("jpg" | "jpeg" | "png" | "tif" | "tiff" | "bmp" | "pgm" | "ppm")
     )
 }
@@ -55,18 +65,32 @@ fn is_jpeg(bytes: &[u8]) -> bool {
 
 /// Decodes an image to grey intensities in [0, 1].
 pub fn load_gray(path: &Path) -> Result<GrayImage, ImageError> {
-    let bytes = std::fs::read(path).map_err(|source| ImageError::Read { path: path.to_path_buf(), source })?;
-    let decode_err = |why: String| ImageError::Decode { path: path.to_path_buf(), why };
+    let bytes = std::fs::read(path).map_err(|source| ImageError::Read {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    let decode_err = |why: String| ImageError::Decode {
+        path: path.to_path_buf(),
+        why,
+    };
     let img = if is_jpeg(&bytes) {
         use zune_core::colorspace::ColorSpace;
         use zune_core::options::DecoderOptions;
         let opts = DecoderOptions::default().jpeg_set_out_colorspace(ColorSpace::Luma);
-        let mut dec = zune_jpeg::JpegDecoder::new_with_options(zune_core::bytestream::ZCursor::new(&bytes), opts);
+        let mut dec = zune_jpeg::JpegDecoder::new_with_options(
+            zune_core::bytestream::ZCursor::new(&bytes),
+            opts,
+        );
         let px = dec.decode().map_err(|e| decode_err(format!("{e:?}")))?;
-        let info = dec.info().ok_or_else(|| decode_err("no image information".into()))?;
+        let info = dec
+            .info()
+            .ok_or_else(|| decode_err("no image information".into()))?;
         let (w, h) = (info.width as usize, info.height as usize);
         if px.len() != w * h {
-            return Err(decode_err(format!("decoder returned {} values for {w}x{h}", px.len())));
+            return Err(decode_err(format!(
+                "decoder returned {} values for {w}x{h}",
+                px.len()
+            )));
         }
         let data = px.iter().map(|&v| v as f32 * (1.0 / 255.0)).collect();
         GrayImage::from_data(w, h, data).expect("size checked")
@@ -77,18 +101,32 @@ pub fn load_gray(path: &Path) -> Result<GrayImage, ImageError> {
         GrayImage::from_data(w, h, luma.into_raw()).expect("size matches")
     };
     if img.width == 0 || img.height == 0 {
-        return Err(ImageError::Empty { path: path.to_path_buf(), width: img.width, height: img.height });
+        return Err(ImageError::Empty {
+            path: path.to_path_buf(),
+            width: img.width,
+            height: img.height,
+        });
     }
     Ok(img)
 }
 
 /// Decodes an image to 8-bit RGB (for colouring points).
 pub fn load_rgb(path: &Path) -> Result<RgbImage, ImageError> {
-    let bytes = std::fs::read(path).map_err(|source| ImageError::Read { path: path.to_path_buf(), source })?;
+    let bytes = std::fs::read(path).map_err(|source| ImageError::Read {
+        path: path.to_path_buf(),
+        source,
+    })?;
     let img = image::load_from_memory(&bytes)
-        .map_err(|e| ImageError::Decode { path: path.to_path_buf(), why: e.to_string() })?
+        .map_err(|e| ImageError::Decode {
+            path: path.to_path_buf(),
+            why: e.to_string(),
+        })?
         .to_rgb8();
     let (w, h) = (img.width() as usize, img.height() as usize);
     let data = img.pixels().map(|p| p.0).collect();
-    Ok(RgbImage { width: w, height: h, data })
+    Ok(RgbImage {
+        width: w,
+        height: h,
+        data,
+    })
 }

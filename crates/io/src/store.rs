@@ -21,7 +21,10 @@ use std::path::Path;
 #[derive(Debug, thiserror::Error)]
 pub enum StoreError {
     #[error("database {path}: {source}")]
-    Sql { path: String, source: rusqlite::Error },
+    Sql {
+        path: String,
+        source: rusqlite::Error,
+    },
     #[error("database {path}: corrupt record: {why}")]
     Corrupt { path: String, why: String },
 }
@@ -54,14 +57,19 @@ fn f64_blob(v: &[f64]) -> Vec<u8> {
 }
 
 fn blob_f64<const N: usize>(b: &[u8]) -> Option<[f64; N]> {
-    (b.len() == 8 * N).then(|| std::array::from_fn(|i| f64::from_le_bytes(b[8 * i..8 * i + 8].try_into().unwrap())))
+    (b.len() == 8 * N).then(|| {
+        std::array::from_fn(|i| f64::from_le_bytes(b[8 * i..8 * i + 8].try_into().unwrap()))
+    })
 }
 
 impl Database {
     /// Opens (creating if needed) the store at `path`.
     pub fn open(path: &Path) -> Result<Self, StoreError> {
         let p = path.display().to_string();
-        let sql = |source| StoreError::Sql { path: p.clone(), source };
+        let sql = |source| StoreError::Sql {
+            path: p.clone(),
+            source,
+        };
         let conn = Connection::open(path).map_err(sql)?;
         conn.execute_batch(
             "PRAGMA journal_mode = WAL;
@@ -85,11 +93,18 @@ impl Database {
     }
 
     fn sql(&self, source: rusqlite::Error) -> StoreError {
-        StoreError::Sql { path: self.path.clone(), source }
+        StoreError::Sql {
+            path: self.path.clone(),
+            source,
+        }
     }
 
     /// The id of an image by file name, if it has features extracted with `settings`.
-    pub fn image_with_features(&self, name: &str, settings: &str) -> Result<Option<i64>, StoreError> {
+    pub fn image_with_features(
+        &self,
+        name: &str,
+        settings: &str,
+    ) -> Result<Option<i64>, StoreError> {
         self.conn
             .query_row(
                 "SELECT i.image_id FROM images i JOIN descriptors d ON d.image_id = i.image_id
@@ -112,10 +127,19 @@ impl Database {
         features: &Features,
     ) -> Result<i64, StoreError> {
         let path = self.path.clone();
-        let sql = |source| StoreError::Sql { path: path.clone(), source };
+        let sql = |source| StoreError::Sql {
+            path: path.clone(),
+            source,
+        };
         let tx = self.conn.transaction().map_err(sql)?;
-        let existing: Option<i64> =
-            tx.query_row("SELECT image_id FROM images WHERE name = ?1", params![name], |r| r.get(0)).optional().map_err(sql)?;
+        let existing: Option<i64> = tx
+            .query_row(
+                "SELECT image_id FROM images WHERE name = ?1",
+                params![name],
+                |r| r.get(0),
+            )
+            .optional()
+            .map_err(sql)?;
         let e = exif.cloned().unwrap_or_default();
         let id = match existing {
             Some(id) => {
@@ -146,7 +170,11 @@ impl Database {
         let kp: Vec<u8> = features
             .keypoints
             .iter()
-            .flat_map(|k| [k.x, k.y, k.scale, k.orientation].into_iter().flat_map(|v| v.to_le_bytes()))
+            .flat_map(|k| {
+                [k.x, k.y, k.scale, k.orientation]
+                    .into_iter()
+                    .flat_map(|v| v.to_le_bytes())
+            })
             .collect();
         tx.execute(
             "INSERT OR REPLACE INTO keypoints (image_id, rows, cols, data) VALUES (?1, ?2, 4, ?3)",
@@ -164,9 +192,19 @@ impl Database {
 
     /// All images: (id, name, width, height), by id.
     pub fn images(&self) -> Result<Vec<(i64, String, usize, usize)>, StoreError> {
-        let mut st = self.conn.prepare("SELECT image_id, name, width, height FROM images ORDER BY image_id").map_err(|e| self.sql(e))?;
+        let mut st = self
+            .conn
+            .prepare("SELECT image_id, name, width, height FROM images ORDER BY image_id")
+            .map_err(|e| self.sql(e))?;
         let rows = st
-            .query_map([], |r| Ok((r.get::<_, i64>(0)?, r.get::<_, String>(1)?, r.get::<_, i64>(2)? as usize, r.get::<_, i64>(3)? as usize)))
+            .query_map([], |r| {
+                Ok((
+                    r.get::<_, i64>(0)?,
+                    r.get::<_, String>(1)?,
+                    r.get::<_, i64>(2)? as usize,
+                    r.get::<_, i64>(3)? as usize,
+                ))
+            })
             .map_err(|e| self.sql(e))?
             .collect::<Result<Vec<_>, _>>()
             .map_err(|e| self.sql(e))?;
@@ -175,52 +213,93 @@ impl Database {
 
     /// The features of an image.
     pub fn features(&self, image_id: i64) -> Result<Features, StoreError> {
-        let corrupt = |why: String| StoreError::Corrupt { path: self.path.clone(), why };
+        let corrupt = |why: String| StoreError::Corrupt {
+            path: self.path.clone(),
+            why,
+        };
         let (n, kp): (i64, Vec<u8>) = self
             .conn
-            .query_row("SELECT rows, data FROM keypoints WHERE image_id = ?1", params![image_id], |r| Ok((r.get(0)?, r.get(1)?)))
+            .query_row(
+                "SELECT rows, data FROM keypoints WHERE image_id = ?1",
+                params![image_id],
+                |r| Ok((r.get(0)?, r.get(1)?)),
+            )
             .map_err(|e| self.sql(e))?;
         let desc: Vec<u8> = self
             .conn
-            .query_row("SELECT data FROM descriptors WHERE image_id = ?1", params![image_id], |r| r.get(0))
+            .query_row(
+                "SELECT data FROM descriptors WHERE image_id = ?1",
+                params![image_id],
+                |r| r.get(0),
+            )
             .map_err(|e| self.sql(e))?;
         let n = n as usize;
         if kp.len() != n * 16 || desc.len() != n * DESCRIPTOR_SIZE {
-            return Err(corrupt(format!("image {image_id}: {n} features but blobs of {} and {} bytes", kp.len(), desc.len())));
+            return Err(corrupt(format!(
+                "image {image_id}: {n} features but blobs of {} and {} bytes",
+                kp.len(),
+                desc.len()
+            )));
         }
         let f = |i: usize| f32::from_le_bytes(kp[4 * i..4 * i + 4].try_into().unwrap());
         let keypoints = (0..n)
-            .map(|i| Keypoint { x: f(4 * i), y: f(4 * i + 1), scale: f(4 * i + 2), orientation: f(4 * i + 3), response: 0.0 })
+            .map(|i| Keypoint {
+                x: f(4 * i),
+                y: f(4 * i + 1),
+                scale: f(4 * i + 2),
+                orientation: f(4 * i + 3),
+                response: 0.0,
+            })
             .collect();
-        Ok(Features { keypoints, descriptors: desc })
+        Ok(Features {
+            keypoints,
+            descriptors: desc,
+        })
     }
 
     /// True when the pair has been matched and verified already.
     pub fn has_two_view(&self, id1: i64, id2: i64) -> Result<bool, StoreError> {
         let n: i64 = self
             .conn
-            .query_row("SELECT COUNT(*) FROM two_view_geometries WHERE pair_id = ?1", params![pair_id(id1, id2)], |r| r.get(0))
+            .query_row(
+                "SELECT COUNT(*) FROM two_view_geometries WHERE pair_id = ?1",
+                params![pair_id(id1, id2)],
+                |r| r.get(0),
+            )
             .map_err(|e| self.sql(e))?;
         Ok(n > 0)
     }
 
     /// Stores putative matches and the verified geometry of a pair in one transaction.
     /// Indices are (feature in the lower image id, feature in the higher).
-    pub fn put_pair(&mut self, id1: i64, id2: i64, matches: &[[u32; 2]], geom: &TwoViewRecord) -> Result<(), StoreError> {
+    pub fn put_pair(
+        &mut self,
+        id1: i64,
+        id2: i64,
+        matches: &[[u32; 2]],
+        geom: &TwoViewRecord,
+    ) -> Result<(), StoreError> {
         let path = self.path.clone();
-        let sql = |source| StoreError::Sql { path: path.clone(), source };
+        let sql = |source| StoreError::Sql {
+            path: path.clone(),
+            source,
+        };
         let swap = id1 > id2;
         let flip = |m: &[[u32; 2]]| -> Vec<u8> {
-            m.iter().flat_map(|p| {
-                let p = if swap { [p[1], p[0]] } else { *p };
-                p.into_iter().flat_map(|v| v.to_le_bytes())
-            })
-            .collect()
+            m.iter()
+                .flat_map(|p| {
+                    let p = if swap { [p[1], p[0]] } else { *p };
+                    p.into_iter().flat_map(|v| v.to_le_bytes())
+                })
+                .collect()
         };
         let pid = pair_id(id1, id2);
         let tx = self.conn.transaction().map_err(sql)?;
-        tx.execute("INSERT OR REPLACE INTO matches (pair_id, rows, cols, data) VALUES (?1, ?2, 2, ?3)", params![pid, matches.len() as i64, flip(matches)])
-            .map_err(sql)?;
+        tx.execute(
+            "INSERT OR REPLACE INTO matches (pair_id, rows, cols, data) VALUES (?1, ?2, 2, ?3)",
+            params![pid, matches.len() as i64, flip(matches)],
+        )
+        .map_err(sql)?;
         tx.execute(
             "INSERT OR REPLACE INTO two_view_geometries (pair_id, rows, cols, data, config, F, E, H, R, t) VALUES (?1, ?2, 2, ?3, ?4, ?5, ?6, ?7, ?8, ?9)",
             params![
@@ -260,7 +339,9 @@ impl Database {
             )
             .optional()
             .map_err(|e| self.sql(e))?;
-        let Some((data, config, f, e, h, r, t)) = row else { return Ok(None) };
+        let Some((data, config, f, e, h, r, t)) = row else {
+            return Ok(None);
+        };
         let swap = id1 > id2;
         let inlier_matches = data
             .chunks_exact(8)
@@ -295,21 +376,48 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("db.sqlite");
         let feats = Features {
-            keypoints: vec![Keypoint { x: 1.5, y: 2.5, scale: 3.0, orientation: 0.5, response: 0.0 }; 3],
+            keypoints: vec![
+                Keypoint {
+                    x: 1.5,
+                    y: 2.5,
+                    scale: 3.0,
+                    orientation: 0.5,
+                    response: 0.0
+                };
+                3
+            ],
             descriptors: (0..3 * 128).map(|i| (i % 251) as u8).collect(),
         };
         let (a, b);
         {
             let mut db = Database::open(&path).unwrap();
-            a = db.put_image_features("a.jpg", 640, 480, None, "s1", &feats).unwrap();
-            b = db.put_image_features("b.jpg", 640, 480, None, "s1", &feats).unwrap();
-            let rec = TwoViewRecord { config: "calibrated".into(), inlier_matches: vec![[0, 2], [1, 1]], f: Some([1.0; 9]), e: None, h: None, r: None, t: Some([0.0, 0.0, 1.0]) };
+            a = db
+                .put_image_features("a.jpg", 640, 480, None, "s1", &feats)
+                .unwrap();
+            b = db
+                .put_image_features("b.jpg", 640, 480, None, "s1", &feats)
+                .unwrap();
+            let rec = TwoViewRecord {
+                config: "calibrated".into(),
+                inlier_matches: vec![[0, 2], [1, 1]],
+                f: Some([1.0; 9]),
+                e: None,
+                h: None,
+                r: None,
+                t: Some([0.0, 0.0, 1.0]),
+            };
             db.put_pair(b, a, &[[0, 2], [1, 1], [2, 0]], &rec).unwrap();
         }
         let db = Database::open(&path).unwrap();
         assert_eq!(db.image_with_features("a.jpg", "s1").unwrap(), Some(a));
         assert_eq!(db.image_with_features("a.jpg", "s2").unwrap(), None);
-        assert_eq!(db.features(a).unwrap(), Features { keypoints: feats.keypoints.clone(), descriptors: feats.descriptors.clone() });
+        assert_eq!(
+            db.features(a).unwrap(),
+            Features {
+                keypoints: feats.keypoints.clone(),
+                descriptors: feats.descriptors.clone()
+            }
+        );
         assert!(db.has_two_view(a, b).unwrap());
         let r = db.two_view(b, a).unwrap().unwrap();
         assert_eq!(r.inlier_matches, vec![[0, 2], [1, 1]]);

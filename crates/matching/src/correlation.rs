@@ -15,7 +15,11 @@ pub struct CorrelationOptions {
 
 impl Default for CorrelationOptions {
     fn default() -> Self {
-        Self { half_window: 5, max_disparity: 60.0, min_ncc: 0.8 }
+        Self {
+            half_window: 5,
+            max_disparity: 60.0,
+            min_ncc: 0.8,
+        }
     }
 }
 
@@ -53,8 +57,14 @@ pub fn match_by_correlation(
     c2: &[(f32, f32)],
     opt: &CorrelationOptions,
 ) -> Vec<(u32, u32, f32)> {
-    let p1: Vec<Option<Vec<f32>>> = c1.par_iter().map(|c| patch(img1, c.0, c.1, opt.half_window)).collect();
-    let p2: Vec<Option<Vec<f32>>> = c2.par_iter().map(|c| patch(img2, c.0, c.1, opt.half_window)).collect();
+    let p1: Vec<Option<Vec<f32>>> = c1
+        .par_iter()
+        .map(|c| patch(img1, c.0, c.1, opt.half_window))
+        .collect();
+    let p2: Vec<Option<Vec<f32>>> = c2
+        .par_iter()
+        .map(|c| patch(img2, c.0, c.1, opt.half_window))
+        .collect();
     let d2 = opt.max_disparity * opt.max_disparity;
     let score = |i: usize, j: usize| -> Option<f32> {
         let (a, b) = (p1[i].as_ref()?, p2[j].as_ref()?);
@@ -64,13 +74,19 @@ pub fn match_by_correlation(
     let fwd: Vec<Option<(usize, f32)>> = (0..c1.len())
         .into_par_iter()
         .map(|i| {
-            (0..c2.len()).filter(|&j| near(c1[i], c2[j])).filter_map(|j| score(i, j).map(|s| (j, s))).max_by(|a, b| a.1.total_cmp(&b.1).then(b.0.cmp(&a.0)))
+            (0..c2.len())
+                .filter(|&j| near(c1[i], c2[j]))
+                .filter_map(|j| score(i, j).map(|s| (j, s)))
+                .max_by(|a, b| a.1.total_cmp(&b.1).then(b.0.cmp(&a.0)))
         })
         .collect();
     let bwd: Vec<Option<(usize, f32)>> = (0..c2.len())
         .into_par_iter()
         .map(|j| {
-            (0..c1.len()).filter(|&i| near(c1[i], c2[j])).filter_map(|i| score(i, j).map(|s| (i, s))).max_by(|a, b| a.1.total_cmp(&b.1).then(b.0.cmp(&a.0)))
+            (0..c1.len())
+                .filter(|&i| near(c1[i], c2[j]))
+                .filter_map(|i| score(i, j).map(|s| (i, s)))
+                .max_by(|a, b| a.1.total_cmp(&b.1).then(b.0.cmp(&a.0)))
         })
         .collect();
     fwd.iter()
@@ -90,7 +106,10 @@ mod tests {
     #[test]
     fn shifted_texture_matches_with_the_shift() {
         let (w, h) = (160, 120);
-        let tex = |x: f32, y: f32| 0.5 + 0.25 * (x * 0.31).sin() * (y * 0.17).cos() + 0.2 * ((x * 0.05 + y * 0.11).sin() * 7.0).sin();
+        let tex = |x: f32, y: f32| {
+            0.5 + 0.25 * (x * 0.31).sin() * (y * 0.17).cos()
+                + 0.2 * ((x * 0.05 + y * 0.11).sin() * 7.0).sin()
+        };
         let mut a = GrayImage::new(w, h);
         let mut b = GrayImage::new(w, h);
         for y in 0..h {
@@ -99,8 +118,14 @@ mod tests {
                 b.data[y * w + x] = tex(x as f32 + 7.0, y as f32 - 3.0);
             }
         }
-        let ca: Vec<(f32, f32)> = harris_corners(&a, &HarrisOptions::default()).into_iter().map(|c| (c.0, c.1)).collect();
-        let cb: Vec<(f32, f32)> = harris_corners(&b, &HarrisOptions::default()).into_iter().map(|c| (c.0, c.1)).collect();
+        let ca: Vec<(f32, f32)> = harris_corners(&a, &HarrisOptions::default())
+            .into_iter()
+            .map(|c| (c.0, c.1))
+            .collect();
+        let cb: Vec<(f32, f32)> = harris_corners(&b, &HarrisOptions::default())
+            .into_iter()
+            .map(|c| (c.0, c.1))
+            .collect();
         let m = match_by_correlation(&a, &ca, &b, &cb, &CorrelationOptions::default());
         assert!(m.len() > 20, "{}", m.len());
         let good = m.iter().filter(|(i, j, _)| {

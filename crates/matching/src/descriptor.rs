@@ -19,7 +19,11 @@ pub struct MatchOptions {
 
 impl Default for MatchOptions {
     fn default() -> Self {
-        Self { ratio: 0.8, max_distance: 0.7, mutual: true }
+        Self {
+            ratio: 0.8,
+            max_distance: 0.7,
+            mutual: true,
+        }
     }
 }
 
@@ -32,39 +36,71 @@ pub struct Candidates {
 
 fn to_unit_f32(f: &Features) -> Vec<f32> {
     let mut out = vec![0f32; f.len() * DESCRIPTOR_SIZE];
-    out.par_chunks_mut(DESCRIPTOR_SIZE).enumerate().for_each(|(i, row)| {
-        let d = f.descriptor(i);
-        let n = d.iter().map(|&v| (v as f32) * (v as f32)).sum::<f32>().sqrt().max(1e-12);
-        for (o, &v) in row.iter_mut().zip(d) {
-            *o = v as f32 / n;
-        }
-    });
+    out.par_chunks_mut(DESCRIPTOR_SIZE)
+        .enumerate()
+        .for_each(|(i, row)| {
+            let d = f.descriptor(i);
+            let n = d
+                .iter()
+                .map(|&v| (v as f32) * (v as f32))
+                .sum::<f32>()
+                .sqrt()
+                .max(1e-12);
+            for (o, &v) in row.iter_mut().zip(d) {
+                *o = v as f32 / n;
+            }
+        });
     out
 }
 
 const BLOCK: usize = 256;
 
+type CandidateList = [(u32, f32); NUM_CANDIDATES];
+
+/// Per block of queries: their candidate lists and, per feature of image 2, its best query.
+type BlockResult = (Vec<CandidateList>, Vec<(f32, u32)>);
+
 /// Matches the features of two images. Returns the matches `(i1, i2)` (sorted by
 /// `i1`) and each feature's nearest candidates for guided matching.
 /// Deterministic at any thread count.
-pub fn match_descriptors(a: &Features, b: &Features, opt: &MatchOptions) -> (Vec<[u32; 2]>, Candidates) {
+pub fn match_descriptors(
+    a: &Features,
+    b: &Features,
+    opt: &MatchOptions,
+) -> (Vec<[u32; 2]>, Candidates) {
     let (n1, n2) = (a.len(), b.len());
     if n1 == 0 || n2 == 0 {
-        return (vec![], Candidates { lists: vec![[(u32::MAX, f32::INFINITY); NUM_CANDIDATES]; n1] });
+        return (
+            vec![],
+            Candidates {
+                lists: vec![[(u32::MAX, f32::INFINITY); NUM_CANDIDATES]; n1],
+            },
+        );
     }
     let da = to_unit_f32(a);
     let db = to_unit_f32(b);
     let bm = MatRef::from_row_major_slice(&db, n2, DESCRIPTOR_SIZE);
     // Per block of queries: S^T = B A_blk^T (n2 x blk, column-major, so each query's
     // similarities are contiguous), then top-K per query and best query per B row.
-    let blocks: Vec<(Vec<[(u32, f32); NUM_CANDIDATES]>, Vec<(f32, u32)>)> = (0..n1.div_ceil(BLOCK))
+    let blocks: Vec<BlockResult> = (0..n1.div_ceil(BLOCK))
         .into_par_iter()
         .map(|blk| {
             let start = blk * BLOCK;
             let len = BLOCK.min(n1 - start);
-            let am = MatRef::from_row_major_slice(&da[start * DESCRIPTOR_SIZE..(start + len) * DESCRIPTOR_SIZE], len, DESCRIPTOR_SIZE);
+            let am = MatRef::from_row_major_slice(
+                &da[start * DESCRIPTOR_SIZE..(start + len) * DESCRIPTOR_SIZE],
+                len,
+                DESCRIPTOR_SIZE,
+            );
             let mut s = Mat::<f32>::zeros(n2, len);
-            matmul(s.as_mut(), Accum::Replace, bm, am.transpose(), 1.0f32, Par::Seq);
+            matmul(
+                s.as_mut(),
+                Accum::Replace,
+                bm,
+                am.transpose(),
+                1.0f32,
+                Par::Seq,
+            );
             let mut tops = Vec::with_capacity(len);
             let mut best_rev = vec![(f32::NEG_INFINITY, u32::MAX); n2];
             for q in 0..len {
@@ -134,7 +170,12 @@ pub fn match_descriptors(a: &Features, b: &Features, opt: &MatchOptions) -> (Vec
 /// candidates that satisfies the geometry (`consistent(i1, i2)`), accepted when
 /// it passes the ratio test against the next consistent candidate; each feature
 /// of image 2 is used at most once (the closest descriptor wins).
-pub fn guided_matches(cands: &Candidates, ratio: f32, max_distance: f32, consistent: impl Fn(u32, u32) -> bool + Sync) -> Vec<[u32; 2]> {
+pub fn guided_matches(
+    cands: &Candidates,
+    ratio: f32,
+    max_distance: f32,
+    consistent: impl Fn(u32, u32) -> bool + Sync,
+) -> Vec<[u32; 2]> {
     let ratio2 = ratio * ratio;
     let max_d2 = max_distance * max_distance;
     let picks: Vec<Option<(u32, u32, f32)>> = cands
@@ -180,7 +221,16 @@ mod tests {
     fn features(desc: Vec<[u8; 128]>) -> Features {
         let n = desc.len();
         Features {
-            keypoints: vec![Keypoint { x: 0.0, y: 0.0, scale: 1.0, orientation: 0.0, response: 1.0 }; n],
+            keypoints: vec![
+                Keypoint {
+                    x: 0.0,
+                    y: 0.0,
+                    scale: 1.0,
+                    orientation: 0.0,
+                    response: 1.0
+                };
+                n
+            ],
             descriptors: desc.into_iter().flatten().collect(),
         }
     }
@@ -191,10 +241,14 @@ mod tests {
         // of image 1's first 600, plus 400 unrelated ones.
         let mut state = 12345u64;
         let mut next = || {
-            state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            state = state
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
             (state >> 33) as u32
         };
-        let a: Vec<[u8; 128]> = (0..1000).map(|_| std::array::from_fn(|_| (next() % 120) as u8)).collect();
+        let a: Vec<[u8; 128]> = (0..1000)
+            .map(|_| std::array::from_fn(|_| (next() % 120) as u8))
+            .collect();
         let perm: Vec<usize> = {
             let mut p: Vec<usize> = (0..600).collect();
             for i in (1..p.len()).rev() {
@@ -202,12 +256,18 @@ mod tests {
             }
             p
         };
-        let mut b: Vec<[u8; 128]> = perm.iter().map(|&i| std::array::from_fn(|k| a[i][k].saturating_add((next() % 3) as u8))).collect();
+        let mut b: Vec<[u8; 128]> = perm
+            .iter()
+            .map(|&i| std::array::from_fn(|k| a[i][k].saturating_add((next() % 3) as u8)))
+            .collect();
         b.extend((0..400).map(|_| std::array::from_fn::<u8, 128, _>(|_| (next() % 120) as u8)));
         let (fa, fb) = (features(a), features(b));
         let (m, c) = match_descriptors(&fa, &fb, &MatchOptions::default());
         assert_eq!(c.lists.len(), 1000);
-        let correct = m.iter().filter(|p| (p[1] as usize) < 600 && perm[p[1] as usize] == p[0] as usize).count();
+        let correct = m
+            .iter()
+            .filter(|p| (p[1] as usize) < 600 && perm[p[1] as usize] == p[0] as usize)
+            .count();
         assert!(correct >= 590, "{correct} correct of {}", m.len());
         assert_eq!(correct, m.len(), "no wrong matches");
         // The candidate lists are exact: compare with brute force for a few queries.
@@ -216,7 +276,9 @@ mod tests {
             let dbv = to_unit_f32(&fb);
             let mut all: Vec<(f32, usize)> = (0..1000)
                 .map(|j| {
-                    let d: f32 = (0..128).map(|k| (da[q * 128 + k] - dbv[j * 128 + k]).powi(2)).sum();
+                    let d: f32 = (0..128)
+                        .map(|k| (da[q * 128 + k] - dbv[j * 128 + k]).powi(2))
+                        .sum();
                     (d, j)
                 })
                 .collect();
@@ -225,7 +287,9 @@ mod tests {
             assert!((c.lists[q][0].1 - all[0].0).abs() < 1e-4);
         }
         // Guided matching with an oracle geometry recovers the same pairs.
-        let g = guided_matches(&c, 0.9, 0.7, |i, j| (j as usize) < 600 && perm[j as usize] == i as usize);
+        let g = guided_matches(&c, 0.9, 0.7, |i, j| {
+            (j as usize) < 600 && perm[j as usize] == i as usize
+        });
         assert!(g.len() >= 595);
     }
 }

@@ -40,9 +40,18 @@ pub fn extract_file(path: &Path, opt: &ExtractOptions) -> Result<Extracted> {
     let t1 = std::time::Instant::now();
     let features = extract_from(&img, opt);
     if img.std_dev() < 1e-3 {
-        bail!("{}: the image has no texture (flat intensities), so it has no features", path.display());
+        bail!(
+            "{}: the image has no texture (flat intensities), so it has no features",
+            path.display()
+        );
     }
-    Ok(Extracted { width: img.width, height: img.height, features, decode_ms, extract_ms: t1.elapsed().as_secs_f64() * 1e3 })
+    Ok(Extracted {
+        width: img.width,
+        height: img.height,
+        features,
+        decode_ms,
+        extract_ms: t1.elapsed().as_secs_f64() * 1e3,
+    })
 }
 
 /// SIFT on an image, downscaled first when it exceeds `max_image_size`;
@@ -62,5 +71,8 @@ pub fn extract_from(img: &GrayImage, opt: &ExtractOptions) -> Features {
 
 /// Keypoint positions as `f64` pixel vectors.
 pub fn positions(f: &Features) -> Vec<nalgebra::Vector2<f64>> {
-    f.keypoints.iter().map(|k| nalgebra::Vector2::new(k.x as f64, k.y as f64)).collect()
+    f.keypoints
+        .iter()
+        .map(|k| nalgebra::Vector2::new(k.x as f64, k.y as f64))
+        .collect()
 }

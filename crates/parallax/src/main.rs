@@ -1,5 +1,6 @@
 //! `parallax`: structure from motion from the command line.
 
+mod db_cmds;
 mod extract;
 mod geometry_cmd;
 mod textio;
@@ -28,6 +29,10 @@ enum Command {
     },
     /// Features, matches, verified geometry and relative pose of two photos.
     TwoView(two_view_cmd::TwoViewArgs),
+    /// Extract SIFT features of a folder of images into the database (resumable).
+    Features(db_cmds::FeaturesArgs),
+    /// Match and verify image pairs of the database (resumable).
+    Match(db_cmds::MatchArgs),
 }
 
 /// Parses a `--camera MODEL:p1,p2,...` value.
@@ -60,12 +65,18 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Command::Geometry { command } => geometry_cmd::run(command),
         Command::TwoView(args) => two_view_cmd::run(args),
+        Command::Features(args) => db_cmds::features(args),
+        Command::Match(args) => db_cmds::matches(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             // One line, naming the problem (anyhow's alternate form joins the causes).
-            eprintln!("error: {e:#}");
+            let msg = format!("{e:#}");
+            eprintln!(
+                "error: {}",
+                msg.split_whitespace().collect::<Vec<_>>().join(" ")
+            );
             ExitCode::FAILURE
         }
     }

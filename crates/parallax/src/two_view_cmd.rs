@@ -39,16 +39,26 @@ pub struct TwoViewArgs {
 }
 
 fn mat(m: &Matrix3<f64>) -> serde_json::Value {
-    json!([[m[(0, 0)], m[(0, 1)], m[(0, 2)]], [m[(1, 0)], m[(1, 1)], m[(1, 2)]], [m[(2, 0)], m[(2, 1)], m[(2, 2)]]])
+    json!([
+        [m[(0, 0)], m[(0, 1)], m[(0, 2)]],
+        [m[(1, 0)], m[(1, 1)], m[(1, 2)]],
+        [m[(2, 0)], m[(2, 1)], m[(2, 2)]]
+    ])
 }
 
 pub fn run(a: TwoViewArgs) -> Result<()> {
     let t_all = Instant::now();
     let opt = ExtractOptions {
         max_image_size: a.max_image_size,
-        sift: parallax_features::SiftOptions { max_features: a.max_features.max(1), ..Default::default() },
+        sift: parallax_features::SiftOptions {
+            max_features: a.max_features.max(1),
+            ..Default::default()
+        },
     };
-    let (r1, r2) = rayon::join(|| extract_file(&a.image1, &opt), || extract_file(&a.image2, &opt));
+    let (r1, r2) = rayon::join(
+        || extract_file(&a.image1, &opt),
+        || extract_file(&a.image2, &opt),
+    );
     let (e1, e2) = (r1?, r2?);
     let t_match = Instant::now();
     let (putative, cands) = match_descriptors(&e1.features, &e2.features, &MatchOptions::default());
@@ -59,15 +69,29 @@ pub fn run(a: TwoViewArgs) -> Result<()> {
     });
     let t_geom = Instant::now();
     let (p1, p2) = (positions(&e1.features), positions(&e2.features));
-    let topt = TwoViewOptions { threshold: a.threshold, seed: a.seed, ..Default::default() };
-    let g = estimate_two_view(&p1, &p2, &putative, Some(&cands), cameras.as_ref().map(|(x, y)| (x, y)), &topt);
+    let topt = TwoViewOptions {
+        threshold: a.threshold,
+        seed: a.seed,
+        ..Default::default()
+    };
+    let g = estimate_two_view(
+        &p1,
+        &p2,
+        &putative,
+        Some(&cands),
+        cameras.as_ref().map(|(x, y)| (x, y)),
+        &topt,
+    );
     let geom_ms = t_geom.elapsed().as_secs_f64() * 1e3;
     let total_ms = t_all.elapsed().as_secs_f64() * 1e3;
 
     let mut out = serde_json::Map::new();
     out.insert("image1".into(), json!(a.image1.display().to_string()));
     out.insert("image2".into(), json!(a.image2.display().to_string()));
-    out.insert("num_features".into(), json!([e1.features.len(), e2.features.len()]));
+    out.insert(
+        "num_features".into(),
+        json!([e1.features.len(), e2.features.len()]),
+    );
     out.insert("num_putative_matches".into(), json!(g.num_putative));
     out.insert("num_inliers".into(), json!(g.inliers.len()));
     out.insert("configuration".into(), json!(g.configuration.name()));
@@ -78,14 +102,23 @@ pub fn run(a: TwoViewArgs) -> Result<()> {
         out.insert("H".into(), mat(h));
     }
     if let (Some(e), Some(p)) = (&g.e, &g.pose) {
-        if matches!(g.configuration, Configuration::Calibrated | Configuration::Planar | Configuration::Panoramic) {
+        if matches!(
+            g.configuration,
+            Configuration::Calibrated | Configuration::Planar | Configuration::Panoramic
+        ) {
             out.insert("E".into(), mat(e));
             out.insert("R".into(), mat(&p.rotation_matrix()));
-            out.insert("t".into(), json!([p.translation.x, p.translation.y, p.translation.z]));
+            out.insert(
+                "t".into(),
+                json!([p.translation.x, p.translation.y, p.translation.z]),
+            );
         }
     }
     out.insert("num_points".into(), json!(g.points.len()));
-    out.insert("median_triangulation_angle_deg".into(), json!(g.median_triangulation_angle_deg()));
+    out.insert(
+        "median_triangulation_angle_deg".into(),
+        json!(g.median_triangulation_angle_deg()),
+    );
     out.insert("guided_matching_rounds".into(), json!(g.num_guided_rounds));
     out.insert("warnings".into(), json!(g.warnings));
     out.insert(
@@ -99,8 +132,11 @@ pub fn run(a: TwoViewArgs) -> Result<()> {
         }),
     );
     if let Some(path) = &a.json {
-        parallax_io::write_atomic(path, serde_json::to_string_pretty(&serde_json::Value::Object(out))?.as_bytes())
-            .with_context(|| format!("cannot write {}", path.display()))?;
+        parallax_io::write_atomic(
+            path,
+            serde_json::to_string_pretty(&serde_json::Value::Object(out))?.as_bytes(),
+        )
+        .with_context(|| format!("cannot write {}", path.display()))?;
     }
     if let Some(path) = &a.ply {
         let rgb = parallax_io::load_rgb(&a.image1)?;
@@ -113,7 +149,8 @@ pub fn run(a: TwoViewArgs) -> Result<()> {
                 rgb.color_at(p.x, p.y)
             })
             .collect();
-        parallax_io::ply::write_ply(path, &pts, &cols).with_context(|| format!("cannot write {}", path.display()))?;
+        parallax_io::ply::write_ply(path, &pts, &cols)
+            .with_context(|| format!("cannot write {}", path.display()))?;
     }
     for w in &g.warnings {
         eprintln!("warning: {w}");

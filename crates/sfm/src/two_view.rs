@@ -7,7 +7,9 @@
 use nalgebra::{Matrix3, Matrix3x4, Vector2, Vector3};
 use parallax_geometry::{Camera, Rigid3};
 use parallax_matching::{guided_matches, Candidates};
-use parallax_robust::{ransac, EssentialEstimator, FundamentalEstimator, HomographyEstimator, RansacOptions};
+use parallax_robust::{
+    ransac, EssentialEstimator, FundamentalEstimator, HomographyEstimator, RansacOptions,
+};
 use parallax_solvers as solvers;
 
 /// What kind of geometry relates two images.
@@ -123,12 +125,22 @@ fn median(v: &[f64]) -> Option<f64> {
     Some(s[s.len() / 2])
 }
 
-fn pick(m: &[[u32; 2]], p1: &[Vector2<f64>], p2: &[Vector2<f64>]) -> (Vec<Vector2<f64>>, Vec<Vector2<f64>>) {
-    m.iter().map(|x| (p1[x[0] as usize], p2[x[1] as usize])).unzip()
+fn pick(
+    m: &[[u32; 2]],
+    p1: &[Vector2<f64>],
+    p2: &[Vector2<f64>],
+) -> (Vec<Vector2<f64>>, Vec<Vector2<f64>>) {
+    m.iter()
+        .map(|x| (p1[x[0] as usize], p2[x[1] as usize]))
+        .unzip()
 }
 
 fn select(m: &[[u32; 2]], mask: &[bool]) -> Vec<[u32; 2]> {
-    m.iter().zip(mask).filter(|(_, &b)| b).map(|(x, _)| *x).collect()
+    m.iter()
+        .zip(mask)
+        .filter(|(_, &b)| b)
+        .map(|(x, _)| *x)
+        .collect()
 }
 
 /// Triangulates inliers under `pose` (normalised points), keeping those in front of
@@ -149,7 +161,9 @@ fn triangulate(
     let mut angles = Vec::new();
     for (k, x) in m.iter().enumerate() {
         let (a, b) = (n1[x[0] as usize], n2[x[1] as usize]);
-        let Some(xw) = solvers::triangulate_dlt(&[p1, p2], &[a, b]) else { continue };
+        let Some(xw) = solvers::triangulate_dlt(&[p1, p2], &[a, b]) else {
+            continue;
+        };
         let x2 = pose.transform_point(&xw);
         if xw.z <= 0.0 || x2.z <= 0.0 {
             continue;
@@ -186,21 +200,36 @@ pub fn estimate_two_view(
             format!("only {n_put} putative matches (at least {} needed): the images do not seem to overlap", opt.min_inliers),
         );
     }
-    let ropt = RansacOptions { threshold: opt.threshold, seed: opt.seed, ..Default::default() };
+    let ropt = RansacOptions {
+        threshold: opt.threshold,
+        seed: opt.seed,
+        ..Default::default()
+    };
     // Identical images: every match has (almost) no displacement.
-    let disp: Vec<f64> = putative.iter().map(|m| (p1[m[0] as usize] - p2[m[1] as usize]).norm()).collect();
+    let disp: Vec<f64> = putative
+        .iter()
+        .map(|m| (p1[m[0] as usize] - p2[m[1] as usize]).norm())
+        .collect();
     let still = disp.iter().filter(|&&d| d < 0.5).count();
     if still * 10 >= n_put * 9 {
         return TwoViewGeometry::empty(
             Configuration::Degenerate,
             n_put,
-            format!("{still} of {n_put} matches do not move: the images are identical (no parallax)"),
+            format!(
+                "{still} of {n_put} matches do not move: the images are identical (no parallax)"
+            ),
         );
     }
     // Normalised coordinates when the cameras are known.
     let normalized = cameras.map(|(c1, c2)| {
-        let n1: Vec<Vector2<f64>> = p1.iter().map(|p| c1.unproject(p).unwrap_or(Vector2::new(f64::NAN, f64::NAN))).collect();
-        let n2: Vec<Vector2<f64>> = p2.iter().map(|p| c2.unproject(p).unwrap_or(Vector2::new(f64::NAN, f64::NAN))).collect();
+        let n1: Vec<Vector2<f64>> = p1
+            .iter()
+            .map(|p| c1.unproject(p).unwrap_or(Vector2::new(f64::NAN, f64::NAN)))
+            .collect();
+        let n2: Vec<Vector2<f64>> = p2
+            .iter()
+            .map(|p| c2.unproject(p).unwrap_or(Vector2::new(f64::NAN, f64::NAN)))
+            .collect();
         (n1, n2, c1.mean_focal(), c2.mean_focal())
     });
     let mut matches: Vec<[u32; 2]> = putative.to_vec();
@@ -214,11 +243,17 @@ pub fn estimate_two_view(
         f_best = f_rep.map(|r| (r.model, select(&matches, &r.inliers)));
         if let Some((n1, n2, f1, f2)) = &normalized {
             let (a, b) = pick(&matches, n1, n2);
-            let valid: Vec<bool> = a.iter().zip(&b).map(|(x, y)| x.x.is_finite() && y.x.is_finite()).collect();
+            let valid: Vec<bool> = a
+                .iter()
+                .zip(&b)
+                .map(|(x, y)| x.x.is_finite() && y.x.is_finite())
+                .collect();
             let sel = select(&matches, &valid);
             let (a, b) = pick(&sel, n1, n2);
             let est = EssentialEstimator::new(a, b, *f1, *f2);
-            e_best = ransac(&est, &ropt).ok().map(|r| (r.model.clone(), select(&sel, &r.inliers)));
+            e_best = ransac(&est, &ropt)
+                .ok()
+                .map(|r| (r.model.clone(), select(&sel, &r.inliers)));
         }
         let count = match (&e_best, &f_best) {
             (Some(e), _) => e.1.len(),
@@ -254,11 +289,15 @@ pub fn estimate_two_view(
         if stable && rounds > 1 {
             // Estimate once more on the final set, then stop.
             let (a, b) = pick(&matches, p1, p2);
-            f_best = ransac(&FundamentalEstimator::new(a, b), &ropt).ok().map(|r| (r.model, select(&matches, &r.inliers)));
+            f_best = ransac(&FundamentalEstimator::new(a, b), &ropt)
+                .ok()
+                .map(|r| (r.model, select(&matches, &r.inliers)));
             if let Some((n1, n2, f1, f2)) = &normalized {
                 let (a, b) = pick(&matches, n1, n2);
                 let est = EssentialEstimator::new(a, b, *f1, *f2);
-                e_best = ransac(&est, &ropt).ok().map(|r| (r.model.clone(), select(&matches, &r.inliers)));
+                e_best = ransac(&est, &ropt)
+                    .ok()
+                    .map(|r| (r.model.clone(), select(&matches, &r.inliers)));
             }
             break;
         }
@@ -268,7 +307,9 @@ pub fn estimate_two_view(
     let h_rep = {
         let base: &[[u32; 2]] = f_best.as_ref().map(|f| f.1.as_slice()).unwrap_or(&matches);
         let (a, b) = pick(base, p1, p2);
-        ransac(&HomographyEstimator::new(a, b), &ropt).ok().map(|r| (r.model.h, select(base, &r.inliers)))
+        ransac(&HomographyEstimator::new(a, b), &ropt)
+            .ok()
+            .map(|r| (r.model.h, select(base, &r.inliers)))
     };
     let nh = h_rep.as_ref().map_or(0, |h| h.1.len());
     let mut g = TwoViewGeometry {
@@ -293,7 +334,11 @@ pub fn estimate_two_view(
         g.configuration = Configuration::Calibrated;
         if h_dominant {
             let med = median(&angles).unwrap_or(0.0);
-            g.configuration = if med < opt.min_triangulation_angle_deg { Configuration::Panoramic } else { Configuration::Planar };
+            g.configuration = if med < opt.min_triangulation_angle_deg {
+                Configuration::Panoramic
+            } else {
+                Configuration::Planar
+            };
         }
         g.pose = Some(e.pose);
         g.inliers = inl;
@@ -304,7 +349,11 @@ pub fn estimate_two_view(
         }
     } else if nf >= opt.min_inliers {
         g.inliers = f_best.unwrap().1;
-        g.configuration = if h_dominant { Configuration::Planar } else { Configuration::Uncalibrated };
+        g.configuration = if h_dominant {
+            Configuration::Planar
+        } else {
+            Configuration::Uncalibrated
+        };
         if normalized.is_some() {
             g.warnings.push(format!("only {ne} of {nf} fundamental-matrix inliers fit an essential matrix: check the camera intrinsics"));
         }
@@ -312,10 +361,19 @@ pub fn estimate_two_view(
             // Pose from the homography when calibrated; planar or panoramic by the parallax.
             if let (Some((n1, n2, f1, f2)), Some((h, hinl))) = (&normalized, &h_rep) {
                 let (c1, c2) = cameras.unwrap();
-                let hn = c2.calibration_matrix().try_inverse().unwrap_or_else(Matrix3::identity) * h * c1.calibration_matrix();
+                let hn = c2
+                    .calibration_matrix()
+                    .try_inverse()
+                    .unwrap_or_else(Matrix3::identity)
+                    * h
+                    * c1.calibration_matrix();
                 let (a, b) = pick(hinl, n1, n2);
                 if let Some((hp, _)) = solvers::pose_from_homography(&hn, &a, &b) {
-                    let t = if hp.translation.norm() > 0.0 { hp.translation.normalize() } else { hp.translation };
+                    let t = if hp.translation.norm() > 0.0 {
+                        hp.translation.normalize()
+                    } else {
+                        hp.translation
+                    };
                     let pose = Rigid3::from_rt(&hp.rotation, &t);
                     let (pts, angles) = triangulate(&pose, n1, n2, hinl, *f1, *f2, max_err);
                     let med = median(&angles).unwrap_or(0.0);
@@ -335,7 +393,11 @@ pub fn estimate_two_view(
         g.inliers = h_rep.unwrap().1;
         g.configuration = Configuration::Planar;
     } else {
-        g.configuration = if nf == 0 && nh == 0 { Configuration::Unrelated } else { Configuration::Degenerate };
+        g.configuration = if nf == 0 && nh == 0 {
+            Configuration::Unrelated
+        } else {
+            Configuration::Degenerate
+        };
         g.warnings.push(format!(
             "no geometry with at least {} inliers (F: {nf}, E: {ne}, H: {nh} of {n_put} putative matches)",
             opt.min_inliers
@@ -345,7 +407,13 @@ pub fn estimate_two_view(
 }
 
 #[inline]
-fn sampson_weighted(e: &Matrix3<f64>, x1: &Vector2<f64>, x2: &Vector2<f64>, w1: f64, w2: f64) -> f64 {
+fn sampson_weighted(
+    e: &Matrix3<f64>,
+    x1: &Vector2<f64>,
+    x2: &Vector2<f64>,
+    w1: f64,
+    w2: f64,
+) -> f64 {
     let p = Vector3::new(x1.x, x1.y, 1.0);
     let q = Vector3::new(x2.x, x2.y, 1.0);
     let g = e * p;
@@ -365,14 +433,32 @@ mod tests {
     use parallax_geometry::angle_between_deg;
     use parallax_synthetic as synth;
 
-    fn run(layout: synth::Layout, baseline: f64, calibrated: bool) -> (TwoViewGeometry, synth::TwoViewScene) {
+    fn run(
+        layout: synth::Layout,
+        baseline: f64,
+        calibrated: bool,
+    ) -> (TwoViewGeometry, synth::TwoViewScene) {
         let s = synth::two_view(
             &mut synth::rng(9),
-            &synth::TwoViewOptions { num_points: 800, noise_px: 0.5, outlier_ratio: 0.3, layout, baseline, ..Default::default() },
+            &synth::TwoViewOptions {
+                num_points: 800,
+                noise_px: 0.5,
+                outlier_ratio: 0.3,
+                layout,
+                baseline,
+                ..Default::default()
+            },
         );
         let m: Vec<[u32; 2]> = (0..s.x1.len() as u32).map(|i| [i, i]).collect();
         let cams = (&s.camera1, &s.camera2);
-        let g = estimate_two_view(&s.x1, &s.x2, &m, None, calibrated.then_some(cams), &TwoViewOptions::default());
+        let g = estimate_two_view(
+            &s.x1,
+            &s.x2,
+            &m,
+            None,
+            calibrated.then_some(cams),
+            &TwoViewOptions::default(),
+        );
         (g, s)
     }
 
@@ -381,7 +467,9 @@ mod tests {
         let (g, s) = run(synth::Layout::General, 1.0, true);
         assert_eq!(g.configuration, Configuration::Calibrated);
         let pose = g.pose.unwrap();
-        assert!(angle_between_deg(&pose.rotation_matrix(), &s.cam2_from_cam1.rotation_matrix()) < 0.1);
+        assert!(
+            angle_between_deg(&pose.rotation_matrix(), &s.cam2_from_cam1.rotation_matrix()) < 0.1
+        );
         assert!(g.points.len() > 500 && g.median_triangulation_angle_deg().unwrap() > 1.0);
         let (g, _) = run(synth::Layout::General, 1.0, false);
         assert_eq!(g.configuration, Configuration::Uncalibrated);
@@ -390,12 +478,30 @@ mod tests {
         let (g, _) = run(synth::Layout::General, 0.0, true);
         assert_eq!(g.configuration, Configuration::Panoramic);
         let (g, _) = run(synth::Layout::General, 0.0, false);
-        assert_eq!(g.configuration, Configuration::Planar, "uncalibrated pure rotation fits one homography");
+        assert_eq!(
+            g.configuration,
+            Configuration::Planar,
+            "uncalibrated pure rotation fits one homography"
+        );
         // Unrelated: random matches.
-        let s = synth::two_view(&mut synth::rng(3), &synth::TwoViewOptions { num_points: 300, outlier_ratio: 1.0, ..Default::default() });
+        let s = synth::two_view(
+            &mut synth::rng(3),
+            &synth::TwoViewOptions {
+                num_points: 300,
+                outlier_ratio: 1.0,
+                ..Default::default()
+            },
+        );
         let m: Vec<[u32; 2]> = (0..300).map(|i| [i, i]).collect();
         let g = estimate_two_view(&s.x1, &s.x2, &m, None, None, &TwoViewOptions::default());
-        assert!(matches!(g.configuration, Configuration::Degenerate | Configuration::Unrelated | Configuration::Uncalibrated), "{:?}", g.configuration);
+        assert!(
+            matches!(
+                g.configuration,
+                Configuration::Degenerate | Configuration::Unrelated | Configuration::Uncalibrated
+            ),
+            "{:?}",
+            g.configuration
+        );
         assert!(g.inliers.len() < 40, "{}", g.inliers.len());
     }
 }

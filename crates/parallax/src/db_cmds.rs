@@ -1,0 +1,245 @@
+//! `parallax features` and `parallax match`: extraction and matching into the
+//! SQLite store, resumable (work already in the store is skipped).
+
+use crate::extract::{extract_file, positions, ExtractOptions};
+use anyhow::{bail, Context, Result};
+use clap::Args;
+use indicatif::{ProgressBar, ProgressStyle};
+use nalgebra::Matrix3;
+use parallax_geometry::Camera;
+use parallax_io::{Database, TwoViewRecord};
+use parallax_matching::{match_descriptors, MatchOptions};
+use parallax_sfm::{estimate_two_view, TwoViewOptions};
+use rayon::prelude::*;
+use std::path::PathBuf;
+use std::sync::Mutex;
+
+#[derive(Args)]
+pub struct FeaturesArgs {
+    /// Folder of images (JPEG, PNG, ...).
+    pub image_dir: PathBuf,
+    #[arg(long)]
+    pub database: PathBuf,
+    /// Downscale images whose longer side exceeds this before extraction (0: never).
+    #[arg(long, default_value_t = 0)]
+    pub max_image_size: usize,
+    #[arg(long, default_value_t = 8192)]
+    pub max_features: usize,
+}
+
+#[derive(Args)]
+pub struct MatchArgs {
+    #[arg(long)]
+    pub database: PathBuf,
+    /// Which pairs: `exhaustive`, or `sequential[:overlap]` (each image with the next `overlap`, default 10).
+    #[arg(long, default_value = "exhaustive")]
+    pub pairs: String,
+    /// Shared camera of all images, for calibrated verification (E).
+    #[arg(long, value_parser = crate::parse_camera)]
+    pub camera: Option<Camera>,
+    #[arg(long, default_value_t = 4.0)]
+    pub threshold: f64,
+}
+
+fn bar(len: u64, what: &str) -> ProgressBar {
+    // indicatif draws only on a terminal; in pipes the bar stays quiet.
+    let pb = ProgressBar::new(len);
+    pb.set_style(
+        ProgressStyle::with_template(
+            "{prefix:>10} [{bar:40}] {pos}/{len} {elapsed_precise} (eta {eta}) {msg}",
+        )
+        .unwrap_or_else(|_| ProgressStyle::default_bar())
+        .progress_chars("=> "),
+    );
+    pb.set_prefix(what.to_string());
+    pb
+}
+
+pub fn features(a: FeaturesArgs) -> Result<()> {
+    let images = parallax_io::list_images(&a.image_dir)
+        .with_context(|| format!("cannot list {}", a.image_dir.display()))?;
+    if images.is_empty() {
+        bail!(
+            "{}: no images (JPEG, PNG, TIFF, BMP, PGM/PPM) in this folder",
+            a.image_dir.display()
+        );
+    }
+    let opt = ExtractOptions {
+        max_image_size: a.max_image_size,
+        sift: parallax_features::SiftOptions {
+            max_features: a.max_features.max(1),
+            ..Default::default()
+        },
+    };
+    let settings = opt.fingerprint();
+    let db = Mutex::new(Database::open(&a.database)?);
+    let todo: Vec<&PathBuf> = {
+        let db = db.lock().unwrap();
+        let mut v = Vec::new();
+        for p in &images {
+            let name = p.file_name().unwrap().to_string_lossy().to_string();
+            if db.image_with_features(&name, &settings)?.is_none() {
+                v.push(p);
+            }
+        }
+        v
+    };
+    let skipped = images.len() - todo.len();
+    let pb = bar(todo.len() as u64, "features");
+    let failures: Vec<String> = todo
+        .par_iter()
+        .filter_map(|p| {
+            let name = p.file_name().unwrap().to_string_lossy().to_string();
+            let r = extract_file(p, &opt).and_then(|e| {
+                let exif = parallax_io::exif::read_exif(p);
+                db.lock().unwrap().put_image_features(
+                    &name,
+                    e.width,
+                    e.height,
+                    exif.as_ref(),
+                    &settings,
+                    &e.features,
+                )?;
+                Ok(e.features.len())
+            });
+            pb.inc(1);
+            match r {
+                Ok(_) => None,
+                Err(e) => Some(format!("{e:#}")),
+            }
+        })
+        .collect();
+    pb.finish_and_clear();
+    for f in &failures {
+        eprintln!("warning: skipped: {f}");
+    }
+    println!(
+        "features: {} images extracted, {} already in {}, {} skipped",
+        todo.len() - failures.len(),
+        skipped,
+        a.database.display(),
+        failures.len()
+    );
+    if failures.len() == images.len() {
+        bail!("no image of {} could be read", a.image_dir.display());
+    }
+    Ok(())
+}
+
+fn pairs(n: usize, spec: &str) -> Result<Vec<(usize, usize)>> {
+    let mut out = Vec::new();
+    if spec == "exhaustive" {
+        for i in 0..n {
+            for j in i + 1..n {
+                out.push((i, j));
+            }
+        }
+    } else if let Some(rest) = spec.strip_prefix("sequential") {
+        let overlap: usize = match rest.strip_prefix(':') {
+            Some(v) => v
+                .parse()
+                .with_context(|| format!("--pairs {spec}: overlap '{v}' is not a number"))?,
+            None if rest.is_empty() => 10,
+            None => bail!("--pairs {spec}: expected exhaustive or sequential[:overlap]"),
+        };
+        for i in 0..n {
+            for j in i + 1..(i + 1 + overlap).min(n) {
+                out.push((i, j));
+            }
+        }
+    } else {
+        bail!("--pairs {spec}: expected exhaustive or sequential[:overlap]");
+    }
+    Ok(out)
+}
+
+fn flat(m: &Matrix3<f64>) -> [f64; 9] {
+    std::array::from_fn(|k| m[(k / 3, k % 3)])
+}
+
+pub fn matches(a: MatchArgs) -> Result<()> {
+    if !a.database.exists() {
+        bail!(
+            "{}: no such database (run `parallax features` first)",
+            a.database.display()
+        );
+    }
+    let db = Mutex::new(Database::open(&a.database)?);
+    let images = db.lock().unwrap().images()?;
+    if images.len() < 2 {
+        bail!(
+            "{}: {} image(s) with features; matching needs at least 2",
+            a.database.display(),
+            images.len()
+        );
+    }
+    let all = pairs(images.len(), &a.pairs)?;
+    let todo: Vec<(usize, usize)> = {
+        let db = db.lock().unwrap();
+        let mut v = Vec::new();
+        for &(i, j) in &all {
+            if !db.has_two_view(images[i].0, images[j].0)? {
+                v.push((i, j));
+            }
+        }
+        v
+    };
+    let pb = bar(todo.len() as u64, "matching");
+    let opt = TwoViewOptions {
+        threshold: a.threshold,
+        ..Default::default()
+    };
+    let results: Vec<Result<String>> = todo
+        .par_iter()
+        .map(|&(i, j)| {
+            let (id1, id2) = (images[i].0, images[j].0);
+            let (f1, f2) = {
+                let db = db.lock().unwrap();
+                (db.features(id1)?, db.features(id2)?)
+            };
+            let (putative, cands) = match_descriptors(&f1, &f2, &MatchOptions::default());
+            let cams = a.camera.as_ref().map(|c| (c, c));
+            let g = estimate_two_view(
+                &positions(&f1),
+                &positions(&f2),
+                &putative,
+                Some(&cands),
+                cams,
+                &opt,
+            );
+            let rec = TwoViewRecord {
+                config: g.configuration.name().to_string(),
+                inlier_matches: g.inliers.clone(),
+                f: g.f.as_ref().map(flat),
+                e: g.e.as_ref().map(flat),
+                h: g.h.as_ref().map(flat),
+                r: g.pose.map(|p| flat(&p.rotation_matrix())),
+                t: g.pose
+                    .map(|p| [p.translation.x, p.translation.y, p.translation.z]),
+            };
+            db.lock().unwrap().put_pair(id1, id2, &putative, &rec)?;
+            pb.inc(1);
+            Ok(format!(
+                "{} - {}: {} inliers ({})",
+                images[i].1,
+                images[j].1,
+                g.inliers.len(),
+                g.configuration.name()
+            ))
+        })
+        .collect();
+    pb.finish_and_clear();
+    let mut ok = 0;
+    for r in results {
+        match r {
+            Ok(_) => ok += 1,
+            Err(e) => eprintln!("warning: {e:#}"),
+        }
+    }
+    println!(
+        "match: {ok} pairs verified, {} already in {}",
+        all.len() - todo.len(),
+        a.database.display()
+    );
+    Ok(())
+}
