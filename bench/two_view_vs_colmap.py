@@ -55,14 +55,15 @@ def colmap_pair(img_dir, n1, n2, k, threads, width, height):
         return t1 - t0, t2 - t1, nfeat, (row[0] if row else 0)
 
 
-def parallax_pair(img_dir, n1, n2, k, threads):
+def parallax_pair(img_dir, n1, n2, k, threads, max_features):
     fx, fy, cx, cy = k
     with tempfile.TemporaryDirectory() as tmp:
         out = os.path.join(tmp, "o.json")
         env = dict(os.environ, RAYON_NUM_THREADS=str(threads))
         t0 = time.perf_counter()
         subprocess.run([BIN, "two-view", os.path.join(img_dir, n1), os.path.join(img_dir, n2),
-                        "--camera", f"PINHOLE:{fx},{fy},{cx + 0.5},{cy + 0.5}", "--json", out],
+                        "--camera", f"PINHOLE:{fx},{fy},{cx + 0.5},{cy + 0.5}", "--json", out,
+                        "--max-features", str(max_features)],
                        check=True, capture_output=True, env=env)
         t = time.perf_counter() - t0
         j = json.load(open(out))
@@ -74,17 +75,20 @@ def main():
     ap.add_argument("dataset")
     ap.add_argument("--pairs", type=int, default=3)
     ap.add_argument("--threads", type=int, default=2)
+    # COLMAP's cap of 8192 keypoint locations gives about 11.5k descriptors on these
+    # photos (secondary orientations); 9800 locations give Parallax a comparable count.
+    ap.add_argument("--ours-max-features", type=int, default=9800)
     a = ap.parse_args()
     img_dir = os.path.abspath(os.path.join(a.dataset, "images"))
     names = sorted(f for f in os.listdir(img_dir) if f.lower().endswith((".jpg", ".png")))
     k = read_k(os.path.join(a.dataset, "K.txt"))
-    print(f"# {a.dataset}: Parallax two-view vs COLMAP {pycolmap.__version__} (CPU), {a.threads} threads, max 8192 features")
+    print(f"# {a.dataset}: Parallax two-view (--max-features {a.ours_max_features}) vs COLMAP {pycolmap.__version__} (CPU, max_num_features 8192), {a.threads} threads")
     print("| pair | Parallax s | COLMAP s (extract + match) | ratio | Parallax features | COLMAP features | Parallax inliers | COLMAP inliers |")
     print("|---|---|---|---|---|---|---|---|")
     ratios = []
     for i in range(min(a.pairs, len(names) - 1)):
         n1, n2 = names[i], names[i + 1]
-        tp, j = parallax_pair(img_dir, n1, n2, k, a.threads)
+        tp, j = parallax_pair(img_dir, n1, n2, k, a.threads, a.ours_max_features)
         te, tm, nf, ninl = colmap_pair(img_dir, n1, n2, k, a.threads, 0, 0)
         tc = te + tm
         ratios.append(tp / tc)

@@ -151,35 +151,60 @@ impl GrayImage {
         let mut out = GrayImage::new(w, h);
         out.data.par_chunks_mut(w * BAND).enumerate().for_each_init(
             || (vec![0f32; w + 2 * r], Vec::<f32>::new()),
-            |(padded, horiz), (band, orows)| {
-                let y0 = band * BAND;
-                let rows = orows.len() / w;
-                let (src0, src1) = (y0 as isize - r as isize, (y0 + rows + r) as isize);
-                horiz.clear();
-                horiz.resize(((src1 - src0) as usize) * w, 0.0);
-                for (k, sy) in (src0..src1).enumerate() {
-                    let src = self.row(sy.clamp(0, h as isize - 1) as usize);
-                    for (i, p) in padded.iter_mut().enumerate() {
-                        *p = src[i.saturating_sub(r).min(w - 1)];
-                    }
-                    let out = &mut horiz[k * w..(k + 1) * w];
-                    for (t, &kv) in kernel.iter().enumerate() {
-                        for (o, &s) in out.iter_mut().zip(&padded[t..t + w]) {
-                            *o += kv * s;
-                        }
-                    }
-                }
-                for (yy, orow) in orows.chunks_mut(w).enumerate() {
-                    for (t, &kv) in kernel.iter().enumerate() {
-                        let src = &horiz[(yy + t) * w..(yy + t + 1) * w];
-                        for (o, &s) in orow.iter_mut().zip(src) {
-                            *o += kv * s;
-                        }
-                    }
-                }
-            },
+            |(padded, horiz), (band, orows)| blur_band(self, &kernel, band * BAND, orows, padded, horiz),
         );
         out
+    }
+}
+
+/// Filters the output rows `orows` (starting at row `y0`): horizontal pass of the
+/// rows they need into `horiz`, then the vertical pass. Compiled twice — for AVX2 +
+/// FMA, chosen at run time, and for the baseline target.
+fn blur_band(img: &GrayImage, kernel: &[f32], y0: usize, orows: &mut [f32], padded: &mut [f32], horiz: &mut Vec<f32>) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+            // SAFETY: the CPU supports the features the function is compiled for.
+            unsafe { blur_band_avx2(img, kernel, y0, orows, padded, horiz) };
+            return;
+        }
+    }
+    blur_band_impl(img, kernel, y0, orows, padded, horiz)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn blur_band_avx2(img: &GrayImage, kernel: &[f32], y0: usize, orows: &mut [f32], padded: &mut [f32], horiz: &mut Vec<f32>) {
+    blur_band_impl(img, kernel, y0, orows, padded, horiz)
+}
+
+#[inline(always)]
+fn blur_band_impl(img: &GrayImage, kernel: &[f32], y0: usize, orows: &mut [f32], padded: &mut [f32], horiz: &mut Vec<f32>) {
+    let (w, h) = (img.width, img.height);
+    let r = kernel.len() / 2;
+    let rows = orows.len() / w;
+    let (src0, src1) = (y0 as isize - r as isize, (y0 + rows + r) as isize);
+    horiz.clear();
+    horiz.resize(((src1 - src0) as usize) * w, 0.0);
+    for (k, sy) in (src0..src1).enumerate() {
+        let src = img.row(sy.clamp(0, h as isize - 1) as usize);
+        for (i, p) in padded.iter_mut().enumerate() {
+            *p = src[i.saturating_sub(r).min(w - 1)];
+        }
+        let out = &mut horiz[k * w..(k + 1) * w];
+        for (t, &kv) in kernel.iter().enumerate() {
+            for (o, &s) in out.iter_mut().zip(&padded[t..t + w]) {
+                *o += kv * s;
+            }
+        }
+    }
+    for (yy, orow) in orows.chunks_mut(w).enumerate() {
+        for (t, &kv) in kernel.iter().enumerate() {
+            let src = &horiz[(yy + t) * w..(yy + t + 1) * w];
+            for (o, &s) in orow.iter_mut().zip(src) {
+                *o += kv * s;
+            }
+        }
     }
 }
 

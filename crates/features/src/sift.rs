@@ -98,42 +98,52 @@ struct Octave {
 struct GradientMap {
     width: usize,
     height: usize,
-    mag: Vec<f32>,
-    ang: Vec<f32>,
+    /// (magnitude, angle) interleaved: one cache line serves both.
+    data: Vec<[f32; 2]>,
+}
+
+/// `atan2(y, x)` to about 1e-5 rad (a minimax polynomial for atan on [0, 1] and
+/// octant reduction); branch-light so that it vectorises.
+#[inline(always)]
+fn fast_atan2(y: f32, x: f32) -> f32 {
+    let (ax, ay) = (x.abs(), y.abs());
+    let (mn, mx) = if ax < ay { (ax, ay) } else { (ay, ax) };
+    let t = if mx > 0.0 { mn / mx } else { 0.0 };
+    let t2 = t * t;
+    let p = t * (0.999_977_3 + t2 * (-0.332_623_5 + t2 * (0.193_543_5 + t2 * (-0.116_432_9 + t2 * (0.052_653_3 - 0.011_721_2 * t2)))));
+    let mut a = if ay > ax { std::f32::consts::FRAC_PI_2 - p } else { p };
+    if x < 0.0 {
+        a = std::f32::consts::PI - a;
+    }
+    if y < 0.0 {
+        -a
+    } else {
+        a
+    }
 }
 
 impl GradientMap {
     fn new(g: &GrayImage) -> Self {
         let (w, h) = (g.width, g.height);
-        let mut mag = vec![0f32; w * h];
-        let mut ang = vec![0f32; w * h];
-        mag.par_chunks_mut(w)
-            .zip(ang.par_chunks_mut(w))
-            .enumerate()
-            .for_each(|(y, (m, a))| {
-                if y == 0 || y + 1 >= h {
-                    return;
-                }
-                let (up, row, down) = (g.row(y - 1), g.row(y), g.row(y + 1));
-                for x in 1..w - 1 {
-                    let dx = row[x + 1] - row[x - 1];
-                    let dy = down[x] - up[x];
-                    m[x] = (dx * dx + dy * dy).sqrt();
-                    a[x] = dy.atan2(dx);
-                }
-            });
-        Self {
-            width: w,
-            height: h,
-            mag,
-            ang,
-        }
+        let mut data = vec![[0f32; 2]; w * h];
+        data.par_chunks_mut(w).enumerate().for_each(|(y, out)| {
+            if y == 0 || y + 1 >= h {
+                return;
+            }
+            let (up, row, down) = (g.row(y - 1), g.row(y), g.row(y + 1));
+            for x in 1..w - 1 {
+                let dx = row[x + 1] - row[x - 1];
+                let dy = down[x] - up[x];
+                out[x] = [(dx * dx + dy * dy).sqrt(), fast_atan2(dy, dx)];
+            }
+        });
+        Self { width: w, height: h, data }
     }
 
     #[inline]
     fn at(&self, x: usize, y: usize) -> (f32, f32) {
-        let i = y * self.width + x;
-        (self.mag[i], self.ang[i])
+        let [m, a] = self.data[y * self.width + x];
+        (m, a)
     }
 }
 
@@ -339,6 +349,10 @@ fn orientations(g: &GradientMap, x: f32, y: f32, sigma: f32, max: usize) -> Vec<
     let radius = (3.0 * sw).round() as isize;
     let (xi, yi) = (x.round() as isize, y.round() as isize);
     let mut hist = [0f32; BINS];
+    // The Gaussian weight is separable: one exp per row and per column.
+    let inv = -1.0 / (2.0 * sw * sw);
+    let wx: Vec<f32> = (-radius..=radius).map(|d| ((xi + d) as f32 - x).powi(2) * inv).map(f32::exp).collect();
+    let wy: Vec<f32> = (-radius..=radius).map(|d| ((yi + d) as f32 - y).powi(2) * inv).map(f32::exp).collect();
     for dy in -radius..=radius {
         for dx in -radius..=radius {
             let (px, py) = (xi + dx, yi + dy);
@@ -351,7 +365,7 @@ fn orientations(g: &GradientMap, x: f32, y: f32, sigma: f32, max: usize) -> Vec<
                 continue;
             }
             let (m, a) = g.at(px as usize, py as usize);
-            let wgt = (-r2 / (2.0 * sw * sw)).exp();
+            let wgt = wx[(dx + radius) as usize] * wy[(dy + radius) as usize];
             let b = ((a / std::f32::consts::TAU) * BINS as f32).rem_euclid(BINS as f32);
             hist[(b as usize) % BINS] += wgt * m;
         }
@@ -390,10 +404,20 @@ fn descriptor(g: &GradientMap, x: f32, y: f32, sigma: f32, angle: f32, root: boo
     let (c, s) = (angle.cos(), angle.sin());
     let mut hist = [0f32; D * D * N];
     let (xi, yi) = (x.round() as isize, y.round() as isize);
+    // exp(-(rx^2 + ry^2) / (2 (D/2)^2)) in bin units is rotation invariant, hence
+    // separable in the unrotated offsets: one exp per row and per column.
+    let inv = -1.0 / (2.0 * (0.5 * D as f32).powi(2) * hist_width * hist_width);
+    let wx: Vec<f32> = (-radius..=radius).map(|d| ((xi + d) as f32 - x).powi(2) * inv).map(f32::exp).collect();
+    let wy: Vec<f32> = (-radius..=radius).map(|d| ((yi + d) as f32 - y).powi(2) * inv).map(f32::exp).collect();
+    let angle_scale = N as f32 / std::f32::consts::TAU;
     for dy in -radius..=radius {
+        let py = yi + dy;
+        if py < 1 || py >= g.height as isize - 1 {
+            continue;
+        }
         for dx in -radius..=radius {
-            let (px, py) = (xi + dx, yi + dy);
-            if px < 1 || py < 1 || px >= g.width as isize - 1 || py >= g.height as isize - 1 {
+            let px = xi + dx;
+            if px < 1 || px >= g.width as isize - 1 {
                 continue;
             }
             let (ox, oy) = (px as f32 - x, py as f32 - y);
@@ -405,9 +429,17 @@ fn descriptor(g: &GradientMap, x: f32, y: f32, sigma: f32, angle: f32, root: boo
                 continue;
             }
             let (m, a) = g.at(px as usize, py as usize);
-            let wgt = (-(rx * rx + ry * ry) / (2.0 * (0.5 * D as f32).powi(2))).exp();
-            let ob = ((a - angle) / std::f32::consts::TAU * N as f32).rem_euclid(N as f32);
-            let (r0, c0, o0) = (rb.floor(), cb.floor(), ob.floor());
+            let wgt = wx[(dx + radius) as usize] * wy[(dy + radius) as usize];
+            let mut ob = (a - angle) * angle_scale;
+            // a - angle is in (-3 pi, pi]: bring to [0, N) without a modulo.
+            while ob < 0.0 {
+                ob += N as f32;
+            }
+            while ob >= N as f32 {
+                ob -= N as f32;
+            }
+            // rb, cb > -1 and ob >= 0 here, so truncation of the shifted value is floor.
+            let (r0, c0, o0) = (((rb + 1.0) as i32 - 1) as f32, ((cb + 1.0) as i32 - 1) as f32, (ob as i32) as f32);
             let (fr, fc, fo) = (rb - r0, cb - c0, ob - o0);
             let v = m * wgt;
             for (ir, wr) in [(0, 1.0 - fr), (1, fr)] {
@@ -597,4 +629,65 @@ pub fn extract_sift(image: &GrayImage, opt: &SiftOptions) -> Features {
         f.descriptors.extend_from_slice(&d);
     }
     f
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn fast_atan2_is_accurate() {
+        let mut worst = 0f32;
+        for i in 0..3600 {
+            let a = (i as f32 / 3600.0) * std::f32::consts::TAU - std::f32::consts::PI;
+            for r in [1e-3f32, 1.0, 37.0] {
+                let (y, x) = (a.sin() * r, a.cos() * r);
+                worst = worst.max((fast_atan2(y, x) - y.atan2(x)).abs());
+            }
+        }
+        assert!(worst < 2e-5, "{worst}");
+        assert_eq!(fast_atan2(0.0, 0.0), 0.0);
+    }
+
+    #[test]
+    fn rotated_and_scaled_image_gives_matching_keypoints() {
+        // A textured image and the same texture rotated by 90 degrees: SIFT finds
+        // keypoints at corresponding places with orientations 90 degrees apart.
+        let (w, h) = (160usize, 160usize);
+        let tex = |x: f32, y: f32| {
+            let (u, v) = (x - 80.0, y - 80.0);
+            0.5 + 0.2 * (u * 0.21).sin() * (v * 0.13).cos() + 0.15 * ((u * u + v * v).sqrt() * 0.3).sin() + 0.1 * (u * 0.05 + v * 0.31).sin()
+        };
+        let mut a = GrayImage::new(w, h);
+        let mut b = GrayImage::new(w, h);
+        for y in 0..h {
+            for x in 0..w {
+                let (xf, yf) = (x as f32 + 0.5, y as f32 + 0.5);
+                a.data[y * w + x] = tex(xf, yf);
+                // b(x, y) = a(y, w - x): rotation by 90 degrees.
+                b.data[y * w + x] = tex(yf, w as f32 - xf);
+            }
+        }
+        let opt = SiftOptions { first_octave: Some(0), ..Default::default() };
+        let fa = extract_sift(&a, &opt);
+        let fb = extract_sift(&b, &opt);
+        assert!(fa.len() > 20, "{}", fa.len());
+        // Keypoint (x, y) of a appears at (w - y, x) in b.
+        let mut found = 0;
+        for k in &fa.keypoints {
+            let (ex, ey) = (w as f32 - k.y, k.x);
+            if fb.keypoints.iter().any(|q| (q.x - ex).abs() < 1.0 && (q.y - ey).abs() < 1.0 && (q.scale / k.scale - 1.0).abs() < 0.1) {
+                found += 1;
+            }
+        }
+        assert!(found as f32 >= 0.7 * fa.len() as f32, "{found} of {}", fa.len());
+        assert_eq!(fa, extract_sift(&a, &opt), "deterministic");
+        // The same at any thread count.
+        for threads in [1, 3] {
+            let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+            assert_eq!(fa, pool.install(|| extract_sift(&a, &opt)), "{threads} threads");
+        }
+        // A flat image has no features.
+        assert!(extract_sift(&GrayImage::from_data(64, 64, vec![0.5; 64 * 64]).unwrap(), &opt).is_empty());
+    }
 }

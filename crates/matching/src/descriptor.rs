@@ -6,7 +6,7 @@ use parallax_features::{Features, DESCRIPTOR_SIZE};
 use rayon::prelude::*;
 
 /// Candidates kept per query for guided matching.
-pub const NUM_CANDIDATES: usize = 8;
+pub const NUM_CANDIDATES: usize = 16;
 
 /// Options of [`match_descriptors`]. Defaults (COLMAP's): ratio 0.8, maximum
 /// descriptor distance 0.7 (unit descriptors), mutual check on.

@@ -2,7 +2,6 @@
 //! writing outputs atomically.
 
 use anyhow::{bail, Context, Result};
-use std::io::Write;
 use std::path::Path;
 
 /// Reads a file of rows of exactly `cols` finite numbers; errors name the file and line.
@@ -54,31 +53,7 @@ pub fn read_rows(path: &Path, cols: usize, what: &str) -> Result<Vec<Vec<f64>>> 
     Ok(rows)
 }
 
-/// Writes `contents` to `path` through a temporary file in the same folder and a rename,
-/// so that a reader never sees a half-written file.
+/// Writes an output file atomically (temporary file, then rename).
 pub fn write_atomic(path: &Path, contents: &[u8]) -> Result<()> {
-    let dir = path
-        .parent()
-        .filter(|p| !p.as_os_str().is_empty())
-        .unwrap_or(Path::new("."));
-    let name = path
-        .file_name()
-        .with_context(|| format!("{} is not a file path", path.display()))?;
-    let tmp = dir.join(format!(
-        ".{}.{}.tmp",
-        name.to_string_lossy(),
-        std::process::id()
-    ));
-    let result = (|| -> Result<()> {
-        let mut f = std::fs::File::create(&tmp)
-            .with_context(|| format!("cannot create {}", tmp.display()))?;
-        f.write_all(contents)?;
-        f.sync_all()?;
-        std::fs::rename(&tmp, path).with_context(|| format!("cannot write {}", path.display()))?;
-        Ok(())
-    })();
-    if result.is_err() {
-        let _ = std::fs::remove_file(&tmp);
-    }
-    result
+    parallax_io::write_atomic(path, contents).with_context(|| format!("cannot write {}", path.display()))
 }

@@ -10,7 +10,7 @@ pub mod estimators;
 pub mod lm;
 
 pub use estimators::{
-    AbsolutePoseEstimator, EssentialEstimator, EssentialModel, FundamentalEstimator,
+    sampson_px_sq, AbsolutePoseEstimator, EssentialEstimator, EssentialModel, FundamentalEstimator,
     HomographyEstimator, HomographyModel,
 };
 pub use lm::{levenberg_marquardt, LeastSquares, LmOptions, LmSummary};

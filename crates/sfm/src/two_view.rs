@@ -272,7 +272,7 @@ pub fn estimate_two_view(
                 let (w1, w2) = (1.0 / (f1 * f1), 1.0 / (f2 * f2));
                 guided_matches(cands, opt.guided_ratio, 0.7, |i, j| {
                     let (x, y) = (&n1[i as usize], &n2[j as usize]);
-                    x.x.is_finite() && y.x.is_finite() && sampson_weighted(&e.e, x, y, w1, w2) < t2
+                    x.x.is_finite() && y.x.is_finite() && parallax_robust::sampson_px_sq(&e.e, x, y, w1, w2) < t2
                 })
             }
             _ => {
@@ -404,27 +404,6 @@ pub fn estimate_two_view(
         ));
     }
     g
-}
-
-#[inline]
-fn sampson_weighted(
-    e: &Matrix3<f64>,
-    x1: &Vector2<f64>,
-    x2: &Vector2<f64>,
-    w1: f64,
-    w2: f64,
-) -> f64 {
-    let p = Vector3::new(x1.x, x1.y, 1.0);
-    let q = Vector3::new(x2.x, x2.y, 1.0);
-    let g = e * p;
-    let h = e.tr_mul(&q);
-    let c = q.dot(&g);
-    let den = (g.x * g.x + g.y * g.y) * w2 + (h.x * h.x + h.y * h.y) * w1;
-    if den <= 0.0 {
-        f64::INFINITY
-    } else {
-        c * c / den
-    }
 }
 
 #[cfg(test)]
