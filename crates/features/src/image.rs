@@ -151,7 +151,9 @@ impl GrayImage {
         let mut out = GrayImage::new(w, h);
         out.data.par_chunks_mut(w * BAND).enumerate().for_each_init(
             || (vec![0f32; w + 2 * r], Vec::<f32>::new()),
-            |(padded, horiz), (band, orows)| blur_band(self, &kernel, band * BAND, orows, padded, horiz),
+            |(padded, horiz), (band, orows)| {
+                blur_band(self, &kernel, band * BAND, orows, padded, horiz)
+            },
         );
         out
     }
@@ -160,10 +162,18 @@ impl GrayImage {
 /// Filters the output rows `orows` (starting at row `y0`): horizontal pass of the
 /// rows they need into `horiz`, then the vertical pass. Compiled twice — for AVX2 +
 /// FMA, chosen at run time, and for the baseline target.
-fn blur_band(img: &GrayImage, kernel: &[f32], y0: usize, orows: &mut [f32], padded: &mut [f32], horiz: &mut Vec<f32>) {
+fn blur_band(
+    img: &GrayImage,
+    kernel: &[f32],
+    y0: usize,
+    orows: &mut [f32],
+    padded: &mut [f32],
+    horiz: &mut Vec<f32>,
+) {
     #[cfg(target_arch = "x86_64")]
     {
-        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
+        {
             // SAFETY: the CPU supports the features the function is compiled for.
             unsafe { blur_band_avx2(img, kernel, y0, orows, padded, horiz) };
             return;
@@ -174,12 +184,26 @@ fn blur_band(img: &GrayImage, kernel: &[f32], y0: usize, orows: &mut [f32], padd
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
-unsafe fn blur_band_avx2(img: &GrayImage, kernel: &[f32], y0: usize, orows: &mut [f32], padded: &mut [f32], horiz: &mut Vec<f32>) {
+unsafe fn blur_band_avx2(
+    img: &GrayImage,
+    kernel: &[f32],
+    y0: usize,
+    orows: &mut [f32],
+    padded: &mut [f32],
+    horiz: &mut Vec<f32>,
+) {
     blur_band_impl(img, kernel, y0, orows, padded, horiz)
 }
 
 #[inline(always)]
-fn blur_band_impl(img: &GrayImage, kernel: &[f32], y0: usize, orows: &mut [f32], padded: &mut [f32], horiz: &mut Vec<f32>) {
+fn blur_band_impl(
+    img: &GrayImage,
+    kernel: &[f32],
+    y0: usize,
+    orows: &mut [f32],
+    padded: &mut [f32],
+    horiz: &mut Vec<f32>,
+) {
     let (w, h) = (img.width, img.height);
     let r = kernel.len() / 2;
     let rows = orows.len() / w;

@@ -110,8 +110,16 @@ fn fast_atan2(y: f32, x: f32) -> f32 {
     let (mn, mx) = if ax < ay { (ax, ay) } else { (ay, ax) };
     let t = if mx > 0.0 { mn / mx } else { 0.0 };
     let t2 = t * t;
-    let p = t * (0.999_977_3 + t2 * (-0.332_623_5 + t2 * (0.193_543_5 + t2 * (-0.116_432_9 + t2 * (0.052_653_3 - 0.011_721_2 * t2)))));
-    let mut a = if ay > ax { std::f32::consts::FRAC_PI_2 - p } else { p };
+    let p = t
+        * (0.999_977_3
+            + t2 * (-0.332_623_5
+                + t2 * (0.193_543_5
+                    + t2 * (-0.116_432_9 + t2 * (0.052_653_3 - 0.011_721_2 * t2)))));
+    let mut a = if ay > ax {
+        std::f32::consts::FRAC_PI_2 - p
+    } else {
+        p
+    };
     if x < 0.0 {
         a = std::f32::consts::PI - a;
     }
@@ -137,7 +145,11 @@ impl GradientMap {
                 out[x] = [(dx * dx + dy * dy).sqrt(), fast_atan2(dy, dx)];
             }
         });
-        Self { width: w, height: h, data }
+        Self {
+            width: w,
+            height: h,
+            data,
+        }
     }
 
     #[inline]
@@ -351,8 +363,14 @@ fn orientations(g: &GradientMap, x: f32, y: f32, sigma: f32, max: usize) -> Vec<
     let mut hist = [0f32; BINS];
     // The Gaussian weight is separable: one exp per row and per column.
     let inv = -1.0 / (2.0 * sw * sw);
-    let wx: Vec<f32> = (-radius..=radius).map(|d| ((xi + d) as f32 - x).powi(2) * inv).map(f32::exp).collect();
-    let wy: Vec<f32> = (-radius..=radius).map(|d| ((yi + d) as f32 - y).powi(2) * inv).map(f32::exp).collect();
+    let wx: Vec<f32> = (-radius..=radius)
+        .map(|d| ((xi + d) as f32 - x).powi(2) * inv)
+        .map(f32::exp)
+        .collect();
+    let wy: Vec<f32> = (-radius..=radius)
+        .map(|d| ((yi + d) as f32 - y).powi(2) * inv)
+        .map(f32::exp)
+        .collect();
     for dy in -radius..=radius {
         for dx in -radius..=radius {
             let (px, py) = (xi + dx, yi + dy);
@@ -407,8 +425,14 @@ fn descriptor(g: &GradientMap, x: f32, y: f32, sigma: f32, angle: f32, root: boo
     // exp(-(rx^2 + ry^2) / (2 (D/2)^2)) in bin units is rotation invariant, hence
     // separable in the unrotated offsets: one exp per row and per column.
     let inv = -1.0 / (2.0 * (0.5 * D as f32).powi(2) * hist_width * hist_width);
-    let wx: Vec<f32> = (-radius..=radius).map(|d| ((xi + d) as f32 - x).powi(2) * inv).map(f32::exp).collect();
-    let wy: Vec<f32> = (-radius..=radius).map(|d| ((yi + d) as f32 - y).powi(2) * inv).map(f32::exp).collect();
+    let wx: Vec<f32> = (-radius..=radius)
+        .map(|d| ((xi + d) as f32 - x).powi(2) * inv)
+        .map(f32::exp)
+        .collect();
+    let wy: Vec<f32> = (-radius..=radius)
+        .map(|d| ((yi + d) as f32 - y).powi(2) * inv)
+        .map(f32::exp)
+        .collect();
     let angle_scale = N as f32 / std::f32::consts::TAU;
     for dy in -radius..=radius {
         let py = yi + dy;
@@ -439,7 +463,11 @@ fn descriptor(g: &GradientMap, x: f32, y: f32, sigma: f32, angle: f32, root: boo
                 ob -= N as f32;
             }
             // rb, cb > -1 and ob >= 0 here, so truncation of the shifted value is floor.
-            let (r0, c0, o0) = (((rb + 1.0) as i32 - 1) as f32, ((cb + 1.0) as i32 - 1) as f32, (ob as i32) as f32);
+            let (r0, c0, o0) = (
+                ((rb + 1.0) as i32 - 1) as f32,
+                ((cb + 1.0) as i32 - 1) as f32,
+                (ob as i32) as f32,
+            );
             let (fr, fc, fo) = (rb - r0, cb - c0, ob - o0);
             let v = m * wgt;
             for (ir, wr) in [(0, 1.0 - fr), (1, fr)] {
@@ -656,7 +684,9 @@ mod tests {
         let (w, h) = (160usize, 160usize);
         let tex = |x: f32, y: f32| {
             let (u, v) = (x - 80.0, y - 80.0);
-            0.5 + 0.2 * (u * 0.21).sin() * (v * 0.13).cos() + 0.15 * ((u * u + v * v).sqrt() * 0.3).sin() + 0.1 * (u * 0.05 + v * 0.31).sin()
+            0.5 + 0.2 * (u * 0.21).sin() * (v * 0.13).cos()
+                + 0.15 * ((u * u + v * v).sqrt() * 0.3).sin()
+                + 0.1 * (u * 0.05 + v * 0.31).sin()
         };
         let mut a = GrayImage::new(w, h);
         let mut b = GrayImage::new(w, h);
@@ -668,7 +698,10 @@ mod tests {
                 b.data[y * w + x] = tex(yf, w as f32 - xf);
             }
         }
-        let opt = SiftOptions { first_octave: Some(0), ..Default::default() };
+        let opt = SiftOptions {
+            first_octave: Some(0),
+            ..Default::default()
+        };
         let fa = extract_sift(&a, &opt);
         let fb = extract_sift(&b, &opt);
         assert!(fa.len() > 20, "{}", fa.len());
@@ -676,18 +709,37 @@ mod tests {
         let mut found = 0;
         for k in &fa.keypoints {
             let (ex, ey) = (w as f32 - k.y, k.x);
-            if fb.keypoints.iter().any(|q| (q.x - ex).abs() < 1.0 && (q.y - ey).abs() < 1.0 && (q.scale / k.scale - 1.0).abs() < 0.1) {
+            if fb.keypoints.iter().any(|q| {
+                (q.x - ex).abs() < 1.0
+                    && (q.y - ey).abs() < 1.0
+                    && (q.scale / k.scale - 1.0).abs() < 0.1
+            }) {
                 found += 1;
             }
         }
-        assert!(found as f32 >= 0.7 * fa.len() as f32, "{found} of {}", fa.len());
+        assert!(
+            found as f32 >= 0.7 * fa.len() as f32,
+            "{found} of {}",
+            fa.len()
+        );
         assert_eq!(fa, extract_sift(&a, &opt), "deterministic");
         // The same at any thread count.
         for threads in [1, 3] {
-            let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
-            assert_eq!(fa, pool.install(|| extract_sift(&a, &opt)), "{threads} threads");
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap();
+            assert_eq!(
+                fa,
+                pool.install(|| extract_sift(&a, &opt)),
+                "{threads} threads"
+            );
         }
         // A flat image has no features.
-        assert!(extract_sift(&GrayImage::from_data(64, 64, vec![0.5; 64 * 64]).unwrap(), &opt).is_empty());
+        assert!(extract_sift(
+            &GrayImage::from_data(64, 64, vec![0.5; 64 * 64]).unwrap(),
+            &opt
+        )
+        .is_empty());
     }
 }

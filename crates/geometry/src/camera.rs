@@ -413,6 +413,16 @@ impl Camera {
         if p.z <= 0.0 {
             return None;
         }
+        self.project_with_jacobians_any_depth(p)
+    }
+
+    /// As [`Camera::project_with_jacobians`], but also for points behind the camera
+    /// (the projection through the centre continues smoothly), as bundle adjusters
+    /// such as Ceres' BAL examples do; `None` only at zero depth.
+    pub fn project_with_jacobians_any_depth(&self, p: &Vector3<f64>) -> Option<Projection> {
+        if p.z == 0.0 || !p.z.is_finite() {
+            return None;
+        }
         let iz = 1.0 / p.z;
         let (u, v) = (p.x * iz, p.y * iz);
         let d = self.distort(u, v);

@@ -2,6 +2,7 @@
 //! features, matches and verified two-view geometries, and export formats.
 //! Algorithms never read files; this crate is where files are read and written.
 
+pub mod bal;
 pub mod exif;
 pub mod images;
 pub mod ply;

@@ -1,5 +1,6 @@
 //! `parallax`: structure from motion from the command line.
 
+mod bundle_cmd;
 mod db_cmds;
 mod extract;
 mod geometry_cmd;
@@ -33,6 +34,8 @@ enum Command {
     Features(db_cmds::FeaturesArgs),
     /// Match and verify image pairs of the database (resumable).
     Match(db_cmds::MatchArgs),
+    /// Solve a Bundle Adjustment in the Large problem.
+    BundleAdjust(bundle_cmd::BundleArgs),
 }
 
 /// Parses a `--camera MODEL:p1,p2,...` value.
@@ -67,6 +70,7 @@ fn main() -> ExitCode {
         Command::TwoView(args) => two_view_cmd::run(args),
         Command::Features(args) => db_cmds::features(args),
         Command::Match(args) => db_cmds::matches(args),
+        Command::BundleAdjust(args) => bundle_cmd::run(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

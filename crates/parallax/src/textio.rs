@@ -55,5 +55,6 @@ pub fn read_rows(path: &Path, cols: usize, what: &str) -> Result<Vec<Vec<f64>>> 
 
 /// Writes an output file atomically (temporary file, then rename).
 pub fn write_atomic(path: &Path, contents: &[u8]) -> Result<()> {
-    parallax_io::write_atomic(path, contents).with_context(|| format!("cannot write {}", path.display()))
+    parallax_io::write_atomic(path, contents)
+        .with_context(|| format!("cannot write {}", path.display()))
 }

@@ -32,7 +32,13 @@ fn lm_options(opt: &RefineOptions) -> LmOptions {
 /// Squared Sampson error in pixels of `x2^T E x1 = 0` for normalised points,
 /// with `w1 = 1/f1^2` and `w2 = 1/f2^2` converting the gradients to pixels.
 #[inline]
-pub fn sampson_px_sq(e: &Matrix3<f64>, x1: &Vector2<f64>, x2: &Vector2<f64>, w1: f64, w2: f64) -> f64 {
+pub fn sampson_px_sq(
+    e: &Matrix3<f64>,
+    x1: &Vector2<f64>,
+    x2: &Vector2<f64>,
+    w1: f64,
+    w2: f64,
+) -> f64 {
     let p = Vector3::new(x1.x, x1.y, 1.0);
     let q = Vector3::new(x2.x, x2.y, 1.0);
     let g = e * p;

@@ -272,7 +272,9 @@ pub fn estimate_two_view(
                 let (w1, w2) = (1.0 / (f1 * f1), 1.0 / (f2 * f2));
                 guided_matches(cands, opt.guided_ratio, 0.7, |i, j| {
                     let (x, y) = (&n1[i as usize], &n2[j as usize]);
-                    x.x.is_finite() && y.x.is_finite() && parallax_robust::sampson_px_sq(&e.e, x, y, w1, w2) < t2
+                    x.x.is_finite()
+                        && y.x.is_finite()
+                        && parallax_robust::sampson_px_sq(&e.e, x, y, w1, w2) < t2
                 })
             }
             _ => {

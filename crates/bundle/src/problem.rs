@@ -1,0 +1,106 @@
+//! The bundle adjustment problem: cameras (shared intrinsics), images (poses),
+//! points and observations.
+
+use nalgebra::{Vector2, Vector3};
+use parallax_geometry::{Camera, Rigid3};
+
+/// A robust loss `rho(s)` of the squared residual norm `s`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Loss {
+    /// `rho(s) = s` (least squares).
+    Trivial,
+    /// Huber with scale `a`: `s` for `s <= a^2`, else `2 a sqrt(s) - a^2`.
+    Huber(f64),
+    /// Cauchy with scale `a`: `a^2 ln(1 + s / a^2)`.
+    Cauchy(f64),
+}
+
+impl Loss {
+    /// `(rho(s), rho'(s))`.
+    #[inline]
+    pub fn evaluate(&self, s: f64) -> (f64, f64) {
+        match *self {
+            Loss::Trivial => (s, 1.0),
+            Loss::Huber(a) => {
+                let a2 = a * a;
+                if s <= a2 {
+                    (s, 1.0)
+                } else {
+                    let r = s.sqrt();
+                    (2.0 * a * r - a2, a / r)
+                }
+            }
+            Loss::Cauchy(a) => {
+                let a2 = a * a;
+                (a2 * (s / a2).ln_1p(), 1.0 / (1.0 + s / a2))
+            }
+        }
+    }
+
+    /// Parses `huber:1.0`, `cauchy:2`, `trivial`.
+    pub fn parse(spec: &str) -> Result<Self, String> {
+        let (name, val) = spec.split_once(':').unwrap_or((spec, ""));
+        let scale = || -> Result<f64, String> {
+            let v: f64 = val
+                .parse()
+                .map_err(|_| format!("loss '{spec}': scale '{val}' is not a number"))?;
+            if v > 0.0 && v.is_finite() {
+                Ok(v)
+            } else {
+                Err(format!("loss '{spec}': the scale must be positive"))
+            }
+        };
+        match name.to_ascii_lowercase().as_str() {
+            "trivial" | "none" | "squared" => Ok(Loss::Trivial),
+            "huber" => Ok(Loss::Huber(scale()?)),
+            "cauchy" => Ok(Loss::Cauchy(scale()?)),
+            _ => Err(format!(
+                "unknown loss '{spec}' (expected trivial, huber:SCALE or cauchy:SCALE)"
+            )),
+        }
+    }
+}
+
+/// One observation: point `point` seen by image `image` at `pixel`.
+#[derive(Clone, Copy, Debug)]
+pub struct Observation {
+    pub image: usize,
+    pub point: usize,
+    pub pixel: Vector2<f64>,
+}
+
+/// What bundle adjustment refines.
+#[derive(Clone, Debug)]
+pub struct BundleProblem {
+    pub cameras: Vec<Camera>,
+    /// For each camera, which of its parameters are refined (COLMAP order).
+    pub camera_free: Vec<Vec<bool>>,
+    /// `cam_from_world` of each image.
+    pub poses: Vec<Rigid3>,
+    /// The camera of each image.
+    pub image_camera: Vec<usize>,
+    /// Images whose pose is held fixed (the gauge, for SfM problems).
+    pub fixed_poses: Vec<bool>,
+    pub points: Vec<Vector3<f64>>,
+    pub observations: Vec<Observation>,
+    pub loss: Loss,
+}
+
+impl BundleProblem {
+    /// `1/2 sum rho(|r|^2)` and the plain RMSE (pixels) at the current parameters.
+    pub fn cost(&self) -> (f64, f64) {
+        let mut cost = 0.0;
+        let mut sse = 0.0;
+        for o in &self.observations {
+            let cam = &self.cameras[self.image_camera[o.image]];
+            let xc = self.poses[o.image].transform_point(&self.points[o.point]);
+            let s = match cam.project_with_jacobians_any_depth(&xc) {
+                Some(p) => (p.pixel - o.pixel).norm_squared(),
+                None => 1e12,
+            };
+            cost += 0.5 * self.loss.evaluate(s).0;
+            sse += s;
+        }
+        (cost, (sse / self.observations.len().max(1) as f64).sqrt())
+    }
+}

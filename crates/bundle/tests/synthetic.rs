@@ -1,0 +1,155 @@
+//! Bundle adjustment on synthetic scenes with known truth.
+
+use nalgebra::Vector3;
+use parallax_bundle::{solve, BundleOptions, BundleProblem, Loss, Observation};
+use parallax_geometry::{exp_so3, Camera, CameraModel, Rigid3};
+use parallax_synthetic as synth;
+
+fn problem(seed: u64, noise_px: f64, loss: Loss) -> (BundleProblem, synth::MultiViewScene) {
+    let mut rng = synth::rng(seed);
+    let s = synth::multi_view(&mut rng, 8, 400, noise_px, 70.0);
+    let cam = Camera::new(
+        CameraModel::SimpleRadial,
+        640,
+        480,
+        &[554.0, 320.0, 240.0, 0.0],
+    )
+    .unwrap();
+    let mut observations = Vec::new();
+    for (j, obs) in s.observations.iter().enumerate() {
+        for (i, px) in obs.iter().enumerate() {
+            observations.push(Observation {
+                image: i,
+                point: j,
+                pixel: *px,
+            });
+        }
+    }
+    // Perturb everything but the first pose (the gauge).
+    let poses: Vec<Rigid3> = s
+        .cam_from_world
+        .iter()
+        .enumerate()
+        .map(|(i, p)| {
+            if i == 0 {
+                return *p;
+            }
+            let dr = exp_so3(&(synth::random_unit_vector(&mut rng) * 0.01));
+            Rigid3::from_rt(
+                &(dr * p.rotation_matrix()),
+                &(p.translation + synth::random_unit_vector(&mut rng) * 0.05),
+            )
+        })
+        .collect();
+    let points = s
+        .points
+        .iter()
+        .map(|x| x + synth::random_unit_vector(&mut rng) * 0.05)
+        .collect();
+    let mut fixed = vec![false; 8];
+    fixed[0] = true;
+    let mut cam0 = cam.clone();
+    cam0.params_mut()[0] = 570.0; // focal off by 3 %
+    (
+        BundleProblem {
+            cameras: vec![cam0],
+            camera_free: vec![vec![true, false, false, true]],
+            poses,
+            image_camera: vec![0; 8],
+            fixed_poses: fixed,
+            points,
+            observations,
+            loss,
+        },
+        s,
+    )
+}
+
+#[test]
+fn converges_to_the_noise_level_and_recovers_intrinsics() {
+    let (mut p, s) = problem(1, 0.5, Loss::Trivial);
+    let before = p.cost().0;
+    let sum = solve(&mut p, &BundleOptions::default());
+    assert!(sum.final_cost < 0.05 * before, "{sum:?}");
+    // RMSE near the noise (0.5 px per coordinate -> ~0.7 px per observation).
+    assert!(
+        sum.final_rmse_px > 0.55 && sum.final_rmse_px < 0.75,
+        "{}",
+        sum.final_rmse_px
+    );
+    // The focal length the noise allows: the same adjustment started from the truth.
+    let (mut oracle, _) = problem(1, 0.5, Loss::Trivial);
+    oracle.poses = s.cam_from_world.clone();
+    oracle.points = s.points.clone();
+    oracle.cameras[0].params_mut()[0] = 554.0;
+    let so = solve(
+        &mut oracle,
+        &BundleOptions {
+            function_tolerance: 1e-12,
+            ..Default::default()
+        },
+    );
+    let (f, fo) = (p.cameras[0].params()[0], oracle.cameras[0].params()[0]);
+    assert!(
+        (f - fo).abs() < 0.05 * (fo - 554.0).abs().max(1.0),
+        "focal {f} vs {fo} from the truth"
+    );
+    assert!(
+        (sum.final_cost - so.final_cost).abs() < 1e-4 * so.final_cost,
+        "{} vs {}",
+        sum.final_cost,
+        so.final_cost
+    );
+    assert!((f - 554.0).abs() < 0.02 * 554.0, "focal {f}");
+    assert!(p.cameras[0].params()[3].abs() < 0.01);
+    // Camera centres after a similarity alignment (the scale is a free gauge).
+    let c_est: Vec<Vector3<f64>> = p.poses.iter().map(|q| q.center()).collect();
+    let c_true: Vec<Vector3<f64>> = s.cam_from_world.iter().map(|q| q.center()).collect();
+    let sim = parallax_solvers::umeyama(&c_est, &c_true, true).unwrap();
+    for (a, b) in c_est.iter().zip(&c_true) {
+        assert!(
+            (sim.transform_point(a) - b).norm() < 0.02,
+            "{}",
+            (sim.transform_point(a) - b).norm()
+        );
+    }
+}
+
+#[test]
+fn robust_loss_resists_outliers_and_results_do_not_depend_on_threads() {
+    let (mut p, _) = problem(2, 0.5, Loss::Huber(1.0));
+    // 2 % gross outliers.
+    for (k, o) in p.observations.iter_mut().enumerate() {
+        if k % 50 == 7 {
+            o.pixel.x += 40.0;
+        }
+    }
+    let mut q = p.clone();
+    let one = rayon::ThreadPoolBuilder::new()
+        .num_threads(1)
+        .build()
+        .unwrap();
+    let two = rayon::ThreadPoolBuilder::new()
+        .num_threads(2)
+        .build()
+        .unwrap();
+    let a = one.install(|| solve(&mut p, &BundleOptions::default()));
+    let b = two.install(|| solve(&mut q, &BundleOptions::default()));
+    assert_eq!(a.final_cost, b.final_cost);
+    assert_eq!(p.points, q.points);
+    assert!(
+        (p.cameras[0].params()[0] - 554.0).abs() < 3.0,
+        "focal {}",
+        p.cameras[0].params()[0]
+    );
+}
+
+#[test]
+fn loss_parsing() {
+    assert_eq!(Loss::parse("huber:1.5"), Ok(Loss::Huber(1.5)));
+    assert_eq!(Loss::parse("cauchy:2"), Ok(Loss::Cauchy(2.0)));
+    assert_eq!(Loss::parse("trivial"), Ok(Loss::Trivial));
+    assert!(Loss::parse("huber:-1").is_err());
+    assert!(Loss::parse("tukey:1").is_err());
+    assert!(Loss::parse("huber:x").is_err());
+}
