@@ -3,7 +3,7 @@
 use crate::problem::{BundleProblem, Observation};
 use faer::linalg::solvers::{Llt, Solve};
 use faer::{Mat, Side};
-use nalgebra::{Matrix2x3, Matrix3, SMatrix, Vector2, Vector3};
+use nalgebra::{Matrix2x3, Matrix3, SMatrix, SVector, Vector2, Vector3};
 use parallax_geometry::{exp_so3, skew, Rigid3};
 use rayon::prelude::*;
 
@@ -145,18 +145,22 @@ fn evaluate(p: &BundleProblem, o: &Observation, layout: &Layout) -> ObsJacobian 
     j
 }
 
-/// A camera-side block touched by an observation: (offset, width, Jacobian columns).
+/// The camera-side blocks an observation touches: (offset, width, Jacobian padded to
+/// MAXK columns); the pose block is absent for fixed poses, the intrinsics block when
+/// nothing of the camera is refined.
 #[inline]
-fn camera_blocks<'a>(
-    j: &'a ObsJacobian,
+fn camera_blocks(
+    j: &ObsJacobian,
     o: &Observation,
     p: &BundleProblem,
-    layout: &'a Layout,
-) -> [(Option<usize>, usize, &'a [f64]); 2] {
+    layout: &Layout,
+) -> [(Option<usize>, usize, SMatrix<f64, 2, MAXK>); 2] {
     let c = p.image_camera[o.image];
     let k = layout.intr_free[c].len();
+    let mut pose = SMatrix::<f64, 2, MAXK>::zeros();
+    pose.fixed_view_mut::<2, 6>(0, 0).copy_from(&j.pose);
     [
-        (layout.pose_offset[o.image], 6, j.pose.as_slice()),
+        (layout.pose_offset[o.image], 6, pose),
         (
             if k > 0 {
                 Some(layout.intr_offset[c])
@@ -164,9 +168,32 @@ fn camera_blocks<'a>(
                 None
             },
             k,
-            &j.intr.as_slice()[..2 * k],
+            j.intr,
         ),
     ]
+}
+
+/// `m[oa.., ob..] += scale * blk[..wa, ..wb]`, written column by column (faer is column-major).
+#[inline]
+fn add_block(
+    m: &mut Mat<f64>,
+    oa: usize,
+    ob: usize,
+    wa: usize,
+    wb: usize,
+    blk: &SMatrix<f64, MAXK, MAXK>,
+    scale: f64,
+) {
+    for b in 0..wb {
+        let col = m
+            .col_mut(ob + b)
+            .try_as_col_major_mut()
+            .expect("column-major")
+            .as_slice_mut();
+        for (a, d) in col[oa..oa + wa].iter_mut().enumerate() {
+            *d += scale * blk[(a, b)];
+        }
+    }
 }
 
 /// Solves a bundle adjustment problem in place.
@@ -208,18 +235,18 @@ pub fn solve(p: &mut BundleProblem, opt: &BundleOptions) -> BundleSummary {
                 }
                 let blocks = camera_blocks(j, o, p, &layout);
                 for (oa, wa, ja) in blocks.iter() {
-                    let Some(oa) = oa else { continue };
+                    let Some(oa) = *oa else { continue };
+                    let g = ja.tr_mul(&j.r);
                     for a in 0..*wa {
-                        gc[oa + a] += ja[2 * a] * j.r.x + ja[2 * a + 1] * j.r.y;
+                        gc[oa + a] += g[a];
                     }
                     for (ob, wb, jb) in blocks.iter() {
-                        let Some(ob) = ob else { continue };
-                        for a in 0..*wa {
-                            for b in 0..*wb {
-                                u[(oa + a, ob + b)] +=
-                                    ja[2 * a] * jb[2 * b] + ja[2 * a + 1] * jb[2 * b + 1];
-                            }
-                        }
+                        // Only the lower triangle: the Cholesky factorisation reads no more.
+                        let Some(ob) = ob.filter(|&ob| ob <= oa) else {
+                            continue;
+                        };
+                        let prod = ja.tr_mul(jb);
+                        add_block(&mut u, oa, ob, *wa, *wb, &prod, 1.0);
                     }
                 }
             }
@@ -247,7 +274,8 @@ pub fn solve(p: &mut BundleProblem, opt: &BundleOptions) -> BundleSummary {
                 break;
             }
         }
-        // Damped reduced camera system S = U + lambda D - sum_j W_j (V_j + lambda D_j)^-1 W_j^T.
+        // Damped reduced camera system S = U + lambda D - sum_j W_j (V_j + lambda D_j)^-1 W_j^T
+        // (lower triangle only).
         let mut s = u.clone();
         let mut rhs = Mat::<f64>::from_fn(n, 1, |i, _| -gc[i]);
         let diag_u: Vec<f64> = (0..n).map(|i| u[(i, i)].clamp(1e-6, 1e32)).collect();
@@ -276,35 +304,24 @@ pub fn solve(p: &mut BundleProblem, opt: &BundleOptions) -> BundleSummary {
                 }
                 for (off, w, jblk) in camera_blocks(jk, o, p, &layout) {
                     let Some(off) = off else { continue };
-                    let mut wm = SMatrix::<f64, MAXK, 3>::zeros();
-                    for a in 0..w {
-                        for b in 0..3 {
-                            wm[(a, b)] =
-                                jblk[2 * a] * jk.point[(0, b)] + jblk[2 * a + 1] * jk.point[(1, b)];
-                        }
-                    }
+                    let wm: SMatrix<f64, MAXK, 3> = jblk.tr_mul(&jk.point);
                     match wblocks.iter_mut().find(|x| x.0 == off) {
                         Some(x) => x.2 += wm,
                         None => wblocks.push((off, w, wm)),
                     }
                 }
             }
-            let gj = gp[jpt];
-            let vg = vi * gj;
+            let vg = vi * gp[jpt];
             for (oa, wa, wma) in &wblocks {
                 let wv = wma * vi; // MAXK x 3
+                                   // The reduced right-hand side is -(g_c - W V^-1 g_p).
+                let t = wma * vg;
                 for a in 0..*wa {
-                    // rhs -= -(W V^-1 g_p): the reduced right-hand side is -(g_c - W V^-1 g_p).
-                    let t: f64 = (0..3).map(|b| wma[(a, b)] * vg[b]).sum();
-                    rhs[(oa + a, 0)] += t;
+                    rhs[(oa + a, 0)] += t[a];
                 }
-                for (ob, wb, wmb) in &wblocks {
-                    for a in 0..*wa {
-                        for b in 0..*wb {
-                            let t: f64 = (0..3).map(|q| wv[(a, q)] * wmb[(b, q)]).sum();
-                            s[(oa + a, ob + b)] -= t;
-                        }
-                    }
+                for (ob, wb, wmb) in wblocks.iter().filter(|b| b.0 <= *oa) {
+                    let prod: SMatrix<f64, MAXK, MAXK> = wv * wmb.transpose();
+                    add_block(&mut s, *oa, *ob, *wa, *wb, &prod, -1.0);
                 }
             }
         }
@@ -341,15 +358,12 @@ pub fn solve(p: &mut BundleProblem, opt: &BundleOptions) -> BundleSummary {
                     }
                     for (off, w, jblk) in camera_blocks(jk, o, p, &layout) {
                         let Some(off) = off else { continue };
-                        for b in 0..3 {
-                            let mut acc = 0.0;
-                            for a in 0..w {
-                                acc += (jblk[2 * a] * jk.point[(0, b)]
-                                    + jblk[2 * a + 1] * jk.point[(1, b)])
-                                    * dc[off + a];
-                            }
-                            t[b] -= acc;
+                        let mut d = SVector::<f64, MAXK>::zeros();
+                        for a in 0..w {
+                            d[a] = dc[off + a];
                         }
+                        // W^T dc of this block: J_point^T (J_cam d).
+                        t -= jk.point.transpose() * (jblk * d);
                     }
                 }
                 vi * t
