@@ -55,15 +55,15 @@ fn bar(len: u64, what: &str) -> ProgressBar {
     pb
 }
 
+/// What a feature extraction run did.
+pub struct FeatureRun {
+    pub extracted: usize,
+    pub reused: usize,
+    /// Files that could not be used, with the reason.
+    pub failures: Vec<String>,
+}
+
 pub fn features(a: FeaturesArgs) -> Result<()> {
-    let images = parallax_io::list_images(&a.image_dir)
-        .with_context(|| format!("cannot list {}", a.image_dir.display()))?;
-    if images.is_empty() {
-        bail!(
-            "{}: no images (JPEG, PNG, TIFF, BMP, PGM/PPM) in this folder",
-            a.image_dir.display()
-        );
-    }
     let opt = ExtractOptions {
         max_image_size: a.max_image_size,
         sift: parallax_features::SiftOptions {
@@ -71,8 +71,36 @@ pub fn features(a: FeaturesArgs) -> Result<()> {
             ..Default::default()
         },
     };
+    let r = extract_all(&a.image_dir, &a.database, &opt)?;
+    for f in &r.failures {
+        eprintln!("warning: skipped: {f}");
+    }
+    println!(
+        "features: {} images extracted, {} already in {}, {} skipped",
+        r.extracted,
+        r.reused,
+        a.database.display(),
+        r.failures.len()
+    );
+    Ok(())
+}
+
+/// Extracts the features of every image of `image_dir` not yet in the database.
+pub fn extract_all(
+    image_dir: &std::path::Path,
+    database: &std::path::Path,
+    opt: &ExtractOptions,
+) -> Result<FeatureRun> {
+    let images = parallax_io::list_images(image_dir)
+        .with_context(|| format!("cannot list {}", image_dir.display()))?;
+    if images.is_empty() {
+        bail!(
+            "{}: no images (JPEG, PNG, TIFF, BMP, PGM/PPM) in this folder",
+            image_dir.display()
+        );
+    }
     let settings = opt.fingerprint();
-    let db = Mutex::new(Database::open(&a.database)?);
+    let db = Mutex::new(Database::open(database)?);
     let todo: Vec<&PathBuf> = {
         let db = db.lock().unwrap();
         let mut v = Vec::new();
@@ -90,7 +118,7 @@ pub fn features(a: FeaturesArgs) -> Result<()> {
         .par_iter()
         .filter_map(|p| {
             let name = p.file_name().unwrap().to_string_lossy().to_string();
-            let r = extract_file(p, &opt).and_then(|e| {
+            let r = extract_file(p, opt).and_then(|e| {
                 let exif = parallax_io::exif::read_exif(p);
                 db.lock().unwrap().put_image_features(
                     &name,
@@ -110,20 +138,18 @@ pub fn features(a: FeaturesArgs) -> Result<()> {
         })
         .collect();
     pb.finish_and_clear();
-    for f in &failures {
-        eprintln!("warning: skipped: {f}");
-    }
-    println!(
-        "features: {} images extracted, {} already in {}, {} skipped",
-        todo.len() - failures.len(),
-        skipped,
-        a.database.display(),
-        failures.len()
-    );
     if failures.len() == images.len() {
-        bail!("no image of {} could be read", a.image_dir.display());
+        bail!(
+            "no image of {} could be read ({})",
+            image_dir.display(),
+            failures.first().cloned().unwrap_or_default()
+        );
     }
-    Ok(())
+    Ok(FeatureRun {
+        extracted: todo.len() - failures.len(),
+        reused: skipped,
+        failures,
+    })
 }
 
 fn pairs(n: usize, spec: &str) -> Result<Vec<(usize, usize)>> {
@@ -164,16 +190,36 @@ pub fn matches(a: MatchArgs) -> Result<()> {
             a.database.display()
         );
     }
-    let db = Mutex::new(Database::open(&a.database)?);
-    let images = db.lock().unwrap().images()?;
+    let camera = a.camera.clone();
+    let (done, reused) = match_all(&a.database, &a.pairs, a.threshold, &|_, _| camera.clone())?;
+    println!(
+        "match: {done} pairs verified, {reused} already in {}",
+        a.database.display()
+    );
+    Ok(())
+}
+
+/// Matches and verifies the pairs of `pairs_spec` not yet in the database;
+/// `camera_of(width, height)` gives the camera used for calibrated verification.
+/// Returns (pairs verified now, pairs already stored).
+pub fn match_all(
+    database: &std::path::Path,
+    pairs_spec: &str,
+    threshold: f64,
+    camera_of: &(dyn Fn(usize, usize) -> Option<Camera> + Sync),
+) -> Result<(usize, usize)> {
+    let db = Mutex::new(Database::open(database)?);
+    // By name, not by id: ids follow the (parallel) order of extraction.
+    let mut images = db.lock().unwrap().images()?;
+    images.sort_by(|a, b| a.1.cmp(&b.1));
     if images.len() < 2 {
         bail!(
             "{}: {} image(s) with features; matching needs at least 2",
-            a.database.display(),
+            database.display(),
             images.len()
         );
     }
-    let all = pairs(images.len(), &a.pairs)?;
+    let all = pairs(images.len(), pairs_spec)?;
     let todo: Vec<(usize, usize)> = {
         let db = db.lock().unwrap();
         let mut v = Vec::new();
@@ -186,7 +232,7 @@ pub fn matches(a: MatchArgs) -> Result<()> {
     };
     let pb = bar(todo.len() as u64, "matching");
     let opt = TwoViewOptions {
-        threshold: a.threshold,
+        threshold,
         ..Default::default()
     };
     let results: Vec<Result<String>> = todo
@@ -198,7 +244,11 @@ pub fn matches(a: MatchArgs) -> Result<()> {
                 (db.features(id1)?, db.features(id2)?)
             };
             let (putative, cands) = match_descriptors(&f1, &f2, &MatchOptions::default());
-            let cams = a.camera.as_ref().map(|c| (c, c));
+            let (c1, c2) = (
+                camera_of(images[i].2, images[i].3),
+                camera_of(images[j].2, images[j].3),
+            );
+            let cams = c1.as_ref().zip(c2.as_ref());
             let g = estimate_two_view(
                 &positions(&f1),
                 &positions(&f2),
@@ -236,10 +286,5 @@ pub fn matches(a: MatchArgs) -> Result<()> {
             Err(e) => eprintln!("warning: {e:#}"),
         }
     }
-    println!(
-        "match: {ok} pairs verified, {} already in {}",
-        all.len() - todo.len(),
-        a.database.display()
-    );
-    Ok(())
+    Ok((ok, all.len() - todo.len()))
 }

@@ -4,6 +4,7 @@ mod bundle_cmd;
 mod db_cmds;
 mod extract;
 mod geometry_cmd;
+mod reconstruct_cmd;
 mod textio;
 mod two_view_cmd;
 
@@ -36,6 +37,8 @@ enum Command {
     Match(db_cmds::MatchArgs),
     /// Solve a Bundle Adjustment in the Large problem.
     BundleAdjust(bundle_cmd::BundleArgs),
+    /// The whole pipeline: a folder of photos in, camera poses and a sparse model out.
+    Reconstruct(reconstruct_cmd::ReconstructArgs),
 }
 
 /// Parses a `--camera MODEL:p1,p2,...` value.
@@ -71,6 +74,7 @@ fn main() -> ExitCode {
         Command::Features(args) => db_cmds::features(args),
         Command::Match(args) => db_cmds::matches(args),
         Command::BundleAdjust(args) => bundle_cmd::run(args),
+        Command::Reconstruct(args) => reconstruct_cmd::run(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -1,6 +1,13 @@
-//! Structure from motion. This crate grows with the pipeline; today it holds the
-//! verified two-view geometry of an image pair.
+//! Structure from motion: verified two-view geometry, tracks, and incremental
+//! reconstruction.
 
+pub mod mapper;
+pub mod tracks;
 pub mod two_view;
 
+pub use mapper::{
+    incremental_mapping, MapperImage, MapperOptions, MapperReport, Point3D, Reconstruction,
+    VerifiedPair,
+};
+pub use tracks::{build_tracks, same_position_representatives, Track};
 pub use two_view::{estimate_two_view, Configuration, TwoViewGeometry, TwoViewOptions};

@@ -1,0 +1,353 @@
+//! `parallax reconstruct IMAGE_DIR -o OUT_DIR`: the whole pipeline — features,
+//! matching, verification, incremental mapping with bundle adjustment, export.
+
+use crate::db_cmds::{extract_all, match_all};
+use crate::extract::ExtractOptions;
+use anyhow::{bail, Context, Result};
+use clap::Args;
+use nalgebra::Vector2;
+use parallax_geometry::{Camera, CameraModel, Rigid3};
+use parallax_io::colmap::{ColmapImage, ColmapModel, ColmapPoint};
+use parallax_io::Database;
+use parallax_sfm::{
+    build_tracks, incremental_mapping, same_position_representatives, Configuration, MapperImage,
+    MapperOptions, Reconstruction, VerifiedPair,
+};
+use serde_json::json;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+#[derive(Args)]
+pub struct ReconstructArgs {
+    pub image_dir: PathBuf,
+    /// Output folder: database, sparse/N models, points.ply, summary.json.
+    #[arg(short = 'o', long = "output")]
+    pub output: PathBuf,
+    /// Known intrinsics of all images (held fixed), e.g. PINHOLE:fx,fy,cx,cy.
+    #[arg(long, value_parser = crate::parse_camera)]
+    pub camera: Option<Camera>,
+    /// One camera for all images even when their sizes differ.
+    #[arg(long)]
+    pub single_camera: bool,
+    #[arg(long, default_value_t = 0)]
+    pub max_image_size: usize,
+    #[arg(long, default_value_t = 8192)]
+    pub max_features: usize,
+    /// Worker threads (default: all cores).
+    #[arg(long)]
+    pub threads: Option<usize>,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+}
+
+/// COLMAP's default for unknown intrinsics: focal 1.2 max(w, h), principal point at
+/// the centre, no distortion yet (SIMPLE_RADIAL, refined by bundle adjustment).
+fn default_camera(w: usize, h: usize) -> Camera {
+    let f = 1.2 * w.max(h) as f64;
+    Camera::new(
+        CameraModel::SimpleRadial,
+        w as u32,
+        h as u32,
+        &[f, w as f64 / 2.0, h as f64 / 2.0, 0.0],
+    )
+    .expect("valid default camera")
+}
+
+pub fn run(a: ReconstructArgs) -> Result<()> {
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(a.threads.unwrap_or(0))
+        .build()?;
+    pool.install(|| reconstruct(&a))
+}
+
+fn reconstruct(a: &ReconstructArgs) -> Result<()> {
+    let t_all = Instant::now();
+    std::fs::create_dir_all(&a.output)
+        .with_context(|| format!("cannot create {}", a.output.display()))?;
+    let db_path = a.output.join("database.db");
+    let opt = ExtractOptions {
+        max_image_size: a.max_image_size,
+        sift: parallax_features::SiftOptions {
+            max_features: a.max_features.max(1),
+            ..Default::default()
+        },
+    };
+    // 1. Features.
+    let t = Instant::now();
+    let fr = extract_all(&a.image_dir, &db_path, &opt)?;
+    for f in &fr.failures {
+        eprintln!("warning: skipped: {f}");
+    }
+    let t_features = t.elapsed().as_secs_f64();
+    // 2. Matching and verification.
+    let t = Instant::now();
+    let db = Database::open(&db_path)?;
+    let listed: Vec<String> = parallax_io::list_images(&a.image_dir)?
+        .iter()
+        .map(|p| p.file_name().unwrap().to_string_lossy().to_string())
+        .collect();
+    let stored = db.images()?;
+    // By name, not by id: ids follow the (parallel) order of extraction.
+    let mut images_db: Vec<(i64, String, usize, usize)> = stored
+        .into_iter()
+        .filter(|i| listed.contains(&i.1))
+        .collect();
+    images_db.sort_by(|a, b| a.1.cmp(&b.1));
+    if images_db.len() < 2 {
+        bail!(
+            "{}: {} usable image(s); a reconstruction needs at least 2",
+            a.image_dir.display(),
+            images_db.len()
+        );
+    }
+    let known = a.camera.clone();
+    let cam_of = |w: usize, h: usize| -> Option<Camera> {
+        Some(
+            known
+                .clone()
+                .map(|mut c| {
+                    c.width = w as u32;
+                    c.height = h as u32;
+                    c
+                })
+                .unwrap_or_else(|| default_camera(w, h)),
+        )
+    };
+    drop(db);
+    let pairs_spec = if images_db.len() <= 100 {
+        "exhaustive".to_string()
+    } else {
+        "sequential:20".to_string()
+    };
+    let (verified_now, _) = match_all(&db_path, &pairs_spec, 4.0, &cam_of)?;
+    let t_matching = t.elapsed().as_secs_f64();
+    // 3. Mapping.
+    let t = Instant::now();
+    let db = Database::open(&db_path)?;
+    let mut images = Vec::with_capacity(images_db.len());
+    let mut cameras: Vec<Camera> = Vec::new();
+    let mut camera_of_size: Vec<((usize, usize), usize)> = Vec::new();
+    for (id, name, w, h) in &images_db {
+        let f = db.features(*id)?;
+        let cam_index = if a.single_camera || known.is_some() {
+            if cameras.is_empty() {
+                cameras.push(cam_of(*w, *h).unwrap());
+            }
+            0
+        } else if let Some(&(_, c)) = camera_of_size.iter().find(|(s, _)| *s == (*w, *h)) {
+            c
+        } else {
+            cameras.push(cam_of(*w, *h).unwrap());
+            camera_of_size.push(((*w, *h), cameras.len() - 1));
+            cameras.len() - 1
+        };
+        images.push(MapperImage {
+            name: name.clone(),
+            camera: cam_index,
+            keypoints: f
+                .keypoints
+                .iter()
+                .map(|k| Vector2::new(k.x as f64, k.y as f64))
+                .collect(),
+        });
+    }
+    let mut pairs = Vec::new();
+    for i in 0..images_db.len() {
+        for j in i + 1..images_db.len() {
+            let Some(r) = db.two_view(images_db[i].0, images_db[j].0)? else {
+                continue;
+            };
+            let configuration = match r.config.as_str() {
+                "calibrated" => Configuration::Calibrated,
+                "uncalibrated" => Configuration::Uncalibrated,
+                "planar" => Configuration::Planar,
+                "panoramic" => Configuration::Panoramic,
+                "degenerate" => Configuration::Degenerate,
+                _ => Configuration::Unrelated,
+            };
+            let pose = r.r.zip(r.t).map(|(rm, t)| {
+                Rigid3::from_rt(
+                    &nalgebra::Matrix3::from_row_slice(&rm),
+                    &nalgebra::Vector3::new(t[0], t[1], t[2]),
+                )
+            });
+            pairs.push(VerifiedPair {
+                i,
+                j,
+                inliers: r.inlier_matches,
+                configuration,
+                pose,
+                median_triangulation_angle_deg: None,
+            });
+        }
+    }
+    let track_pairs: Vec<(usize, usize, Vec<[u32; 2]>)> = pairs
+        .iter()
+        .filter(|p| {
+            matches!(
+                p.configuration,
+                Configuration::Calibrated | Configuration::Uncalibrated | Configuration::Planar
+            )
+        })
+        .map(|p| (p.i, p.j, p.inliers.clone()))
+        .collect();
+    let kps: Vec<Vec<Vector2<f64>>> = images.iter().map(|im| im.keypoints.clone()).collect();
+    let tracks = build_tracks(&same_position_representatives(&kps), &track_pairs);
+    let mopt = MapperOptions {
+        refine_intrinsics: known.is_none(),
+        seed: a.seed,
+        ..Default::default()
+    };
+    let report = incremental_mapping(&images, &cameras, &pairs, &tracks, &mopt);
+    let t_mapping = t.elapsed().as_secs_f64();
+    // 4. Export.
+    let t = Instant::now();
+    for (k, m) in report.models.iter().enumerate() {
+        let dir = a.output.join("sparse").join(k.to_string());
+        let model = colmap_model(m, &images, &a.image_dir);
+        parallax_io::colmap::write_text(&dir, &model)
+            .with_context(|| format!("cannot write {}", dir.display()))?;
+        parallax_io::colmap::write_binary(&dir, &model)
+            .with_context(|| format!("cannot write {}", dir.display()))?;
+        if k == 0 {
+            let pts: Vec<[f64; 3]> = model
+                .points
+                .iter()
+                .map(|p| [p.xyz.x, p.xyz.y, p.xyz.z])
+                .collect();
+            let cols: Vec<[u8; 3]> = model.points.iter().map(|p| p.rgb).collect();
+            parallax_io::ply::write_ply(&a.output.join("points.ply"), &pts, &cols)?;
+        }
+    }
+    let t_export = t.elapsed().as_secs_f64();
+    let total = t_all.elapsed().as_secs_f64();
+    let models: Vec<serde_json::Value> = report
+        .models
+        .iter()
+        .enumerate()
+        .map(|(k, m)| {
+            json!({
+                "path": format!("sparse/{k}"),
+                "num_registered": m.num_registered(),
+                "registered": m.order.iter().map(|&i| images[i].name.clone()).collect::<Vec<_>>(),
+                "num_points": m.points.len(),
+                "num_observations": m.num_observations(),
+                "mean_track_length": m.mean_track_length(),
+                "mean_reprojection_error_px": m.mean_reprojection_error(&images),
+                "cameras": m.cameras.iter().map(|c| json!({"model": c.model.name(), "params": c.params()})).collect::<Vec<_>>(),
+            })
+        })
+        .collect();
+    let primary = report.models.first();
+    let summary = json!({
+        "image_dir": a.image_dir.display().to_string(),
+        "num_images": images.len(),
+        "num_registered": primary.map_or(0, |m| m.num_registered()),
+        "registered": primary.map(|m| m.order.iter().map(|&i| images[i].name.clone()).collect::<Vec<_>>()).unwrap_or_default(),
+        "unregistered": report.unregistered.iter().map(|(i, why)| json!({"name": images[*i].name, "reason": why})).collect::<Vec<_>>(),
+        "skipped_files": fr.failures,
+        "num_points": primary.map_or(0, |m| m.points.len()),
+        "num_observations": primary.map_or(0, |m| m.num_observations()),
+        "mean_track_length": primary.map_or(0.0, |m| m.mean_track_length()),
+        "mean_reprojection_error_px": primary.map_or(0.0, |m| m.mean_reprojection_error(&images)),
+        "primary_model": if primary.is_some() { json!("sparse/0") } else { json!(null) },
+        "models": models,
+        "intrinsics": if known.is_some() { "given (held fixed)" } else { "estimated (1.2 max(w, h) focal, refined)" },
+        "seed": a.seed,
+        "time_s": {"features": t_features, "matching": t_matching, "mapping": t_mapping, "export": t_export, "total": total},
+        "pairs_verified_this_run": verified_now,
+    });
+    parallax_io::write_atomic(
+        &a.output.join("summary.json"),
+        serde_json::to_string_pretty(&summary)?.as_bytes(),
+    )?;
+    match primary {
+        Some(m) => println!(
+            "reconstruct: {} of {} images registered in the primary model (sparse/0){}, {} points, {} observations, mean track length {:.2}, mean reprojection error {:.3} px; {} unregistered; {:.1} s (features {:.1}, matching {:.1}, mapping {:.1}).",
+            m.num_registered(),
+            images.len(),
+            if report.models.len() > 1 { format!(" and {} more model(s)", report.models.len() - 1) } else { String::new() },
+            m.points.len(),
+            m.num_observations(),
+            m.mean_track_length(),
+            m.mean_reprojection_error(&images),
+            report.unregistered.len(),
+            total,
+            t_features,
+            t_matching,
+            t_mapping
+        ),
+        None => println!(
+            "reconstruct: no model — no image pair had enough verified inliers and parallax to start from ({} images); see {} for the reasons.",
+            images.len(),
+            a.output.join("summary.json").display()
+        ),
+    }
+    for (i, why) in &report.unregistered {
+        eprintln!("warning: {} not registered: {why}", images[*i].name);
+    }
+    Ok(())
+}
+
+fn colmap_model(m: &Reconstruction, images: &[MapperImage], image_dir: &Path) -> ColmapModel {
+    let mut point_of: Vec<Vec<Option<u64>>> = images
+        .iter()
+        .map(|im| vec![None; im.keypoints.len()])
+        .collect();
+    for (k, p) in m.points.iter().enumerate() {
+        for &(i, f) in &p.observations {
+            point_of[i as usize][f as usize] = Some(k as u64 + 1);
+        }
+    }
+    // Colours from the first observation's image.
+    let mut rgb = vec![[200u8, 200, 200]; m.points.len()];
+    for &i in &m.order {
+        let Ok(img) = parallax_io::load_rgb(&image_dir.join(&images[i].name)) else {
+            continue;
+        };
+        for (k, p) in m.points.iter().enumerate() {
+            if let Some(&(fi, f)) = p.observations.first() {
+                if fi as usize == i {
+                    let kp = images[i].keypoints[f as usize];
+                    rgb[k] = img.color_at(kp.x, kp.y);
+                }
+            }
+        }
+    }
+    ColmapModel {
+        cameras: m
+            .cameras
+            .iter()
+            .enumerate()
+            .map(|(k, c)| (k as u32 + 1, c.clone()))
+            .collect(),
+        images: m
+            .order
+            .iter()
+            .map(|&i| ColmapImage {
+                id: i as u32 + 1,
+                camera_id: images[i].camera as u32 + 1,
+                name: images[i].name.clone(),
+                cam_from_world: m.poses[i].unwrap(),
+                points2d: images[i]
+                    .keypoints
+                    .iter()
+                    .zip(&point_of[i])
+                    .map(|(p, id)| (*p, *id))
+                    .collect(),
+            })
+            .collect(),
+        points: m
+            .points
+            .iter()
+            .enumerate()
+            .map(|(k, p)| ColmapPoint {
+                id: k as u64 + 1,
+                xyz: p.xyz,
+                rgb: rgb[k],
+                error: p.error,
+                track: p.observations.iter().map(|&(i, f)| (i + 1, f)).collect(),
+            })
+            .collect(),
+    }
+}

@@ -1,0 +1,205 @@
+//! `parallax reconstruct` on real photos (Strecha, quarter resolution), scored
+//! against the ground truth; determinism, resumption and bad input.
+
+use nalgebra::{Matrix3, Quaternion, UnitQuaternion, Vector3};
+use serde_json::Value;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+fn shared() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../shared/data")
+}
+
+fn reconstruct(images: &Path, out: &Path, extra: &[&str]) -> (bool, String, String) {
+    let o = Command::new(env!("CARGO_BIN_EXE_parallax"))
+        .arg("reconstruct")
+        .arg(images)
+        .arg("-o")
+        .arg(out)
+        .args(extra)
+        .output()
+        .unwrap();
+    (
+        o.status.success(),
+        String::from_utf8_lossy(&o.stdout).to_string(),
+        String::from_utf8_lossy(&o.stderr).to_string(),
+    )
+}
+
+/// The camera spec of a Strecha set's K (pixel centres at integers -> +0.5).
+fn camera_of(set: &Path) -> String {
+    let k: Vec<f64> = std::fs::read_to_string(set.join("K.txt"))
+        .unwrap()
+        .split_whitespace()
+        .map(|v| v.parse().unwrap())
+        .collect();
+    format!("PINHOLE:{},{},{},{}", k[0], k[4], k[2] + 0.5, k[5] + 0.5)
+}
+
+/// Camera centres of a COLMAP text model by image name.
+fn centres(model: &Path) -> Vec<(String, Vector3<f64>)> {
+    let text = std::fs::read_to_string(model.join("images.txt")).unwrap();
+    let lines: Vec<&str> = text.lines().filter(|l| !l.starts_with('#')).collect();
+    lines
+        .chunks(2)
+        .map(|c| {
+            let f: Vec<&str> = c[0].split_whitespace().collect();
+            let v: Vec<f64> = f[1..8].iter().map(|x| x.parse().unwrap()).collect();
+            let q = UnitQuaternion::from_quaternion(Quaternion::new(v[0], v[1], v[2], v[3]));
+            let t = Vector3::new(v[4], v[5], v[6]);
+            (f[9].to_string(), -(q.inverse() * t))
+        })
+        .collect()
+}
+
+fn gt_centre(set: &Path, name: &str) -> Vector3<f64> {
+    let text = std::fs::read_to_string(set.join("gt").join(format!("{name}.camera"))).unwrap();
+    let rows: Vec<Vec<f64>> = text
+        .lines()
+        .filter(|l| !l.trim().is_empty())
+        .map(|l| l.split_whitespace().map(|v| v.parse().unwrap()).collect())
+        .collect();
+    Vector3::new(rows[7][0], rows[7][1], rows[7][2])
+}
+
+fn summary(out: &Path) -> Value {
+    serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap()
+}
+
+#[test]
+fn fountain_quarter_all_registered_and_accurate() {
+    let set = shared().join("strecha-quarter/fountain-P11");
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("out");
+    let cam = camera_of(&set);
+    let (ok, stdout, err) = reconstruct(&set.join("images"), &out, &["--camera", &cam]);
+    assert!(ok, "{err}");
+    assert!(stdout.contains("11 of 11 images registered"), "{stdout}");
+    let s = summary(&out);
+    assert_eq!(s["num_registered"], 11);
+    assert!(
+        s["mean_reprojection_error_px"].as_f64().unwrap() < 0.6,
+        "{s}"
+    );
+    assert!(s["num_points"].as_u64().unwrap() > 3000, "{s}");
+    for f in ["cameras", "images", "points3D"] {
+        assert!(out.join("sparse/0").join(format!("{f}.txt")).exists());
+        assert!(
+            out.join("sparse/0")
+                .join(format!("{f}.bin"))
+                .metadata()
+                .unwrap()
+                .len()
+                > 8
+        );
+    }
+    assert!(out.join("points.ply").exists());
+    // Camera centres against the ground truth after a similarity alignment.
+    let c = centres(&out.join("sparse/0"));
+    let est: Vec<Vector3<f64>> = c.iter().map(|x| x.1).collect();
+    let gt: Vec<Vector3<f64>> = c.iter().map(|x| gt_centre(&set, &x.0)).collect();
+    let sim = parallax_solvers::umeyama(&est, &gt, true).unwrap();
+    let errs: Vec<f64> = est
+        .iter()
+        .zip(&gt)
+        .map(|(a, b)| (sim.transform_point(a) - b).norm())
+        .collect();
+    let mean = errs.iter().sum::<f64>() / errs.len() as f64;
+    eprintln!(
+        "fountain quarter: mean centre error {:.2} mm, max {:.2} mm",
+        mean * 1e3,
+        errs.iter().cloned().fold(0.0, f64::max) * 1e3
+    );
+    assert!(mean < 0.008, "mean centre error {mean} m");
+    let _ = Matrix3::<f64>::identity();
+    // A rerun resumes from the database and gives the same model.
+    let before = std::fs::read(out.join("sparse/0/points3D.txt")).unwrap();
+    let (ok, _, err) = reconstruct(&set.join("images"), &out, &["--camera", &cam]);
+    assert!(ok, "{err}");
+    assert_eq!(summary(&out)["pairs_verified_this_run"], 0);
+    assert_eq!(
+        before,
+        std::fs::read(out.join("sparse/0/points3D.txt")).unwrap()
+    );
+}
+
+#[test]
+fn same_output_at_one_and_two_threads_and_unknown_intrinsics() {
+    let set = shared().join("strecha-quarter/Herz-Jesus-P8/images");
+    let tmp = tempfile::tempdir().unwrap();
+    let imgs = tmp.path().join("images");
+    std::fs::create_dir(&imgs).unwrap();
+    for n in ["0000.jpg", "0001.jpg", "0002.jpg", "0003.jpg"] {
+        std::fs::copy(set.join(n), imgs.join(n)).unwrap();
+    }
+    let (a, b) = (tmp.path().join("a"), tmp.path().join("b"));
+    let (ok, _, err) = reconstruct(&imgs, &a, &["--threads", "1"]);
+    assert!(ok, "{err}");
+    let (ok, _, err) = reconstruct(&imgs, &b, &["--threads", "2"]);
+    assert!(ok, "{err}");
+    for f in ["cameras.txt", "images.txt", "points3D.txt"] {
+        assert_eq!(
+            std::fs::read(a.join("sparse/0").join(f)).unwrap(),
+            std::fs::read(b.join("sparse/0").join(f)).unwrap(),
+            "{f}"
+        );
+    }
+    let s = summary(&a);
+    assert_eq!(s["num_registered"], 4, "{s}");
+    // Without --camera the focal starts at 1.2 max(w, h) and is refined towards the truth (690).
+    let f = s["models"][0]["cameras"][0]["params"][0].as_f64().unwrap();
+    assert!((f - 690.0).abs() < 0.15 * 690.0, "focal {f}");
+}
+
+#[test]
+fn bad_input_folders() {
+    let tmp = tempfile::tempdir().unwrap();
+    let empty = tmp.path().join("empty");
+    std::fs::create_dir(&empty).unwrap();
+    let (ok, _, err) = reconstruct(&empty, &tmp.path().join("o1"), &[]);
+    assert!(!ok && err.contains("no images"), "{err}");
+    // Non-images and broken files are skipped with a warning naming each.
+    let mixed = tmp.path().join("mixed");
+    std::fs::create_dir(&mixed).unwrap();
+    let src = shared().join("strecha-quarter/fountain-P11/images");
+    for n in ["0000.jpg", "0001.jpg", "0002.jpg"] {
+        std::fs::copy(src.join(n), mixed.join(n)).unwrap();
+    }
+    std::fs::write(mixed.join("broken.jpg"), b"\xFF\xD8\xFF garbage").unwrap();
+    std::fs::write(mixed.join("readme.txt"), b"hello").unwrap();
+    let (ok, stdout, err) = reconstruct(&mixed, &tmp.path().join("o2"), &[]);
+    assert!(ok, "{err}");
+    assert!(err.contains("broken.jpg"), "{err}");
+    assert!(stdout.contains("3 of 3 images registered"), "{stdout}");
+    // Unrelated scenes: separate models or none, each image accounted for.
+    let unrelated = tmp.path().join("unrelated");
+    std::fs::create_dir(&unrelated).unwrap();
+    std::fs::copy(src.join("0000.jpg"), unrelated.join("a0.jpg")).unwrap();
+    std::fs::copy(src.join("0001.jpg"), unrelated.join("a1.jpg")).unwrap();
+    let herz = shared().join("strecha-quarter/Herz-Jesus-P8/images");
+    std::fs::copy(herz.join("0000.jpg"), unrelated.join("b0.jpg")).unwrap();
+    std::fs::copy(herz.join("0001.jpg"), unrelated.join("b1.jpg")).unwrap();
+    let out = tmp.path().join("o3");
+    let (ok, _, err) = reconstruct(&unrelated, &out, &[]);
+    assert!(ok, "{err}");
+    let s = summary(&out);
+    let in_models: usize = s["models"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|m| m["num_registered"].as_u64().unwrap() as usize)
+        .sum();
+    assert_eq!(
+        in_models + s["unregistered"].as_array().unwrap().len(),
+        4,
+        "{s}"
+    );
+    assert!(
+        s["models"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .all(|m| m["num_registered"].as_u64().unwrap() <= 2),
+        "no model mixes the scenes: {s}"
+    );
+}

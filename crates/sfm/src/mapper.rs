@@ -1,0 +1,598 @@
+//! Incremental reconstruction (the seeds' sequential SfM, 000 slides 45–52, 001
+//! "sequential structure from motion"; the scheme of COLMAP's incremental
+//! mapper): an initial pair from its essential matrix, then image after image
+//! registered by P3P LO-RANSAC with refinement, new tracks triangulated from all
+//! registered views with angle, depth and reprojection checks, bundle adjustment
+//! as the model grows, and filtering of bad observations. Disconnected parts give
+//! separate models.
+
+use crate::tracks::Track;
+use crate::two_view::Configuration;
+use nalgebra::{Matrix3x4, Vector2, Vector3};
+use parallax_bundle::{solve, BundleOptions, BundleProblem, Loss, Observation};
+use parallax_geometry::{Camera, Rigid3};
+use parallax_robust::{ransac, AbsolutePoseEstimator, RansacOptions};
+use parallax_solvers as solvers;
+
+/// An image as the mapper sees it.
+#[derive(Clone, Debug)]
+pub struct MapperImage {
+    pub name: String,
+    pub camera: usize,
+    /// Keypoints in pixels.
+    pub keypoints: Vec<Vector2<f64>>,
+}
+
+/// A verified pair: inlier matches and, when known, the relative pose `X_j = R X_i + t`.
+#[derive(Clone, Debug)]
+pub struct VerifiedPair {
+    pub i: usize,
+    pub j: usize,
+    pub inliers: Vec<[u32; 2]>,
+    pub configuration: Configuration,
+    pub pose: Option<Rigid3>,
+    pub median_triangulation_angle_deg: Option<f64>,
+}
+
+/// Options of [`incremental_mapping`]. Defaults follow COLMAP's mapper where they exist.
+#[derive(Clone, Debug)]
+pub struct MapperOptions {
+    /// Inliers an initial pair needs. Default 100.
+    pub init_min_inliers: usize,
+    /// Median triangulation angle an initial pair needs (degrees). Default 4.
+    pub init_min_angle_deg: f64,
+    /// Reprojection threshold of image registration (pixels). Default 8.
+    pub abs_pose_threshold: f64,
+    /// Inliers a registration needs. Default 30.
+    pub abs_pose_min_inliers: usize,
+    /// Largest reprojection error of a triangulated or kept observation (pixels). Default 4.
+    pub max_reproj_error: f64,
+    /// Smallest triangulation angle of a new point (degrees). Default 1.5.
+    pub min_tri_angle_deg: f64,
+    /// Refine the focal length (and radial distortion) of each camera. Default false.
+    pub refine_intrinsics: bool,
+    /// Bundle-adjust all images after each registration while the model has at most
+    /// this many images, then every few registrations. Default 30.
+    pub global_ba_every_image_up_to: usize,
+    /// Smallest model worth reporting (images). Default 2.
+    pub min_model_size: usize,
+    pub seed: u64,
+}
+
+impl Default for MapperOptions {
+    fn default() -> Self {
+        Self {
+            init_min_inliers: 100,
+            init_min_angle_deg: 4.0,
+            abs_pose_threshold: 8.0,
+            abs_pose_min_inliers: 30,
+            max_reproj_error: 4.0,
+            min_tri_angle_deg: 1.5,
+            refine_intrinsics: false,
+            global_ba_every_image_up_to: 30,
+            min_model_size: 2,
+            seed: 0,
+        }
+    }
+}
+
+/// A 3D point with its observations `(image, feature)` and mean reprojection error.
+#[derive(Clone, Debug)]
+pub struct Point3D {
+    pub xyz: Vector3<f64>,
+    pub observations: Vec<(u32, u32)>,
+    pub error: f64,
+}
+
+/// One reconstructed model.
+#[derive(Clone, Debug)]
+pub struct Reconstruction {
+    pub cameras: Vec<Camera>,
+    /// `cam_from_world` per input image, `None` where not registered in this model.
+    pub poses: Vec<Option<Rigid3>>,
+    pub points: Vec<Point3D>,
+    /// Images in the order they were registered.
+    pub order: Vec<usize>,
+}
+
+impl Reconstruction {
+    pub fn num_registered(&self) -> usize {
+        self.order.len()
+    }
+    pub fn num_observations(&self) -> usize {
+        self.points.iter().map(|p| p.observations.len()).sum()
+    }
+    pub fn mean_track_length(&self) -> f64 {
+        self.num_observations() as f64 / self.points.len().max(1) as f64
+    }
+    /// Mean reprojection error over all observations (pixels).
+    pub fn mean_reprojection_error(&self, images: &[MapperImage]) -> f64 {
+        let (mut s, mut n) = (0.0, 0usize);
+        for p in &self.points {
+            for &(i, f) in &p.observations {
+                let (i, f) = (i as usize, f as usize);
+                if let (Some(pose), cam) = (&self.poses[i], &self.cameras[images[i].camera]) {
+                    if let Some(px) = cam.project(&pose.transform_point(&p.xyz)) {
+                        s += (px - images[i].keypoints[f]).norm();
+                        n += 1;
+                    }
+                }
+            }
+        }
+        s / n.max(1) as f64
+    }
+}
+
+/// All models, largest first, and why the other images were not registered.
+#[derive(Clone, Debug)]
+pub struct MapperReport {
+    pub models: Vec<Reconstruction>,
+    pub unregistered: Vec<(usize, String)>,
+}
+
+struct State<'a> {
+    images: &'a [MapperImage],
+    tracks: &'a [Track],
+    opt: &'a MapperOptions,
+    cameras: Vec<Camera>,
+    poses: Vec<Option<Rigid3>>,
+    /// Point of each track, if triangulated.
+    track_point: Vec<Option<usize>>,
+    points: Vec<Option<Point3D>>,
+    order: Vec<usize>,
+    /// Tracks of each image feature.
+    feature_track: Vec<Vec<Option<u32>>>,
+}
+
+impl State<'_> {
+    fn normalized(&self, i: usize, f: usize) -> Option<Vector2<f64>> {
+        self.cameras[self.images[i].camera]
+            .unproject(&self.images[i].keypoints[f])
+            .ok()
+    }
+
+    fn reproj_error(&self, i: usize, f: usize, x: &Vector3<f64>) -> Option<f64> {
+        let pose = self.poses[i].as_ref()?;
+        let xc = pose.transform_point(x);
+        if xc.z <= 0.0 {
+            return None;
+        }
+        let px = self.cameras[self.images[i].camera].project(&xc)?;
+        Some((px - self.images[i].keypoints[f]).norm())
+    }
+
+    /// Triangulates a track from its registered observations, keeping those that
+    /// reproject within the threshold; `None` when fewer than two remain or the
+    /// triangulation angle is too small.
+    fn triangulate_track(&self, t: &Track) -> Option<Point3D> {
+        let mut obs: Vec<(u32, u32)> = t
+            .iter()
+            .copied()
+            .filter(|(i, _)| self.poses[*i as usize].is_some())
+            .collect();
+        for _ in 0..2 {
+            if obs.len() < 2 {
+                return None;
+            }
+            let mut ps: Vec<Matrix3x4<f64>> = Vec::with_capacity(obs.len());
+            let mut xs: Vec<Vector2<f64>> = Vec::with_capacity(obs.len());
+            for &(i, f) in &obs {
+                let n = self.normalized(i as usize, f as usize)?;
+                ps.push(self.poses[i as usize].unwrap().matrix3x4());
+                xs.push(n);
+            }
+            let x = solvers::triangulate_dlt(&ps, &xs)?;
+            let good: Vec<(u32, u32)> = obs
+                .iter()
+                .copied()
+                .filter(|&(i, f)| {
+                    self.reproj_error(i as usize, f as usize, &x)
+                        .is_some_and(|e| e <= self.opt.max_reproj_error)
+                })
+                .collect();
+            if good.len() == obs.len() {
+                // Largest angle between any two rays.
+                let centers: Vec<Vector3<f64>> = obs
+                    .iter()
+                    .map(|(i, _)| self.poses[*i as usize].unwrap().center())
+                    .collect();
+                let mut best = 0f64;
+                for a in 0..centers.len() {
+                    for b in a + 1..centers.len() {
+                        best = best.max(solvers::triangulation_angle(&centers[a], &centers[b], &x));
+                    }
+                }
+                if best.to_degrees() < self.opt.min_tri_angle_deg {
+                    return None;
+                }
+                let err = obs
+                    .iter()
+                    .filter_map(|&(i, f)| self.reproj_error(i as usize, f as usize, &x))
+                    .sum::<f64>()
+                    / obs.len() as f64;
+                return Some(Point3D {
+                    xyz: x,
+                    observations: obs,
+                    error: err,
+                });
+            }
+            obs = good;
+        }
+        None
+    }
+
+    /// Triangulates every track with two or more registered views that has no point yet.
+    fn triangulate_new(&mut self) -> usize {
+        let mut added = 0;
+        for (k, t) in self.tracks.iter().enumerate() {
+            if self.track_point[k].is_some() {
+                continue;
+            }
+            if t.iter()
+                .filter(|(i, _)| self.poses[*i as usize].is_some())
+                .count()
+                < 2
+            {
+                continue;
+            }
+            if let Some(p) = self.triangulate_track(t) {
+                self.track_point[k] = Some(self.points.len());
+                self.points.push(Some(p));
+                added += 1;
+            }
+        }
+        added
+    }
+
+    /// Registers image `i` by P3P LO-RANSAC on its 2D–3D correspondences.
+    fn register(&mut self, i: usize) -> Result<usize, String> {
+        let mut pts = Vec::new();
+        let mut pix = Vec::new();
+        let mut which = Vec::new();
+        for (f, t) in self.feature_track[i].iter().enumerate() {
+            let Some(t) = t else { continue };
+            let Some(pid) = self.track_point[*t as usize] else {
+                continue;
+            };
+            let Some(p) = &self.points[pid] else { continue };
+            pts.push(p.xyz);
+            pix.push(self.images[i].keypoints[f]);
+            which.push((f, pid));
+        }
+        if pts.len() < self.opt.abs_pose_min_inliers {
+            return Err(format!(
+                "sees only {} triangulated points (at least {} needed)",
+                pts.len(),
+                self.opt.abs_pose_min_inliers
+            ));
+        }
+        let cam = self.cameras[self.images[i].camera].clone();
+        let est = AbsolutePoseEstimator::new(pts, pix, cam)
+            .map_err(|k| format!("keypoint {k} cannot be unprojected"))?;
+        let rep = ransac(
+            &est,
+            &RansacOptions {
+                threshold: self.opt.abs_pose_threshold,
+                seed: self.opt.seed ^ i as u64,
+                ..Default::default()
+            },
+        )
+        .map_err(|e| format!("PnP failed: {e}"))?;
+        if rep.num_inliers < self.opt.abs_pose_min_inliers {
+            return Err(format!(
+                "PnP found only {} inliers of {} correspondences",
+                rep.num_inliers,
+                rep.inliers.len()
+            ));
+        }
+        self.poses[i] = Some(rep.model);
+        // Extend the points with this image's inlier observations.
+        for (k, &(f, pid)) in which.iter().enumerate() {
+            if rep.inliers[k] {
+                if let Some(p) = self.points[pid].as_mut() {
+                    p.observations.push((i as u32, f as u32));
+                }
+            }
+        }
+        self.order.push(i);
+        Ok(rep.num_inliers)
+    }
+
+    fn bundle_adjust(&mut self, iterations: usize) {
+        let reg: Vec<usize> = self.order.clone();
+        if reg.len() < 2 {
+            return;
+        }
+        let mut index = vec![usize::MAX; self.images.len()];
+        for (k, &i) in reg.iter().enumerate() {
+            index[i] = k;
+        }
+        let mut pidx = Vec::new();
+        let mut points = Vec::new();
+        let mut observations = Vec::new();
+        for (pid, p) in self.points.iter().enumerate() {
+            let Some(p) = p else { continue };
+            let bp = points.len();
+            points.push(p.xyz);
+            pidx.push(pid);
+            for &(i, f) in &p.observations {
+                observations.push(Observation {
+                    image: index[i as usize],
+                    point: bp,
+                    pixel: self.images[i as usize].keypoints[f as usize],
+                });
+            }
+        }
+        let free: Vec<Vec<bool>> = self
+            .cameras
+            .iter()
+            .map(|c| {
+                let names = c.model.param_names();
+                names
+                    .iter()
+                    .map(|n| {
+                        self.opt.refine_intrinsics
+                            && matches!(*n, "f" | "fx" | "fy" | "k" | "k1" | "k2")
+                    })
+                    .collect()
+            })
+            .collect();
+        let mut fixed = vec![false; reg.len()];
+        fixed[0] = true;
+        let mut problem = BundleProblem {
+            cameras: self.cameras.clone(),
+            camera_free: free,
+            poses: reg.iter().map(|&i| self.poses[i].unwrap()).collect(),
+            image_camera: reg.iter().map(|&i| self.images[i].camera).collect(),
+            fixed_poses: fixed,
+            points,
+            observations,
+            loss: Loss::Cauchy(1.0),
+        };
+        solve(
+            &mut problem,
+            &BundleOptions {
+                max_iterations: iterations,
+                ..Default::default()
+            },
+        );
+        self.cameras = problem.cameras;
+        for (k, &i) in reg.iter().enumerate() {
+            self.poses[i] = Some(problem.poses[k]);
+        }
+        for (k, &pid) in pidx.iter().enumerate() {
+            if let Some(p) = self.points[pid].as_mut() {
+                p.xyz = problem.points[k];
+            }
+        }
+    }
+
+    /// Removes observations that reproject badly or lie behind a camera, and points
+    /// left with fewer than two observations or too small an angle.
+    fn filter(&mut self) -> usize {
+        let mut removed = 0;
+        for pid in 0..self.points.len() {
+            let Some(p) = self.points[pid].clone() else {
+                continue;
+            };
+            let keep: Vec<(u32, u32)> = p
+                .observations
+                .iter()
+                .copied()
+                .filter(|&(i, f)| {
+                    self.reproj_error(i as usize, f as usize, &p.xyz)
+                        .is_some_and(|e| e <= self.opt.max_reproj_error)
+                })
+                .collect();
+            removed += p.observations.len() - keep.len();
+            let centers: Vec<Vector3<f64>> = keep
+                .iter()
+                .map(|(i, _)| self.poses[*i as usize].unwrap().center())
+                .collect();
+            let mut best = 0f64;
+            for a in 0..centers.len() {
+                for b in a + 1..centers.len() {
+                    best = best.max(solvers::triangulation_angle(
+                        &centers[a],
+                        &centers[b],
+                        &p.xyz,
+                    ));
+                }
+            }
+            if keep.len() < 2 || best.to_degrees() < self.opt.min_tri_angle_deg {
+                self.points[pid] = None;
+                // The track may be triangulated again later from better poses.
+                if let Some(k) = self.track_point.iter().position(|t| *t == Some(pid)) {
+                    self.track_point[k] = None;
+                }
+                continue;
+            }
+            let err = keep
+                .iter()
+                .filter_map(|&(i, f)| self.reproj_error(i as usize, f as usize, &p.xyz))
+                .sum::<f64>()
+                / keep.len() as f64;
+            self.points[pid] = Some(Point3D {
+                xyz: p.xyz,
+                observations: keep,
+                error: err,
+            });
+        }
+        removed
+    }
+}
+
+/// Median triangulation angle (degrees) of a pair's inliers under its relative pose.
+fn pair_median_angle(p: &VerifiedPair, images: &[MapperImage], cams: &[Camera]) -> f64 {
+    let Some(pose) = p.pose else { return 0.0 };
+    let (c1, c2) = (&cams[images[p.i].camera], &cams[images[p.j].camera]);
+    let (p1, p2) = (Matrix3x4::identity(), pose.matrix3x4());
+    let center = pose.center();
+    let mut angles: Vec<f64> = p
+        .inliers
+        .iter()
+        .filter_map(|m| {
+            let a = c1.unproject(&images[p.i].keypoints[m[0] as usize]).ok()?;
+            let b = c2.unproject(&images[p.j].keypoints[m[1] as usize]).ok()?;
+            let x = solvers::triangulate_dlt(&[p1, p2], &[a, b])?;
+            Some(solvers::triangulation_angle(&Vector3::zeros(), &center, &x).to_degrees())
+        })
+        .collect();
+    if angles.is_empty() {
+        return 0.0;
+    }
+    angles.sort_by(f64::total_cmp);
+    angles[angles.len() / 2]
+}
+
+/// Reconstructs the images from their verified pairs and tracks. `cameras` are the
+/// initial (or known) intrinsics; `available` limits the images to use.
+pub fn incremental_mapping(
+    images: &[MapperImage],
+    cameras: &[Camera],
+    pairs: &[VerifiedPair],
+    tracks: &[Track],
+    opt: &MapperOptions,
+) -> MapperReport {
+    let n = images.len();
+    let mut feature_track: Vec<Vec<Option<u32>>> = images
+        .iter()
+        .map(|im| vec![None; im.keypoints.len()])
+        .collect();
+    for (k, t) in tracks.iter().enumerate() {
+        for &(i, f) in t {
+            feature_track[i as usize][f as usize] = Some(k as u32);
+        }
+    }
+    let mut used = vec![false; n];
+    let mut reasons: Vec<Option<String>> = vec![None; n];
+    let mut models = Vec::new();
+    let mut cams = cameras.to_vec();
+    loop {
+        // Initial pair: many inliers, enough parallax, a calibrated relative pose.
+        let mut best: Option<(f64, &VerifiedPair)> = None;
+        for p in pairs {
+            if used[p.i]
+                || used[p.j]
+                || p.pose.is_none()
+                || p.configuration != Configuration::Calibrated
+            {
+                continue;
+            }
+            let angle = p
+                .median_triangulation_angle_deg
+                .unwrap_or_else(|| pair_median_angle(p, images, &cams));
+            if p.inliers.len() < opt.init_min_inliers || angle < opt.init_min_angle_deg {
+                continue;
+            }
+            let score = p.inliers.len() as f64 * (angle / 16.0).min(1.0);
+            if best.is_none_or(|b| score > b.0) {
+                best = Some((score, p));
+            }
+        }
+        let Some((_, init)) = best else { break };
+        let mut st = State {
+            images,
+            tracks,
+            opt,
+            cameras: cams.clone(),
+            poses: vec![None; n],
+            track_point: vec![None; tracks.len()],
+            points: Vec::new(),
+            order: vec![init.i, init.j],
+            feature_track: feature_track.clone(),
+        };
+        st.poses[init.i] = Some(Rigid3::identity());
+        st.poses[init.j] = init.pose;
+        st.triangulate_new();
+        st.bundle_adjust(30);
+        st.filter();
+        let mut failed: Vec<Option<usize>> = vec![None; n];
+        loop {
+            // Next image: the unregistered one that sees the most triangulated points.
+            let mut cands: Vec<(usize, usize)> = (0..n)
+                .filter(|&i| st.poses[i].is_none() && !used[i])
+                .map(|i| {
+                    let c = st.feature_track[i]
+                        .iter()
+                        .filter(|t| t.is_some_and(|t| st.track_point[t as usize].is_some()))
+                        .count();
+                    (c, i)
+                })
+                .filter(|&(c, i)| c > 0 && failed[i] != Some(c))
+                .collect();
+            cands.sort_by(|a, b| b.0.cmp(&a.0).then(a.1.cmp(&b.1)));
+            let mut registered = false;
+            for &(c, i) in &cands {
+                match st.register(i) {
+                    Ok(_) => {
+                        registered = true;
+                        reasons[i] = None;
+                        break;
+                    }
+                    Err(e) => {
+                        failed[i] = Some(c);
+                        reasons[i] = Some(e);
+                    }
+                }
+            }
+            if !registered {
+                break;
+            }
+            st.triangulate_new();
+            let nreg = st.order.len();
+            if nreg <= opt.global_ba_every_image_up_to || nreg.is_multiple_of(5) {
+                st.bundle_adjust(20);
+                st.filter();
+                st.triangulate_new();
+            }
+        }
+        // Final global adjustment, filtering and re-triangulation.
+        st.bundle_adjust(50);
+        st.filter();
+        st.triangulate_new();
+        st.bundle_adjust(20);
+        st.filter();
+        for &i in &st.order {
+            used[i] = true;
+        }
+        if st.order.len() >= opt.min_model_size {
+            cams = st.cameras.clone();
+            models.push(Reconstruction {
+                cameras: st.cameras,
+                poses: st.poses,
+                points: st.points.into_iter().flatten().collect(),
+                order: st.order,
+            });
+        } else {
+            break;
+        }
+    }
+    models.sort_by_key(|m| std::cmp::Reverse(m.num_registered()));
+    let mut unregistered = Vec::new();
+    let has_pair: Vec<bool> = (0..n)
+        .map(|i| {
+            pairs
+                .iter()
+                .any(|p| (p.i == i || p.j == i) && p.inliers.len() >= 15)
+        })
+        .collect();
+    for i in 0..n {
+        if !used[i] {
+            let why = if images[i].keypoints.is_empty() {
+                "no features".to_string()
+            } else if !has_pair[i] {
+                "no verified pair with another image".to_string()
+            } else {
+                reasons[i]
+                    .clone()
+                    .unwrap_or_else(|| "not connected to a reconstructed model".to_string())
+            };
+            unregistered.push((i, why));
+        }
+    }
+    MapperReport {
+        models,
+        unregistered,
+    }
+}
