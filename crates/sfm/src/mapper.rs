@@ -298,7 +298,7 @@ impl State<'_> {
         Ok(rep.num_inliers)
     }
 
-    fn bundle_adjust(&mut self, iterations: usize) {
+    fn bundle_adjust(&mut self, iterations: usize, loss: Loss) {
         let reg: Vec<usize> = self.order.clone();
         if reg.len() < 2 {
             return;
@@ -347,7 +347,7 @@ impl State<'_> {
             fixed_poses: fixed,
             points,
             observations,
-            loss: Loss::Cauchy(1.0),
+            loss,
         };
         solve(
             &mut problem,
@@ -365,6 +365,39 @@ impl State<'_> {
                 p.xyz = problem.points[k];
             }
         }
+    }
+
+    /// Track completion: adds to each point the observations of its track in
+    /// registered images that it does not use yet and that reproject within the
+    /// threshold (they may have been PnP outliers under an earlier, worse pose).
+    fn complete_tracks(&mut self) -> usize {
+        let mut added = 0;
+        for (k, t) in self.tracks.iter().enumerate() {
+            let Some(pid) = self.track_point[k] else {
+                continue;
+            };
+            let Some(p) = self.points[pid].as_ref() else {
+                continue;
+            };
+            let extra: Vec<(u32, u32)> = t
+                .iter()
+                .copied()
+                .filter(|&(i, f)| {
+                    self.poses[i as usize].is_some()
+                        && !p.observations.iter().any(|o| o.0 == i)
+                        && self
+                            .reproj_error(i as usize, f as usize, &p.xyz)
+                            .is_some_and(|e| e <= self.opt.max_reproj_error)
+                })
+                .collect();
+            if !extra.is_empty() {
+                added += extra.len();
+                let p = self.points[pid].as_mut().unwrap();
+                p.observations.extend(extra);
+                p.observations.sort_unstable();
+            }
+        }
+        added
     }
 
     /// Removes observations that reproject badly or lie behind a camera, and points
@@ -505,7 +538,7 @@ pub fn incremental_mapping(
         st.poses[init.i] = Some(Rigid3::identity());
         st.poses[init.j] = init.pose;
         st.triangulate_new();
-        st.bundle_adjust(30);
+        st.bundle_adjust(30, Loss::Cauchy(1.0));
         st.filter();
         let mut failed: Vec<Option<usize>> = vec![None; n];
         loop {
@@ -542,16 +575,18 @@ pub fn incremental_mapping(
             st.triangulate_new();
             let nreg = st.order.len();
             if nreg <= opt.global_ba_every_image_up_to || nreg.is_multiple_of(5) {
-                st.bundle_adjust(20);
+                st.bundle_adjust(20, Loss::Cauchy(1.0));
                 st.filter();
+                st.complete_tracks();
                 st.triangulate_new();
             }
         }
-        // Final global adjustment, filtering and re-triangulation.
-        st.bundle_adjust(50);
+        // Final global adjustment with track completion and re-triangulation.
+        st.bundle_adjust(50, Loss::Cauchy(1.0));
         st.filter();
+        st.complete_tracks();
         st.triangulate_new();
-        st.bundle_adjust(20);
+        st.bundle_adjust(50, Loss::Cauchy(1.0));
         st.filter();
         for &i in &st.order {
             used[i] = true;
