@@ -236,8 +236,12 @@ fn features_and_match_into_the_database_resume() {
     let (ok, out, _) = parallax(&["match", "--database", db_s, "--pairs", "exhaustive"]);
     assert!(ok && out.contains("1 pairs verified, 2 already"), "{out}");
     let store = parallax_io::Database::open(&db).unwrap();
-    let ids: Vec<i64> = store.images().unwrap().iter().map(|i| i.0).collect();
-    let g = store.two_view(ids[0], ids[1]).unwrap().unwrap();
+    // Image ids follow the parallel extraction order: look them up by name.
+    let id = |n: &str| store.images().unwrap().iter().find(|i| i.1 == n).unwrap().0;
+    let g = store
+        .two_view(id("0000.jpg"), id("0001.jpg"))
+        .unwrap()
+        .unwrap();
     assert_eq!(g.config, "calibrated");
     assert!(g.inlier_matches.len() > 1000, "{}", g.inlier_matches.len());
     // Bad arguments.

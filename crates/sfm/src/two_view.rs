@@ -235,12 +235,16 @@ pub fn estimate_two_view(
     let mut matches: Vec<[u32; 2]> = putative.to_vec();
     let mut rounds = 0;
     let mut e_best: Option<(parallax_robust::EssentialModel, Vec<[u32; 2]>)> = None;
-    let mut f_best: Option<(Matrix3<f64>, Vec<[u32; 2]>)>;
+    let mut f_best: Option<(Matrix3<f64>, Vec<[u32; 2]>)> = None;
     loop {
-        // F (always) and E (when calibrated) on the current match set.
-        let (a, b) = pick(&matches, p1, p2);
-        let f_rep = ransac(&FundamentalEstimator::new(a, b), &ropt).ok();
-        f_best = f_rep.map(|r| (r.model, select(&matches, &r.inliers)));
+        // E when calibrated, else F, on the current match set (F for the
+        // classification of a calibrated pair is estimated once, after the loop).
+        if normalized.is_none() {
+            let (a, b) = pick(&matches, p1, p2);
+            f_best = ransac(&FundamentalEstimator::new(a, b), &ropt)
+                .ok()
+                .map(|r| (r.model, select(&matches, &r.inliers)));
+        }
         if let Some((n1, n2, f1, f2)) = &normalized {
             let (a, b) = pick(&matches, n1, n2);
             let valid: Vec<bool> = a
@@ -278,7 +282,9 @@ pub fn estimate_two_view(
                 })
             }
             _ => {
-                let f = f_best.as_ref().map(|f| f.0).unwrap();
+                let Some(f) = f_best.as_ref().map(|f| f.0) else {
+                    break;
+                };
                 guided_matches(cands, opt.guided_ratio, 0.7, |i, j| {
                     solvers::sampson_error_sq(&f, &p1[i as usize], &p2[j as usize]) < t2
                 })
@@ -290,10 +296,12 @@ pub fn estimate_two_view(
         matches = grown;
         if stable && rounds > 1 {
             // Estimate once more on the final set, then stop.
-            let (a, b) = pick(&matches, p1, p2);
-            f_best = ransac(&FundamentalEstimator::new(a, b), &ropt)
-                .ok()
-                .map(|r| (r.model, select(&matches, &r.inliers)));
+            if normalized.is_none() {
+                let (a, b) = pick(&matches, p1, p2);
+                f_best = ransac(&FundamentalEstimator::new(a, b), &ropt)
+                    .ok()
+                    .map(|r| (r.model, select(&matches, &r.inliers)));
+            }
             if let Some((n1, n2, f1, f2)) = &normalized {
                 let (a, b) = pick(&matches, n1, n2);
                 let est = EssentialEstimator::new(a, b, *f1, *f2);
@@ -303,6 +311,12 @@ pub fn estimate_two_view(
             }
             break;
         }
+    }
+    if normalized.is_some() {
+        let (a, b) = pick(&matches, p1, p2);
+        f_best = ransac(&FundamentalEstimator::new(a, b), &ropt)
+            .ok()
+            .map(|r| (r.model, select(&matches, &r.inliers)));
     }
     let nf = f_best.as_ref().map_or(0, |f| f.1.len());
     let ne = e_best.as_ref().map_or(0, |e| e.1.len());
