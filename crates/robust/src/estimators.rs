@@ -101,16 +101,7 @@ fn frob_dot(a: &[f64; 9], m: &Matrix3<f64>) -> f64 {
     s
 }
 
-fn tangent_basis(t: &Vector3<f64>) -> (Vector3<f64>, Vector3<f64>) {
-    let helper = if t.x.abs() < 0.8 {
-        Vector3::x()
-    } else {
-        Vector3::y()
-    };
-    let b1 = t.cross(&helper).normalize();
-    let b2 = t.cross(&b1);
-    (b1, b2)
-}
+use solvers::linalg::tangent_basis;
 
 // ---------------------------------------------------------------------------
 // Essential matrix / relative pose

@@ -161,6 +161,21 @@ impl State<'_> {
         Some((px - self.images[i].keypoints[f]).norm())
     }
 
+    /// The largest angle (degrees) at `x` between the rays of any two observations.
+    fn max_ray_angle_deg(&self, obs: &[(u32, u32)], x: &Vector3<f64>) -> f64 {
+        let centers: Vec<Vector3<f64>> = obs
+            .iter()
+            .map(|(i, _)| self.poses[*i as usize].unwrap().center())
+            .collect();
+        let mut best = 0f64;
+        for a in 0..centers.len() {
+            for b in a + 1..centers.len() {
+                best = best.max(solvers::triangulation_angle(&centers[a], &centers[b], x));
+            }
+        }
+        best.to_degrees()
+    }
+
     /// Triangulates a track from its registered observations, keeping those that
     /// reproject within the threshold; `None` when fewer than two remain or the
     /// triangulation angle is too small.
@@ -191,18 +206,7 @@ impl State<'_> {
                 })
                 .collect();
             if good.len() == obs.len() {
-                // Largest angle between any two rays.
-                let centers: Vec<Vector3<f64>> = obs
-                    .iter()
-                    .map(|(i, _)| self.poses[*i as usize].unwrap().center())
-                    .collect();
-                let mut best = 0f64;
-                for a in 0..centers.len() {
-                    for b in a + 1..centers.len() {
-                        best = best.max(solvers::triangulation_angle(&centers[a], &centers[b], &x));
-                    }
-                }
-                if best.to_degrees() < self.opt.min_tri_angle_deg {
+                if self.max_ray_angle_deg(&obs, &x) < self.opt.min_tri_angle_deg {
                     return None;
                 }
                 let err = obs
@@ -418,21 +422,8 @@ impl State<'_> {
                 })
                 .collect();
             removed += p.observations.len() - keep.len();
-            let centers: Vec<Vector3<f64>> = keep
-                .iter()
-                .map(|(i, _)| self.poses[*i as usize].unwrap().center())
-                .collect();
-            let mut best = 0f64;
-            for a in 0..centers.len() {
-                for b in a + 1..centers.len() {
-                    best = best.max(solvers::triangulation_angle(
-                        &centers[a],
-                        &centers[b],
-                        &p.xyz,
-                    ));
-                }
-            }
-            if keep.len() < 2 || best.to_degrees() < self.opt.min_tri_angle_deg {
+            if keep.len() < 2 || self.max_ray_angle_deg(&keep, &p.xyz) < self.opt.min_tri_angle_deg
+            {
                 self.points[pid] = None;
                 // The track may be triangulated again later from better poses.
                 if let Some(k) = self.track_point.iter().position(|t| *t == Some(pid)) {

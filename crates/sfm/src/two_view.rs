@@ -234,40 +234,49 @@ pub fn estimate_two_view(
     });
     let mut matches: Vec<[u32; 2]> = putative.to_vec();
     let mut rounds = 0;
-    let mut e_best: Option<(parallax_robust::EssentialModel, Vec<[u32; 2]>)> = None;
-    let mut f_best: Option<(Matrix3<f64>, Vec<[u32; 2]>)> = None;
-    loop {
-        // E when calibrated, else F, on the current match set (F for the
-        // classification of a calibrated pair is estimated once, after the loop).
-        if normalized.is_none() {
-            let (a, b) = pick(&matches, p1, p2);
-            f_best = ransac(&FundamentalEstimator::new(a, b), &ropt)
-                .ok()
-                .map(|r| (r.model, select(&matches, &r.inliers)));
-        }
-        if let Some((n1, n2, f1, f2)) = &normalized {
-            let (a, b) = pick(&matches, n1, n2);
-            let valid: Vec<bool> = a
-                .iter()
-                .zip(&b)
-                .map(|(x, y)| x.x.is_finite() && y.x.is_finite())
-                .collect();
-            let sel = select(&matches, &valid);
-            let (a, b) = pick(&sel, n1, n2);
-            let est = EssentialEstimator::new(a, b, *f1, *f2);
-            e_best = ransac(&est, &ropt)
-                .ok()
-                .map(|r| (r.model.clone(), select(&sel, &r.inliers)));
-        }
-        let count = match (&e_best, &f_best) {
-            (Some(e), _) => e.1.len(),
-            (None, Some(f)) => f.1.len(),
-            _ => 0,
+    let estimate_f = |m: &[[u32; 2]]| {
+        let (a, b) = pick(m, p1, p2);
+        ransac(&FundamentalEstimator::new(a, b), &ropt)
+            .ok()
+            .map(|r| (r.model, select(m, &r.inliers)))
+    };
+    let estimate_e = |m: &[[u32; 2]]| {
+        let (n1, n2, f1, f2) = normalized.as_ref()?;
+        let (a, b) = pick(m, n1, n2);
+        let valid: Vec<bool> = a
+            .iter()
+            .zip(&b)
+            .map(|(x, y)| x.x.is_finite() && y.x.is_finite())
+            .collect();
+        let sel = select(m, &valid);
+        let (a, b) = pick(&sel, n1, n2);
+        ransac(&EssentialEstimator::new(a, b, *f1, *f2), &ropt)
+            .ok()
+            .map(|r| (r.model.clone(), select(&sel, &r.inliers)))
+    };
+    // E when calibrated, else F, on the current match set; guided matching grows the
+    // set until it stabilises (F of a calibrated pair, for its classification, is
+    // estimated once at the end).
+    let calibrated = normalized.is_some();
+    let mut e_best = if calibrated {
+        estimate_e(&matches)
+    } else {
+        None
+    };
+    let mut f_best = if calibrated {
+        None
+    } else {
+        estimate_f(&matches)
+    };
+    while let Some(cands) = cands {
+        let count = if calibrated {
+            e_best.as_ref().map_or(0, |e| e.1.len())
+        } else {
+            f_best.as_ref().map_or(0, |f| f.1.len())
         };
         if rounds >= opt.guided_rounds || count < opt.min_inliers {
             break;
         }
-        let Some(cands) = cands else { break };
         // Guided matching along the epipolar lines of the current geometry, with a
         // looser ratio test among the geometrically consistent candidates.
         let t2 = opt.threshold * opt.threshold;
@@ -291,32 +300,20 @@ pub fn estimate_two_view(
             }
         };
         rounds += 1;
-        // Stop when guided matching no longer adds matches (within 1 %).
-        let stable = grown.len() as f64 <= count as f64 * 1.01;
+        // Stop after this round when guided matching no longer adds matches (within 1 %).
+        let stable = rounds > 1 && grown.len() as f64 <= count as f64 * 1.01;
         matches = grown;
-        if stable && rounds > 1 {
-            // Estimate once more on the final set, then stop.
-            if normalized.is_none() {
-                let (a, b) = pick(&matches, p1, p2);
-                f_best = ransac(&FundamentalEstimator::new(a, b), &ropt)
-                    .ok()
-                    .map(|r| (r.model, select(&matches, &r.inliers)));
-            }
-            if let Some((n1, n2, f1, f2)) = &normalized {
-                let (a, b) = pick(&matches, n1, n2);
-                let est = EssentialEstimator::new(a, b, *f1, *f2);
-                e_best = ransac(&est, &ropt)
-                    .ok()
-                    .map(|r| (r.model.clone(), select(&matches, &r.inliers)));
-            }
+        if calibrated {
+            e_best = estimate_e(&matches);
+        } else {
+            f_best = estimate_f(&matches);
+        }
+        if stable {
             break;
         }
     }
-    if normalized.is_some() {
-        let (a, b) = pick(&matches, p1, p2);
-        f_best = ransac(&FundamentalEstimator::new(a, b), &ropt)
-            .ok()
-            .map(|r| (r.model, select(&matches, &r.inliers)));
+    if calibrated {
+        f_best = estimate_f(&matches);
     }
     let nf = f_best.as_ref().map_or(0, |f| f.1.len());
     let ne = e_best.as_ref().map_or(0, |e| e.1.len());

@@ -253,13 +253,7 @@ fn polish_essential(
     let mut r = cands[0].rotation_matrix();
     let mut t = cands[0].translation;
     for _ in 0..4 {
-        let helper = if t.x.abs() < 0.8 {
-            Vector3::x()
-        } else {
-            Vector3::y()
-        };
-        let b1 = t.cross(&helper).normalize();
-        let b2 = t.cross(&b1);
+        let (b1, b2) = crate::linalg::tangent_basis(&t);
         let mut jac = nalgebra::Matrix5::<f64>::zeros();
         let mut res = nalgebra::Vector5::<f64>::zeros();
         for i in 0..5 {

@@ -69,6 +69,21 @@ pub fn nearest_rotation(m: &Matrix3<f64>) -> Option<Matrix3<f64>> {
     Some(u * d * vt)
 }
 
+/// An orthonormal basis `(b1, b2)` of the plane orthogonal to the unit vector `t`
+/// (the tangent space of the sphere at `t`, for unit-translation updates).
+pub fn tangent_basis(
+    t: &nalgebra::Vector3<f64>,
+) -> (nalgebra::Vector3<f64>, nalgebra::Vector3<f64>) {
+    let helper = if t.x.abs() < 0.8 {
+        nalgebra::Vector3::x()
+    } else {
+        nalgebra::Vector3::y()
+    };
+    let b1 = t.cross(&helper).normalize();
+    let b2 = t.cross(&b1);
+    (b1, b2)
+}
+
 /// Row-major 9-vector to 3x3 matrix.
 #[inline]
 pub fn mat3_from_row_major(v: &[f64]) -> Matrix3<f64> {
