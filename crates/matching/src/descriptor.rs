@@ -1,6 +1,7 @@
 //! Exact descriptor matching by blocked matrix products.
 
 use faer::linalg::matmul::matmul;
+use faer::reborrow::{Reborrow, ReborrowMut};
 use faer::{Accum, Mat, MatRef, Par};
 use parallax_features::{Features, DESCRIPTOR_SIZE};
 use rayon::prelude::*;
@@ -84,56 +85,60 @@ pub fn match_descriptors(
     // similarities are contiguous), then top-K per query and best query per B row.
     let blocks: Vec<BlockResult> = (0..n1.div_ceil(BLOCK))
         .into_par_iter()
-        .map(|blk| {
-            let start = blk * BLOCK;
-            let len = BLOCK.min(n1 - start);
-            let am = MatRef::from_row_major_slice(
-                &da[start * DESCRIPTOR_SIZE..(start + len) * DESCRIPTOR_SIZE],
-                len,
-                DESCRIPTOR_SIZE,
-            );
-            let mut s = Mat::<f32>::zeros(n2, len);
-            matmul(
-                s.as_mut(),
-                Accum::Replace,
-                bm,
-                am.transpose(),
-                1.0f32,
-                Par::Seq,
-            );
-            let mut tops = Vec::with_capacity(len);
-            let mut best_rev = vec![(f32::NEG_INFINITY, u32::MAX); n2];
-            for q in 0..len {
-                let col = s.col(q);
-                let col = col.try_as_col_major().expect("column-major").as_slice();
-                let mut top = [(u32::MAX, f32::NEG_INFINITY); NUM_CANDIDATES];
-                let mut worst = f32::NEG_INFINITY;
-                for (j, &v) in col.iter().enumerate() {
-                    if v > worst {
-                        // Insert, keeping the list sorted by decreasing similarity.
-                        let mut k = NUM_CANDIDATES - 1;
-                        while k > 0 && top[k - 1].1 < v {
-                            top[k] = top[k - 1];
-                            k -= 1;
+        // One similarity buffer per worker, reused across blocks (no page faults, no zeroing).
+        .map_init(
+            || Mat::<f32>::zeros(n2, BLOCK),
+            |buf, blk| {
+                let start = blk * BLOCK;
+                let len = BLOCK.min(n1 - start);
+                let am = MatRef::from_row_major_slice(
+                    &da[start * DESCRIPTOR_SIZE..(start + len) * DESCRIPTOR_SIZE],
+                    len,
+                    DESCRIPTOR_SIZE,
+                );
+                let mut s = buf.as_mut().subcols_mut(0, len);
+                matmul(
+                    s.rb_mut(),
+                    Accum::Replace,
+                    bm,
+                    am.transpose(),
+                    1.0f32,
+                    Par::Seq,
+                );
+                let mut tops = Vec::with_capacity(len);
+                let mut best_rev = vec![(f32::NEG_INFINITY, u32::MAX); n2];
+                for q in 0..len {
+                    let col = s.rb().col(q);
+                    let col = col.try_as_col_major().expect("column-major").as_slice();
+                    let mut top = [(u32::MAX, f32::NEG_INFINITY); NUM_CANDIDATES];
+                    let mut worst = f32::NEG_INFINITY;
+                    for (j, &v) in col.iter().enumerate() {
+                        if v > worst {
+                            // Insert, keeping the list sorted by decreasing similarity.
+                            let mut k = NUM_CANDIDATES - 1;
+                            while k > 0 && top[k - 1].1 < v {
+                                top[k] = top[k - 1];
+                                k -= 1;
+                            }
+                            top[k] = (j as u32, v);
+                            worst = top[NUM_CANDIDATES - 1].1;
                         }
-                        top[k] = (j as u32, v);
-                        worst = top[NUM_CANDIDATES - 1].1;
+                        let r = &mut best_rev[j];
+                        if v > r.0 {
+                            *r = (v, (start + q) as u32);
+                        }
                     }
-                    let r = &mut best_rev[j];
-                    if v > r.0 {
-                        *r = (v, (start + q) as u32);
+                    let mut out = [(u32::MAX, f32::INFINITY); NUM_CANDIDATES];
+                    for (o, t) in out.iter_mut().zip(top) {
+                        if t.0 != u32::MAX {
+                            *o = (t.0, (2.0 - 2.0 * t.1).max(0.0));
+                        }
                     }
+                    tops.push(out);
                 }
-                let mut out = [(u32::MAX, f32::INFINITY); NUM_CANDIDATES];
-                for (o, t) in out.iter_mut().zip(top) {
-                    if t.0 != u32::MAX {
-                        *o = (t.0, (2.0 - 2.0 * t.1).max(0.0));
-                    }
-                }
-                tops.push(out);
-            }
-            (tops, best_rev)
-        })
+                (tops, best_rev)
+            },
+        )
         .collect();
     let mut lists = Vec::with_capacity(n1);
     let mut best_rev = vec![(f32::NEG_INFINITY, u32::MAX); n2];
