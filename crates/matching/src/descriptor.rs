@@ -106,26 +106,41 @@ pub fn match_descriptors(
                     Par::Seq,
                 );
                 let mut tops = Vec::with_capacity(len);
-                let mut best_rev = vec![(f32::NEG_INFINITY, u32::MAX); n2];
+                let mut rev_v = vec![f32::NEG_INFINITY; n2];
+                let mut rev_i = vec![u32::MAX; n2];
                 for q in 0..len {
                     let col = s.rb().col(q);
                     let col = col.try_as_col_major().expect("column-major").as_slice();
+                    // Best query of every feature of image 2: branch-free so that it vectorises;
+                    // strict `>` keeps the lowest query index on ties.
+                    let qi = (start + q) as u32;
+                    for ((rv, ri), &v) in rev_v.iter_mut().zip(rev_i.iter_mut()).zip(col) {
+                        let m = v > *rv;
+                        *rv = if m { v } else { *rv };
+                        *ri = if m { qi } else { *ri };
+                    }
                     let mut top = [(u32::MAX, f32::NEG_INFINITY); NUM_CANDIDATES];
                     let mut worst = f32::NEG_INFINITY;
-                    for (j, &v) in col.iter().enumerate() {
-                        if v > worst {
-                            // Insert, keeping the list sorted by decreasing similarity.
-                            let mut k = NUM_CANDIDATES - 1;
-                            while k > 0 && top[k - 1].1 < v {
-                                top[k] = top[k - 1];
-                                k -= 1;
-                            }
-                            top[k] = (j as u32, v);
-                            worst = top[NUM_CANDIDATES - 1].1;
+                    const CHUNK: usize = 16;
+                    for (c, chunk) in col.chunks(CHUNK).enumerate() {
+                        // Most chunks hold nothing better than the current K-th candidate.
+                        let mx = chunk
+                            .iter()
+                            .fold(f32::NEG_INFINITY, |a, &b| if b > a { b } else { a });
+                        if mx <= worst {
+                            continue;
                         }
-                        let r = &mut best_rev[j];
-                        if v > r.0 {
-                            *r = (v, (start + q) as u32);
+                        for (o, &v) in chunk.iter().enumerate() {
+                            if v > worst {
+                                // Insert, keeping the list sorted by decreasing similarity.
+                                let mut k = NUM_CANDIDATES - 1;
+                                while k > 0 && top[k - 1].1 < v {
+                                    top[k] = top[k - 1];
+                                    k -= 1;
+                                }
+                                top[k] = ((c * CHUNK + o) as u32, v);
+                                worst = top[NUM_CANDIDATES - 1].1;
+                            }
                         }
                     }
                     let mut out = [(u32::MAX, f32::INFINITY); NUM_CANDIDATES];
@@ -136,7 +151,7 @@ pub fn match_descriptors(
                     }
                     tops.push(out);
                 }
-                (tops, best_rev)
+                (tops, rev_v.into_iter().zip(rev_i).collect())
             },
         )
         .collect();
