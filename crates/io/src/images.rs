@@ -130,3 +130,28 @@ pub fn load_rgb(path: &Path) -> Result<RgbImage, ImageError> {
         data,
     })
 }
+
+/// Writes grey intensities in [0, 1] as an 8-bit PNG (atomically).
+pub fn save_gray_png(
+    path: &Path,
+    width: usize,
+    height: usize,
+    data: &[f32],
+) -> std::io::Result<()> {
+    let px: Vec<u8> = data
+        .iter()
+        .map(|v| (v.clamp(0.0, 1.0) * 255.0).round() as u8)
+        .collect();
+    let img = image::GrayImage::from_raw(width as u32, height as u32, px).ok_or_else(|| {
+        std::io::Error::other(format!(
+            "{}: {} values for {width}x{height}",
+            path.display(),
+            data.len()
+        ))
+    })?;
+    let mut buf = std::io::Cursor::new(Vec::new());
+    image::DynamicImage::ImageLuma8(img)
+        .write_to(&mut buf, image::ImageFormat::Png)
+        .map_err(std::io::Error::other)?;
+    crate::write_atomic(path, buf.get_ref())
+}

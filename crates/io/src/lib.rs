@@ -10,7 +10,9 @@ pub mod ply;
 pub mod store;
 
 pub use exif::ExifInfo;
-pub use images::{is_image_path, list_images, load_gray, load_rgb, ImageError, RgbImage};
+pub use images::{
+    is_image_path, list_images, load_gray, load_rgb, save_gray_png, ImageError, RgbImage,
+};
 pub use store::{pair_id, Database, StoreError, TwoViewRecord};
 
 /// Writes `contents` to `path` through a temporary file and a rename, so that a

@@ -2,6 +2,7 @@
 
 mod bundle_cmd;
 mod db_cmds;
+mod demo_cmd;
 mod extract;
 mod geometry_cmd;
 mod reconstruct_cmd;
@@ -39,6 +40,8 @@ enum Command {
     BundleAdjust(bundle_cmd::BundleArgs),
     /// The whole pipeline: a folder of photos in, camera poses and a sparse model out.
     Reconstruct(reconstruct_cmd::ReconstructArgs),
+    /// Render a synthetic scene, reconstruct it and check the errors against the truth.
+    Demo(demo_cmd::DemoArgs),
 }
 
 /// Parses a `--camera MODEL:p1,p2,...` value.
@@ -75,6 +78,7 @@ fn main() -> ExitCode {
         Command::Match(args) => db_cmds::matches(args),
         Command::BundleAdjust(args) => bundle_cmd::run(args),
         Command::Reconstruct(args) => reconstruct_cmd::run(args),
+        Command::Demo(args) => demo_cmd::run(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

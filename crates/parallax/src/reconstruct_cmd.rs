@@ -57,10 +57,18 @@ pub fn run(a: ReconstructArgs) -> Result<()> {
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(a.threads.unwrap_or(0))
         .build()?;
-    pool.install(|| reconstruct(&a))
+    pool.install(|| reconstruct(&a)).map(|_| ())
 }
 
-fn reconstruct(a: &ReconstructArgs) -> Result<()> {
+/// The primary model of a run: registered images by name with their poses.
+pub struct PrimaryModel {
+    pub poses: Vec<(String, Rigid3)>,
+    pub num_points: usize,
+    pub mean_reprojection_error_px: f64,
+}
+
+/// Runs the pipeline and writes the outputs; returns the primary model, if any.
+pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
     let t_all = Instant::now();
     std::fs::create_dir_all(&a.output)
         .with_context(|| format!("cannot create {}", a.output.display()))?;
@@ -286,7 +294,15 @@ fn reconstruct(a: &ReconstructArgs) -> Result<()> {
     for (i, why) in &report.unregistered {
         eprintln!("warning: {} not registered: {why}", images[*i].name);
     }
-    Ok(())
+    Ok(primary.map(|m| PrimaryModel {
+        poses: m
+            .order
+            .iter()
+            .map(|&i| (images[i].name.clone(), m.poses[i].unwrap()))
+            .collect(),
+        num_points: m.points.len(),
+        mean_reprojection_error_px: m.mean_reprojection_error(&images),
+    }))
 }
 
 fn colmap_model(m: &Reconstruction, images: &[MapperImage], image_dir: &Path) -> ColmapModel {

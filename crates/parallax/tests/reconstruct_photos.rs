@@ -203,3 +203,27 @@ fn bad_input_folders() {
         "no model mixes the scenes: {s}"
     );
 }
+
+#[test]
+fn demo_reconstructs_the_synthetic_scene() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("demo");
+    let o = Command::new(env!("CARGO_BIN_EXE_parallax"))
+        .args(["demo", "-o", out.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let j: Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("demo.json")).unwrap()).unwrap();
+    assert_eq!(j["registered"], 12, "{j}");
+    let rel = j["mean_center_error"].as_f64().unwrap() / j["camera_extent"].as_f64().unwrap();
+    assert!(rel < 0.002, "{j}");
+    assert!(
+        j["mean_relative_rotation_error_deg"].as_f64().unwrap() < 0.2,
+        "{j}"
+    );
+    assert!(
+        j["mean_reprojection_error_px"].as_f64().unwrap() < 0.5,
+        "{j}"
+    );
+}

@@ -7,6 +7,8 @@
 //! world frame is camera 1, so `cam2_from_cam1` maps `X2 = R X1 + t`. Pixels
 //! follow the crate-wide convention of `parallax-geometry`.
 
+pub mod render;
+
 use nalgebra::{Matrix3, Vector2, Vector3};
 use parallax_geometry::{exp_so3, Camera, Rigid3};
 use rand::{Rng, SeedableRng};

@@ -1,0 +1,139 @@
+//! `parallax demo`: renders a textured synthetic scene from a dozen viewpoints,
+//! reconstructs it with the real pipeline and prints the errors against the known
+//! truth — a self-contained check that an installation works, with no data to download.
+
+use crate::reconstruct_cmd::{reconstruct, ReconstructArgs};
+use anyhow::{bail, Result};
+use clap::Args;
+use parallax_geometry::{angle_between_deg, Camera, CameraModel};
+use parallax_synthetic::render::{demo_cameras, Scene};
+use rayon::prelude::*;
+use serde_json::json;
+use std::path::PathBuf;
+
+#[derive(Args)]
+pub struct DemoArgs {
+    /// Output folder (rendered images, database, model, summary).
+    #[arg(short = 'o', long = "output", default_value = "parallax-demo")]
+    pub output: PathBuf,
+    /// Number of rendered views.
+    #[arg(long, default_value_t = 12)]
+    pub views: usize,
+}
+
+pub fn run(a: DemoArgs) -> Result<()> {
+    if a.views < 3 {
+        bail!("--views {}: the demo needs at least 3 views", a.views);
+    }
+    let camera = Camera::new(
+        CameraModel::Pinhole,
+        640,
+        480,
+        &[554.0, 554.0, 320.0, 240.0],
+    )?;
+    let scene = Scene::default();
+    let truth = demo_cameras(a.views, 80.0);
+    let images = a.output.join("images");
+    std::fs::create_dir_all(&images)?;
+    let t = std::time::Instant::now();
+    truth.par_iter().enumerate().try_for_each(|(i, pose)| {
+        let px = scene.render(&camera, pose);
+        parallax_io::save_gray_png(&images.join(format!("view_{i:02}.png")), 640, 480, &px)
+    })?;
+    println!(
+        "demo: rendered {} views of a textured synthetic scene in {:.1} s",
+        a.views,
+        t.elapsed().as_secs_f64()
+    );
+    let args = ReconstructArgs {
+        image_dir: images,
+        output: a.output.clone(),
+        camera: Some(camera.clone()),
+        single_camera: true,
+        max_image_size: 0,
+        max_features: 8192,
+        threads: None,
+        seed: 0,
+    };
+    let Some(model) = reconstruct(&args)? else {
+        bail!("demo: no model was reconstructed — the installation does not work as expected")
+    };
+    // Errors after a similarity alignment of the camera centres onto the truth.
+    let mut est = Vec::new();
+    let mut gt = Vec::new();
+    let mut pairs = Vec::new();
+    for (name, pose) in &model.poses {
+        let i: usize = name
+            .trim_start_matches("view_")
+            .trim_end_matches(".png")
+            .parse()?;
+        est.push(pose.center());
+        gt.push(truth[i].center());
+        pairs.push((*pose, truth[i]));
+    }
+    let sim = parallax_solvers::umeyama(&est, &gt, true)
+        .ok_or_else(|| anyhow::anyhow!("demo: degenerate camera layout"))?;
+    let errs: Vec<f64> = est
+        .iter()
+        .zip(&gt)
+        .map(|(a, b)| (sim.transform_point(a) - b).norm())
+        .collect();
+    let rot: Vec<f64> = pairs
+        .iter()
+        .map(|(e, t)| {
+            angle_between_deg(
+                &(e.rotation_matrix() * sim.rotation.transpose()),
+                &t.rotation_matrix(),
+            )
+        })
+        .collect();
+    // Alignment-free: relative rotations between all pairs of registered views.
+    let mut rel = Vec::new();
+    for a in 0..pairs.len() {
+        for b in a + 1..pairs.len() {
+            let e = pairs[a].0.rotation_matrix() * pairs[b].0.rotation_matrix().transpose();
+            let t = pairs[a].1.rotation_matrix() * pairs[b].1.rotation_matrix().transpose();
+            rel.push(angle_between_deg(&e, &t));
+        }
+    }
+    let mean_rel = rel.iter().sum::<f64>() / rel.len().max(1) as f64;
+    let mean = errs.iter().sum::<f64>() / errs.len() as f64;
+    let max = errs.iter().cloned().fold(0.0, f64::max);
+    let mean_rot = rot.iter().sum::<f64>() / rot.len() as f64;
+    let extent = gt.iter().map(|c| (c - gt[0]).norm()).fold(0.0, f64::max);
+    let report = json!({
+        "views": a.views,
+        "registered": model.poses.len(),
+        "mean_center_error": mean,
+        "max_center_error": max,
+        "camera_extent": extent,
+                "mean_rotation_error_deg": mean_rot,
+        "mean_relative_rotation_error_deg": mean_rel,
+        "num_points": model.num_points,
+        "mean_reprojection_error_px": model.mean_reprojection_error_px,
+    });
+    parallax_io::write_atomic(
+        &a.output.join("demo.json"),
+        serde_json::to_string_pretty(&report)?.as_bytes(),
+    )?;
+    println!(
+        "demo: {}/{} views registered; camera centres within {:.4} (mean) / {:.4} (max) of the truth for a camera path {:.1} long ({:.3} %); rotations within {:.4} deg ({:.4} deg between views); {} points, {:.3} px mean reprojection error.",
+        model.poses.len(),
+        a.views,
+        mean,
+        max,
+        extent,
+        100.0 * mean / extent,
+                mean_rot,
+        mean_rel,
+        model.num_points,
+        model.mean_reprojection_error_px
+    );
+    if model.poses.len() < a.views || mean > 0.01 * extent {
+        bail!(
+            "demo: the reconstruction is worse than expected (see {})",
+            a.output.join("demo.json").display()
+        );
+    }
+    Ok(())
+}

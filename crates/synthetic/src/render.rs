@@ -1,0 +1,191 @@
+//! A small ray caster for synthetic photographs: a ground plane, a back wall and
+//! two boxes covered with multi-octave value noise (texture rich enough for SIFT),
+//! seen by pinhole cameras. Used by `parallax demo` and by tests.
+
+use nalgebra::{Vector2, Vector3};
+use parallax_geometry::{Camera, Rigid3};
+
+/// Deterministic lattice hash to [0, 1).
+#[inline]
+fn hash(i: i64, j: i64, seed: u64) -> f64 {
+    let mut h = (i as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15)
+        ^ (j as u64).wrapping_mul(0xC2B2_AE3D_27D4_EB4F)
+        ^ seed;
+    h ^= h >> 31;
+    h = h.wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    h ^= h >> 29;
+    (h >> 11) as f64 / (1u64 << 53) as f64
+}
+
+/// Smooth value noise in [0, 1].
+fn value_noise(p: Vector2<f64>, seed: u64) -> f64 {
+    let (x0, y0) = (p.x.floor(), p.y.floor());
+    let (fx, fy) = (p.x - x0, p.y - y0);
+    let (sx, sy) = (fx * fx * (3.0 - 2.0 * fx), fy * fy * (3.0 - 2.0 * fy));
+    let (i, j) = (x0 as i64, y0 as i64);
+    let a = hash(i, j, seed) * (1.0 - sx) + hash(i + 1, j, seed) * sx;
+    let b = hash(i, j + 1, seed) * (1.0 - sx) + hash(i + 1, j + 1, seed) * sx;
+    a * (1.0 - sy) + b * sy
+}
+
+/// Multi-octave texture of surface coordinates (metres).
+fn texture(p: Vector2<f64>, seed: u64) -> f64 {
+    let (mut f, mut amp, mut sum, mut norm) = (3.0, 1.0, 0.0, 0.0);
+    for o in 0..6 {
+        sum += amp * value_noise(p * f, seed.wrapping_add(o));
+        norm += amp;
+        f *= 2.0;
+        amp *= 0.6;
+    }
+    sum / norm
+}
+
+/// An axis-aligned box.
+#[derive(Clone, Copy, Debug)]
+pub struct SceneBox {
+    pub min: Vector3<f64>,
+    pub max: Vector3<f64>,
+}
+
+/// The demo scene (world frame: x right, y down, z forward; the ground is `y = 1.5`).
+#[derive(Clone, Debug)]
+pub struct Scene {
+    pub ground_y: f64,
+    pub wall_z: f64,
+    pub boxes: Vec<SceneBox>,
+}
+
+impl Default for Scene {
+    fn default() -> Self {
+        Self {
+            ground_y: 1.5,
+            wall_z: 4.0,
+            boxes: vec![
+                SceneBox {
+                    min: Vector3::new(-2.2, 0.0, -0.5),
+                    max: Vector3::new(-0.7, 1.5, 1.0),
+                },
+                SceneBox {
+                    min: Vector3::new(0.6, 0.4, 0.2),
+                    max: Vector3::new(1.8, 1.5, 1.4),
+                },
+            ],
+        }
+    }
+}
+
+impl Scene {
+    /// The nearest surface hit of a ray: distance, surface coordinates, normal and surface id.
+    fn intersect(
+        &self,
+        o: &Vector3<f64>,
+        d: &Vector3<f64>,
+    ) -> Option<(f64, Vector2<f64>, Vector3<f64>, u64)> {
+        let mut best: Option<(f64, Vector2<f64>, Vector3<f64>, u64)> = None;
+        let mut consider = |t: f64, uv: Vector2<f64>, n: Vector3<f64>, id: u64| {
+            if t > 1e-6 && best.is_none_or(|b| t < b.0) {
+                best = Some((t, uv, n, id));
+            }
+        };
+        if d.y.abs() > 1e-12 {
+            let t = (self.ground_y - o.y) / d.y;
+            let p = o + d * t;
+            consider(t, Vector2::new(p.x, p.z), Vector3::new(0.0, -1.0, 0.0), 1);
+        }
+        if d.z.abs() > 1e-12 {
+            let t = (self.wall_z - o.z) / d.z;
+            let p = o + d * t;
+            if p.y <= self.ground_y {
+                consider(t, Vector2::new(p.x, p.y), Vector3::new(0.0, 0.0, -1.0), 2);
+            }
+        }
+        for (k, b) in self.boxes.iter().enumerate() {
+            // Slab method.
+            let (mut t0, mut t1, mut axis) = (f64::NEG_INFINITY, f64::INFINITY, 0);
+            for a in 0..3 {
+                if d[a].abs() < 1e-12 {
+                    if o[a] < b.min[a] || o[a] > b.max[a] {
+                        t0 = f64::INFINITY;
+                    }
+                    continue;
+                }
+                let (mut ta, mut tb) = ((b.min[a] - o[a]) / d[a], (b.max[a] - o[a]) / d[a]);
+                if ta > tb {
+                    std::mem::swap(&mut ta, &mut tb);
+                }
+                if ta > t0 {
+                    t0 = ta;
+                    axis = a;
+                }
+                t1 = t1.min(tb);
+            }
+            if t0 <= t1 && t0 > 1e-6 {
+                let p = o + d * t0;
+                let mut n = Vector3::zeros();
+                n[axis] = -d[axis].signum();
+                let uv = match axis {
+                    0 => Vector2::new(p.y, p.z),
+                    1 => Vector2::new(p.x, p.z),
+                    _ => Vector2::new(p.x, p.y),
+                };
+                consider(t0, uv, n, 10 + 3 * k as u64 + axis as u64);
+            }
+        }
+        best
+    }
+
+    /// Renders a grey image (row-major, [0, 1]) of `width x height` from `cam_from_world`,
+    /// with 2x2 supersampling.
+    pub fn render(&self, camera: &Camera, cam_from_world: &Rigid3) -> Vec<f32> {
+        let (w, h) = (camera.width as usize, camera.height as usize);
+        let world_from_cam = cam_from_world.inverse();
+        let o = world_from_cam.translation;
+        let light = Vector3::new(0.3, -1.0, -0.4).normalize();
+        let mut out = vec![0f32; w * h];
+        for y in 0..h {
+            for x in 0..w {
+                let mut acc = 0.0;
+                for (sx, sy) in [(0.25, 0.25), (0.75, 0.25), (0.25, 0.75), (0.75, 0.75)] {
+                    let px = Vector2::new(x as f64 + sx, y as f64 + sy);
+                    let Ok(b) = camera.unproject_bearing(&px) else {
+                        continue;
+                    };
+                    let d = world_from_cam.rotation * b;
+                    acc += match self.intersect(&o, &d) {
+                        Some((_, uv, n, id)) => {
+                            let shade = 0.55 + 0.45 * n.dot(&-light).max(0.0);
+                            (0.1 + 0.85 * texture(uv, id)) * shade
+                        }
+                        None => 0.9, // sky
+                    };
+                }
+                out[y * w + x] = (acc / 4.0) as f32;
+            }
+        }
+        out
+    }
+}
+
+/// `n` cameras on an arc of `arc_deg` degrees around the scene, radius 8, looking at its centre.
+pub fn demo_cameras(n: usize, arc_deg: f64) -> Vec<Rigid3> {
+    let target = Vector3::new(0.0, 0.7, 1.0);
+    (0..n)
+        .map(|i| {
+            let a = if n > 1 {
+                (i as f64 / (n - 1) as f64 - 0.5) * arc_deg.to_radians()
+            } else {
+                0.0
+            };
+            let c = Vector3::new(
+                8.0 * a.sin(),
+                -1.2 + 0.1 * (i % 3) as f64,
+                1.0 - 8.0 * a.cos(),
+            );
+            let z = (target - c).normalize();
+            let x = Vector3::new(0.0, 1.0, 0.0).cross(&z).normalize();
+            let y = z.cross(&x);
+            let r = nalgebra::Matrix3::from_rows(&[x.transpose(), y.transpose(), z.transpose()]);
+            Rigid3::from_rt(&r, &(-(r * c)))
+        })
+        .collect()
+}
