@@ -353,6 +353,14 @@ fn detect(octaves: &[Octave], s: usize, opt: &SiftOptions) -> Vec<Extremum> {
         .collect()
 }
 
+/// `exp(inv (c + d - centre)^2)` for the integer offsets `d` in `-radius..=radius` around
+/// the pixel `c`: one axis of a separable Gaussian window.
+fn gaussian_profile(centre: f32, c: isize, radius: isize, inv: f32) -> Vec<f32> {
+    (-radius..=radius)
+        .map(|d| (((c + d) as f32 - centre).powi(2) * inv).exp())
+        .collect()
+}
+
 /// Dominant orientations (radians) of an extremum: peaks of a 36-bin histogram
 /// above 80 % of its maximum, parabolically interpolated.
 fn orientations(g: &GradientMap, x: f32, y: f32, sigma: f32, max: usize) -> Vec<f32> {
@@ -363,14 +371,10 @@ fn orientations(g: &GradientMap, x: f32, y: f32, sigma: f32, max: usize) -> Vec<
     let mut hist = [0f32; BINS];
     // The Gaussian weight is separable: one exp per row and per column.
     let inv = -1.0 / (2.0 * sw * sw);
-    let wx: Vec<f32> = (-radius..=radius)
-        .map(|d| ((xi + d) as f32 - x).powi(2) * inv)
-        .map(f32::exp)
-        .collect();
-    let wy: Vec<f32> = (-radius..=radius)
-        .map(|d| ((yi + d) as f32 - y).powi(2) * inv)
-        .map(f32::exp)
-        .collect();
+    let (wx, wy) = (
+        gaussian_profile(x, xi, radius, inv),
+        gaussian_profile(y, yi, radius, inv),
+    );
     for dy in -radius..=radius {
         for dx in -radius..=radius {
             let (px, py) = (xi + dx, yi + dy);
@@ -425,14 +429,10 @@ fn descriptor(g: &GradientMap, x: f32, y: f32, sigma: f32, angle: f32, root: boo
     // exp(-(rx^2 + ry^2) / (2 (D/2)^2)) in bin units is rotation invariant, hence
     // separable in the unrotated offsets: one exp per row and per column.
     let inv = -1.0 / (2.0 * (0.5 * D as f32).powi(2) * hist_width * hist_width);
-    let wx: Vec<f32> = (-radius..=radius)
-        .map(|d| ((xi + d) as f32 - x).powi(2) * inv)
-        .map(f32::exp)
-        .collect();
-    let wy: Vec<f32> = (-radius..=radius)
-        .map(|d| ((yi + d) as f32 - y).powi(2) * inv)
-        .map(f32::exp)
-        .collect();
+    let (wx, wy) = (
+        gaussian_profile(x, xi, radius, inv),
+        gaussian_profile(y, yi, radius, inv),
+    );
     let angle_scale = N as f32 / std::f32::consts::TAU;
     for dy in -radius..=radius {
         let py = yi + dy;
