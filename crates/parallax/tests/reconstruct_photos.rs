@@ -1,7 +1,7 @@
 //! `parallax reconstruct` on real photos (Strecha, quarter resolution), scored
 //! against the ground truth; determinism, resumption and bad input.
 
-use nalgebra::{Matrix3, Quaternion, UnitQuaternion, Vector3};
+use nalgebra::{Quaternion, UnitQuaternion, Vector3};
 use serde_json::Value;
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -111,7 +111,6 @@ fn fountain_quarter_all_registered_and_accurate() {
         errs.iter().cloned().fold(0.0, f64::max) * 1e3
     );
     assert!(mean < 0.008, "mean centre error {mean} m");
-    let _ = Matrix3::<f64>::identity();
     // A rerun resumes from the database and gives the same model.
     let before = std::fs::read(out.join("sparse/0/points3D.txt")).unwrap();
     let (ok, _, err) = reconstruct(&set.join("images"), &out, &["--camera", &cam]);

@@ -2,7 +2,7 @@
 //! random instances, each required to recover the truth to 1e-9 (relative).
 
 use nalgebra::{Matrix3, Matrix3x4, Vector2, Vector3};
-use parallax_geometry::{angle_between_deg, skew, Camera, CameraModel, Rigid3};
+use parallax_geometry::{angle_between_deg, Camera, CameraModel, Rigid3};
 use parallax_solvers::*;
 use parallax_synthetic as synth;
 use synth::{Layout, TwoViewOptions};
@@ -528,5 +528,4 @@ fn degenerate_inputs_are_rejected() {
         &[Vector3::x(); 3]
     )
     .is_empty());
-    let _ = skew(&Vector3::x());
 }
