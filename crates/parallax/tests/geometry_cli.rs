@@ -101,13 +101,7 @@ fn essential_fundamental_homography_pnp() {
     assert!((t.norm() - 1.0).abs() < 1e-9);
     assert!(t.dot(&s.cam2_from_cam1.translation.normalize()) > 0.999);
     let e = mat(&j["E"]);
-    assert!(
-        (e.normalize()
-            - (nalgebra::Matrix3::from_fn(|_, _| 0.0) + parallax_geometry::skew(&t) * r)
-                .normalize())
-        .norm()
-            < 1e-9
-    );
+    assert!((e.normalize() - (parallax_geometry::skew(&t) * r).normalize()).norm() < 1e-9);
     let n = j["num_inliers"].as_u64().unwrap() as usize;
     assert_eq!(j["inliers"].as_array().unwrap().len(), n);
     assert!(

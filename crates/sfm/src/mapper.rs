@@ -138,6 +138,8 @@ struct State<'a> {
     poses: Vec<Option<Rigid3>>,
     /// Point of each track, if triangulated.
     track_point: Vec<Option<usize>>,
+    /// Track of each point (the inverse of `track_point`).
+    point_track: Vec<usize>,
     points: Vec<Option<Point3D>>,
     order: Vec<usize>,
     /// Tracks of each image feature.
@@ -241,6 +243,7 @@ impl State<'_> {
             }
             if let Some(p) = self.triangulate_track(t) {
                 self.track_point[k] = Some(self.points.len());
+                self.point_track.push(k);
                 self.points.push(Some(p));
                 added += 1;
             }
@@ -426,9 +429,7 @@ impl State<'_> {
             {
                 self.points[pid] = None;
                 // The track may be triangulated again later from better poses.
-                if let Some(k) = self.track_point.iter().position(|t| *t == Some(pid)) {
-                    self.track_point[k] = None;
-                }
+                self.track_point[self.point_track[pid]] = None;
                 continue;
             }
             let err = keep
@@ -522,6 +523,7 @@ pub fn incremental_mapping(
             cameras: cams.clone(),
             poses: vec![None; n],
             track_point: vec![None; tracks.len()],
+            point_track: Vec::new(),
             points: Vec::new(),
             order: vec![init.i, init.j],
             feature_track: feature_track.clone(),
