@@ -144,3 +144,217 @@ pub fn write_binary(dir: &Path, m: &ColmapModel) -> std::io::Result<()> {
     }
     crate::write_atomic(&dir.join("points3D.bin"), &b)
 }
+
+/// Why a COLMAP model could not be read: the file and what is wrong with it.
+#[derive(Debug, thiserror::Error)]
+pub enum ModelReadError {
+    #[error("{path}: {source}")]
+    Io {
+        path: String,
+        source: std::io::Error,
+    },
+    #[error("{path}:{line}: {why}")]
+    Format {
+        path: String,
+        line: usize,
+        why: String,
+    },
+}
+
+/// Reads a COLMAP text model (`cameras.txt`, `images.txt`, `points3D.txt`) from `dir`.
+pub fn read_text(dir: &Path) -> Result<ColmapModel, ModelReadError> {
+    let read = |name: &str| -> Result<(String, String), ModelReadError> {
+        let p = dir.join(name);
+        let path = p.display().to_string();
+        std::fs::read_to_string(&p)
+            .map(|s| (path.clone(), s))
+            .map_err(|source| ModelReadError::Io { path, source })
+    };
+    fn bad(path: &str, line: usize, why: impl Into<String>) -> ModelReadError {
+        ModelReadError::Format {
+            path: path.to_string(),
+            line,
+            why: why.into(),
+        }
+    }
+    fn num<T: std::str::FromStr>(path: &str, line: usize, s: &str) -> Result<T, ModelReadError> {
+        s.parse()
+            .map_err(|_| bad(path, line, format!("'{s}' is not a number")))
+    }
+    // Data lines with their 1-based line numbers.
+    fn data_lines(text: &str) -> impl Iterator<Item = (usize, &str)> {
+        text.lines()
+            .enumerate()
+            .map(|(k, l)| (k + 1, l.trim()))
+            .filter(|(_, l)| !l.starts_with('#'))
+    }
+
+    let (path, text) = read("cameras.txt")?;
+    let mut cameras = Vec::new();
+    for (ln, l) in data_lines(&text).filter(|(_, l)| !l.is_empty()) {
+        let f: Vec<&str> = l.split_whitespace().collect();
+        if f.len() < 4 {
+            return Err(bad(
+                &path,
+                ln,
+                "expected CAMERA_ID MODEL WIDTH HEIGHT PARAMS[]",
+            ));
+        }
+        let params = f[4..]
+            .iter()
+            .map(|s| num::<f64>(&path, ln, s))
+            .collect::<Result<Vec<_>, _>>()?;
+        let model = parallax_geometry::CameraModel::ALL
+            .into_iter()
+            .find(|m| m.name() == f[1])
+            .ok_or_else(|| bad(&path, ln, format!("unsupported camera model {}", f[1])))?;
+        let cam = Camera::new(model, num(&path, ln, f[2])?, num(&path, ln, f[3])?, &params)
+            .map_err(|e| bad(&path, ln, e.to_string()))?;
+        cameras.push((num(&path, ln, f[0])?, cam));
+    }
+
+    let (path, text) = read("images.txt")?;
+    let mut images = Vec::new();
+    // Two lines per image; the second (points) may be empty.
+    let mut lines = text
+        .lines()
+        .enumerate()
+        .map(|(k, l)| (k + 1, l.trim()))
+        .filter(|(_, l)| !l.starts_with('#'));
+    while let Some((ln, l)) = lines.next() {
+        if l.is_empty() {
+            continue;
+        }
+        let f: Vec<&str> = l.split_whitespace().collect();
+        if f.len() < 10 {
+            return Err(bad(
+                &path,
+                ln,
+                "expected IMAGE_ID QW QX QY QZ TX TY TZ CAMERA_ID NAME",
+            ));
+        }
+        let v = f[1..8]
+            .iter()
+            .map(|s| num::<f64>(&path, ln, s))
+            .collect::<Result<Vec<_>, _>>()?;
+        let q = nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(
+            v[0], v[1], v[2], v[3],
+        ));
+        let cam_from_world = Rigid3 {
+            rotation: q,
+            translation: Vector3::new(v[4], v[5], v[6]),
+        };
+        let (ln2, pts) = lines.next().unwrap_or((ln + 1, ""));
+        let p: Vec<&str> = pts.split_whitespace().collect();
+        if !p.len().is_multiple_of(3) {
+            return Err(bad(&path, ln2, "POINTS2D must be triples X Y POINT3D_ID"));
+        }
+        let mut points2d = Vec::with_capacity(p.len() / 3);
+        for c in p.chunks(3) {
+            let id: i64 = num(&path, ln2, c[2])?;
+            points2d.push((
+                Vector2::new(num(&path, ln2, c[0])?, num(&path, ln2, c[1])?),
+                (id >= 0).then_some(id as u64),
+            ));
+        }
+        images.push(ColmapImage {
+            id: num(&path, ln, f[0])?,
+            camera_id: num(&path, ln, f[8])?,
+            name: f[9..].join(" "),
+            cam_from_world,
+            points2d,
+        });
+    }
+
+    let (path, text) = read("points3D.txt")?;
+    let mut points = Vec::new();
+    for (ln, l) in data_lines(&text).filter(|(_, l)| !l.is_empty()) {
+        let f: Vec<&str> = l.split_whitespace().collect();
+        if f.len() < 8 || !(f.len() - 8).is_multiple_of(2) {
+            return Err(bad(
+                &path,
+                ln,
+                "expected POINT3D_ID X Y Z R G B ERROR TRACK[] as (IMAGE_ID, POINT2D_IDX)",
+            ));
+        }
+        let track = f[8..]
+            .chunks(2)
+            .map(|c| Ok((num(&path, ln, c[0])?, num(&path, ln, c[1])?)))
+            .collect::<Result<Vec<_>, ModelReadError>>()?;
+        points.push(ColmapPoint {
+            id: num(&path, ln, f[0])?,
+            xyz: Vector3::new(
+                num(&path, ln, f[1])?,
+                num(&path, ln, f[2])?,
+                num(&path, ln, f[3])?,
+            ),
+            rgb: [
+                num(&path, ln, f[4])?,
+                num(&path, ln, f[5])?,
+                num(&path, ln, f[6])?,
+            ],
+            error: num(&path, ln, f[7])?,
+            track,
+        });
+    }
+    Ok(ColmapModel {
+        cameras,
+        images,
+        points,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn text_round_trip_and_errors() {
+        let cam = Camera::new(
+            parallax_geometry::CameraModel::SimpleRadial,
+            640,
+            480,
+            &[500.0, 320.0, 240.0, 0.01],
+        )
+        .unwrap();
+        let pose = Rigid3::from_rt(
+            &parallax_geometry::rotation::exp_so3(&Vector3::new(0.1, -0.2, 0.3)),
+            &Vector3::new(1.0, 2.0, 3.0),
+        );
+        let m = ColmapModel {
+            cameras: vec![(1, cam)],
+            images: vec![ColmapImage {
+                id: 7,
+                camera_id: 1,
+                name: "a b.jpg".into(),
+                cam_from_world: pose,
+                points2d: vec![
+                    (Vector2::new(1.5, 2.5), Some(1)),
+                    (Vector2::new(3.0, 4.0), None),
+                ],
+            }],
+            points: vec![ColmapPoint {
+                id: 1,
+                xyz: Vector3::new(0.5, -0.25, 4.0),
+                rgb: [1, 2, 3],
+                error: 0.25,
+                track: vec![(7, 0)],
+            }],
+        };
+        let dir = tempfile::tempdir().unwrap();
+        write_text(dir.path(), &m).unwrap();
+        let r = read_text(dir.path()).unwrap();
+        assert_eq!(r.cameras[0].1.params(), m.cameras[0].1.params());
+        assert_eq!(r.images[0].name, "a b.jpg");
+        assert_eq!(r.images[0].points2d[1].1, None);
+        assert!((r.images[0].cam_from_world.center() - pose.center()).norm() < 1e-12);
+        assert_eq!(r.points[0].track, vec![(7, 0)]);
+        assert_eq!(r.points[0].rgb, [1, 2, 3]);
+        std::fs::write(dir.path().join("points3D.txt"), "1 0 0 x 1 2 3 0.5\n").unwrap();
+        let e = read_text(dir.path()).err().unwrap().to_string();
+        assert!(e.contains("points3D.txt:1") && e.contains("'x'"), "{e}");
+        std::fs::remove_file(dir.path().join("cameras.txt")).unwrap();
+        let e = read_text(dir.path()).err().unwrap().to_string();
+        assert!(e.contains("cameras.txt"), "{e}");
+    }
+}

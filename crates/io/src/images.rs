@@ -155,3 +155,49 @@ pub fn save_gray_png(
         .map_err(std::io::Error::other)?;
     crate::write_atomic(path, buf.get_ref())
 }
+
+impl RgbImage {
+    /// A box-filtered copy whose longer side is at most `max_side` pixels.
+    pub fn thumbnail(&self, max_side: usize) -> RgbImage {
+        let long = self.width.max(self.height).max(1);
+        let f = long.div_ceil(max_side.max(1)).max(1);
+        let (w, h) = (self.width.div_ceil(f), self.height.div_ceil(f));
+        let mut data = Vec::with_capacity(w * h);
+        for y in 0..h {
+            for x in 0..w {
+                let mut s = [0u32; 3];
+                let mut n = 0u32;
+                for yy in y * f..((y + 1) * f).min(self.height) {
+                    for xx in x * f..((x + 1) * f).min(self.width) {
+                        let p = self.data[yy * self.width + xx];
+                        for k in 0..3 {
+                            s[k] += p[k] as u32;
+                        }
+                        n += 1;
+                    }
+                }
+                data.push(std::array::from_fn(|k| (s[k] / n.max(1)) as u8));
+            }
+        }
+        RgbImage {
+            width: w,
+            height: h,
+            data,
+        }
+    }
+
+    /// JPEG encoding at `quality` (1–100).
+    pub fn to_jpeg(&self, quality: u8) -> Vec<u8> {
+        let mut out = Vec::new();
+        let raw: Vec<u8> = self.data.iter().flatten().copied().collect();
+        let mut enc = image::codecs::jpeg::JpegEncoder::new_with_quality(&mut out, quality);
+        // Encoding a well-formed in-memory buffer cannot fail.
+        let _ = enc.encode(
+            &raw,
+            self.width as u32,
+            self.height as u32,
+            image::ExtendedColorType::Rgb8,
+        );
+        out
+    }
+}

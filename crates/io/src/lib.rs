@@ -5,9 +5,12 @@
 pub mod bal;
 pub mod colmap;
 pub mod exif;
+pub mod gltf;
 pub mod images;
+pub mod nerfstudio;
 pub mod ply;
 pub mod store;
+pub mod strecha;
 
 pub use exif::ExifInfo;
 pub use images::{

@@ -211,6 +211,44 @@ impl Database {
         Ok(rows)
     }
 
+    /// Number of stored keypoints per image id.
+    pub fn keypoint_counts(&self) -> Result<Vec<(i64, usize)>, StoreError> {
+        let mut st = self
+            .conn
+            .prepare("SELECT image_id, rows FROM keypoints ORDER BY image_id")
+            .map_err(|e| self.sql(e))?;
+        let rows = st
+            .query_map([], |r| {
+                Ok((r.get::<_, i64>(0)?, r.get::<_, i64>(1)? as usize))
+            })
+            .map_err(|e| self.sql(e))?
+            .collect::<Result<Vec<_>, _>>()
+            .map_err(|e| self.sql(e))?;
+        Ok(rows)
+    }
+
+    /// Every verified pair without its matches: (id1, id2, configuration, inliers), id1 < id2.
+    pub fn two_view_summaries(&self) -> Result<Vec<(i64, i64, String, usize)>, StoreError> {
+        let mut st = self
+            .conn
+            .prepare("SELECT pair_id, config, rows FROM two_view_geometries ORDER BY pair_id")
+            .map_err(|e| self.sql(e))?;
+        let rows = st
+            .query_map([], |r| {
+                let id = r.get::<_, i64>(0)?;
+                Ok((
+                    id / 2147483647,
+                    id % 2147483647,
+                    r.get::<_, String>(1)?,
+                    r.get::<_, i64>(2)? as usize,
+                ))
+            })
+            .map_err(|e| self.sql(e))?
+            .collect::<Result<Vec<_>, _>>()
+            .map_err(|e| self.sql(e))?;
+        Ok(rows)
+    }
+
     /// The features of an image.
     pub fn features(&self, image_id: i64) -> Result<Features, StoreError> {
         let corrupt = |why: String| StoreError::Corrupt {

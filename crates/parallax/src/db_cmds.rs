@@ -59,8 +59,8 @@ fn bar(len: u64, what: &str) -> ProgressBar {
 pub struct FeatureRun {
     pub extracted: usize,
     pub reused: usize,
-    /// Files that could not be used, with the reason.
-    pub failures: Vec<String>,
+    /// Files that could not be used: (file name, reason).
+    pub failures: Vec<(String, String)>,
 }
 
 pub fn features(a: FeaturesArgs) -> Result<()> {
@@ -72,8 +72,8 @@ pub fn features(a: FeaturesArgs) -> Result<()> {
         },
     };
     let r = extract_all(&a.image_dir, &a.database, &opt)?;
-    for f in &r.failures {
-        eprintln!("warning: skipped: {f}");
+    for (_, why) in &r.failures {
+        eprintln!("warning: skipped: {why}");
     }
     println!(
         "features: {} images extracted, {} already in {}, {} skipped",
@@ -93,6 +93,22 @@ pub fn extract_all(
 ) -> Result<FeatureRun> {
     let images = parallax_io::list_images(image_dir)
         .with_context(|| format!("cannot list {}", image_dir.display()))?;
+    // Say which files are not read at all (hidden files and folders aside).
+    let mut others: Vec<String> = std::fs::read_dir(image_dir)
+        .with_context(|| format!("cannot list {}", image_dir.display()))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.is_file() && !parallax_io::is_image_path(p))
+        .filter_map(|p| p.file_name().map(|n| n.to_string_lossy().to_string()))
+        .filter(|n| !n.starts_with('.'))
+        .collect();
+    others.sort();
+    if !others.is_empty() {
+        eprintln!(
+            "warning: skipped {} file(s) that are not images (by extension): {}",
+            others.len(),
+            others.join(", ")
+        );
+    }
     if images.is_empty() {
         bail!(
             "{}: no images (JPEG, PNG, TIFF, BMP, PGM/PPM) in this folder",
@@ -114,7 +130,7 @@ pub fn extract_all(
     };
     let skipped = images.len() - todo.len();
     let pb = bar(todo.len() as u64, "features");
-    let failures: Vec<String> = todo
+    let failures: Vec<(String, String)> = todo
         .par_iter()
         .filter_map(|p| {
             let name = p.file_name().unwrap().to_string_lossy().to_string();
@@ -133,7 +149,7 @@ pub fn extract_all(
             pb.inc(1);
             match r {
                 Ok(_) => None,
-                Err(e) => Some(format!("{e:#}")),
+                Err(e) => Some((name, format!("{e:#}"))),
             }
         })
         .collect();
@@ -142,7 +158,7 @@ pub fn extract_all(
         bail!(
             "no image of {} could be read ({})",
             image_dir.display(),
-            failures.first().cloned().unwrap_or_default()
+            failures.first().map(|f| f.1.clone()).unwrap_or_default()
         );
     }
     Ok(FeatureRun {

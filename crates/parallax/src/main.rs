@@ -6,6 +6,7 @@ mod demo_cmd;
 mod extract;
 mod geometry_cmd;
 mod reconstruct_cmd;
+mod report_cmd;
 mod textio;
 mod two_view_cmd;
 
@@ -40,6 +41,8 @@ enum Command {
     BundleAdjust(bundle_cmd::BundleArgs),
     /// The whole pipeline: a folder of photos in, camera poses and a sparse model out.
     Reconstruct(reconstruct_cmd::ReconstructArgs),
+    /// (Re)build the HTML report and the glTF / nerfstudio exports of a reconstruction.
+    Report(report_cmd::ReportArgs),
     /// Render a synthetic scene, reconstruct it and check the errors against the truth.
     Demo(demo_cmd::DemoArgs),
 }
@@ -78,6 +81,7 @@ fn main() -> ExitCode {
         Command::Match(args) => db_cmds::matches(args),
         Command::BundleAdjust(args) => bundle_cmd::run(args),
         Command::Reconstruct(args) => reconstruct_cmd::run(args),
+        Command::Report(args) => report_cmd::run(args),
         Command::Demo(args) => demo_cmd::run(args),
     };
     match result {

@@ -83,8 +83,8 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
     // 1. Features.
     let t = Instant::now();
     let fr = extract_all(&a.image_dir, &db_path, &opt)?;
-    for f in &fr.failures {
-        eprintln!("warning: skipped: {f}");
+    for (_, why) in &fr.failures {
+        eprintln!("warning: skipped: {why}");
     }
     let t_features = t.elapsed().as_secs_f64();
     // 2. Matching and verification.
@@ -206,11 +206,11 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
         seed: a.seed,
         ..Default::default()
     };
-    let report = incremental_mapping(&images, &cameras, &pairs, &tracks, &mopt);
+    let mapped = incremental_mapping(&images, &cameras, &pairs, &tracks, &mopt);
     let t_mapping = t.elapsed().as_secs_f64();
     // 4. Export.
     let t = Instant::now();
-    for (k, m) in report.models.iter().enumerate() {
+    for (k, m) in mapped.models.iter().enumerate() {
         let dir = a.output.join("sparse").join(k.to_string());
         let model = colmap_model(m, &images, &a.image_dir);
         parallax_io::colmap::write_text(&dir, &model)
@@ -229,7 +229,7 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
     }
     let t_export = t.elapsed().as_secs_f64();
     let total = t_all.elapsed().as_secs_f64();
-    let models: Vec<serde_json::Value> = report
+    let models: Vec<serde_json::Value> = mapped
         .models
         .iter()
         .enumerate()
@@ -246,14 +246,20 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
             })
         })
         .collect();
-    let primary = report.models.first();
+    let primary = mapped.models.first();
     let summary = json!({
         "image_dir": a.image_dir.display().to_string(),
         "num_images": images.len(),
         "num_registered": primary.map_or(0, |m| m.num_registered()),
         "registered": primary.map(|m| m.order.iter().map(|&i| images[i].name.clone()).collect::<Vec<_>>()).unwrap_or_default(),
-        "unregistered": report.unregistered.iter().map(|(i, why)| json!({"name": images[*i].name, "reason": why})).collect::<Vec<_>>(),
-        "skipped_files": fr.failures,
+        "unregistered": mapped.unregistered.iter().map(|(i, why)| json!({"name": images[*i].name, "reason": why})).collect::<Vec<_>>(),
+        "skipped_files": fr.failures.iter().map(|f| f.1.clone()).collect::<Vec<_>>(),
+        "skipped": fr.failures.iter().map(|(n, why)| json!({"name": n, "reason": why})).collect::<Vec<_>>(),
+        "images": images_db.iter().map(|(_, n, w, h)| json!({"name": n, "width": w, "height": h})).collect::<Vec<_>>(),
+        "no_model_reason": if primary.is_none() { json!(format!("no image pair had enough verified inliers and triangulation angle to start from ({} images, {} verified pairs)", images.len(), pairs.iter().filter(|p| !matches!(p.configuration, Configuration::Unrelated | Configuration::Degenerate)).count())) } else { json!(null) },
+        "command_line": command_line(),
+        "version": env!("CARGO_PKG_VERSION"),
+        "threads": rayon::current_num_threads(),
         "num_points": primary.map_or(0, |m| m.points.len()),
         "num_observations": primary.map_or(0, |m| m.num_observations()),
         "mean_track_length": primary.map_or(0.0, |m| m.mean_track_length()),
@@ -269,17 +275,20 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
         &a.output.join("summary.json"),
         serde_json::to_string_pretty(&summary)?.as_bytes(),
     )?;
+    let t = Instant::now();
+    let report = crate::report_cmd::write_report(&a.output, None)?;
+    let t_report = t.elapsed().as_secs_f64();
     match primary {
         Some(m) => println!(
             "reconstruct: {} of {} images registered in the primary model (sparse/0){}, {} points, {} observations, mean track length {:.2}, mean reprojection error {:.3} px; {} unregistered; {:.1} s (features {:.1}, matching {:.1}, mapping {:.1}).",
             m.num_registered(),
             images.len(),
-            if report.models.len() > 1 { format!(" and {} more model(s)", report.models.len() - 1) } else { String::new() },
+            if mapped.models.len() > 1 { format!(" and {} more model(s)", mapped.models.len() - 1) } else { String::new() },
             m.points.len(),
             m.num_observations(),
             m.mean_track_length(),
             m.mean_reprojection_error(&images),
-            report.unregistered.len(),
+            mapped.unregistered.len(),
             total,
             t_features,
             t_matching,
@@ -291,9 +300,10 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
             a.output.join("summary.json").display()
         ),
     }
-    for (i, why) in &report.unregistered {
+    for (i, why) in &mapped.unregistered {
         eprintln!("warning: {} not registered: {why}", images[*i].name);
     }
+    println!("report: {} ({t_report:.1} s)", report.display());
     Ok(primary.map(|m| PrimaryModel {
         poses: m
             .order
@@ -366,4 +376,18 @@ fn colmap_model(m: &Reconstruction, images: &[MapperImage], image_dir: &Path) ->
             })
             .collect(),
     }
+}
+
+/// The command line as typed (arguments with spaces quoted), for the summary and report.
+fn command_line() -> String {
+    std::env::args()
+        .map(|a| {
+            if a.contains(char::is_whitespace) || a.is_empty() {
+                format!("'{a}'")
+            } else {
+                a
+            }
+        })
+        .collect::<Vec<_>>()
+        .join(" ")
 }

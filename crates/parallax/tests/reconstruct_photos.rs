@@ -111,6 +111,39 @@ fn fountain_quarter_all_registered_and_accurate() {
         errs.iter().cloned().fold(0.0, f64::max) * 1e3
     );
     assert!(mean < 0.008, "mean centre error {mean} m");
+    // The report, the glTF model and nerfstudio's transforms.json.
+    let html = std::fs::read_to_string(out.join("report.html")).unwrap();
+    assert_eq!(html.matches("<tr id=\"img-").count(), 11);
+    assert!(!html.contains("src=\"http") && !html.contains("href=\"http"));
+    let glb = std::fs::read(out.join("model.glb")).unwrap();
+    assert_eq!(&glb[..4], b"glTF");
+    assert_eq!(
+        u32::from_le_bytes(glb[8..12].try_into().unwrap()) as usize,
+        glb.len()
+    );
+    let t: Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("transforms.json")).unwrap())
+            .unwrap();
+    let frames = t["frames"].as_array().unwrap();
+    assert_eq!(frames.len(), 11);
+    for f in frames {
+        let p = out.join(f["file_path"].as_str().unwrap());
+        assert!(p.is_file(), "{}", p.display());
+    }
+    assert_eq!(t["camera_model"], "OPENCV");
+    let o = Command::new(env!("CARGO_BIN_EXE_parallax"))
+        .args(["report", out.to_str().unwrap(), "--gt"])
+        .arg(set.join("gt"))
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let html = std::fs::read_to_string(out.join("report.html")).unwrap();
+    assert!(html.contains("Accuracy against ground truth"));
+    assert_eq!(
+        html.matches("<td>yes</td>").count(),
+        11,
+        "every image used in the alignment"
+    );
     // A rerun resumes from the database and gives the same model.
     let before = std::fs::read(out.join("sparse/0/points3D.txt")).unwrap();
     let (ok, _, err) = reconstruct(&set.join("images"), &out, &["--camera", &cam]);
@@ -168,7 +201,10 @@ fn bad_input_folders() {
     std::fs::write(mixed.join("readme.txt"), b"hello").unwrap();
     let (ok, stdout, err) = reconstruct(&mixed, &tmp.path().join("o2"), &[]);
     assert!(ok, "{err}");
-    assert!(err.contains("broken.jpg"), "{err}");
+    assert!(
+        err.contains("broken.jpg") && err.contains("readme.txt"),
+        "{err}"
+    );
     assert!(stdout.contains("3 of 3 images registered"), "{stdout}");
     // Unrelated scenes: separate models or none, each image accounted for.
     let unrelated = tmp.path().join("unrelated");
@@ -225,4 +261,39 @@ fn demo_reconstructs_the_synthetic_scene() {
         j["mean_reprojection_error_px"].as_f64().unwrap() < 0.5,
         "{j}"
     );
+}
+
+#[test]
+fn report_without_a_model_or_without_points() {
+    let tmp = tempfile::tempdir().unwrap();
+    let run = |dir: &Path| {
+        Command::new(env!("CARGO_BIN_EXE_parallax"))
+            .arg("report")
+            .arg(dir)
+            .output()
+            .unwrap()
+    };
+    let o = run(tmp.path());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && err.contains("no model"), "{err}");
+    // A model whose points were all filtered: the report still opens and says why.
+    let m = tmp.path().join("sparse/0");
+    std::fs::create_dir_all(&m).unwrap();
+    std::fs::write(m.join("cameras.txt"), "1 PINHOLE 100 80 90 90 50 40\n").unwrap();
+    std::fs::write(
+        m.join("images.txt"),
+        "1 1 0 0 0 0 0 0 1 a.jpg\n\n2 1 0 0 0 -1 0 0 1 b.jpg\n\n",
+    )
+    .unwrap();
+    std::fs::write(m.join("points3D.txt"), "").unwrap();
+    let o = run(tmp.path());
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let html = std::fs::read_to_string(tmp.path().join("report.html")).unwrap();
+    assert!(html.contains("The model has no 3D points"), "says why");
+    assert_eq!(html.matches("<tr id=\"img-").count(), 2);
+    // A broken model file is named with its line.
+    std::fs::write(m.join("images.txt"), "1 1 0 0 0 0 0 0\n").unwrap();
+    let o = run(tmp.path());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && err.contains("images.txt:1"), "{err}");
 }

@@ -1,0 +1,342 @@
+//! `parallax report OUT_DIR [--gt GT_DIR]`: (re)builds `OUT_DIR/report.html` from the
+//! outputs of a run (summary.json, sparse/0, database.db, the photos for thumbnails),
+//! and the exports other tools read: `model.glb` (glTF 2.0) and nerfstudio's
+//! `transforms.json`.
+
+use anyhow::{bail, Context, Result};
+use clap::Args;
+use parallax_io::colmap::ColmapModel;
+use parallax_io::Database;
+use parallax_report::{ImageRow, ReportInput};
+use rayon::prelude::*;
+use serde_json::Value;
+use std::collections::HashMap;
+use std::path::{Component, Path, PathBuf};
+
+#[derive(Args)]
+pub struct ReportArgs {
+    /// Output folder of `parallax reconstruct`.
+    pub output_dir: PathBuf,
+    /// Ground-truth cameras in Strecha's format (`NAME.camera` files).
+    #[arg(long)]
+    pub gt: Option<PathBuf>,
+}
+
+pub fn run(a: ReportArgs) -> Result<()> {
+    let path = write_report(&a.output_dir, a.gt.as_deref())?;
+    println!("report: {}", path.display());
+    Ok(())
+}
+
+/// Points beyond this many are subsampled in the viewer (the report stays mailable).
+const MAX_VIEWER_POINTS: usize = 120_000;
+
+/// `to` relative to the folder `from` when both resolve, else `to` as it is.
+fn relative_path(from: &Path, to: &Path) -> PathBuf {
+    let (Ok(from), Ok(to)) = (from.canonicalize(), to.canonicalize()) else {
+        return to.to_path_buf();
+    };
+    let a: Vec<Component> = from.components().collect();
+    let b: Vec<Component> = to.components().collect();
+    let common = a.iter().zip(&b).take_while(|(x, y)| x == y).count();
+    let mut p = PathBuf::new();
+    for _ in common..a.len() {
+        p.push("..");
+    }
+    for c in &b[common..] {
+        p.push(c.as_os_str());
+    }
+    p
+}
+
+/// Writes `model.glb` and `transforms.json` of a model into `out`.
+pub fn write_exports(out: &Path, model: &ColmapModel, image_dir: &Path) -> Result<()> {
+    let points: Vec<[f32; 3]> = model
+        .points
+        .iter()
+        .map(|p| [p.xyz.x as f32, p.xyz.y as f32, p.xyz.z as f32])
+        .collect();
+    let colors: Vec<[u8; 3]> = model.points.iter().map(|p| p.rgb).collect();
+    let lines = parallax_report::frustum_segments(model);
+    let glb = out.join("model.glb");
+    parallax_io::gltf::write_glb(
+        &glb,
+        &parallax_io::gltf::GltfScene {
+            points: &points,
+            colors: &colors,
+            lines: &lines,
+            line_color: [1.0, 0.55, 0.0],
+        },
+    )
+    .with_context(|| format!("cannot write {}", glb.display()))?;
+    let rel = relative_path(out, image_dir);
+    let t = parallax_io::nerfstudio::transforms_json(model, |name| {
+        rel.join(name).to_string_lossy().replace('\\', "/")
+    });
+    let tj = out.join("transforms.json");
+    parallax_io::write_atomic(&tj, serde_json::to_string_pretty(&t)?.as_bytes())
+        .with_context(|| format!("cannot write {}", tj.display()))?;
+    Ok(())
+}
+
+fn thumbnail(path: &Path, max_side: usize) -> Option<Vec<u8>> {
+    let img = parallax_io::load_rgb(path).ok()?;
+    Some(img.thumbnail(max_side).to_jpeg(80))
+}
+
+/// Builds the report of `out` and writes `out/report.html` atomically.
+pub fn write_report(out: &Path, gt_dir: Option<&Path>) -> Result<PathBuf> {
+    let summary_path = out.join("summary.json");
+    let model_dir = out.join("sparse").join("0");
+    let has_model = model_dir.join("images.txt").is_file();
+    if !summary_path.is_file() && !has_model {
+        bail!(
+            "{}: no model here (no sparse/0/images.txt and no summary.json); run `parallax reconstruct IMAGES -o {}` first",
+            out.display(),
+            out.display()
+        );
+    }
+    let summary: Value = if summary_path.is_file() {
+        let text = std::fs::read_to_string(&summary_path)
+            .with_context(|| format!("cannot read {}", summary_path.display()))?;
+        serde_json::from_str(&text)
+            .with_context(|| format!("{}: not valid JSON", summary_path.display()))?
+    } else {
+        Value::Null
+    };
+    let model = if has_model {
+        Some(parallax_io::colmap::read_text(&model_dir)?)
+    } else {
+        None
+    };
+    let gt = match gt_dir {
+        Some(d) => Some(parallax_io::strecha::read_dir(d).map_err(anyhow::Error::msg)?),
+        None => None,
+    };
+    let image_dir = summary["image_dir"].as_str().map(PathBuf::from);
+
+    // Rows: every input image (summary's list, else the database's, else the model's).
+    let mut rows: Vec<ImageRow> = Vec::new();
+    if let Some(list) = summary["images"].as_array() {
+        for im in list {
+            rows.push(ImageRow {
+                name: im["name"].as_str().unwrap_or_default().to_string(),
+                width: im["width"].as_u64().unwrap_or(0) as u32,
+                height: im["height"].as_u64().unwrap_or(0) as u32,
+                ..Default::default()
+            });
+        }
+    }
+    let db_path = out.join("database.db");
+    let db = if db_path.is_file() {
+        Some(Database::open(&db_path)?)
+    } else {
+        None
+    };
+    let mut db_names: HashMap<i64, String> = HashMap::new();
+    if let Some(db) = &db {
+        for (id, name, w, h) in db.images()? {
+            if !summary["images"].is_array() && !rows.iter().any(|r| r.name == name) {
+                rows.push(ImageRow {
+                    name: name.clone(),
+                    width: w as u32,
+                    height: h as u32,
+                    ..Default::default()
+                });
+            }
+            db_names.insert(id, name);
+        }
+    }
+    if let Some(m) = &model {
+        for im in &m.images {
+            if !rows.iter().any(|r| r.name == im.name) {
+                let cam = m.cameras.iter().find(|(id, _)| *id == im.camera_id);
+                rows.push(ImageRow {
+                    name: im.name.clone(),
+                    width: cam.map_or(0, |c| c.1.width),
+                    height: cam.map_or(0, |c| c.1.height),
+                    ..Default::default()
+                });
+            }
+        }
+    }
+    // Files that could not be read at all.
+    if let Some(sk) = summary["skipped"].as_array() {
+        for s in sk {
+            let name = s["name"].as_str().unwrap_or_default().to_string();
+            if !rows.iter().any(|r| r.name == name) {
+                rows.push(ImageRow {
+                    name,
+                    reason: Some(format!(
+                        "skipped: {}",
+                        s["reason"].as_str().unwrap_or("unreadable")
+                    )),
+                    ..Default::default()
+                });
+            }
+        }
+    }
+    rows.sort_by(|a, b| a.name.cmp(&b.name));
+    let row_of: HashMap<String, usize> = rows
+        .iter()
+        .enumerate()
+        .map(|(k, r)| (r.name.clone(), k))
+        .collect();
+    let registered: Vec<String> = model
+        .as_ref()
+        .map(|m| m.images.iter().map(|i| i.name.clone()).collect())
+        .unwrap_or_default();
+    let reasons: HashMap<String, String> = summary["unregistered"]
+        .as_array()
+        .map(|v| {
+            v.iter()
+                .map(|u| {
+                    (
+                        u["name"].as_str().unwrap_or_default().to_string(),
+                        u["reason"].as_str().unwrap_or_default().to_string(),
+                    )
+                })
+                .collect()
+        })
+        .unwrap_or_default();
+    for r in rows.iter_mut() {
+        if r.reason.is_some() {
+            continue;
+        }
+        if !registered.contains(&r.name) {
+            r.reason = Some(
+                reasons
+                    .get(&r.name)
+                    .cloned()
+                    .unwrap_or_else(|| "not in the primary model".to_string()),
+            );
+        }
+    }
+    // Database: features and verified pairs.
+    let mut pairs = Vec::new();
+    if let Some(db) = &db {
+        let counts: HashMap<i64, usize> = db.keypoint_counts()?.into_iter().collect();
+        for (id, name) in &db_names {
+            if let Some(&k) = row_of.get(name) {
+                rows[k].features = counts.get(id).copied();
+            }
+        }
+        for (a, b, config, inliers) in db.two_view_summaries()? {
+            if config == "unrelated" || inliers == 0 {
+                continue;
+            }
+            let (Some(na), Some(nb)) = (db_names.get(&a), db_names.get(&b)) else {
+                continue;
+            };
+            let (Some(&ra), Some(&rb)) = (row_of.get(na), row_of.get(nb)) else {
+                continue;
+            };
+            pairs.push((ra.min(rb), ra.max(rb), inliers));
+            for (r, other) in [(ra, nb), (rb, na)] {
+                rows[r].verified_pairs += 1;
+                if rows[r].best_pair.as_ref().is_none_or(|b| inliers > b.1) {
+                    rows[r].best_pair = Some((other.clone(), inliers));
+                }
+            }
+        }
+        pairs.sort();
+    }
+    // Thumbnails, in parallel.
+    if let Some(dir) = &image_dir {
+        let side = if rows.len() <= 100 { 320 } else { 160 };
+        let thumbs: Vec<Option<Vec<u8>>> = rows
+            .par_iter()
+            .map(|r| thumbnail(&dir.join(&r.name), side))
+            .collect();
+        for (r, t) in rows.iter_mut().zip(thumbs) {
+            r.thumbnail_jpeg = t;
+        }
+    }
+    // Notes: why there is no model, or no point.
+    let mut notes = Vec::new();
+    match &model {
+        None => notes.push(format!(
+            "No model: {}",
+            summary["no_model_reason"]
+                .as_str()
+                .unwrap_or("no image pair had enough verified inliers and parallax to start from")
+        )),
+        Some(m) if m.points.is_empty() => notes.push(
+            "The model has no 3D points: every triangulated point was removed by the reprojection-error and triangulation-angle filters (too little parallax or too few consistent matches).".to_string(),
+        ),
+        _ => {}
+    }
+    if let Some(n) = summary["models"]
+        .as_array()
+        .map(|v| v.len())
+        .filter(|&n| n > 1)
+    {
+        notes.push(format!(
+            "The images form {n} separate models; this report shows the primary one (sparse/0), the others are in sparse/1…"
+        ));
+    }
+    // The run.
+    let mut run = Vec::new();
+    let s = |k: &str| -> Option<String> {
+        match &summary[k] {
+            Value::Null => None,
+            Value::String(s) => Some(s.clone()),
+            v => Some(v.to_string()),
+        }
+    };
+    for (label, key) in [
+        ("command line", "command_line"),
+        ("version", "version"),
+        ("images", "image_dir"),
+        ("seed", "seed"),
+        ("threads", "threads"),
+        ("intrinsics", "intrinsics"),
+    ] {
+        if let Some(v) = s(key) {
+            run.push((label.to_string(), v));
+        }
+    }
+    let mut stage_times = Vec::new();
+    if let Some(t) = summary["time_s"].as_object() {
+        for k in ["features", "matching", "mapping", "export", "total"] {
+            if let Some(v) = t.get(k).and_then(|v| v.as_f64()) {
+                stage_times.push((k.to_string(), v));
+            }
+        }
+    }
+    let title = format!(
+        "Parallax report — {}",
+        image_dir
+            .as_ref()
+            .map(|d| {
+                // The last two folder names: `fountain-P11/images` says more than `images`.
+                let parts: Vec<String> = d
+                    .components()
+                    .filter_map(|c| match c {
+                        Component::Normal(n) => Some(n.to_string_lossy().to_string()),
+                        _ => None,
+                    })
+                    .collect();
+                parts[parts.len().saturating_sub(2)..].join("/")
+            })
+            .unwrap_or_else(|| out.display().to_string())
+    );
+    let html = parallax_report::render_html(&ReportInput {
+        title,
+        model: model.as_ref(),
+        notes,
+        images: rows,
+        pairs,
+        run,
+        stage_times,
+        ground_truth: gt.as_deref(),
+        max_viewer_points: MAX_VIEWER_POINTS,
+    });
+    let path = out.join("report.html");
+    parallax_io::write_atomic(&path, html.as_bytes())
+        .with_context(|| format!("cannot write {}", path.display()))?;
+    if let (Some(m), Some(dir)) = (&model, &image_dir) {
+        write_exports(out, m, dir)?;
+    }
+    Ok(path)
+}
