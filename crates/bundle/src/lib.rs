@@ -12,5 +12,5 @@
 mod problem;
 mod solver;
 
-pub use problem::{BundleProblem, Loss, Observation};
+pub use problem::{BundleProblem, Loss, Observation, ParameterPrior};
 pub use solver::{solve, BundleOptions, BundleSummary};

@@ -84,6 +84,26 @@ pub struct BundleProblem {
     pub points: Vec<Vector3<f64>>,
     pub observations: Vec<Observation>,
     pub loss: Loss,
+    /// Gaussian priors on camera parameters, e.g. a principal point that should stay
+    /// near the image centre: each adds `((value - mean) / sigma)^2 / 2` to the cost.
+    pub camera_priors: Vec<ParameterPrior>,
+}
+
+/// A Gaussian prior on one intrinsic parameter (COLMAP order) of one camera.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ParameterPrior {
+    pub camera: usize,
+    pub parameter: usize,
+    pub mean: f64,
+    pub sigma: f64,
+}
+
+impl ParameterPrior {
+    /// The whitened residual `(value - mean) / sigma`.
+    #[inline]
+    pub fn residual(&self, cameras: &[Camera]) -> f64 {
+        (cameras[self.camera].params()[self.parameter] - self.mean) / self.sigma
+    }
 }
 
 impl BundleProblem {
@@ -100,6 +120,9 @@ impl BundleProblem {
             };
             cost += 0.5 * self.loss.evaluate(s).0;
             sse += s;
+        }
+        for pr in &self.camera_priors {
+            cost += 0.5 * pr.residual(&self.cameras).powi(2);
         }
         (cost, (sse / self.observations.len().max(1) as f64).sqrt())
     }

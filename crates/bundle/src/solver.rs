@@ -250,6 +250,17 @@ pub fn solve(p: &mut BundleProblem, opt: &BundleOptions) -> BundleSummary {
                     }
                 }
             }
+            // Priors on intrinsics: whitened residual r = (x - mean) / sigma, J = 1 / sigma.
+            for pr in &p.camera_priors {
+                let c = pr.camera;
+                let Some(k) = layout.intr_free[c].iter().position(|&q| q == pr.parameter) else {
+                    continue;
+                };
+                let off = layout.intr_offset[c] + k;
+                let r = pr.residual(&p.cameras);
+                gc[off] += r / pr.sigma;
+                u[(off, off)] += 1.0 / (pr.sigma * pr.sigma);
+            }
             v.par_iter_mut()
                 .zip(gp.par_iter_mut())
                 .zip(&obs_of_point)

@@ -60,6 +60,7 @@ fn problem(seed: u64, noise_px: f64, loss: Loss) -> (BundleProblem, synth::Multi
             points,
             observations,
             loss,
+            camera_priors: vec![],
         },
         s,
     )

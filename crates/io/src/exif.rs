@@ -48,3 +48,114 @@ pub fn read_exif(path: &Path) -> Option<ExifInfo> {
     };
     (!info.is_empty()).then_some(info)
 }
+
+/// Sensor widths (mm, the longer side) of common cameras by make and model
+/// substring, for focal lengths given in millimetres without a 35 mm equivalent.
+/// A small table: what it lacks falls back to other priors, never to a failure.
+const SENSOR_WIDTHS_MM: &[(&str, &str, f64)] = &[
+    ("canon", "eos 5d", 36.0),
+    ("canon", "eos 6d", 35.8),
+    ("canon", "eos r5", 36.0),
+    ("canon", "eos r6", 35.9),
+    ("canon", "eos r", 36.0),
+    ("canon", "eos 1d", 36.0),
+    ("canon", "eos 7d", 22.3),
+    ("canon", "eos 90d", 22.3),
+    ("canon", "eos 80d", 22.3),
+    ("canon", "rebel", 22.3),
+    ("canon", "eos 2000d", 22.3),
+    ("canon", "powershot g7 x", 13.2),
+    ("nikon", "d850", 35.9),
+    ("nikon", "d810", 35.9),
+    ("nikon", "d750", 35.9),
+    ("nikon", "z 6", 35.9),
+    ("nikon", "z 7", 35.9),
+    ("nikon", "d7500", 23.5),
+    ("nikon", "d5600", 23.5),
+    ("nikon", "d3500", 23.5),
+    ("sony", "ilce-7", 35.8),
+    ("sony", "ilce-6", 23.5),
+    ("sony", "dsc-rx100", 13.2),
+    ("fujifilm", "x-t", 23.5),
+    ("olympus", "e-m", 17.3),
+    ("panasonic", "dmc-gh", 17.3),
+    ("panasonic", "dc-gh", 17.3),
+    ("dji", "fc6310", 13.2),
+    ("dji", "fc330", 6.17),
+    ("dji", "fc220", 6.17),
+    ("gopro", "hero", 6.17),
+];
+
+/// The sensor width in mm of a camera from the built-in table, if listed.
+pub fn sensor_width_mm(make: &str, model: &str) -> Option<f64> {
+    let (make, model) = (make.to_ascii_lowercase(), model.to_ascii_lowercase());
+    SENSOR_WIDTHS_MM
+        .iter()
+        .find(|(mk, md, _)| make.contains(mk) && model.contains(md))
+        .map(|e| e.2)
+}
+
+/// Where a focal-length prior came from.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum FocalSource {
+    /// EXIF `FocalLengthIn35mmFilm` (scaled by the image diagonal).
+    Exif35mm,
+    /// EXIF `FocalLength` with the sensor width from the built-in table.
+    ExifSensorTable,
+}
+
+impl FocalSource {
+    pub fn name(self) -> &'static str {
+        match self {
+            FocalSource::Exif35mm => "exif_35mm_equivalent",
+            FocalSource::ExifSensorTable => "exif_focal_and_sensor_table",
+        }
+    }
+}
+
+/// Focal length in pixels for an image of `width` × `height` from its EXIF, if it
+/// gives one. The 35 mm equivalent is defined by the diagonal (43.27 mm).
+pub fn focal_prior_px(exif: &ExifInfo, width: usize, height: usize) -> Option<(f64, FocalSource)> {
+    let (w, h) = (width as f64, height as f64);
+    if let Some(f35) = exif.focal_length_35mm.filter(|f| (5.0..2000.0).contains(f)) {
+        return Some((
+            f35 * (w * w + h * h).sqrt() / 43.2666,
+            FocalSource::Exif35mm,
+        ));
+    }
+    let f = exif.focal_length_mm.filter(|f| (0.5..2000.0).contains(f))?;
+    let sw = sensor_width_mm(exif.make.as_deref()?, exif.model.as_deref()?)?;
+    Some((f * w.max(h) / sw, FocalSource::ExifSensorTable))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn focal_priors() {
+        let mut e = ExifInfo {
+            make: Some("Canon".into()),
+            model: Some("Canon EOS 5D Mark III".into()),
+            focal_length_mm: Some(24.0),
+            focal_length_35mm: None,
+        };
+        let (f, s) = focal_prior_px(&e, 5760, 3840).unwrap();
+        assert_eq!(s, FocalSource::ExifSensorTable);
+        assert!((f - 24.0 * 5760.0 / 36.0).abs() < 1e-9);
+        // The 35 mm equivalent wins; for a 3:2 frame it is f35 * width / 36.
+        e.focal_length_35mm = Some(28.0);
+        let (f, s) = focal_prior_px(&e, 6000, 4000).unwrap();
+        assert_eq!(s, FocalSource::Exif35mm);
+        assert!((f / (28.0 * 6000.0 / 36.0) - 1.0).abs() < 1e-3, "{f}");
+        // Unknown camera, no 35 mm value: no prior.
+        let e = ExifInfo {
+            make: Some("Acme".into()),
+            model: Some("X1".into()),
+            focal_length_mm: Some(4.2),
+            focal_length_35mm: None,
+        };
+        assert!(focal_prior_px(&e, 4000, 3000).is_none());
+        assert!(focal_prior_px(&ExifInfo::default(), 4000, 3000).is_none());
+    }
+}

@@ -211,6 +211,24 @@ impl Database {
         Ok(rows)
     }
 
+    /// The EXIF fields stored with an image (empty when it had none).
+    pub fn exif(&self, image_id: i64) -> Result<crate::ExifInfo, StoreError> {
+        self.conn
+            .query_row(
+                "SELECT make, model, focal_length_mm, focal_length_35mm FROM images WHERE image_id = ?1",
+                params![image_id],
+                |r| {
+                    Ok(crate::ExifInfo {
+                        make: r.get(0)?,
+                        model: r.get(1)?,
+                        focal_length_mm: r.get(2)?,
+                        focal_length_35mm: r.get(3)?,
+                    })
+                },
+            )
+            .map_err(|e| self.sql(e))
+    }
+
     /// Number of stored keypoints per image id.
     pub fn keypoint_counts(&self) -> Result<Vec<(i64, usize)>, StoreError> {
         let mut st = self

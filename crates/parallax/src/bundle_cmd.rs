@@ -64,6 +64,7 @@ pub fn problem_from_bal(b: &parallax_io::bal::BalProblem, loss: Loss) -> Result<
             })
             .collect(),
         loss,
+        camera_priors: vec![],
     })
 }
 

@@ -54,6 +54,7 @@ pub fn run(a: DemoArgs) -> Result<()> {
         max_features: 8192,
         threads: None,
         seed: 0,
+        principal_point: crate::reconstruct_cmd::PrincipalPoint::Refined,
     };
     let Some(model) = reconstruct(&args)? else {
         bail!("demo: no model was reconstructed — the installation does not work as expected")

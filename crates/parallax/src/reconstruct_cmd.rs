@@ -38,6 +38,16 @@ pub struct ReconstructArgs {
     pub threads: Option<usize>,
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
+    /// Without --camera: keep the principal point at the image centre (`fixed`) or
+    /// refine it with a prior that keeps it near the centre (`refined`, the default).
+    #[arg(long, value_enum, default_value_t = PrincipalPoint::Refined)]
+    pub principal_point: PrincipalPoint,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum PrincipalPoint {
+    Fixed,
+    Refined,
 }
 
 /// COLMAP's default for unknown intrinsics: focal 1.2 max(w, h), principal point at
@@ -134,19 +144,39 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
     let db = Database::open(&db_path)?;
     let mut images = Vec::with_capacity(images_db.len());
     let mut cameras: Vec<Camera> = Vec::new();
-    let mut camera_of_size: Vec<((usize, usize), usize)> = Vec::new();
+    // One camera per device, image size and focal length (zooms differ), unless told.
+    type DeviceKey = (usize, usize, Option<String>, Option<String>, Option<u64>);
+    let mut camera_of_key: Vec<(DeviceKey, usize)> = Vec::new();
+    // Per camera: the focal prior and where it came from.
+    let mut priors: Vec<(f64, String)> = Vec::new();
     for (id, name, w, h) in &images_db {
         let f = db.features(*id)?;
-        let cam_index = if a.single_camera || known.is_some() {
-            if cameras.is_empty() {
-                cameras.push(cam_of(*w, *h).unwrap());
-            }
+        let exif = db.exif(*id)?;
+        let key: DeviceKey = (
+            *w,
+            *h,
+            exif.make.clone(),
+            exif.model.clone(),
+            exif.focal_length_mm.map(|f| (f * 100.0).round() as u64),
+        );
+        let found = camera_of_key.iter().find(|(k, _)| *k == key).map(|e| e.1);
+        let cam_index = if (a.single_camera || known.is_some()) && !cameras.is_empty() {
             0
-        } else if let Some(&(_, c)) = camera_of_size.iter().find(|(s, _)| *s == (*w, *h)) {
+        } else if let Some(c) = found {
             c
         } else {
-            cameras.push(cam_of(*w, *h).unwrap());
-            camera_of_size.push(((*w, *h), cameras.len() - 1));
+            let mut cam = cam_of(*w, *h).unwrap();
+            let source = if known.is_some() {
+                "given (--camera)".to_string()
+            } else if let Some((fp, src)) = parallax_io::exif::focal_prior_px(&exif, *w, *h) {
+                set_focal(&mut cam, fp);
+                src.name().to_string()
+            } else {
+                "default (1.2 max(w, h))".to_string()
+            };
+            priors.push((cam.mean_focal(), source));
+            cameras.push(cam);
+            camera_of_key.push((key, cameras.len() - 1));
             cameras.len() - 1
         };
         images.push(MapperImage {
@@ -160,6 +190,7 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
         });
     }
     let mut pairs = Vec::new();
+    let mut pairs_f = Vec::new();
     for i in 0..images_db.len() {
         for j in i + 1..images_db.len() {
             let Some(r) = db.two_view(images_db[i].0, images_db[j].0)? else {
@@ -179,6 +210,14 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
                     &nalgebra::Vector3::new(t[0], t[1], t[2]),
                 )
             });
+            if let Some(f) = r.f.filter(|_| {
+                matches!(
+                    configuration,
+                    Configuration::Calibrated | Configuration::Uncalibrated
+                ) && r.inlier_matches.len() >= 50
+            }) {
+                pairs_f.push((i, j, nalgebra::Matrix3::from_row_slice(&f)));
+            }
             pairs.push(VerifiedPair {
                 i,
                 j,
@@ -189,6 +228,54 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
             });
         }
     }
+    // Self-calibration of the focal from the view graph where EXIF gave none.
+    let mut self_calibration = Vec::new();
+    if known.is_none() {
+        for (c, cam) in cameras.iter_mut().enumerate() {
+            if !priors[c].1.starts_with("default") {
+                continue;
+            }
+            let fs: Vec<nalgebra::Matrix3<f64>> = pairs_f
+                .iter()
+                .filter(|(i, j, _)| images[*i].camera == c && images[*j].camera == c)
+                .map(|p| p.2)
+                .collect();
+            let pp = cam.principal_point();
+            let est = parallax_sfm::focal_from_fundamentals(
+                &fs,
+                &pp,
+                cam.width.max(cam.height) as f64,
+                &Default::default(),
+            );
+            if let Some(e) = &est {
+                if e.determined {
+                    set_focal(cam, e.focal);
+                    priors[c] = (e.focal, format!("self_calibration ({} pairs)", e.pairs));
+                }
+            }
+            self_calibration.push(json!({
+                "camera": c + 1,
+                "pairs": fs.len(),
+                "focal_px": est.as_ref().map(|e| e.focal),
+                "cost": est.as_ref().map(|e| e.cost),
+                "contrast": est.as_ref().map(|e| e.contrast),
+                "relative_uncertainty": est.as_ref().map(|e| e.relative_uncertainty).filter(|u| u.is_finite()),
+                "determined": est.as_ref().is_some_and(|e| e.determined),
+            }));
+        }
+    }
+    let camera_priors: Vec<serde_json::Value> = priors
+        .iter()
+        .enumerate()
+        .map(|(c, (f, src))| {
+            json!({
+                "camera": c + 1,
+                "focal_px": f,
+                "source": src,
+                "images": images.iter().filter(|im| im.camera == c).map(|im| im.name.clone()).collect::<Vec<_>>(),
+            })
+        })
+        .collect();
     let track_pairs: Vec<(usize, usize, Vec<[u32; 2]>)> = pairs
         .iter()
         .filter(|p| {
@@ -203,6 +290,7 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
     let tracks = build_tracks(&same_position_representatives(&kps), &track_pairs);
     let mopt = MapperOptions {
         refine_intrinsics: known.is_none(),
+        refine_principal_point: a.principal_point == PrincipalPoint::Refined,
         seed: a.seed,
         ..Default::default()
     };
@@ -266,7 +354,9 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
         "mean_reprojection_error_px": primary.map_or(0.0, |m| m.mean_reprojection_error(&images)),
         "primary_model": if primary.is_some() { json!("sparse/0") } else { json!(null) },
         "models": models,
-        "intrinsics": if known.is_some() { "given (held fixed)" } else { "estimated (1.2 max(w, h) focal, refined)" },
+        "intrinsics": if known.is_some() { "given (held fixed)".to_string() } else { format!("estimated: focal from the prior below, refined; principal point {}", if a.principal_point == PrincipalPoint::Refined { "refined with a prior at the image centre" } else { "fixed at the image centre" }) },
+        "focal_priors": camera_priors,
+        "self_calibration": self_calibration,
         "seed": a.seed,
         "time_s": {"features": t_features, "matching": t_matching, "mapping": t_mapping, "export": t_export, "total": total},
         "pairs_verified_this_run": verified_now,
@@ -390,4 +480,15 @@ fn command_line() -> String {
         })
         .collect::<Vec<_>>()
         .join(" ")
+}
+
+/// Sets the focal length(s) of a camera, whatever its model.
+fn set_focal(cam: &mut Camera, f: f64) {
+    let names = cam.model.param_names();
+    let p = cam.params_mut();
+    for (k, n) in names.iter().enumerate() {
+        if matches!(*n, "f" | "fx" | "fy") {
+            p[k] = f;
+        }
+    }
 }

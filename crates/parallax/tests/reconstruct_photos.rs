@@ -297,3 +297,109 @@ fn report_without_a_model_or_without_points() {
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(!o.status.success() && err.contains("images.txt:1"), "{err}");
 }
+
+#[test]
+fn fountain_quarter_without_intrinsics_self_calibrates() {
+    let set = shared().join("strecha-quarter/fountain-P11");
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("out");
+    let (ok, stdout, err) = reconstruct(&set.join("images"), &out, &[]);
+    assert!(ok, "{err}");
+    assert!(stdout.contains("11 of 11 images registered"), "{stdout}");
+    let s = summary(&out);
+    // No EXIF in these photos: the prior says where it came from, and the
+    // self-calibration from F is on record (these views on an arc do not determine it).
+    let prior = &s["focal_priors"][0];
+    assert!(
+        prior["source"].as_str().unwrap().starts_with("default"),
+        "{s}"
+    );
+    assert!(
+        s["self_calibration"][0]["pairs"].as_u64().unwrap() >= 40,
+        "{s}"
+    );
+    // Focal and principal point against the truth (K scaled to 768 px, +0.5 convention).
+    let k: Vec<f64> = std::fs::read_to_string(set.join("K.txt"))
+        .unwrap()
+        .split_whitespace()
+        .map(|v| v.parse().unwrap())
+        .collect();
+    let p = s["models"][0]["cameras"][0]["params"].as_array().unwrap();
+    let (f, cx, cy) = (
+        p[0].as_f64().unwrap(),
+        p[1].as_f64().unwrap(),
+        p[2].as_f64().unwrap(),
+    );
+    let f_true = 0.5 * (k[0] + k[4]);
+    eprintln!(
+        "fountain quarter without K: focal {f:.2} (true {f_true:.2}), principal point ({cx:.2}, {cy:.2}) (true ({:.2}, {:.2}))",
+        k[2] + 0.5,
+        k[5] + 0.5
+    );
+    assert!((f / f_true - 1.0).abs() < 0.005, "focal {f} vs {f_true}");
+    // Refined from the image centre (6 px away) towards the truth.
+    let pp_err = ((cx - k[2] - 0.5).powi(2) + (cy - k[5] - 0.5).powi(2)).sqrt();
+    assert!(pp_err < 3.5, "principal point error {pp_err} px");
+    let c = centres(&out.join("sparse/0"));
+    let est: Vec<Vector3<f64>> = c.iter().map(|x| x.1).collect();
+    let gt: Vec<Vector3<f64>> = c.iter().map(|x| gt_centre(&set, &x.0)).collect();
+    let sim = parallax_solvers::umeyama(&est, &gt, true).unwrap();
+    let mean = est
+        .iter()
+        .zip(&gt)
+        .map(|(a, b)| (sim.transform_point(a) - b).norm())
+        .sum::<f64>()
+        / est.len() as f64;
+    eprintln!(
+        "fountain quarter without K: mean centre error {:.2} mm",
+        mean * 1e3
+    );
+    assert!(mean < 0.0065, "mean centre error {mean} m");
+}
+
+#[test]
+fn killed_run_resumes_to_the_same_result() {
+    let set = shared().join("strecha-quarter/Herz-Jesus-P8/images");
+    let tmp = tempfile::tempdir().unwrap();
+    let (a, b) = (tmp.path().join("a"), tmp.path().join("b"));
+    let (ok, _, err) = reconstruct(&set, &a, &["--threads", "2"]);
+    assert!(ok, "{err}");
+    // Kill a second run once its database holds some work, then run it again.
+    let mut child = Command::new(env!("CARGO_BIN_EXE_parallax"))
+        .arg("reconstruct")
+        .arg(&set)
+        .arg("-o")
+        .arg(&b)
+        .args(["--threads", "2"])
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let start = std::time::Instant::now();
+    while !b.join("database.db").exists() && start.elapsed().as_secs() < 30 {
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    std::thread::sleep(std::time::Duration::from_millis(1500));
+    child.kill().unwrap();
+    child.wait().unwrap();
+    assert!(
+        !b.join("summary.json").exists() && !b.join("sparse/0/points3D.txt").exists(),
+        "the run finished before it was killed: the test must kill it earlier"
+    );
+    let (ok, _, err) = reconstruct(&set, &b, &["--threads", "2"]);
+    assert!(ok, "{err}");
+    for f in ["cameras.txt", "images.txt", "points3D.txt", "points3D.bin"] {
+        assert_eq!(
+            std::fs::read(a.join("sparse/0").join(f)).unwrap(),
+            std::fs::read(b.join("sparse/0").join(f)).unwrap(),
+            "{f} differs after resuming"
+        );
+    }
+    // No temporary files left behind.
+    let leftovers: Vec<_> = std::fs::read_dir(&b)
+        .unwrap()
+        .filter_map(|e| e.ok())
+        .filter(|e| e.file_name().to_string_lossy().ends_with(".tmp"))
+        .collect();
+    assert!(leftovers.is_empty());
+}

@@ -1,10 +1,12 @@
 //! Structure from motion: verified two-view geometry, tracks, and incremental
 //! reconstruction.
 
+pub mod calibration;
 pub mod mapper;
 pub mod tracks;
 pub mod two_view;
 
+pub use calibration::{focal_from_fundamentals, FocalEstimate, FocalSearchOptions};
 pub use mapper::{
     incremental_mapping, MapperImage, MapperOptions, MapperReport, Point3D, Reconstruction,
     VerifiedPair,

@@ -9,7 +9,7 @@
 use crate::tracks::Track;
 use crate::two_view::Configuration;
 use nalgebra::{Matrix3x4, Vector2, Vector3};
-use parallax_bundle::{solve, BundleOptions, BundleProblem, Loss, Observation};
+use parallax_bundle::{solve, BundleOptions, BundleProblem, Loss, Observation, ParameterPrior};
 use parallax_geometry::{Camera, Rigid3};
 use parallax_robust::{ransac, AbsolutePoseEstimator, RansacOptions};
 use parallax_solvers as solvers;
@@ -51,6 +51,17 @@ pub struct MapperOptions {
     pub min_tri_angle_deg: f64,
     /// Refine the focal length (and radial distortion) of each camera. Default false.
     pub refine_intrinsics: bool,
+    /// Also refine the principal point (with `refine_intrinsics`), held near the
+    /// image centre by a Gaussian prior, once the model has
+    /// `principal_point_min_images` images. Default false.
+    pub refine_principal_point: bool,
+    /// Standard deviation of the principal-point prior as a fraction of the image's
+    /// longer side. Default 0.01 (30 px at 3072 px): weak enough for well-spread
+    /// views to move it where the data put it, strong enough to keep it from drifting
+    /// when they don't determine it.
+    pub principal_point_prior: f64,
+    /// Registered images before the principal point is freed. Default 5.
+    pub principal_point_min_images: usize,
     /// Bundle-adjust all images after each registration while the model has at most
     /// this many images, then every few registrations. Default 30.
     pub global_ba_every_image_up_to: usize,
@@ -69,6 +80,9 @@ impl Default for MapperOptions {
             max_reproj_error: 4.0,
             min_tri_angle_deg: 1.5,
             refine_intrinsics: false,
+            refine_principal_point: false,
+            principal_point_prior: 0.01,
+            principal_point_min_images: 5,
             global_ba_every_image_up_to: 30,
             min_model_size: 2,
             seed: 0,
@@ -330,6 +344,9 @@ impl State<'_> {
                 });
             }
         }
+        let free_pp = self.opt.refine_intrinsics
+            && self.opt.refine_principal_point
+            && reg.len() >= self.opt.principal_point_min_images;
         let free: Vec<Vec<bool>> = self
             .cameras
             .iter()
@@ -339,11 +356,31 @@ impl State<'_> {
                     .iter()
                     .map(|n| {
                         self.opt.refine_intrinsics
-                            && matches!(*n, "f" | "fx" | "fy" | "k" | "k1" | "k2")
+                            && (matches!(*n, "f" | "fx" | "fy" | "k" | "k1" | "k2")
+                                || (free_pp && matches!(*n, "cx" | "cy")))
                     })
                     .collect()
             })
             .collect();
+        let mut camera_priors = Vec::new();
+        if free_pp {
+            for (c, cam) in self.cameras.iter().enumerate() {
+                let sigma = self.opt.principal_point_prior * cam.width.max(cam.height) as f64;
+                for (k, n) in cam.model.param_names().iter().enumerate() {
+                    let mean = match *n {
+                        "cx" => cam.width as f64 / 2.0,
+                        "cy" => cam.height as f64 / 2.0,
+                        _ => continue,
+                    };
+                    camera_priors.push(ParameterPrior {
+                        camera: c,
+                        parameter: k,
+                        mean,
+                        sigma,
+                    });
+                }
+            }
+        }
         let mut fixed = vec![false; reg.len()];
         fixed[0] = true;
         let mut problem = BundleProblem {
@@ -355,6 +392,7 @@ impl State<'_> {
             points,
             observations,
             loss,
+            camera_priors,
         };
         solve(
             &mut problem,
