@@ -55,6 +55,7 @@ pub fn run(a: DemoArgs) -> Result<()> {
         threads: None,
         seed: 0,
         principal_point: crate::reconstruct_cmd::PrincipalPoint::Refined,
+        camera_model: crate::reconstruct_cmd::CameraModelChoice(None),
     };
     let Some(model) = reconstruct(&args)? else {
         bail!("demo: no model was reconstructed — the installation does not work as expected")

@@ -42,6 +42,24 @@ pub struct ReconstructArgs {
     /// refine it with a prior that keeps it near the centre (`refined`, the default).
     #[arg(long, value_enum, default_value_t = PrincipalPoint::Refined)]
     pub principal_point: PrincipalPoint,
+    /// Without --camera: the camera model to estimate, or `auto` to fit SIMPLE_PINHOLE,
+    /// PINHOLE, SIMPLE_RADIAL, RADIAL and OPENCV and keep the simplest that explains the
+    /// data (Bayesian information criterion).
+    #[arg(long, default_value = "auto", value_parser = parse_camera_model)]
+    pub camera_model: CameraModelChoice,
+}
+
+/// `--camera-model`: chosen from the data, or a COLMAP model name.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct CameraModelChoice(pub Option<CameraModel>);
+
+fn parse_camera_model(s: &str) -> Result<CameraModelChoice, String> {
+    if s.eq_ignore_ascii_case("auto") {
+        return Ok(CameraModelChoice(None));
+    }
+    s.parse::<CameraModel>()
+        .map(|m| CameraModelChoice(Some(m)))
+        .map_err(|e| e.to_string())
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
@@ -128,7 +146,10 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
                     c.height = h as u32;
                     c
                 })
-                .unwrap_or_else(|| default_camera(w, h)),
+                .unwrap_or_else(|| match a.camera_model.0 {
+                    Some(m) => parallax_sfm::convert_camera(&default_camera(w, h), m),
+                    None => default_camera(w, h),
+                }),
         )
     };
     drop(db);
@@ -295,6 +316,37 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
         ..Default::default()
     };
     let mapped = incremental_mapping(&images, &cameras, &pairs, &tracks, &mopt);
+    let mut mapped = mapped;
+    // Camera model selection (`--camera-model auto`, the default without --camera).
+    let mut model_selection = Vec::new();
+    if known.is_none() && a.camera_model.0.is_none() {
+        for (k, m) in mapped.models.iter_mut().enumerate() {
+            let (fits, chosen) = parallax_sfm::select_camera_model(
+                m,
+                &images,
+                &parallax_sfm::AUTO_CANDIDATES,
+                &mopt,
+            );
+            if k == 0 {
+                if let Some(c) = fits.get(chosen) {
+                    println!(
+                        "camera model: {} chosen by BIC among {} (RMSE {:.4} px)",
+                        c.model.name(),
+                        fits.iter()
+                            .map(|f| f.model.name())
+                            .collect::<Vec<_>>()
+                            .join(", "),
+                        c.rmse_px
+                    );
+                }
+            }
+            model_selection.push(json!({
+                "model": format!("sparse/{k}"),
+                "chosen": fits.get(chosen).map(|f| f.model.name()),
+                "fits": fits.iter().map(|f| json!({"camera_model": f.model.name(), "parameters": f.parameters, "rmse_px": f.rmse_px, "bic": f.bic})).collect::<Vec<_>>(),
+            }));
+        }
+    }
     let t_mapping = t.elapsed().as_secs_f64();
     // 4. Export.
     let t = Instant::now();
@@ -356,6 +408,7 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
         "models": models,
         "intrinsics": if known.is_some() { "given (held fixed)".to_string() } else { format!("estimated: focal from the prior below, refined; principal point {}", if a.principal_point == PrincipalPoint::Refined { "refined with a prior at the image centre" } else { "fixed at the image centre" }) },
         "focal_priors": camera_priors,
+        "camera_model": if known.is_some() { json!("given") } else { match a.camera_model.0 { Some(m) => json!({"requested": m.name()}), None => json!({"requested": "auto", "selection": model_selection}) } },
         "self_calibration": self_calibration,
         "seed": a.seed,
         "time_s": {"features": t_features, "matching": t_matching, "mapping": t_mapping, "export": t_export, "total": total},

@@ -2,11 +2,13 @@
 //! reconstruction.
 
 pub mod calibration;
+pub mod camera_models;
 pub mod mapper;
 pub mod tracks;
 pub mod two_view;
 
 pub use calibration::{focal_from_fundamentals, FocalEstimate, FocalSearchOptions};
+pub use camera_models::{convert_camera, select_camera_model, CameraModelFit, AUTO_CANDIDATES};
 pub use mapper::{
     incremental_mapping, MapperImage, MapperOptions, MapperReport, Point3D, Reconstruction,
     VerifiedPair,

@@ -9,7 +9,7 @@
 use crate::tracks::Track;
 use crate::two_view::Configuration;
 use nalgebra::{Matrix3x4, Vector2, Vector3};
-use parallax_bundle::{solve, BundleOptions, BundleProblem, Loss, Observation, ParameterPrior};
+use parallax_bundle::{solve, BundleOptions, BundleProblem, Loss, Observation};
 use parallax_geometry::{Camera, Rigid3};
 use parallax_robust::{ransac, AbsolutePoseEstimator, RansacOptions};
 use parallax_solvers as solvers;
@@ -351,36 +351,21 @@ impl State<'_> {
             .cameras
             .iter()
             .map(|c| {
-                let names = c.model.param_names();
-                names
-                    .iter()
-                    .map(|n| {
-                        self.opt.refine_intrinsics
-                            && (matches!(*n, "f" | "fx" | "fy" | "k" | "k1" | "k2")
-                                || (free_pp && matches!(*n, "cx" | "cy")))
-                    })
-                    .collect()
+                if self.opt.refine_intrinsics {
+                    crate::camera_models::free_intrinsics(c, free_pp)
+                } else {
+                    vec![false; c.model.num_params()]
+                }
             })
             .collect();
-        let mut camera_priors = Vec::new();
-        if free_pp {
-            for (c, cam) in self.cameras.iter().enumerate() {
-                let sigma = self.opt.principal_point_prior * cam.width.max(cam.height) as f64;
-                for (k, n) in cam.model.param_names().iter().enumerate() {
-                    let mean = match *n {
-                        "cx" => cam.width as f64 / 2.0,
-                        "cy" => cam.height as f64 / 2.0,
-                        _ => continue,
-                    };
-                    camera_priors.push(ParameterPrior {
-                        camera: c,
-                        parameter: k,
-                        mean,
-                        sigma,
-                    });
-                }
-            }
-        }
+        let camera_priors = if free_pp {
+            crate::camera_models::principal_point_priors(
+                &self.cameras,
+                self.opt.principal_point_prior,
+            )
+        } else {
+            vec![]
+        };
         let mut fixed = vec![false; reg.len()];
         fixed[0] = true;
         let mut problem = BundleProblem {

@@ -1,0 +1,304 @@
+//! Choosing the camera model: the simplest model that explains the data. Each
+//! candidate (SIMPLE_PINHOLE … OPENCV) is fitted by a full bundle adjustment of the
+//! finished model, and the Bayesian information criterion
+//! `N ln(SSE / N) + k ln N` (N residuals, k intrinsic parameters; Schwarz 1978)
+//! weighs the fit against the number of parameters.
+
+use crate::mapper::{MapperImage, MapperOptions, Reconstruction};
+use nalgebra::Vector3;
+use parallax_bundle::{solve, BundleOptions, BundleProblem, Loss, Observation, ParameterPrior};
+use parallax_geometry::{Camera, CameraModel};
+
+/// The models `auto` chooses among, simplest first. (OPENCV_FISHEYE and FOV are
+/// for lenses a perspective start cannot reach; ask for them by name.)
+pub const AUTO_CANDIDATES: [CameraModel; 5] = [
+    CameraModel::SimplePinhole,
+    CameraModel::Pinhole,
+    CameraModel::SimpleRadial,
+    CameraModel::Radial,
+    CameraModel::OpenCv,
+];
+
+/// One candidate's fit.
+#[derive(Clone, Debug)]
+pub struct CameraModelFit {
+    pub model: CameraModel,
+    /// Intrinsic parameters refined, over all cameras.
+    pub parameters: usize,
+    pub rmse_px: f64,
+    pub bic: f64,
+}
+
+/// `cam` converted to `model`: focal(s), principal point and the radial and
+/// tangential terms the target has (missing ones start at zero).
+pub fn convert_camera(cam: &Camera, model: CameraModel) -> Camera {
+    let (fx, fy) = (cam.fx(), cam.fy());
+    let pp = cam.principal_point();
+    let names = cam.model.param_names();
+    let get = |n: &str| {
+        names
+            .iter()
+            .position(|m| *m == n)
+            .map_or(0.0, |k| cam.params()[k])
+    };
+    let k1 = if cam.model == CameraModel::SimpleRadial {
+        get("k")
+    } else if matches!(cam.model, CameraModel::OpenCvFisheye | CameraModel::Fov) {
+        0.0
+    } else {
+        get("k1")
+    };
+    let k2 = if matches!(cam.model, CameraModel::Radial | CameraModel::OpenCv) {
+        get("k2")
+    } else {
+        0.0
+    };
+    let (p1, p2) = if cam.model == CameraModel::OpenCv {
+        (get("p1"), get("p2"))
+    } else {
+        (0.0, 0.0)
+    };
+    let f = 0.5 * (fx + fy);
+    let params: Vec<f64> = match model {
+        CameraModel::SimplePinhole => vec![f, pp.x, pp.y],
+        CameraModel::Pinhole => vec![fx, fy, pp.x, pp.y],
+        CameraModel::SimpleRadial => vec![f, pp.x, pp.y, k1],
+        CameraModel::Radial => vec![f, pp.x, pp.y, k1, k2],
+        CameraModel::OpenCv => vec![fx, fy, pp.x, pp.y, k1, k2, p1, p2],
+        CameraModel::OpenCvFisheye => vec![fx, fy, pp.x, pp.y, 0.0, 0.0, 0.0, 0.0],
+        CameraModel::Fov => vec![fx, fy, pp.x, pp.y, 1e-3],
+    };
+    Camera::new(model, cam.width, cam.height, &params).expect("parameter count matches the model")
+}
+
+/// Which parameters of `cam` bundle adjustment refines: all but the principal
+/// point, which is refined (under the prior) only when `principal_point` is set.
+pub fn free_intrinsics(cam: &Camera, principal_point: bool) -> Vec<bool> {
+    cam.model
+        .param_names()
+        .iter()
+        .map(|n| principal_point || !matches!(*n, "cx" | "cy"))
+        .collect()
+}
+
+/// Gaussian priors holding each principal point near its image centre.
+pub fn principal_point_priors(cameras: &[Camera], sigma_fraction: f64) -> Vec<ParameterPrior> {
+    let mut v = Vec::new();
+    for (c, cam) in cameras.iter().enumerate() {
+        let sigma = sigma_fraction * cam.width.max(cam.height) as f64;
+        for (k, n) in cam.model.param_names().iter().enumerate() {
+            let mean = match *n {
+                "cx" => cam.width as f64 / 2.0,
+                "cy" => cam.height as f64 / 2.0,
+                _ => continue,
+            };
+            v.push(ParameterPrior {
+                camera: c,
+                parameter: k,
+                mean,
+                sigma,
+            });
+        }
+    }
+    v
+}
+
+/// Bundle-adjusts a finished model with all intrinsics of `rec.cameras` refined
+/// (first registered pose fixed); returns the plain SSE over the observations.
+fn adjust(rec: &mut Reconstruction, images: &[MapperImage], opt: &MapperOptions) -> f64 {
+    let reg = rec.order.clone();
+    let mut index = vec![usize::MAX; images.len()];
+    for (k, &i) in reg.iter().enumerate() {
+        index[i] = k;
+    }
+    let mut observations = Vec::new();
+    for (pid, p) in rec.points.iter().enumerate() {
+        for &(i, f) in &p.observations {
+            observations.push(Observation {
+                image: index[i as usize],
+                point: pid,
+                pixel: images[i as usize].keypoints[f as usize],
+            });
+        }
+    }
+    let pp = opt.refine_principal_point && reg.len() >= opt.principal_point_min_images;
+    let mut fixed = vec![false; reg.len()];
+    fixed[0] = true;
+    let mut problem = BundleProblem {
+        camera_free: rec.cameras.iter().map(|c| free_intrinsics(c, pp)).collect(),
+        camera_priors: if pp {
+            principal_point_priors(&rec.cameras, opt.principal_point_prior)
+        } else {
+            vec![]
+        },
+        cameras: rec.cameras.clone(),
+        poses: reg.iter().map(|&i| rec.poses[i].unwrap()).collect(),
+        image_camera: reg.iter().map(|&i| images[i].camera).collect(),
+        fixed_poses: fixed,
+        points: rec.points.iter().map(|p| p.xyz).collect(),
+        observations,
+        loss: Loss::Cauchy(1.0),
+    };
+    solve(
+        &mut problem,
+        &BundleOptions {
+            max_iterations: 50,
+            ..Default::default()
+        },
+    );
+    let mut sse = 0.0;
+    for o in &problem.observations {
+        let cam = &problem.cameras[problem.image_camera[o.image]];
+        let xc = problem.poses[o.image].transform_point(&problem.points[o.point]);
+        sse += cam
+            .project(&xc)
+            .map_or(1e6, |p| (p - o.pixel).norm_squared().min(1e6));
+    }
+    rec.cameras = problem.cameras;
+    for (k, &i) in reg.iter().enumerate() {
+        rec.poses[i] = Some(problem.poses[k]);
+    }
+    for (p, x) in rec.points.iter_mut().zip(&problem.points) {
+        p.xyz = *x;
+    }
+    sse
+}
+
+/// Fits every candidate model to `rec` and keeps the one with the lowest BIC;
+/// returns all fits (in candidate order) and the index of the chosen one.
+pub fn select_camera_model(
+    rec: &mut Reconstruction,
+    images: &[MapperImage],
+    candidates: &[CameraModel],
+    opt: &MapperOptions,
+) -> (Vec<CameraModelFit>, usize) {
+    let n = 2.0 * rec.num_observations().max(1) as f64;
+    let mut fits = Vec::new();
+    let mut best: Option<(f64, usize, Reconstruction)> = None;
+    let pp = opt.refine_principal_point && rec.order.len() >= opt.principal_point_min_images;
+    for (k, &model) in candidates.iter().enumerate() {
+        let mut r = rec.clone();
+        r.cameras = r.cameras.iter().map(|c| convert_camera(c, model)).collect();
+        let params: usize = r
+            .cameras
+            .iter()
+            .map(|c| free_intrinsics(c, pp).iter().filter(|&&b| b).count())
+            .sum();
+        let sse = adjust(&mut r, images, opt);
+        let bic = n * (sse / n).max(1e-300).ln() + params as f64 * n.ln();
+        fits.push(CameraModelFit {
+            model,
+            parameters: params,
+            rmse_px: (sse / (n / 2.0)).sqrt(),
+            bic,
+        });
+        if best.as_ref().is_none_or(|b| bic < b.0) {
+            best = Some((bic, k, r));
+        }
+    }
+    let Some((_, k, r)) = best else {
+        return (fits, 0);
+    };
+    *rec = r;
+    // Keep the points' stored errors in step with the adjusted model.
+    for p in rec.points.iter_mut() {
+        let (mut s, mut m) = (0.0, 0);
+        for &(i, f) in &p.observations {
+            let (i, f) = (i as usize, f as usize);
+            if let Some(pose) = rec.poses[i] {
+                let xc: Vector3<f64> = pose.transform_point(&p.xyz);
+                if let Some(px) = rec.cameras[images[i].camera].project(&xc) {
+                    s += (px - images[i].keypoints[f]).norm();
+                    m += 1;
+                }
+            }
+        }
+        if m > 0 {
+            p.error = s / m as f64;
+        }
+    }
+    (fits, k)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::mapper::Point3D;
+    use parallax_synthetic as synth;
+
+    /// A finished model of a synthetic scene seen through `truth` with 0.3 px noise,
+    /// its camera starting as a SIMPLE_RADIAL with k = 0.
+    fn model(truth: &Camera, seed: u64) -> (Reconstruction, Vec<MapperImage>) {
+        let mut rng = synth::rng(seed);
+        let s = synth::multi_view(&mut rng, 8, 400, 0.0, 60.0);
+        let mut images: Vec<MapperImage> = (0..8)
+            .map(|i| MapperImage {
+                name: format!("{i}"),
+                camera: 0,
+                keypoints: Vec::new(),
+            })
+            .collect();
+        let mut points = Vec::new();
+        for x in &s.points {
+            let mut obs = Vec::new();
+            for (i, pose) in s.cam_from_world.iter().enumerate() {
+                if let Some(px) = truth.project(&pose.transform_point(x)) {
+                    let n = Vector3::new(synth::gaussian(&mut rng), synth::gaussian(&mut rng), 0.0)
+                        * 0.3;
+                    obs.push((i as u32, images[i].keypoints.len() as u32));
+                    images[i].keypoints.push(px + n.xy());
+                }
+            }
+            points.push(Point3D {
+                xyz: *x,
+                observations: obs,
+                error: 0.0,
+            });
+        }
+        let start = convert_camera(truth, CameraModel::SimpleRadial);
+        let mut start = convert_camera(&start, CameraModel::SimplePinhole);
+        start.params_mut()[0] *= 1.02;
+        let rec = Reconstruction {
+            cameras: vec![convert_camera(&start, CameraModel::SimpleRadial)],
+            poses: s.cam_from_world.iter().map(|p| Some(*p)).collect(),
+            points,
+            order: (0..8).collect(),
+        };
+        (rec, images)
+    }
+
+    #[test]
+    fn picks_the_simplest_model_that_explains_the_data() {
+        let opt = MapperOptions {
+            refine_intrinsics: true,
+            ..Default::default()
+        };
+        let pinhole =
+            Camera::new(CameraModel::SimplePinhole, 640, 480, &[554.0, 320.0, 240.0]).unwrap();
+        let (mut rec, images) = model(&pinhole, 1);
+        let (fits, k) = select_camera_model(&mut rec, &images, &AUTO_CANDIDATES, &opt);
+        assert_eq!(fits[k].model, CameraModel::SimplePinhole, "{fits:?}");
+        let c = &rec.cameras[0];
+        assert!((c.mean_focal() / 554.0 - 1.0).abs() < 0.003, "{c:?}");
+        // Barrel distortion: a radial model is needed and found.
+        let radial = Camera::new(
+            CameraModel::SimpleRadial,
+            640,
+            480,
+            &[554.0, 320.0, 240.0, -0.3],
+        )
+        .unwrap();
+        let (mut rec, images) = model(&radial, 2);
+        let (fits, k) = select_camera_model(&mut rec, &images, &AUTO_CANDIDATES, &opt);
+        assert!(
+            matches!(
+                fits[k].model,
+                CameraModel::SimpleRadial | CameraModel::Radial
+            ),
+            "{fits:?}"
+        );
+        assert!(fits[0].rmse_px > 1.1 * fits[k].rmse_px, "{fits:?}");
+        let c = convert_camera(&rec.cameras[0], CameraModel::Radial);
+        assert!((c.params()[3] + 0.3).abs() < 0.02, "{c:?}");
+    }
+}
