@@ -26,6 +26,17 @@ fn min_max(v: impl Iterator<Item = [f32; 3]>) -> ([f32; 3], [f32; 3]) {
     (lo, hi)
 }
 
+/// A float VEC3 POSITION accessor with the bounds glTF requires.
+fn position_accessor(view: usize, points: &[[f32; 3]]) -> String {
+    let (lo, hi) = min_max(points.iter().copied());
+    format!(
+        r#"{{"bufferView":{view},"componentType":5126,"count":{},"type":"VEC3","min":{},"max":{}}}"#,
+        points.len(),
+        json_f32s(&lo),
+        json_f32s(&hi)
+    )
+}
+
 fn json_f32s(v: &[f32]) -> String {
     let items: Vec<String> = v.iter().map(|x| format!("{x:?}")).collect();
     format!("[{}]", items.join(","))
@@ -67,14 +78,8 @@ pub fn glb_bytes(scene: &GltfScene) -> Vec<u8> {
             bin.extend([c[0], c[1], c[2], 255]);
         }
         views.push((off, bin.len() - off));
-        let (lo, hi) = min_max(points.iter().map(|(p, _)| *p));
-        accessors.push(format!(
-            r#"{{"bufferView":{},"componentType":5126,"count":{},"type":"VEC3","min":{},"max":{}}}"#,
-            views.len() - 2,
-            points.len(),
-            json_f32s(&lo),
-            json_f32s(&hi)
-        ));
+        let pos: Vec<[f32; 3]> = points.iter().map(|(p, _)| *p).collect();
+        accessors.push(position_accessor(views.len() - 2, &pos));
         accessors.push(format!(
             r#"{{"bufferView":{},"componentType":5121,"normalized":true,"count":{},"type":"VEC4"}}"#,
             views.len() - 1,
@@ -99,14 +104,7 @@ pub fn glb_bytes(scene: &GltfScene) -> Vec<u8> {
             }
         }
         views.push((off, bin.len() - off));
-        let (lo, hi) = min_max(lines.iter().copied());
-        accessors.push(format!(
-            r#"{{"bufferView":{},"componentType":5126,"count":{},"type":"VEC3","min":{},"max":{}}}"#,
-            views.len() - 1,
-            lines.len(),
-            json_f32s(&lo),
-            json_f32s(&hi)
-        ));
+        accessors.push(position_accessor(views.len() - 1, &lines));
         meshes.push(format!(
             r#"{{"name":"cameras","primitives":[{{"attributes":{{"POSITION":{}}},"mode":1,"material":1}}]}}"#,
             accessors.len() - 1

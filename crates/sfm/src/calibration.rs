@@ -182,6 +182,11 @@ mod tests {
         fundamental_eight_point(&x1, &x2).unwrap()
     }
 
+    fn estimate(fs: &[Matrix3<f64>]) -> FocalEstimate {
+        let pp = Vector2::new(640.0, 480.0);
+        focal_from_fundamentals(fs, &pp, 1280.0, &FocalSearchOptions::default()).unwrap()
+    }
+
     #[test]
     fn recovers_the_focal_of_general_pairs_with_noise() {
         let mut rng = synth::rng(7);
@@ -192,13 +197,7 @@ mod tests {
                 let t = synth::random_unit_vector(&mut rng);
                 fs.push(pair_f(&mut rng, focal, &r, &t, 0.5));
             }
-            let e = focal_from_fundamentals(
-                &fs,
-                &Vector2::new(640.0, 480.0),
-                1280.0,
-                &FocalSearchOptions::default(),
-            )
-            .unwrap();
+            let e = estimate(&fs);
             assert!(e.determined && e.relative_uncertainty < 0.05, "{e:?}");
             assert!((e.focal / focal - 1.0).abs() < 0.03, "focal {focal}: {e:?}");
         }
@@ -214,13 +213,7 @@ mod tests {
                 pair_f(&mut rng, 1000.0, &r, &t, 0.0)
             })
             .collect();
-        let e = focal_from_fundamentals(
-            &fs,
-            &Vector2::new(640.0, 480.0),
-            1280.0,
-            &FocalSearchOptions::default(),
-        )
-        .unwrap();
+        let e = estimate(&fs);
         assert!((e.focal - 1000.0).abs() < 1e-3, "{e:?}");
         assert!(e.cost < 1e-6);
     }
@@ -248,13 +241,7 @@ mod tests {
                 pair_f(&mut rng, 900.0, &r, &(t / t.norm()), 0.0)
             })
             .collect();
-        let e = focal_from_fundamentals(
-            &fs,
-            &Vector2::new(640.0, 480.0),
-            1280.0,
-            &FocalSearchOptions::default(),
-        )
-        .unwrap();
+        let e = estimate(&fs);
         assert!(!e.determined, "{e:?}");
     }
 }
