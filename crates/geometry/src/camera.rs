@@ -304,6 +304,12 @@ impl Camera {
         0.5 * (self.fx() + self.fy())
     }
 
+    /// Sets the focal length (both of them for two-focal models).
+    pub fn set_focal(&mut self, f: f64) {
+        let n = if self.model.single_focal() { 1 } else { 2 };
+        self.params_mut()[..n].iter_mut().for_each(|p| *p = f);
+    }
+
     fn distort(&self, u: f64, v: f64) -> Distorted {
         let e = self.extra_params();
         let mut d_extra = SMatrix::<f64, 2, 4>::zeros();

@@ -216,11 +216,7 @@ pub fn read_text(dir: &Path) -> Result<ColmapModel, ModelReadError> {
     let (path, text) = read("images.txt")?;
     let mut images = Vec::new();
     // Two lines per image; the second (points) may be empty.
-    let mut lines = text
-        .lines()
-        .enumerate()
-        .map(|(k, l)| (k + 1, l.trim()))
-        .filter(|(_, l)| !l.starts_with('#'));
+    let mut lines = data_lines(&text);
     while let Some((ln, l)) = lines.next() {
         if l.is_empty() {
             continue;

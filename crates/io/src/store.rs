@@ -35,6 +35,11 @@ pub fn pair_id(a: i64, b: i64) -> i64 {
     2147483647 * a + b
 }
 
+/// The two image ids of a pair id (smaller first): the inverse of [`pair_id`].
+pub fn pair_ids(pair_id: i64) -> (i64, i64) {
+    (pair_id / 2147483647, pair_id % 2147483647)
+}
+
 /// A verified two-view geometry as stored.
 #[derive(Clone, Debug, PartialEq)]
 pub struct TwoViewRecord {
@@ -253,13 +258,8 @@ impl Database {
             .map_err(|e| self.sql(e))?;
         let rows = st
             .query_map([], |r| {
-                let id = r.get::<_, i64>(0)?;
-                Ok((
-                    id / 2147483647,
-                    id % 2147483647,
-                    r.get::<_, String>(1)?,
-                    r.get::<_, i64>(2)? as usize,
-                ))
+                let (a, b) = pair_ids(r.get::<_, i64>(0)?);
+                Ok((a, b, r.get::<_, String>(1)?, r.get::<_, i64>(2)? as usize))
             })
             .map_err(|e| self.sql(e))?
             .collect::<Result<Vec<_>, _>>()

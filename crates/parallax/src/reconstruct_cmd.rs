@@ -62,6 +62,27 @@ fn parse_camera_model(s: &str) -> Result<CameraModelChoice, String> {
         .map_err(|e| e.to_string())
 }
 
+/// Where the focal length a camera starts from came from (`summary.json`'s
+/// `focal_priors[].source`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum FocalPrior {
+    Given,
+    Exif(parallax_io::exif::FocalSource),
+    SelfCalibration { pairs: usize },
+    Default,
+}
+
+impl std::fmt::Display for FocalPrior {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            FocalPrior::Given => write!(f, "given (--camera)"),
+            FocalPrior::Exif(s) => write!(f, "{}", s.name()),
+            FocalPrior::SelfCalibration { pairs } => write!(f, "self_calibration ({pairs} pairs)"),
+            FocalPrior::Default => write!(f, "default (1.2 max(w, h))"),
+        }
+    }
+}
+
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 pub enum PrincipalPoint {
     Fixed,
@@ -169,7 +190,7 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
     type DeviceKey = (usize, usize, Option<String>, Option<String>, Option<u64>);
     let mut camera_of_key: Vec<(DeviceKey, usize)> = Vec::new();
     // Per camera: the focal prior and where it came from.
-    let mut priors: Vec<(f64, String)> = Vec::new();
+    let mut priors: Vec<(f64, FocalPrior)> = Vec::new();
     for (id, name, w, h) in &images_db {
         let f = db.features(*id)?;
         let exif = db.exif(*id)?;
@@ -188,12 +209,12 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
         } else {
             let mut cam = cam_of(*w, *h).unwrap();
             let source = if known.is_some() {
-                "given (--camera)".to_string()
+                FocalPrior::Given
             } else if let Some((fp, src)) = parallax_io::exif::focal_prior_px(&exif, *w, *h) {
-                set_focal(&mut cam, fp);
-                src.name().to_string()
+                cam.set_focal(fp);
+                FocalPrior::Exif(src)
             } else {
-                "default (1.2 max(w, h))".to_string()
+                FocalPrior::Default
             };
             priors.push((cam.mean_focal(), source));
             cameras.push(cam);
@@ -253,7 +274,7 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
     let mut self_calibration = Vec::new();
     if known.is_none() {
         for (c, cam) in cameras.iter_mut().enumerate() {
-            if !priors[c].1.starts_with("default") {
+            if priors[c].1 != FocalPrior::Default {
                 continue;
             }
             let fs: Vec<nalgebra::Matrix3<f64>> = pairs_f
@@ -270,8 +291,8 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
             );
             if let Some(e) = &est {
                 if e.determined {
-                    set_focal(cam, e.focal);
-                    priors[c] = (e.focal, format!("self_calibration ({} pairs)", e.pairs));
+                    cam.set_focal(e.focal);
+                    priors[c] = (e.focal, FocalPrior::SelfCalibration { pairs: e.pairs });
                 }
             }
             self_calibration.push(json!({
@@ -292,7 +313,7 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
             json!({
                 "camera": c + 1,
                 "focal_px": f,
-                "source": src,
+                "source": src.to_string(),
                 "images": images.iter().filter(|im| im.camera == c).map(|im| im.name.clone()).collect::<Vec<_>>(),
             })
         })
@@ -315,8 +336,7 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
         seed: a.seed,
         ..Default::default()
     };
-    let mapped = incremental_mapping(&images, &cameras, &pairs, &tracks, &mopt);
-    let mut mapped = mapped;
+    let mut mapped = incremental_mapping(&images, &cameras, &pairs, &tracks, &mopt);
     // Camera model selection (`--camera-model auto`, the default without --camera).
     let mut model_selection = Vec::new();
     if known.is_none() && a.camera_model.0.is_none() {
@@ -533,15 +553,4 @@ fn command_line() -> String {
         })
         .collect::<Vec<_>>()
         .join(" ")
-}
-
-/// Sets the focal length(s) of a camera, whatever its model.
-fn set_focal(cam: &mut Camera, f: f64) {
-    let names = cam.model.param_names();
-    let p = cam.params_mut();
-    for (k, n) in names.iter().enumerate() {
-        if matches!(*n, "f" | "fx" | "fy") {
-            p[k] = f;
-        }
-    }
 }

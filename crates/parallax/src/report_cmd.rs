@@ -10,7 +10,7 @@ use parallax_io::Database;
 use parallax_report::{ImageRow, ReportInput};
 use rayon::prelude::*;
 use serde_json::Value;
-use std::collections::HashMap;
+use std::collections::{BTreeMap, HashMap, HashSet};
 use std::path::{Component, Path, PathBuf};
 
 #[derive(Args)]
@@ -115,16 +115,23 @@ pub fn write_report(out: &Path, gt_dir: Option<&Path>) -> Result<PathBuf> {
     };
     let image_dir = summary["image_dir"].as_str().map(PathBuf::from);
 
-    // Rows: every input image (summary's list, else the database's, else the model's).
-    let mut rows: Vec<ImageRow> = Vec::new();
+    // Rows: every input image (summary's list, else the database's, else the model's),
+    // by name.
+    let row = |name: &str, width: u32, height: u32| ImageRow {
+        name: name.to_string(),
+        width,
+        height,
+        ..Default::default()
+    };
+    let mut by_name: BTreeMap<String, ImageRow> = BTreeMap::new();
     if let Some(list) = summary["images"].as_array() {
         for im in list {
-            rows.push(ImageRow {
-                name: im["name"].as_str().unwrap_or_default().to_string(),
-                width: im["width"].as_u64().unwrap_or(0) as u32,
-                height: im["height"].as_u64().unwrap_or(0) as u32,
-                ..Default::default()
-            });
+            let name = im["name"].as_str().unwrap_or_default();
+            let (w, h) = (im["width"].as_u64(), im["height"].as_u64());
+            by_name.insert(
+                name.to_string(),
+                row(name, w.unwrap_or(0) as u32, h.unwrap_or(0) as u32),
+            );
         }
     }
     let db_path = out.join("database.db");
@@ -136,55 +143,46 @@ pub fn write_report(out: &Path, gt_dir: Option<&Path>) -> Result<PathBuf> {
     let mut db_names: HashMap<i64, String> = HashMap::new();
     if let Some(db) = &db {
         for (id, name, w, h) in db.images()? {
-            if !summary["images"].is_array() && !rows.iter().any(|r| r.name == name) {
-                rows.push(ImageRow {
-                    name: name.clone(),
-                    width: w as u32,
-                    height: h as u32,
-                    ..Default::default()
-                });
+            if !summary["images"].is_array() {
+                by_name
+                    .entry(name.clone())
+                    .or_insert_with(|| row(&name, w as u32, h as u32));
             }
             db_names.insert(id, name);
         }
     }
     if let Some(m) = &model {
         for im in &m.images {
-            if !rows.iter().any(|r| r.name == im.name) {
-                let cam = m.cameras.iter().find(|(id, _)| *id == im.camera_id);
-                rows.push(ImageRow {
-                    name: im.name.clone(),
-                    width: cam.map_or(0, |c| c.1.width),
-                    height: cam.map_or(0, |c| c.1.height),
-                    ..Default::default()
-                });
-            }
+            let cam = m.cameras.iter().find(|(id, _)| *id == im.camera_id);
+            by_name.entry(im.name.clone()).or_insert_with(|| {
+                row(
+                    &im.name,
+                    cam.map_or(0, |c| c.1.width),
+                    cam.map_or(0, |c| c.1.height),
+                )
+            });
         }
     }
     // Files that could not be read at all.
-    if let Some(sk) = summary["skipped"].as_array() {
-        for s in sk {
-            let name = s["name"].as_str().unwrap_or_default().to_string();
-            if !rows.iter().any(|r| r.name == name) {
-                rows.push(ImageRow {
-                    name,
-                    reason: Some(format!(
-                        "skipped: {}",
-                        s["reason"].as_str().unwrap_or("unreadable")
-                    )),
-                    ..Default::default()
-                });
-            }
-        }
+    for s in summary["skipped"].as_array().into_iter().flatten() {
+        let name = s["name"].as_str().unwrap_or_default();
+        by_name.entry(name.to_string()).or_insert_with(|| ImageRow {
+            reason: Some(format!(
+                "skipped: {}",
+                s["reason"].as_str().unwrap_or("unreadable")
+            )),
+            ..row(name, 0, 0)
+        });
     }
-    rows.sort_by(|a, b| a.name.cmp(&b.name));
+    let mut rows: Vec<ImageRow> = by_name.into_values().collect();
     let row_of: HashMap<String, usize> = rows
         .iter()
         .enumerate()
         .map(|(k, r)| (r.name.clone(), k))
         .collect();
-    let registered: Vec<String> = model
+    let registered: HashSet<&str> = model
         .as_ref()
-        .map(|m| m.images.iter().map(|i| i.name.clone()).collect())
+        .map(|m| m.images.iter().map(|i| i.name.as_str()).collect())
         .unwrap_or_default();
     let reasons: HashMap<String, String> = summary["unregistered"]
         .as_array()
@@ -203,7 +201,7 @@ pub fn write_report(out: &Path, gt_dir: Option<&Path>) -> Result<PathBuf> {
         if r.reason.is_some() {
             continue;
         }
-        if !registered.contains(&r.name) {
+        if !registered.contains(r.name.as_str()) {
             r.reason = Some(
                 reasons
                     .get(&r.name)

@@ -2,6 +2,7 @@
 //! camera centres (least median of squares over 3-point subsets, then Umeyama on the
 //! inliers, as `eval_sfm.py` does), then per-image centre and rotation errors.
 
+use crate::median;
 use nalgebra::{Matrix3, Vector3};
 use parallax_io::colmap::ColmapModel;
 use parallax_io::strecha::GroundTruthCamera;
@@ -59,19 +60,6 @@ fn triples(n: usize) -> Vec<[usize; 3]> {
     v
 }
 
-fn median(mut v: Vec<f64>) -> f64 {
-    if v.is_empty() {
-        return f64::NAN;
-    }
-    v.sort_by(|a, b| a.total_cmp(b));
-    let n = v.len();
-    if n % 2 == 1 {
-        v[n / 2]
-    } else {
-        0.5 * (v[n / 2 - 1] + v[n / 2])
-    }
-}
-
 /// Compares a model with ground truth; `None` when fewer than 3 registered images have it.
 pub fn evaluate(model: &ColmapModel, gt: &[GroundTruthCamera]) -> Option<Accuracy> {
     let mut pairs = Vec::new();
@@ -121,7 +109,7 @@ pub fn evaluate(model: &ColmapModel, gt: &[GroundTruthCamera]) -> Option<Accurac
         if !(s.scale.is_finite() && s.scale > 0.0) {
             continue;
         }
-        let m = median(errors(&s));
+        let m = median(&mut errors(&s));
         if best.as_ref().is_none_or(|b| m < b.0) {
             best = Some((m, s));
         }
@@ -182,7 +170,7 @@ pub fn evaluate(model: &ColmapModel, gt: &[GroundTruthCamera]) -> Option<Accurac
     let n = images.len() as f64;
     Some(Accuracy {
         mean_centre_error: e.iter().sum::<f64>() / n,
-        median_centre_error: median(e.clone()),
+        median_centre_error: median(&mut e.clone()),
         max_centre_error: e.iter().copied().fold(0.0, f64::max),
         mean_rotation_error_deg: images.iter().map(|i| i.rotation_error_deg).sum::<f64>() / n,
         images,

@@ -100,12 +100,29 @@ pub fn model_statistics(model: &ColmapModel) -> (Vec<f64>, HashMap<String, Image
     (all, per)
 }
 
-fn median(v: &mut [f64]) -> f64 {
+/// The median (mean of the middle two for an even count; NaN when empty).
+pub(crate) fn median(v: &mut [f64]) -> f64 {
     if v.is_empty() {
-        return 0.0;
+        return f64::NAN;
     }
     v.sort_by(|a, b| a.total_cmp(b));
-    v[v.len() / 2]
+    let n = v.len();
+    if n % 2 == 1 {
+        v[n / 2]
+    } else {
+        0.5 * (v[n / 2 - 1] + v[n / 2])
+    }
+}
+
+/// The coordinate-wise median of points: a centre that outliers do not drag.
+fn median_point(points: impl Iterator<Item = Vector3<f64>>) -> Vector3<f64> {
+    let (mut xs, mut ys, mut zs) = (Vec::new(), Vec::new(), Vec::new());
+    for p in points {
+        xs.push(p.x);
+        ys.push(p.y);
+        zs.push(p.z);
+    }
+    Vector3::new(median(&mut xs), median(&mut ys), median(&mut zs))
 }
 
 /// Depth of the drawn camera frusta: a small fraction of the typical camera–scene
@@ -120,10 +137,7 @@ pub fn frustum_depth(model: &ColmapModel) -> f64 {
         return 1.0;
     }
     if !model.points.is_empty() {
-        let mut xs: Vec<f64> = model.points.iter().map(|p| p.xyz.x).collect();
-        let mut ys: Vec<f64> = model.points.iter().map(|p| p.xyz.y).collect();
-        let mut zs: Vec<f64> = model.points.iter().map(|p| p.xyz.z).collect();
-        let m = Vector3::new(median(&mut xs), median(&mut ys), median(&mut zs));
+        let m = median_point(model.points.iter().map(|p| p.xyz));
         let mut d: Vec<f64> = centres.iter().map(|c| (c - m).norm()).collect();
         let d = median(&mut d);
         if d > 0.0 && d.is_finite() {
@@ -245,10 +259,7 @@ fn viewer_data(
     let centre = if keep.is_empty() {
         centres.iter().sum::<Vector3<f64>>() / centres.len().max(1) as f64
     } else {
-        let mut xs: Vec<f64> = keep.iter().map(|&k| model.points[k].xyz.x).collect();
-        let mut ys: Vec<f64> = keep.iter().map(|&k| model.points[k].xyz.y).collect();
-        let mut zs: Vec<f64> = keep.iter().map(|&k| model.points[k].xyz.z).collect();
-        Vector3::new(median(&mut xs), median(&mut ys), median(&mut zs))
+        median_point(keep.iter().map(|&k| model.points[k].xyz))
     };
     // Radius: what holds most points and all cameras.
     let mut d: Vec<f64> = keep

@@ -57,7 +57,8 @@ pub struct FocalEstimate {
 pub fn essential_cost(f: &Matrix3<f64>, focal: f64, pp: &Vector2<f64>) -> f64 {
     let k = Matrix3::new(focal, 0.0, pp.x, 0.0, focal, pp.y, 0.0, 0.0, 1.0);
     let e = k.transpose() * f * k;
-    let mut s: Vec<f64> = e.singular_values().iter().copied().collect();
+    let sv = e.singular_values();
+    let mut s = [sv[0], sv[1], sv[2]];
     s.sort_by(|a, b| b.total_cmp(a));
     if s[0] + s[1] <= 0.0 {
         return 1.0;
@@ -149,8 +150,9 @@ mod tests {
     use parallax_solvers::fundamental_eight_point;
     use parallax_synthetic as synth;
 
-    /// F of two views of a pinhole camera (focal, centred pp) with relative pose (R, t),
-    /// estimated by the 8-point algorithm from `noise` px noisy projections.
+    /// F of two views of a pinhole camera (focal, centred pp) with relative pose (R, t):
+    /// exact when `noise` is 0, else by the 8-point algorithm from projections with
+    /// `noise` px Gaussian noise.
     fn pair_f(
         rng: &mut synth::SceneRng,
         focal: f64,
@@ -159,6 +161,10 @@ mod tests {
         noise: f64,
     ) -> Matrix3<f64> {
         let k = Matrix3::new(focal, 0.0, 640.0, 0.0, focal, 480.0, 0.0, 0.0, 1.0);
+        let k_inv = k.try_inverse().unwrap();
+        if noise == 0.0 {
+            return k_inv.transpose() * skew(t) * r * k_inv;
+        }
         let (mut x1, mut x2) = (Vec::new(), Vec::new());
         while x1.len() < 200 {
             let p = Vector3::new(
@@ -175,9 +181,6 @@ mod tests {
             let n = |rng: &mut synth::SceneRng| synth::gaussian(rng) * noise;
             x1.push(Vector2::new(a.x + n(rng), a.y + n(rng)));
             x2.push(Vector2::new(b.x + n(rng), b.y + n(rng)));
-        }
-        if noise == 0.0 {
-            return k.try_inverse().unwrap().transpose() * skew(t) * r * k.try_inverse().unwrap();
         }
         fundamental_eight_point(&x1, &x2).unwrap()
     }

@@ -4,9 +4,8 @@
 //! `N ln(SSE / N) + k ln N` (N residuals, k intrinsic parameters; Schwarz 1978)
 //! weighs the fit against the number of parameters.
 
-use crate::mapper::{MapperImage, MapperOptions, Reconstruction};
-use nalgebra::Vector3;
-use parallax_bundle::{solve, BundleOptions, BundleProblem, Loss, Observation, ParameterPrior};
+use crate::mapper::{adjust_model, MapperImage, MapperOptions, Reconstruction};
+use parallax_bundle::{Loss, ParameterPrior};
 use parallax_geometry::{Camera, CameraModel};
 
 /// The models `auto` chooses among, simplest first. (OPENCV_FISHEYE and FOV are
@@ -103,65 +102,29 @@ pub fn principal_point_priors(cameras: &[Camera], sigma_fraction: f64) -> Vec<Pa
     v
 }
 
-/// Bundle-adjusts a finished model with all intrinsics of `rec.cameras` refined
-/// (first registered pose fixed); returns the plain SSE over the observations.
+/// Bundle-adjusts a finished model (intrinsics refined as `opt` says); returns the
+/// plain SSE over the observations.
 fn adjust(rec: &mut Reconstruction, images: &[MapperImage], opt: &MapperOptions) -> f64 {
-    let reg = rec.order.clone();
-    let mut index = vec![usize::MAX; images.len()];
-    for (k, &i) in reg.iter().enumerate() {
-        index[i] = k;
-    }
-    let mut observations = Vec::new();
-    for (pid, p) in rec.points.iter().enumerate() {
-        for &(i, f) in &p.observations {
-            observations.push(Observation {
-                image: index[i as usize],
-                point: pid,
-                pixel: images[i as usize].keypoints[f as usize],
-            });
-        }
-    }
-    let pp = opt.refine_principal_point && reg.len() >= opt.principal_point_min_images;
-    let mut fixed = vec![false; reg.len()];
-    fixed[0] = true;
-    let mut problem = BundleProblem {
-        camera_free: rec.cameras.iter().map(|c| free_intrinsics(c, pp)).collect(),
-        camera_priors: if pp {
-            principal_point_priors(&rec.cameras, opt.principal_point_prior)
-        } else {
-            vec![]
-        },
-        cameras: rec.cameras.clone(),
-        poses: reg.iter().map(|&i| rec.poses[i].unwrap()).collect(),
-        image_camera: reg.iter().map(|&i| images[i].camera).collect(),
-        fixed_poses: fixed,
-        points: rec.points.iter().map(|p| p.xyz).collect(),
-        observations,
-        loss: Loss::Cauchy(1.0),
-    };
-    solve(
-        &mut problem,
-        &BundleOptions {
-            max_iterations: 50,
-            ..Default::default()
-        },
+    let problem = adjust_model(
+        images,
+        &mut rec.cameras,
+        &mut rec.poses,
+        &rec.order,
+        rec.points.iter_mut(),
+        opt,
+        50,
+        Loss::Cauchy(1.0),
     );
-    let mut sse = 0.0;
-    for o in &problem.observations {
-        let cam = &problem.cameras[problem.image_camera[o.image]];
-        let xc = problem.poses[o.image].transform_point(&problem.points[o.point]);
-        sse += cam
-            .project(&xc)
-            .map_or(1e6, |p| (p - o.pixel).norm_squared().min(1e6));
-    }
-    rec.cameras = problem.cameras;
-    for (k, &i) in reg.iter().enumerate() {
-        rec.poses[i] = Some(problem.poses[k]);
-    }
-    for (p, x) in rec.points.iter_mut().zip(&problem.points) {
-        p.xyz = *x;
-    }
-    sse
+    problem
+        .observations
+        .iter()
+        .map(|o| {
+            let cam = &problem.cameras[problem.image_camera[o.image]];
+            let xc = problem.poses[o.image].transform_point(&problem.points[o.point]);
+            cam.project(&xc)
+                .map_or(1e6, |p| (p - o.pixel).norm_squared().min(1e6))
+        })
+        .sum()
 }
 
 /// Fits every candidate model to `rec` and keeps the one with the lowest BIC;
@@ -200,23 +163,7 @@ pub fn select_camera_model(
         return (fits, 0);
     };
     *rec = r;
-    // Keep the points' stored errors in step with the adjusted model.
-    for p in rec.points.iter_mut() {
-        let (mut s, mut m) = (0.0, 0);
-        for &(i, f) in &p.observations {
-            let (i, f) = (i as usize, f as usize);
-            if let Some(pose) = rec.poses[i] {
-                let xc: Vector3<f64> = pose.transform_point(&p.xyz);
-                if let Some(px) = rec.cameras[images[i].camera].project(&xc) {
-                    s += (px - images[i].keypoints[f]).norm();
-                    m += 1;
-                }
-            }
-        }
-        if m > 0 {
-            p.error = s / m as f64;
-        }
-    }
+    rec.update_point_errors(images);
     (fits, k)
 }
 
@@ -224,6 +171,7 @@ pub fn select_camera_model(
 mod tests {
     use super::*;
     use crate::mapper::Point3D;
+    use nalgebra::Vector3;
     use parallax_synthetic as synth;
 
     /// A finished model of a synthetic scene seen through `truth` with 0.3 px noise,

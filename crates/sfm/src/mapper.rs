@@ -119,21 +119,48 @@ impl Reconstruction {
     pub fn mean_track_length(&self) -> f64 {
         self.num_observations() as f64 / self.points.len().max(1) as f64
     }
+    /// Reprojection error (pixels) of feature `f` of image `i` as the point `x`.
+    pub fn observation_error(
+        &self,
+        images: &[MapperImage],
+        i: usize,
+        f: usize,
+        x: &Vector3<f64>,
+    ) -> Option<f64> {
+        let pose = self.poses[i].as_ref()?;
+        let px = self.cameras[images[i].camera].project(&pose.transform_point(x))?;
+        Some((px - images[i].keypoints[f]).norm())
+    }
+
     /// Mean reprojection error over all observations (pixels).
     pub fn mean_reprojection_error(&self, images: &[MapperImage]) -> f64 {
         let (mut s, mut n) = (0.0, 0usize);
         for p in &self.points {
             for &(i, f) in &p.observations {
-                let (i, f) = (i as usize, f as usize);
-                if let (Some(pose), cam) = (&self.poses[i], &self.cameras[images[i].camera]) {
-                    if let Some(px) = cam.project(&pose.transform_point(&p.xyz)) {
-                        s += (px - images[i].keypoints[f]).norm();
-                        n += 1;
-                    }
+                if let Some(e) = self.observation_error(images, i as usize, f as usize, &p.xyz) {
+                    s += e;
+                    n += 1;
                 }
             }
         }
         s / n.max(1) as f64
+    }
+
+    /// Recomputes each point's stored mean reprojection error (after an adjustment).
+    pub fn update_point_errors(&mut self, images: &[MapperImage]) {
+        for k in 0..self.points.len() {
+            let p = &self.points[k];
+            let errs: Vec<f64> = p
+                .observations
+                .iter()
+                .filter_map(|&(i, f)| {
+                    self.observation_error(images, i as usize, f as usize, &p.xyz)
+                })
+                .collect();
+            if !errs.is_empty() {
+                self.points[k].error = errs.iter().sum::<f64>() / errs.len() as f64;
+            }
+        }
     }
 }
 
@@ -320,81 +347,19 @@ impl State<'_> {
     }
 
     fn bundle_adjust(&mut self, iterations: usize, loss: Loss) {
-        let reg: Vec<usize> = self.order.clone();
-        if reg.len() < 2 {
+        if self.order.len() < 2 {
             return;
         }
-        let mut index = vec![usize::MAX; self.images.len()];
-        for (k, &i) in reg.iter().enumerate() {
-            index[i] = k;
-        }
-        let mut pidx = Vec::new();
-        let mut points = Vec::new();
-        let mut observations = Vec::new();
-        for (pid, p) in self.points.iter().enumerate() {
-            let Some(p) = p else { continue };
-            let bp = points.len();
-            points.push(p.xyz);
-            pidx.push(pid);
-            for &(i, f) in &p.observations {
-                observations.push(Observation {
-                    image: index[i as usize],
-                    point: bp,
-                    pixel: self.images[i as usize].keypoints[f as usize],
-                });
-            }
-        }
-        let free_pp = self.opt.refine_intrinsics
-            && self.opt.refine_principal_point
-            && reg.len() >= self.opt.principal_point_min_images;
-        let free: Vec<Vec<bool>> = self
-            .cameras
-            .iter()
-            .map(|c| {
-                if self.opt.refine_intrinsics {
-                    crate::camera_models::free_intrinsics(c, free_pp)
-                } else {
-                    vec![false; c.model.num_params()]
-                }
-            })
-            .collect();
-        let camera_priors = if free_pp {
-            crate::camera_models::principal_point_priors(
-                &self.cameras,
-                self.opt.principal_point_prior,
-            )
-        } else {
-            vec![]
-        };
-        let mut fixed = vec![false; reg.len()];
-        fixed[0] = true;
-        let mut problem = BundleProblem {
-            cameras: self.cameras.clone(),
-            camera_free: free,
-            poses: reg.iter().map(|&i| self.poses[i].unwrap()).collect(),
-            image_camera: reg.iter().map(|&i| self.images[i].camera).collect(),
-            fixed_poses: fixed,
-            points,
-            observations,
+        adjust_model(
+            self.images,
+            &mut self.cameras,
+            &mut self.poses,
+            &self.order,
+            self.points.iter_mut().flatten(),
+            self.opt,
+            iterations,
             loss,
-            camera_priors,
-        };
-        solve(
-            &mut problem,
-            &BundleOptions {
-                max_iterations: iterations,
-                ..Default::default()
-            },
         );
-        self.cameras = problem.cameras;
-        for (k, &i) in reg.iter().enumerate() {
-            self.poses[i] = Some(problem.poses[k]);
-        }
-        for (k, &pid) in pidx.iter().enumerate() {
-            if let Some(p) = self.points[pid].as_mut() {
-                p.xyz = problem.points[k];
-            }
-        }
     }
 
     /// Track completion: adds to each point the observations of its track in
@@ -468,6 +433,82 @@ impl State<'_> {
         }
         removed
     }
+}
+
+/// Bundle-adjusts the images `order` (the first one's pose fixed: the gauge), the
+/// `points` they observe and, as `opt` says, the intrinsics (principal point under
+/// its prior once enough images are registered); returns the solved problem.
+pub(crate) fn adjust_model<'p>(
+    images: &[MapperImage],
+    cameras: &mut Vec<Camera>,
+    poses: &mut [Option<Rigid3>],
+    order: &[usize],
+    points: impl Iterator<Item = &'p mut Point3D>,
+    opt: &MapperOptions,
+    iterations: usize,
+    loss: Loss,
+) -> BundleProblem {
+    let mut index = vec![usize::MAX; images.len()];
+    for (k, &i) in order.iter().enumerate() {
+        index[i] = k;
+    }
+    let mut points: Vec<&mut Point3D> = points.collect();
+    let mut observations = Vec::new();
+    for (k, p) in points.iter().enumerate() {
+        for &(i, f) in &p.observations {
+            observations.push(Observation {
+                image: index[i as usize],
+                point: k,
+                pixel: images[i as usize].keypoints[f as usize],
+            });
+        }
+    }
+    let free_pp = opt.refine_intrinsics
+        && opt.refine_principal_point
+        && order.len() >= opt.principal_point_min_images;
+    let camera_free = cameras
+        .iter()
+        .map(|c| {
+            if opt.refine_intrinsics {
+                crate::camera_models::free_intrinsics(c, free_pp)
+            } else {
+                vec![false; c.model.num_params()]
+            }
+        })
+        .collect();
+    let camera_priors = if free_pp {
+        crate::camera_models::principal_point_priors(cameras, opt.principal_point_prior)
+    } else {
+        vec![]
+    };
+    let mut fixed = vec![false; order.len()];
+    fixed[0] = true;
+    let mut problem = BundleProblem {
+        cameras: cameras.clone(),
+        camera_free,
+        poses: order.iter().map(|&i| poses[i].unwrap()).collect(),
+        image_camera: order.iter().map(|&i| images[i].camera).collect(),
+        fixed_poses: fixed,
+        points: points.iter().map(|p| p.xyz).collect(),
+        observations,
+        loss,
+        camera_priors,
+    };
+    solve(
+        &mut problem,
+        &BundleOptions {
+            max_iterations: iterations,
+            ..Default::default()
+        },
+    );
+    cameras.clone_from(&problem.cameras);
+    for (k, &i) in order.iter().enumerate() {
+        poses[i] = Some(problem.poses[k]);
+    }
+    for (p, x) in points.iter_mut().zip(&problem.points) {
+        p.xyz = *x;
+    }
+    problem
 }
 
 /// Median triangulation angle (degrees) of a pair's inliers under its relative pose.
