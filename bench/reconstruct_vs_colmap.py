@@ -1,13 +1,18 @@
 #!/usr/bin/env python3
 """The whole reconstruction, Parallax vs COLMAP (pycolmap, CPU), on the same folder
-with the same known intrinsics and thread count, scored by ../shared/tools/eval_sfm.py.
+with the same known intrinsics (or, with --uncalibrated, none) and thread count,
+scored by ../shared/tools/eval_sfm.py.
 
-Parallax: `parallax reconstruct IMAGES -o OUT --camera PINHOLE:... --threads N`.
-COLMAP: extract_features + match_exhaustive + incremental_mapping (intrinsics fixed).
+Parallax: `parallax reconstruct IMAGES -o OUT --camera PINHOLE:... --threads N`
+(without --camera when uncalibrated: focal priors, self-calibration, model selection).
+COLMAP: extract_features + match_exhaustive + incremental_mapping; intrinsics fixed
+when known, else COLMAP's defaults (SIMPLE_RADIAL, focal prior 1.2 max(w, h), focal and
+distortion refined, principal point at the centre).
 Prints wall times per stage, their ratio, and both systems' registration, mean
-camera-centre error and mean reprojection error.
+camera-centre and rotation errors, mean reprojection error and (uncalibrated) the focal
+and principal-point errors.
 
-Usage: bench/.venv/bin/python bench/reconstruct_vs_colmap.py ../shared/data/strecha/fountain-P11 [--threads 2]
+Usage: bench/.venv/bin/python bench/reconstruct_vs_colmap.py ../shared/data/strecha/fountain-P11 [--threads 2] [--uncalibrated]
 """
 import argparse, json, os, subprocess, sys, tempfile, time
 import pycolmap
@@ -20,13 +25,15 @@ EVAL = os.path.join(ROOT, "..", "shared", "tools", "eval_sfm.py")
 def evaluate(model, gt):
     out = subprocess.run([sys.executable, EVAL, model, gt], check=True, capture_output=True, text=True).stdout
     j = json.loads(out)
-    return j["num_registered"], j["num_gt_images"], j["center_error_m"]["mean"], j["mean_reproj_error_px"]
+    return (j["num_registered"], j["num_gt_images"], j["center_error_m"]["mean"], j["mean_reproj_error_px"],
+            j["rotation_error_deg"]["mean"], j["focal_rel_error"]["mean"], j["principal_point_error_px"]["mean"])
 
 
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("dataset")
     ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--uncalibrated", action="store_true", help="no intrinsics given to either system")
     a = ap.parse_args()
     ds = os.path.abspath(a.dataset)
     k = [float(v) for v in open(os.path.join(ds, "K.txt")).read().split()]
@@ -34,7 +41,8 @@ def main():
     with tempfile.TemporaryDirectory() as tmp:
         out = os.path.join(tmp, "parallax")
         t0 = time.perf_counter()
-        subprocess.run([BIN, "reconstruct", os.path.join(ds, "images"), "-o", out, "--camera", f"PINHOLE:{fx},{fy},{cx},{cy}",
+        cam = [] if a.uncalibrated else ["--camera", f"PINHOLE:{fx},{fy},{cx},{cy}"]
+        subprocess.run([BIN, "reconstruct", os.path.join(ds, "images"), "-o", out, *cam,
                         "--threads", str(a.threads)], check=True, capture_output=True)
         tp = time.perf_counter() - t0
         stages = json.load(open(os.path.join(out, "summary.json")))["time_s"]
@@ -42,8 +50,9 @@ def main():
 
         db = os.path.join(tmp, "colmap.db")
         reader = pycolmap.ImageReaderOptions()
-        reader.camera_model = "PINHOLE"
-        reader.camera_params = f"{fx},{fy},{cx},{cy}"
+        if not a.uncalibrated:
+            reader.camera_model = "PINHOLE"
+            reader.camera_params = f"{fx},{fy},{cx},{cy}"
         ext = pycolmap.FeatureExtractionOptions()
         ext.num_threads = a.threads
         ext.use_gpu = False
@@ -58,9 +67,10 @@ def main():
         t2 = time.perf_counter()
         popt = pycolmap.IncrementalPipelineOptions()
         popt.num_threads = a.threads
-        popt.ba_refine_focal_length = False
-        popt.ba_refine_principal_point = False
-        popt.ba_refine_extra_params = False
+        if not a.uncalibrated:
+            popt.ba_refine_focal_length = False
+            popt.ba_refine_principal_point = False
+            popt.ba_refine_extra_params = False
         cout = os.path.join(tmp, "colmap")
         os.makedirs(cout)
         recs = pycolmap.incremental_mapping(db, os.path.join(ds, "images"), cout, options=popt)
@@ -71,11 +81,15 @@ def main():
         best.write_text(txt)
         theirs = evaluate(txt, os.path.join(ds, "gt"))
     tc = t3 - t0
-    print(f"# {a.dataset}, {a.threads} threads, known intrinsics; COLMAP {pycolmap.__version__} CPU")
-    print("| system | total s | features s | matching s | mapping s | registered | mean centre error mm | mean reprojection px |")
-    print("|---|---|---|---|---|---|---|---|")
-    print(f"| Parallax | {tp:.1f} | {stages['features']:.1f} | {stages['matching']:.1f} | {stages['mapping']:.1f} | {ours[0]}/{ours[1]} | {ours[2] * 1e3:.2f} | {ours[3]:.3f} |")
-    print(f"| COLMAP | {tc:.1f} | {t1 - t0:.1f} | {t2 - t1:.1f} | {t3 - t2:.1f} | {theirs[0]}/{theirs[1]} | {theirs[2] * 1e3:.2f} | {theirs[3]:.3f} |")
+    setting = "no intrinsics given" if a.uncalibrated else "known intrinsics"
+    print(f"# {a.dataset}, {a.threads} threads, {setting}; COLMAP {pycolmap.__version__} CPU")
+    print("| system | total s | features s | matching s | mapping s | registered | mean centre error mm | mean rotation error deg "
+          "| mean reprojection px | focal error % | principal point error px |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
+    for name, r, st in (("Parallax", ours, (tp, stages['features'], stages['matching'], stages['mapping'])),
+                        ("COLMAP", theirs, (tc, t1 - t0, t2 - t1, t3 - t2))):
+        print(f"| {name} | {st[0]:.1f} | {st[1]:.1f} | {st[2]:.1f} | {st[3]:.1f} | {r[0]}/{r[1]} | {r[2] * 1e3:.2f} | {r[4]:.3f} "
+              f"| {r[3]:.3f} | {r[5] * 100:.3f} | {r[6]:.2f} |")
     print(f"time ratio (ours/COLMAP): {tp / tc:.3f}")
 
 

@@ -12,6 +12,7 @@
 pub mod camera;
 pub mod pose;
 pub mod rotation;
+pub mod undistort;
 
 pub use camera::{Camera, CameraError, CameraModel, Projection, MAX_PARAMS};
 pub use pose::Rigid3;

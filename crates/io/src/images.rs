@@ -186,6 +186,33 @@ impl RgbImage {
         }
     }
 
+    /// Encodes in the format that `path`'s extension names (JPEG at `jpeg_quality`,
+    /// PNG, TIFF, BMP, PPM); an error names the file when the extension is unknown.
+    pub fn encode_for(&self, path: &Path, jpeg_quality: u8) -> Result<Vec<u8>, ImageError> {
+        let format = image::ImageFormat::from_path(path).map_err(|e| ImageError::Decode {
+            path: path.to_path_buf(),
+            why: format!("no image format for this file name ({e})"),
+        })?;
+        if format == image::ImageFormat::Jpeg {
+            return Ok(self.to_jpeg(jpeg_quality));
+        }
+        let raw: Vec<u8> = self.data.iter().flatten().copied().collect();
+        let img = image::RgbImage::from_raw(self.width as u32, self.height as u32, raw)
+            .ok_or_else(|| ImageError::Empty {
+                path: path.to_path_buf(),
+                width: self.width,
+                height: self.height,
+            })?;
+        let mut buf = std::io::Cursor::new(Vec::new());
+        image::DynamicImage::ImageRgb8(img)
+            .write_to(&mut buf, format)
+            .map_err(|e| ImageError::Decode {
+                path: path.to_path_buf(),
+                why: format!("cannot encode: {e}"),
+            })?;
+        Ok(buf.into_inner())
+    }
+
     /// JPEG encoding at `quality` (1–100).
     pub fn to_jpeg(&self, quality: u8) -> Vec<u8> {
         let mut out = Vec::new();

@@ -39,9 +39,15 @@ pub struct MatchArgs {
     pub camera: Option<Camera>,
     #[arg(long, default_value_t = 4.0)]
     pub threshold: f64,
+    /// Rounds of guided matching (along the epipolar lines of each verified pair,
+    /// with a looser ratio test). Off by default: it raises inlier counts, but on
+    /// repeated texture it adds matches that are consistent with the epipolar
+    /// geometry and still wrong (BENCHMARKS.md, "guided matching").
+    #[arg(long, default_value_t = 0)]
+    pub guided_rounds: usize,
 }
 
-fn bar(len: u64, what: &str) -> ProgressBar {
+pub(crate) fn bar(len: u64, what: &str) -> ProgressBar {
     // indicatif draws only on a terminal; in pipes the bar stays quiet.
     let pb = ProgressBar::new(len);
     pb.set_style(
@@ -207,7 +213,12 @@ pub fn matches(a: MatchArgs) -> Result<()> {
         );
     }
     let camera = a.camera.clone();
-    let (done, reused) = match_all(&a.database, &a.pairs, a.threshold, &|_, _| camera.clone())?;
+    let verify = TwoViewOptions {
+        threshold: a.threshold,
+        guided_rounds: a.guided_rounds,
+        ..Default::default()
+    };
+    let (done, reused) = match_all(&a.database, &a.pairs, &verify, &|_, _| camera.clone())?;
     println!(
         "match: {done} pairs verified, {reused} already in {}",
         a.database.display()
@@ -221,7 +232,7 @@ pub fn matches(a: MatchArgs) -> Result<()> {
 pub fn match_all(
     database: &std::path::Path,
     pairs_spec: &str,
-    threshold: f64,
+    opt: &TwoViewOptions,
     camera_of: &(dyn Fn(usize, usize) -> Option<Camera> + Sync),
 ) -> Result<(usize, usize)> {
     let db = Mutex::new(Database::open(database)?);
@@ -247,10 +258,6 @@ pub fn match_all(
         v
     };
     let pb = bar(todo.len() as u64, "matching");
-    let opt = TwoViewOptions {
-        threshold,
-        ..Default::default()
-    };
     let results: Vec<Result<String>> = todo
         .par_iter()
         .map(|&(i, j)| {
@@ -271,7 +278,7 @@ pub fn match_all(
                 &putative,
                 Some(&cands),
                 cams,
-                &opt,
+                opt,
             );
             let rec = TwoViewRecord {
                 config: g.configuration.name().to_string(),

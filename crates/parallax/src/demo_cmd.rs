@@ -54,8 +54,10 @@ pub fn run(a: DemoArgs) -> Result<()> {
         max_features: 8192,
         threads: None,
         seed: 0,
+        guided_rounds: 0,
         principal_point: crate::reconstruct_cmd::PrincipalPoint::Refined,
         camera_model: crate::reconstruct_cmd::CameraModelChoice(None),
+        projective: false,
     };
     let Some(model) = reconstruct(&args)? else {
         bail!("demo: no model was reconstructed — the installation does not work as expected")

@@ -9,6 +9,7 @@ mod reconstruct_cmd;
 mod report_cmd;
 mod textio;
 mod two_view_cmd;
+mod undistort_cmd;
 
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
@@ -43,6 +44,8 @@ enum Command {
     Reconstruct(reconstruct_cmd::ReconstructArgs),
     /// (Re)build the HTML report and the glTF / nerfstudio exports of a reconstruction.
     Report(report_cmd::ReportArgs),
+    /// Undistorted photos and a PINHOLE COLMAP model, for tools that take only pinhole cameras.
+    Undistort(undistort_cmd::UndistortArgs),
     /// Render a synthetic scene, reconstruct it and check the errors against the truth.
     Demo(demo_cmd::DemoArgs),
 }
@@ -82,6 +85,7 @@ fn main() -> ExitCode {
         Command::BundleAdjust(args) => bundle_cmd::run(args),
         Command::Reconstruct(args) => reconstruct_cmd::run(args),
         Command::Report(args) => report_cmd::run(args),
+        Command::Undistort(args) => undistort_cmd::run(args),
         Command::Demo(args) => demo_cmd::run(args),
     };
     match result {

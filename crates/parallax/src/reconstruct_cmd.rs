@@ -38,6 +38,10 @@ pub struct ReconstructArgs {
     pub threads: Option<usize>,
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
+    /// Rounds of guided matching per verified pair (default 0, off: on repeated
+    /// texture it adds epipolar-consistent wrong matches that cost accuracy).
+    #[arg(long, default_value_t = 0)]
+    pub guided_rounds: usize,
     /// Without --camera: keep the principal point at the image centre (`fixed`) or
     /// refine it with a prior that keeps it near the centre (`refined`, the default).
     #[arg(long, value_enum, default_value_t = PrincipalPoint::Refined)]
@@ -47,6 +51,12 @@ pub struct ReconstructArgs {
     /// data (Bayesian information criterion).
     #[arg(long, default_value = "auto", value_parser = parse_camera_model)]
     pub camera_model: CameraModelChoice,
+    /// Without --camera: reconstruct projectively first (canonical cameras from F,
+    /// DLT resection, projective bundle adjustment), upgrade to metric by the
+    /// absolute dual quadric, then continue with the metric mapper and its
+    /// adjustment. Falls back to the metric route when the upgrade fails.
+    #[arg(long)]
+    pub projective: bool,
 }
 
 /// `--camera-model`: chosen from the data, or a COLMAP model name.
@@ -179,7 +189,11 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
     } else {
         "sequential:20".to_string()
     };
-    let (verified_now, _) = match_all(&db_path, &pairs_spec, 4.0, &cam_of)?;
+    let verify = parallax_sfm::TwoViewOptions {
+        guided_rounds: a.guided_rounds,
+        ..Default::default()
+    };
+    let (verified_now, _) = match_all(&db_path, &pairs_spec, &verify, &cam_of)?;
     let t_matching = t.elapsed().as_secs_f64();
     // 3. Mapping.
     let t = Instant::now();
@@ -336,7 +350,25 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
         seed: a.seed,
         ..Default::default()
     };
-    let mut mapped = incremental_mapping(&images, &cameras, &pairs, &tracks, &mopt);
+    let mut projective = json!(null);
+    let mut mapped = None;
+    if a.projective && known.is_none() {
+        let (report, initial) = projective_route(&images, &cameras, &pairs, &tracks, a.seed);
+        println!(
+            "projective: {}",
+            report["summary"].as_str().unwrap_or_default()
+        );
+        projective = report;
+        if let Some(initial) = initial {
+            mapped = Some(parallax_sfm::continue_mapping(
+                &images, &pairs, &tracks, &mopt, initial,
+            ));
+        }
+    } else if a.projective {
+        eprintln!("warning: --projective is ignored with --camera (the intrinsics are known)");
+    }
+    let mut mapped =
+        mapped.unwrap_or_else(|| incremental_mapping(&images, &cameras, &pairs, &tracks, &mopt));
     // Camera model selection (`--camera-model auto`, the default without --camera).
     let mut model_selection = Vec::new();
     if known.is_none() && a.camera_model.0.is_none() {
@@ -430,6 +462,7 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
         "focal_priors": camera_priors,
         "camera_model": if known.is_some() { json!("given") } else { match a.camera_model.0 { Some(m) => json!({"requested": m.name()}), None => json!({"requested": "auto", "selection": model_selection}) } },
         "self_calibration": self_calibration,
+        "projective": projective,
         "seed": a.seed,
         "time_s": {"features": t_features, "matching": t_matching, "mapping": t_mapping, "export": t_export, "total": total},
         "pairs_verified_this_run": verified_now,
@@ -553,4 +586,58 @@ fn command_line() -> String {
         })
         .collect::<Vec<_>>()
         .join(" ")
+}
+
+/// The projective route: projective reconstruction, metric upgrade and the metric
+/// model to continue from, with its report for `summary.json` (`projective`).
+fn projective_route(
+    images: &[MapperImage],
+    cameras: &[Camera],
+    pairs: &[parallax_sfm::VerifiedPair],
+    tracks: &[parallax_sfm::Track],
+    seed: u64,
+) -> (serde_json::Value, Option<parallax_sfm::Reconstruction>) {
+    use parallax_sfm::projective::{
+        metric_reconstruction, projective_reconstruction, upgrade_to_metric, ProjectiveOptions,
+    };
+    let popt = ProjectiveOptions {
+        seed,
+        ..Default::default()
+    };
+    let Some(rec) = projective_reconstruction(images, cameras, pairs, tracks, &popt) else {
+        let why = "no pair could start a projective reconstruction; using the metric route";
+        return (json!({"summary": why, "registered": 0}), None);
+    };
+    let registered = rec.order.len();
+    let base = json!({
+        "registered": registered,
+        "points": rec.points.len(),
+        "mean_reprojection_error_px": rec.mean_reprojection_error,
+    });
+    let Some(up) = upgrade_to_metric(&rec) else {
+        let why = format!("{registered} images, {} points, {:.3} px; no metric upgrade (the absolute dual quadric is not positive semi-definite); using the metric route", rec.points.len(), rec.mean_reprojection_error);
+        let mut r = base;
+        r["summary"] = json!(why);
+        return (r, None);
+    };
+    let mut r = base;
+    r["upgrade"] = json!({
+        "focal_px": up.focal_px,
+        "focal_spread": up.focal_spread,
+        "separation": up.separation,
+        "determined": up.determined,
+    });
+    let metric = metric_reconstruction(&rec, &up, images, cameras);
+    let used = up.determined && metric.is_some();
+    r["used"] = json!(used);
+    r["summary"] = json!(format!(
+        "{registered} images, {} points, {:.3} px; absolute dual quadric: focal {:.1} px (spread {:.2} %, separation {:.1}){}",
+        rec.points.len(),
+        rec.mean_reprojection_error,
+        up.focal_px,
+        100.0 * up.focal_spread,
+        up.separation,
+        if used { "; continuing from the upgraded model" } else { "; not determined by the data, using the metric route" }
+    ));
+    (r, if used { metric } else { None })
 }

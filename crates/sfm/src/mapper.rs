@@ -177,9 +177,13 @@ struct State<'a> {
     opt: &'a MapperOptions,
     cameras: Vec<Camera>,
     poses: Vec<Option<Rigid3>>,
-    /// Point of each track, if triangulated.
-    track_point: Vec<Option<usize>>,
-    /// Track of each point (the inverse of `track_point`).
+    /// Points of each track. Usually none or one; a track joined through a wrong
+    /// match holds observations of several 3D points, and each consistent subset
+    /// becomes a point of its own.
+    track_points: Vec<Vec<usize>>,
+    /// Point that uses each image feature, if any.
+    feature_point: Vec<Vec<Option<u32>>>,
+    /// Track of each point (the inverse of `track_points`).
     point_track: Vec<usize>,
     points: Vec<Option<Point3D>>,
     order: Vec<usize>,
@@ -222,12 +226,7 @@ impl State<'_> {
     /// Triangulates a track from its registered observations, keeping those that
     /// reproject within the threshold; `None` when fewer than two remain or the
     /// triangulation angle is too small.
-    fn triangulate_track(&self, t: &Track) -> Option<Point3D> {
-        let mut obs: Vec<(u32, u32)> = t
-            .iter()
-            .copied()
-            .filter(|(i, _)| self.poses[*i as usize].is_some())
-            .collect();
+    fn triangulate_track(&self, mut obs: Vec<(u32, u32)>) -> Option<Point3D> {
         for _ in 0..2 {
             if obs.len() < 2 {
                 return None;
@@ -268,24 +267,50 @@ impl State<'_> {
         None
     }
 
-    /// Triangulates every track with two or more registered views that has no point yet.
+    /// Observations of a track in registered images that no point uses yet.
+    fn free_observations(&self, t: &Track) -> Vec<(u32, u32)> {
+        t.iter()
+            .copied()
+            .filter(|&(i, f)| {
+                self.poses[i as usize].is_some()
+                    && self.feature_point[i as usize][f as usize].is_none()
+            })
+            .collect()
+    }
+
+    /// Adds a point made from track `k`'s observations.
+    fn add_point(&mut self, k: usize, p: Point3D) {
+        let pid = self.points.len();
+        for &(i, f) in &p.observations {
+            self.feature_point[i as usize][f as usize] = Some(pid as u32);
+        }
+        self.track_points[k].push(pid);
+        self.point_track.push(k);
+        self.points.push(Some(p));
+    }
+
+    /// Triangulates, for every track, the observations in registered views that no
+    /// point uses yet (all of them for a new track; those a wrong match put in a
+    /// triangulated track otherwise).
     fn triangulate_new(&mut self) -> usize {
         let mut added = 0;
         for (k, t) in self.tracks.iter().enumerate() {
-            if self.track_point[k].is_some() {
+            // A second point from one track needs three views: two observations
+            // that a wrong match left over agree with almost any point on their rays.
+            let min_views = if self.track_points[k].is_empty() {
+                2
+            } else {
+                3
+            };
+            let free = self.free_observations(t);
+            if free.len() < min_views {
                 continue;
             }
-            if t.iter()
-                .filter(|(i, _)| self.poses[*i as usize].is_some())
-                .count()
-                < 2
+            if let Some(p) = self
+                .triangulate_track(free)
+                .filter(|p| p.observations.len() >= min_views)
             {
-                continue;
-            }
-            if let Some(p) = self.triangulate_track(t) {
-                self.track_point[k] = Some(self.points.len());
-                self.point_track.push(k);
-                self.points.push(Some(p));
+                self.add_point(k, p);
                 added += 1;
             }
         }
@@ -299,13 +324,12 @@ impl State<'_> {
         let mut which = Vec::new();
         for (f, t) in self.feature_track[i].iter().enumerate() {
             let Some(t) = t else { continue };
-            let Some(pid) = self.track_point[*t as usize] else {
-                continue;
-            };
-            let Some(p) = &self.points[pid] else { continue };
-            pts.push(p.xyz);
-            pix.push(self.images[i].keypoints[f]);
-            which.push((f, pid));
+            for &pid in &self.track_points[*t as usize] {
+                let Some(p) = &self.points[pid] else { continue };
+                pts.push(p.xyz);
+                pix.push(self.images[i].keypoints[f]);
+                which.push((f, pid));
+            }
         }
         if pts.len() < self.opt.abs_pose_min_inliers {
             return Err(format!(
@@ -334,11 +358,13 @@ impl State<'_> {
             ));
         }
         self.poses[i] = Some(rep.model);
-        // Extend the points with this image's inlier observations.
+        // Extend the points with this image's inlier observations (a feature whose
+        // track has several points joins the first it agrees with).
         for (k, &(f, pid)) in which.iter().enumerate() {
-            if rep.inliers[k] {
+            if rep.inliers[k] && self.feature_point[i][f].is_none() {
                 if let Some(p) = self.points[pid].as_mut() {
                     p.observations.push((i as u32, f as u32));
+                    self.feature_point[i][f] = Some(pid as u32);
                 }
             }
         }
@@ -367,18 +393,17 @@ impl State<'_> {
     /// threshold (they may have been PnP outliers under an earlier, worse pose).
     fn complete_tracks(&mut self) -> usize {
         let mut added = 0;
-        for (k, t) in self.tracks.iter().enumerate() {
-            let Some(pid) = self.track_point[k] else {
-                continue;
-            };
+        for pid in 0..self.points.len() {
             let Some(p) = self.points[pid].as_ref() else {
                 continue;
             };
+            let t = &self.tracks[self.point_track[pid]];
             let extra: Vec<(u32, u32)> = t
                 .iter()
                 .copied()
                 .filter(|&(i, f)| {
                     self.poses[i as usize].is_some()
+                        && self.feature_point[i as usize][f as usize].is_none()
                         && !p.observations.iter().any(|o| o.0 == i)
                         && self
                             .reproj_error(i as usize, f as usize, &p.xyz)
@@ -387,6 +412,9 @@ impl State<'_> {
                 .collect();
             if !extra.is_empty() {
                 added += extra.len();
+                for &(i, f) in &extra {
+                    self.feature_point[i as usize][f as usize] = Some(pid as u32);
+                }
                 let p = self.points[pid].as_mut().unwrap();
                 p.observations.extend(extra);
                 p.observations.sort_unstable();
@@ -413,12 +441,18 @@ impl State<'_> {
                 })
                 .collect();
             removed += p.observations.len() - keep.len();
+            for &(i, f) in &p.observations {
+                self.feature_point[i as usize][f as usize] = None;
+            }
             if keep.len() < 2 || self.max_ray_angle_deg(&keep, &p.xyz) < self.opt.min_tri_angle_deg
             {
                 self.points[pid] = None;
                 // The track may be triangulated again later from better poses.
-                self.track_point[self.point_track[pid]] = None;
+                self.track_points[self.point_track[pid]].retain(|&q| q != pid);
                 continue;
+            }
+            for &(i, f) in &keep {
+                self.feature_point[i as usize][f as usize] = Some(pid as u32);
             }
             let err = keep
                 .iter()
@@ -535,13 +569,38 @@ fn pair_median_angle(p: &VerifiedPair, images: &[MapperImage], cams: &[Camera]) 
 }
 
 /// Reconstructs the images from their verified pairs and tracks. `cameras` are the
-/// initial (or known) intrinsics; `available` limits the images to use.
+/// initial (or known) intrinsics.
 pub fn incremental_mapping(
     images: &[MapperImage],
     cameras: &[Camera],
     pairs: &[VerifiedPair],
     tracks: &[Track],
     opt: &MapperOptions,
+) -> MapperReport {
+    mapping(images, cameras, pairs, tracks, opt, None)
+}
+
+/// Like [`incremental_mapping`], but the first model grows from `initial` (e.g. the
+/// metric upgrade of a projective reconstruction) instead of an initial pair: it is
+/// adjusted, its tracks completed, and the remaining images registered into it.
+pub fn continue_mapping(
+    images: &[MapperImage],
+    pairs: &[VerifiedPair],
+    tracks: &[Track],
+    opt: &MapperOptions,
+    initial: Reconstruction,
+) -> MapperReport {
+    let cameras = initial.cameras.clone();
+    mapping(images, &cameras, pairs, tracks, opt, Some(initial))
+}
+
+fn mapping(
+    images: &[MapperImage],
+    cameras: &[Camera],
+    pairs: &[VerifiedPair],
+    tracks: &[Track],
+    opt: &MapperOptions,
+    mut initial: Option<Reconstruction>,
 ) -> MapperReport {
     let n = images.len();
     let mut feature_track: Vec<Vec<Option<u32>>> = images
@@ -558,46 +617,84 @@ pub fn incremental_mapping(
     let mut models = Vec::new();
     let mut cams = cameras.to_vec();
     loop {
-        // Initial pair: many inliers, enough parallax, a calibrated relative pose.
-        let mut best: Option<(f64, &VerifiedPair)> = None;
-        for p in pairs {
-            if used[p.i]
-                || used[p.j]
-                || p.pose.is_none()
-                || p.configuration != Configuration::Calibrated
-            {
-                continue;
-            }
-            let angle = p
-                .median_triangulation_angle_deg
-                .unwrap_or_else(|| pair_median_angle(p, images, &cams));
-            if p.inliers.len() < opt.init_min_inliers || angle < opt.init_min_angle_deg {
-                continue;
-            }
-            let score = p.inliers.len() as f64 * (angle / 16.0).min(1.0);
-            if best.is_none_or(|b| score > b.0) {
-                best = Some((score, p));
-            }
-        }
-        let Some((_, init)) = best else { break };
+        let mut failed: Vec<Option<usize>> = vec![None; n];
         let mut st = State {
             images,
             tracks,
             opt,
             cameras: cams.clone(),
             poses: vec![None; n],
-            track_point: vec![None; tracks.len()],
+            track_points: vec![Vec::new(); tracks.len()],
+            feature_point: images
+                .iter()
+                .map(|im| vec![None; im.keypoints.len()])
+                .collect(),
             point_track: Vec::new(),
             points: Vec::new(),
-            order: vec![init.i, init.j],
+            order: Vec::new(),
             feature_track: feature_track.clone(),
         };
-        st.poses[init.i] = Some(Rigid3::identity());
-        st.poses[init.j] = init.pose;
-        st.triangulate_new();
-        st.bundle_adjust(30, Loss::Cauchy(1.0));
-        st.filter();
-        let mut failed: Vec<Option<usize>> = vec![None; n];
+        if let Some(rec) = initial.take() {
+            st.cameras = rec.cameras;
+            st.poses = rec.poses;
+            st.order = rec.order;
+            for p in rec.points {
+                let Some(&(i, f)) = p.observations.first() else {
+                    continue;
+                };
+                let Some(k) = feature_track[i as usize][f as usize] else {
+                    continue;
+                };
+                let obs: Vec<(u32, u32)> = p
+                    .observations
+                    .iter()
+                    .copied()
+                    .filter(|&(i, f)| feature_track[i as usize][f as usize] == Some(k))
+                    .collect();
+                if obs.len() >= 2 {
+                    st.add_point(
+                        k as usize,
+                        Point3D {
+                            observations: obs,
+                            ..p
+                        },
+                    );
+                }
+            }
+            st.bundle_adjust(30, Loss::Cauchy(1.0));
+            st.filter();
+            st.complete_tracks();
+            st.triangulate_new();
+        } else {
+            // Initial pair: many inliers, enough parallax, a calibrated relative pose.
+            let mut best: Option<(f64, &VerifiedPair)> = None;
+            for p in pairs {
+                if used[p.i]
+                    || used[p.j]
+                    || p.pose.is_none()
+                    || p.configuration != Configuration::Calibrated
+                {
+                    continue;
+                }
+                let angle = p
+                    .median_triangulation_angle_deg
+                    .unwrap_or_else(|| pair_median_angle(p, images, &cams));
+                if p.inliers.len() < opt.init_min_inliers || angle < opt.init_min_angle_deg {
+                    continue;
+                }
+                let score = p.inliers.len() as f64 * (angle / 16.0).min(1.0);
+                if best.is_none_or(|b| score > b.0) {
+                    best = Some((score, p));
+                }
+            }
+            let Some((_, init)) = best else { break };
+            st.order = vec![init.i, init.j];
+            st.poses[init.i] = Some(Rigid3::identity());
+            st.poses[init.j] = init.pose;
+            st.triangulate_new();
+            st.bundle_adjust(30, Loss::Cauchy(1.0));
+            st.filter();
+        }
         loop {
             // Next image: the unregistered one that sees the most triangulated points.
             let mut cands: Vec<(usize, usize)> = (0..n)
@@ -605,7 +702,7 @@ pub fn incremental_mapping(
                 .map(|i| {
                     let c = st.feature_track[i]
                         .iter()
-                        .filter(|t| t.is_some_and(|t| st.track_point[t as usize].is_some()))
+                        .filter(|t| t.is_some_and(|t| !st.track_points[t as usize].is_empty()))
                         .count();
                     (c, i)
                 })

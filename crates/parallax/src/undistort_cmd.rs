@@ -1,0 +1,209 @@
+//! `parallax undistort OUT -o DIR`: undistorted images and a PINHOLE COLMAP model of
+//! a reconstruction, for tools that take only pinhole cameras (most NeRF and
+//! Gaussian-splatting trainers). The layout is COLMAP's `image_undistorter`'s:
+//! `DIR/images/NAME` and `DIR/sparse/{cameras,images,points3D}.{txt,bin}`.
+
+use anyhow::{bail, Context, Result};
+use clap::Args;
+use nalgebra::Vector2;
+use parallax_geometry::undistort::{undistort_pixel, undistorted_pinhole, UndistortionMap};
+use parallax_geometry::Camera;
+use parallax_io::colmap::{self, ColmapModel};
+use rayon::prelude::*;
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+
+#[derive(Args)]
+pub struct UndistortArgs {
+    /// Output folder of `parallax reconstruct` (its sparse/N model and summary.json).
+    pub reconstruction: PathBuf,
+    /// Folder to write: images/ (undistorted photos) and sparse/ (PINHOLE model).
+    #[arg(short, long)]
+    pub output: PathBuf,
+    /// Which model of the reconstruction (sparse/N).
+    #[arg(long, default_value_t = 0)]
+    pub model: usize,
+    /// Folder of the original photos (default: the one summary.json names).
+    #[arg(long)]
+    pub image_dir: Option<PathBuf>,
+    /// JPEG quality of undistorted JPEG photos (PNG and other inputs are written as PNG).
+    #[arg(long, default_value_t = 95)]
+    pub jpeg_quality: u8,
+}
+
+pub fn run(a: UndistortArgs) -> Result<()> {
+    let model_dir = a.reconstruction.join("sparse").join(a.model.to_string());
+    if !model_dir.join("images.txt").is_file() {
+        bail!(
+            "{}: no model here (no images.txt); run `parallax reconstruct IMAGES -o {}` first",
+            model_dir.display(),
+            a.reconstruction.display()
+        );
+    }
+    let model = colmap::read_text(&model_dir)?;
+    let image_dir = match &a.image_dir {
+        Some(d) => d.clone(),
+        None => {
+            let summary = a.reconstruction.join("summary.json");
+            let text = std::fs::read_to_string(&summary).with_context(|| {
+                format!(
+                    "cannot read {} to find the photos; pass --image-dir",
+                    summary.display()
+                )
+            })?;
+            let v: serde_json::Value = serde_json::from_str(&text)
+                .with_context(|| format!("{}: not valid JSON", summary.display()))?;
+            match v["image_dir"].as_str() {
+                Some(d) => PathBuf::from(d),
+                None => bail!(
+                    "{}: no image_dir field; pass --image-dir",
+                    summary.display()
+                ),
+            }
+        }
+    };
+    if !image_dir.is_dir() {
+        bail!(
+            "{}: the photos' folder does not exist; pass --image-dir",
+            image_dir.display()
+        );
+    }
+    let t = std::time::Instant::now();
+    // One pinhole camera and one resampling map per camera.
+    let mut pinholes: HashMap<u32, (Camera, Camera, UndistortionMap)> = HashMap::new();
+    for (id, cam) in &model.cameras {
+        let pin = undistorted_pinhole(cam).with_context(|| {
+            format!(
+                "camera {id} ({}) of {}",
+                cam.model.name(),
+                model_dir.display()
+            )
+        })?;
+        let map = UndistortionMap::new(cam, &pin);
+        pinholes.insert(*id, (cam.clone(), pin, map));
+    }
+    let images_out = a.output.join("images");
+    std::fs::create_dir_all(&images_out)
+        .with_context(|| format!("cannot create {}", images_out.display()))?;
+    let pb = crate::db_cmds::bar(model.images.len() as u64, "undistort");
+    let results: Vec<Result<()>> = model
+        .images
+        .par_iter()
+        .map(|im| {
+            let (_, pin, map) = &pinholes[&im.camera_id];
+            let src_path = image_dir.join(&im.name);
+            let src = parallax_io::load_rgb(&src_path)?;
+            if (src.width, src.height) != (pin.width as usize, pin.height as usize) {
+                bail!(
+                    "{}: {}x{} pixels, but its camera is {}x{}",
+                    src_path.display(),
+                    src.width,
+                    src.height,
+                    pin.width,
+                    pin.height
+                );
+            }
+            let data = map.remap(src.width, src.height, &src.data);
+            let out = parallax_io::RgbImage {
+                width: map.width,
+                height: map.height,
+                data,
+            };
+            write_image(&images_out.join(&im.name), &out, a.jpeg_quality)?;
+            pb.inc(1);
+            Ok(())
+        })
+        .collect();
+    pb.finish_and_clear();
+    for r in results {
+        r?;
+    }
+    let undistorted = undistort_model(&model, &pinholes)?;
+    let sparse = a.output.join("sparse");
+    colmap::write_text(&sparse, &undistorted)
+        .with_context(|| format!("cannot write {}", sparse.display()))?;
+    colmap::write_binary(&sparse, &undistorted)
+        .with_context(|| format!("cannot write {}", sparse.display()))?;
+    let cams: Vec<String> = model
+        .cameras
+        .iter()
+        .map(|(id, c)| {
+            let p = &pinholes[id].1;
+            format!(
+                "camera {id}: {} -> PINHOLE {:.2},{:.2},{:.2},{:.2}",
+                c.model.name(),
+                p.fx(),
+                p.fy(),
+                p.principal_point().x,
+                p.principal_point().y
+            )
+        })
+        .collect();
+    println!(
+        "undistort: {} images and a PINHOLE model in {} ({}); {:.1} s",
+        model.images.len(),
+        a.output.display(),
+        cams.join("; "),
+        t.elapsed().as_secs_f64()
+    );
+    Ok(())
+}
+
+/// The model with every camera replaced by its pinhole camera and every keypoint
+/// moved to where the undistorted image shows it.
+fn undistort_model(
+    model: &ColmapModel,
+    pinholes: &HashMap<u32, (Camera, Camera, UndistortionMap)>,
+) -> Result<ColmapModel> {
+    let mut images = Vec::with_capacity(model.images.len());
+    for im in &model.images {
+        let (cam, pin, _) = &pinholes[&im.camera_id];
+        let points2d = im
+            .points2d
+            .iter()
+            .map(|(p, id)| {
+                // A keypoint the distortion model cannot invert stays put (it can only
+                // be an unobserved one: observed ones were unprojected by the mapper).
+                let q = undistort_pixel(cam, pin, p).unwrap_or(Vector2::new(p.x, p.y));
+                (q, *id)
+            })
+            .collect();
+        images.push(colmap::ColmapImage {
+            id: im.id,
+            camera_id: im.camera_id,
+            name: im.name.clone(),
+            cam_from_world: im.cam_from_world,
+            points2d,
+        });
+    }
+    Ok(ColmapModel {
+        cameras: model
+            .cameras
+            .iter()
+            .map(|(id, _)| (*id, pinholes[id].1.clone()))
+            .collect(),
+        images,
+        points: model
+            .points
+            .iter()
+            .map(|p| colmap::ColmapPoint {
+                id: p.id,
+                xyz: p.xyz,
+                rgb: p.rgb,
+                error: p.error,
+                track: p.track.clone(),
+            })
+            .collect(),
+    })
+}
+
+/// Writes the image in the format its name says, atomically (names are kept so that
+/// the model's image names stay valid).
+fn write_image(path: &Path, img: &parallax_io::RgbImage, quality: u8) -> Result<()> {
+    let bytes = img.encode_for(path, quality)?;
+    if let Some(dir) = path.parent() {
+        std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    }
+    parallax_io::write_atomic(path, &bytes)
+        .with_context(|| format!("cannot write {}", path.display()))
+}
