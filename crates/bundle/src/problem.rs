@@ -67,6 +67,10 @@ pub struct Observation {
     pub image: usize,
     pub point: usize,
     pub pixel: Vector2<f64>,
+    /// Square root of the observation's information relative to a unit-variance
+    /// pixel (1 / its noise standard deviation in pixels, up to a common scale):
+    /// the residual is multiplied by it. 1 for equally trusted observations.
+    pub weight: f64,
 }
 
 /// What bundle adjustment refines.
@@ -118,7 +122,7 @@ impl BundleProblem {
                 Some(p) => (p.pixel - o.pixel).norm_squared(),
                 None => 1e12,
             };
-            cost += 0.5 * self.loss.evaluate(s).0;
+            cost += 0.5 * self.loss.evaluate(s * o.weight * o.weight).0;
             sse += s;
         }
         for pr in &self.camera_priors {

@@ -127,10 +127,12 @@ fn evaluate(p: &BundleProblem, o: &Observation, layout: &Layout) -> ObsJacobian 
     let Some(proj) = cam.project_with_jacobians_any_depth(&xc) else {
         return j;
     };
-    let r = proj.pixel - o.pixel;
+    // Weighted residual; the loss's IRLS weight applies to it, the Jacobians carry
+    // both factors.
+    let r = (proj.pixel - o.pixel) * o.weight;
     let (_, w) = p.loss.evaluate(r.norm_squared());
-    let sw = w.sqrt();
-    j.r = r * sw;
+    j.r = r * w.sqrt();
+    let sw = w.sqrt() * o.weight;
     // d xc / d(delta_w, delta_t) for R <- exp(delta_w) R, t <- t + delta_t.
     let mut dxc = SMatrix::<f64, 3, 6>::zeros();
     dxc.fixed_view_mut::<3, 3>(0, 0).copy_from(&(-skew(&rx)));

@@ -22,6 +22,7 @@ fn problem(seed: u64, noise_px: f64, loss: Loss) -> (BundleProblem, synth::Multi
                 image: i,
                 point: j,
                 pixel: *px,
+                weight: 1.0,
             });
         }
     }

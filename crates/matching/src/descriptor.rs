@@ -10,12 +10,16 @@ use rayon::prelude::*;
 pub const NUM_CANDIDATES: usize = 16;
 
 /// Options of [`match_descriptors`]. Defaults (COLMAP's): ratio 0.8, maximum
-/// descriptor distance 0.7 (unit descriptors), mutual check on.
+/// descriptor distance 0.7 (unit descriptors), mutual check on; 16 candidates kept
+/// per query for guided matching.
 #[derive(Clone, Debug)]
 pub struct MatchOptions {
     pub ratio: f32,
     pub max_distance: f32,
     pub mutual: bool,
+    /// Nearest descriptors kept per query (2 to [`NUM_CANDIDATES`]): 2 suffice for
+    /// the ratio test, more feed guided matching. Fewer are faster to collect.
+    pub candidates: usize,
 }
 
 impl Default for MatchOptions {
@@ -24,6 +28,7 @@ impl Default for MatchOptions {
             ratio: 0.8,
             max_distance: 0.7,
             mutual: true,
+            candidates: NUM_CANDIDATES,
         }
     }
 }
@@ -78,6 +83,49 @@ pub fn match_descriptors(
             },
         );
     }
+    let kept = opt.candidates.clamp(2, NUM_CANDIDATES);
+    let (lists, best_rev) = if crate::int8::available() {
+        let (tops, rev) = crate::int8::search(a, b, kept, true);
+        let lists = tops
+            .into_iter()
+            .map(|top| {
+                let mut out = [(u32::MAX, f32::INFINITY); NUM_CANDIDATES];
+                for (o, t) in out.iter_mut().zip(top) {
+                    if t.0 != u32::MAX {
+                        *o = (t.0, (2.0 - 2.0 * t.1).max(0.0));
+                    }
+                }
+                out
+            })
+            .collect();
+        (lists, rev)
+    } else {
+        gemm_search(a, b, kept)
+    };
+    let max_d2 = opt.max_distance * opt.max_distance;
+    let ratio2 = opt.ratio * opt.ratio;
+    let mut matches = Vec::new();
+    for (i, l) in lists.iter().enumerate() {
+        let (j, d1) = l[0];
+        if j == u32::MAX || d1 > max_d2 {
+            continue;
+        }
+        let d2 = l[1].1;
+        if d1 >= ratio2 * d2 {
+            continue;
+        }
+        if opt.mutual && best_rev[j as usize].1 != i as u32 {
+            continue;
+        }
+        matches.push([i as u32, j]);
+    }
+    (matches, Candidates { lists })
+}
+
+/// Best candidates per query and best query per feature by f32 matrix products of
+/// the unit descriptors (faer GEMM), for CPUs without the integer kernel.
+fn gemm_search(a: &Features, b: &Features, kept: usize) -> crate::int8::SearchResult {
+    let (n1, n2) = (a.len(), b.len());
     let da = to_unit_f32(a);
     let db = to_unit_f32(b);
     let bm = MatRef::from_row_major_slice(&db, n2, DESCRIPTOR_SIZE);
@@ -122,25 +170,40 @@ pub fn match_descriptors(
                     let mut top = [(u32::MAX, f32::NEG_INFINITY); NUM_CANDIDATES];
                     let mut worst = f32::NEG_INFINITY;
                     const CHUNK: usize = 16;
-                    for (c, chunk) in col.chunks(CHUNK).enumerate() {
-                        // Most chunks hold nothing better than the current K-th candidate.
-                        let mx = chunk
-                            .iter()
-                            .fold(f32::NEG_INFINITY, |a, &b| if b > a { b } else { a });
+                    let mut insert = |j: usize, v: f32, worst: &mut f32| {
+                        // Insert, keeping the list sorted by decreasing similarity.
+                        let mut k = kept - 1;
+                        while k > 0 && top[k - 1].1 < v {
+                            top[k] = top[k - 1];
+                            k -= 1;
+                        }
+                        top[k] = (j as u32, v);
+                        *worst = top[kept - 1].1;
+                    };
+                    let chunks = col.chunks_exact(CHUNK);
+                    let rest = chunks.remainder();
+                    for (c, chunk) in chunks.enumerate() {
+                        // Most chunks hold nothing better than the current K-th candidate:
+                        // a fixed-width maximum (a tree the compiler vectorises) skips them.
+                        let chunk: &[f32; CHUNK] = chunk.try_into().expect("chunk width");
+                        let mut m = [f32::NEG_INFINITY; 8];
+                        for k in 0..8 {
+                            m[k] = chunk[k].max(chunk[k + 8]);
+                        }
+                        let mx = m.iter().fold(f32::NEG_INFINITY, |a, &b| a.max(b));
                         if mx <= worst {
                             continue;
                         }
                         for (o, &v) in chunk.iter().enumerate() {
                             if v > worst {
-                                // Insert, keeping the list sorted by decreasing similarity.
-                                let mut k = NUM_CANDIDATES - 1;
-                                while k > 0 && top[k - 1].1 < v {
-                                    top[k] = top[k - 1];
-                                    k -= 1;
-                                }
-                                top[k] = ((c * CHUNK + o) as u32, v);
-                                worst = top[NUM_CANDIDATES - 1].1;
+                                insert(c * CHUNK + o, v, &mut worst);
                             }
+                        }
+                    }
+                    let base = col.len() - rest.len();
+                    for (o, &v) in rest.iter().enumerate() {
+                        if v > worst {
+                            insert(base + o, v, &mut worst);
                         }
                     }
                     let mut out = [(u32::MAX, f32::INFINITY); NUM_CANDIDATES];
@@ -166,24 +229,7 @@ pub fn match_descriptors(
             }
         }
     }
-    let max_d2 = opt.max_distance * opt.max_distance;
-    let ratio2 = opt.ratio * opt.ratio;
-    let mut matches = Vec::new();
-    for (i, l) in lists.iter().enumerate() {
-        let (j, d1) = l[0];
-        if j == u32::MAX || d1 > max_d2 {
-            continue;
-        }
-        let d2 = l[1].1;
-        if d1 >= ratio2 * d2 {
-            continue;
-        }
-        if opt.mutual && best_rev[j as usize].1 != i as u32 {
-            continue;
-        }
-        matches.push([i as u32, j]);
-    }
-    (matches, Candidates { lists })
+    (lists, best_rev)
 }
 
 /// Guided matching: for each feature of image 1, the best of its descriptor
@@ -311,5 +357,34 @@ mod tests {
             (j as usize) < 600 && perm[j as usize] == i as usize
         });
         assert!(g.len() >= 595);
+    }
+
+    /// The f32 GEMM path (CPUs without the 8-bit kernel) and the 8-bit kernel find
+    /// the same nearest neighbours (their similarities differ only by rounding).
+    #[test]
+    fn gemm_and_integer_searches_agree() {
+        let mut s = 7u64;
+        let mut next = || {
+            s = s
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (s >> 33) as u8
+        };
+        let a = features((0..300).map(|_| std::array::from_fn(|_| next())).collect());
+        let b = features((0..280).map(|_| std::array::from_fn(|_| next())).collect());
+        let (la, ra) = gemm_search(&a, &b, 2);
+        let (lb, rb) = crate::int8::search(&a, &b, 2, true);
+        let same_top = la
+            .iter()
+            .zip(&lb)
+            .filter(|(x, y)| x[0].0 == y[0].0 && x[1].0 == y[1].0)
+            .count();
+        assert!(same_top >= 297, "{same_top} of 300 queries agree");
+        let same_rev = ra.iter().zip(&rb).filter(|(x, y)| x.1 == y.1).count();
+        assert!(same_rev >= 277, "{same_rev} of 280 features agree");
+        for (x, y) in la.iter().zip(&lb) {
+            // Squared distance of unit vectors vs similarity.
+            assert!((x[0].1 - (2.0 - 2.0 * y[0].1)).abs() < 1e-4);
+        }
     }
 }

@@ -1,11 +1,13 @@
-//! Matching: exact nearest neighbours of SIFT descriptors by a blocked matrix
-//! product (faer GEMM), Lowe's ratio test and mutual consistency; guided
+//! Matching: exact nearest neighbours of SIFT descriptors — a fused 8-bit kernel
+//! (AVX-512 VNNI) where the CPU has it, else a blocked f32 matrix product (faer
+//! GEMM) — Lowe's ratio test and mutual consistency; guided
 //! matching along epipolar lines once the geometry is known (H&Z §11.6, the
 //! seeds' 003 §5.1); and normalised cross-correlation matching of corners
 //! within a disparity window.
 
 pub mod correlation;
 pub mod descriptor;
+mod int8;
 
 pub use correlation::{match_by_correlation, CorrelationOptions};
 pub use descriptor::{guided_matches, match_descriptors, Candidates, MatchOptions, NUM_CANDIDATES};

@@ -61,6 +61,7 @@ pub fn problem_from_bal(b: &parallax_io::bal::BalProblem, loss: Loss) -> Result<
                 image: c,
                 point: p,
                 pixel: Vector2::new(x, -y),
+                weight: 1.0,
             })
             .collect(),
         loss,

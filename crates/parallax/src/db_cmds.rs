@@ -266,7 +266,16 @@ pub fn match_all(
                 let db = db.lock().unwrap();
                 (db.features(id1)?, db.features(id2)?)
             };
-            let (putative, cands) = match_descriptors(&f1, &f2, &MatchOptions::default());
+            // The ratio test needs two candidates per feature; guided matching more.
+            let mopt = MatchOptions {
+                candidates: if opt.guided_rounds == 0 {
+                    2
+                } else {
+                    parallax_matching::NUM_CANDIDATES
+                },
+                ..Default::default()
+            };
+            let (putative, cands) = match_descriptors(&f1, &f2, &mopt);
             let (c1, c2) = (
                 camera_of(images[i].2, images[i].3),
                 camera_of(images[j].2, images[j].3),

@@ -14,6 +14,13 @@ mod undistort_cmd;
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
 
+/// mimalloc keeps freed pages for reuse: the large per-octave image buffers of
+/// feature extraction otherwise go back to the kernel on every free (glibc's mmap
+/// threshold), costing page faults, zeroing and TLB shootdowns (measured: 17 % of
+/// extraction time).
+#[global_allocator]
+static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 #[derive(Parser)]
 #[command(
     name = "parallax",

@@ -238,6 +238,7 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
         images.push(MapperImage {
             name: name.clone(),
             camera: cam_index,
+            scales: f.keypoints.iter().map(|k| k.scale as f64).collect(),
             keypoints: f
                 .keypoints
                 .iter()

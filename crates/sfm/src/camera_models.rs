@@ -5,7 +5,7 @@
 //! weighs the fit against the number of parameters.
 
 use crate::mapper::{adjust_model, MapperImage, MapperOptions, Reconstruction};
-use parallax_bundle::{Loss, ParameterPrior};
+use parallax_bundle::ParameterPrior;
 use parallax_geometry::{Camera, CameraModel};
 
 /// The models `auto` chooses among, simplest first. (OPENCV_FISHEYE and FOV are
@@ -112,8 +112,7 @@ fn adjust(rec: &mut Reconstruction, images: &[MapperImage], opt: &MapperOptions)
         &rec.order,
         rec.points.iter_mut(),
         opt,
-        50,
-        Loss::Cauchy(1.0),
+        &crate::mapper::Adjustment::global(50),
     );
     problem
         .observations
@@ -184,6 +183,7 @@ mod tests {
                 name: format!("{i}"),
                 camera: 0,
                 keypoints: Vec::new(),
+                scales: Vec::new(),
             })
             .collect();
         let mut points = Vec::new();

@@ -21,6 +21,9 @@ pub struct MapperImage {
     pub camera: usize,
     /// Keypoints in pixels.
     pub keypoints: Vec<Vector2<f64>>,
+    /// Detection scale of each keypoint (pixels; empty when unknown), for the
+    /// scale-dependent noise model of bundle adjustment.
+    pub scales: Vec<f64>,
 }
 
 /// A verified pair: inlier matches and, when known, the relative pose `X_j = R X_i + t`.
@@ -63,10 +66,20 @@ pub struct MapperOptions {
     /// Registered images before the principal point is freed. Default 5.
     pub principal_point_min_images: usize,
     /// Bundle-adjust all images after each registration while the model has at most
-    /// this many images, then every few registrations. Default 30.
+    /// this many images; beyond, a local adjustment after each registration and a
+    /// global one whenever the model has grown by `global_ba_growth`. Default 30.
     pub global_ba_every_image_up_to: usize,
+    /// Growth factor of the model between global adjustments beyond
+    /// `global_ba_every_image_up_to` images (COLMAP's 1.1). Default 1.1.
+    pub global_ba_growth: f64,
+    /// Images moved with a new one in its local adjustment (COLMAP's 6). Default 6.
+    pub local_ba_images: usize,
     /// Smallest model worth reporting (images). Default 2.
     pub min_model_size: usize,
+    /// Weight observations by the noise of their keypoints' scale, estimated from
+    /// the model's own residuals (maximum likelihood under heteroscedastic noise:
+    /// coarse-scale keypoints are located less precisely). Default true.
+    pub scale_dependent_noise: bool,
     pub seed: u64,
 }
 
@@ -84,7 +97,10 @@ impl Default for MapperOptions {
             principal_point_prior: 0.01,
             principal_point_min_images: 5,
             global_ba_every_image_up_to: 30,
+            global_ba_growth: 1.1,
+            local_ba_images: 6,
             min_model_size: 2,
+            scale_dependent_noise: true,
             seed: 0,
         }
     }
@@ -383,8 +399,85 @@ impl State<'_> {
             &self.order,
             self.points.iter_mut().flatten(),
             self.opt,
-            iterations,
-            loss,
+            &Adjustment {
+                iterations,
+                loss,
+                free_poses: None,
+            },
+        );
+    }
+
+    /// Local bundle adjustment around a newly registered image (COLMAP's, after
+    /// Snavely et al.): the image and the `local_ba_images` images sharing most
+    /// points with it move, with the points those images see; every other image
+    /// observing these points holds still, and so do the intrinsics.
+    fn local_bundle_adjust(&mut self, new_image: usize, iterations: usize) {
+        let n = self.images.len();
+        let mut shared = vec![0usize; n];
+        for pid in self.feature_point[new_image].iter().flatten() {
+            if let Some(p) = &self.points[*pid as usize] {
+                for &(i, _) in &p.observations {
+                    shared[i as usize] += 1;
+                }
+            }
+        }
+        shared[new_image] = 0;
+        let mut neighbours: Vec<usize> = (0..n).filter(|&i| shared[i] > 0).collect();
+        neighbours.sort_by(|&a, &b| shared[b].cmp(&shared[a]).then(a.cmp(&b)));
+        neighbours.truncate(self.opt.local_ba_images);
+        let mut free = vec![false; n];
+        free[new_image] = true;
+        for &i in &neighbours {
+            free[i] = true;
+        }
+        // The gauge: the model's first image never moves in a local adjustment.
+        free[self.order[0]] = false;
+        let selected: Vec<bool> = self
+            .points
+            .iter()
+            .map(|p| {
+                p.as_ref()
+                    .is_some_and(|p| p.observations.iter().any(|o| free[o.0 as usize]))
+            })
+            .collect();
+        let mut involved = vec![false; n];
+        for (p, _) in self.points.iter().zip(&selected).filter(|x| *x.1) {
+            for &(i, _) in &p.as_ref().unwrap().observations {
+                involved[i as usize] = true;
+            }
+        }
+        // Fixed images first (keeps the problem's gauge well defined), in model order.
+        let mut order: Vec<usize> = self
+            .order
+            .iter()
+            .copied()
+            .filter(|&i| involved[i] && !free[i])
+            .collect();
+        order.extend(
+            self.order
+                .iter()
+                .copied()
+                .filter(|&i| involved[i] && free[i]),
+        );
+        if order.len() < 2 || !order.iter().any(|&i| !free[i]) {
+            return;
+        }
+        adjust_model(
+            self.images,
+            &mut self.cameras,
+            &mut self.poses,
+            &order,
+            self.points
+                .iter_mut()
+                .zip(&selected)
+                .filter(|x| *x.1)
+                .filter_map(|x| x.0.as_mut()),
+            self.opt,
+            &Adjustment {
+                iterations,
+                loss: Loss::Cauchy(1.0),
+                free_poses: Some(&free),
+            },
         );
     }
 
@@ -469,9 +562,29 @@ impl State<'_> {
     }
 }
 
-/// Bundle-adjusts the images `order` (the first one's pose fixed: the gauge), the
-/// `points` they observe and, as `opt` says, the intrinsics (principal point under
-/// its prior once enough images are registered); returns the solved problem.
+/// One bundle adjustment of the mapper.
+pub(crate) struct Adjustment<'a> {
+    pub iterations: usize,
+    pub loss: Loss,
+    /// Poses free to move, by image: a local adjustment, intrinsics held fixed.
+    /// `None`: a global one, all poses but the first of `order` (the gauge) free and
+    /// the intrinsics as the options say.
+    pub free_poses: Option<&'a [bool]>,
+}
+
+impl Adjustment<'_> {
+    pub(crate) fn global(iterations: usize) -> Self {
+        Self {
+            iterations,
+            loss: Loss::Cauchy(1.0),
+            free_poses: None,
+        }
+    }
+}
+
+/// Bundle-adjusts the images `order` (all the `points` observe), the points and,
+/// as `opt` and `run` say, the poses and intrinsics (principal point under its
+/// prior once enough images are registered); returns the solved problem.
 pub(crate) fn adjust_model<'p>(
     images: &[MapperImage],
     cameras: &mut Vec<Camera>,
@@ -479,8 +592,7 @@ pub(crate) fn adjust_model<'p>(
     order: &[usize],
     points: impl Iterator<Item = &'p mut Point3D>,
     opt: &MapperOptions,
-    iterations: usize,
-    loss: Loss,
+    run: &Adjustment,
 ) -> BundleProblem {
     let mut index = vec![usize::MAX; images.len()];
     for (k, &i) in order.iter().enumerate() {
@@ -488,22 +600,30 @@ pub(crate) fn adjust_model<'p>(
     }
     let mut points: Vec<&mut Point3D> = points.collect();
     let mut observations = Vec::new();
+    let weight = if opt.scale_dependent_noise {
+        noise_by_scale(images, cameras, poses, &points)
+    } else {
+        NoiseByScale::default()
+    };
     for (k, p) in points.iter().enumerate() {
         for &(i, f) in &p.observations {
+            let im = &images[i as usize];
             observations.push(Observation {
                 image: index[i as usize],
                 point: k,
-                pixel: images[i as usize].keypoints[f as usize],
+                pixel: im.keypoints[f as usize],
+                weight: weight.of(im.scales.get(f as usize).copied()),
             });
         }
     }
-    let free_pp = opt.refine_intrinsics
+    let refine_intrinsics = opt.refine_intrinsics && run.free_poses.is_none();
+    let free_pp = refine_intrinsics
         && opt.refine_principal_point
         && order.len() >= opt.principal_point_min_images;
     let camera_free = cameras
         .iter()
         .map(|c| {
-            if opt.refine_intrinsics {
+            if refine_intrinsics {
                 crate::camera_models::free_intrinsics(c, free_pp)
             } else {
                 vec![false; c.model.num_params()]
@@ -515,8 +635,10 @@ pub(crate) fn adjust_model<'p>(
     } else {
         vec![]
     };
-    let mut fixed = vec![false; order.len()];
-    fixed[0] = true;
+    let fixed: Vec<bool> = match run.free_poses {
+        Some(free) => order.iter().map(|&i| !free[i]).collect(),
+        None => (0..order.len()).map(|k| k == 0).collect(),
+    };
     let mut problem = BundleProblem {
         cameras: cameras.clone(),
         camera_free,
@@ -525,13 +647,13 @@ pub(crate) fn adjust_model<'p>(
         fixed_poses: fixed,
         points: points.iter().map(|p| p.xyz).collect(),
         observations,
-        loss,
+        loss: run.loss,
         camera_priors,
     };
     solve(
         &mut problem,
         &BundleOptions {
-            max_iterations: iterations,
+            max_iterations: run.iterations,
             ..Default::default()
         },
     );
@@ -543,6 +665,78 @@ pub(crate) fn adjust_model<'p>(
         p.xyz = *x;
     }
     problem
+}
+
+/// Noise of keypoint positions by detection scale: a robust standard deviation of
+/// the reprojection residuals in each half-octave of scale, relative to that of
+/// all residuals. Bins with too few residuals take the global value.
+#[derive(Clone, Debug, Default)]
+struct NoiseByScale {
+    /// (first bin, relative weights by bin)
+    first: i32,
+    weights: Vec<f64>,
+}
+
+impl NoiseByScale {
+    const MIN_PER_BIN: usize = 200;
+
+    fn bin(scale: f64) -> i32 {
+        (2.0 * scale.max(1e-3).log2()).floor().clamp(-8.0, 16.0) as i32
+    }
+
+    /// The weight (1 / relative noise) of a keypoint of this scale.
+    fn of(&self, scale: Option<f64>) -> f64 {
+        let Some(s) = scale else { return 1.0 };
+        let k = Self::bin(s) - self.first;
+        if k < 0 || k as usize >= self.weights.len() {
+            return 1.0;
+        }
+        self.weights[k as usize]
+    }
+}
+
+/// Estimates [`NoiseByScale`] from the current residuals of `points`.
+fn noise_by_scale(
+    images: &[MapperImage],
+    cameras: &[Camera],
+    poses: &[Option<Rigid3>],
+    points: &[&mut Point3D],
+) -> NoiseByScale {
+    let mut by_bin: std::collections::BTreeMap<i32, Vec<f64>> = Default::default();
+    let mut all = Vec::new();
+    for p in points {
+        for &(i, f) in &p.observations {
+            let im = &images[i as usize];
+            let (Some(&s), Some(pose)) = (im.scales.get(f as usize), poses[i as usize]) else {
+                continue;
+            };
+            let Some(px) = cameras[im.camera].project(&pose.transform_point(&p.xyz)) else {
+                continue;
+            };
+            let e = (px - im.keypoints[f as usize]).norm();
+            by_bin.entry(NoiseByScale::bin(s)).or_default().push(e);
+            all.push(e);
+        }
+    }
+    if all.len() < 4 * NoiseByScale::MIN_PER_BIN {
+        return NoiseByScale::default();
+    }
+    let median = |v: &mut Vec<f64>| {
+        v.sort_by(f64::total_cmp);
+        v[v.len() / 2]
+    };
+    let global = median(&mut all).max(1e-9);
+    let first = *by_bin.keys().next().unwrap_or(&0);
+    let last = *by_bin.keys().last().unwrap_or(&0);
+    let weights = (first..=last)
+        .map(|b| match by_bin.get_mut(&b) {
+            Some(v) if v.len() >= NoiseByScale::MIN_PER_BIN => {
+                (global / median(v).max(1e-9)).clamp(0.25, 4.0)
+            }
+            _ => 1.0,
+        })
+        .collect();
+    NoiseByScale { first, weights }
 }
 
 /// Median triangulation angle (degrees) of a pair's inliers under its relative pose.
@@ -695,6 +889,7 @@ fn mapping(
             st.bundle_adjust(30, Loss::Cauchy(1.0));
             st.filter();
         }
+        let mut last_global = st.order.len();
         loop {
             // Next image: the unregistered one that sees the most triangulated points.
             let mut cands: Vec<(usize, usize)> = (0..n)
@@ -728,12 +923,18 @@ fn mapping(
             }
             st.triangulate_new();
             let nreg = st.order.len();
-            if nreg <= opt.global_ba_every_image_up_to || nreg.is_multiple_of(5) {
+            if nreg <= opt.global_ba_every_image_up_to
+                || nreg as f64 >= opt.global_ba_growth * last_global as f64
+            {
                 st.bundle_adjust(20, Loss::Cauchy(1.0));
-                st.filter();
-                st.complete_tracks();
-                st.triangulate_new();
+                last_global = nreg;
+            } else {
+                let new_image = *st.order.last().expect("just registered");
+                st.local_bundle_adjust(new_image, 10);
             }
+            st.filter();
+            st.complete_tracks();
+            st.triangulate_new();
         }
         // Final global adjustment with track completion and re-triangulation.
         st.bundle_adjust(50, Loss::Cauchy(1.0));
@@ -783,5 +984,87 @@ fn mapping(
     MapperReport {
         models,
         unregistered,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use parallax_synthetic as synth;
+
+    /// A long synthetic sequence (local adjustments beyond the first images, global
+    /// ones as the model grows) is reconstructed whole and accurately.
+    #[test]
+    fn long_sequence_with_local_adjustments() {
+        let mut rng = synth::rng(17);
+        let n = 40;
+        let s = synth::multi_view(&mut rng, n, 1500, 0.5, 150.0);
+        let images: Vec<MapperImage> = (0..n)
+            .map(|i| MapperImage {
+                name: format!("{i:03}"),
+                camera: 0,
+                keypoints: s.observations.iter().map(|o| o[i]).collect(),
+                scales: vec![1.6; s.observations.len()],
+            })
+            .collect();
+        // Each point is seen by a window of 8 consecutive views.
+        let window = 8;
+        let tracks: Vec<Track> = (0..s.points.len())
+            .map(|j| {
+                let first = j % (n - window + 1);
+                (first..first + window)
+                    .map(|i| (i as u32, j as u32))
+                    .collect()
+            })
+            .collect();
+        let mut pairs = Vec::new();
+        for i in 0..n {
+            for k in i + 1..(i + 4).min(n) {
+                let inliers: Vec<[u32; 2]> = tracks
+                    .iter()
+                    .enumerate()
+                    .filter(|(_, t)| {
+                        t.iter().any(|o| o.0 as usize == i) && t.iter().any(|o| o.0 as usize == k)
+                    })
+                    .map(|(j, _)| [j as u32, j as u32])
+                    .collect();
+                let rel = s.cam_from_world[k].compose(&s.cam_from_world[i].inverse());
+                let pose = Rigid3::from_rt(&rel.rotation_matrix(), &rel.translation.normalize());
+                pairs.push(VerifiedPair {
+                    i,
+                    j: k,
+                    inliers,
+                    configuration: Configuration::Calibrated,
+                    pose: Some(pose),
+                    median_triangulation_angle_deg: None,
+                });
+            }
+        }
+        let opt = MapperOptions {
+            global_ba_every_image_up_to: 10,
+            ..Default::default()
+        };
+        let rep = incremental_mapping(
+            &images,
+            std::slice::from_ref(&s.camera),
+            &pairs,
+            &tracks,
+            &opt,
+        );
+        assert_eq!(rep.models.len(), 1, "{:?}", rep.unregistered);
+        let m = &rep.models[0];
+        assert_eq!(m.num_registered(), n);
+        let est: Vec<Vector3<f64>> = (0..n).map(|i| m.poses[i].unwrap().center()).collect();
+        let gt: Vec<Vector3<f64>> = s.cam_from_world.iter().map(|p| p.center()).collect();
+        let sim = parallax_solvers::umeyama(&est, &gt, true).unwrap();
+        let err = est
+            .iter()
+            .zip(&gt)
+            .map(|(a, b)| (sim.transform_point(a) - b).norm())
+            .sum::<f64>()
+            / n as f64;
+        // Views on an arc of radius 10: centimetre-level with 0.5 px noise.
+        assert!(err < 0.05, "mean centre error {err}");
+        assert!(m.mean_reprojection_error(&images) < 0.8);
     }
 }
