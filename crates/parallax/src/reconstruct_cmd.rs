@@ -54,7 +54,9 @@ pub struct ReconstructArgs {
     /// Without --camera: reconstruct projectively first (canonical cameras from F,
     /// DLT resection, projective bundle adjustment), upgrade to metric by the
     /// absolute dual quadric, then continue with the metric mapper and its
-    /// adjustment. Falls back to the metric route when the upgrade fails.
+    /// adjustment. Falls back to the metric route when the upgrade fails. Without
+    /// this flag the route is still tried when no focal prior is known (no EXIF,
+    /// no self-calibration), and kept only where it does better.
     #[arg(long)]
     pub projective: bool,
 }
@@ -351,20 +353,51 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
         seed: a.seed,
         ..Default::default()
     };
+    // The projective route: asked for with --projective, or tried where every focal
+    // prior is the default (no EXIF, the view graph does not determine the focal)
+    // and then kept only if it does better than the metric route (more images
+    // registered, or as many at a lower mean reprojection error).
     let mut projective = json!(null);
+    let no_prior = priors.iter().all(|p| p.1 == FocalPrior::Default);
     let mut mapped = None;
-    if a.projective && known.is_none() {
-        let (report, initial) = projective_route(&images, &cameras, &pairs, &tracks, a.seed);
+    if known.is_none() && (a.projective || no_prior) {
+        let (mut report, initial) = projective_route(&images, &cameras, &pairs, &tracks, a.seed);
+        if let Some(initial) = initial {
+            let from_projective =
+                parallax_sfm::continue_mapping(&images, &pairs, &tracks, &mopt, initial);
+            if a.projective {
+                mapped = Some(from_projective);
+            } else {
+                let metric = incremental_mapping(&images, &cameras, &pairs, &tracks, &mopt);
+                let score = |r: &parallax_sfm::MapperReport| {
+                    r.models.first().map_or((0, f64::INFINITY), |m| {
+                        (m.num_registered(), m.mean_reprojection_error(&images))
+                    })
+                };
+                let (sp, sm) = (score(&from_projective), score(&metric));
+                let better = sp.0 > sm.0 || (sp.0 == sm.0 && sp.1 < sm.1);
+                report["compared"] = json!({
+                    "projective": {"registered": sp.0, "mean_reprojection_error_px": sp.1},
+                    "metric": {"registered": sm.0, "mean_reprojection_error_px": sm.1},
+                });
+                report["used"] = json!(better);
+                let verdict = if better {
+                    "the model continued from it does better and is kept"
+                } else {
+                    "the metric route does as well or better and is kept"
+                };
+                report["summary"] = json!(format!(
+                    "{}; {verdict}",
+                    report["summary"].as_str().unwrap_or_default()
+                ));
+                mapped = Some(if better { from_projective } else { metric });
+            }
+        }
         println!(
             "projective: {}",
             report["summary"].as_str().unwrap_or_default()
         );
         projective = report;
-        if let Some(initial) = initial {
-            mapped = Some(parallax_sfm::continue_mapping(
-                &images, &pairs, &tracks, &mopt, initial,
-            ));
-        }
     } else if a.projective {
         eprintln!("warning: --projective is ignored with --camera (the intrinsics are known)");
     }
@@ -638,7 +671,7 @@ fn projective_route(
         up.focal_px,
         100.0 * up.focal_spread,
         up.separation,
-        if used { "; continuing from the upgraded model" } else { "; not determined by the data, using the metric route" }
+        if used { "; the upgrade is determined and the metric mapper continues from it" } else { "; not determined by the data (a critical motion such as a turntable or forward motion?), the metric route is used" }
     ));
     (r, if used { metric } else { None })
 }

@@ -23,10 +23,11 @@ use parallax_robust::{
 };
 use parallax_solvers::dlt_resection;
 use parallax_solvers::linalg::sorted_symmetric_eigen;
+use rayon::prelude::*;
 
 /// Options of [`projective_reconstruction`]. Defaults: 4 px thresholds, 100 inliers
 /// for the initial pair and 30 for a resection, adjustment after every image up
-/// to 20 images and every fifth after.
+/// to 5 images, then whenever the model has grown by 20 %.
 #[derive(Clone, Debug)]
 pub struct ProjectiveOptions {
     /// Reprojection threshold of resection and triangulation (pixels).
@@ -43,7 +44,7 @@ impl Default for ProjectiveOptions {
             threshold: 4.0,
             init_min_inliers: 100,
             min_inliers: 30,
-            adjust_every_image_up_to: 20,
+            adjust_every_image_up_to: 5,
             seed: 0,
         }
     }
@@ -222,16 +223,26 @@ pub fn projective_bundle_adjustment(
     for (k, o) in observations.iter().enumerate() {
         by_point[o.point].push(k);
     }
+    // Sums in fixed chunks, added in order: the same at any thread count.
     let cost_of = |cams: &[Matrix3x4<f64>], pts: &[Vector4<f64>]| -> (f64, f64) {
-        let (mut cost, mut sq) = (0.0, 0.0);
-        for o in observations {
-            let r2 = match project(&cams[o.camera], &pts[o.point]) {
-                Some(p) => ((p - o.x) * o.scale).norm_squared(),
-                None => 1e8,
-            };
-            cost += cauchy_cost(r2, LOSS);
-            sq += r2;
-        }
+        let parts: Vec<(f64, f64)> = observations
+            .par_chunks(4096)
+            .map(|chunk| {
+                let (mut cost, mut sq) = (0.0, 0.0);
+                for o in chunk {
+                    let r2 = match project(&cams[o.camera], &pts[o.point]) {
+                        Some(p) => ((p - o.x) * o.scale).norm_squared(),
+                        None => 1e8,
+                    };
+                    cost += cauchy_cost(r2, LOSS);
+                    sq += r2;
+                }
+                (cost, sq)
+            })
+            .collect();
+        let (cost, sq) = parts
+            .iter()
+            .fold((0.0, 0.0), |acc, p| (acc.0 + p.0, acc.1 + p.1));
         (cost, (sq / observations.len().max(1) as f64).sqrt())
     };
     let (mut cost, rms0) = cost_of(cameras, points);
@@ -252,21 +263,26 @@ pub fn projective_bundle_adjustment(
         let mut v = vec![Matrix3::<f64>::zeros(); points.len()];
         let mut gp = vec![Vector3::<f64>::zeros(); points.len()];
         let mut w = vec![SMatrix::<f64, C, 3>::zeros(); observations.len()];
-        for (k, o) in observations.iter().enumerate() {
-            let Some((r, jp, jx)) =
-                residual_jacobians(&cameras[o.camera], &points[o.point], &o.x, o.scale)
-            else {
-                continue;
-            };
-            let wt = cauchy_weight(r.norm_squared(), LOSS);
-            let jc = jp * cam_basis[o.camera];
-            let jx = jx * pt_basis[o.point];
-            v[o.point] += jx.transpose() * jx * wt;
-            gp[o.point] += jx.transpose() * r * wt;
+        // Jacobians in parallel (independent per observation), then accumulated in
+        // observation order.
+        type Linearized = Option<(Vector2<f64>, SMatrix<f64, 2, C>, SMatrix<f64, 2, 3>, f64)>;
+        let lin: Vec<Linearized> = observations
+            .par_iter()
+            .map(|o| {
+                let (r, jp, jx) =
+                    residual_jacobians(&cameras[o.camera], &points[o.point], &o.x, o.scale)?;
+                let wt = cauchy_weight(r.norm_squared(), LOSS);
+                Some((r, jp * cam_basis[o.camera], jx * pt_basis[o.point], wt))
+            })
+            .collect();
+        for (k, (o, l)) in observations.iter().zip(&lin).enumerate() {
+            let Some((r, jc, jx, wt)) = l else { continue };
+            v[o.point] += jx.transpose() * jx * *wt;
+            gp[o.point] += jx.transpose() * r * *wt;
             if free[o.camera].is_some() {
-                u[o.camera] += jc.transpose() * jc * wt;
-                gc[o.camera] += jc.transpose() * r * wt;
-                w[k] = jc.transpose() * jx * wt;
+                u[o.camera] += jc.transpose() * jc * *wt;
+                gc[o.camera] += jc.transpose() * r * *wt;
+                w[k] = jc.transpose() * jx * *wt;
             }
         }
         // Levenberg–Marquardt loop: try steps until one lowers the cost.
@@ -300,25 +316,53 @@ pub fn projective_bundle_adjustment(
                 let mut r = rhs.fixed_rows_mut::<C>(fi * C);
                 r += g;
             }
-            for (j, obs_j) in by_point.iter().enumerate() {
-                let vj = &vinv[j];
-                let gj = -gp[j];
-                for &a in obs_j {
-                    let Some(fa) = free[observations[a].camera] else {
-                        continue;
-                    };
-                    let wa_v = w[a] * vj;
-                    let t = wa_v * gj;
-                    let mut r = rhs.fixed_rows_mut::<C>(fa * C);
-                    r -= t;
-                    for &b in obs_j {
-                        let Some(fb) = free[observations[b].camera] else {
-                            continue;
-                        };
-                        let blk = wa_v * w[b].transpose();
-                        let mut dst = s.fixed_view_mut::<C, C>(fa * C, fb * C);
-                        dst -= blk;
+            // Schur complement of the points, in fixed chunks of points (partial
+            // systems summed in chunk order: the same result at any thread count);
+            // only the lower triangle of blocks is formed, then mirrored.
+            const POINTS_PER_CHUNK: usize = 1024;
+            let partials: Vec<(DMatrix<f64>, DVector<f64>)> = by_point
+                .par_chunks(POINTS_PER_CHUNK)
+                .enumerate()
+                .map(|(c, chunk)| {
+                    let mut s = DMatrix::<f64>::zeros(n, n);
+                    let mut rhs = DVector::<f64>::zeros(n);
+                    for (jj, obs_j) in chunk.iter().enumerate() {
+                        let j = c * POINTS_PER_CHUNK + jj;
+                        let vj = &vinv[j];
+                        let gj = -gp[j];
+                        for &a in obs_j {
+                            let Some(fa) = free[observations[a].camera] else {
+                                continue;
+                            };
+                            let wa_v = w[a] * vj;
+                            let t = wa_v * gj;
+                            let mut r = rhs.fixed_rows_mut::<C>(fa * C);
+                            r -= t;
+                            for &b in obs_j {
+                                let Some(fb) = free[observations[b].camera] else {
+                                    continue;
+                                };
+                                if fb > fa {
+                                    continue;
+                                }
+                                let blk = wa_v * w[b].transpose();
+                                let mut dst = s.fixed_view_mut::<C, C>(fa * C, fb * C);
+                                dst -= blk;
+                            }
+                        }
                     }
+                    (s, rhs)
+                })
+                .collect();
+            for (ps, pr) in partials {
+                s += ps;
+                rhs += pr;
+            }
+            // Mirror the strictly lower blocks (the diagonal blocks are complete).
+            for fa in 0..nfree {
+                for fb in 0..fa {
+                    let blk = s.fixed_view::<C, C>(fa * C, fb * C).transpose();
+                    s.fixed_view_mut::<C, C>(fb * C, fa * C).copy_from(&blk);
                 }
             }
             let dc = match s.clone().cholesky() {
@@ -357,7 +401,8 @@ pub fn projective_bundle_adjustment(
                 cost = c;
                 rms = r;
                 lambda = (lambda * 0.3).max(1e-9);
-                accepted = rel > 1e-9;
+                // Stop once a step gains less than 1e-6 of the cost (as the metric adjuster).
+                accepted = rel > 1e-6;
                 break;
             }
             lambda *= 10.0;
@@ -842,6 +887,7 @@ pub fn projective_reconstruction(
     b.adjust(30);
     b.filter();
     let mut failed = vec![usize::MAX; n];
+    let mut last_adjusted = b.order.len();
     loop {
         let mut cands: Vec<(usize, usize)> = (0..n)
             .filter(|&i| b.cameras[i].is_none())
@@ -868,10 +914,11 @@ pub fn projective_reconstruction(
         }
         b.triangulate_new();
         let k = b.order.len();
-        if k <= opt.adjust_every_image_up_to || k.is_multiple_of(5) {
+        if k <= opt.adjust_every_image_up_to || k as f64 >= 1.2 * last_adjusted as f64 {
             b.adjust(15);
             b.filter();
             b.triangulate_new();
+            last_adjusted = k;
         }
     }
     b.adjust(50);
