@@ -160,8 +160,9 @@ impl GrayImage {
 }
 
 /// Filters the output rows `orows` (starting at row `y0`): horizontal pass of the
-/// rows they need into `horiz`, then the vertical pass. Compiled twice — for AVX2 +
-/// FMA, chosen at run time, and for the baseline target.
+/// rows they need into `horiz`, then the vertical pass. Compiled three times — for
+/// AVX-512 and for AVX2 + FMA, chosen at run time, and for the baseline target; no
+/// contraction into FMA, so every version gives the same bits.
 fn blur_band(
     img: &GrayImage,
     kernel: &[f32],
@@ -172,6 +173,11 @@ fn blur_band(
 ) {
     #[cfg(target_arch = "x86_64")]
     {
+        if std::arch::is_x86_feature_detected!("avx512f") {
+            // SAFETY: the CPU supports the features the function is compiled for.
+            unsafe { blur_band_avx512(img, kernel, y0, orows, padded, horiz) };
+            return;
+        }
         if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
         {
             // SAFETY: the CPU supports the features the function is compiled for.
@@ -179,6 +185,19 @@ fn blur_band(
             return;
         }
     }
+    blur_band_impl(img, kernel, y0, orows, padded, horiz)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn blur_band_avx512(
+    img: &GrayImage,
+    kernel: &[f32],
+    y0: usize,
+    orows: &mut [f32],
+    padded: &mut [f32],
+    horiz: &mut Vec<f32>,
+) {
     blur_band_impl(img, kernel, y0, orows, padded, horiz)
 }
 
