@@ -280,11 +280,11 @@ pub fn guided_matches(
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use parallax_features::Keypoint;
 
-    fn features(desc: Vec<[u8; 128]>) -> Features {
+    pub(crate) fn features(desc: Vec<[u8; 128]>) -> Features {
         let n = desc.len();
         Features {
             keypoints: vec![

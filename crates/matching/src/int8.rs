@@ -112,25 +112,23 @@ pub(crate) fn search(a: &Features, b: &Features, kept: usize, simd: bool) -> Sea
         .into_par_iter()
         .map(|t| {
             let start = t * TASK;
-            let end = (start + TASK).min(n1);
-            let mut tops = vec![[(u32::MAX, f32::NEG_INFINITY); NUM_CANDIDATES]; end - start];
-            let mut rev_v = vec![f32::NEG_INFINITY; packed.inv_norm.len()];
-            let mut rev_i = vec![u32::MAX; packed.inv_norm.len()];
+            let task = Task {
+                a,
+                start,
+                end: (start + TASK).min(n1),
+                packed: &packed,
+                kept,
+            };
+            let mut best = Best::new(&task);
             #[cfg(target_arch = "x86_64")]
             if simd {
                 // SAFETY: the CPU has AVX-512 F/BW/VNNI (checked by `available`).
-                unsafe {
-                    vnni::task(
-                        a, start, end, &packed, kept, &mut tops, &mut rev_v, &mut rev_i,
-                    )
-                };
-                return (tops, rev_v.into_iter().zip(rev_i).take(packed.n).collect());
+                unsafe { vnni::task(&task, &mut best) };
+                return best.into_result(packed.n);
             }
             let _ = simd;
-            portable_task(
-                a, start, end, &packed, kept, &mut tops, &mut rev_v, &mut rev_i,
-            );
-            (tops, rev_v.into_iter().zip(rev_i).take(packed.n).collect())
+            portable_task(&task, &mut best);
+            best.into_result(packed.n)
         })
         .collect();
     let mut lists = Vec::with_capacity(n1);
@@ -147,17 +145,43 @@ pub(crate) fn search(a: &Features, b: &Features, kept: usize, simd: bool) -> Sea
     (lists, best_rev)
 }
 
-#[allow(clippy::too_many_arguments)]
-fn portable_task(
-    a: &Features,
+/// One parallel task: queries `start..end` of `a` against all of `packed`.
+struct Task<'a> {
+    a: &'a Features,
     start: usize,
     end: usize,
-    packed: &Packed,
+    packed: &'a Packed,
     kept: usize,
-    tops: &mut [TopList],
-    rev_v: &mut [f32],
-    rev_i: &mut [u32],
-) {
+}
+
+/// What a task finds: its queries' candidates and, per packed feature, the best of
+/// its queries.
+struct Best {
+    tops: Vec<TopList>,
+    rev_v: Vec<f32>,
+    rev_i: Vec<u32>,
+}
+
+impl Best {
+    fn new(t: &Task) -> Self {
+        Self {
+            tops: vec![[(u32::MAX, f32::NEG_INFINITY); NUM_CANDIDATES]; t.end - t.start],
+            rev_v: vec![f32::NEG_INFINITY; t.packed.inv_norm.len()],
+            rev_i: vec![u32::MAX; t.packed.inv_norm.len()],
+        }
+    }
+
+    fn into_result(self, n: usize) -> SearchResult {
+        (
+            self.tops,
+            self.rev_v.into_iter().zip(self.rev_i).take(n).collect(),
+        )
+    }
+}
+
+fn portable_task(t: &Task, best: &mut Best) {
+    let (a, start, end, packed, kept) = (t.a, t.start, t.end, t.packed, t.kept);
+    let (tops, rev_v, rev_i) = (&mut best.tops, &mut best.rev_v, &mut best.rev_i);
     for q in start..end {
         let da = a.descriptor(q);
         let inv_a = inv_norm(da);
@@ -192,17 +216,9 @@ mod vnni {
     /// Queries `start..end` against all packed features, 4 queries x 64 features
     /// per tile.
     #[target_feature(enable = "avx512f,avx512bw,avx512vnni")]
-    #[allow(clippy::too_many_arguments)]
-    pub(super) unsafe fn task(
-        a: &Features,
-        start: usize,
-        end: usize,
-        packed: &Packed,
-        kept: usize,
-        tops: &mut [TopList],
-        rev_v: &mut [f32],
-        rev_i: &mut [u32],
-    ) {
+    pub(super) unsafe fn task(t: &Task, best: &mut Best) {
+        let (a, start, end, packed, kept) = (t.a, t.start, t.end, t.packed, t.kept);
+        let (tops, rev_v, rev_i) = (&mut best.tops, &mut best.rev_v, &mut best.rev_i);
         let npad = packed.inv_norm.len();
         let zero = [0u8; DESCRIPTOR_SIZE];
         let mut q0 = start;
@@ -292,7 +308,6 @@ mod vnni {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use parallax_features::Keypoint;
 
     fn random_features(n: usize, seed: u64) -> Features {
         let mut s = seed;
@@ -302,27 +317,21 @@ mod tests {
                 .wrapping_add(1442695040888963407);
             (s >> 33) as u32
         };
-        let mut descriptors = Vec::with_capacity(n * DESCRIPTOR_SIZE);
-        for _ in 0..n {
-            for _ in 0..DESCRIPTOR_SIZE {
-                // Sparse-ish, SIFT-like: many small values, some up to 255.
-                let v = next() % 256;
-                descriptors.push(if v < 128 { (v / 8) as u8 } else { v as u8 });
-            }
-        }
-        Features {
-            keypoints: vec![
-                Keypoint {
-                    x: 0.0,
-                    y: 0.0,
-                    scale: 1.0,
-                    orientation: 0.0,
-                    response: 0.0
-                };
-                n
-            ],
-            descriptors,
-        }
+        // Sparse-ish, SIFT-like: many small values, some up to 255.
+        crate::descriptor::tests::features(
+            (0..n)
+                .map(|_| {
+                    std::array::from_fn(|_| {
+                        let v = next() % 256;
+                        if v < 128 {
+                            (v / 8) as u8
+                        } else {
+                            v as u8
+                        }
+                    })
+                })
+                .collect(),
+        )
     }
 
     #[test]

@@ -249,4 +249,59 @@ mod tests {
         let c = convert_camera(&rec.cameras[0], CameraModel::Radial);
         assert!((c.params()[3] + 0.3).abs() < 0.02, "{c:?}");
     }
+
+    /// Each distortion model is refined from k = 0 to its truth: OPENCV (radial and
+    /// tangential) and OPENCV_FISHEYE (equidistant, four terms), reaching the noise
+    /// level. The terms trade off against each other (and the focal against the
+    /// poses) over a limited field, so the camera is compared by where it maps the
+    /// observed rays: within a pixel everywhere (a wrong model is off by tens).
+    #[test]
+    fn refines_opencv_and_fisheye_distortion() {
+        let opt = MapperOptions {
+            refine_intrinsics: true,
+            ..Default::default()
+        };
+        for truth in [
+            Camera::new(
+                CameraModel::OpenCv,
+                640,
+                480,
+                &[560.0, 548.0, 320.0, 240.0, -0.25, 0.08, 0.002, -0.001],
+            )
+            .unwrap(),
+            Camera::new(
+                CameraModel::OpenCvFisheye,
+                640,
+                480,
+                &[400.0, 400.0, 320.0, 240.0, 0.1, -0.05, 0.01, 0.0],
+            )
+            .unwrap(),
+        ] {
+            let (mut rec, images) = model(&truth, 3);
+            let (fits, k) = select_camera_model(&mut rec, &images, &[truth.model], &opt);
+            let c = &rec.cameras[0];
+            // 0.3 px per coordinate: RMSE per observation near 0.3 * sqrt(2).
+            assert!(fits[k].rmse_px < 0.5, "{}: {fits:?}", truth.model.name());
+            let (mut worst, mut sum, mut n) = (0f64, 0.0, 0usize);
+            for px in images.iter().flat_map(|im| &im.keypoints) {
+                let ray = truth.unproject(px).unwrap();
+                let e = (c.image_from_normalized(&ray) - px).norm();
+                worst = worst.max(e);
+                sum += e;
+                n += 1;
+            }
+            assert!(
+                sum / (n as f64) < 0.6,
+                "{}: mean {} px ({c:?})",
+                truth.model.name(),
+                sum / n as f64
+            );
+            assert!(
+                worst < 1.5,
+                "{}: {worst} px off ({c:?})",
+                truth.model.name()
+            );
+            assert!((c.fx() / truth.fx() - 1.0).abs() < 0.01, "{c:?}");
+        }
+    }
 }

@@ -6,7 +6,7 @@
 //! as the model grows, and filtering of bad observations. Disconnected parts give
 //! separate models.
 
-use crate::tracks::Track;
+use crate::tracks::{observations_within, Track};
 use crate::two_view::Configuration;
 use nalgebra::{Matrix3x4, Vector2, Vector3};
 use parallax_bundle::{solve, BundleOptions, BundleProblem, Loss, Observation};
@@ -255,14 +255,9 @@ impl State<'_> {
                 xs.push(n);
             }
             let x = solvers::triangulate_dlt(&ps, &xs)?;
-            let good: Vec<(u32, u32)> = obs
-                .iter()
-                .copied()
-                .filter(|&(i, f)| {
-                    self.reproj_error(i as usize, f as usize, &x)
-                        .is_some_and(|e| e <= self.opt.max_reproj_error)
-                })
-                .collect();
+            let good = observations_within(&obs, self.opt.max_reproj_error, |i, f| {
+                self.reproj_error(i, f, &x)
+            });
             if good.len() == obs.len() {
                 if self.max_ray_angle_deg(&obs, &x) < self.opt.min_tri_angle_deg {
                     return None;
@@ -524,15 +519,9 @@ impl State<'_> {
             let Some(p) = self.points[pid].clone() else {
                 continue;
             };
-            let keep: Vec<(u32, u32)> = p
-                .observations
-                .iter()
-                .copied()
-                .filter(|&(i, f)| {
-                    self.reproj_error(i as usize, f as usize, &p.xyz)
-                        .is_some_and(|e| e <= self.opt.max_reproj_error)
-                })
-                .collect();
+            let keep = observations_within(&p.observations, self.opt.max_reproj_error, |i, f| {
+                self.reproj_error(i, f, &p.xyz)
+            });
             removed += p.observations.len() - keep.len();
             for &(i, f) in &p.observations {
                 self.feature_point[i as usize][f as usize] = None;

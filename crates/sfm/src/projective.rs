@@ -11,7 +11,7 @@
 //! with `f̂` near one and the linear systems are well conditioned.
 
 use crate::mapper::{MapperImage, Point3D, Reconstruction, VerifiedPair};
-use crate::tracks::Track;
+use crate::tracks::{observations_within, Track};
 use crate::two_view::Configuration;
 use nalgebra::{
     DMatrix, DVector, Matrix3, Matrix3x4, Matrix4, SMatrix, SVector, Vector2, Vector3, Vector4,
@@ -567,14 +567,8 @@ impl Builder<'_> {
                 .map(|&(i, f)| self.normalized[i as usize][f as usize])
                 .collect();
             let x = triangulate_projective(&ps, &xs)?;
-            let good: Vec<(u32, u32)> = obs
-                .iter()
-                .copied()
-                .filter(|&(i, f)| {
-                    self.error_px(i as usize, f as usize, &x)
-                        .is_some_and(|e| e <= self.opt.threshold)
-                })
-                .collect();
+            let good =
+                observations_within(&obs, self.opt.threshold, |i, f| self.error_px(i, f, &x));
             if good.len() == obs.len() {
                 return Some(ProjectivePoint {
                     x,
@@ -704,15 +698,9 @@ impl Builder<'_> {
             let Some(p) = self.points[k].clone() else {
                 continue;
             };
-            let keep: Vec<(u32, u32)> = p
-                .observations
-                .iter()
-                .copied()
-                .filter(|&(i, f)| {
-                    self.error_px(i as usize, f as usize, &p.x)
-                        .is_some_and(|e| e <= self.opt.threshold)
-                })
-                .collect();
+            let keep = observations_within(&p.observations, self.opt.threshold, |i, f| {
+                self.error_px(i, f, &p.x)
+            });
             if keep.len() < 2 {
                 self.points[k] = None;
                 if let Some(t) = self.track_of(&p) {

@@ -6,6 +6,19 @@
 /// Features of one 3D point: `(image, feature index)`, sorted by image.
 pub type Track = Vec<(u32, u32)>;
 
+/// The observations whose reprojection error (`error(image, feature)`, `None` where
+/// it cannot be computed, e.g. behind the camera) is at most `max`.
+pub(crate) fn observations_within(
+    obs: &[(u32, u32)],
+    max: f64,
+    error: impl Fn(usize, usize) -> Option<f64>,
+) -> Vec<(u32, u32)> {
+    obs.iter()
+        .copied()
+        .filter(|&(i, f)| error(i as usize, f as usize).is_some_and(|e| e <= max))
+        .collect()
+}
+
 /// Union–find whose sets never hold two features of one image: a union that would
 /// create such a conflict is refused (the weaker match loses, since matches are
 /// added strongest pair first).
