@@ -62,7 +62,16 @@ pub fn parse_camera(s: &str) -> Result<parallax_geometry::Camera, String> {
     parallax_geometry::Camera::parse_spec(s).map_err(|e| e.to_string())
 }
 
+/// mimalloc's `mi_option_purge_delay` (the same index in its v2 and v3 headers; the
+/// Rust binding names no constant for it).
+const MI_OPTION_PURGE_DELAY: libmimalloc_sys::mi_option_t = 15;
+
 fn main() -> ExitCode {
+    // Never give freed pages back to the kernel while running: feature extraction
+    // frees and reallocates hundreds of MB per image, and every purge costs a fresh
+    // page fault and zeroing later (measured: up to 4 s of system time on 11 photos).
+    // SAFETY: sets a process-wide allocator option before any thread is started.
+    unsafe { libmimalloc_sys::mi_option_set(MI_OPTION_PURGE_DELAY, -1) };
     let cli = match Cli::try_parse() {
         Ok(cli) => cli,
         Err(e) => {
