@@ -15,6 +15,7 @@ pub struct ColmapImage {
     pub points2d: Vec<(Vector2<f64>, Option<u64>)>,
 }
 
+#[derive(Clone, Debug)]
 pub struct ColmapPoint {
     pub id: u64,
     pub xyz: Vector3<f64>,

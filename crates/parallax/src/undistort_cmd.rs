@@ -5,7 +5,6 @@
 
 use anyhow::{bail, Context, Result};
 use clap::Args;
-use nalgebra::Vector2;
 use parallax_geometry::undistort::{undistort_pixel, undistorted_pinhole, UndistortionMap};
 use parallax_geometry::Camera;
 use parallax_io::colmap::{self, ColmapModel};
@@ -118,7 +117,7 @@ pub fn run(a: UndistortArgs) -> Result<()> {
     for r in results {
         r?;
     }
-    let undistorted = undistort_model(&model, &pinholes)?;
+    let undistorted = undistort_model(&model, &pinholes);
     let sparse = a.output.join("sparse");
     colmap::write_text(&sparse, &undistorted)
         .with_context(|| format!("cannot write {}", sparse.display()))?;
@@ -154,7 +153,7 @@ pub fn run(a: UndistortArgs) -> Result<()> {
 fn undistort_model(
     model: &ColmapModel,
     pinholes: &HashMap<u32, (Camera, Camera, UndistortionMap)>,
-) -> Result<ColmapModel> {
+) -> ColmapModel {
     let mut images = Vec::with_capacity(model.images.len());
     for im in &model.images {
         let (cam, pin, _) = &pinholes[&im.camera_id];
@@ -164,7 +163,7 @@ fn undistort_model(
             .map(|(p, id)| {
                 // A keypoint the distortion model cannot invert stays put (it can only
                 // be an unobserved one: observed ones were unprojected by the mapper).
-                let q = undistort_pixel(cam, pin, p).unwrap_or(Vector2::new(p.x, p.y));
+                let q = undistort_pixel(cam, pin, p).unwrap_or(*p);
                 (q, *id)
             })
             .collect();
@@ -176,34 +175,21 @@ fn undistort_model(
             points2d,
         });
     }
-    Ok(ColmapModel {
+    ColmapModel {
         cameras: model
             .cameras
             .iter()
             .map(|(id, _)| (*id, pinholes[id].1.clone()))
             .collect(),
         images,
-        points: model
-            .points
-            .iter()
-            .map(|p| colmap::ColmapPoint {
-                id: p.id,
-                xyz: p.xyz,
-                rgb: p.rgb,
-                error: p.error,
-                track: p.track.clone(),
-            })
-            .collect(),
-    })
+        points: model.points.clone(),
+    }
 }
 
 /// Writes the image in the format its name says, atomically (names are kept so that
-/// the model's image names stay valid).
+/// the model's image names stay valid), into an existing folder.
 fn write_image(path: &Path, img: &parallax_io::RgbImage, quality: u8) -> Result<()> {
     let bytes = img.encode_for(path, quality)?;
-    if let Some(dir) = path.parent() {
-        std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
-    }
     parallax_io::write_atomic(path, &bytes)
         .with_context(|| format!("cannot write {}", path.display()))
 }

@@ -383,7 +383,7 @@ impl State<'_> {
         Ok(rep.num_inliers)
     }
 
-    fn bundle_adjust(&mut self, iterations: usize, loss: Loss) {
+    fn bundle_adjust(&mut self, iterations: usize) {
         if self.order.len() < 2 {
             return;
         }
@@ -394,11 +394,7 @@ impl State<'_> {
             &self.order,
             self.points.iter_mut().flatten(),
             self.opt,
-            &Adjustment {
-                iterations,
-                loss,
-                free_poses: None,
-            },
+            &Adjustment::global(iterations),
         );
     }
 
@@ -470,7 +466,6 @@ impl State<'_> {
             self.opt,
             &Adjustment {
                 iterations,
-                loss: Loss::Cauchy(1.0),
                 free_poses: Some(&free),
             },
         );
@@ -492,7 +487,6 @@ impl State<'_> {
                 .filter(|&(i, f)| {
                     self.poses[i as usize].is_some()
                         && self.feature_point[i as usize][f as usize].is_none()
-                        && !p.observations.iter().any(|o| o.0 == i)
                         && self
                             .reproj_error(i as usize, f as usize, &p.xyz)
                             .is_some_and(|e| e <= self.opt.max_reproj_error)
@@ -551,10 +545,12 @@ impl State<'_> {
     }
 }
 
+/// The mapper's robust loss (pixels): Cauchy, scale 1.
+const LOSS: Loss = Loss::Cauchy(1.0);
+
 /// One bundle adjustment of the mapper.
 pub(crate) struct Adjustment<'a> {
     pub iterations: usize,
-    pub loss: Loss,
     /// Poses free to move, by image: a local adjustment, intrinsics held fixed.
     /// `None`: a global one, all poses but the first of `order` (the gauge) free and
     /// the intrinsics as the options say.
@@ -565,7 +561,6 @@ impl Adjustment<'_> {
     pub(crate) fn global(iterations: usize) -> Self {
         Self {
             iterations,
-            loss: Loss::Cauchy(1.0),
             free_poses: None,
         }
     }
@@ -636,7 +631,7 @@ pub(crate) fn adjust_model<'p>(
         fixed_poses: fixed,
         points: points.iter().map(|p| p.xyz).collect(),
         observations,
-        loss: run.loss,
+        loss: LOSS,
         camera_priors,
     };
     solve(
@@ -728,6 +723,20 @@ fn noise_by_scale(
     NoiseByScale { first, weights }
 }
 
+/// The track of each image feature, if any (the inverse of `tracks`).
+pub(crate) fn feature_tracks(images: &[MapperImage], tracks: &[Track]) -> Vec<Vec<Option<u32>>> {
+    let mut feature_track: Vec<Vec<Option<u32>>> = images
+        .iter()
+        .map(|im| vec![None; im.keypoints.len()])
+        .collect();
+    for (k, t) in tracks.iter().enumerate() {
+        for &(i, f) in t {
+            feature_track[i as usize][f as usize] = Some(k as u32);
+        }
+    }
+    feature_track
+}
+
 /// Median triangulation angle (degrees) of a pair's inliers under its relative pose.
 fn pair_median_angle(p: &VerifiedPair, images: &[MapperImage], cams: &[Camera]) -> f64 {
     let Some(pose) = p.pose else { return 0.0 };
@@ -786,15 +795,7 @@ fn mapping(
     mut initial: Option<Reconstruction>,
 ) -> MapperReport {
     let n = images.len();
-    let mut feature_track: Vec<Vec<Option<u32>>> = images
-        .iter()
-        .map(|im| vec![None; im.keypoints.len()])
-        .collect();
-    for (k, t) in tracks.iter().enumerate() {
-        for &(i, f) in t {
-            feature_track[i as usize][f as usize] = Some(k as u32);
-        }
-    }
+    let feature_track = feature_tracks(images, tracks);
     let mut used = vec![false; n];
     let mut reasons: Vec<Option<String>> = vec![None; n];
     let mut models = Vec::new();
@@ -844,7 +845,7 @@ fn mapping(
                     );
                 }
             }
-            st.bundle_adjust(30, Loss::Cauchy(1.0));
+            st.bundle_adjust(30);
             st.filter();
             st.complete_tracks();
             st.triangulate_new();
@@ -875,7 +876,7 @@ fn mapping(
             st.poses[init.i] = Some(Rigid3::identity());
             st.poses[init.j] = init.pose;
             st.triangulate_new();
-            st.bundle_adjust(30, Loss::Cauchy(1.0));
+            st.bundle_adjust(30);
             st.filter();
         }
         let mut last_global = st.order.len();
@@ -915,7 +916,7 @@ fn mapping(
             if nreg <= opt.global_ba_every_image_up_to
                 || nreg as f64 >= opt.global_ba_growth * last_global as f64
             {
-                st.bundle_adjust(20, Loss::Cauchy(1.0));
+                st.bundle_adjust(20);
                 last_global = nreg;
             } else {
                 let new_image = *st.order.last().expect("just registered");
@@ -926,11 +927,11 @@ fn mapping(
             st.triangulate_new();
         }
         // Final global adjustment with track completion and re-triangulation.
-        st.bundle_adjust(50, Loss::Cauchy(1.0));
+        st.bundle_adjust(50);
         st.filter();
         st.complete_tracks();
         st.triangulate_new();
-        st.bundle_adjust(50, Loss::Cauchy(1.0));
+        st.bundle_adjust(50);
         st.filter();
         for &i in &st.order {
             used[i] = true;

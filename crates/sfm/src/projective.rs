@@ -775,15 +775,7 @@ pub fn projective_reconstruction(
         })
         .collect();
     let scales: Vec<f64> = normalizers.iter().map(|t| 1.0 / t[(0, 0)]).collect();
-    let mut feature_track: Vec<Vec<Option<u32>>> = images
-        .iter()
-        .map(|im| vec![None; im.keypoints.len()])
-        .collect();
-    for (k, t) in tracks.iter().enumerate() {
-        for &(i, f) in t {
-            feature_track[i as usize][f as usize] = Some(k as u32);
-        }
-    }
+    let feature_track = crate::mapper::feature_tracks(images, tracks);
     // Initial pair.
     let init = pairs
         .iter()
