@@ -1,15 +1,17 @@
 //! Levenberg–Marquardt with the Schur complement on the points.
 
 use crate::problem::{BundleProblem, Observation};
-use faer::linalg::solvers::{Llt, Solve};
-use faer::{Mat, Side};
+use crate::reduced::{BlockPattern, CgOptions, LinearSolver, ReducedMatrix, ReducedSolver, MAXK};
 use nalgebra::{Matrix2x3, Matrix3, SMatrix, SVector, Vector2, Vector3};
 use parallax_geometry::{exp_so3, skew, Rigid3};
 use rayon::prelude::*;
+use std::sync::Arc;
 
 /// Options of [`solve`]. Defaults follow Ceres' trust-region LM: at most 50
 /// iterations, initial damping 1e-4, stop when the cost changes by less than 1e-6
 /// (relative), the gradient falls below 1e-10 or the step below 1e-8 (relative).
+/// The reduced camera system is solved as [`LinearSolver::Auto`] chooses by size;
+/// conjugate gradients stop at a relative residual of 1e-6 or after 500 iterations.
 #[derive(Clone, Debug)]
 pub struct BundleOptions {
     pub max_iterations: usize,
@@ -17,6 +19,9 @@ pub struct BundleOptions {
     pub function_tolerance: f64,
     pub gradient_tolerance: f64,
     pub parameter_tolerance: f64,
+    pub linear_solver: LinearSolver,
+    pub cg_max_iterations: usize,
+    pub cg_tolerance: f64,
 }
 
 impl Default for BundleOptions {
@@ -27,6 +32,9 @@ impl Default for BundleOptions {
             function_tolerance: 1e-6,
             gradient_tolerance: 1e-10,
             parameter_tolerance: 1e-8,
+            linear_solver: LinearSolver::Auto,
+            cg_max_iterations: 500,
+            cg_tolerance: 1e-6,
         }
     }
 }
@@ -42,9 +50,9 @@ pub struct BundleSummary {
     pub accepted_steps: usize,
     /// Why it stopped.
     pub termination: &'static str,
+    /// How the reduced camera system was solved.
+    pub linear_solver: &'static str,
 }
-
-const MAXK: usize = 8;
 
 /// Residual and Jacobians of one observation, already scaled by the robust loss
 /// (iteratively reweighted least squares).
@@ -175,29 +183,6 @@ fn camera_blocks(
     ]
 }
 
-/// `m[oa.., ob..] += scale * blk[..wa, ..wb]`, written column by column (faer is column-major).
-#[inline]
-fn add_block(
-    m: &mut Mat<f64>,
-    oa: usize,
-    ob: usize,
-    wa: usize,
-    wb: usize,
-    blk: &SMatrix<f64, MAXK, MAXK>,
-    scale: f64,
-) {
-    for b in 0..wb {
-        let col = m
-            .col_mut(ob + b)
-            .try_as_col_major_mut()
-            .expect("column-major")
-            .as_slice_mut();
-        for (a, d) in col[oa..oa + wa].iter_mut().enumerate() {
-            *d += scale * blk[(a, b)];
-        }
-    }
-}
-
 /// Solves a bundle adjustment problem in place.
 pub fn solve(p: &mut BundleProblem, opt: &BundleOptions) -> BundleSummary {
     let layout = Layout::new(p);
@@ -216,8 +201,36 @@ pub fn solve(p: &mut BundleProblem, opt: &BundleOptions) -> BundleSummary {
     let mut termination = "maximum iterations";
     let mut jac: Vec<ObsJacobian> = Vec::with_capacity(p.observations.len());
     let mut recompute = true;
+    let mut point_blocks = PointBlocks::new(p, &layout, &obs_of_point);
+    let mut pattern = None;
+    let linear_solver = opt
+        .linear_solver
+        .resolve(n, || pattern.insert(point_blocks.pattern(p, &layout)).nnz());
     // Undamped normal equations, kept across rejected steps.
-    let mut u = Mat::<f64>::zeros(n, n);
+    let mut u = match linear_solver {
+        LinearSolver::DenseCholesky | LinearSolver::Auto => ReducedMatrix::dense(n),
+        _ => {
+            let pattern = pattern.unwrap_or_else(|| point_blocks.pattern(p, &layout));
+            point_blocks.locate_pairs(&pattern);
+            ReducedMatrix::sparse(Arc::new(pattern))
+        }
+    };
+    // The damped reduced system, rebuilt from `u` at every step.
+    let mut s = u.clone();
+    let mut reduced_solver = ReducedSolver::default();
+    let cg = CgOptions {
+        max_iterations: opt.cg_max_iterations,
+        tolerance: opt.cg_tolerance,
+    };
+    // Multiply-adds of the Schur complement: 3 MAXK^2 per pair of a point's blocks.
+    let schur_work: usize = (0..np)
+        .map(|j| {
+            let k = point_blocks.blocks(j).len();
+            k * (k + 1) / 2 * 3 * MAXK * MAXK
+        })
+        .sum();
+    // Per-chunk sums of the parallel assembly, reused across iterations.
+    let mut scratch: Vec<(ReducedMatrix, Vec<f64>)> = Vec::new();
     let mut gc = vec![0.0; n];
     let mut v: Vec<Matrix3<f64>> = vec![Matrix3::zeros(); np];
     let mut gp: Vec<Vector3<f64>> = vec![Vector3::zeros(); np];
@@ -229,29 +242,39 @@ pub fn solve(p: &mut BundleProblem, opt: &BundleOptions) -> BundleSummary {
                 .par_iter()
                 .map(|o| evaluate(p, o, &layout))
                 .collect_into_vec(&mut jac);
-            u.fill(0.0);
+            u.fill_zero();
             gc.iter_mut().for_each(|x| *x = 0.0);
-            for (j, o) in jac.iter().zip(&p.observations) {
-                if !j.valid {
-                    continue;
-                }
-                let blocks = camera_blocks(j, o, p, &layout);
-                for (oa, wa, ja) in blocks.iter() {
-                    let Some(oa) = *oa else { continue };
-                    let g = ja.tr_mul(&j.r);
-                    for a in 0..*wa {
-                        gc[oa + a] += g[a];
-                    }
-                    for (ob, wb, jb) in blocks.iter() {
-                        // Only the lower triangle: the Cholesky factorisation reads no more.
-                        let Some(ob) = ob.filter(|&ob| ob <= oa) else {
+            let chunks = chunk_count(p.observations.len(), 384 * p.observations.len(), u.bytes());
+            accumulate(
+                &mut u,
+                &mut gc,
+                p.observations.len(),
+                &mut scratch,
+                chunks,
+                |range, u, gc| {
+                    for (j, o) in jac[range.clone()].iter().zip(&p.observations[range]) {
+                        if !j.valid {
                             continue;
-                        };
-                        let prod = ja.tr_mul(jb);
-                        add_block(&mut u, oa, ob, *wa, *wb, &prod, 1.0);
+                        }
+                        let blocks = camera_blocks(j, o, p, &layout);
+                        for (oa, wa, ja) in blocks.iter() {
+                            let Some(oa) = *oa else { continue };
+                            let g = ja.tr_mul(&j.r);
+                            for a in 0..*wa {
+                                gc[oa + a] += g[a];
+                            }
+                            for (ob, wb, jb) in blocks.iter() {
+                                // Only the lower triangle: the Cholesky factorisation reads no more.
+                                let Some(ob) = ob.filter(|&ob| ob <= oa) else {
+                                    continue;
+                                };
+                                let prod = ja.tr_mul(jb);
+                                u.add_block(oa, ob, *wa, *wb, &prod, 1.0);
+                            }
+                        }
                     }
-                }
-            }
+                },
+            );
             // Priors on intrinsics: whitened residual r = (x - mean) / sigma, J = 1 / sigma.
             for pr in &p.camera_priors {
                 let c = pr.camera;
@@ -261,7 +284,7 @@ pub fn solve(p: &mut BundleProblem, opt: &BundleOptions) -> BundleSummary {
                 let off = layout.intr_offset[c] + k;
                 let r = pr.residual(&p.cameras);
                 gc[off] += r / pr.sigma;
-                u[(off, off)] += 1.0 / (pr.sigma * pr.sigma);
+                u.add_diagonal(off, 1.0 / (pr.sigma * pr.sigma));
             }
             v.par_iter_mut()
                 .zip(gp.par_iter_mut())
@@ -289,11 +312,11 @@ pub fn solve(p: &mut BundleProblem, opt: &BundleOptions) -> BundleSummary {
         }
         // Damped reduced camera system S = U + lambda D - sum_j W_j (V_j + lambda D_j)^-1 W_j^T
         // (lower triangle only).
-        let mut s = u.clone();
-        let mut rhs = Mat::<f64>::from_fn(n, 1, |i, _| -gc[i]);
-        let diag_u: Vec<f64> = (0..n).map(|i| u[(i, i)].clamp(1e-6, 1e32)).collect();
-        for i in 0..n {
-            s[(i, i)] += lambda * diag_u[i];
+        s.copy_from(&u);
+        let mut rhs: Vec<f64> = gc.iter().map(|g| -g).collect();
+        let diag_u: Vec<f64> = (0..n).map(|i| u.diagonal(i).clamp(1e-6, 1e32)).collect();
+        for (i, d) in diag_u.iter().enumerate() {
+            s.add_diagonal(i, lambda * d);
         }
         let vinv: Vec<Option<Matrix3<f64>>> = v
             .par_iter()
@@ -305,55 +328,66 @@ pub fn solve(p: &mut BundleProblem, opt: &BundleOptions) -> BundleSummary {
                 d.try_inverse()
             })
             .collect();
-        // W blocks of a point, merged by offset: (offset, width, W (width x 3)).
-        let mut wblocks: Vec<(usize, usize, SMatrix<f64, MAXK, 3>)> = Vec::new();
-        for (jpt, obs) in obs_of_point.iter().enumerate() {
-            let Some(vi) = vinv[jpt] else { continue };
-            wblocks.clear();
-            for &k in obs {
-                let (jk, o) = (&jac[k], &p.observations[k]);
-                if !jk.valid {
-                    continue;
-                }
-                for (off, w, jblk) in camera_blocks(jk, o, p, &layout) {
-                    let Some(off) = off else { continue };
-                    let wm: SMatrix<f64, MAXK, 3> = jblk.tr_mul(&jk.point);
-                    match wblocks.iter_mut().find(|x| x.0 == off) {
-                        Some(x) => x.2 += wm,
-                        None => wblocks.push((off, w, wm)),
+        let chunks = chunk_count(np, schur_work, s.bytes());
+        accumulate(
+            &mut s,
+            &mut rhs,
+            np,
+            &mut scratch,
+            chunks,
+            |range, s, rhs| {
+                // W blocks of a point, one per parameter block it touches, by offset:
+                // (offset, width, W (width x 3)).
+                let mut wblocks: Vec<(usize, usize, SMatrix<f64, MAXK, 3>)> = Vec::new();
+                for jpt in range {
+                    let Some(vi) = vinv[jpt] else { continue };
+                    let mine = point_blocks.blocks(jpt);
+                    wblocks.clear();
+                    wblocks.extend(mine.iter().map(|&(off, w)| (off, w, SMatrix::zeros())));
+                    for &k in &obs_of_point[jpt] {
+                        let (jk, o) = (&jac[k], &p.observations[k]);
+                        if !jk.valid {
+                            continue;
+                        }
+                        for (off, _, jblk) in camera_blocks(jk, o, p, &layout) {
+                            let Some(off) = off else { continue };
+                            let at = mine
+                                .binary_search_by_key(&off, |b| b.0)
+                                .expect("the point's blocks");
+                            wblocks[at].2 += jblk.tr_mul(&jk.point);
+                        }
+                    }
+                    let vg = vi * gp[jpt];
+                    for (ia, (oa, wa, wma)) in wblocks.iter().enumerate() {
+                        let wv = wma * vi; // MAXK x 3
+                                           // The reduced right-hand side is -(g_c - W V^-1 g_p).
+                        let t = wma * vg;
+                        for a in 0..*wa {
+                            rhs[oa + a] += t[a];
+                        }
+                        for (ib, (ob, wb, wmb)) in wblocks[..=ia].iter().enumerate() {
+                            let prod: SMatrix<f64, MAXK, MAXK> = wv * wmb.transpose();
+                            match point_blocks.pair_prefix(jpt, ia, ib) {
+                                Some(prefix) => s.add_block_at(prefix, *ob, *wa, *wb, &prod, -1.0),
+                                None => s.add_block(*oa, *ob, *wa, *wb, &prod, -1.0),
+                            }
+                        }
                     }
                 }
+            },
+        );
+        let dc = match reduced_solver.solve(&s, &rhs, linear_solver, cg) {
+            Ok(dc) => dc,
+            Err(_) => {
+                lambda *= nu;
+                nu *= 2.0;
+                recompute = false;
+                if lambda > 1e16 {
+                    termination = "damping too large";
+                    break;
+                }
+                continue;
             }
-            let vg = vi * gp[jpt];
-            for (oa, wa, wma) in &wblocks {
-                let wv = wma * vi; // MAXK x 3
-                                   // The reduced right-hand side is -(g_c - W V^-1 g_p).
-                let t = wma * vg;
-                for a in 0..*wa {
-                    rhs[(oa + a, 0)] += t[a];
-                }
-                for (ob, wb, wmb) in wblocks.iter().filter(|b| b.0 <= *oa) {
-                    let prod: SMatrix<f64, MAXK, MAXK> = wv * wmb.transpose();
-                    add_block(&mut s, *oa, *ob, *wa, *wb, &prod, -1.0);
-                }
-            }
-        }
-        let dc = if n > 0 {
-            match Llt::new(s.as_ref(), Side::Lower) {
-                Ok(llt) => {
-                    let mut x = rhs.clone();
-                    llt.solve_in_place(x.as_mut());
-                    (0..n).map(|i| x[(i, 0)]).collect::<Vec<f64>>()
-                }
-                Err(_) => {
-                    lambda *= nu;
-                    nu *= 2.0;
-                    recompute = false;
-                    continue;
-                }
-            }
-        } else {
-            vec![]
         };
         // Back-substitution for the points: dp_j = (V_j + lambda D_j)^-1 (-g_j - W_j^T dc).
         let dp: Vec<Vector3<f64>> = obs_of_point
@@ -382,17 +416,24 @@ pub fn solve(p: &mut BundleProblem, opt: &BundleOptions) -> BundleSummary {
                 vi * t
             })
             .collect();
-        // Predicted decrease of the damped quadratic model: 1/2 d^T (lambda D d - g).
-        let mut pred = 0.0;
-        for i in 0..n {
-            pred += 0.5 * dc[i] * (lambda * diag_u[i] * dc[i] - gc[i]);
-        }
-        for (jpt, d) in dp.iter().enumerate() {
-            for k in 0..3 {
-                pred +=
-                    0.5 * d[k] * (lambda * v[jpt][(k, k)].clamp(1e-6, 1e32) * d[k] - gp[jpt][k]);
+        let pred = if linear_solver == LinearSolver::ConjugateGradients {
+            // An inexact step: evaluate the model, -(g^T d + |J d|^2 / 2).
+            model_decrease(p, &layout, &jac, &dc, &dp, &gc, &gp)
+        } else {
+            // The exact step of the damped system: 1/2 d^T (lambda D d - g).
+            let mut pred = 0.0;
+            for i in 0..n {
+                pred += 0.5 * dc[i] * (lambda * diag_u[i] * dc[i] - gc[i]);
             }
-        }
+            for (jpt, d) in dp.iter().enumerate() {
+                for k in 0..3 {
+                    pred += 0.5
+                        * d[k]
+                        * (lambda * v[jpt][(k, k)].clamp(1e-6, 1e32) * d[k] - gp[jpt][k]);
+                }
+            }
+            pred
+        };
         // Candidate parameters.
         let old_poses = p.poses.clone();
         let old_cams = p.cameras.clone();
@@ -469,5 +510,206 @@ pub fn solve(p: &mut BundleProblem, opt: &BundleOptions) -> BundleSummary {
         iterations,
         accepted_steps: accepted,
         termination,
+        linear_solver: linear_solver.name(),
     }
+}
+
+/// How many chunks an assembly over `items` observations or points, `work`
+/// multiply-adds in all, runs in: a function of the problem's size only (never of
+/// the thread count, so sums are the same at any thread count). Each chunk has at
+/// least 1024 items and 64 multiply-adds per matrix entry it must zero and add
+/// back; at most 16 chunks and 256 MiB of per-chunk matrices.
+fn chunk_count(items: usize, work: usize, matrix_bytes: usize) -> usize {
+    let entries = (matrix_bytes / 8).max(1);
+    let by_items = items / 1024;
+    let by_work = work / (64 * entries);
+    let by_memory = (256 << 20) / matrix_bytes.max(1);
+    by_items.min(by_work).min(by_memory).clamp(1, 16)
+}
+
+/// Adds what `f` accumulates over `0..items` to `(m, g)`. With `chunks > 1` the
+/// items are split into that many fixed ranges, each summed from zero in parallel
+/// into its own buffers, which are then added in order; with 1, `f` adds directly.
+fn accumulate<F>(
+    m: &mut ReducedMatrix,
+    g: &mut [f64],
+    items: usize,
+    scratch: &mut Vec<(ReducedMatrix, Vec<f64>)>,
+    chunks: usize,
+    f: F,
+) where
+    F: Fn(std::ops::Range<usize>, &mut ReducedMatrix, &mut [f64]) + Sync,
+{
+    if chunks <= 1 {
+        f(0..items, m, g);
+        return;
+    }
+    while scratch.len() < chunks {
+        scratch.push((m.clone(), vec![0.0; g.len()]));
+    }
+    let step = items.div_ceil(chunks);
+    scratch[..chunks]
+        .par_iter_mut()
+        .enumerate()
+        .for_each(|(c, (cm, cg))| {
+            cm.fill_zero();
+            cg.iter_mut().for_each(|x| *x = 0.0);
+            f((c * step).min(items)..((c + 1) * step).min(items), cm, cg);
+        });
+    for (cm, cg) in &scratch[..chunks] {
+        m.add_assign(cm);
+        for (a, b) in g.iter_mut().zip(cg) {
+            *a += b;
+        }
+    }
+}
+
+/// The camera-side parameter blocks each point touches, `(offset, width)` sorted by
+/// offset, and for a block-sparse system where each pair of them lies in its values.
+struct PointBlocks {
+    start: Vec<usize>,
+    blocks: Vec<(usize, usize)>,
+    /// Per point, the off-diagonal pairs `(a, b)`, `b < a`, at
+    /// `pair_start[j] + a (a - 1) / 2 + b`: their row position in the block column.
+    pair_start: Vec<usize>,
+    pair_prefix: Vec<usize>,
+}
+
+impl PointBlocks {
+    fn new(p: &BundleProblem, layout: &Layout, obs_of_point: &[Vec<usize>]) -> Self {
+        let mut start = Vec::with_capacity(obs_of_point.len() + 1);
+        let mut blocks = Vec::new();
+        start.push(0);
+        for obs in obs_of_point {
+            let first = blocks.len();
+            for &k in obs {
+                let o = &p.observations[k];
+                let c = p.image_camera[o.image];
+                if let Some(off) = layout.pose_offset[o.image] {
+                    blocks.push((off, 6));
+                }
+                let w = layout.intr_free[c].len();
+                if w > 0 {
+                    blocks.push((layout.intr_offset[c], w));
+                }
+            }
+            blocks[first..].sort_unstable();
+            let mut kept = first;
+            for i in first..blocks.len() {
+                if kept == first || blocks[kept - 1] != blocks[i] {
+                    blocks[kept] = blocks[i];
+                    kept += 1;
+                }
+            }
+            blocks.truncate(kept);
+            start.push(blocks.len());
+        }
+        Self {
+            start,
+            blocks,
+            pair_start: Vec::new(),
+            pair_prefix: Vec::new(),
+        }
+    }
+
+    #[inline]
+    fn blocks(&self, point: usize) -> &[(usize, usize)] {
+        &self.blocks[self.start[point]..self.start[point + 1]]
+    }
+
+    /// The block pattern of the reduced camera system: a pose and its camera's
+    /// intrinsics share every observation; any two blocks of one point share it.
+    fn pattern(&self, p: &BundleProblem, layout: &Layout) -> BlockPattern {
+        let mut all: Vec<(usize, usize)> = layout
+            .pose_offset
+            .iter()
+            .flatten()
+            .map(|&o| (o, 6))
+            .collect();
+        for (c, f) in layout.intr_free.iter().enumerate() {
+            if !f.is_empty() {
+                all.push((layout.intr_offset[c], f.len()));
+            }
+        }
+        let mut pairs = Vec::new();
+        for j in 0..self.start.len() - 1 {
+            let mine = self.blocks(j);
+            for (i, &(a, _)) in mine.iter().enumerate() {
+                pairs.extend(mine[..i].iter().map(|&(b, _)| (a, b)));
+            }
+        }
+        for o in &p.observations {
+            let c = p.image_camera[o.image];
+            if let (Some(a), false) = (layout.pose_offset[o.image], layout.intr_free[c].is_empty())
+            {
+                pairs.push((a, layout.intr_offset[c]));
+            }
+        }
+        BlockPattern::new(layout.size, all, &pairs)
+    }
+
+    /// Records where each point's block pairs lie in `pattern`'s values.
+    fn locate_pairs(&mut self, pattern: &BlockPattern) {
+        self.pair_start.clear();
+        self.pair_prefix.clear();
+        for j in 0..self.start.len() - 1 {
+            self.pair_start.push(self.pair_prefix.len());
+            let mine = &self.blocks[self.start[j]..self.start[j + 1]];
+            for (i, &(a, _)) in mine.iter().enumerate() {
+                for &(b, _) in &mine[..i] {
+                    self.pair_prefix.push(pattern.prefix(a, b));
+                }
+            }
+        }
+    }
+
+    /// Where the pair of the point's blocks `a >= b` lies; `None` for a diagonal
+    /// block or a dense system.
+    #[inline]
+    fn pair_prefix(&self, point: usize, a: usize, b: usize) -> Option<usize> {
+        if a == b || self.pair_start.is_empty() {
+            return None;
+        }
+        Some(self.pair_prefix[self.pair_start[point] + a * (a - 1) / 2 + b])
+    }
+}
+
+/// The decrease `-(g^T d + |J d|^2 / 2)` of the undamped Gauss–Newton model for the
+/// step `(dc, dp)`, for steps that do not solve the damped system exactly.
+fn model_decrease(
+    p: &BundleProblem,
+    layout: &Layout,
+    jac: &[ObsJacobian],
+    dc: &[f64],
+    dp: &[Vector3<f64>],
+    gc: &[f64],
+    gp: &[Vector3<f64>],
+) -> f64 {
+    let jd2: f64 = jac
+        .iter()
+        .zip(&p.observations)
+        .filter(|(j, _)| j.valid)
+        .map(|(j, o)| {
+            let mut r = j.point * dp[o.point];
+            for (off, w, jblk) in camera_blocks(j, o, p, layout) {
+                let Some(off) = off else { continue };
+                let mut d = SVector::<f64, MAXK>::zeros();
+                for a in 0..w {
+                    d[a] = dc[off + a];
+                }
+                r += jblk * d;
+            }
+            r.norm_squared()
+        })
+        .sum();
+    let mut prior = 0.0;
+    for pr in &p.camera_priors {
+        let c = pr.camera;
+        if let Some(k) = layout.intr_free[c].iter().position(|&q| q == pr.parameter) {
+            prior += (dc[layout.intr_offset[c] + k] / pr.sigma).powi(2);
+        }
+    }
+    let g: f64 = gc.iter().zip(dc).map(|(a, b)| a * b).sum::<f64>()
+        + gp.iter().zip(dp).map(|(a, b)| a.dot(b)).sum::<f64>();
+    -(g + 0.5 * (jd2 + prior))
 }

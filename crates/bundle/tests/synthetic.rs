@@ -1,13 +1,29 @@
 //! Bundle adjustment on synthetic scenes with known truth.
 
 use nalgebra::Vector3;
-use parallax_bundle::{solve, BundleOptions, BundleProblem, Loss, Observation};
+use parallax_bundle::{
+    solve, BundleOptions, BundleProblem, BundleSummary, LinearSolver, Loss, Observation,
+};
 use parallax_geometry::{exp_so3, Camera, CameraModel, Rigid3};
 use parallax_synthetic as synth;
 
 fn problem(seed: u64, noise_px: f64, loss: Loss) -> (BundleProblem, synth::MultiViewScene) {
+    sized_problem(seed, noise_px, loss, 8, 400, 70.0, usize::MAX)
+}
+
+/// `views` cameras on an arc of `arc_deg`, `points` points, each seen by the views
+/// within `band` of its own (cyclically), so the reduced camera system is banded.
+fn sized_problem(
+    seed: u64,
+    noise_px: f64,
+    loss: Loss,
+    views: usize,
+    points: usize,
+    arc_deg: f64,
+    band: usize,
+) -> (BundleProblem, synth::MultiViewScene) {
     let mut rng = synth::rng(seed);
-    let s = synth::multi_view(&mut rng, 8, 400, noise_px, 70.0);
+    let s = synth::multi_view(&mut rng, views, points, noise_px, arc_deg);
     let cam = Camera::new(
         CameraModel::SimpleRadial,
         640,
@@ -18,6 +34,10 @@ fn problem(seed: u64, noise_px: f64, loss: Loss) -> (BundleProblem, synth::Multi
     let mut observations = Vec::new();
     for (j, obs) in s.observations.iter().enumerate() {
         for (i, px) in obs.iter().enumerate() {
+            let d = (i + views - j % views) % views;
+            if d.min(views - d) > band {
+                continue;
+            }
             observations.push(Observation {
                 image: i,
                 point: j,
@@ -47,7 +67,7 @@ fn problem(seed: u64, noise_px: f64, loss: Loss) -> (BundleProblem, synth::Multi
         .iter()
         .map(|x| x + synth::random_unit_vector(&mut rng) * 0.05)
         .collect();
-    let mut fixed = vec![false; 8];
+    let mut fixed = vec![false; views];
     fixed[0] = true;
     let mut cam0 = cam.clone();
     cam0.params_mut()[0] = 570.0; // focal off by 3 %
@@ -56,7 +76,7 @@ fn problem(seed: u64, noise_px: f64, loss: Loss) -> (BundleProblem, synth::Multi
             cameras: vec![cam0],
             camera_free: vec![vec![true, false, false, true]],
             poses,
-            image_camera: vec![0; 8],
+            image_camera: vec![0; views],
             fixed_poses: fixed,
             points,
             observations,
@@ -144,6 +164,80 @@ fn robust_loss_resists_outliers_and_results_do_not_depend_on_threads() {
         "focal {}",
         p.cameras[0].params()[0]
     );
+}
+
+#[test]
+fn dense_sparse_and_iterative_solvers_agree_at_any_thread_count() {
+    // 24 views, each point seen by the 7 around its own: a banded reduced system
+    // large enough for the chunked parallel assembly.
+    let (p0, truth) = sized_problem(3, 0.5, Loss::Huber(2.0), 24, 3000, 300.0, 3);
+    let pools: Vec<rayon::ThreadPool> = [1, 2]
+        .iter()
+        .map(|&t| {
+            rayon::ThreadPoolBuilder::new()
+                .num_threads(t)
+                .build()
+                .unwrap()
+        })
+        .collect();
+    let mut results = Vec::new();
+    for solver in [
+        LinearSolver::DenseCholesky,
+        LinearSolver::SparseCholesky,
+        LinearSolver::ConjugateGradients,
+    ] {
+        let opt = BundleOptions {
+            linear_solver: solver,
+            cg_tolerance: 1e-10,
+            ..Default::default()
+        };
+        let runs: Vec<(BundleProblem, BundleSummary)> = pools
+            .iter()
+            .map(|pool| {
+                let mut p = p0.clone();
+                let sum = pool.install(|| solve(&mut p, &opt));
+                (p, sum)
+            })
+            .collect();
+        // Bit-identical at 1 and 2 threads.
+        assert_eq!(runs[0].1.final_cost, runs[1].1.final_cost, "{solver:?}");
+        assert_eq!(runs[0].0.points, runs[1].0.points, "{solver:?}");
+        assert_eq!(runs[0].1.linear_solver, solver.name());
+        results.push(runs.into_iter().next().unwrap());
+    }
+    let (dense, dense_sum) = &results[0];
+    assert!(
+        dense_sum.final_rmse_px < 0.8,
+        "RMSE {} px",
+        dense_sum.final_rmse_px
+    );
+    for (p, sum) in &results[1..] {
+        let rel = (sum.final_cost - dense_sum.final_cost).abs() / dense_sum.final_cost;
+        assert!(
+            rel < 1e-6,
+            "{}: cost {} vs {}",
+            sum.linear_solver,
+            sum.final_cost,
+            dense_sum.final_cost
+        );
+        let dc = p
+            .poses
+            .iter()
+            .zip(&dense.poses)
+            .map(|(a, b)| (a.center() - b.center()).norm())
+            .fold(0.0, f64::max);
+        assert!(dc < 1e-4, "{}: centres differ by {dc}", sum.linear_solver);
+    }
+    // And the adjustment found the truth (up to the similarity gauge).
+    let c_est: Vec<Vector3<f64>> = dense.poses.iter().map(|q| q.center()).collect();
+    let c_true: Vec<Vector3<f64>> = truth.cam_from_world.iter().map(|q| q.center()).collect();
+    let sim = parallax_solvers::umeyama(&c_est, &c_true, true).unwrap();
+    let worst = c_est
+        .iter()
+        .zip(&c_true)
+        .map(|(a, b)| (sim.transform_point(a) - b).norm())
+        .fold(0.0, f64::max);
+    assert!(worst < 0.02, "centre error {worst}");
 }
 
 #[test]

@@ -1,16 +1,19 @@
 //! Image features: a Gaussian scale space with separable convolution, SIFT
 //! keypoints and descriptors (Lowe, "Distinctive image features from
 //! scale-invariant keypoints", IJCV 2004), and sub-pixel Harris corners
-//! (Harris & Stephens 1988) for small-motion video.
+//! (Harris & Stephens 1988) for small-motion video, and affine Lucas–Kanade patch
+//! alignment (Baker & Matthews 2004) that refines corresponding keypoints.
 //!
 //! Coordinates: keypoints are reported in Parallax's pixel convention (the
 //! centre of the top-left pixel is (0.5, 0.5)) and in the pixels of the image
 //! that was passed in.
 
+pub mod align;
 pub mod harris;
 pub mod image;
 pub mod sift;
 
+pub use align::{align, AlignOptions, Alignment, Pyramid, ReferencePatch};
 pub use harris::{harris_corners, HarrisOptions};
 pub use image::GrayImage;
 pub use sift::{extract_sift, Features, Keypoint, SiftOptions, DESCRIPTOR_SIZE};

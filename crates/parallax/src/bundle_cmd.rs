@@ -4,7 +4,7 @@
 use anyhow::{Context, Result};
 use clap::Args;
 use nalgebra::{Matrix3, Vector2, Vector3};
-use parallax_bundle::{solve, BundleOptions, BundleProblem, Loss, Observation};
+use parallax_bundle::{solve, BundleOptions, BundleProblem, LinearSolver, Loss, Observation};
 use parallax_geometry::{exp_so3, Camera, CameraModel, Rigid3};
 use serde_json::json;
 use std::path::PathBuf;
@@ -21,6 +21,11 @@ pub struct BundleArgs {
     pub threads: Option<usize>,
     #[arg(long, default_value_t = 50)]
     pub max_iterations: usize,
+    /// Reduced camera system solver: auto (dense Cholesky for small or densely
+    /// connected problems, sparse Cholesky up to 60000 camera parameters,
+    /// conjugate gradients beyond), dense, sparse or pcg.
+    #[arg(long, default_value = "auto", value_parser = LinearSolver::parse)]
+    pub linear_solver: LinearSolver,
     #[arg(long)]
     pub json: PathBuf,
 }
@@ -74,6 +79,7 @@ pub fn run(a: BundleArgs) -> Result<()> {
     let mut problem = problem_from_bal(&bal, a.loss)?;
     let opt = BundleOptions {
         max_iterations: a.max_iterations,
+        linear_solver: a.linear_solver,
         ..Default::default()
     };
     let pool = rayon::ThreadPoolBuilder::new()
@@ -94,12 +100,13 @@ pub fn run(a: BundleArgs) -> Result<()> {
         "iterations": s.iterations,
         "accepted_steps": s.accepted_steps,
         "termination": s.termination,
+        "linear_solver": s.linear_solver,
         "time_s": time_s,
     });
     crate::textio::write_atomic(&a.json, serde_json::to_string_pretty(&out)?.as_bytes())?;
     println!(
-        "bundle adjustment: cost {:.6e} -> {:.6e}, RMSE {:.4} -> {:.4} px, {} iterations ({}), {:.2} s",
-        s.initial_cost, s.final_cost, s.initial_rmse_px, s.final_rmse_px, s.iterations, s.termination, time_s
+        "bundle adjustment: cost {:.6e} -> {:.6e}, RMSE {:.4} -> {:.4} px, {} iterations ({}), {}, {:.2} s",
+        s.initial_cost, s.final_cost, s.initial_rmse_px, s.final_rmse_px, s.iterations, s.termination, s.linear_solver, time_s
     );
     Ok(())
 }

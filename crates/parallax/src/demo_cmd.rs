@@ -58,6 +58,7 @@ pub fn run(a: DemoArgs) -> Result<()> {
         principal_point: crate::reconstruct_cmd::PrincipalPoint::Refined,
         camera_model: crate::reconstruct_cmd::CameraModelChoice(None),
         projective: false,
+        refine_keypoints: false,
     };
     let Some(model) = reconstruct(&args)? else {
         bail!("demo: no model was reconstructed — the installation does not work as expected")

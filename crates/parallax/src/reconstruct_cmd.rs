@@ -59,6 +59,13 @@ pub struct ReconstructArgs {
     /// no self-calibration), and kept only where it does better.
     #[arg(long)]
     pub projective: bool,
+    /// Refine the keypoints of every 3D point by aligning their image patches to
+    /// the finest-scale one (Lucas–Kanade under the point's local plane), then
+    /// adjust again: `true` or `false` (the default: on the Strecha sets it lowers
+    /// the reprojection error by 6 % but leaves the camera errors as they are, at
+    /// 1 s more per 8 full-resolution images).
+    #[arg(long, default_value_t = false, action = clap::ArgAction::Set)]
+    pub refine_keypoints: bool,
 }
 
 /// `--camera-model`: chosen from the data, or a COLMAP model name.
@@ -403,6 +410,41 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
     }
     let mut mapped =
         mapped.unwrap_or_else(|| incremental_mapping(&images, &cameras, &pairs, &tracks, &mopt));
+    // Multi-view keypoint refinement, then the final adjustment again.
+    let mut refinement = json!(null);
+    if a.refine_keypoints {
+        let t_r = Instant::now();
+        let ropt = parallax_sfm::KeypointRefinementOptions::default();
+        let names: Vec<String> = images.iter().map(|im| im.name.clone()).collect();
+        let load = |i: usize| -> Result<parallax_features::GrayImage> {
+            let path = a.image_dir.join(&names[i]);
+            parallax_io::load_gray(&path).with_context(|| format!("cannot read {}", path.display()))
+        };
+        let mut per_model = Vec::new();
+        for m in mapped.models.iter_mut() {
+            let before = m.mean_reprojection_error(&images);
+            let r = parallax_sfm::refine_keypoints(m, &mut images, load, &ropt)?;
+            *m = parallax_sfm::readjust(&images, &tracks, &mopt, m.clone());
+            per_model.push(json!({
+                "points": r.points,
+                "observations_tried": r.tried,
+                "observations_refined": r.refined,
+                "median_shift_px": r.median_shift_px,
+                "mean_reprojection_error_before_px": before,
+                "mean_reprojection_error_after_px": m.mean_reprojection_error(&images),
+            }));
+        }
+        if let Some(first) = per_model.first() {
+            println!(
+                "keypoint refinement: {} of {} observations aligned (median shift {:.3} px), reprojection error {:.3} -> {:.3} px",
+                first["observations_refined"], first["observations_tried"],
+                first["median_shift_px"].as_f64().unwrap_or(0.0),
+                first["mean_reprojection_error_before_px"].as_f64().unwrap_or(0.0),
+                first["mean_reprojection_error_after_px"].as_f64().unwrap_or(0.0),
+            );
+        }
+        refinement = json!({"models": per_model, "time_s": t_r.elapsed().as_secs_f64()});
+    }
     // Camera model selection (`--camera-model auto`, the default without --camera).
     let mut model_selection = Vec::new();
     if known.is_none() && a.camera_model.0.is_none() {
@@ -497,6 +539,7 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
         "camera_model": if known.is_some() { json!("given") } else { match a.camera_model.0 { Some(m) => json!({"requested": m.name()}), None => json!({"requested": "auto", "selection": model_selection}) } },
         "self_calibration": self_calibration,
         "projective": projective,
+        "keypoint_refinement": refinement,
         "seed": a.seed,
         "time_s": {"features": t_features, "matching": t_matching, "mapping": t_mapping, "export": t_export, "total": total},
         "pairs_verified_this_run": verified_now,

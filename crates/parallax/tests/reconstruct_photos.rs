@@ -153,6 +153,41 @@ fn fountain_quarter_all_registered_and_accurate() {
         before,
         std::fs::read(out.join("sparse/0/points3D.txt")).unwrap()
     );
+    // With multi-view keypoint refinement (the mapping runs again from the database).
+    let (ok, _, err) = reconstruct(
+        &set.join("images"),
+        &out,
+        &["--camera", &cam, "--refine-keypoints", "true"],
+    );
+    assert!(ok, "{err}");
+    let s = summary(&out);
+    assert_eq!(s["num_registered"], 11);
+    let r = &s["keypoint_refinement"]["models"][0];
+    let (tried, refined) = (
+        r["observations_tried"].as_f64().unwrap(),
+        r["observations_refined"].as_f64().unwrap(),
+    );
+    assert!(tried > 5000.0 && refined > 0.5 * tried, "{r}");
+    let (e0, e1) = (
+        r["mean_reprojection_error_before_px"].as_f64().unwrap(),
+        r["mean_reprojection_error_after_px"].as_f64().unwrap(),
+    );
+    assert!(e1 < 1.05 * e0, "{r}");
+    let c = centres(&out.join("sparse/0"));
+    let est: Vec<Vector3<f64>> = c.iter().map(|x| x.1).collect();
+    let gt: Vec<Vector3<f64>> = c.iter().map(|x| gt_centre(&set, &x.0)).collect();
+    let sim = parallax_solvers::umeyama(&est, &gt, true).unwrap();
+    let mean = est
+        .iter()
+        .zip(&gt)
+        .map(|(a, b)| (sim.transform_point(a) - b).norm())
+        .sum::<f64>()
+        / est.len() as f64;
+    eprintln!(
+        "fountain quarter, refined keypoints: mean centre error {:.2} mm",
+        mean * 1e3
+    );
+    assert!(mean < 0.008, "mean centre error {mean} m");
 }
 
 #[test]

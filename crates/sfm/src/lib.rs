@@ -5,14 +5,16 @@ pub mod calibration;
 pub mod camera_models;
 pub mod mapper;
 pub mod projective;
+pub mod refine;
 pub mod tracks;
 pub mod two_view;
 
 pub use calibration::{focal_from_fundamentals, FocalEstimate, FocalSearchOptions};
 pub use camera_models::{convert_camera, select_camera_model, CameraModelFit, AUTO_CANDIDATES};
 pub use mapper::{
-    continue_mapping, incremental_mapping, MapperImage, MapperOptions, MapperReport, Point3D,
-    Reconstruction, VerifiedPair,
+    continue_mapping, incremental_mapping, readjust, MapperImage, MapperOptions, MapperReport,
+    Point3D, Reconstruction, VerifiedPair,
 };
+pub use refine::{refine_keypoints, KeypointRefinementOptions, RefinementSummary};
 pub use tracks::{build_tracks, same_position_representatives, Track};
 pub use two_view::{estimate_two_view, Configuration, TwoViewGeometry, TwoViewOptions};

@@ -207,7 +207,7 @@ struct State<'a> {
     feature_track: Vec<Vec<Option<u32>>>,
 }
 
-impl State<'_> {
+impl<'a> State<'a> {
     fn normalized(&self, i: usize, f: usize) -> Option<Vector2<f64>> {
         self.cameras[self.images[i].camera]
             .unproject(&self.images[i].keypoints[f])
@@ -290,6 +290,83 @@ impl State<'_> {
     }
 
     /// Adds a point made from track `k`'s observations.
+    fn new(
+        images: &'a [MapperImage],
+        tracks: &'a [Track],
+        opt: &'a MapperOptions,
+        cameras: Vec<Camera>,
+        feature_track: Vec<Vec<Option<u32>>>,
+    ) -> Self {
+        State {
+            images,
+            tracks,
+            opt,
+            cameras,
+            poses: vec![None; images.len()],
+            track_points: vec![Vec::new(); tracks.len()],
+            feature_point: images
+                .iter()
+                .map(|im| vec![None; im.keypoints.len()])
+                .collect(),
+            point_track: Vec::new(),
+            points: Vec::new(),
+            order: Vec::new(),
+            feature_track,
+        }
+    }
+
+    /// Takes over a model's cameras, poses and points (each point keeps the
+    /// observations of the track of its first one).
+    fn seed(&mut self, rec: Reconstruction) {
+        self.cameras = rec.cameras;
+        self.poses = rec.poses;
+        self.order = rec.order;
+        for p in rec.points {
+            let Some(&(i, f)) = p.observations.first() else {
+                continue;
+            };
+            let Some(k) = self.feature_track[i as usize][f as usize] else {
+                continue;
+            };
+            let obs: Vec<(u32, u32)> = p
+                .observations
+                .iter()
+                .copied()
+                .filter(|&(i, f)| self.feature_track[i as usize][f as usize] == Some(k))
+                .collect();
+            if obs.len() >= 2 {
+                self.add_point(
+                    k as usize,
+                    Point3D {
+                        observations: obs,
+                        ..p
+                    },
+                );
+            }
+        }
+    }
+
+    /// The model as it stands.
+    fn into_reconstruction(self) -> Reconstruction {
+        Reconstruction {
+            cameras: self.cameras,
+            poses: self.poses,
+            points: self.points.into_iter().flatten().collect(),
+            order: self.order,
+        }
+    }
+
+    /// The final global adjustment: adjust, filter, complete tracks, triangulate
+    /// what became possible, adjust and filter again.
+    fn finish(&mut self) {
+        self.bundle_adjust(50);
+        self.filter();
+        self.complete_tracks();
+        self.triangulate_new();
+        self.bundle_adjust(50);
+        self.filter();
+    }
+
     fn add_point(&mut self, k: usize, p: Point3D) {
         let pid = self.points.len();
         for &(i, f) in &p.observations {
@@ -786,6 +863,22 @@ pub fn continue_mapping(
     mapping(images, &cameras, pairs, tracks, opt, Some(initial))
 }
 
+/// Adjusts a finished model again after its keypoints changed (e.g. refined by
+/// [`crate::refine_keypoints`]): the final global adjustment of the mapper, with
+/// filtering, track completion and re-triangulation. No image is added.
+pub fn readjust(
+    images: &[MapperImage],
+    tracks: &[Track],
+    opt: &MapperOptions,
+    model: Reconstruction,
+) -> Reconstruction {
+    let feature_track = feature_tracks(images, tracks);
+    let mut st = State::new(images, tracks, opt, model.cameras.clone(), feature_track);
+    st.seed(model);
+    st.finish();
+    st.into_reconstruction()
+}
+
 fn mapping(
     images: &[MapperImage],
     cameras: &[Camera],
@@ -802,49 +895,9 @@ fn mapping(
     let mut cams = cameras.to_vec();
     loop {
         let mut failed: Vec<Option<usize>> = vec![None; n];
-        let mut st = State {
-            images,
-            tracks,
-            opt,
-            cameras: cams.clone(),
-            poses: vec![None; n],
-            track_points: vec![Vec::new(); tracks.len()],
-            feature_point: images
-                .iter()
-                .map(|im| vec![None; im.keypoints.len()])
-                .collect(),
-            point_track: Vec::new(),
-            points: Vec::new(),
-            order: Vec::new(),
-            feature_track: feature_track.clone(),
-        };
+        let mut st = State::new(images, tracks, opt, cams.clone(), feature_track.clone());
         if let Some(rec) = initial.take() {
-            st.cameras = rec.cameras;
-            st.poses = rec.poses;
-            st.order = rec.order;
-            for p in rec.points {
-                let Some(&(i, f)) = p.observations.first() else {
-                    continue;
-                };
-                let Some(k) = feature_track[i as usize][f as usize] else {
-                    continue;
-                };
-                let obs: Vec<(u32, u32)> = p
-                    .observations
-                    .iter()
-                    .copied()
-                    .filter(|&(i, f)| feature_track[i as usize][f as usize] == Some(k))
-                    .collect();
-                if obs.len() >= 2 {
-                    st.add_point(
-                        k as usize,
-                        Point3D {
-                            observations: obs,
-                            ..p
-                        },
-                    );
-                }
-            }
+            st.seed(rec);
             st.bundle_adjust(30);
             st.filter();
             st.complete_tracks();
@@ -927,23 +980,13 @@ fn mapping(
             st.triangulate_new();
         }
         // Final global adjustment with track completion and re-triangulation.
-        st.bundle_adjust(50);
-        st.filter();
-        st.complete_tracks();
-        st.triangulate_new();
-        st.bundle_adjust(50);
-        st.filter();
+        st.finish();
         for &i in &st.order {
             used[i] = true;
         }
         if st.order.len() >= opt.min_model_size {
             cams = st.cameras.clone();
-            models.push(Reconstruction {
-                cameras: st.cameras,
-                poses: st.poses,
-                points: st.points.into_iter().flatten().collect(),
-                order: st.order,
-            });
+            models.push(st.into_reconstruction());
         } else {
             break;
         }

@@ -75,6 +75,11 @@ impl Default for Scene {
 }
 
 impl Scene {
+    /// The first surface point on the ray `o + t d`, `t > 0`.
+    pub fn surface_point(&self, o: &Vector3<f64>, d: &Vector3<f64>) -> Option<Vector3<f64>> {
+        self.intersect(o, d).map(|(t, ..)| o + d * t)
+    }
+
     /// The nearest surface hit of a ray: distance, surface coordinates, normal and surface id.
     fn intersect(
         &self,

@@ -1,0 +1,714 @@
+//! The reduced camera system `S dc = b` left after the Schur complement on the
+//! points (Triggs et al. 2000, §6.1): stored dense, or block-sparse for sparse
+//! Cholesky and preconditioned conjugate gradients.
+//!
+//! Only the lower triangle is stored. The block-sparse storage is compressed sparse
+//! columns whose pattern is built once per solve from which parameter blocks share a
+//! point (or an observation), so the symbolic Cholesky factorisation is reused across
+//! iterations.
+
+use faer::linalg::solvers::{Llt, Solve};
+use faer::sparse::linalg::solvers::{Llt as SparseLlt, SymbolicLlt};
+use faer::sparse::{SparseColMatRef, SymbolicSparseColMatRef};
+use faer::{Mat, Side};
+use nalgebra::{DMatrix, SMatrix};
+use std::sync::Arc;
+
+/// How the reduced camera system is solved.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum LinearSolver {
+    /// Dense Cholesky for small or densely connected systems (up to
+    /// [`SMALL_SYSTEM`] camera parameters, or up to [`DENSE_LIMIT`] when at least
+    /// 30 % of the reduced matrix is non-zero), sparse Cholesky up to
+    /// [`SPARSE_LIMIT`], conjugate gradients beyond.
+    Auto,
+    /// Dense Cholesky (faer).
+    DenseCholesky,
+    /// Supernodal sparse Cholesky (faer) of the block-sparse system, AMD ordering,
+    /// symbolic factorisation computed once per solve.
+    SparseCholesky,
+    /// Conjugate gradients on the block-sparse system with a block-Jacobi
+    /// preconditioner (the inverse of each camera block): memory linear in the
+    /// number of non-zero blocks, for problems too large to factorise.
+    ConjugateGradients,
+}
+
+/// Camera parameters up to which [`LinearSolver::Auto`] always uses dense Cholesky.
+pub const SMALL_SYSTEM: usize = 500;
+/// Camera parameters up to which [`LinearSolver::Auto`] uses dense Cholesky for a
+/// densely connected system.
+pub const DENSE_LIMIT: usize = 4000;
+/// Camera parameters up to which [`LinearSolver::Auto`] uses sparse Cholesky.
+pub const SPARSE_LIMIT: usize = 60_000;
+
+impl LinearSolver {
+    /// Parses `auto`, `dense`, `sparse`, `pcg` (also `cg`).
+    pub fn parse(spec: &str) -> Result<Self, String> {
+        match spec.to_ascii_lowercase().as_str() {
+            "auto" => Ok(Self::Auto),
+            "dense" => Ok(Self::DenseCholesky),
+            "sparse" => Ok(Self::SparseCholesky),
+            "pcg" | "cg" => Ok(Self::ConjugateGradients),
+            _ => Err(format!(
+                "unknown linear solver '{spec}' (expected auto, dense, sparse or pcg)"
+            )),
+        }
+    }
+
+    /// The solver used for `n` camera parameters whose reduced matrix has
+    /// `lower_nnz()` non-zeros in its lower triangle (asked only when needed).
+    pub fn resolve(self, n: usize, lower_nnz: impl FnOnce() -> usize) -> Self {
+        if self != Self::Auto {
+            return self;
+        }
+        if n <= SMALL_SYSTEM {
+            return Self::DenseCholesky;
+        }
+        if n <= DENSE_LIMIT && lower_nnz() as f64 >= 0.3 * (n * (n + 1) / 2) as f64 {
+            return Self::DenseCholesky;
+        }
+        if n <= SPARSE_LIMIT {
+            Self::SparseCholesky
+        } else {
+            Self::ConjugateGradients
+        }
+    }
+
+    /// Its name in summaries.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Auto => "auto",
+            Self::DenseCholesky => "dense Cholesky",
+            Self::SparseCholesky => "sparse Cholesky",
+            Self::ConjugateGradients => "preconditioned conjugate gradients",
+        }
+    }
+}
+
+pub(crate) const MAXK: usize = 8;
+
+/// The lower-triangle pattern of a block-sparse symmetric matrix in compressed
+/// sparse columns. Blocks are the parameter blocks (a pose, a camera's free
+/// intrinsics), identified by their first scalar index.
+pub(crate) struct BlockPattern {
+    n: usize,
+    /// `(offset, width)` of each block, by offset.
+    blocks: Vec<(usize, usize)>,
+    /// Block index of each scalar index.
+    block_of: Vec<usize>,
+    col_ptr: Vec<usize>,
+    row_idx: Vec<usize>,
+    /// For each block column, the blocks below the diagonal block (by index) with
+    /// the position of their first row among the column's off-diagonal entries.
+    below: Vec<Vec<(usize, usize)>>,
+    /// Position of each diagonal entry in the values.
+    diag: Vec<usize>,
+}
+
+impl BlockPattern {
+    /// The pattern of blocks `blocks` (`(offset, width)`, covering `0..n` without
+    /// gaps) with the block pairs `pairs` (scalar offsets, any order, repeats
+    /// allowed) non-zero besides the diagonal blocks.
+    pub(crate) fn new(n: usize, mut blocks: Vec<(usize, usize)>, pairs: &[(usize, usize)]) -> Self {
+        blocks.sort_unstable();
+        let mut block_of = vec![0; n];
+        for (b, &(off, w)) in blocks.iter().enumerate() {
+            block_of[off..off + w].iter_mut().for_each(|x| *x = b);
+        }
+        let mut below: Vec<Vec<(usize, usize)>> = vec![Vec::new(); blocks.len()];
+        for &(oa, ob) in pairs {
+            let (a, b) = (block_of[oa], block_of[ob]);
+            let (hi, lo) = if a > b { (a, b) } else { (b, a) };
+            if hi != lo {
+                below[lo].push((hi, 0));
+            }
+        }
+        let mut col_ptr = Vec::with_capacity(n + 1);
+        let mut row_idx = Vec::new();
+        let mut diag = vec![0; n];
+        col_ptr.push(0);
+        for (b, list) in below.iter_mut().enumerate() {
+            list.sort_unstable();
+            list.dedup();
+            let mut prefix = 0;
+            for e in list.iter_mut() {
+                e.1 = prefix;
+                prefix += blocks[e.0].1;
+            }
+            let (ob, wb) = blocks[b];
+            for c in 0..wb {
+                diag[ob + c] = row_idx.len();
+                row_idx.extend(ob + c..ob + wb);
+                for &(a, _) in list.iter() {
+                    let (oa, wa) = blocks[a];
+                    row_idx.extend(oa..oa + wa);
+                }
+                col_ptr.push(row_idx.len());
+            }
+        }
+        Self {
+            n,
+            blocks,
+            block_of,
+            col_ptr,
+            row_idx,
+            below,
+            diag,
+        }
+    }
+
+    pub(crate) fn nnz(&self) -> usize {
+        self.row_idx.len()
+    }
+
+    fn symbolic(&self) -> SymbolicSparseColMatRef<'_, usize> {
+        SymbolicSparseColMatRef::new_checked(self.n, self.n, &self.col_ptr, None, &self.row_idx)
+    }
+
+    /// `values[oa.., ob..] += scale * blk[..wa, ..wb]` for a block at or below the
+    /// diagonal (`oa >= ob`, both block offsets); of a diagonal block only the lower
+    /// triangle is written.
+    #[inline(always)]
+    #[allow(clippy::too_many_arguments)]
+    fn add_block(
+        &self,
+        values: &mut [f64],
+        oa: usize,
+        ob: usize,
+        wa: usize,
+        wb: usize,
+        blk: &SMatrix<f64, MAXK, MAXK>,
+        scale: f64,
+    ) {
+        if oa == ob {
+            for c in 0..wb {
+                let base = self.diag[ob + c];
+                for r in c..wa {
+                    values[base + r - c] += scale * blk[(r, c)];
+                }
+            }
+            return;
+        }
+        let prefix = self.prefix(oa, ob);
+        self.add_block_at(values, prefix, ob, wa, wb, blk, scale);
+    }
+
+    /// Where the off-diagonal block at scalar offsets `(oa, ob)`, `oa > ob`, starts
+    /// among its column's off-diagonal rows.
+    pub(crate) fn prefix(&self, oa: usize, ob: usize) -> usize {
+        let (a, b) = (self.block_of[oa], self.block_of[ob]);
+        let list = &self.below[b];
+        let k = list
+            .binary_search_by_key(&a, |e| e.0)
+            .expect("block pair in the pattern");
+        list[k].1
+    }
+
+    /// `values[.., ob..] += scale * blk[..wa, ..wb]` for the off-diagonal block
+    /// whose [`prefix`](Self::prefix) is known.
+    #[inline(always)]
+    #[allow(clippy::too_many_arguments)]
+    fn add_block_at(
+        &self,
+        values: &mut [f64],
+        prefix: usize,
+        ob: usize,
+        wa: usize,
+        wb: usize,
+        blk: &SMatrix<f64, MAXK, MAXK>,
+        scale: f64,
+    ) {
+        for c in 0..wb {
+            let base = self.diag[ob + c] + (wb - c) + prefix;
+            for (r, v) in values[base..base + wa].iter_mut().enumerate() {
+                *v += scale * blk[(r, c)];
+            }
+        }
+    }
+
+    /// `y = S x` for the symmetric `S` whose lower triangle is `values`.
+    fn mul(&self, values: &[f64], x: &[f64], y: &mut [f64]) {
+        y.iter_mut().for_each(|v| *v = 0.0);
+        for j in 0..self.n {
+            let (s, e) = (self.col_ptr[j], self.col_ptr[j + 1]);
+            let xj = x[j];
+            // The first entry of each column is its diagonal.
+            y[j] += values[s] * xj;
+            let mut acc = 0.0;
+            for k in s + 1..e {
+                let i = self.row_idx[k];
+                y[i] += values[k] * xj;
+                acc += values[k] * x[i];
+            }
+            y[j] += acc;
+        }
+    }
+
+    /// The inverse of each diagonal block of `values` (its diagonal's inverse where
+    /// the block is not positive definite).
+    fn block_jacobi(&self, values: &[f64]) -> Vec<DMatrix<f64>> {
+        self.blocks
+            .iter()
+            .map(|&(ob, wb)| {
+                let mut m = DMatrix::zeros(wb, wb);
+                for c in 0..wb {
+                    for r in c..wb {
+                        let v = values[self.diag[ob + c] + r - c];
+                        m[(r, c)] = v;
+                        m[(c, r)] = v;
+                    }
+                }
+                match m.clone().cholesky() {
+                    Some(ch) => ch.inverse(),
+                    None => DMatrix::from_fn(wb, wb, |r, c| {
+                        if r == c && m[(r, r)] > 0.0 {
+                            1.0 / m[(r, r)]
+                        } else {
+                            0.0
+                        }
+                    }),
+                }
+            })
+            .collect()
+    }
+}
+
+/// The reduced camera system's matrix (lower triangle).
+pub(crate) enum ReducedMatrix {
+    Dense(Mat<f64>),
+    Sparse {
+        pattern: Arc<BlockPattern>,
+        values: Vec<f64>,
+    },
+}
+
+impl Clone for ReducedMatrix {
+    fn clone(&self) -> Self {
+        match self {
+            Self::Dense(m) => Self::Dense(m.clone()),
+            Self::Sparse { pattern, values } => Self::Sparse {
+                pattern: pattern.clone(),
+                values: values.clone(),
+            },
+        }
+    }
+}
+
+/// Why a reduced system could not be solved.
+pub(crate) struct NotPositiveDefinite;
+
+impl ReducedMatrix {
+    pub(crate) fn dense(n: usize) -> Self {
+        Self::Dense(Mat::zeros(n, n))
+    }
+
+    pub(crate) fn sparse(pattern: Arc<BlockPattern>) -> Self {
+        let values = vec![0.0; pattern.nnz()];
+        Self::Sparse { pattern, values }
+    }
+
+    /// Makes `self` a copy of `other` (same storage kind and size), reusing its memory.
+    pub(crate) fn copy_from(&mut self, other: &Self) {
+        match (self, other) {
+            (Self::Dense(a), Self::Dense(b)) => a.copy_from(b),
+            (Self::Sparse { values: a, .. }, Self::Sparse { values: b, .. }) => {
+                a.copy_from_slice(b)
+            }
+            _ => unreachable!("copy between different storage kinds"),
+        }
+    }
+
+    /// `self += other` (same storage kind and size).
+    pub(crate) fn add_assign(&mut self, other: &Self) {
+        match (self, other) {
+            (Self::Dense(a), Self::Dense(b)) => {
+                let n = a.nrows();
+                for j in 0..n {
+                    let ca = a.col_mut(j).try_as_col_major_mut().expect("column-major");
+                    let cb = b.col(j).try_as_col_major().expect("column-major");
+                    // The lower triangle (and the diagonal) is all that is read.
+                    for (x, y) in ca.as_slice_mut()[j..].iter_mut().zip(&cb.as_slice()[j..]) {
+                        *x += y;
+                    }
+                }
+            }
+            (Self::Sparse { values: a, .. }, Self::Sparse { values: b, .. }) => {
+                for (x, y) in a.iter_mut().zip(b) {
+                    *x += y;
+                }
+            }
+            _ => unreachable!("sum of different storage kinds"),
+        }
+    }
+
+    /// Bytes of matrix storage.
+    pub(crate) fn bytes(&self) -> usize {
+        8 * match self {
+            Self::Dense(m) => m.nrows() * m.ncols(),
+            Self::Sparse { values, .. } => values.len(),
+        }
+    }
+
+    pub(crate) fn fill_zero(&mut self) {
+        match self {
+            Self::Dense(m) => m.fill(0.0),
+            Self::Sparse { values, .. } => values.iter_mut().for_each(|v| *v = 0.0),
+        }
+    }
+
+    #[inline(always)]
+    pub(crate) fn diagonal(&self, i: usize) -> f64 {
+        match self {
+            Self::Dense(m) => m[(i, i)],
+            Self::Sparse { pattern, values } => values[pattern.diag[i]],
+        }
+    }
+
+    #[inline(always)]
+    pub(crate) fn add_diagonal(&mut self, i: usize, v: f64) {
+        match self {
+            Self::Dense(m) => m[(i, i)] += v,
+            Self::Sparse { pattern, values } => values[pattern.diag[i]] += v,
+        }
+    }
+
+    /// Adds `scale * blk[..wa, ..wb]` at block `(oa, ob)`, `oa >= ob`.
+    #[inline(always)]
+    #[allow(clippy::too_many_arguments)]
+    pub(crate) fn add_block(
+        &mut self,
+        oa: usize,
+        ob: usize,
+        wa: usize,
+        wb: usize,
+        blk: &SMatrix<f64, MAXK, MAXK>,
+        scale: f64,
+    ) {
+        match self {
+            Self::Dense(m) => {
+                for b in 0..wb {
+                    let col = m
+                        .col_mut(ob + b)
+                        .try_as_col_major_mut()
+                        .expect("column-major")
+                        .as_slice_mut();
+                    for (a, d) in col[oa..oa + wa].iter_mut().enumerate() {
+                        *d += scale * blk[(a, b)];
+                    }
+                }
+            }
+            Self::Sparse { pattern, values } => {
+                pattern.add_block(values, oa, ob, wa, wb, blk, scale)
+            }
+        }
+    }
+
+    /// Adds `scale * blk[..wa, ..wb]` at the off-diagonal block of column `ob`
+    /// whose [`BlockPattern::prefix`] is `prefix` (sparse storage only).
+    #[inline(always)]
+    pub(crate) fn add_block_at(
+        &mut self,
+        prefix: usize,
+        ob: usize,
+        wa: usize,
+        wb: usize,
+        blk: &SMatrix<f64, MAXK, MAXK>,
+        scale: f64,
+    ) {
+        match self {
+            Self::Dense(_) => unreachable!("block positions exist in sparse storage only"),
+            Self::Sparse { pattern, values } => {
+                pattern.add_block_at(values, prefix, ob, wa, wb, blk, scale)
+            }
+        }
+    }
+
+    /// `S x`.
+    #[cfg(test)]
+    pub(crate) fn mul(&self, x: &[f64]) -> Vec<f64> {
+        let n = x.len();
+        let mut y = vec![0.0; n];
+        match self {
+            Self::Dense(m) => {
+                for j in 0..n {
+                    y[j] += m[(j, j)] * x[j];
+                    for i in j + 1..n {
+                        y[i] += m[(i, j)] * x[j];
+                        y[j] += m[(i, j)] * x[i];
+                    }
+                }
+            }
+            Self::Sparse { pattern, values } => pattern.mul(values, x, &mut y),
+        }
+        y
+    }
+}
+
+/// Solver state kept across the iterations of one adjustment: the symbolic
+/// factorisation of the sparse pattern.
+#[derive(Default)]
+pub(crate) struct ReducedSolver {
+    symbolic: Option<SymbolicLlt<usize>>,
+}
+
+/// Options of the conjugate-gradient solve.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct CgOptions {
+    pub max_iterations: usize,
+    pub tolerance: f64,
+}
+
+impl ReducedSolver {
+    /// Solves `S x = b` with the chosen solver (resolved: not `Auto`).
+    pub(crate) fn solve(
+        &mut self,
+        s: &ReducedMatrix,
+        b: &[f64],
+        solver: LinearSolver,
+        cg: CgOptions,
+    ) -> Result<Vec<f64>, NotPositiveDefinite> {
+        let n = b.len();
+        if n == 0 {
+            return Ok(vec![]);
+        }
+        match (s, solver) {
+            (ReducedMatrix::Dense(m), _) => {
+                let llt = Llt::new(m.as_ref(), Side::Lower).map_err(|_| NotPositiveDefinite)?;
+                let mut x = Mat::<f64>::from_fn(n, 1, |i, _| b[i]);
+                llt.solve_in_place(x.as_mut());
+                Ok((0..n).map(|i| x[(i, 0)]).collect())
+            }
+            (ReducedMatrix::Sparse { pattern, values }, LinearSolver::ConjugateGradients) => {
+                conjugate_gradients(pattern, values, b, cg)
+            }
+            (ReducedMatrix::Sparse { pattern, values }, _) => {
+                let symbolic = match &self.symbolic {
+                    Some(s) => s.clone(),
+                    None => {
+                        let s = SymbolicLlt::try_new(pattern.symbolic(), Side::Lower)
+                            .map_err(|_| NotPositiveDefinite)?;
+                        self.symbolic = Some(s.clone());
+                        s
+                    }
+                };
+                let mat = SparseColMatRef::new(pattern.symbolic(), values);
+                let llt = SparseLlt::try_new_with_symbolic(symbolic, mat, Side::Lower)
+                    .map_err(|_| NotPositiveDefinite)?;
+                let mut x = Mat::<f64>::from_fn(n, 1, |i, _| b[i]);
+                llt.solve_in_place(x.as_mut());
+                let x: Vec<f64> = (0..n).map(|i| x[(i, 0)]).collect();
+                if x.iter().all(|v| v.is_finite()) {
+                    Ok(x)
+                } else {
+                    Err(NotPositiveDefinite)
+                }
+            }
+        }
+    }
+}
+
+/// Conjugate gradients with a block-Jacobi preconditioner (Hestenes & Stiefel
+/// 1952; Saad, "Iterative methods for sparse linear systems", alg. 9.1), from zero,
+/// until `|r| <= tolerance |b|`.
+fn conjugate_gradients(
+    pattern: &BlockPattern,
+    values: &[f64],
+    b: &[f64],
+    opt: CgOptions,
+) -> Result<Vec<f64>, NotPositiveDefinite> {
+    let n = b.len();
+    let pre = pattern.block_jacobi(values);
+    let precondition = |r: &[f64], z: &mut [f64]| {
+        for (&(off, w), m) in pattern.blocks.iter().zip(&pre) {
+            for i in 0..w {
+                let mut acc = 0.0;
+                for j in 0..w {
+                    acc += m[(i, j)] * r[off + j];
+                }
+                z[off + i] = acc;
+            }
+        }
+    };
+    let dot = |a: &[f64], c: &[f64]| a.iter().zip(c).map(|(x, y)| x * y).sum::<f64>();
+    let bnorm = dot(b, b).sqrt();
+    let mut x = vec![0.0; n];
+    if bnorm == 0.0 {
+        return Ok(x);
+    }
+    let mut r = b.to_vec();
+    let mut z = vec![0.0; n];
+    precondition(&r, &mut z);
+    let mut p = z.clone();
+    let mut rz = dot(&r, &z);
+    let mut q = vec![0.0; n];
+    for _ in 0..opt.max_iterations {
+        pattern.mul(values, &p, &mut q);
+        let pq = dot(&p, &q);
+        if pq.is_nan() || pq <= 0.0 {
+            return Err(NotPositiveDefinite);
+        }
+        let alpha = rz / pq;
+        for i in 0..n {
+            x[i] += alpha * p[i];
+            r[i] -= alpha * q[i];
+        }
+        if dot(&r, &r).sqrt() <= opt.tolerance * bnorm {
+            break;
+        }
+        precondition(&r, &mut z);
+        let rz_new = dot(&r, &z);
+        let beta = rz_new / rz;
+        rz = rz_new;
+        for i in 0..n {
+            p[i] = z[i] + beta * p[i];
+        }
+    }
+    if x.iter().all(|v| v.is_finite()) {
+        Ok(x)
+    } else {
+        Err(NotPositiveDefinite)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A random symmetric positive definite block matrix with the pattern of
+    /// `pairs`, stored both dense and sparse.
+    fn system() -> (ReducedMatrix, ReducedMatrix, Vec<f64>) {
+        let blocks = vec![(0, 6), (6, 6), (12, 3), (15, 6), (21, 6)];
+        let pairs = [(6, 0), (12, 0), (12, 6), (21, 15), (15, 6), (12, 21)];
+        let n = 27;
+        let pattern = Arc::new(BlockPattern::new(n, blocks.clone(), &pairs));
+        let mut dense = ReducedMatrix::dense(n);
+        let mut sparse = ReducedMatrix::sparse(pattern);
+        let mut seed = 12345u64;
+        let mut rnd = || {
+            seed = seed
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            ((seed >> 11) as f64 / (1u64 << 53) as f64) - 0.5
+        };
+        // S = sum of J^T J over "observations" touching two blocks, plus a ridge.
+        for &(oa, ob) in &pairs {
+            let wa = blocks.iter().find(|b| b.0 == oa).unwrap().1;
+            let wb = blocks.iter().find(|b| b.0 == ob).unwrap().1;
+            let ja = SMatrix::<f64, 4, MAXK>::from_fn(|_, c| if c < wa { rnd() } else { 0.0 });
+            let jb = SMatrix::<f64, 4, MAXK>::from_fn(|_, c| if c < wb { rnd() } else { 0.0 });
+            let (hi, lo, jh, jl, wh, wl) = if oa > ob {
+                (oa, ob, ja, jb, wa, wb)
+            } else {
+                (ob, oa, jb, ja, wb, wa)
+            };
+            for m in [&mut dense, &mut sparse] {
+                m.add_block(hi, hi, wh, wh, &jh.tr_mul(&jh), 1.0);
+                m.add_block(lo, lo, wl, wl, &jl.tr_mul(&jl), 1.0);
+                m.add_block(hi, lo, wh, wl, &jh.tr_mul(&jl), 1.0);
+            }
+        }
+        for i in 0..n {
+            dense.add_diagonal(i, 0.1);
+            sparse.add_diagonal(i, 0.1);
+        }
+        let b = (0..n).map(|_| rnd()).collect();
+        (dense, sparse, b)
+    }
+
+    #[test]
+    fn sparse_storage_and_solvers_agree_with_dense() {
+        let (dense, sparse, b) = system();
+        let (yd, ys) = (dense.mul(&b), sparse.mul(&b));
+        let diff = yd
+            .iter()
+            .zip(&ys)
+            .map(|(a, c)| (a - c).abs())
+            .fold(0.0, f64::max);
+        assert!(diff < 1e-12, "{diff}");
+        let mut solver = ReducedSolver::default();
+        let cg = CgOptions {
+            max_iterations: 200,
+            tolerance: 1e-12,
+        };
+        let xd = solver
+            .solve(&dense, &b, LinearSolver::DenseCholesky, cg)
+            .ok()
+            .unwrap();
+        for kind in [
+            LinearSolver::SparseCholesky,
+            LinearSolver::ConjugateGradients,
+        ] {
+            // Twice: the second sparse solve reuses the symbolic factorisation.
+            for _ in 0..2 {
+                let x = solver.solve(&sparse, &b, kind, cg).ok().unwrap();
+                let err = x
+                    .iter()
+                    .zip(&xd)
+                    .map(|(a, c)| (a - c).abs())
+                    .fold(0.0, f64::max);
+                assert!(err < 1e-9, "{kind:?}: {err}");
+            }
+        }
+        // Residual of the dense solution.
+        let r = dense.mul(&xd);
+        let res = r
+            .iter()
+            .zip(&b)
+            .map(|(a, c)| (a - c).abs())
+            .fold(0.0, f64::max);
+        assert!(res < 1e-10, "{res}");
+    }
+
+    #[test]
+    fn an_indefinite_system_is_reported() {
+        let (_, mut sparse, b) = system();
+        sparse.add_diagonal(3, -1e6);
+        let mut solver = ReducedSolver::default();
+        let cg = CgOptions {
+            max_iterations: 200,
+            tolerance: 1e-12,
+        };
+        assert!(solver
+            .solve(&sparse, &b, LinearSolver::SparseCholesky, cg)
+            .is_err());
+    }
+
+    #[test]
+    fn solver_names_parse() {
+        assert_eq!(
+            LinearSolver::parse("pcg"),
+            Ok(LinearSolver::ConjugateGradients)
+        );
+        assert_eq!(
+            LinearSolver::parse("Sparse"),
+            Ok(LinearSolver::SparseCholesky)
+        );
+        assert!(LinearSolver::parse("qr").is_err());
+        let never = || -> usize { unreachable!() };
+        assert_eq!(
+            LinearSolver::Auto.resolve(100, never),
+            LinearSolver::DenseCholesky
+        );
+        assert_eq!(
+            LinearSolver::SparseCholesky.resolve(100, never),
+            LinearSolver::SparseCholesky
+        );
+        // Densely connected: dense; banded: sparse.
+        assert_eq!(
+            LinearSolver::Auto.resolve(2000, || 1_500_000),
+            LinearSolver::DenseCholesky
+        );
+        assert_eq!(
+            LinearSolver::Auto.resolve(2000, || 100_000),
+            LinearSolver::SparseCholesky
+        );
+        assert_eq!(
+            LinearSolver::Auto.resolve(5000, || 12_000_000),
+            LinearSolver::SparseCholesky
+        );
+        assert_eq!(
+            LinearSolver::Auto.resolve(100_000, || 1_000_000),
+            LinearSolver::ConjugateGradients
+        );
+    }
+}
