@@ -12,7 +12,7 @@ Prints wall times per stage, their ratio, and both systems' registration, mean
 camera-centre and rotation errors, mean reprojection error and (uncalibrated) the focal
 and principal-point errors.
 
-Usage: bench/.venv/bin/python bench/reconstruct_vs_colmap.py ../shared/data/strecha/fountain-P11 [--threads 2] [--uncalibrated]
+Usage: bench/.venv/bin/python bench/reconstruct_vs_colmap.py ../shared/data/strecha/fountain-P11 [--threads 2] [--uncalibrated] [--repeat 2]
 """
 import argparse, json, os, subprocess, sys, tempfile, time
 import pycolmap
@@ -29,68 +29,91 @@ def evaluate(model, gt):
             j["rotation_error_deg"]["mean"], j["focal_rel_error"]["mean"], j["principal_point_error_px"]["mean"])
 
 
+def run_parallax(ds, tmp, a, cam):
+    out = os.path.join(tmp, "parallax")
+    t0 = time.perf_counter()
+    subprocess.run([BIN, "reconstruct", os.path.join(ds, "images"), "-o", out, *cam,
+                    "--threads", str(a.threads)], check=True, capture_output=True)
+    tp = time.perf_counter() - t0
+    stages = json.load(open(os.path.join(out, "summary.json")))["time_s"]
+    ours = evaluate(os.path.join(out, "sparse", "0"), os.path.join(ds, "gt"))
+    return ours, (tp, stages["features"], stages["matching"], stages["mapping"])
+
+
+def run_colmap(ds, tmp, a, fx, fy, cx, cy):
+    db = os.path.join(tmp, "colmap.db")
+    reader = pycolmap.ImageReaderOptions()
+    if not a.uncalibrated:
+        reader.camera_model = "PINHOLE"
+        reader.camera_params = f"{fx},{fy},{cx},{cy}"
+    ext = pycolmap.FeatureExtractionOptions()
+    ext.num_threads = a.threads
+    ext.use_gpu = False
+    mopt = pycolmap.FeatureMatchingOptions()
+    mopt.num_threads = a.threads
+    mopt.use_gpu = False
+    t0 = time.perf_counter()
+    pycolmap.extract_features(db, os.path.join(ds, "images"), camera_mode=pycolmap.CameraMode.SINGLE, reader_options=reader,
+                              extraction_options=ext, device=pycolmap.Device.cpu)
+    t1 = time.perf_counter()
+    pycolmap.match_exhaustive(db, matching_options=mopt, device=pycolmap.Device.cpu)
+    t2 = time.perf_counter()
+    popt = pycolmap.IncrementalPipelineOptions()
+    popt.num_threads = a.threads
+    if not a.uncalibrated:
+        popt.ba_refine_focal_length = False
+        popt.ba_refine_principal_point = False
+        popt.ba_refine_extra_params = False
+    cout = os.path.join(tmp, "colmap")
+    os.makedirs(cout)
+    recs = pycolmap.incremental_mapping(db, os.path.join(ds, "images"), cout, options=popt)
+    t3 = time.perf_counter()
+    best = max(recs.values(), key=lambda r: r.num_reg_images())
+    txt = os.path.join(tmp, "colmap_txt")
+    os.makedirs(txt)
+    best.write_text(txt)
+    theirs = evaluate(txt, os.path.join(ds, "gt"))
+    return theirs, (t3 - t0, t1 - t0, t2 - t1, t3 - t2)
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("dataset")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--uncalibrated", action="store_true", help="no intrinsics given to either system")
+    ap.add_argument("--repeat", type=int, default=1,
+                    help="runs of each system, alternating; the fastest of each is reported (this VM's speed varies)")
     a = ap.parse_args()
     ds = os.path.abspath(a.dataset)
     k = [float(v) for v in open(os.path.join(ds, "K.txt")).read().split()]
     fx, fy, cx, cy = k[0], k[4], k[2] + 0.5, k[5] + 0.5
-    with tempfile.TemporaryDirectory() as tmp:
-        out = os.path.join(tmp, "parallax")
-        t0 = time.perf_counter()
-        cam = [] if a.uncalibrated else ["--camera", f"PINHOLE:{fx},{fy},{cx},{cy}"]
-        subprocess.run([BIN, "reconstruct", os.path.join(ds, "images"), "-o", out, *cam,
-                        "--threads", str(a.threads)], check=True, capture_output=True)
-        tp = time.perf_counter() - t0
-        stages = json.load(open(os.path.join(out, "summary.json")))["time_s"]
-        ours = evaluate(os.path.join(out, "sparse", "0"), os.path.join(ds, "gt"))
-
-        db = os.path.join(tmp, "colmap.db")
-        reader = pycolmap.ImageReaderOptions()
-        if not a.uncalibrated:
-            reader.camera_model = "PINHOLE"
-            reader.camera_params = f"{fx},{fy},{cx},{cy}"
-        ext = pycolmap.FeatureExtractionOptions()
-        ext.num_threads = a.threads
-        ext.use_gpu = False
-        mopt = pycolmap.FeatureMatchingOptions()
-        mopt.num_threads = a.threads
-        mopt.use_gpu = False
-        t0 = time.perf_counter()
-        pycolmap.extract_features(db, os.path.join(ds, "images"), camera_mode=pycolmap.CameraMode.SINGLE, reader_options=reader,
-                                  extraction_options=ext, device=pycolmap.Device.cpu)
-        t1 = time.perf_counter()
-        pycolmap.match_exhaustive(db, matching_options=mopt, device=pycolmap.Device.cpu)
-        t2 = time.perf_counter()
-        popt = pycolmap.IncrementalPipelineOptions()
-        popt.num_threads = a.threads
-        if not a.uncalibrated:
-            popt.ba_refine_focal_length = False
-            popt.ba_refine_principal_point = False
-            popt.ba_refine_extra_params = False
-        cout = os.path.join(tmp, "colmap")
-        os.makedirs(cout)
-        recs = pycolmap.incremental_mapping(db, os.path.join(ds, "images"), cout, options=popt)
-        t3 = time.perf_counter()
-        best = max(recs.values(), key=lambda r: r.num_reg_images())
-        txt = os.path.join(tmp, "colmap_txt")
-        os.makedirs(txt)
-        best.write_text(txt)
-        theirs = evaluate(txt, os.path.join(ds, "gt"))
-    tc = t3 - t0
+    cam = [] if a.uncalibrated else ["--camera", f"PINHOLE:{fx},{fy},{cx},{cy}"]
+    runs = {"Parallax": [], "COLMAP": []}
+    for rep in range(a.repeat):
+        # Alternate which system goes first.
+        order = ["Parallax", "COLMAP"] if rep % 2 == 0 else ["COLMAP", "Parallax"]
+        for name in order:
+            with tempfile.TemporaryDirectory() as tmp:
+                if name == "Parallax":
+                    runs[name].append(run_parallax(ds, tmp, a, cam))
+                else:
+                    runs[name].append(run_colmap(ds, tmp, a, fx, fy, cx, cy))
     setting = "no intrinsics given" if a.uncalibrated else "known intrinsics"
-    print(f"# {a.dataset}, {a.threads} threads, {setting}; COLMAP {pycolmap.__version__} CPU")
+    print(f"# {a.dataset}, {a.threads} threads, {setting}; COLMAP {pycolmap.__version__} CPU; "
+          f"fastest of {a.repeat} alternating run(s) each")
     print("| system | total s | features s | matching s | mapping s | registered | mean centre error mm | mean rotation error deg "
           "| mean reprojection px | focal error % | principal point error px |")
     print("|---|---|---|---|---|---|---|---|---|---|---|")
-    for name, r, st in (("Parallax", ours, (tp, stages['features'], stages['matching'], stages['mapping'])),
-                        ("COLMAP", theirs, (tc, t1 - t0, t2 - t1, t3 - t2))):
+    best = {}
+    for name in ("Parallax", "COLMAP"):
+        r, st = min(runs[name], key=lambda x: x[1][0])
+        best[name] = st[0]
         print(f"| {name} | {st[0]:.1f} | {st[1]:.1f} | {st[2]:.1f} | {st[3]:.1f} | {r[0]}/{r[1]} | {r[2] * 1e3:.2f} | {r[4]:.3f} "
               f"| {r[3]:.3f} | {r[5] * 100:.3f} | {r[6]:.2f} |")
-    print(f"time ratio (ours/COLMAP): {tp / tc:.3f}")
+    for name in ("Parallax", "COLMAP"):
+        print(f"{name} totals: " + ", ".join(f"{st[0]:.1f} s" for _, st in runs[name])
+              + "; centre errors: " + ", ".join(f"{r[2] * 1e3:.2f} mm" for r, _ in runs[name]))
+    print(f"time ratio (ours/COLMAP, fastest runs): {best['Parallax'] / best['COLMAP']:.3f}")
 
 
 if __name__ == "__main__":

@@ -564,8 +564,13 @@ pub fn extract_sift(image: &GrayImage, opt: &SiftOptions) -> Features {
         } else {
             0
         });
-    let octaves = build_octaves(image, first, s);
+    let mut octaves = build_octaves(image, first, s);
     let extrema = detect(&octaves, s, opt);
+    // The differences of Gaussians are done with; freeing them early keeps the
+    // peak memory (and with it the page faults of a fresh process) down.
+    for o in &mut octaves {
+        o.dog = Vec::new();
+    }
     // Input-image coordinates: octave pixel u sits at input array coordinate
     // pix * u + offset (the offset comes from 2x2 box halving when the first octave
     // is above 0); +0.5 converts array coordinates to Parallax's pixel convention.
@@ -593,13 +598,17 @@ pub fn extract_sift(image: &GrayImage, opt: &SiftOptions) -> Features {
     for (e, ..) in &located {
         needed[e.octave][(e.s.round() as usize).clamp(1, s)] = true;
     }
+    // Orientations and descriptors read only these, so each octave's Gaussians go
+    // as soon as its maps exist.
     let grads: Vec<Vec<Option<GradientMap>>> = octaves
-        .iter()
+        .iter_mut()
         .zip(&needed)
         .map(|(oct, need)| {
-            (0..=s)
+            let maps = (0..=s)
                 .map(|si| need[si].then(|| GradientMap::new(&oct.gauss[si])))
-                .collect()
+                .collect();
+            oct.gauss = Vec::new();
+            maps
         })
         .collect();
     let grad = |o: usize, si: usize| {
