@@ -466,12 +466,15 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
                             .join(", "),
                         c.rmse_px
                     );
+                    if let Some(why) = fits.iter().find_map(|f| f.excluded.as_ref()) {
+                        println!("camera model: two-focal models excluded: {why}");
+                    }
                 }
             }
             model_selection.push(json!({
                 "model": format!("sparse/{k}"),
                 "chosen": fits.get(chosen).map(|f| f.model.name()),
-                "fits": fits.iter().map(|f| json!({"camera_model": f.model.name(), "parameters": f.parameters, "rmse_px": f.rmse_px, "bic": f.bic})).collect::<Vec<_>>(),
+                "fits": fits.iter().map(|f| json!({"camera_model": f.model.name(), "parameters": f.parameters, "rmse_px": f.rmse_px, "bic": f.bic, "excluded": f.excluded})).collect::<Vec<_>>(),
             }));
         }
     }

@@ -26,7 +26,16 @@ pub struct CameraModelFit {
     pub parameters: usize,
     pub rmse_px: f64,
     pub bic: f64,
+    /// Why the model could not be chosen whatever its BIC (e.g. a second focal length
+    /// the data do not determine).
+    pub excluded: Option<String>,
 }
+
+/// The standard deviation of the aspect ratio `fy / fx` above which models with two
+/// focal lengths are not chosen: the data then do not determine the second focal,
+/// and fitting it trades the focal against the poses (a ring of cameras around an
+/// object: a 17 % error in fx, measured on the Middlebury temple).
+pub const MAX_ASPECT_SIGMA: f64 = 0.01;
 
 /// `cam` converted to `model`: focal(s), principal point and the radial and
 /// tangential terms the target has (missing ones start at zero).
@@ -126,8 +135,15 @@ fn adjust(rec: &mut Reconstruction, images: &[MapperImage], opt: &MapperOptions)
         .sum()
 }
 
-/// Fits every candidate model to `rec` and keeps the one with the lowest BIC;
-/// returns all fits (in candidate order) and the index of the chosen one.
+/// Fits every candidate model to `rec` and keeps the one with the lowest BIC among
+/// those the data determine; returns all fits (in candidate order) and the index of
+/// the chosen one.
+///
+/// A second focal length must be determined: with SIMPLE_PINHOLE and PINHOLE among
+/// the candidates, the profile of the cost along the aspect ratio `a = fy / fx`
+/// between the two fits (quadratic: `chi2(1) - chi2(a*) = (a* - 1)^2 / sigma_a^2`,
+/// residuals scaled by the PINHOLE fit's noise) gives `sigma_a`; above
+/// [`MAX_ASPECT_SIGMA`] the models with two focals are excluded.
 pub fn select_camera_model(
     rec: &mut Reconstruction,
     images: &[MapperImage],
@@ -136,9 +152,9 @@ pub fn select_camera_model(
 ) -> (Vec<CameraModelFit>, usize) {
     let n = 2.0 * rec.num_observations().max(1) as f64;
     let mut fits = Vec::new();
-    let mut best: Option<(f64, usize, Reconstruction)> = None;
+    let mut adjusted = Vec::new();
     let pp = opt.refine_principal_point && rec.order.len() >= opt.principal_point_min_images;
-    for (k, &model) in candidates.iter().enumerate() {
+    for &model in candidates {
         let mut r = rec.clone();
         r.cameras = r.cameras.iter().map(|c| convert_camera(c, model)).collect();
         let params: usize = r
@@ -153,15 +169,47 @@ pub fn select_camera_model(
             parameters: params,
             rmse_px: (sse / (n / 2.0)).sqrt(),
             bic,
+            excluded: None,
         });
-        if best.as_ref().is_none_or(|b| bic < b.0) {
-            best = Some((bic, k, r));
+        adjusted.push((sse, r));
+    }
+    let position = |m: CameraModel| candidates.iter().position(|&c| c == m);
+    if let (Some(s1), Some(s2)) = (
+        position(CameraModel::SimplePinhole),
+        position(CameraModel::Pinhole),
+    ) {
+        let (sse1, sse2) = (adjusted[s1].0, adjusted[s2].0);
+        let sigma2 = sse2 / n;
+        let chi2 = (sse1 - sse2) / sigma2.max(1e-300);
+        let deviation = adjusted[s2]
+            .1
+            .cameras
+            .iter()
+            .map(|c| (c.fy() / c.fx() - 1.0).abs())
+            .fold(0.0, f64::max);
+        // No evidence for a second focal at all counts as undetermined too.
+        let sigma_a = if chi2 > 1.0 {
+            deviation / chi2.sqrt()
+        } else {
+            f64::INFINITY
+        };
+        if sigma_a.is_nan() || sigma_a > MAX_ASPECT_SIGMA {
+            for f in fits.iter_mut().filter(|f| !f.model.single_focal()) {
+                f.excluded = Some(format!(
+                    "the aspect ratio fy/fx is not determined (its standard deviation is {:.2} %, above {:.0} %)",
+                    100.0 * sigma_a.min(1.0),
+                    100.0 * MAX_ASPECT_SIGMA
+                ));
+            }
         }
     }
-    let Some((_, k, r)) = best else {
+    let Some(k) = (0..fits.len())
+        .filter(|&k| fits[k].excluded.is_none())
+        .min_by(|&a, &b| fits[a].bic.total_cmp(&fits[b].bic))
+    else {
         return (fits, 0);
     };
-    *rec = r;
+    *rec = adjusted.swap_remove(k).1;
     rec.update_point_errors(images);
     (fits, k)
 }
@@ -228,6 +276,24 @@ mod tests {
         assert_eq!(fits[k].model, CameraModel::SimplePinhole, "{fits:?}");
         let c = &rec.cameras[0];
         assert!((c.mean_focal() / 554.0 - 1.0).abs() < 0.003, "{c:?}");
+        // Non-square pixels (fy/fx = 0.97) are determined by these views: PINHOLE
+        // is eligible and chosen, with both focals right.
+        let aspect = Camera::new(
+            CameraModel::Pinhole,
+            640,
+            480,
+            &[560.0, 543.2, 320.0, 240.0],
+        )
+        .unwrap();
+        let (mut rec, images) = model(&aspect, 4);
+        let (fits, k) = select_camera_model(&mut rec, &images, &AUTO_CANDIDATES, &opt);
+        assert!(fits.iter().all(|f| f.excluded.is_none()), "{fits:?}");
+        assert_eq!(fits[k].model, CameraModel::Pinhole, "{fits:?}");
+        let c = &rec.cameras[0];
+        assert!(
+            (c.fx() / 560.0 - 1.0).abs() < 0.003 && (c.fy() / 543.2 - 1.0).abs() < 0.003,
+            "{c:?}"
+        );
         // Barrel distortion: a radial model is needed and found.
         let radial = Camera::new(
             CameraModel::SimpleRadial,

@@ -1,0 +1,146 @@
+//! `parallax reconstruct` without intrinsics on the Middlebury temple sparse ring
+//! (16 photos around an object, all at one height): a configuration where a second
+//! focal length is not determined by the data, so the camera model must keep one.
+
+use nalgebra::{Matrix3, Quaternion, UnitQuaternion, Vector3};
+use serde_json::Value;
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+fn temple() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../shared/data/middlebury/templeSparseRing")
+}
+
+/// `(K, world-to-camera R, t)` per image name from `templeSR_par.txt`.
+fn ground_truth() -> HashMap<String, (Matrix3<f64>, Matrix3<f64>, Vector3<f64>)> {
+    let text = std::fs::read_to_string(temple().join("templeSR_par.txt")).unwrap();
+    text.lines()
+        .skip(1)
+        .filter(|l| !l.trim().is_empty())
+        .map(|l| {
+            let f: Vec<&str> = l.split_whitespace().collect();
+            let v: Vec<f64> = f[1..].iter().map(|x| x.parse().unwrap()).collect();
+            let k = Matrix3::from_row_slice(&v[0..9]);
+            let r = Matrix3::from_row_slice(&v[9..18]);
+            (f[0].to_string(), (k, r, Vector3::new(v[18], v[19], v[20])))
+        })
+        .collect()
+}
+
+/// `(name, world-to-camera R, centre)` of a COLMAP text model.
+fn poses(model: &Path) -> Vec<(String, Matrix3<f64>, Vector3<f64>)> {
+    let text = std::fs::read_to_string(model.join("images.txt")).unwrap();
+    let lines: Vec<&str> = text.lines().filter(|l| !l.starts_with('#')).collect();
+    lines
+        .chunks(2)
+        .map(|c| {
+            let f: Vec<&str> = c[0].split_whitespace().collect();
+            let v: Vec<f64> = f[1..8].iter().map(|x| x.parse().unwrap()).collect();
+            let q = UnitQuaternion::from_quaternion(Quaternion::new(v[0], v[1], v[2], v[3]));
+            let t = Vector3::new(v[4], v[5], v[6]);
+            (
+                f[9].to_string(),
+                q.to_rotation_matrix().into_inner(),
+                -(q.inverse() * t),
+            )
+        })
+        .collect()
+}
+
+fn angle_deg(r: &Matrix3<f64>) -> f64 {
+    ((r.trace() - 1.0) / 2.0)
+        .clamp(-1.0, 1.0)
+        .acos()
+        .to_degrees()
+}
+
+#[test]
+fn temple_ring_without_intrinsics_keeps_one_focal_and_is_accurate() {
+    let out = tempfile::tempdir().unwrap();
+    let o = Command::new(env!("CARGO_BIN_EXE_parallax"))
+        .arg("reconstruct")
+        .arg(temple())
+        .arg("-o")
+        .arg(out.path())
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{stderr}");
+    // The folder's two text files are skipped with a warning naming each.
+    assert!(
+        stderr.contains("README.txt") && stderr.contains("templeSR_par.txt"),
+        "{stderr}"
+    );
+    assert!(stdout.contains("16 of 16 images registered"), "{stdout}");
+    let s: Value =
+        serde_json::from_str(&std::fs::read_to_string(out.path().join("summary.json")).unwrap())
+            .unwrap();
+    let sel = &s["camera_model"]["selection"][0];
+    let chosen = sel["chosen"].as_str().unwrap();
+    // A second focal is not determined on a ring at one height (fitted freely, fx
+    // lands 17 % off): the two-focal models are excluded, with the reason.
+    for f in sel["fits"].as_array().unwrap() {
+        let two = matches!(f["camera_model"].as_str().unwrap(), "PINHOLE" | "OPENCV");
+        assert_eq!(f["excluded"].is_string(), two, "{f}");
+    }
+    assert!(!matches!(chosen, "PINHOLE" | "OPENCV"), "{chosen}");
+    let cams = std::fs::read_to_string(out.path().join("sparse/0/cameras.txt")).unwrap();
+    let line = cams.lines().find(|l| !l.starts_with('#')).unwrap();
+    let focal: f64 = line.split_whitespace().nth(4).unwrap().parse().unwrap();
+    let gt = ground_truth();
+    let k = gt["templeSR0001.png"].0;
+    let f_true = 0.5 * (k[(0, 0)] + k[(1, 1)]);
+    assert!(
+        (focal / f_true - 1.0).abs() < 0.01,
+        "focal {focal} vs {f_true}"
+    );
+    // Relative rotations between all pairs, and centres after a similarity alignment.
+    let est = poses(&out.path().join("sparse/0"));
+    let mut worst: f64 = 0.0;
+    let mut sum = 0.0;
+    let mut n = 0;
+    for (i, (ni, ri, _)) in est.iter().enumerate() {
+        for (nj, rj, _) in &est[..i] {
+            let (gi, gj) = (&gt[ni].1, &gt[nj].1);
+            let e = angle_deg(&((ri * rj.transpose()).transpose() * (gi * gj.transpose())));
+            worst = worst.max(e);
+            sum += e;
+            n += 1;
+        }
+    }
+    eprintln!("temple ring: focal {focal:.1} (truth {f_true:.1}), relative rotation error mean {:.3} deg, worst {worst:.3}", sum / n as f64);
+    assert!(
+        sum / (n as f64) < 0.5,
+        "mean relative rotation error {}",
+        sum / n as f64
+    );
+    let c_est: Vec<Vector3<f64>> = est.iter().map(|p| p.2).collect();
+    let c_true: Vec<Vector3<f64>> = est
+        .iter()
+        .map(|p| {
+            let (_, r, t) = &gt[&p.0];
+            -(r.transpose() * t)
+        })
+        .collect();
+    let sim = parallax_solvers::umeyama(&c_est, &c_true, true).unwrap();
+    let extent = c_true
+        .iter()
+        .flat_map(|a| c_true.iter().map(move |b| (a - b).norm()))
+        .fold(0.0, f64::max);
+    let mean = c_est
+        .iter()
+        .zip(&c_true)
+        .map(|(a, b)| (sim.transform_point(a) - b).norm())
+        .sum::<f64>()
+        / c_est.len() as f64;
+    eprintln!(
+        "temple ring: mean centre error {:.3} % of the ring",
+        100.0 * mean / extent
+    );
+    assert!(
+        mean < 0.005 * extent,
+        "mean centre error {mean} of extent {extent}"
+    );
+}
