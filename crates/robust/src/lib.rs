@@ -77,6 +77,12 @@ pub struct RansacOptions {
     /// Scale of the Cauchy loss of the refinements, as a fraction of the threshold
     /// (robustness to the outliers that fall inside the threshold).
     pub loss_scale_fraction: f64,
+    /// The fewest inliers the caller would accept (0: no such bound). When no model
+    /// with that many has been found after the iterations that would find one with
+    /// `confidence`, the search stops: what it could still find would be rejected
+    /// anyway. Pairs of unrelated photos then cost hundreds of iterations, not
+    /// `max_iterations`.
+    pub min_useful_inliers: usize,
 }
 
 impl Default for RansacOptions {
@@ -90,6 +96,7 @@ impl Default for RansacOptions {
             local_optimization: true,
             final_refinement: true,
             loss_scale_fraction: 0.5,
+            min_useful_inliers: 0,
         }
     }
 }
@@ -298,10 +305,22 @@ pub fn ransac<E: Estimator>(
     let mut inl = Vec::with_capacity(n);
     let mut best: Option<(E::Model, Scored)> = None;
     let mut needed = opt.max_iterations.max(opt.min_iterations);
+    // Iterations after which a model with `min_useful_inliers` would have been found.
+    let useful = (opt.min_useful_inliers > 0).then(|| {
+        let w = (opt.min_useful_inliers as f64 / n as f64).min(1.0);
+        required_iterations(w, k, opt.confidence, opt.min_iterations, opt.max_iterations)
+    });
     let mut iterations = 0;
     let mut lo_improvements = 0;
     let max_tries_degenerate = 100;
     while iterations < needed {
+        if useful.is_some_and(|u| iterations >= u)
+            && best
+                .as_ref()
+                .is_none_or(|b| b.1.num_inliers < opt.min_useful_inliers)
+        {
+            break;
+        }
         iterations += 1;
         let mut tries = 0;
         loop {

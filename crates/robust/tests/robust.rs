@@ -8,6 +8,7 @@ use parallax_geometry::{angle_between_deg, Camera, CameraModel};
 use parallax_robust::*;
 use parallax_solvers as solvers;
 use parallax_synthetic as synth;
+use rand::Rng;
 use synth::{Layout, TwoViewOptions};
 
 fn recall_precision(found: &[bool], truth: &[bool]) -> (f64, f64) {
@@ -297,6 +298,52 @@ fn absolute_pose_recovers_inliers_and_pose() {
             ) < 0.05
         );
     }
+}
+
+#[test]
+fn a_search_that_cannot_reach_the_useful_inlier_count_stops_early() {
+    // 40 correspondences of unrelated points: nothing to find.
+    let mut rng = synth::rng(77);
+    let x1: Vec<Vector2<f64>> = (0..40)
+        .map(|_| Vector2::new(rng.random_range(0.0..1280.0), rng.random_range(0.0..960.0)))
+        .collect();
+    let x2: Vec<Vector2<f64>> = (0..40)
+        .map(|_| Vector2::new(rng.random_range(0.0..1280.0), rng.random_range(0.0..960.0)))
+        .collect();
+    let est = FundamentalEstimator::new(x1, x2);
+    let plain = ransac(&est, &options(1)).unwrap();
+    assert_eq!(plain.iterations, 10_000);
+    let bounded = ransac(
+        &est,
+        &RansacOptions {
+            min_useful_inliers: 15,
+            ..options(1)
+        },
+    )
+    .unwrap();
+    // A model with 15 of 40 inliers would have been drawn within
+    // log(1e-4) / log(1 - (15/40)^7) iterations.
+    let bound = parallax_robust::required_iterations(15.0 / 40.0, 7, 0.9999, 100, 10_000);
+    assert_eq!(bounded.iterations, bound);
+    assert!(
+        bound < 10_000 && bounded.num_inliers < 15,
+        "{bound} {}",
+        bounded.num_inliers
+    );
+    // With a real geometry present the bound changes nothing.
+    let s = noisy_scene(211, Layout::General);
+    let est = FundamentalEstimator::new(s.x1.clone(), s.x2.clone());
+    let a = ransac(&est, &options(3)).unwrap();
+    let b = ransac(
+        &est,
+        &RansacOptions {
+            min_useful_inliers: 15,
+            ..options(3)
+        },
+    )
+    .unwrap();
+    assert_eq!(a.inliers, b.inliers);
+    assert_eq!(a.iterations, b.iterations);
 }
 
 #[test]

@@ -203,6 +203,7 @@ pub fn estimate_two_view(
     let ropt = RansacOptions {
         threshold: opt.threshold,
         seed: opt.seed,
+        min_useful_inliers: opt.min_inliers,
         ..Default::default()
     };
     // Identical images: every match has (almost) no displacement.
