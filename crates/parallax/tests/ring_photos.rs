@@ -12,8 +12,11 @@ fn temple() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../shared/data/middlebury/templeSparseRing")
 }
 
-/// `(K, world-to-camera R, t)` per image name from `templeSR_par.txt`.
-fn ground_truth() -> HashMap<String, (Matrix3<f64>, Matrix3<f64>, Vector3<f64>)> {
+/// `(K, world-to-camera R, t)` of one image.
+type Camera = (Matrix3<f64>, Matrix3<f64>, Vector3<f64>);
+
+/// The cameras of `templeSR_par.txt` by image name.
+fn ground_truth() -> HashMap<String, Camera> {
     let text = std::fs::read_to_string(temple().join("templeSR_par.txt")).unwrap();
     text.lines()
         .skip(1)
