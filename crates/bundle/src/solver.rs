@@ -379,10 +379,8 @@ pub fn solve(p: &mut BundleProblem, opt: &BundleOptions) -> BundleSummary {
         let dc = match reduced_solver.solve(&s, &rhs, linear_solver, cg) {
             Ok(dc) => dc,
             Err(_) => {
-                lambda *= nu;
-                nu *= 2.0;
                 recompute = false;
-                if lambda > 1e16 {
+                if !increase_damping(&mut lambda, &mut nu) {
                     termination = "damping too large";
                     break;
                 }
@@ -492,10 +490,8 @@ pub fn solve(p: &mut BundleProblem, opt: &BundleOptions) -> BundleSummary {
             p.poses = old_poses;
             p.cameras = old_cams;
             p.points = old_points;
-            lambda *= nu;
-            nu *= 2.0;
             recompute = false;
-            if lambda > 1e16 {
+            if !increase_damping(&mut lambda, &mut nu) {
                 termination = "damping too large";
                 break;
             }
@@ -512,6 +508,14 @@ pub fn solve(p: &mut BundleProblem, opt: &BundleOptions) -> BundleSummary {
         termination,
         linear_solver: linear_solver.name(),
     }
+}
+
+/// After a rejected step: `lambda *= nu`, `nu *= 2` (Nielsen's schedule, as Ceres);
+/// false once the damping is too large to go on.
+fn increase_damping(lambda: &mut f64, nu: &mut f64) -> bool {
+    *lambda *= *nu;
+    *nu *= 2.0;
+    *lambda <= 1e16
 }
 
 /// How many chunks an assembly over `items` observations or points, `work`

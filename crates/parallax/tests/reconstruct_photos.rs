@@ -62,6 +62,24 @@ fn gt_centre(set: &Path, name: &str) -> Vector3<f64> {
     Vector3::new(rows[7][0], rows[7][1], rows[7][2])
 }
 
+/// Camera-centre errors (metres) of a model against a Strecha set's ground truth,
+/// after a similarity alignment.
+fn centre_errors(model: &Path, set: &Path) -> Vec<f64> {
+    let c = centres(model);
+    let est: Vec<Vector3<f64>> = c.iter().map(|x| x.1).collect();
+    let gt: Vec<Vector3<f64>> = c.iter().map(|x| gt_centre(set, &x.0)).collect();
+    let sim = parallax_solvers::umeyama(&est, &gt, true).unwrap();
+    est.iter()
+        .zip(&gt)
+        .map(|(a, b)| (sim.transform_point(a) - b).norm())
+        .collect()
+}
+
+fn mean_centre_error(model: &Path, set: &Path) -> f64 {
+    let e = centre_errors(model, set);
+    e.iter().sum::<f64>() / e.len() as f64
+}
+
 fn summary(out: &Path) -> Value {
     serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap()
 }
@@ -95,15 +113,7 @@ fn fountain_quarter_all_registered_and_accurate() {
     }
     assert!(out.join("points.ply").exists());
     // Camera centres against the ground truth after a similarity alignment.
-    let c = centres(&out.join("sparse/0"));
-    let est: Vec<Vector3<f64>> = c.iter().map(|x| x.1).collect();
-    let gt: Vec<Vector3<f64>> = c.iter().map(|x| gt_centre(&set, &x.0)).collect();
-    let sim = parallax_solvers::umeyama(&est, &gt, true).unwrap();
-    let errs: Vec<f64> = est
-        .iter()
-        .zip(&gt)
-        .map(|(a, b)| (sim.transform_point(a) - b).norm())
-        .collect();
+    let errs = centre_errors(&out.join("sparse/0"), &set);
     let mean = errs.iter().sum::<f64>() / errs.len() as f64;
     eprintln!(
         "fountain quarter: mean centre error {:.2} mm, max {:.2} mm",
@@ -173,16 +183,7 @@ fn fountain_quarter_all_registered_and_accurate() {
         r["mean_reprojection_error_after_px"].as_f64().unwrap(),
     );
     assert!(e1 < 1.05 * e0, "{r}");
-    let c = centres(&out.join("sparse/0"));
-    let est: Vec<Vector3<f64>> = c.iter().map(|x| x.1).collect();
-    let gt: Vec<Vector3<f64>> = c.iter().map(|x| gt_centre(&set, &x.0)).collect();
-    let sim = parallax_solvers::umeyama(&est, &gt, true).unwrap();
-    let mean = est
-        .iter()
-        .zip(&gt)
-        .map(|(a, b)| (sim.transform_point(a) - b).norm())
-        .sum::<f64>()
-        / est.len() as f64;
+    let mean = mean_centre_error(&out.join("sparse/0"), &set);
     eprintln!(
         "fountain quarter, refined keypoints: mean centre error {:.2} mm",
         mean * 1e3
@@ -375,16 +376,7 @@ fn fountain_quarter_without_intrinsics_self_calibrates() {
     // Refined from the image centre (6 px away) towards the truth.
     let pp_err = ((cx - k[2] - 0.5).powi(2) + (cy - k[5] - 0.5).powi(2)).sqrt();
     assert!(pp_err < 3.5, "principal point error {pp_err} px");
-    let c = centres(&out.join("sparse/0"));
-    let est: Vec<Vector3<f64>> = c.iter().map(|x| x.1).collect();
-    let gt: Vec<Vector3<f64>> = c.iter().map(|x| gt_centre(&set, &x.0)).collect();
-    let sim = parallax_solvers::umeyama(&est, &gt, true).unwrap();
-    let mean = est
-        .iter()
-        .zip(&gt)
-        .map(|(a, b)| (sim.transform_point(a) - b).norm())
-        .sum::<f64>()
-        / est.len() as f64;
+    let mean = mean_centre_error(&out.join("sparse/0"), &set);
     eprintln!(
         "fountain quarter without K: mean centre error {:.2} mm",
         mean * 1e3
