@@ -68,6 +68,11 @@ def run_colmap(ds, tmp, a, fx, fy, cx, cy):
     os.makedirs(cout)
     recs = pycolmap.incremental_mapping(db, os.path.join(ds, "images"), cout, options=popt)
     t3 = time.perf_counter()
+    if not recs:
+        # No model at all: nothing registered.
+        n_gt = len([f for f in os.listdir(os.path.join(ds, "gt")) if f.endswith(".camera")])
+        nan = float("nan")
+        return (0, n_gt, nan, nan, nan, nan, nan), (t3 - t0, t1 - t0, t2 - t1, t3 - t2)
     best = max(recs.values(), key=lambda r: r.num_reg_images())
     txt = os.path.join(tmp, "colmap_txt")
     os.makedirs(txt)

@@ -44,6 +44,9 @@ pub struct MapperOptions {
     pub init_min_inliers: usize,
     /// Median triangulation angle an initial pair needs (degrees). Default 4.
     pub init_min_angle_deg: f64,
+    /// While no model exists and no pair qualifies, `init_min_angle_deg` is halved
+    /// down to this (degrees). Default 1.
+    pub init_min_angle_floor_deg: f64,
     /// Reprojection threshold of image registration (pixels). Default 8.
     pub abs_pose_threshold: f64,
     /// Inliers a registration needs. Default 30.
@@ -88,6 +91,7 @@ impl Default for MapperOptions {
         Self {
             init_min_inliers: 100,
             init_min_angle_deg: 4.0,
+            init_min_angle_floor_deg: 1.0,
             abs_pose_threshold: 8.0,
             abs_pose_min_inliers: 30,
             max_reproj_error: 4.0,
@@ -904,25 +908,37 @@ fn mapping(
             st.triangulate_new();
         } else {
             // Initial pair: many inliers, enough parallax, a calibrated relative pose.
-            let mut best: Option<(f64, &VerifiedPair)> = None;
-            for p in pairs {
-                if used[p.i]
-                    || used[p.j]
-                    || p.pose.is_none()
-                    || p.configuration != Configuration::Calibrated
-                {
-                    continue;
+            // While no model exists, the angle it needs is halved until one qualifies
+            // (down to `init_min_angle_floor_deg`), as COLMAP relaxes its
+            // initialisation: forward motion (a car, a corridor) has small angles.
+            let choose = |min_angle: f64| {
+                let mut best: Option<(f64, &VerifiedPair)> = None;
+                for p in pairs {
+                    if used[p.i]
+                        || used[p.j]
+                        || p.pose.is_none()
+                        || p.configuration != Configuration::Calibrated
+                    {
+                        continue;
+                    }
+                    let angle = p
+                        .median_triangulation_angle_deg
+                        .unwrap_or_else(|| pair_median_angle(p, images, &cams));
+                    if p.inliers.len() < opt.init_min_inliers || angle < min_angle {
+                        continue;
+                    }
+                    let score = p.inliers.len() as f64 * (angle / 16.0).min(1.0);
+                    if best.is_none_or(|b| score > b.0) {
+                        best = Some((score, p));
+                    }
                 }
-                let angle = p
-                    .median_triangulation_angle_deg
-                    .unwrap_or_else(|| pair_median_angle(p, images, &cams));
-                if p.inliers.len() < opt.init_min_inliers || angle < opt.init_min_angle_deg {
-                    continue;
-                }
-                let score = p.inliers.len() as f64 * (angle / 16.0).min(1.0);
-                if best.is_none_or(|b| score > b.0) {
-                    best = Some((score, p));
-                }
+                best
+            };
+            let mut min_angle = opt.init_min_angle_deg;
+            let mut best = choose(min_angle);
+            while best.is_none() && models.is_empty() && min_angle > opt.init_min_angle_floor_deg {
+                min_angle = (min_angle / 2.0).max(opt.init_min_angle_floor_deg);
+                best = choose(min_angle);
             }
             let Some((_, init)) = best else { break };
             st.order = vec![init.i, init.j];

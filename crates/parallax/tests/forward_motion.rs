@@ -1,0 +1,101 @@
+//! `parallax reconstruct` on five KITTI frames (a car driving forward, 0.86 m per
+//! frame): forward motion gives small triangulation angles, so the mapper must relax
+//! what it asks of its initial pair instead of giving up.
+
+use nalgebra::{Matrix3, Quaternion, UnitQuaternion, Vector3};
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+fn kitti() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../shared/data/kitti-00-first5")
+}
+
+/// Camera-to-world `(R, centre)` per frame from `poses_00_first5.txt`.
+fn ground_truth() -> Vec<(Matrix3<f64>, Vector3<f64>)> {
+    std::fs::read_to_string(kitti().join("poses_00_first5.txt"))
+        .unwrap()
+        .lines()
+        .filter(|l| !l.trim().is_empty())
+        .map(|l| {
+            let v: Vec<f64> = l.split_whitespace().map(|x| x.parse().unwrap()).collect();
+            (
+                Matrix3::new(v[0], v[1], v[2], v[4], v[5], v[6], v[8], v[9], v[10]),
+                Vector3::new(v[3], v[7], v[11]),
+            )
+        })
+        .collect()
+}
+
+/// `(frame index, camera-to-world R, centre)` of a COLMAP text model.
+fn poses(model: &Path) -> Vec<(usize, Matrix3<f64>, Vector3<f64>)> {
+    let text = std::fs::read_to_string(model.join("images.txt")).unwrap();
+    let lines: Vec<&str> = text.lines().filter(|l| !l.starts_with('#')).collect();
+    let mut out: Vec<(usize, Matrix3<f64>, Vector3<f64>)> = lines
+        .chunks(2)
+        .map(|c| {
+            let f: Vec<&str> = c[0].split_whitespace().collect();
+            let v: Vec<f64> = f[1..8].iter().map(|x| x.parse().unwrap()).collect();
+            let q = UnitQuaternion::from_quaternion(Quaternion::new(v[0], v[1], v[2], v[3]));
+            let t = Vector3::new(v[4], v[5], v[6]);
+            let frame = f[9].trim_end_matches(".png").parse().unwrap();
+            (
+                frame,
+                q.inverse().to_rotation_matrix().into_inner(),
+                -(q.inverse() * t),
+            )
+        })
+        .collect();
+    out.sort_by_key(|p| p.0);
+    out
+}
+
+#[test]
+fn five_kitti_frames_of_forward_motion_are_reconstructed() {
+    let out = tempfile::tempdir().unwrap();
+    let o = Command::new(env!("CARGO_BIN_EXE_parallax"))
+        .arg("reconstruct")
+        .arg(kitti().join("image_0"))
+        .arg("-o")
+        .arg(out.path())
+        // calib_00_P0.txt, centre of the top-left pixel moved to (0.5, 0.5).
+        .args(["--camera", "PINHOLE:718.856,718.856,607.6928,185.7157"])
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(stdout.contains("5 of 5 images registered"), "{stdout}");
+    let est = poses(&out.path().join("sparse/0"));
+    let gt = ground_truth();
+    // Centres after a similarity alignment (the path is nearly straight, so only the
+    // centres are compared there), relative to the 0.86 m step.
+    let c_est: Vec<Vector3<f64>> = est.iter().map(|p| p.2).collect();
+    let c_true: Vec<Vector3<f64>> = est.iter().map(|p| gt[p.0].1).collect();
+    let sim = parallax_solvers::umeyama(&c_est, &c_true, true).unwrap();
+    let mean = c_est
+        .iter()
+        .zip(&c_true)
+        .map(|(a, b)| (sim.transform_point(a) - b).norm())
+        .sum::<f64>()
+        / c_est.len() as f64;
+    // Relative rotations between frames need no alignment.
+    let mut worst: f64 = 0.0;
+    for a in &est {
+        for b in &est {
+            let r_est = a.1.transpose() * b.1;
+            let r_true = gt[a.0].0.transpose() * gt[b.0].0;
+            let e = (r_est.transpose() * r_true).trace();
+            worst = worst.max(((e - 1.0) / 2.0).clamp(-1.0, 1.0).acos().to_degrees());
+        }
+    }
+    eprintln!(
+        "kitti: mean centre error {:.1} mm, worst relative rotation error {worst:.3} deg",
+        mean * 1e3
+    );
+    // The reference itself puts the motion 3° off the optical axis where the photos
+    // (ours and OpenCV's findEssentialMat alike) say straight ahead, and the relative
+    // rotations differ from it by up to 0.42° (OpenCV, frames 0-4): the bounds allow
+    // for that disagreement, not for a wrong model (a failed initialisation leaves no
+    // model at all).
+    assert!(mean < 0.05, "mean centre error {mean} m");
+    assert!(worst < 1.0, "relative rotation error {worst} deg");
+}
