@@ -907,18 +907,16 @@ fn mapping(
             st.complete_tracks();
             st.triangulate_new();
         } else {
-            // Initial pair: many inliers, enough parallax, a calibrated relative pose.
-            // While no model exists, the angle it needs is halved until one qualifies
+            // Initial pair: many inliers, enough parallax, a relative pose. While no
+            // model exists, the angle it needs is halved until one qualifies
             // (down to `init_min_angle_floor_deg`), as COLMAP relaxes its
             // initialisation: forward motion (a car, a corridor) has small angles.
-            let choose = |min_angle: f64| {
+            let choose = |min_angle: f64, planar: bool| {
                 let mut best: Option<(f64, &VerifiedPair)> = None;
                 for p in pairs {
-                    if used[p.i]
-                        || used[p.j]
-                        || p.pose.is_none()
-                        || p.configuration != Configuration::Calibrated
-                    {
+                    let usable = p.configuration == Configuration::Calibrated
+                        || (planar && p.configuration == Configuration::Planar);
+                    if used[p.i] || used[p.j] || p.pose.is_none() || !usable {
                         continue;
                     }
                     let angle = p
@@ -934,11 +932,23 @@ fn mapping(
                 }
                 best
             };
-            let mut min_angle = opt.init_min_angle_deg;
-            let mut best = choose(min_angle);
-            while best.is_none() && models.is_empty() && min_angle > opt.init_min_angle_floor_deg {
-                min_angle = (min_angle / 2.0).max(opt.init_min_angle_floor_deg);
-                best = choose(min_angle);
+            // A planar scene (a facade, flat ground from above) has only planar pairs,
+            // whose pose comes from the homography: they start a model when no
+            // calibrated pair can.
+            let mut best = None;
+            for planar in [false, true] {
+                let mut min_angle = opt.init_min_angle_deg;
+                best = choose(min_angle, planar);
+                while best.is_none()
+                    && models.is_empty()
+                    && min_angle > opt.init_min_angle_floor_deg
+                {
+                    min_angle = (min_angle / 2.0).max(opt.init_min_angle_floor_deg);
+                    best = choose(min_angle, planar);
+                }
+                if best.is_some() || !models.is_empty() {
+                    break;
+                }
             }
             let Some((_, init)) = best else { break };
             st.order = vec![init.i, init.j];
@@ -1115,5 +1125,97 @@ mod tests {
         // Views on an arc of radius 10: centimetre-level with 0.5 px noise.
         assert!(err < 0.05, "mean centre error {err}");
         assert!(m.mean_reprojection_error(&images) < 0.8);
+    }
+
+    /// A planar scene (a wall seen from 8 views): every verified pair is planar, so
+    /// the initial pair must come from one (COLMAP starts from such pairs too).
+    #[test]
+    fn planar_scene_starts_from_a_planar_pair() {
+        let mut rng = synth::rng(23);
+        let n = 8;
+        let s = synth::multi_view(&mut rng, n, 10, 0.0, 50.0);
+        // 600 points on the plane z = 0, projected with 0.3 px noise.
+        let mut points = Vec::new();
+        let mut obs: Vec<Vec<Vector2<f64>>> = Vec::new();
+        while points.len() < 600 {
+            let x = Vector3::new(
+                4.0 * synth::gaussian(&mut rng).clamp(-1.0, 1.0),
+                4.0 * synth::gaussian(&mut rng).clamp(-1.0, 1.0),
+                0.0,
+            );
+            let px: Option<Vec<Vector2<f64>>> = s
+                .cam_from_world
+                .iter()
+                .map(|p| {
+                    s.camera.project(&p.transform_point(&x)).map(|q| {
+                        q + Vector2::new(synth::gaussian(&mut rng), synth::gaussian(&mut rng)) * 0.3
+                    })
+                })
+                .collect();
+            if let Some(px) = px {
+                points.push(x);
+                obs.push(px);
+            }
+        }
+        let images: Vec<MapperImage> = (0..n)
+            .map(|i| MapperImage {
+                name: format!("{i}"),
+                camera: 0,
+                keypoints: obs.iter().map(|o| o[i]).collect(),
+                scales: vec![1.6; obs.len()],
+            })
+            .collect();
+        let tracks: Vec<Track> = (0..points.len())
+            .map(|j| (0..n).map(|i| (i as u32, j as u32)).collect())
+            .collect();
+        let mut pairs = Vec::new();
+        for i in 0..n {
+            for k in i + 1..n {
+                let m: Vec<[u32; 2]> = (0..points.len() as u32).map(|j| [j, j]).collect();
+                let g = crate::estimate_two_view(
+                    &images[i].keypoints,
+                    &images[k].keypoints,
+                    &m,
+                    None,
+                    Some((&s.camera, &s.camera)),
+                    &crate::TwoViewOptions::default(),
+                );
+                if g.inliers.is_empty() {
+                    continue;
+                }
+                assert_ne!(g.configuration, Configuration::Calibrated, "{i}-{k}");
+                pairs.push(VerifiedPair {
+                    i,
+                    j: k,
+                    inliers: g.inliers,
+                    configuration: g.configuration,
+                    pose: g.pose,
+                    median_triangulation_angle_deg: None,
+                });
+            }
+        }
+        assert!(pairs
+            .iter()
+            .any(|p| p.configuration == Configuration::Planar));
+        let rep = incremental_mapping(
+            &images,
+            std::slice::from_ref(&s.camera),
+            &pairs,
+            &tracks,
+            &MapperOptions::default(),
+        );
+        assert_eq!(rep.models.len(), 1, "{:?}", rep.unregistered);
+        let m = &rep.models[0];
+        assert_eq!(m.num_registered(), n);
+        let est: Vec<Vector3<f64>> = (0..n).map(|i| m.poses[i].unwrap().center()).collect();
+        let gt: Vec<Vector3<f64>> = s.cam_from_world.iter().map(|p| p.center()).collect();
+        let sim = parallax_solvers::umeyama(&est, &gt, true).unwrap();
+        let err = est
+            .iter()
+            .zip(&gt)
+            .map(|(a, b)| (sim.transform_point(a) - b).norm())
+            .sum::<f64>()
+            / n as f64;
+        assert!(err < 0.05, "mean centre error {err}");
     }
 }
