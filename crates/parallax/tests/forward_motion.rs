@@ -2,7 +2,9 @@
 //! frame): forward motion gives small triangulation angles, so the mapper must relax
 //! what it asks of its initial pair instead of giving up.
 
-use nalgebra::{Matrix3, Quaternion, UnitQuaternion, Vector3};
+mod common;
+
+use nalgebra::{Matrix3, Vector3};
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
@@ -26,23 +28,13 @@ fn ground_truth() -> Vec<(Matrix3<f64>, Vector3<f64>)> {
         .collect()
 }
 
-/// `(frame index, camera-to-world R, centre)` of a COLMAP text model.
+/// `(frame index, camera-to-world R, centre)` of a COLMAP text model, by frame.
 fn poses(model: &Path) -> Vec<(usize, Matrix3<f64>, Vector3<f64>)> {
-    let text = std::fs::read_to_string(model.join("images.txt")).unwrap();
-    let lines: Vec<&str> = text.lines().filter(|l| !l.starts_with('#')).collect();
-    let mut out: Vec<(usize, Matrix3<f64>, Vector3<f64>)> = lines
-        .chunks(2)
-        .map(|c| {
-            let f: Vec<&str> = c[0].split_whitespace().collect();
-            let v: Vec<f64> = f[1..8].iter().map(|x| x.parse().unwrap()).collect();
-            let q = UnitQuaternion::from_quaternion(Quaternion::new(v[0], v[1], v[2], v[3]));
-            let t = Vector3::new(v[4], v[5], v[6]);
-            let frame = f[9].trim_end_matches(".png").parse().unwrap();
-            (
-                frame,
-                q.inverse().to_rotation_matrix().into_inner(),
-                -(q.inverse() * t),
-            )
+    let mut out: Vec<(usize, Matrix3<f64>, Vector3<f64>)> = common::model_images(model)
+        .into_iter()
+        .map(|m| {
+            let frame = m.name.trim_end_matches(".png").parse().unwrap();
+            (frame, m.rotation.transpose(), m.centre)
         })
         .collect();
     out.sort_by_key(|p| p.0);

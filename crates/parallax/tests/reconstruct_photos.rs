@@ -1,7 +1,9 @@
 //! `parallax reconstruct` on real photos (Strecha, quarter resolution), scored
 //! against the ground truth; determinism, resumption and bad input.
 
-use nalgebra::{Quaternion, UnitQuaternion, Vector3};
+mod common;
+
+use nalgebra::Vector3;
 use serde_json::Value;
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -38,17 +40,9 @@ fn camera_of(set: &Path) -> String {
 
 /// Camera centres of a COLMAP text model by image name.
 fn centres(model: &Path) -> Vec<(String, Vector3<f64>)> {
-    let text = std::fs::read_to_string(model.join("images.txt")).unwrap();
-    let lines: Vec<&str> = text.lines().filter(|l| !l.starts_with('#')).collect();
-    lines
-        .chunks(2)
-        .map(|c| {
-            let f: Vec<&str> = c[0].split_whitespace().collect();
-            let v: Vec<f64> = f[1..8].iter().map(|x| x.parse().unwrap()).collect();
-            let q = UnitQuaternion::from_quaternion(Quaternion::new(v[0], v[1], v[2], v[3]));
-            let t = Vector3::new(v[4], v[5], v[6]);
-            (f[9].to_string(), -(q.inverse() * t))
-        })
+    common::model_images(model)
+        .into_iter()
+        .map(|m| (m.name, m.centre))
         .collect()
 }
 

@@ -2,7 +2,9 @@
 //! (16 photos around an object, all at one height): a configuration where a second
 //! focal length is not determined by the data, so the camera model must keep one.
 
-use nalgebra::{Matrix3, Quaternion, UnitQuaternion, Vector3};
+mod common;
+
+use nalgebra::{Matrix3, Vector3};
 use serde_json::Value;
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
@@ -33,21 +35,9 @@ fn ground_truth() -> HashMap<String, Camera> {
 
 /// `(name, world-to-camera R, centre)` of a COLMAP text model.
 fn poses(model: &Path) -> Vec<(String, Matrix3<f64>, Vector3<f64>)> {
-    let text = std::fs::read_to_string(model.join("images.txt")).unwrap();
-    let lines: Vec<&str> = text.lines().filter(|l| !l.starts_with('#')).collect();
-    lines
-        .chunks(2)
-        .map(|c| {
-            let f: Vec<&str> = c[0].split_whitespace().collect();
-            let v: Vec<f64> = f[1..8].iter().map(|x| x.parse().unwrap()).collect();
-            let q = UnitQuaternion::from_quaternion(Quaternion::new(v[0], v[1], v[2], v[3]));
-            let t = Vector3::new(v[4], v[5], v[6]);
-            (
-                f[9].to_string(),
-                q.to_rotation_matrix().into_inner(),
-                -(q.inverse() * t),
-            )
-        })
+    common::model_images(model)
+        .into_iter()
+        .map(|m| (m.name, m.rotation, m.centre))
         .collect()
 }
 

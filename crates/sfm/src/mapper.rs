@@ -1051,6 +1051,21 @@ mod tests {
     use super::*;
     use parallax_synthetic as synth;
 
+    /// Mean distance of the model's camera centres from the truth's after a
+    /// similarity alignment.
+    fn mean_centre_error(m: &Reconstruction, truth: &[Rigid3]) -> f64 {
+        let est: Vec<Vector3<f64>> = (0..truth.len())
+            .map(|i| m.poses[i].unwrap().center())
+            .collect();
+        let gt: Vec<Vector3<f64>> = truth.iter().map(|p| p.center()).collect();
+        let sim = parallax_solvers::umeyama(&est, &gt, true).unwrap();
+        est.iter()
+            .zip(&gt)
+            .map(|(a, b)| (sim.transform_point(a) - b).norm())
+            .sum::<f64>()
+            / truth.len() as f64
+    }
+
     /// A long synthetic sequence (local adjustments beyond the first images, global
     /// ones as the model grows) is reconstructed whole and accurately.
     #[test]
@@ -1113,15 +1128,7 @@ mod tests {
         assert_eq!(rep.models.len(), 1, "{:?}", rep.unregistered);
         let m = &rep.models[0];
         assert_eq!(m.num_registered(), n);
-        let est: Vec<Vector3<f64>> = (0..n).map(|i| m.poses[i].unwrap().center()).collect();
-        let gt: Vec<Vector3<f64>> = s.cam_from_world.iter().map(|p| p.center()).collect();
-        let sim = parallax_solvers::umeyama(&est, &gt, true).unwrap();
-        let err = est
-            .iter()
-            .zip(&gt)
-            .map(|(a, b)| (sim.transform_point(a) - b).norm())
-            .sum::<f64>()
-            / n as f64;
+        let err = mean_centre_error(m, &s.cam_from_world);
         // Views on an arc of radius 10: centimetre-level with 0.5 px noise.
         assert!(err < 0.05, "mean centre error {err}");
         assert!(m.mean_reprojection_error(&images) < 0.8);
@@ -1207,15 +1214,7 @@ mod tests {
         assert_eq!(rep.models.len(), 1, "{:?}", rep.unregistered);
         let m = &rep.models[0];
         assert_eq!(m.num_registered(), n);
-        let est: Vec<Vector3<f64>> = (0..n).map(|i| m.poses[i].unwrap().center()).collect();
-        let gt: Vec<Vector3<f64>> = s.cam_from_world.iter().map(|p| p.center()).collect();
-        let sim = parallax_solvers::umeyama(&est, &gt, true).unwrap();
-        let err = est
-            .iter()
-            .zip(&gt)
-            .map(|(a, b)| (sim.transform_point(a) - b).norm())
-            .sum::<f64>()
-            / n as f64;
+        let err = mean_centre_error(m, &s.cam_from_world);
         assert!(err < 0.05, "mean centre error {err}");
     }
 }

@@ -1,0 +1,33 @@
+//! Helpers shared by the integration tests (each test file uses a part of them).
+#![allow(dead_code)]
+
+use nalgebra::{Matrix3, Quaternion, UnitQuaternion, Vector3};
+use std::path::Path;
+
+/// One registered image of a COLMAP text model.
+pub struct ModelImage {
+    pub name: String,
+    /// Rotation of `cam_from_world`.
+    pub rotation: Matrix3<f64>,
+    pub centre: Vector3<f64>,
+}
+
+/// The images of a COLMAP text model (`images.txt`), in file order.
+pub fn model_images(model: &Path) -> Vec<ModelImage> {
+    let text = std::fs::read_to_string(model.join("images.txt")).unwrap();
+    let lines: Vec<&str> = text.lines().filter(|l| !l.starts_with('#')).collect();
+    lines
+        .chunks(2)
+        .map(|c| {
+            let f: Vec<&str> = c[0].split_whitespace().collect();
+            let v: Vec<f64> = f[1..8].iter().map(|x| x.parse().unwrap()).collect();
+            let q = UnitQuaternion::from_quaternion(Quaternion::new(v[0], v[1], v[2], v[3]));
+            let t = Vector3::new(v[4], v[5], v[6]);
+            ModelImage {
+                name: f[9].to_string(),
+                rotation: q.to_rotation_matrix().into_inner(),
+                centre: -(q.inverse() * t),
+            }
+        })
+        .collect()
+}
