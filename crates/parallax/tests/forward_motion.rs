@@ -62,13 +62,7 @@ fn five_kitti_frames_of_forward_motion_are_reconstructed() {
     // centres are compared there), relative to the 0.86 m step.
     let c_est: Vec<Vector3<f64>> = est.iter().map(|p| p.2).collect();
     let c_true: Vec<Vector3<f64>> = est.iter().map(|p| gt[p.0].1).collect();
-    let sim = parallax_solvers::umeyama(&c_est, &c_true, true).unwrap();
-    let mean = c_est
-        .iter()
-        .zip(&c_true)
-        .map(|(a, b)| (sim.transform_point(a) - b).norm())
-        .sum::<f64>()
-        / c_est.len() as f64;
+    let mean = common::mean(&common::aligned_centre_errors(&c_est, &c_true));
     // Relative rotations between frames need no alignment.
     let mut worst: f64 = 0.0;
     for a in &est {

@@ -62,16 +62,11 @@ fn centre_errors(model: &Path, set: &Path) -> Vec<f64> {
     let c = centres(model);
     let est: Vec<Vector3<f64>> = c.iter().map(|x| x.1).collect();
     let gt: Vec<Vector3<f64>> = c.iter().map(|x| gt_centre(set, &x.0)).collect();
-    let sim = parallax_solvers::umeyama(&est, &gt, true).unwrap();
-    est.iter()
-        .zip(&gt)
-        .map(|(a, b)| (sim.transform_point(a) - b).norm())
-        .collect()
+    common::aligned_centre_errors(&est, &gt)
 }
 
 fn mean_centre_error(model: &Path, set: &Path) -> f64 {
-    let e = centre_errors(model, set);
-    e.iter().sum::<f64>() / e.len() as f64
+    common::mean(&centre_errors(model, set))
 }
 
 fn summary(out: &Path) -> Value {

@@ -117,17 +117,11 @@ fn temple_ring_without_intrinsics_keeps_one_focal_and_is_accurate() {
             -(r.transpose() * t)
         })
         .collect();
-    let sim = parallax_solvers::umeyama(&c_est, &c_true, true).unwrap();
     let extent = c_true
         .iter()
         .flat_map(|a| c_true.iter().map(move |b| (a - b).norm()))
         .fold(0.0, f64::max);
-    let mean = c_est
-        .iter()
-        .zip(&c_true)
-        .map(|(a, b)| (sim.transform_point(a) - b).norm())
-        .sum::<f64>()
-        / c_est.len() as f64;
+    let mean = common::mean(&common::aligned_centre_errors(&c_est, &c_true));
     eprintln!(
         "temple ring: mean centre error {:.3} % of the ring",
         100.0 * mean / extent

@@ -31,3 +31,17 @@ pub fn model_images(model: &Path) -> Vec<ModelImage> {
         })
         .collect()
 }
+
+/// Distances of the estimated centres from the true ones after the similarity that
+/// best aligns them (Umeyama).
+pub fn aligned_centre_errors(est: &[Vector3<f64>], truth: &[Vector3<f64>]) -> Vec<f64> {
+    let sim = parallax_solvers::umeyama(est, truth, true).unwrap();
+    est.iter()
+        .zip(truth)
+        .map(|(a, b)| (sim.transform_point(a) - b).norm())
+        .collect()
+}
+
+pub fn mean(v: &[f64]) -> f64 {
+    v.iter().sum::<f64>() / v.len() as f64
+}
