@@ -693,22 +693,15 @@ mod tests {
             LinearSolver::SparseCholesky.resolve(100, never),
             LinearSolver::SparseCholesky
         );
-        // Densely connected: dense; banded: sparse.
-        assert_eq!(
-            LinearSolver::Auto.resolve(2000, || 1_500_000),
-            LinearSolver::DenseCholesky
-        );
-        assert_eq!(
-            LinearSolver::Auto.resolve(2000, || 100_000),
-            LinearSolver::SparseCholesky
-        );
-        assert_eq!(
-            LinearSolver::Auto.resolve(5000, || 12_000_000),
-            LinearSolver::SparseCholesky
-        );
-        assert_eq!(
-            LinearSolver::Auto.resolve(100_000, || 1_000_000),
-            LinearSolver::ConjugateGradients
-        );
+        // (parameters, lower-triangle non-zeros, expected): densely connected gives
+        // dense, banded sparse, the largest PCG.
+        for (n, nnz, expected) in [
+            (2000, 1_500_000, LinearSolver::DenseCholesky),
+            (2000, 100_000, LinearSolver::SparseCholesky),
+            (5000, 12_000_000, LinearSolver::SparseCholesky),
+            (100_000, 1_000_000, LinearSolver::ConjugateGradients),
+        ] {
+            assert_eq!(LinearSolver::Auto.resolve(n, || nnz), expected, "{n} {nnz}");
+        }
     }
 }
