@@ -63,6 +63,13 @@ fn is_jpeg(bytes: &[u8]) -> bool {
     bytes.len() > 3 && bytes[0] == 0xFF && bytes[1] == 0xD8
 }
 
+/// Width and height from the file's header, without decoding it.
+pub fn image_size(path: &Path) -> Option<(usize, usize)> {
+    image::image_dimensions(path)
+        .ok()
+        .map(|(w, h)| (w as usize, h as usize))
+}
+
 /// Decodes an image to grey intensities in [0, 1].
 pub fn load_gray(path: &Path) -> Result<GrayImage, ImageError> {
     let bytes = std::fs::read(path).map_err(|source| ImageError::Read {

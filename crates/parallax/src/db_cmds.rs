@@ -1,7 +1,9 @@
 //! `parallax features` and `parallax match`: extraction and matching into the
 //! SQLite store, resumable (work already in the store is skipped).
 
-use crate::extract::{extract_file, positions, ExtractOptions};
+use crate::extract::{
+    available_memory, extract_file, extraction_peak_bytes, positions, ExtractOptions, MemoryGate,
+};
 use anyhow::{bail, Context, Result};
 use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
@@ -136,10 +138,16 @@ pub fn extract_all(
     };
     let skipped = images.len() - todo.len();
     let pb = bar(todo.len() as u64, "features");
+    // Extractions run one per thread, each holding its image's scale space: on big
+    // photos and many cores, they wait for memory instead (60 % of what is available).
+    let gate = MemoryGate::new(available_memory().map_or(usize::MAX, |m| m / 10 * 6));
     let failures: Vec<(String, String)> = todo
         .par_iter()
         .filter_map(|p| {
             let name = p.file_name().unwrap().to_string_lossy().to_string();
+            let need =
+                parallax_io::image_size(p).map_or(0, |(w, h)| extraction_peak_bytes(w, h, opt));
+            let ticket = gate.acquire(need);
             let r = extract_file(p, opt).and_then(|e| {
                 let exif = parallax_io::exif::read_exif(p);
                 db.lock().unwrap().put_image_features(
@@ -152,6 +160,7 @@ pub fn extract_all(
                 )?;
                 Ok(e.features.len())
             });
+            drop(ticket);
             pb.inc(1);
             match r {
                 Ok(_) => None,
