@@ -368,14 +368,27 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
     let no_prior = priors.iter().all(|p| p.1 == FocalPrior::Default);
     let mut mapped = None;
     if known.is_none() && (a.projective || no_prior) {
-        let (mut report, initial) = projective_route(&images, &cameras, &pairs, &tracks, a.seed);
-        if let Some(initial) = initial {
-            let from_projective =
-                parallax_sfm::continue_mapping(&images, &pairs, &tracks, &mopt, initial);
+        // Both routes at once when they are to be compared: each is deterministic on
+        // its own, so running them side by side changes nothing but the time.
+        let ((mut report, from_projective), metric) = rayon::join(
+            || {
+                let (report, initial) =
+                    projective_route(&images, &cameras, &pairs, &tracks, a.seed);
+                let continued = initial.map(|initial| {
+                    parallax_sfm::continue_mapping(&images, &pairs, &tracks, &mopt, initial)
+                });
+                (report, continued)
+            },
+            || {
+                (!a.projective)
+                    .then(|| incremental_mapping(&images, &cameras, &pairs, &tracks, &mopt))
+            },
+        );
+        if let Some(from_projective) = from_projective {
             if a.projective {
                 mapped = Some(from_projective);
             } else {
-                let metric = incremental_mapping(&images, &cameras, &pairs, &tracks, &mopt);
+                let metric = metric.expect("the metric route ran");
                 let score = |r: &parallax_sfm::MapperReport| {
                     r.models.first().map_or((0, f64::INFINITY), |m| {
                         (m.num_registered(), m.mean_reprojection_error(&images))
@@ -399,6 +412,9 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
                 ));
                 mapped = Some(if better { from_projective } else { metric });
             }
+        } else {
+            // The projective route failed: the metric route's model, already made.
+            mapped = metric;
         }
         println!(
             "projective: {}",
