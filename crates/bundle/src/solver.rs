@@ -205,12 +205,12 @@ pub fn solve(p: &mut BundleProblem, opt: &BundleOptions) -> BundleSummary {
     let mut pattern = None;
     let linear_solver = opt
         .linear_solver
-        .resolve(n, || pattern.insert(point_blocks.pattern(p, &layout)).nnz());
+        .resolve(n, || pattern.insert(point_blocks.pattern(&layout)).nnz());
     // Undamped normal equations, kept across rejected steps.
     let mut u = match linear_solver {
         LinearSolver::DenseCholesky | LinearSolver::Auto => ReducedMatrix::dense(n),
         _ => {
-            let pattern = pattern.unwrap_or_else(|| point_blocks.pattern(p, &layout));
+            let pattern = pattern.unwrap_or_else(|| point_blocks.pattern(&layout));
             point_blocks.locate_pairs(&pattern);
             ReducedMatrix::sparse(Arc::new(pattern))
         }
@@ -583,29 +583,24 @@ impl PointBlocks {
     fn new(p: &BundleProblem, layout: &Layout, obs_of_point: &[Vec<usize>]) -> Self {
         let mut start = Vec::with_capacity(obs_of_point.len() + 1);
         let mut blocks = Vec::new();
+        let mut mine = Vec::new();
         start.push(0);
         for obs in obs_of_point {
-            let first = blocks.len();
+            mine.clear();
             for &k in obs {
                 let o = &p.observations[k];
                 let c = p.image_camera[o.image];
                 if let Some(off) = layout.pose_offset[o.image] {
-                    blocks.push((off, 6));
+                    mine.push((off, 6));
                 }
                 let w = layout.intr_free[c].len();
                 if w > 0 {
-                    blocks.push((layout.intr_offset[c], w));
+                    mine.push((layout.intr_offset[c], w));
                 }
             }
-            blocks[first..].sort_unstable();
-            let mut kept = first;
-            for i in first..blocks.len() {
-                if kept == first || blocks[kept - 1] != blocks[i] {
-                    blocks[kept] = blocks[i];
-                    kept += 1;
-                }
-            }
-            blocks.truncate(kept);
+            mine.sort_unstable();
+            mine.dedup();
+            blocks.extend_from_slice(&mine);
             start.push(blocks.len());
         }
         Self {
@@ -621,9 +616,9 @@ impl PointBlocks {
         &self.blocks[self.start[point]..self.start[point + 1]]
     }
 
-    /// The block pattern of the reduced camera system: a pose and its camera's
-    /// intrinsics share every observation; any two blocks of one point share it.
-    fn pattern(&self, p: &BundleProblem, layout: &Layout) -> BlockPattern {
+    /// The block pattern of the reduced camera system: any two blocks seen with one
+    /// point are coupled through it.
+    fn pattern(&self, layout: &Layout) -> BlockPattern {
         let mut all: Vec<(usize, usize)> = layout
             .pose_offset
             .iter()
@@ -635,18 +630,12 @@ impl PointBlocks {
                 all.push((layout.intr_offset[c], f.len()));
             }
         }
+        // (An observation's pose and intrinsics are both among its point's blocks.)
         let mut pairs = Vec::new();
         for j in 0..self.start.len() - 1 {
             let mine = self.blocks(j);
             for (i, &(a, _)) in mine.iter().enumerate() {
                 pairs.extend(mine[..i].iter().map(|&(b, _)| (a, b)));
-            }
-        }
-        for o in &p.observations {
-            let c = p.image_camera[o.image];
-            if let (Some(a), false) = (layout.pose_offset[o.image], layout.intr_free[c].is_empty())
-            {
-                pairs.push((a, layout.intr_offset[c]));
             }
         }
         BlockPattern::new(layout.size, all, &pairs)

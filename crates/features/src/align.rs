@@ -26,17 +26,10 @@ impl Pyramid {
         let mut levels = vec![image];
         while levels.len() < max_levels.max(1) {
             let last = levels.last().expect("level 0");
-            let (w, h) = (last.width / 2, last.height / 2);
-            if w.min(h) < min_size.max(1) {
+            if (last.width / 2).min(last.height / 2) < min_size.max(1) {
                 break;
             }
-            let mut next = GrayImage::new(w, h);
-            for y in 0..h {
-                let (r0, r1) = (last.row(2 * y), last.row(2 * y + 1));
-                for (x, d) in next.data[y * w..(y + 1) * w].iter_mut().enumerate() {
-                    *d = 0.25 * (r0[2 * x] + r0[2 * x + 1] + r1[2 * x] + r1[2 * x + 1]);
-                }
-            }
+            let next = last.half_box();
             levels.push(next);
         }
         Self { levels }

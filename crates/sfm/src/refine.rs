@@ -84,7 +84,7 @@ where
                 .expect("points have observations")
         })
         .collect();
-    let registered: Vec<usize> = model.order.clone();
+    let registered = &model.order;
     let pixels: usize = registered
         .iter()
         .map(|&i| {
