@@ -33,7 +33,12 @@ pub struct FeaturesArgs {
 pub struct MatchArgs {
     #[arg(long)]
     pub database: PathBuf,
-    /// Which pairs: `exhaustive`, or `sequential[:overlap]` (each image with the next `overlap`, default 10).
+    /// Which pairs: `exhaustive`; `sequential[:overlap]` (each image with the next
+    /// `overlap` by name, default 10); `retrieval[:neighbours]` (each image with its
+    /// most similar images by a visual vocabulary of the images' own descriptors,
+    /// default 30); `transitive[:per_image]` (after the others: pairs closing
+    /// triangles of verified pairs, default 10 per image); or several joined by `+`,
+    /// e.g. `retrieval:30+sequential:5+transitive:10`.
     #[arg(long, default_value = "exhaustive")]
     pub pairs: String,
     /// Shared camera of all images, for calibrated verification (E).
@@ -183,31 +188,208 @@ pub fn extract_all(
     })
 }
 
-fn pairs(n: usize, spec: &str) -> Result<Vec<(usize, usize)>> {
-    let mut out = Vec::new();
-    if spec == "exhaustive" {
-        for i in 0..n {
-            for j in i + 1..n {
-                out.push((i, j));
-            }
-        }
-    } else if let Some(rest) = spec.strip_prefix("sequential") {
-        let overlap: usize = match rest.strip_prefix(':') {
+/// One part of a `--pairs` spec.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub(crate) enum PairChoice {
+    /// Every pair.
+    Exhaustive,
+    /// Each image (in name order) with the next `overlap` ones: video frames.
+    Sequential(usize),
+    /// Each image with its `neighbours` most similar ones by image retrieval.
+    Retrieval(usize),
+    /// Once the other parts are matched: pairs `(i, k)` that close a triangle of
+    /// verified pairs `i - j - k`, at most this many per image (the strongest
+    /// first), matched too (COLMAP's transitive matching). More pairs per track
+    /// and links that retrieval missed.
+    Transitive(usize),
+}
+
+/// The pair choice of [`auto_pairs`] and the help text: exhaustive up to this
+/// many images.
+pub(crate) const EXHAUSTIVE_UP_TO: usize = 100;
+
+/// `--pairs auto` for `n` images: every pair up to [`EXHAUSTIVE_UP_TO`] images;
+/// beyond, each image with its 30 most similar images by retrieval and its 5
+/// successors by name (consecutive video frames), then up to 10 more per image
+/// that close triangles of verified pairs: the work grows linearly.
+pub(crate) fn auto_pairs(n: usize) -> Vec<PairChoice> {
+    if n <= EXHAUSTIVE_UP_TO {
+        vec![PairChoice::Exhaustive]
+    } else {
+        vec![
+            PairChoice::Retrieval(30),
+            PairChoice::Sequential(5),
+            PairChoice::Transitive(10),
+        ]
+    }
+}
+
+/// The spec of a pair choice, as [`parse_pairs`] reads it.
+pub(crate) fn pairs_spec(choice: &[PairChoice]) -> String {
+    choice
+        .iter()
+        .map(|c| match c {
+            PairChoice::Exhaustive => "exhaustive".to_string(),
+            PairChoice::Sequential(k) => format!("sequential:{k}"),
+            PairChoice::Retrieval(k) => format!("retrieval:{k}"),
+            PairChoice::Transitive(k) => format!("transitive:{k}"),
+        })
+        .collect::<Vec<_>>()
+        .join("+")
+}
+
+/// Parses a `--pairs` spec: parts joined by `+`, each `exhaustive`,
+/// `sequential[:overlap]` (default 10), `retrieval[:neighbours]` (default 30) or
+/// `transitive[:per_image]` (default 10).
+pub(crate) fn parse_pairs(spec: &str) -> Result<Vec<PairChoice>> {
+    const EXPECTED: &str = "expected exhaustive, sequential[:overlap], retrieval[:neighbours] or transitive[:per_image], joined by '+'";
+    let number = |part: &str, rest: &str, default: usize| -> Result<usize> {
+        let n = match rest.strip_prefix(':') {
             Some(v) => v
                 .parse()
-                .with_context(|| format!("--pairs {spec}: overlap '{v}' is not a number"))?,
-            None if rest.is_empty() => 10,
-            None => bail!("--pairs {spec}: expected exhaustive or sequential[:overlap]"),
+                .with_context(|| format!("--pairs {spec}: '{v}' in '{part}' is not a number"))?,
+            None if rest.is_empty() => default,
+            None => bail!("--pairs {spec}: '{part}': {EXPECTED}"),
         };
-        for i in 0..n {
-            for j in i + 1..(i + 1 + overlap).min(n) {
-                out.push((i, j));
+        if n == 0 {
+            bail!("--pairs {spec}: '{part}' must be at least 1");
+        }
+        Ok(n)
+    };
+    spec.split('+')
+        .map(|part| {
+            if part == "exhaustive" {
+                Ok(PairChoice::Exhaustive)
+            } else if let Some(rest) = part.strip_prefix("sequential") {
+                Ok(PairChoice::Sequential(number(part, rest, 10)?))
+            } else if let Some(rest) = part.strip_prefix("retrieval") {
+                Ok(PairChoice::Retrieval(number(part, rest, 30)?))
+            } else if let Some(rest) = part.strip_prefix("transitive") {
+                Ok(PairChoice::Transitive(number(part, rest, 10)?))
+            } else {
+                bail!("--pairs {spec}: '{part}': {EXPECTED}")
+            }
+        })
+        .collect()
+}
+
+/// The pairs `(i, j)`, `i < j`, of images `images` (sorted by name) that `choice`
+/// selects, sorted and without repeats; retrieval reads the features from `db`.
+fn select_pairs(
+    db: &Mutex<Database>,
+    images: &[(i64, String, usize, usize)],
+    choice: &[PairChoice],
+) -> Result<Vec<(usize, usize)>> {
+    let n = images.len();
+    let mut out = Vec::new();
+    for c in choice {
+        match *c {
+            PairChoice::Exhaustive => {
+                for i in 0..n {
+                    out.extend((i + 1..n).map(|j| (i, j)));
+                }
+            }
+            PairChoice::Sequential(overlap) => {
+                for i in 0..n {
+                    out.extend((i + 1..(i + 1 + overlap).min(n)).map(|j| (i, j)));
+                }
+            }
+            PairChoice::Retrieval(neighbours) if neighbours + 1 >= n => {
+                // Every image is among every other's nearest: all pairs.
+                for i in 0..n {
+                    out.extend((i + 1..n).map(|j| (i, j)));
+                }
+            }
+            PairChoice::Retrieval(neighbours) => {
+                out.extend(retrieval_pairs(db, images, neighbours)?);
+            }
+            // Needs the verified pairs: see `transitive_pairs`.
+            PairChoice::Transitive(_) => {}
+        }
+    }
+    out.sort_unstable();
+    out.dedup();
+    Ok(out)
+}
+
+/// Image retrieval over the database's features: a vocabulary learned from a
+/// sample of every image's descriptors, then each image's bag of words.
+fn retrieval_pairs(
+    db: &Mutex<Database>,
+    images: &[(i64, String, usize, usize)],
+    neighbours: usize,
+) -> Result<Vec<(usize, usize)>> {
+    use parallax_matching::retrieval::{sample_descriptors, RetrievalIndex, Vocabulary};
+    let opt = parallax_matching::RetrievalOptions {
+        neighbours,
+        ..Default::default()
+    };
+    let t = std::time::Instant::now();
+    let pb = bar(2 * images.len() as u64, "indexing");
+    let per = opt.samples_per_image(images.len());
+    let samples = images
+        .par_iter()
+        .map(|im| {
+            let f = db.lock().unwrap().features(im.0)?;
+            pb.inc(1);
+            Ok(sample_descriptors(&f, per))
+        })
+        .collect::<Result<Vec<_>>>()?;
+    let vocab = Vocabulary::train(&samples.concat(), &opt);
+    let histograms = images
+        .par_iter()
+        .map(|im| {
+            let f = db.lock().unwrap().features(im.0)?;
+            pb.inc(1);
+            Ok(vocab.histogram(&f))
+        })
+        .collect::<Result<Vec<_>>>()?;
+    pb.finish_and_clear();
+    let pairs = RetrievalIndex::new(&histograms).pairs(neighbours);
+    println!(
+        "pairs: image retrieval ({} visual words), each image with its {neighbours} most similar: {} of {} pairs ({:.1} s)",
+        vocab.len(),
+        pairs.len(),
+        images.len() * (images.len() - 1) / 2,
+        t.elapsed().as_secs_f64()
+    );
+    Ok(pairs)
+}
+
+/// Pairs `(i, k)`, `i < k`, not in `have`, that close a triangle `i - j - k` of
+/// verified pairs (`verified[i]`: `(j, inliers)`), at most `per_image` for each
+/// image, ranked by the weaker of the two links (ties to the lower index).
+fn transitive_pairs(
+    verified: &[Vec<(usize, usize)>],
+    have: &std::collections::BTreeSet<(usize, usize)>,
+    per_image: usize,
+) -> Vec<(usize, usize)> {
+    let n = verified.len();
+    let mut out = Vec::new();
+    for i in 0..n {
+        let mut best = vec![0usize; n];
+        for &(j, nij) in &verified[i] {
+            for &(k, njk) in &verified[j] {
+                if k != i && !have.contains(&(i.min(k), i.max(k))) {
+                    best[k] = best[k].max(nij.min(njk));
+                }
             }
         }
-    } else {
-        bail!("--pairs {spec}: expected exhaustive or sequential[:overlap]");
+        let mut cands: Vec<(usize, usize)> = (0..n)
+            .filter(|&k| best[k] > 0)
+            .map(|k| (best[k], k))
+            .collect();
+        cands.sort_by(|a, b| b.0.cmp(&a.0).then(a.1.cmp(&b.1)));
+        out.extend(
+            cands
+                .into_iter()
+                .take(per_image)
+                .map(|(_, k)| (i.min(k), i.max(k))),
+        );
     }
-    Ok(out)
+    out.sort_unstable();
+    out.dedup();
+    out
 }
 
 fn flat(m: &Matrix3<f64>) -> [f64; 9] {
@@ -227,7 +409,8 @@ pub fn matches(a: MatchArgs) -> Result<()> {
         guided_rounds: a.guided_rounds,
         ..Default::default()
     };
-    let (done, reused) = match_all(&a.database, &a.pairs, &verify, &|_, _| camera.clone())?;
+    let choice = parse_pairs(&a.pairs)?;
+    let (done, reused) = match_all(&a.database, &choice, &verify, &|_, _| camera.clone())?;
     println!(
         "match: {done} pairs verified, {reused} already in {}",
         a.database.display()
@@ -235,12 +418,12 @@ pub fn matches(a: MatchArgs) -> Result<()> {
     Ok(())
 }
 
-/// Matches and verifies the pairs of `pairs_spec` not yet in the database;
+/// Matches and verifies the pairs of `pairs` not yet in the database;
 /// `camera_of(width, height)` gives the camera used for calibrated verification.
 /// Returns (pairs verified now, pairs already stored).
 pub fn match_all(
     database: &std::path::Path,
-    pairs_spec: &str,
+    pairs: &[PairChoice],
     opt: &TwoViewOptions,
     camera_of: &(dyn Fn(usize, usize) -> Option<Camera> + Sync),
 ) -> Result<(usize, usize)> {
@@ -255,11 +438,52 @@ pub fn match_all(
             images.len()
         );
     }
-    let all = pairs(images.len(), pairs_spec)?;
+    let mut all = select_pairs(&db, &images, pairs)?;
+    let (mut verified_now, mut reused) = verify_pairs(&db, &images, &all, opt, camera_of)?;
+    for &c in pairs {
+        let PairChoice::Transitive(per_image) = c else {
+            continue;
+        };
+        let index: std::collections::HashMap<i64, usize> =
+            images.iter().enumerate().map(|(k, im)| (im.0, k)).collect();
+        let have: std::collections::BTreeSet<(usize, usize)> = all.iter().copied().collect();
+        let mut verified = vec![Vec::new(); images.len()];
+        for (a, b, config, inliers) in db.lock().unwrap().two_view_summaries()? {
+            let (Some(&i), Some(&j)) = (index.get(&a), index.get(&b)) else {
+                continue;
+            };
+            let useful = matches!(config.as_str(), "calibrated" | "uncalibrated" | "planar");
+            if useful && inliers >= opt.min_inliers && have.contains(&(i.min(j), i.max(j))) {
+                verified[i].push((j, inliers));
+                verified[j].push((i, inliers));
+            }
+        }
+        let more = transitive_pairs(&verified, &have, per_image);
+        println!(
+            "pairs: {} more that close triangles of verified pairs (at most {per_image} per image)",
+            more.len()
+        );
+        let (v, r) = verify_pairs(&db, &images, &more, opt, camera_of)?;
+        verified_now += v;
+        reused += r;
+        all.extend(more);
+    }
+    Ok((verified_now, reused))
+}
+
+/// Matches and verifies the pairs of `all` not yet in the database; returns
+/// (pairs verified now, pairs already stored).
+fn verify_pairs(
+    db: &Mutex<Database>,
+    images: &[(i64, String, usize, usize)],
+    all: &[(usize, usize)],
+    opt: &TwoViewOptions,
+    camera_of: &(dyn Fn(usize, usize) -> Option<Camera> + Sync),
+) -> Result<(usize, usize)> {
     let todo: Vec<(usize, usize)> = {
         let db = db.lock().unwrap();
         let mut v = Vec::new();
-        for &(i, j) in &all {
+        for &(i, j) in all {
             if !db.has_two_view(images[i].0, images[j].0)? {
                 v.push((i, j));
             }
@@ -328,4 +552,85 @@ pub fn match_all(
         }
     }
     Ok((ok, all.len() - todo.len()))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn pair_specs() {
+        use PairChoice::*;
+        assert_eq!(parse_pairs("exhaustive").unwrap(), [Exhaustive]);
+        assert_eq!(parse_pairs("sequential").unwrap(), [Sequential(10)]);
+        assert_eq!(parse_pairs("retrieval").unwrap(), [Retrieval(30)]);
+        assert_eq!(
+            parse_pairs("retrieval:30+sequential:5").unwrap(),
+            [Retrieval(30), Sequential(5)]
+        );
+        for bad in [
+            "",
+            "all",
+            "sequential:x",
+            "retrieval:0",
+            "retrieval5",
+            "exhaustive+",
+        ] {
+            let e = parse_pairs(bad).unwrap_err().to_string();
+            assert!(e.starts_with("--pairs"), "{bad}: {e}");
+        }
+        assert_eq!(parse_pairs("transitive").unwrap(), [Transitive(10)]);
+        assert_eq!(auto_pairs(EXHAUSTIVE_UP_TO), [Exhaustive]);
+        let beyond = auto_pairs(EXHAUSTIVE_UP_TO + 1);
+        assert_eq!(beyond, [Retrieval(30), Sequential(5), Transitive(10)]);
+        assert_eq!(parse_pairs(&pairs_spec(&beyond)).unwrap(), beyond);
+    }
+
+    #[test]
+    fn transitive_pairs_close_triangles() {
+        // A chain 0 - 1 - 2 - 3 with inlier counts, and a weak link 3 - 4.
+        let mut verified = vec![Vec::new(); 5];
+        for (i, j, n) in [(0, 1, 100), (1, 2, 50), (2, 3, 80), (3, 4, 20)] {
+            verified[i].push((j, n));
+            verified[j].push((i, n));
+        }
+        let have: std::collections::BTreeSet<(usize, usize)> =
+            [(0, 1), (1, 2), (2, 3), (3, 4)].into_iter().collect();
+        assert_eq!(
+            transitive_pairs(&verified, &have, 5),
+            [(0, 2), (1, 3), (2, 4)]
+        );
+        // One per image: the strongest candidate of each (2 - 4 is 3's weakest,
+        // but image 4's only one).
+        assert_eq!(
+            transitive_pairs(&verified, &have, 1),
+            [(0, 2), (1, 3), (2, 4)]
+        );
+        let all: std::collections::BTreeSet<(usize, usize)> = (0..5)
+            .flat_map(|i| (i + 1..5).map(move |j| (i, j)))
+            .collect();
+        assert!(transitive_pairs(&verified, &all, 5).is_empty());
+    }
+
+    #[test]
+    fn sequential_and_exhaustive_pairs() {
+        let dir = tempfile::tempdir().unwrap();
+        let db = Mutex::new(Database::open(&dir.path().join("db.db")).unwrap());
+        let images: Vec<(i64, String, usize, usize)> =
+            (0..5).map(|i| (i, format!("{i}.jpg"), 10, 10)).collect();
+        let seq = select_pairs(&db, &images, &[PairChoice::Sequential(2)]).unwrap();
+        assert_eq!(
+            seq,
+            [(0, 1), (0, 2), (1, 2), (1, 3), (2, 3), (2, 4), (3, 4)]
+        );
+        let all = select_pairs(&db, &images, &[PairChoice::Exhaustive]).unwrap();
+        assert_eq!(all.len(), 10);
+        // Retrieval with as many neighbours as images: every pair, no features read.
+        let r = select_pairs(
+            &db,
+            &images,
+            &[PairChoice::Retrieval(4), PairChoice::Sequential(1)],
+        );
+        assert_eq!(r.unwrap(), all);
+    }
 }

@@ -54,6 +54,7 @@ pub fn run(a: DemoArgs) -> Result<()> {
         max_features: 8192,
         threads: None,
         seed: 0,
+        pairs: "auto".to_string(),
         guided_rounds: 0,
         principal_point: crate::reconstruct_cmd::PrincipalPoint::Refined,
         camera_model: crate::reconstruct_cmd::CameraModelChoice(None),

@@ -38,6 +38,13 @@ pub struct ReconstructArgs {
     pub threads: Option<usize>,
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
+    /// Which image pairs to match: `auto` (every pair up to 100 images; beyond,
+    /// each image with its 30 most similar by image retrieval and its 5 successors
+    /// by name, then up to 10 per image closing triangles of verified pairs), or a
+    /// spec as for `parallax match --pairs`: `exhaustive`, `sequential[:overlap]`,
+    /// `retrieval[:neighbours]`, `transitive[:per_image]`, joined by `+`.
+    #[arg(long, default_value = "auto")]
+    pub pairs: String,
     /// Rounds of guided matching per verified pair (default 0, off: on repeated
     /// texture it adds epipolar-consistent wrong matches that cost accuracy).
     #[arg(long, default_value_t = 0)]
@@ -138,6 +145,12 @@ pub struct PrimaryModel {
 /// Runs the pipeline and writes the outputs; returns the primary model, if any.
 pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
     let t_all = Instant::now();
+    // A bad pair spec is reported before any work.
+    let requested_pairs = if a.pairs == "auto" {
+        None
+    } else {
+        Some(crate::db_cmds::parse_pairs(&a.pairs)?)
+    };
     std::fs::create_dir_all(&a.output)
         .with_context(|| format!("cannot create {}", a.output.display()))?;
     let db_path = a.output.join("database.db");
@@ -193,16 +206,13 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
         )
     };
     drop(db);
-    let pairs_spec = if images_db.len() <= 100 {
-        "exhaustive".to_string()
-    } else {
-        "sequential:20".to_string()
-    };
+    let pair_choice =
+        requested_pairs.unwrap_or_else(|| crate::db_cmds::auto_pairs(images_db.len()));
     let verify = parallax_sfm::TwoViewOptions {
         guided_rounds: a.guided_rounds,
         ..Default::default()
     };
-    let (verified_now, _) = match_all(&db_path, &pairs_spec, &verify, &cam_of)?;
+    let (verified_now, _) = match_all(&db_path, &pair_choice, &verify, &cam_of)?;
     let t_matching = t.elapsed().as_secs_f64();
     // 3. Mapping.
     let t = Instant::now();
@@ -562,6 +572,7 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
         "seed": a.seed,
         "time_s": {"features": t_features, "matching": t_matching, "mapping": t_mapping, "export": t_export, "total": total},
         "pairs_verified_this_run": verified_now,
+        "pair_selection": {"requested": a.pairs, "used": crate::db_cmds::pairs_spec(&pair_choice), "pairs_matched": pairs.len()},
     });
     parallax_io::write_atomic(
         &a.output.join("summary.json"),
