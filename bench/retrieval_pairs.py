@@ -4,7 +4,7 @@ mixes every photo set in ../shared/data with a static scene (strecha-quarter
 fountain-P11 and Herz-Jesus-P8, the Middlebury temple ring, the Oxford dinosaur,
 five KITTI frames) plus the OpenCV chessboard photos as distractors.
 
-    python3 bench/retrieval_pairs.py [--neighbours 10] [--threads 2]
+    python3 bench/retrieval_pairs.py [--neighbours 10] [--threads 2] [--full-res]
 
 Prints, per pair choice, the pairs matched, the time per stage and how many images
 of each scene the models hold (one model per scene is the right answer).
@@ -22,11 +22,14 @@ SETS = {
     "kitti": "kitti-00-first5/image_0",
     "chess": "opencv-chessboard",
 }
+# With --full-res: the full-resolution Strecha photos too (108 images: beyond 100,
+# so `auto` selects pairs by retrieval).
+FULL = {"fountainfull": "strecha/fountain-P11/images", "herzfull": "strecha/Herz-Jesus-P8/images"}
 
 
-def build(folder):
+def build(folder, full=False):
     count = {}
-    for scene, rel in SETS.items():
+    for scene, rel in (SETS | FULL if full else SETS).items():
         src = os.path.join(DATA, rel)
         n = 0
         for f in sorted(os.listdir(src)):
@@ -52,11 +55,12 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--neighbours", type=int, default=10)
     ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--full-res", action="store_true", help="add the full-resolution Strecha photos (108 images)")
     a = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         images = os.path.join(tmp, "images")
         os.makedirs(images)
-        count = build(images)
+        count = build(images, a.full_res)
         n = sum(count.values())
         print(f"# {n} images: " + ", ".join(f"{k} {v}" for k, v in count.items()) + f"; {a.threads} threads")
         # Features once, shared by both runs (same database copied), so the runs differ in matching only.

@@ -153,8 +153,13 @@ impl ReferencePatch {
             sd.push(s);
         }
         // A patch with structure in one direction only (an edge) cannot be placed.
-        let eig = h.symmetric_eigenvalues();
-        if eig.min() < 0.05 * eig.max() {
+        // Eigenvalues of the symmetric 2x2 in closed form.
+        let (mid, half) = (
+            0.5 * (h[(0, 0)] + h[(1, 1)]),
+            (0.25 * (h[(0, 0)] - h[(1, 1)]).powi(2) + h[(0, 1)] * h[(1, 0)]).sqrt(),
+        );
+        let (lo, hi) = (mid - half, mid + half);
+        if !lo.is_finite() || lo < 0.05 * hi {
             return None;
         }
         let hessian_inv = h.try_inverse()?;

@@ -188,15 +188,13 @@ pub fn plan_axes(points: &[Vector3<f64>]) -> (Vector3<f64>, [Vector3<f64>; 2]) {
         let d = p - mean;
         cov += d * d.transpose();
     }
-    let eig = cov.symmetric_eigen();
-    let mut idx = [0usize, 1, 2];
-    idx.sort_by(|&a, &b| eig.eigenvalues[b].total_cmp(&eig.eigenvalues[a]));
+    // Non-finite centres (there are none in a valid model): the world axes.
+    let Some((vecs, _)) = parallax_solvers::linalg::sorted_symmetric_eigen(&cov) else {
+        return (mean, [Vector3::x(), Vector3::y()]);
+    };
     (
         mean,
-        [
-            eig.eigenvectors.column(idx[0]).into_owned(),
-            eig.eigenvectors.column(idx[1]).into_owned(),
-        ],
+        [vecs.column(2).into_owned(), vecs.column(1).into_owned()],
     )
 }
 

@@ -317,7 +317,7 @@ struct FactorizedF {
 
 impl FactorizedF {
     fn from_f(f: &Matrix3<f64>) -> Option<Self> {
-        let svd = f.svd(true, true);
+        let svd = parallax_solvers::linalg::svd3(f, true, true)?;
         let (mut u, vt) = (svd.u?, svd.v_t?);
         let mut v = vt.transpose();
         let sv = svd.singular_values;

@@ -685,10 +685,17 @@ pub(crate) fn adjust_model<'p>(
     let free_pp = refine_intrinsics
         && opt.refine_principal_point
         && order.len() >= opt.principal_point_min_images;
+    // Only the cameras of the adjusted images: another model's camera has no
+    // observations here, and free parameters without any would make the system singular.
+    let mut in_use = vec![false; cameras.len()];
+    for &i in order {
+        in_use[images[i].camera] = true;
+    }
     let camera_free = cameras
         .iter()
-        .map(|c| {
-            if refine_intrinsics {
+        .zip(&in_use)
+        .map(|(c, &used)| {
+            if refine_intrinsics && used {
                 crate::camera_models::free_intrinsics(c, free_pp)
             } else {
                 vec![false; c.model.num_params()]

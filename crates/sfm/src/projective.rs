@@ -74,15 +74,16 @@ pub struct ProjectiveReconstruction {
 }
 
 /// The camera pair `P1 = [I | 0]`, `P2 = [[e']x F | e']` of a fundamental matrix
-/// (H&Z result 9.14), `e'` the epipole of the second image (`F^T e' = 0`).
-pub fn canonical_cameras(f: &Matrix3<f64>) -> (Matrix3x4<f64>, Matrix3x4<f64>) {
-    let (v, _) = sorted_symmetric_eigen(&(f * f.transpose()));
+/// (H&Z result 9.14), `e'` the epipole of the second image (`F^T e' = 0`);
+/// `None` for a non-finite `F`.
+pub fn canonical_cameras(f: &Matrix3<f64>) -> Option<(Matrix3x4<f64>, Matrix3x4<f64>)> {
+    let (v, _) = sorted_symmetric_eigen(&(f * f.transpose()))?;
     let e2: Vector3<f64> = v.column(0).into_owned();
     let m = parallax_geometry::skew(&e2) * f;
     let mut p2 = Matrix3x4::zeros();
     p2.fixed_view_mut::<3, 3>(0, 0).copy_from(&m);
     p2.set_column(3, &e2);
-    (Matrix3x4::identity(), p2 / p2.norm())
+    Some((Matrix3x4::identity(), p2 / p2.norm()))
 }
 
 /// Linear triangulation of a homogeneous point from two or more cameras (H&Z
@@ -105,7 +106,7 @@ pub fn triangulate_projective(ps: &[Matrix3x4<f64>], xs: &[Vector2<f64>]) -> Opt
             ata += r * r.transpose();
         }
     }
-    let (v, vals) = sorted_symmetric_eigen(&ata);
+    let (v, vals) = sorted_symmetric_eigen(&ata)?;
     (vals[1] > 1e-14 * vals[3].max(1e-300)).then(|| v.column(0).into_owned())
 }
 
@@ -815,7 +816,7 @@ pub fn projective_reconstruction(
         },
     )
     .ok()?;
-    let (p1, p2) = canonical_cameras(&frep.model);
+    let (p1, p2) = canonical_cameras(&frep.model)?;
     let mut b = Builder {
         images,
         tracks,
@@ -966,7 +967,7 @@ fn smallest_singular(rows: &[SVector<f64, 10>]) -> Option<(SVector<f64, 10>, f64
     for r in rows {
         ata += r * r.transpose();
     }
-    let (v, vals) = sorted_symmetric_eigen(&ata);
+    let (v, vals) = sorted_symmetric_eigen(&ata)?;
     let q: SVector<f64, 10> = v.column(0).into_owned();
     q.iter().all(|x| x.is_finite()).then(|| {
         (
@@ -1067,7 +1068,7 @@ pub fn upgrade_to_metric(rec: &ProjectiveReconstruction) -> Option<MetricUpgrade
     if qm.trace() < 0.0 {
         qm = -qm;
     }
-    let (v, vals) = sorted_symmetric_eigen(&qm);
+    let (v, vals) = sorted_symmetric_eigen(&qm)?;
     if vals[1] <= 0.0 {
         return None;
     }
@@ -1269,7 +1270,7 @@ mod tests {
             .collect();
         let (a, b): (Vec<_>, Vec<_>) = xs.iter().map(|x| (x[0], x[1])).unzip();
         let f = parallax_solvers::fundamental_eight_point(&a, &b).unwrap();
-        let (p1, p2) = canonical_cameras(&f);
+        let (p1, p2) = canonical_cameras(&f).unwrap();
         for x in &xs {
             let xh = triangulate_projective(&[p1, p2], x).unwrap();
             for (p, obs) in [(p1, x[0]), (p2, x[1])] {

@@ -116,6 +116,82 @@ impl TwoViewGeometry {
     }
 }
 
+/// `log10` of the number of false alarms of a consensus (Moisan & Stival, "A
+/// probabilistic criterion to detect rigid point matches between two images",
+/// IJCV 2004): `(n - s) C(n, k) C(k, s) p^(k - s)` for `k` inliers among `n`
+/// matches of a model fitted to samples of `s`, where a wrong match fits a given
+/// model with probability `p`. Below 0, fewer than one such consensus is expected
+/// by chance among all the models a search could try.
+pub fn log10_nfa(n: usize, k: usize, s: usize, p: f64) -> f64 {
+    if k <= s || n <= s {
+        return f64::INFINITY;
+    }
+    // ln C(a, b) by sums of logarithms (exact enough; n is at most a few 10^4).
+    let ln_choose = |a: usize, b: usize| -> f64 {
+        let b = b.min(a - b);
+        (0..b)
+            .map(|i| ((a - i) as f64).ln() - ((i + 1) as f64).ln())
+            .sum()
+    };
+    let ln = ((n - s) as f64).ln()
+        + ln_choose(n, k)
+        + ln_choose(k, s)
+        + (k - s) as f64 * p.clamp(1e-300, 1.0).ln();
+    ln / std::f64::consts::LN_10
+}
+
+/// The most significant consensus among the inliers of a model (ORSA's adaptive
+/// threshold): with the residuals sorted, the `k` best make a consensus at the
+/// threshold of the `k`-th, whose chance probability `probability(threshold)`
+/// gives its NFA; returns the smallest `log10` NFA. Residuals below 0.5 px count
+/// as 0.5 px (keypoints are not located better).
+fn best_log10_nfa(
+    mut residuals: Vec<f64>,
+    n: usize,
+    s: usize,
+    probability: impl Fn(f64) -> f64,
+) -> f64 {
+    residuals.sort_by(f64::total_cmp);
+    let mut best = f64::INFINITY;
+    for (k, &r) in residuals.iter().enumerate().skip(s) {
+        best = best.min(log10_nfa(n, k + 1, s, probability(r.max(0.5))));
+    }
+    best
+}
+
+/// Probability that a wrong match lies within `threshold` pixels of the epipolar
+/// line of its partner, the features spread over `extent` (width, height): the
+/// band's area over the extent's, the line as long as the diagonal (an upper
+/// bound: chance consensus gathers where lines are long, and near the epipoles
+/// where all lines meet).
+fn line_probability(extent: (f64, f64), threshold: f64) -> f64 {
+    let (w, h) = (extent.0.max(1.0), extent.1.max(1.0));
+    (2.0 * threshold * w.hypot(h) / (w * h)).min(1.0)
+}
+
+/// Probability that a wrong match lies within `threshold` pixels of where a
+/// homography maps its partner.
+fn disc_probability(extent: (f64, f64), threshold: f64) -> f64 {
+    let (w, h) = (extent.0.max(1.0), extent.1.max(1.0));
+    (std::f64::consts::PI * threshold * threshold / (w * h)).min(1.0)
+}
+
+/// Width and height of the box holding the finite points.
+fn extent(points: &[Vector2<f64>]) -> (f64, f64) {
+    let (mut lo, mut hi) = (
+        Vector2::repeat(f64::INFINITY),
+        Vector2::repeat(f64::NEG_INFINITY),
+    );
+    for p in points.iter().filter(|p| p.x.is_finite() && p.y.is_finite()) {
+        lo = lo.inf(p);
+        hi = hi.sup(p);
+    }
+    if lo.x > hi.x {
+        return (1.0, 1.0);
+    }
+    (hi.x - lo.x, hi.y - lo.y)
+}
+
 fn median(v: &[f64]) -> Option<f64> {
     if v.is_empty() {
         return None;
@@ -316,8 +392,61 @@ pub fn estimate_two_view(
     if calibrated {
         f_best = estimate_f(&matches);
     }
-    let nf = f_best.as_ref().map_or(0, |f| f.1.len());
-    let ne = e_best.as_ref().map_or(0, |e| e.1.len());
+    // A consensus that chance alone would give is no geometry: between images of
+    // different scenes, a few percent of random matches fit some F.
+    let (e1, e2) = (extent(p1), extent(p2));
+    let n_all = matches.len();
+    let mut chance = Vec::new();
+    let mut significant = |what: &str, residuals: Vec<f64>, s: usize, disc: bool| -> usize {
+        let k = residuals.len();
+        let nfa = best_log10_nfa(residuals, n_all, s, |r| {
+            let (a, b) = if disc {
+                (disc_probability(e1, r), disc_probability(e2, r))
+            } else {
+                (line_probability(e1, r), line_probability(e2, r))
+            };
+            a.max(b)
+        });
+        if k >= opt.min_inliers && nfa >= 0.0 {
+            chance.push(format!(
+                "{what}: {k} inliers of {n_all} matches, as many as chance gives (NFA 10^{nfa:.1})"
+            ));
+            0
+        } else {
+            k
+        }
+    };
+    let f_res: Vec<f64> = f_best.as_ref().map_or(vec![], |(f, inl)| {
+        inl.iter()
+            .map(|m| solvers::sampson_error_sq(f, &p1[m[0] as usize], &p2[m[1] as usize]).sqrt())
+            .collect()
+    });
+    let e_res: Vec<f64> = match (&e_best, &normalized) {
+        (Some((e, inl)), Some((n1, n2, f1, f2))) => {
+            let (w1, w2) = (1.0 / (f1 * f1), 1.0 / (f2 * f2));
+            inl.iter()
+                .map(|m| {
+                    parallax_robust::sampson_px_sq(
+                        &e.e,
+                        &n1[m[0] as usize],
+                        &n2[m[1] as usize],
+                        w1,
+                        w2,
+                    )
+                    .sqrt()
+                })
+                .collect()
+        }
+        _ => vec![],
+    };
+    let nf = significant("F", f_res, 7, false);
+    let ne = significant("E", e_res, 5, false);
+    if nf == 0 {
+        f_best = None;
+    }
+    if ne == 0 {
+        e_best = None;
+    }
     let h_rep = {
         let base: &[[u32; 2]] = f_best.as_ref().map(|f| f.1.as_slice()).unwrap_or(&matches);
         let (a, b) = pick(base, p1, p2);
@@ -325,7 +454,16 @@ pub fn estimate_two_view(
             .ok()
             .map(|r| (r.model.h, select(base, &r.inliers)))
     };
-    let nh = h_rep.as_ref().map_or(0, |h| h.1.len());
+    let h_res: Vec<f64> = h_rep.as_ref().map_or(vec![], |(h, inl)| {
+        inl.iter()
+            .map(|m| {
+                let q = h * p1[m[0] as usize].push(1.0);
+                (q.xy() / q.z - p2[m[1] as usize]).norm()
+            })
+            .collect()
+    });
+    let nh = significant("H", h_res, 4, true);
+    let h_rep = h_rep.filter(|_| nh > 0);
     let mut g = TwoViewGeometry {
         configuration: Configuration::Degenerate,
         num_putative: n_put,
@@ -417,6 +555,7 @@ pub fn estimate_two_view(
             opt.min_inliers
         ));
     }
+    g.warnings.extend(chance);
     g
 }
 
@@ -490,11 +629,82 @@ mod tests {
         assert!(
             matches!(
                 g.configuration,
-                Configuration::Degenerate | Configuration::Unrelated | Configuration::Uncalibrated
+                Configuration::Degenerate | Configuration::Unrelated
             ),
             "{:?}",
             g.configuration
         );
-        assert!(g.inliers.len() < 40, "{}", g.inliers.len());
+        assert!(g.inliers.is_empty(), "{}", g.inliers.len());
+    }
+
+    /// Random matches between unrelated images: some F always collects a few
+    /// percent of them; the a-contrario test must call that chance, at any seed,
+    /// while a real geometry with as few inliers among as many outliers passes.
+    #[test]
+    fn chance_consensus_is_no_geometry() {
+        let mut chance_seen = 0;
+        for seed in 0..6 {
+            let s = synth::two_view(
+                &mut synth::rng(100 + seed),
+                &synth::TwoViewOptions {
+                    num_points: 400,
+                    outlier_ratio: 1.0,
+                    ..Default::default()
+                },
+            );
+            let m: Vec<[u32; 2]> = (0..400).map(|i| [i, i]).collect();
+            let g = estimate_two_view(&s.x1, &s.x2, &m, None, None, &TwoViewOptions::default());
+            assert!(
+                g.inliers.is_empty(),
+                "seed {seed}: {:?} {}",
+                g.configuration,
+                g.inliers.len()
+            );
+            chance_seen += g
+                .warnings
+                .iter()
+                .any(|w| w.contains("as many as chance gives")) as usize;
+        }
+        // The consensus reached the inlier count on some seeds, and was refused.
+        assert!(chance_seen > 0);
+        // Real geometries with few inliers among many wrong matches still pass:
+        // E with a quarter of 400 matches right, F with 40 % of 100 (0.5 px noise).
+        for (n, outliers, calibrated) in [(400, 0.75, true), (100, 0.6, false)] {
+            let s = synth::two_view(
+                &mut synth::rng(7),
+                &synth::TwoViewOptions {
+                    num_points: n,
+                    noise_px: 0.5,
+                    outlier_ratio: outliers,
+                    ..Default::default()
+                },
+            );
+            let truth = s.is_inlier.iter().filter(|&&t| t).count();
+            let m: Vec<[u32; 2]> = (0..n as u32).map(|i| [i, i]).collect();
+            let cams = calibrated.then_some((&s.camera1, &s.camera2));
+            let g = estimate_two_view(&s.x1, &s.x2, &m, None, cams, &TwoViewOptions::default());
+            let expected = if calibrated {
+                Configuration::Calibrated
+            } else {
+                Configuration::Uncalibrated
+            };
+            assert_eq!(g.configuration, expected, "{truth}: {:?}", g.warnings);
+            assert!(
+                g.inliers.len() + 2 >= truth,
+                "{} of {truth}",
+                g.inliers.len()
+            );
+        }
+    }
+
+    #[test]
+    fn number_of_false_alarms() {
+        // Fewer inliers, or likelier chance fits, mean more false alarms.
+        assert!(log10_nfa(100, 20, 7, 0.02) > log10_nfa(100, 30, 7, 0.02));
+        assert!(log10_nfa(100, 20, 7, 0.05) > log10_nfa(100, 20, 7, 0.02));
+        // (n - s) C(n, k) C(k, s) p^(k - s) by hand: n 10, k 9, s 7, p 0.1:
+        // 3 * 10 * 36 * 0.01 = 10.8.
+        assert!((log10_nfa(10, 9, 7, 0.1) - 10.8f64.log10()).abs() < 1e-12);
+        assert_eq!(log10_nfa(10, 7, 7, 0.1), f64::INFINITY);
     }
 }

@@ -43,7 +43,7 @@ pub fn umeyama(
     if !(var_s > 0.0 && var_s.is_finite()) {
         return None;
     }
-    let svd = cov.svd(true, true);
+    let svd = crate::linalg::svd3(&cov, true, true)?;
     let (u, vt) = (svd.u?, svd.v_t?);
     let sv = svd.singular_values;
     // Rank < 2 means collinear points: the rotation about the line is free.

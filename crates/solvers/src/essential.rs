@@ -206,7 +206,9 @@ pub fn essential_five_point(x1: &[Vector2<f64>], x2: &[Vector2<f64>]) -> Vec<Mat
     if !m.iter().all(|v| v.is_finite()) {
         return vec![];
     }
-    let eigenvalues = m.complex_eigenvalues();
+    let Some(eigenvalues) = crate::linalg::complex_eigenvalues(&m) else {
+        return vec![];
+    };
     let scale = m.norm();
     let mut out = Vec::with_capacity(10);
     for lambda in eigenvalues.iter() {
@@ -317,7 +319,7 @@ fn eigenvector_by_inverse_iteration(
 
 /// The four `(R, t)` candidates of an essential matrix (H&Z result 9.19), `|t| = 1`.
 pub fn decompose_essential(e: &Matrix3<f64>) -> Option<[RelativePose; 4]> {
-    let svd = e.svd(true, true);
+    let svd = crate::linalg::svd3(e, true, true)?;
     let (mut u, mut vt) = (svd.u?, svd.v_t?);
     if u.determinant() < 0.0 {
         u = -u;

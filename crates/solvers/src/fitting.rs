@@ -46,7 +46,7 @@ pub fn fit_line_2d(points: &[Vector2<f64>]) -> Option<Line2> {
         let d = p - c;
         s += d * d.transpose();
     }
-    let (v, l) = sorted_symmetric_eigen(&s);
+    let (v, l) = sorted_symmetric_eigen(&s)?;
     if !(l[1] > 0.0 && l[1].is_finite()) {
         return None;
     }
@@ -118,6 +118,6 @@ fn scatter(points: &[Vector3<f64>], min: usize) -> Option<Scatter> {
         let d = p - c;
         s += d * d.transpose();
     }
-    let (v, l) = sorted_symmetric_eigen(&s);
+    let (v, l) = sorted_symmetric_eigen(&s)?;
     Some((c, v, l, n))
 }

@@ -81,14 +81,14 @@ pub fn fundamental_eight_point(x1: &[Vector2<f64>], x2: &[Vector2<f64>]) -> Opti
         mat_from_vec(&q.column(8).into_owned())
     } else {
         let ata = epipolar_normal_matrix(x1, x2, &t1, &t2);
-        let (vecs, vals) = sorted_symmetric_eigen(&ata);
+        let (vecs, vals) = sorted_symmetric_eigen(&ata)?;
         // A second (near-)zero eigenvalue means the points do not determine F.
         if vals[1] <= 1e-12 * vals[8] {
             return None;
         }
         mat_from_vec(&vecs.column(0).into_owned())
     };
-    let svd = f.svd(true, true);
+    let svd = crate::linalg::svd3(&f, true, true)?;
     let (u, vt) = (svd.u?, svd.v_t?);
     let mut s = svd.singular_values;
     s[2] = 0.0;

@@ -44,7 +44,7 @@ pub fn homography_dlt(x1: &[Vector2<f64>], x2: &[Vector2<f64>]) -> Option<Matrix
             ata.syger(1.0, &r2, &r2, 1.0);
         }
         ata.fill_upper_triangle_with_lower_triangle();
-        let (vecs, vals) = sorted_symmetric_eigen(&ata);
+        let (vecs, vals) = sorted_symmetric_eigen(&ata)?;
         if vals[1] <= 1e-12 * vals[8] {
             return None;
         }
@@ -94,7 +94,9 @@ pub struct HomographyPose {
 /// `(R, t, n)` candidates (Ma et al. §5.3.3); a pure rotation gives one with `t = 0`.
 /// The sign of `Hn` must make `x2^T Hn x1 > 0` (see [`pose_from_homography`]).
 pub fn decompose_homography(hn: &Matrix3<f64>) -> Vec<HomographyPose> {
-    let svd = hn.svd(false, false);
+    let Some(svd) = crate::linalg::svd3(hn, false, false) else {
+        return vec![];
+    };
     let s2 = {
         let mut s = svd.singular_values;
         s.as_mut_slice().sort_by(|a, b| b.total_cmp(a));
@@ -109,7 +111,9 @@ pub fn decompose_homography(hn: &Matrix3<f64>) -> Vec<HomographyPose> {
     } else {
         hn / s2
     };
-    let (v, l) = sorted_symmetric_eigen(&(h.transpose() * h));
+    let Some((v, l)) = sorted_symmetric_eigen(&(h.transpose() * h)) else {
+        return vec![];
+    };
     // Descending: sigma1^2 >= 1 >= sigma3^2.
     let (v1, v2, v3) = (
         v.column(2).into_owned(),

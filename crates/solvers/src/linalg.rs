@@ -1,18 +1,71 @@
 //! Small linear-algebra helpers shared by the solvers.
 
 use nalgebra::allocator::Allocator;
-use nalgebra::{Const, DefaultAllocator, DimDiff, DimSub, Matrix3, SMatrix, SVector, Vector2, U1};
+use nalgebra::{
+    Complex, Const, DefaultAllocator, DimDiff, DimSub, Matrix3, SMatrix, SVector, Schur,
+    SymmetricEigen, Vector2, SVD, U1, U3,
+};
 
-/// Eigenvectors of a symmetric matrix sorted by increasing eigenvalue
-/// (columns of the returned matrix) and the sorted eigenvalues.
-pub fn sorted_symmetric_eigen<const N: usize>(
+/// Iteration cap of nalgebra's iterative decompositions. Its defaults (`svd()`,
+/// `symmetric_eigen()`, `complex_eigenvalues()`) iterate without a cap, and some
+/// inputs — any with a NaN, and rare finite ones (nalgebra issues #611, #764,
+/// #1291) — make them loop forever; with the cap they report failure instead.
+const MAX_ITERATIONS: usize = 2000;
+
+fn finite<const R: usize, const C: usize>(m: &SMatrix<f64, R, C>) -> bool {
+    m.iter().all(|v| v.is_finite())
+}
+
+/// SVD of a 3x3 matrix, `None` where it has non-finite entries or the iterations
+/// do not converge.
+pub fn svd3(m: &Matrix3<f64>, compute_u: bool, compute_v: bool) -> Option<SVD<f64, U3, U3>> {
+    if !finite(m) {
+        return None;
+    }
+    SVD::try_new(*m, compute_u, compute_v, f64::EPSILON, MAX_ITERATIONS)
+}
+
+/// Eigen-decomposition of a symmetric matrix, `None` where it has non-finite
+/// entries or the iterations do not converge.
+pub fn symmetric_eigen<const N: usize>(
     a: &SMatrix<f64, N, N>,
-) -> (SMatrix<f64, N, N>, SVector<f64, N>)
+) -> Option<SymmetricEigen<f64, Const<N>>>
 where
     Const<N>: DimSub<U1>,
     DefaultAllocator: Allocator<DimDiff<Const<N>, U1>>,
 {
-    let eig = a.symmetric_eigen();
+    if !finite(a) {
+        return None;
+    }
+    SymmetricEigen::<f64, Const<N>>::try_new(*a, f64::EPSILON, MAX_ITERATIONS)
+}
+
+/// All (complex) eigenvalues of a square matrix by the real Schur decomposition,
+/// `None` where it has non-finite entries or the iterations do not converge.
+pub fn complex_eigenvalues<const N: usize>(
+    a: &SMatrix<f64, N, N>,
+) -> Option<SVector<Complex<f64>, N>>
+where
+    Const<N>: DimSub<U1>,
+    DefaultAllocator: Allocator<DimDiff<Const<N>, U1>> + Allocator<Const<N>, DimDiff<Const<N>, U1>>,
+{
+    if !finite(a) || a.iter().all(|&v| v == 0.0) {
+        return None;
+    }
+    Some(Schur::<f64, Const<N>>::try_new(*a, f64::EPSILON, MAX_ITERATIONS)?.complex_eigenvalues())
+}
+
+/// Eigenvectors of a symmetric matrix sorted by increasing eigenvalue
+/// (columns of the returned matrix) and the sorted eigenvalues; `None` as
+/// [`symmetric_eigen`] says.
+pub fn sorted_symmetric_eigen<const N: usize>(
+    a: &SMatrix<f64, N, N>,
+) -> Option<(SMatrix<f64, N, N>, SVector<f64, N>)>
+where
+    Const<N>: DimSub<U1>,
+    DefaultAllocator: Allocator<DimDiff<Const<N>, U1>>,
+{
+    let eig = symmetric_eigen(a)?;
     let mut order: [usize; N] = std::array::from_fn(|i| i);
     order.sort_by(|&i, &j| eig.eigenvalues[i].total_cmp(&eig.eigenvalues[j]));
     let mut vecs = *a;
@@ -21,7 +74,7 @@ where
         vecs.set_column(k, &eig.eigenvectors.column(i));
         vals[k] = eig.eigenvalues[i];
     }
-    (vecs, vals)
+    Some((vecs, vals))
 }
 
 /// Hartley's isotropic normalisation (H&Z alg. 4.2): the similarity `T` that
@@ -60,7 +113,7 @@ pub fn transform2(t: &Matrix3<f64>, p: &Vector2<f64>) -> Vector2<f64> {
 
 /// The rotation nearest to `m` in the Frobenius norm (orthogonal Procrustes).
 pub fn nearest_rotation(m: &Matrix3<f64>) -> Option<Matrix3<f64>> {
-    let svd = m.svd(true, true);
+    let svd = svd3(m, true, true)?;
     let (u, vt) = (svd.u?, svd.v_t?);
     let mut d = Matrix3::identity();
     if (u * vt).determinant() < 0.0 {
@@ -122,3 +175,43 @@ macro_rules! null_space_fn {
 
 null_space_fn!(null_space9, 9);
 null_space_fn!(null_space12, 12);
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Inputs on which nalgebra's uncapped decompositions never return: they must
+    /// come back (with `None` or an answer) here.
+    #[test]
+    fn decompositions_terminate_on_hard_inputs() {
+        // The companion matrix of x^11 - 1.7748... (nalgebra issue #611).
+        let mut c = SMatrix::<f64, 11, 11>::zeros();
+        c[(0, 10)] = 1.7748092111017977;
+        for k in 1..11 {
+            c[(k, k - 1)] = 1.0;
+        }
+        if let Some(ev) = complex_eigenvalues(&c) {
+            let r = 1.7748092111017977f64.powf(1.0 / 11.0);
+            for l in ev.iter() {
+                assert!((l.norm() - r).abs() < 1e-6, "{l}");
+            }
+        }
+        // All zeros (#1291) and non-finite entries.
+        assert!(complex_eigenvalues(&SMatrix::<f64, 10, 10>::zeros()).is_none());
+        let mut nan = Matrix3::identity();
+        nan[(1, 2)] = f64::NAN;
+        assert!(complex_eigenvalues(&nan).is_none());
+        assert!(svd3(&nan, true, true).is_none());
+        assert!(symmetric_eigen(&nan).is_none());
+        assert!(sorted_symmetric_eigen(&Matrix3::from_element(f64::INFINITY)).is_none());
+        assert!(nearest_rotation(&nan).is_none());
+        // Ordinary inputs still decompose.
+        let m = Matrix3::new(2.0, 1.0, 0.0, 1.0, 3.0, 1.0, 0.0, 1.0, 4.0);
+        let (_, vals) = sorted_symmetric_eigen(&m).unwrap();
+        assert!((vals.sum() - 9.0).abs() < 1e-12 && vals[0] < vals[1] && vals[1] < vals[2]);
+        let s = svd3(&m, true, true).unwrap();
+        assert!((s.singular_values.product() - m.determinant()).abs() < 1e-9);
+        let ev = complex_eigenvalues(&m).unwrap();
+        assert!((ev.iter().map(|l| l.re).sum::<f64>() - 9.0).abs() < 1e-9);
+    }
+}

@@ -212,7 +212,7 @@ pub fn dlt_resection(points: &[Vector3<f64>], image: &[Vector2<f64>]) -> Option<
         ata.syger(1.0, &r2, &r2, 1.0);
     }
     ata.fill_upper_triangle_with_lower_triangle();
-    let (vecs, vals) = sorted_symmetric_eigen(&ata);
+    let (vecs, vals) = sorted_symmetric_eigen(&ata)?;
     if vals[1] <= 1e-12 * vals[11] {
         return None;
     }
@@ -236,7 +236,7 @@ pub fn pose_from_projection(p: &Matrix3x4<f64>, k: &Matrix3<f64>) -> Option<Rigi
         m = -m;
     }
     let a = m.fixed_view::<3, 3>(0, 0).into_owned();
-    let scale = a.svd(false, false).singular_values.sum() / 3.0;
+    let scale = crate::linalg::svd3(&a, false, false)?.singular_values.sum() / 3.0;
     if !(scale > 0.0 && scale.is_finite()) {
         return None;
     }

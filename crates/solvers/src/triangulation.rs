@@ -27,7 +27,7 @@ pub fn triangulate_dlt(
         ata.syger(1.0, &b, &b, 1.0);
     }
     ata.fill_upper_triangle_with_lower_triangle();
-    let (vecs, vals) = sorted_symmetric_eigen(&ata);
+    let (vecs, vals) = sorted_symmetric_eigen(&ata)?;
     if vals[1] <= 1e-14 * vals[3] {
         return None;
     }
