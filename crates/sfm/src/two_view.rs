@@ -116,6 +116,14 @@ impl TwoViewGeometry {
     }
 }
 
+/// `ln C(a, b)` by a sum of logarithms.
+fn ln_choose(a: usize, b: usize) -> f64 {
+    let b = b.min(a - b);
+    (0..b)
+        .map(|i| ((a - i) as f64).ln() - ((i + 1) as f64).ln())
+        .sum()
+}
+
 /// `log10` of the number of false alarms of a consensus (Moisan & Stival, "A
 /// probabilistic criterion to detect rigid point matches between two images",
 /// IJCV 2004): `(n - s) C(n, k) C(k, s) p^(k - s)` for `k` inliers among `n`
@@ -152,9 +160,23 @@ fn best_log10_nfa(
     probability: impl Fn(f64) -> f64,
 ) -> f64 {
     residuals.sort_by(f64::total_cmp);
+    let k_max = residuals.len().min(n);
+    if k_max <= s || n <= s {
+        return f64::INFINITY;
+    }
+    // ln C(n, k) and ln C(k, s), updated as k grows: linear in the inliers.
+    let mut ln_nk = ln_choose(n, s + 1);
+    let mut ln_ks = ((s + 1) as f64).ln(); // C(s + 1, s)
+    let ln_tests = ((n - s) as f64).ln();
     let mut best = f64::INFINITY;
-    for (k, &r) in residuals.iter().enumerate().skip(s) {
-        best = best.min(log10_nfa(n, k + 1, s, probability(r.max(0.5))));
+    for k in s + 1..=k_max {
+        if k > s + 1 {
+            ln_nk += ((n - k + 1) as f64).ln() - (k as f64).ln();
+            ln_ks += (k as f64).ln() - ((k - s) as f64).ln();
+        }
+        let p = probability(residuals[k - 1].max(0.5)).clamp(1e-300, 1.0);
+        let ln = ln_tests + ln_nk + ln_ks + (k - s) as f64 * p.ln();
+        best = best.min(ln / std::f64::consts::LN_10);
     }
     best
 }
@@ -706,5 +728,13 @@ mod tests {
         // 3 * 10 * 36 * 0.01 = 10.8.
         assert!((log10_nfa(10, 9, 7, 0.1) - 10.8f64.log10()).abs() < 1e-12);
         assert_eq!(log10_nfa(10, 7, 7, 0.1), f64::INFINITY);
+        // The adaptive search updates the same quantity incrementally.
+        let residuals: Vec<f64> = (0..200).map(|i| 0.5 + 0.02 * i as f64).collect();
+        let p = |r: f64| 0.004 * r;
+        let direct = (8..=200)
+            .map(|k| log10_nfa(500, k, 7, p(residuals[k - 1])))
+            .fold(f64::INFINITY, f64::min);
+        let fast = best_log10_nfa(residuals.iter().rev().copied().collect(), 500, 7, p);
+        assert!((direct - fast).abs() < 1e-9, "{direct} vs {fast}");
     }
 }
