@@ -80,6 +80,23 @@ impl Features {
     pub fn descriptor(&self, i: usize) -> &[u8] {
         &self.descriptors[i * DESCRIPTOR_SIZE..(i + 1) * DESCRIPTOR_SIZE]
     }
+
+    /// Descriptors without image positions (rows of [`DESCRIPTOR_SIZE`] bytes; the
+    /// keypoints sit at the origin): visual words, or a sample of descriptors, for
+    /// the nearest-neighbour search.
+    pub fn from_descriptors(descriptors: Vec<u8>) -> Self {
+        let origin = Keypoint {
+            x: 0.0,
+            y: 0.0,
+            scale: 1.0,
+            orientation: 0.0,
+            response: 0.0,
+        };
+        Self {
+            keypoints: vec![origin; descriptors.len() / DESCRIPTOR_SIZE],
+            descriptors,
+        }
+    }
 }
 
 const SIGMA0: f32 = 1.6;

@@ -282,23 +282,9 @@ pub fn guided_matches(
 #[cfg(test)]
 pub(crate) mod tests {
     use super::*;
-    use parallax_features::Keypoint;
 
     pub(crate) fn features(desc: Vec<[u8; 128]>) -> Features {
-        let n = desc.len();
-        Features {
-            keypoints: vec![
-                Keypoint {
-                    x: 0.0,
-                    y: 0.0,
-                    scale: 1.0,
-                    orientation: 0.0,
-                    response: 1.0
-                };
-                n
-            ],
-            descriptors: desc.into_iter().flatten().collect(),
-        }
+        Features::from_descriptors(desc.into_iter().flatten().collect())
     }
 
     #[test]

@@ -7,7 +7,7 @@
 //! Nearest words are found by the same exact search as descriptor matching.
 
 use crate::descriptor::{match_descriptors, MatchOptions};
-use parallax_features::{Features, Keypoint, DESCRIPTOR_SIZE};
+use parallax_features::{Features, DESCRIPTOR_SIZE};
 use rand::seq::SliceRandom;
 use rand::SeedableRng;
 use rayon::prelude::*;
@@ -60,23 +60,6 @@ pub fn sample_descriptors(f: &Features, count: usize) -> Vec<u8> {
     out
 }
 
-fn as_features(descriptors: Vec<u8>) -> Features {
-    let n = descriptors.len() / DESCRIPTOR_SIZE;
-    Features {
-        keypoints: vec![
-            Keypoint {
-                x: 0.0,
-                y: 0.0,
-                scale: 1.0,
-                orientation: 0.0,
-                response: 0.0,
-            };
-            n
-        ],
-        descriptors,
-    }
-}
-
 /// The nearest of `words` (by cosine similarity) of every descriptor of `f`.
 fn nearest_words(f: &Features, words: &Features) -> Vec<u32> {
     let opt = MatchOptions {
@@ -100,12 +83,12 @@ impl Vocabulary {
     /// samples drawn with `opt.seed`. Deterministic at any thread count. Fewer
     /// samples than words give one word per sample.
     pub fn train(descriptors: &[u8], opt: &RetrievalOptions) -> Self {
-        let samples = as_features(descriptors.to_vec());
+        let samples = Features::from_descriptors(descriptors.to_vec());
         let n = samples.len();
         let mut order: Vec<usize> = (0..n).collect();
         order.shuffle(&mut rand_chacha::ChaCha8Rng::seed_from_u64(opt.seed));
         let k = opt.words.min(n).max(1);
-        let mut words = as_features(
+        let mut words = Features::from_descriptors(
             order[..k.min(n)]
                 .iter()
                 .flat_map(|&i| samples.descriptor(i).to_vec())
@@ -280,7 +263,7 @@ mod tests {
                 d.push((v as i32 + rng.random_range(-12..=12)).clamp(0, 255) as u8);
             }
         }
-        as_features(d)
+        Features::from_descriptors(d)
     }
 
     #[test]
@@ -340,7 +323,7 @@ mod tests {
         let d: Vec<u8> = (0..3 * DESCRIPTOR_SIZE).map(|k| (k % 251) as u8).collect();
         let v = Vocabulary::train(&d, &opt);
         assert_eq!(v.len(), 3);
-        let empty = as_features(vec![]);
+        let empty = Features::from_descriptors(vec![]);
         assert_eq!(v.histogram(&empty), vec![0, 0, 0]);
         let index = RetrievalIndex::new(&[vec![0, 0, 0], vec![1, 0, 0]]);
         assert_eq!(index.similarity(0, 1), 0.0);
