@@ -40,7 +40,8 @@ pub struct Candidates {
     pub lists: Vec<[(u32, f32); NUM_CANDIDATES]>,
 }
 
-fn to_unit_f32(f: &Features) -> Vec<f32> {
+/// The descriptors of `f` scaled to unit length, row by row.
+pub(crate) fn to_unit_f32(f: &Features) -> Vec<f32> {
     let mut out = vec![0f32; f.len() * DESCRIPTOR_SIZE];
     out.par_chunks_mut(DESCRIPTOR_SIZE)
         .enumerate()

@@ -98,24 +98,12 @@ impl Vocabulary {
             return Self { words };
         }
         // Unit-length samples, summed per word in sample order (deterministic).
-        let unit: Vec<[f32; DESCRIPTOR_SIZE]> = (0..n)
-            .into_par_iter()
-            .map(|i| {
-                let d = samples.descriptor(i);
-                let norm = d
-                    .iter()
-                    .map(|&v| (v as f32) * (v as f32))
-                    .sum::<f32>()
-                    .sqrt()
-                    .max(1e-12);
-                std::array::from_fn(|t| d[t] as f32 / norm)
-            })
-            .collect();
+        let unit = crate::descriptor::to_unit_f32(&samples);
         for _ in 0..opt.iterations {
             let assigned = nearest_words(&samples, &words);
             let mut sums = vec![[0f32; DESCRIPTOR_SIZE]; k];
             let mut counts = vec![0usize; k];
-            for (u, &w) in unit.iter().zip(&assigned) {
+            for (u, &w) in unit.chunks_exact(DESCRIPTOR_SIZE).zip(&assigned) {
                 if w == u32::MAX {
                     continue;
                 }
