@@ -82,21 +82,23 @@ impl Vocabulary {
     /// `descriptors` (rows of [`DESCRIPTOR_SIZE`] bytes), started from distinct
     /// samples drawn with `opt.seed`. Deterministic at any thread count. Fewer
     /// samples than words give one word per sample.
-    pub fn train(descriptors: &[u8], opt: &RetrievalOptions) -> Self {
-        let samples = Features::from_descriptors(descriptors.to_vec());
+    pub fn train(descriptors: Vec<u8>, opt: &RetrievalOptions) -> Self {
+        let samples = Features::from_descriptors(descriptors);
         let n = samples.len();
+        if n == 0 {
+            return Self {
+                words: Features::default(),
+            };
+        }
         let mut order: Vec<usize> = (0..n).collect();
         order.shuffle(&mut rand_chacha::ChaCha8Rng::seed_from_u64(opt.seed));
-        let k = opt.words.min(n).max(1);
+        let k = opt.words.clamp(1, n);
         let mut words = Features::from_descriptors(
-            order[..k.min(n)]
+            order[..k]
                 .iter()
-                .flat_map(|&i| samples.descriptor(i).to_vec())
+                .flat_map(|&i| samples.descriptor(i).iter().copied())
                 .collect(),
         );
-        if n == 0 {
-            return Self { words };
-        }
         // Unit-length samples, summed per word in sample order (deterministic).
         let unit = crate::descriptor::to_unit_f32(&samples);
         for _ in 0..opt.iterations {
@@ -279,7 +281,7 @@ mod tests {
             .iter()
             .flat_map(|(_, f)| sample_descriptors(f, per))
             .collect();
-        let vocab = Vocabulary::train(&training, &opt);
+        let vocab = Vocabulary::train(training.clone(), &opt);
         assert_eq!(vocab.len(), 256);
         let index = RetrievalIndex::new(
             &images
@@ -297,7 +299,7 @@ mod tests {
         let other = index.similarity(0, 1);
         assert!(same > 2.0 * other, "{same} vs {other}");
         // Deterministic.
-        let again = Vocabulary::train(&training, &opt);
+        let again = Vocabulary::train(training, &opt);
         assert_eq!(again.words.descriptors, vocab.words.descriptors);
     }
 
@@ -309,7 +311,7 @@ mod tests {
         };
         // Fewer samples than words: one word per sample.
         let d: Vec<u8> = (0..3 * DESCRIPTOR_SIZE).map(|k| (k % 251) as u8).collect();
-        let v = Vocabulary::train(&d, &opt);
+        let v = Vocabulary::train(d, &opt);
         assert_eq!(v.len(), 3);
         let empty = Features::from_descriptors(vec![]);
         assert_eq!(v.histogram(&empty), vec![0, 0, 0]);

@@ -281,25 +281,17 @@ fn select_pairs(
     choice: &[PairChoice],
 ) -> Result<Vec<(usize, usize)>> {
     let n = images.len();
+    // Each image with the next `overlap` (all of them: every pair).
+    let following = |overlap: usize| {
+        (0..n).flat_map(move |i| (i + 1..(i + 1 + overlap).min(n)).map(move |j| (i, j)))
+    };
     let mut out = Vec::new();
     for c in choice {
         match *c {
-            PairChoice::Exhaustive => {
-                for i in 0..n {
-                    out.extend((i + 1..n).map(|j| (i, j)));
-                }
-            }
-            PairChoice::Sequential(overlap) => {
-                for i in 0..n {
-                    out.extend((i + 1..(i + 1 + overlap).min(n)).map(|j| (i, j)));
-                }
-            }
-            PairChoice::Retrieval(neighbours) if neighbours + 1 >= n => {
-                // Every image is among every other's nearest: all pairs.
-                for i in 0..n {
-                    out.extend((i + 1..n).map(|j| (i, j)));
-                }
-            }
+            PairChoice::Exhaustive => out.extend(following(n)),
+            PairChoice::Sequential(overlap) => out.extend(following(overlap)),
+            // Every image is among every other's nearest: all pairs.
+            PairChoice::Retrieval(neighbours) if neighbours + 1 >= n => out.extend(following(n)),
             PairChoice::Retrieval(neighbours) => {
                 out.extend(retrieval_pairs(db, images, neighbours)?);
             }
@@ -327,6 +319,8 @@ fn retrieval_pairs(
     let t = std::time::Instant::now();
     let pb = bar(2 * images.len() as u64, "indexing");
     let per = opt.samples_per_image(images.len());
+    // Each image's features are read twice (for the sample, then for its words)
+    // rather than held: about 1 MB per image.
     let samples = images
         .par_iter()
         .map(|im| {
@@ -335,7 +329,7 @@ fn retrieval_pairs(
             Ok(sample_descriptors(&f, per))
         })
         .collect::<Result<Vec<_>>>()?;
-    let vocab = Vocabulary::train(&samples.concat(), &opt);
+    let vocab = Vocabulary::train(samples.concat(), &opt);
     let histograms = images
         .par_iter()
         .map(|im| {

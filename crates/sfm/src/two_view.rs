@@ -134,13 +134,6 @@ pub fn log10_nfa(n: usize, k: usize, s: usize, p: f64) -> f64 {
     if k <= s || n <= s {
         return f64::INFINITY;
     }
-    // ln C(a, b) by sums of logarithms (exact enough; n is at most a few 10^4).
-    let ln_choose = |a: usize, b: usize| -> f64 {
-        let b = b.min(a - b);
-        (0..b)
-            .map(|i| ((a - i) as f64).ln() - ((i + 1) as f64).ln())
-            .sum()
-    };
     let ln = ((n - s) as f64).ln()
         + ln_choose(n, k)
         + ln_choose(k, s)

@@ -203,9 +203,7 @@ pub fn essential_five_point(x1: &[Vector2<f64>], x2: &[Vector2<f64>]) -> Vec<Mat
     m[(7, 1)] = 1.0;
     m[(8, 2)] = 1.0;
     m[(9, 6)] = 1.0;
-    if !m.iter().all(|v| v.is_finite()) {
-        return vec![];
-    }
+    // None for a non-finite action matrix too.
     let Some(eigenvalues) = crate::linalg::complex_eigenvalues(&m) else {
         return vec![];
     };
