@@ -12,9 +12,9 @@ Prints wall times per stage, their ratio, and both systems' registration, mean
 camera-centre and rotation errors, mean reprojection error and (uncalibrated) the focal
 and principal-point errors.
 
-Usage: bench/.venv/bin/python bench/reconstruct_vs_colmap.py ../shared/data/strecha/fountain-P11 [--threads 2] [--uncalibrated] [--repeat 2]
+Usage: bench/.venv/bin/python bench/reconstruct_vs_colmap.py ../shared/data/strecha/fountain-P11 [--threads 2] [--uncalibrated] [--repeat 2] [--keep DIR]
 """
-import argparse, json, os, subprocess, sys, tempfile, time
+import argparse, json, os, shutil, subprocess, sys, tempfile, time
 import pycolmap
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -88,6 +88,7 @@ def main():
     ap.add_argument("--uncalibrated", action="store_true", help="no intrinsics given to either system")
     ap.add_argument("--repeat", type=int, default=1,
                     help="runs of each system, alternating; the fastest of each is reported (this VM's speed varies)")
+    ap.add_argument("--keep", metavar="DIR", help="keep each run's output folder under DIR (for inspection)")
     a = ap.parse_args()
     ds = os.path.abspath(a.dataset)
     k = [float(v) for v in open(os.path.join(ds, "K.txt")).read().split()]
@@ -103,6 +104,10 @@ def main():
                     runs[name].append(run_parallax(ds, tmp, a, cam))
                 else:
                     runs[name].append(run_colmap(ds, tmp, a, fx, fy, cx, cy))
+                if a.keep:
+                    dst = os.path.join(a.keep, f"{name.lower()}-{rep}")
+                    shutil.rmtree(dst, ignore_errors=True)
+                    shutil.copytree(tmp, dst)
     setting = "no intrinsics given" if a.uncalibrated else "known intrinsics"
     print(f"# {a.dataset}, {a.threads} threads, {setting}; COLMAP {pycolmap.__version__} CPU; "
           f"fastest of {a.repeat} alternating run(s) each")

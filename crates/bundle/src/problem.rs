@@ -3,6 +3,7 @@
 
 use nalgebra::{Vector2, Vector3};
 use parallax_geometry::{Camera, Rigid3};
+use rayon::prelude::*;
 
 /// A robust loss `rho(s)` of the squared residual norm `s`.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -34,6 +35,22 @@ impl Loss {
                 let a2 = a * a;
                 (a2 * (s / a2).ln_1p(), 1.0 / (1.0 + s / a2))
             }
+        }
+    }
+
+    /// `rho'(s)` alone: the weight of iteratively reweighted least squares (no
+    /// logarithm to take where the cost is not needed).
+    pub fn weight(&self, s: f64) -> f64 {
+        match *self {
+            Loss::Trivial => 1.0,
+            Loss::Huber(a) => {
+                if s <= a * a {
+                    1.0
+                } else {
+                    a / s.sqrt()
+                }
+            }
+            Loss::Cauchy(a) => 1.0 / (1.0 + s / (a * a)),
         }
     }
 
@@ -112,17 +129,31 @@ impl ParameterPrior {
 
 impl BundleProblem {
     /// `1/2 sum rho(|r|^2)` and the plain RMSE (pixels) at the current parameters.
+    /// Summed in parallel over fixed chunks of observations, added in order: the
+    /// same bits at any thread count.
     pub fn cost(&self) -> (f64, f64) {
-        let mut cost = 0.0;
-        let mut sse = 0.0;
-        for o in &self.observations {
-            let cam = &self.cameras[self.image_camera[o.image]];
-            let xc = self.poses[o.image].transform_point(&self.points[o.point]);
-            let s = match cam.project_with_jacobians_any_depth(&xc) {
-                Some(p) => (p.pixel - o.pixel).norm_squared(),
-                None => 1e12,
-            };
-            cost += 0.5 * self.loss.evaluate(s * o.weight * o.weight).0;
+        const CHUNK: usize = 2048;
+        let sums: Vec<(f64, f64)> = self
+            .observations
+            .par_chunks(CHUNK)
+            .map(|chunk| {
+                let (mut cost, mut sse) = (0.0, 0.0);
+                for o in chunk {
+                    let cam = &self.cameras[self.image_camera[o.image]];
+                    let xc = self.poses[o.image].transform_point(&self.points[o.point]);
+                    let s = match cam.project_any_depth(&xc) {
+                        Some(px) => (px - o.pixel).norm_squared(),
+                        None => 1e12,
+                    };
+                    cost += 0.5 * self.loss.evaluate(s * o.weight * o.weight).0;
+                    sse += s;
+                }
+                (cost, sse)
+            })
+            .collect();
+        let (mut cost, mut sse) = (0.0, 0.0);
+        for (c, s) in sums {
+            cost += c;
             sse += s;
         }
         for pr in &self.camera_priors {

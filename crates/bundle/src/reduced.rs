@@ -170,14 +170,14 @@ impl BlockPattern {
     /// triangle is written.
     #[inline(always)]
     #[allow(clippy::too_many_arguments)]
-    fn add_block(
+    fn add_block<const K: usize>(
         &self,
         values: &mut [f64],
         oa: usize,
         ob: usize,
         wa: usize,
         wb: usize,
-        blk: &SMatrix<f64, MAXK, MAXK>,
+        blk: &SMatrix<f64, K, K>,
         scale: f64,
     ) {
         if oa == ob {
@@ -208,14 +208,14 @@ impl BlockPattern {
     /// whose [`prefix`](Self::prefix) is known.
     #[inline(always)]
     #[allow(clippy::too_many_arguments)]
-    fn add_block_at(
+    fn add_block_at<const K: usize>(
         &self,
         values: &mut [f64],
         prefix: usize,
         ob: usize,
         wa: usize,
         wb: usize,
-        blk: &SMatrix<f64, MAXK, MAXK>,
+        blk: &SMatrix<f64, K, K>,
         scale: f64,
     ) {
         for c in 0..wb {
@@ -375,13 +375,13 @@ impl ReducedMatrix {
     /// Adds `scale * blk[..wa, ..wb]` at block `(oa, ob)`, `oa >= ob`.
     #[inline(always)]
     #[allow(clippy::too_many_arguments)]
-    pub(crate) fn add_block(
+    pub(crate) fn add_block<const K: usize>(
         &mut self,
         oa: usize,
         ob: usize,
         wa: usize,
         wb: usize,
-        blk: &SMatrix<f64, MAXK, MAXK>,
+        blk: &SMatrix<f64, K, K>,
         scale: f64,
     ) {
         match self {
@@ -406,13 +406,13 @@ impl ReducedMatrix {
     /// Adds `scale * blk[..wa, ..wb]` at the off-diagonal block of column `ob`
     /// whose [`BlockPattern::prefix`] is `prefix` (sparse storage only).
     #[inline(always)]
-    pub(crate) fn add_block_at(
+    pub(crate) fn add_block_at<const K: usize>(
         &mut self,
         prefix: usize,
         ob: usize,
         wa: usize,
         wb: usize,
-        blk: &SMatrix<f64, MAXK, MAXK>,
+        blk: &SMatrix<f64, K, K>,
         scale: f64,
     ) {
         match self {

@@ -57,10 +57,10 @@ pub struct BundleSummary {
 /// Residual and Jacobians of one observation, already scaled by the robust loss
 /// (iteratively reweighted least squares).
 #[derive(Clone, Copy)]
-struct ObsJacobian {
+struct ObsJacobian<const K: usize> {
     r: Vector2<f64>,
     pose: SMatrix<f64, 2, 6>,
-    intr: SMatrix<f64, 2, MAXK>,
+    intr: SMatrix<f64, 2, K>,
     point: Matrix2x3<f64>,
     valid: bool,
 }
@@ -119,11 +119,17 @@ impl Layout {
     }
 }
 
-fn evaluate(p: &BundleProblem, o: &Observation, layout: &Layout) -> ObsJacobian {
+fn evaluate<const K: usize>(
+    p: &BundleProblem,
+    o: &Observation,
+    layout: &Layout,
+    rotations: &[Matrix3<f64>],
+) -> ObsJacobian<K> {
     let c = p.image_camera[o.image];
     let cam = &p.cameras[c];
     let pose = &p.poses[o.image];
-    let rx = pose.rotation * p.points[o.point];
+    let rot = &rotations[o.image];
+    let rx = rot * p.points[o.point];
     let xc = rx + pose.translation;
     let mut j = ObsJacobian {
         r: Vector2::zeros(),
@@ -138,7 +144,7 @@ fn evaluate(p: &BundleProblem, o: &Observation, layout: &Layout) -> ObsJacobian 
     // Weighted residual; the loss's IRLS weight applies to it, the Jacobians carry
     // both factors.
     let r = (proj.pixel - o.pixel) * o.weight;
-    let (_, w) = p.loss.evaluate(r.norm_squared());
+    let w = p.loss.weight(r.norm_squared());
     j.r = r * w.sqrt();
     let sw = w.sqrt() * o.weight;
     // d xc / d(delta_w, delta_t) for R <- exp(delta_w) R, t <- t + delta_t.
@@ -147,7 +153,7 @@ fn evaluate(p: &BundleProblem, o: &Observation, layout: &Layout) -> ObsJacobian 
     dxc.fixed_view_mut::<3, 3>(0, 3)
         .copy_from(&Matrix3::identity());
     j.pose = proj.d_point * dxc * sw;
-    j.point = proj.d_point * pose.rotation.to_rotation_matrix().into_inner() * sw;
+    j.point = proj.d_point * rot * sw;
     for (k, &pi) in layout.intr_free[c].iter().enumerate() {
         j.intr.set_column(k, &(proj.d_params.column(pi) * sw));
     }
@@ -156,18 +162,18 @@ fn evaluate(p: &BundleProblem, o: &Observation, layout: &Layout) -> ObsJacobian 
 }
 
 /// The camera-side blocks an observation touches: (offset, width, Jacobian padded to
-/// MAXK columns); the pose block is absent for fixed poses, the intrinsics block when
+/// K columns); the pose block is absent for fixed poses, the intrinsics block when
 /// nothing of the camera is refined.
 #[inline]
-fn camera_blocks(
-    j: &ObsJacobian,
+fn camera_blocks<const K: usize>(
+    j: &ObsJacobian<K>,
     o: &Observation,
     p: &BundleProblem,
     layout: &Layout,
-) -> [(Option<usize>, usize, SMatrix<f64, 2, MAXK>); 2] {
+) -> [(Option<usize>, usize, SMatrix<f64, 2, K>); 2] {
     let c = p.image_camera[o.image];
     let k = layout.intr_free[c].len();
-    let mut pose = SMatrix::<f64, 2, MAXK>::zeros();
+    let mut pose = SMatrix::<f64, 2, K>::zeros();
     pose.fixed_view_mut::<2, 6>(0, 0).copy_from(&j.pose);
     [
         (layout.pose_offset[o.image], 6, pose),
@@ -185,6 +191,25 @@ fn camera_blocks(
 
 /// Solves a bundle adjustment problem in place.
 pub fn solve(p: &mut BundleProblem, opt: &BundleOptions) -> BundleSummary {
+    // Parameter blocks are padded to a fixed width in the inner products: 6 (a pose)
+    // unless some camera refines more intrinsics than that.
+    let widest = (0..p.cameras.len())
+        .map(|c| {
+            p.camera_free
+                .get(c)
+                .map_or(0, |f| f.iter().filter(|&&x| x).count())
+        })
+        .max()
+        .unwrap_or(0);
+    if widest <= 6 {
+        solve_blocks::<6>(p, opt)
+    } else {
+        solve_blocks::<MAXK>(p, opt)
+    }
+}
+
+/// [`solve`] with parameter blocks padded to `K` columns (`6 <= K <= MAXK`).
+fn solve_blocks<const K: usize>(p: &mut BundleProblem, opt: &BundleOptions) -> BundleSummary {
     let layout = Layout::new(p);
     let n = layout.size;
     let np = p.points.len();
@@ -199,7 +224,7 @@ pub fn solve(p: &mut BundleProblem, opt: &BundleOptions) -> BundleSummary {
     let mut iterations = 0;
     let mut accepted = 0;
     let mut termination = "maximum iterations";
-    let mut jac: Vec<ObsJacobian> = Vec::with_capacity(p.observations.len());
+    let mut jac: Vec<ObsJacobian<K>> = Vec::with_capacity(p.observations.len());
     let mut recompute = true;
     let mut point_blocks = PointBlocks::new(p, &layout, &obs_of_point);
     let mut pattern = None;
@@ -222,11 +247,11 @@ pub fn solve(p: &mut BundleProblem, opt: &BundleOptions) -> BundleSummary {
         max_iterations: opt.cg_max_iterations,
         tolerance: opt.cg_tolerance,
     };
-    // Multiply-adds of the Schur complement: 3 MAXK^2 per pair of a point's blocks.
+    // Multiply-adds of the Schur complement: 3 K^2 per pair of a point's blocks.
     let schur_work: usize = (0..np)
         .map(|j| {
             let k = point_blocks.blocks(j).len();
-            k * (k + 1) / 2 * 3 * MAXK * MAXK
+            k * (k + 1) / 2 * 3 * K * K
         })
         .sum();
     // Per-chunk sums of the parallel assembly, reused across iterations.
@@ -238,9 +263,11 @@ pub fn solve(p: &mut BundleProblem, opt: &BundleOptions) -> BundleSummary {
         iterations += 1;
         if recompute {
             jac.clear();
+            let rotations: Vec<Matrix3<f64>> =
+                p.poses.iter().map(|q| q.rotation_matrix()).collect();
             p.observations
                 .par_iter()
-                .map(|o| evaluate(p, o, &layout))
+                .map(|o| evaluate(p, o, &layout, &rotations))
                 .collect_into_vec(&mut jac);
             u.fill_zero();
             gc.iter_mut().for_each(|x| *x = 0.0);
@@ -338,7 +365,7 @@ pub fn solve(p: &mut BundleProblem, opt: &BundleOptions) -> BundleSummary {
             |range, s, rhs| {
                 // W blocks of a point, one per parameter block it touches, by offset:
                 // (offset, width, W (width x 3)).
-                let mut wblocks: Vec<(usize, usize, SMatrix<f64, MAXK, 3>)> = Vec::new();
+                let mut wblocks: Vec<(usize, usize, SMatrix<f64, K, 3>)> = Vec::new();
                 for jpt in range {
                     let Some(vi) = vinv[jpt] else { continue };
                     let mine = point_blocks.blocks(jpt);
@@ -359,14 +386,14 @@ pub fn solve(p: &mut BundleProblem, opt: &BundleOptions) -> BundleSummary {
                     }
                     let vg = vi * gp[jpt];
                     for (ia, (oa, wa, wma)) in wblocks.iter().enumerate() {
-                        let wv = wma * vi; // MAXK x 3
+                        let wv = wma * vi; // K x 3
                                            // The reduced right-hand side is -(g_c - W V^-1 g_p).
                         let t = wma * vg;
                         for a in 0..*wa {
                             rhs[oa + a] += t[a];
                         }
                         for (ib, (ob, wb, wmb)) in wblocks[..=ia].iter().enumerate() {
-                            let prod: SMatrix<f64, MAXK, MAXK> = wv * wmb.transpose();
+                            let prod: SMatrix<f64, K, K> = wv * wmb.transpose();
                             match point_blocks.pair_prefix(jpt, ia, ib) {
                                 Some(prefix) => s.add_block_at(prefix, *ob, *wa, *wb, &prod, -1.0),
                                 None => s.add_block(*oa, *ob, *wa, *wb, &prod, -1.0),
@@ -403,7 +430,7 @@ pub fn solve(p: &mut BundleProblem, opt: &BundleOptions) -> BundleSummary {
                     }
                     for (off, w, jblk) in camera_blocks(jk, o, p, &layout) {
                         let Some(off) = off else { continue };
-                        let mut d = SVector::<f64, MAXK>::zeros();
+                        let mut d = SVector::<f64, K>::zeros();
                         for a in 0..w {
                             d[a] = dc[off + a];
                         }
@@ -669,10 +696,10 @@ impl PointBlocks {
 
 /// The decrease `-(g^T d + |J d|^2 / 2)` of the undamped Gauss–Newton model for the
 /// step `(dc, dp)`, for steps that do not solve the damped system exactly.
-fn model_decrease(
+fn model_decrease<const K: usize>(
     p: &BundleProblem,
     layout: &Layout,
-    jac: &[ObsJacobian],
+    jac: &[ObsJacobian<K>],
     dc: &[f64],
     dp: &[Vector3<f64>],
     gc: &[f64],
@@ -686,7 +713,7 @@ fn model_decrease(
             let mut r = j.point * dp[o.point];
             for (off, w, jblk) in camera_blocks(j, o, p, layout) {
                 let Some(off) = off else { continue };
-                let mut d = SVector::<f64, MAXK>::zeros();
+                let mut d = SVector::<f64, K>::zeros();
                 for a in 0..w {
                     d[a] = dc[off + a];
                 }

@@ -407,6 +407,16 @@ impl Camera {
         Some(self.image_from_normalized(&Vector2::new(p.x / p.z, p.y / p.z)))
     }
 
+    /// As [`Camera::project`], but also for points behind the camera (as
+    /// [`Camera::project_with_jacobians_any_depth`], without the Jacobians); `None`
+    /// only at zero or non-finite depth.
+    pub fn project_any_depth(&self, p: &Vector3<f64>) -> Option<Vector2<f64>> {
+        if p.z == 0.0 || !p.z.is_finite() {
+            return None;
+        }
+        Some(self.image_from_normalized(&Vector2::new(p.x / p.z, p.y / p.z)))
+    }
+
     /// Distorts a normalised point and maps it to pixels.
     pub fn image_from_normalized(&self, uv: &Vector2<f64>) -> Vector2<f64> {
         let d = self.distort(uv.x, uv.y).p;

@@ -4,6 +4,7 @@
 use crate::extract::{
     available_memory, extract_file, extraction_peak_bytes, positions, ExtractOptions, MemoryGate,
 };
+use crate::FirstOctave;
 use anyhow::{bail, Context, Result};
 use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
@@ -27,6 +28,11 @@ pub struct FeaturesArgs {
     pub max_image_size: usize,
     #[arg(long, default_value_t = 8192)]
     pub max_features: usize,
+    /// SIFT's first octave: `auto` (the default: -1, the image upsampled by 2, for
+    /// images up to 2000 px on the long side, else 0), or an octave from -1 (finer,
+    /// more features, 4x the work) to 3 (coarser).
+    #[arg(long, default_value = "auto", value_parser = crate::parse_first_octave)]
+    pub first_octave: FirstOctave,
 }
 
 #[derive(Args)]
@@ -81,6 +87,7 @@ pub fn features(a: FeaturesArgs) -> Result<()> {
         max_image_size: a.max_image_size,
         sift: parallax_features::SiftOptions {
             max_features: a.max_features.max(1),
+            first_octave: a.first_octave.0,
             ..Default::default()
         },
     };

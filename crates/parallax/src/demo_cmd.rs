@@ -52,6 +52,7 @@ pub fn run(a: DemoArgs) -> Result<()> {
         single_camera: true,
         max_image_size: 0,
         max_features: 8192,
+        first_octave: crate::FirstOctave(None),
         threads: None,
         seed: 0,
         pairs: "auto".to_string(),

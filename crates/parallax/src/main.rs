@@ -57,6 +57,21 @@ enum Command {
     Demo(demo_cmd::DemoArgs),
 }
 
+/// `--first-octave`: `auto` (`None`, SIFT's own rule) or an octave index.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct FirstOctave(pub Option<i32>);
+
+/// Parses a `--first-octave` value: `auto` or an integer from -1 to 3.
+pub fn parse_first_octave(s: &str) -> Result<FirstOctave, String> {
+    if s.eq_ignore_ascii_case("auto") {
+        return Ok(FirstOctave(None));
+    }
+    match s.parse::<i32>() {
+        Ok(o) if (-1..=3).contains(&o) => Ok(FirstOctave(Some(o))),
+        _ => Err(format!("'{s}': expected `auto` or an octave from -1 to 3")),
+    }
+}
+
 /// Parses a `--camera MODEL:p1,p2,...` value.
 pub fn parse_camera(s: &str) -> Result<parallax_geometry::Camera, String> {
     parallax_geometry::Camera::parse_spec(s).map_err(|e| e.to_string())
@@ -114,6 +129,24 @@ fn main() -> ExitCode {
                 msg.split_whitespace().collect::<Vec<_>>().join(" ")
             );
             ExitCode::FAILURE
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn first_octave_values() {
+        assert_eq!(parse_first_octave("auto"), Ok(FirstOctave(None)));
+        assert_eq!(parse_first_octave("AUTO"), Ok(FirstOctave(None)));
+        assert_eq!(parse_first_octave("-1"), Ok(FirstOctave(Some(-1))));
+        assert_eq!(parse_first_octave("0"), Ok(FirstOctave(Some(0))));
+        assert_eq!(parse_first_octave("3"), Ok(FirstOctave(Some(3))));
+        for bad in ["-2", "4", "x", ""] {
+            let e = parse_first_octave(bad).unwrap_err();
+            assert!(e.contains("octave"), "{bad}: {e}");
         }
     }
 }

@@ -3,6 +3,7 @@
 
 use crate::db_cmds::{extract_all, match_all};
 use crate::extract::ExtractOptions;
+use crate::FirstOctave;
 use anyhow::{bail, Context, Result};
 use clap::Args;
 use nalgebra::Vector2;
@@ -33,6 +34,11 @@ pub struct ReconstructArgs {
     pub max_image_size: usize,
     #[arg(long, default_value_t = 8192)]
     pub max_features: usize,
+    /// SIFT's first octave: `auto` (the default: -1, the image upsampled by 2, for
+    /// images up to 2000 px on the long side, else 0), or an octave from -1 (finer,
+    /// more features, 4x the work) to 3 (coarser).
+    #[arg(long, default_value = "auto", value_parser = crate::parse_first_octave)]
+    pub first_octave: FirstOctave,
     /// Worker threads (default: all cores).
     #[arg(long)]
     pub threads: Option<usize>,
@@ -158,6 +164,7 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
         max_image_size: a.max_image_size,
         sift: parallax_features::SiftOptions {
             max_features: a.max_features.max(1),
+            first_octave: a.first_octave.0,
             ..Default::default()
         },
     };
@@ -507,9 +514,15 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
     let t_mapping = t.elapsed().as_secs_f64();
     // 4. Export.
     let t = Instant::now();
+    let photos = sample_photos(
+        &mapped.models,
+        &images,
+        &a.image_dir,
+        crate::report_cmd::thumbnail_side(images.len() + fr.failures.len()),
+    );
     for (k, m) in mapped.models.iter().enumerate() {
         let dir = a.output.join("sparse").join(k.to_string());
-        let model = colmap_model(m, &images, &a.image_dir);
+        let model = colmap_model(m, &images, &photos.colors[k]);
         parallax_io::colmap::write_text(&dir, &model)
             .with_context(|| format!("cannot write {}", dir.display()))?;
         parallax_io::colmap::write_binary(&dir, &model)
@@ -579,7 +592,7 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
         serde_json::to_string_pretty(&summary)?.as_bytes(),
     )?;
     let t = Instant::now();
-    let report = crate::report_cmd::write_report(&a.output, None)?;
+    let report = crate::report_cmd::write_report_with(&a.output, None, &photos.thumbnails)?;
     let t_report = t.elapsed().as_secs_f64();
     match primary {
         Some(m) => println!(
@@ -618,7 +631,67 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
     }))
 }
 
-fn colmap_model(m: &Reconstruction, images: &[MapperImage], image_dir: &Path) -> ColmapModel {
+/// What the exports need from the photos, each decoded once and in parallel: the
+/// colour of every point of every model (at its first observation) and the report's
+/// thumbnails.
+struct PhotoSamples {
+    /// By model, by point; grey where the photo could not be read.
+    colors: Vec<Vec<[u8; 3]>>,
+    /// JPEG thumbnails by image name.
+    thumbnails: std::collections::BTreeMap<String, Vec<u8>>,
+}
+
+fn sample_photos(
+    models: &[Reconstruction],
+    images: &[MapperImage],
+    image_dir: &Path,
+    thumbnail_side: usize,
+) -> PhotoSamples {
+    use rayon::prelude::*;
+    // (model, point, keypoint) to colour, by image.
+    let mut wanted: Vec<Vec<(usize, usize, Vector2<f64>)>> = vec![Vec::new(); images.len()];
+    for (k, m) in models.iter().enumerate() {
+        for (pid, p) in m.points.iter().enumerate() {
+            if let Some(&(i, f)) = p.observations.first() {
+                let kp = images[i as usize].keypoints[f as usize];
+                wanted[i as usize].push((k, pid, kp));
+            }
+        }
+    }
+    // Per image: the colours it was asked for, and its thumbnail.
+    type Sampled = (Vec<[u8; 3]>, Option<Vec<u8>>);
+    let sampled: Vec<Sampled> = images
+        .par_iter()
+        .zip(&wanted)
+        .map(
+            |(im, want)| match parallax_io::load_rgb(&image_dir.join(&im.name)) {
+                Ok(img) => (
+                    want.iter()
+                        .map(|(_, _, kp)| img.color_at(kp.x, kp.y))
+                        .collect(),
+                    Some(img.thumbnail(thumbnail_side).to_jpeg(80)),
+                ),
+                Err(_) => (vec![[200, 200, 200]; want.len()], None),
+            },
+        )
+        .collect();
+    let mut colors: Vec<Vec<[u8; 3]>> = models
+        .iter()
+        .map(|m| vec![[200, 200, 200]; m.points.len()])
+        .collect();
+    let mut thumbnails = std::collections::BTreeMap::new();
+    for ((im, want), (rgb, thumb)) in images.iter().zip(&wanted).zip(sampled) {
+        for (&(k, pid, _), c) in want.iter().zip(rgb) {
+            colors[k][pid] = c;
+        }
+        if let Some(t) = thumb {
+            thumbnails.insert(im.name.clone(), t);
+        }
+    }
+    PhotoSamples { colors, thumbnails }
+}
+
+fn colmap_model(m: &Reconstruction, images: &[MapperImage], rgb: &[[u8; 3]]) -> ColmapModel {
     let mut point_of: Vec<Vec<Option<u64>>> = images
         .iter()
         .map(|im| vec![None; im.keypoints.len()])
@@ -626,21 +699,6 @@ fn colmap_model(m: &Reconstruction, images: &[MapperImage], image_dir: &Path) ->
     for (k, p) in m.points.iter().enumerate() {
         for &(i, f) in &p.observations {
             point_of[i as usize][f as usize] = Some(k as u64 + 1);
-        }
-    }
-    // Colours from the first observation's image.
-    let mut rgb = vec![[200u8, 200, 200]; m.points.len()];
-    for &i in &m.order {
-        let Ok(img) = parallax_io::load_rgb(&image_dir.join(&images[i].name)) else {
-            continue;
-        };
-        for (k, p) in m.points.iter().enumerate() {
-            if let Some(&(fi, f)) = p.observations.first() {
-                if fi as usize == i {
-                    let kp = images[i].keypoints[f as usize];
-                    rgb[k] = img.color_at(kp.x, kp.y);
-                }
-            }
         }
     }
     ColmapModel {

@@ -84,8 +84,28 @@ fn thumbnail(path: &Path, max_side: usize) -> Option<Vec<u8>> {
     Some(img.thumbnail(max_side).to_jpeg(80))
 }
 
+/// The longer side of the report's thumbnails (pixels) for `num_images` rows.
+pub fn thumbnail_side(num_images: usize) -> usize {
+    if num_images <= 100 {
+        320
+    } else {
+        160
+    }
+}
+
 /// Builds the report of `out` and writes `out/report.html` atomically.
 pub fn write_report(out: &Path, gt_dir: Option<&Path>) -> Result<PathBuf> {
+    write_report_with(out, gt_dir, &BTreeMap::new())
+}
+
+/// [`write_report`] with thumbnails already made (JPEG by image name, as
+/// `reconstruct` makes them while it decodes the photos for the points' colours);
+/// the photos of the others are decoded here.
+pub fn write_report_with(
+    out: &Path,
+    gt_dir: Option<&Path>,
+    thumbnails: &BTreeMap<String, Vec<u8>>,
+) -> Result<PathBuf> {
     let summary_path = out.join("summary.json");
     let model_dir = out.join("sparse").join("0");
     let has_model = model_dir.join("images.txt").is_file();
@@ -241,10 +261,13 @@ pub fn write_report(out: &Path, gt_dir: Option<&Path>) -> Result<PathBuf> {
     }
     // Thumbnails, in parallel.
     if let Some(dir) = &image_dir {
-        let side = if rows.len() <= 100 { 320 } else { 160 };
+        let side = thumbnail_side(rows.len());
         let thumbs: Vec<Option<Vec<u8>>> = rows
             .par_iter()
-            .map(|r| thumbnail(&dir.join(&r.name), side))
+            .map(|r| match thumbnails.get(&r.name) {
+                Some(t) => Some(t.clone()),
+                None => thumbnail(&dir.join(&r.name), side),
+            })
             .collect();
         for (r, t) in rows.iter_mut().zip(thumbs) {
             r.thumbnail_jpeg = t;

@@ -77,6 +77,12 @@ pub struct MapperOptions {
     pub global_ba_growth: f64,
     /// Images moved with a new one in its local adjustment (COLMAP's 6). Default 6.
     pub local_ba_images: usize,
+    /// Levenberg–Marquardt iterations of the global adjustments while the model
+    /// grows (the final ones run to convergence). Default 10: under the robust loss
+    /// the cost then still falls by ~1e-4 per iteration, and the final adjustments
+    /// undo what stopping early leaves (20 iterations gave the same Strecha models to
+    /// 0.004 mm at 1.3–1.5x the mapping time).
+    pub growth_ba_iterations: usize,
     /// Smallest model worth reporting (images). Default 2.
     pub min_model_size: usize,
     /// Weight observations by the noise of their keypoints' scale, estimated from
@@ -103,6 +109,7 @@ impl Default for MapperOptions {
             global_ba_every_image_up_to: 30,
             global_ba_growth: 1.1,
             local_ba_images: 6,
+            growth_ba_iterations: 10,
             min_model_size: 2,
             scale_dependent_noise: true,
             seed: 0,
@@ -1002,7 +1009,7 @@ fn mapping(
             if nreg <= opt.global_ba_every_image_up_to
                 || nreg as f64 >= opt.global_ba_growth * last_global as f64
             {
-                st.bundle_adjust(20);
+                st.bundle_adjust(opt.growth_ba_iterations);
                 last_global = nreg;
             } else {
                 let new_image = *st.order.last().expect("just registered");
