@@ -3,6 +3,9 @@
 //! AVX-512 VNNI (`vpdpbusd`: 64 byte products per instruction, 4x the multiply
 //! rate of f32 FMA) and reduced at once into each query's best candidates and
 //! each feature's best query, so the similarity matrix is never written out.
+//! Where the CPU has Intel AMX (`tdpbusd`: a 16x16 block of 64-byte dot products
+//! per instruction) and Linux grants it, 32 queries x 32 features are multiplied
+//! in the tile registers and only their 4 KB of products go through memory.
 //!
 //! Similarities are `(a · b) / (|a| |b|)` with the dot product exact in i32 and the
 //! same float operations in every code path, so the SIMD kernel and the portable
@@ -87,6 +90,73 @@ fn insert(top: &mut TopList, kept: usize, j: u32, v: f32) {
     top[k] = (j, v);
 }
 
+/// The dot-product kernels; all give bit-identical results.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) enum Kernel {
+    Portable,
+    /// AVX-512 VNNI.
+    Vnni,
+    /// AMX-INT8 tiles, AVX-512 for the rest.
+    Amx,
+}
+
+impl Kernel {
+    /// The fastest kernel this machine runs.
+    pub(crate) fn best() -> Self {
+        if amx_available() {
+            Kernel::Amx
+        } else if available() {
+            Kernel::Vnni
+        } else {
+            Kernel::Portable
+        }
+    }
+
+    /// Whether this machine runs the kernel.
+    pub(crate) fn runs_here(self) -> bool {
+        match self {
+            Kernel::Portable => true,
+            Kernel::Vnni => available(),
+            Kernel::Amx => amx_available(),
+        }
+    }
+}
+
+/// Whether AMX-INT8 runs in this process: the CPU has it (and AVX-512 VNNI, for
+/// the reductions), and Linux grants the process the tile data state
+/// (`arch_prctl(ARCH_REQ_XCOMP_PERM)`, Linux 5.16+), asked once.
+pub(crate) fn amx_available() -> bool {
+    #[cfg(all(target_arch = "x86_64", target_os = "linux"))]
+    {
+        static OK: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+        *OK.get_or_init(|| {
+            if !available() {
+                return false;
+            }
+            // CPUID leaf 7 exists on every CPU with AVX-512.
+            let c = std::arch::x86_64::__cpuid_count(7, 0);
+            let (tile, int8) = ((c.edx >> 24) & 1 == 1, (c.edx >> 25) & 1 == 1);
+            if !(tile && int8) {
+                return false;
+            }
+            const ARCH_REQ_XCOMP_PERM: libc::c_long = 0x1023;
+            const XFEATURE_XTILEDATA: libc::c_long = 18;
+            // SAFETY: a plain system call with integer arguments.
+            unsafe {
+                libc::syscall(
+                    libc::SYS_arch_prctl,
+                    ARCH_REQ_XCOMP_PERM,
+                    XFEATURE_XTILEDATA,
+                ) == 0
+            }
+        })
+    }
+    #[cfg(not(all(target_arch = "x86_64", target_os = "linux")))]
+    {
+        false
+    }
+}
+
 /// Whether this CPU runs the VNNI kernel.
 pub(crate) fn available() -> bool {
     #[cfg(target_arch = "x86_64")]
@@ -103,11 +173,24 @@ pub(crate) fn available() -> bool {
 
 /// Per query its `kept` best candidates `(feature, similarity)`; per feature of
 /// image 2 its best query `(similarity, query)` (lowest query on ties). Uses the
-/// VNNI kernel when `simd` and the CPU has it, else the portable loop (same results).
+/// fastest kernel the CPU has when `simd`, else the portable loop (same results).
 pub(crate) fn search(a: &Features, b: &Features, kept: usize, simd: bool) -> SearchResult {
+    let kernel = if simd {
+        Kernel::best()
+    } else {
+        Kernel::Portable
+    };
+    search_with(a, b, kept, kernel)
+}
+
+/// [`search`] with a given kernel (which must run here).
+pub(crate) fn search_with(a: &Features, b: &Features, kept: usize, kernel: Kernel) -> SearchResult {
+    assert!(
+        kernel.runs_here(),
+        "the {kernel:?} kernel does not run on this machine"
+    );
     let packed = pack(b);
     let n1 = a.len();
-    let simd = simd && available();
     let tasks: Vec<SearchResult> = (0..n1.div_ceil(TASK))
         .into_par_iter()
         .map(|t| {
@@ -120,14 +203,16 @@ pub(crate) fn search(a: &Features, b: &Features, kept: usize, simd: bool) -> Sea
                 kept,
             };
             let mut best = Best::new(&task);
-            #[cfg(target_arch = "x86_64")]
-            if simd {
-                // SAFETY: the CPU has AVX-512 F/BW/VNNI (checked by `available`).
-                unsafe { vnni::task(&task, &mut best) };
-                return best.into_result(packed.n);
+            match kernel {
+                #[cfg(all(target_arch = "x86_64", target_os = "linux"))]
+                // SAFETY: the CPU has AMX-INT8 and AVX-512 F/BW/VNNI and the process
+                // the tile state (checked by `runs_here`).
+                Kernel::Amx => unsafe { amx::task(&task, &mut best) },
+                #[cfg(target_arch = "x86_64")]
+                // SAFETY: the CPU has AVX-512 F/BW/VNNI (checked by `runs_here`).
+                Kernel::Vnni => unsafe { vnni::task(&task, &mut best) },
+                _ => portable_task(&task, &mut best),
             }
-            let _ = simd;
-            portable_task(&task, &mut best);
             best.into_result(packed.n)
         })
         .collect();
@@ -305,11 +390,166 @@ mod vnni {
     }
 }
 
+#[cfg(all(target_arch = "x86_64", target_os = "linux"))]
+mod amx {
+    use super::*;
+    use std::arch::asm;
+    use std::arch::x86_64::*;
+
+    /// Queries (and features) per side of a block: 2 x 2 tiles of 16 x 16 products.
+    const GROUP: usize = 32;
+
+    /// LDTILECFG's 64-byte operand: palette 1, tiles 0-7 all 16 rows x 64 bytes.
+    #[repr(C, align(64))]
+    struct TileConfig {
+        palette: u8,
+        start_row: u8,
+        reserved: [u8; 14],
+        colsb: [u16; 16],
+        rows: [u8; 16],
+    }
+
+    /// The products of one block: tile `2 qb + fb` holds queries `16 qb..` x
+    /// features `16 fb..`, row-major i32.
+    #[repr(C, align(64))]
+    struct Products([i32; 4 * 256]);
+
+    /// Queries `start..end` against all packed features, 32 x 32 per block: tiles
+    /// 0-3 accumulate the products, 4-5 hold 16 queries' descriptor halves (rows of
+    /// 64 bytes, as stored), 6-7 16 features' (the packed blocks are already in the
+    /// layout `tdpbusd` takes: 4 bytes of each of 16 features per 64-byte row).
+    #[target_feature(enable = "avx512f,avx512bw")]
+    pub(super) unsafe fn task(t: &Task, best: &mut Best) {
+        let (a, start, end, packed, kept) = (t.a, t.start, t.end, t.packed, t.kept);
+        let (tops, rev_v, rev_i) = (&mut best.tops, &mut best.rev_v, &mut best.rev_i);
+        let count = end - start;
+        let groups = count.div_ceil(GROUP);
+        // The task's queries, zero-padded to whole groups.
+        let mut qbuf = vec![0u8; groups * GROUP * DESCRIPTOR_SIZE];
+        for (k, d) in qbuf
+            .chunks_exact_mut(DESCRIPTOR_SIZE)
+            .take(count)
+            .enumerate()
+        {
+            d.copy_from_slice(a.descriptor(start + k));
+        }
+        let inv_a: Vec<f32> = (0..count)
+            .map(|k| inv_norm(a.descriptor(start + k)))
+            .collect();
+        let bias: Vec<i32> = (0..count)
+            .map(|k| {
+                128 * a
+                    .descriptor(start + k)
+                    .iter()
+                    .map(|&v| v as i32)
+                    .sum::<i32>()
+            })
+            .collect();
+        let mut worst: Vec<f32> = tops.iter().map(|t| t[kept - 1].1).collect();
+        let cfg = TileConfig {
+            palette: 1,
+            start_row: 0,
+            reserved: [0; 14],
+            colsb: std::array::from_fn(|k| if k < 8 { 64 } else { 0 }),
+            rows: std::array::from_fn(|k| if k < 8 { 16 } else { 0 }),
+        };
+        asm!("ldtilecfg [{}]", in(reg) &cfg, options(nostack, readonly));
+        let mut c = Products([0; 4 * 256]);
+        let npad = packed.inv_norm.len();
+        debug_assert_eq!(npad % GROUP, 0);
+        // Features outermost: each block of 32 is read once per task, and every
+        // query still meets the features in increasing order, every feature the
+        // queries.
+        for j0 in (0..npad).step_by(GROUP) {
+            let b0 = packed.data.as_ptr().add(j0 * DESCRIPTOR_SIZE);
+            let b1 = b0.add(BLOCK_BYTES);
+            for g in 0..groups {
+                let qa = qbuf.as_ptr().add(g * GROUP * DESCRIPTOR_SIZE);
+                let qb = qa.add(16 * DESCRIPTOR_SIZE);
+                let rows = (count - g * GROUP).min(GROUP);
+                asm!(
+                    "tilezero tmm0",
+                    "tilezero tmm1",
+                    "tilezero tmm2",
+                    "tilezero tmm3",
+                    "tileloadd tmm4, [{qa} + {s128}*1]",
+                    "tileloadd tmm5, [{qb} + {s128}*1]",
+                    "tileloadd tmm6, [{b0} + {s64}*1]",
+                    "tileloadd tmm7, [{b1} + {s64}*1]",
+                    "tdpbusd tmm0, tmm4, tmm6",
+                    "tdpbusd tmm1, tmm4, tmm7",
+                    "tdpbusd tmm2, tmm5, tmm6",
+                    "tdpbusd tmm3, tmm5, tmm7",
+                    "tileloadd tmm4, [{qa} + {s128}*1 + 64]",
+                    "tileloadd tmm5, [{qb} + {s128}*1 + 64]",
+                    "tileloadd tmm6, [{b0} + {s64}*1 + 1024]",
+                    "tileloadd tmm7, [{b1} + {s64}*1 + 1024]",
+                    "tdpbusd tmm0, tmm4, tmm6",
+                    "tdpbusd tmm1, tmm4, tmm7",
+                    "tdpbusd tmm2, tmm5, tmm6",
+                    "tdpbusd tmm3, tmm5, tmm7",
+                    "tilestored [{c} + {s64}*1], tmm0",
+                    "tilestored [{c} + {s64}*1 + 1024], tmm1",
+                    "tilestored [{c} + {s64}*1 + 2048], tmm2",
+                    "tilestored [{c} + {s64}*1 + 3072], tmm3",
+                    qa = in(reg) qa,
+                    qb = in(reg) qb,
+                    b0 = in(reg) b0,
+                    b1 = in(reg) b1,
+                    c = in(reg) c.0.as_mut_ptr(),
+                    s128 = in(reg) DESCRIPTOR_SIZE,
+                    s64 = in(reg) 64usize,
+                    options(nostack),
+                );
+                for fb in 0..2 {
+                    let j = j0 + 16 * fb;
+                    let inv_b = _mm512_loadu_ps(packed.inv_norm.as_ptr().add(j));
+                    // Best query per feature over the block's rows, in query order
+                    // (strict: the lowest query keeps ties), then one update.
+                    let mut bv = _mm512_loadu_ps(rev_v.as_ptr().add(j));
+                    let mut bi = _mm512_loadu_si512(rev_i.as_ptr().add(j) as *const _);
+                    for r in 0..rows {
+                        let q = g * GROUP + r;
+                        let tile = 2 * (r / 16) + fb;
+                        let prod = _mm512_loadu_si512(
+                            c.0.as_ptr().add(tile * 256 + (r % 16) * 16) as *const _
+                        );
+                        let dot = _mm512_add_epi32(prod, _mm512_set1_epi32(bias[q]));
+                        let s = _mm512_mul_ps(
+                            _mm512_mul_ps(_mm512_cvtepi32_ps(dot), _mm512_set1_ps(inv_a[q])),
+                            inv_b,
+                        );
+                        let m = _mm512_cmp_ps_mask(s, bv, _CMP_GT_OQ);
+                        bv = _mm512_mask_blend_ps(m, bv, s);
+                        bi = _mm512_mask_blend_epi32(m, bi, _mm512_set1_epi32((start + q) as i32));
+                        // Candidates of the query: rarely anything beats the kept worst.
+                        let m = _mm512_cmp_ps_mask(s, _mm512_set1_ps(worst[q]), _CMP_GT_OQ);
+                        if m != 0 {
+                            let mut lanes = [0f32; LANES];
+                            _mm512_storeu_ps(lanes.as_mut_ptr(), s);
+                            let top = &mut tops[q];
+                            for (l, &v) in lanes.iter().enumerate() {
+                                if (m >> l) & 1 == 1 && j + l < packed.n && v > top[kept - 1].1 {
+                                    insert(top, kept, (j + l) as u32, v);
+                                }
+                            }
+                            worst[q] = top[kept - 1].1;
+                        }
+                    }
+                    _mm512_storeu_ps(rev_v.as_mut_ptr().add(j), bv);
+                    _mm512_storeu_si512(rev_i.as_mut_ptr().add(j) as *mut _, bi);
+                }
+            }
+        }
+        asm!("tilerelease", options(nostack, nomem));
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
 
-    fn random_features(n: usize, seed: u64) -> Features {
+    fn random_descriptors(n: usize, seed: u64) -> Vec<[u8; DESCRIPTOR_SIZE]> {
         let mut s = seed;
         let mut next = || {
             s = s
@@ -318,32 +558,45 @@ mod tests {
             (s >> 33) as u32
         };
         // Sparse-ish, SIFT-like: many small values, some up to 255.
-        crate::descriptor::tests::features(
-            (0..n)
-                .map(|_| {
-                    std::array::from_fn(|_| {
-                        let v = next() % 256;
-                        if v < 128 {
-                            (v / 8) as u8
-                        } else {
-                            v as u8
-                        }
-                    })
+        (0..n)
+            .map(|_| {
+                std::array::from_fn(|_| {
+                    let v = next() % 256;
+                    if v < 128 {
+                        (v / 8) as u8
+                    } else {
+                        v as u8
+                    }
                 })
-                .collect(),
-        )
+            })
+            .collect()
+    }
+
+    fn random_features(n: usize, seed: u64) -> Features {
+        crate::descriptor::tests::features(random_descriptors(n, seed))
     }
 
     #[test]
     fn simd_and_portable_kernels_agree_exactly() {
-        // Sizes that exercise partial query tiles and feature padding.
-        let a = random_features(523, 1);
-        let b = random_features(301, 2);
-        for kept in [2, NUM_CANDIDATES] {
-            let (ta, ra) = search(&a, &b, kept, true);
-            let (tb, rb) = search(&a, &b, kept, false);
-            assert_eq!(ta, tb);
-            assert_eq!(ra, rb);
+        // Sizes that exercise partial query tiles and feature padding, and queries
+        // that repeat (ties between queries for one feature).
+        let da = random_descriptors(523, 1);
+        let mut db = random_descriptors(301, 2);
+        db.extend_from_within(0..17);
+        let mut da2 = da.clone();
+        da2.extend_from_within(40..77);
+        let a = crate::descriptor::tests::features(da);
+        let b = crate::descriptor::tests::features(db);
+        let a2 = crate::descriptor::tests::features(da2);
+        for (a, b) in [(&a, &b), (&a2, &b), (&b, &a2)] {
+            for kept in [2, NUM_CANDIDATES] {
+                let reference = search_with(a, b, kept, Kernel::Portable);
+                for kernel in [Kernel::Vnni, Kernel::Amx] {
+                    if kernel.runs_here() {
+                        assert_eq!(search_with(a, b, kept, kernel), reference, "{kernel:?}");
+                    }
+                }
+            }
         }
     }
 
