@@ -231,8 +231,29 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
     let mut camera_of_key: Vec<(DeviceKey, usize)> = Vec::new();
     // Per camera: the focal prior and where it came from.
     let mut priors: Vec<(f64, FocalPrior)> = Vec::new();
+    // The mapper's track extension compares descriptors: they stay in memory (128
+    // bytes per keypoint) unless they would take more than a quarter of it.
+    let mut descriptor_bytes = 0usize;
+    let descriptor_budget = crate::extract::available_memory().map_or(usize::MAX, |m| m / 4);
+    let mut descriptors_dropped = false;
     for (id, name, w, h) in &images_db {
         let f = db.features(*id)?;
+        descriptor_bytes += f.descriptors.len();
+        let descriptors = if descriptor_bytes <= descriptor_budget {
+            f.descriptors
+        } else {
+            if !descriptors_dropped {
+                eprintln!(
+                    "warning: the descriptors of {} images would take more than a quarter of the memory: tracks are not extended by guided matching",
+                    images_db.len()
+                );
+                descriptors_dropped = true;
+                images
+                    .iter_mut()
+                    .for_each(|im: &mut MapperImage| im.descriptors = Vec::new());
+            }
+            Vec::new()
+        };
         let exif = db.exif(*id)?;
         let key: DeviceKey = (
             *w,
@@ -270,6 +291,7 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
                 .iter()
                 .map(|k| Vector2::new(k.x as f64, k.y as f64))
                 .collect(),
+            descriptors,
         });
     }
     let mut pairs = Vec::new();

@@ -24,6 +24,39 @@ pub struct MapperImage {
     /// Detection scale of each keypoint (pixels; empty when unknown), for the
     /// scale-dependent noise model of bundle adjustment.
     pub scales: Vec<f64>,
+    /// The keypoints' 8-bit descriptors, `DESCRIPTOR_SIZE` bytes each (empty when
+    /// not given: the image takes no part in [`TrackExtension`]).
+    pub descriptors: Vec<u8>,
+}
+
+/// Track extension by guided matching against the model (the guided matching of
+/// H&Z alg. 11.4 step (v), with a known 3D point instead of an epipolar line): before the final
+/// adjustment, each point is projected into the registered images near those that
+/// observe it but that it is not seen in, and takes the unassigned keypoint within
+/// `radius_px` whose descriptor is most like one of the point's own — observations
+/// that pairwise matching missed (ratio test, mutual check, a failed pair).
+/// Measured on the Strecha sets at three resolutions (BENCHMARKS.md): the camera-centre
+/// error of five of six falls by 3–9 % (fountain at full resolution: +0.4 %),
+/// tracks lengthen by ~4 %.
+#[derive(Clone, Debug)]
+pub struct TrackExtension {
+    /// Largest distance of a keypoint from the projection (pixels). Default 1.5.
+    pub radius_px: f64,
+    /// Smallest cosine similarity of the descriptors. Default 0.9.
+    pub min_similarity: f32,
+    /// The runner-up (another keypoint position) must be below this fraction of
+    /// the best's similarity. Default 0.95.
+    pub max_runner_up: f32,
+}
+
+impl Default for TrackExtension {
+    fn default() -> Self {
+        Self {
+            radius_px: 1.5,
+            min_similarity: 0.9,
+            max_runner_up: 0.95,
+        }
+    }
 }
 
 /// A verified pair: inlier matches and, when known, the relative pose `X_j = R X_i + t`.
@@ -89,6 +122,9 @@ pub struct MapperOptions {
     /// the model's own residuals (maximum likelihood under heteroscedastic noise:
     /// coarse-scale keypoints are located less precisely). Default true.
     pub scale_dependent_noise: bool,
+    /// Extend tracks by guided matching before the final adjustment (needs the
+    /// images' descriptors). Default on.
+    pub track_extension: Option<TrackExtension>,
     pub seed: u64,
 }
 
@@ -112,6 +148,7 @@ impl Default for MapperOptions {
             growth_ba_iterations: 10,
             min_model_size: 2,
             scale_dependent_noise: true,
+            track_extension: Some(TrackExtension::default()),
             seed: 0,
         }
     }
@@ -367,15 +404,31 @@ impl<'a> State<'a> {
         }
     }
 
-    /// The final global adjustment: adjust, filter, complete tracks, triangulate
-    /// what became possible, adjust and filter again.
+    /// The final global adjustment: adjust, filter, extend tracks by guided
+    /// matching, complete them, triangulate what became possible, adjust and filter
+    /// again — with the extension, repeated while it finds observations (at most
+    /// three rounds: on the Strecha sets the first finds nine tenths of them).
     fn finish(&mut self) {
         self.bundle_adjust(50);
         self.filter();
-        self.complete_tracks();
-        self.triangulate_new();
-        self.bundle_adjust(50);
-        self.filter();
+        let rounds = if self.opt.track_extension.is_some() {
+            3
+        } else {
+            1
+        };
+        for round in 0..rounds {
+            let extended = match &self.opt.track_extension {
+                Some(ext) => self.extend_tracks(ext),
+                None => 0,
+            };
+            if round > 0 && extended == 0 {
+                break;
+            }
+            self.complete_tracks();
+            self.triangulate_new();
+            self.bundle_adjust(50);
+            self.filter();
+        }
     }
 
     fn add_point(&mut self, k: usize, p: Point3D) {
@@ -557,6 +610,200 @@ impl<'a> State<'a> {
                 free_poses: Some(&free),
             },
         );
+    }
+
+    /// [`TrackExtension`]: new observations of existing points, found by projecting
+    /// them. Deterministic: images are searched independently and a keypoint
+    /// claimed by several points goes to the most similar (then the lowest point).
+    fn extend_tracks(&mut self, ext: &TrackExtension) -> usize {
+        use parallax_features::DESCRIPTOR_SIZE;
+        use rayon::prelude::*;
+        let n = self.images.len();
+        let has_desc = |i: usize| {
+            let im = &self.images[i];
+            !im.keypoints.is_empty() && im.descriptors.len() == im.keypoints.len() * DESCRIPTOR_SIZE
+        };
+        let registered: Vec<usize> = self
+            .order
+            .iter()
+            .copied()
+            .filter(|&i| has_desc(i))
+            .collect();
+        if registered.len() < 2 {
+            return 0;
+        }
+        // Points by image, and images that share a track (the search's neighbours).
+        let mut points_in: Vec<Vec<u32>> = vec![Vec::new(); n];
+        for (pid, p) in self.points.iter().enumerate() {
+            if let Some(p) = p {
+                for &(i, _) in &p.observations {
+                    points_in[i as usize].push(pid as u32);
+                }
+            }
+        }
+        let mut neighbours: Vec<Vec<u32>> = vec![Vec::new(); n];
+        for t in self.tracks {
+            for &(a, _) in t {
+                for &(b, _) in t {
+                    if a != b {
+                        neighbours[a as usize].push(b);
+                    }
+                }
+            }
+        }
+        for nb in &mut neighbours {
+            nb.sort_unstable();
+            nb.dedup();
+        }
+        let inv_norm = |d: &[u8]| {
+            let s: u32 = d.iter().map(|&v| v as u32 * v as u32).sum();
+            if s == 0 {
+                0.0
+            } else {
+                1.0 / (s as f32).sqrt()
+            }
+        };
+        let desc = |i: usize, f: usize| {
+            &self.images[i].descriptors[f * DESCRIPTOR_SIZE..(f + 1) * DESCRIPTOR_SIZE]
+        };
+        let similarity = |a: &[u8], ia: f32, b: &[u8], ib: f32| {
+            let dot: u32 = a.iter().zip(b).map(|(&x, &y)| x as u32 * y as u32).sum();
+            dot as f32 * ia * ib
+        };
+        let r = ext.radius_px;
+        let cell = (2.0 * r).max(1.0);
+        // Per image: its (feature, point, similarity) claims.
+        type Claims = (usize, Vec<(u32, u32, f32)>);
+        let claims: Vec<Claims> = registered
+            .par_iter()
+            .map(|&m| {
+                let im = &self.images[m];
+                let (Some(pose), cam) = (self.poses[m], &self.cameras[im.camera]) else {
+                    return (m, Vec::new());
+                };
+                // Unassigned keypoints on a grid.
+                let (w, h) = (cam.width as f64, cam.height as f64);
+                let (gw, gh) = (
+                    (w / cell).ceil() as usize + 1,
+                    (h / cell).ceil() as usize + 1,
+                );
+                let mut grid: Vec<Vec<u32>> = vec![Vec::new(); gw * gh];
+                let mut inv = vec![0f32; im.keypoints.len()];
+                // Positions already used (SIFT gives a keypoint per orientation at one
+                // position: none of them may become a second point's observation).
+                let key = |v: &Vector2<f64>| (v.x.to_bits(), v.y.to_bits());
+                let used: std::collections::HashSet<(u64, u64)> = im
+                    .keypoints
+                    .iter()
+                    .zip(&self.feature_point[m])
+                    .filter(|(_, p)| p.is_some())
+                    .map(|(kp, _)| key(kp))
+                    .collect();
+                for (f, kp) in im.keypoints.iter().enumerate() {
+                    if self.feature_point[m][f].is_some()
+                        || used.contains(&key(kp))
+                        || !(kp.x >= 0.0 && kp.y >= 0.0 && kp.x < w && kp.y < h)
+                    {
+                        continue;
+                    }
+                    grid[(kp.y / cell) as usize * gw + (kp.x / cell) as usize].push(f as u32);
+                    inv[f] = inv_norm(desc(m, f));
+                }
+                // Candidate points: seen in a neighbour, not in this image.
+                let mut cand: Vec<u32> = neighbours[m]
+                    .iter()
+                    .flat_map(|&i| points_in[i as usize].iter().copied())
+                    .collect();
+                cand.sort_unstable();
+                cand.dedup();
+                let mut found = Vec::new();
+                for pid in cand {
+                    let p = self.points[pid as usize]
+                        .as_ref()
+                        .expect("listed points exist");
+                    if p.observations.iter().any(|&(i, _)| i as usize == m) {
+                        continue;
+                    }
+                    let xc = pose.transform_point(&p.xyz);
+                    if xc.z <= 0.0 {
+                        continue;
+                    }
+                    let Some(u) = cam.project(&xc) else { continue };
+                    if !(u.x >= 0.0 && u.y >= 0.0 && u.x < w && u.y < h) {
+                        continue;
+                    }
+                    let (cx0, cx1) = (
+                        ((u.x - r) / cell).floor().max(0.0) as usize,
+                        (((u.x + r) / cell) as usize).min(gw - 1),
+                    );
+                    let (cy0, cy1) = (
+                        ((u.y - r) / cell).floor().max(0.0) as usize,
+                        (((u.y + r) / cell) as usize).min(gh - 1),
+                    );
+                    // (similarity, feature) of the best, and the best at another position.
+                    let mut best: Option<(f32, u32)> = None;
+                    let mut cands: Vec<(f32, u32)> = Vec::new();
+                    for gy in cy0..=cy1 {
+                        for gx in cx0..=cx1 {
+                            for &f in &grid[gy * gw + gx] {
+                                if (im.keypoints[f as usize] - u).norm() > r {
+                                    continue;
+                                }
+                                let d = desc(m, f as usize);
+                                let sim = p
+                                    .observations
+                                    .iter()
+                                    .map(|&(i, g)| {
+                                        let dg = desc(i as usize, g as usize);
+                                        similarity(d, inv[f as usize], dg, inv_norm(dg))
+                                    })
+                                    .fold(0.0f32, f32::max);
+                                cands.push((sim, f));
+                                if best.is_none_or(|b| sim > b.0 || (sim == b.0 && f < b.1)) {
+                                    best = Some((sim, f));
+                                }
+                            }
+                        }
+                    }
+                    let Some((sim, f)) = best else { continue };
+                    if sim < ext.min_similarity {
+                        continue;
+                    }
+                    let at = im.keypoints[f as usize];
+                    let runner_up = cands
+                        .iter()
+                        .filter(|c| im.keypoints[c.1 as usize] != at)
+                        .map(|c| c.0)
+                        .fold(0.0f32, f32::max);
+                    if runner_up > ext.max_runner_up * sim {
+                        continue;
+                    }
+                    found.push((f, pid, sim));
+                }
+                // One point per keypoint position: the most similar, then the lowest point.
+                found.sort_by(|a, b| {
+                    key(&im.keypoints[a.0 as usize])
+                        .cmp(&key(&im.keypoints[b.0 as usize]))
+                        .then(b.2.total_cmp(&a.2))
+                        .then(a.1.cmp(&b.1))
+                });
+                found.dedup_by_key(|c| key(&im.keypoints[c.0 as usize]));
+                (m, found)
+            })
+            .collect();
+        let mut added = 0;
+        for (m, found) in claims {
+            for (f, pid, _) in found {
+                let p = self.points[pid as usize]
+                    .as_mut()
+                    .expect("claimed points exist");
+                p.observations.push((m as u32, f));
+                p.observations.sort_unstable();
+                self.feature_point[m][f as usize] = Some(pid);
+                added += 1;
+            }
+        }
+        added
     }
 
     /// Track completion: adds to each point the observations of its track in
@@ -1093,6 +1340,7 @@ mod tests {
                 camera: 0,
                 keypoints: s.observations.iter().map(|o| o[i]).collect(),
                 scales: vec![1.6; s.observations.len()],
+                descriptors: Vec::new(),
             })
             .collect();
         // Each point is seen by a window of 8 consecutive views.
@@ -1148,6 +1396,124 @@ mod tests {
         assert!(m.mean_reprojection_error(&images) < 0.8);
     }
 
+    /// Track extension: points whose tracks hold only some of the views that see
+    /// them get the others back by guided matching, and never a distractor (a
+    /// keypoint next to the projection with an unrelated descriptor).
+    #[test]
+    fn track_extension_recovers_missed_observations() {
+        use parallax_features::DESCRIPTOR_SIZE;
+        let mut rng = synth::rng(31);
+        let n = 8;
+        let s = synth::multi_view(&mut rng, n, 600, 0.3, 60.0);
+        let np = s.points.len();
+        let mut next = {
+            let mut state = 99u64;
+            move || {
+                state = state
+                    .wrapping_mul(6364136223846793005)
+                    .wrapping_add(1442695040888963407);
+                (state >> 33) as u32
+            }
+        };
+        let point_desc: Vec<Vec<u8>> = (0..np)
+            .map(|_| (0..DESCRIPTOR_SIZE).map(|_| (next() % 200) as u8).collect())
+            .collect();
+        let images: Vec<MapperImage> = (0..n)
+            .map(|i| {
+                let mut keypoints: Vec<Vector2<f64>> =
+                    s.observations.iter().map(|o| o[i]).collect();
+                let mut descriptors = Vec::new();
+                for d in &point_desc {
+                    descriptors.extend(d.iter().map(|&v| v.saturating_add((next() % 8) as u8)));
+                }
+                // Distractors 0.7 px from every fifth point's keypoint.
+                for j in (0..np).step_by(5) {
+                    keypoints.push(s.observations[j][i] + Vector2::new(0.5, -0.5));
+                    descriptors.extend((0..DESCRIPTOR_SIZE).map(|_| (next() % 200) as u8));
+                }
+                MapperImage {
+                    name: format!("{i}"),
+                    camera: 0,
+                    scales: vec![1.6; keypoints.len()],
+                    keypoints,
+                    descriptors,
+                }
+            })
+            .collect();
+        // Each track holds 4 of the 8 views (consecutive, wrapping).
+        let tracks: Vec<Track> = (0..np)
+            .map(|j| {
+                let mut t: Vec<(u32, u32)> =
+                    (0..4).map(|k| (((j + k) % n) as u32, j as u32)).collect();
+                t.sort_unstable();
+                t
+            })
+            .collect();
+        let mut pairs = Vec::new();
+        for i in 0..n {
+            for k in i + 1..n {
+                let inliers: Vec<[u32; 2]> = tracks
+                    .iter()
+                    .enumerate()
+                    .filter(|(_, t)| {
+                        t.iter().any(|o| o.0 as usize == i) && t.iter().any(|o| o.0 as usize == k)
+                    })
+                    .map(|(j, _)| [j as u32, j as u32])
+                    .collect();
+                if inliers.len() < 50 {
+                    continue;
+                }
+                let rel = s.cam_from_world[k].compose(&s.cam_from_world[i].inverse());
+                let pose = Rigid3::from_rt(&rel.rotation_matrix(), &rel.translation.normalize());
+                pairs.push(VerifiedPair {
+                    i,
+                    j: k,
+                    inliers,
+                    configuration: Configuration::Calibrated,
+                    pose: Some(pose),
+                    median_triangulation_angle_deg: None,
+                });
+            }
+        }
+        let run = |ext: Option<TrackExtension>| {
+            let opt = MapperOptions {
+                track_extension: ext,
+                ..Default::default()
+            };
+            let rep = incremental_mapping(
+                &images,
+                std::slice::from_ref(&s.camera),
+                &pairs,
+                &tracks,
+                &opt,
+            );
+            assert_eq!(rep.models.len(), 1, "{:?}", rep.unregistered);
+            rep.models.into_iter().next().unwrap()
+        };
+        let plain = run(None);
+        let extended = run(Some(TrackExtension::default()));
+        let mean_len = |m: &Reconstruction| m.num_observations() as f64 / m.points.len() as f64;
+        assert!(mean_len(&plain) <= 4.0 + 1e-9, "{}", mean_len(&plain));
+        assert!(
+            mean_len(&extended) > 7.5,
+            "mean track length {}",
+            mean_len(&extended)
+        );
+        for p in &extended.points {
+            let f = p.observations[0].1;
+            assert!((f as usize) < np, "a distractor joined a point");
+            assert!(
+                p.observations.iter().all(|o| o.1 == f),
+                "observations of different points: {:?}",
+                p.observations
+            );
+        }
+        assert!(
+            mean_centre_error(&extended, &s.cam_from_world)
+                <= mean_centre_error(&plain, &s.cam_from_world) * 1.05
+        );
+    }
+
     /// A planar scene (a wall seen from 8 views): every verified pair is planar, so
     /// the initial pair must come from one (COLMAP starts from such pairs too).
     #[test]
@@ -1184,6 +1550,7 @@ mod tests {
                 camera: 0,
                 keypoints: obs.iter().map(|o| o[i]).collect(),
                 scales: vec![1.6; obs.len()],
+                descriptors: Vec::new(),
             })
             .collect();
         let tracks: Vec<Track> = (0..points.len())

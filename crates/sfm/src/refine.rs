@@ -255,6 +255,7 @@ mod tests {
                 camera: 0,
                 keypoints: Vec::new(),
                 scales: Vec::new(),
+                descriptors: Vec::new(),
             })
             .collect();
         let mut points = Vec::new();
