@@ -37,6 +37,14 @@ pub struct CameraModelFit {
 /// object: a 17 % error in fx, measured on the Middlebury temple).
 pub const MAX_ASPECT_SIGMA: f64 = 0.01;
 
+/// The least relative RMSE gain of tangential (decentering) distortion over the best
+/// model without it for the OPENCV model to be chosen. Decentering is nearly
+/// interchangeable with the principal point and a rotation (Fraser 1997); the BIC,
+/// which takes the tens of thousands of residuals as independent, accepts it for
+/// gains far below the noise (Herz-Jesus: RMSE 0.05 % lower, the principal point
+/// moved 11 px from the truth, centre error 4.02 → 4.22 mm).
+pub const MIN_TANGENTIAL_GAIN: f64 = 0.01;
+
 /// `cam` converted to `model`: focal(s), principal point and the radial and
 /// tangential terms the target has (missing ones start at zero).
 pub fn convert_camera(cam: &Camera, model: CameraModel) -> Camera {
@@ -203,6 +211,22 @@ pub fn select_camera_model(
             }
         }
     }
+    // Tangential distortion must earn its place.
+    let best_without = fits
+        .iter()
+        .filter(|f| f.excluded.is_none() && f.model != CameraModel::OpenCv)
+        .map(|f| f.rmse_px)
+        .fold(f64::INFINITY, f64::min);
+    for f in fits.iter_mut().filter(|f| f.model == CameraModel::OpenCv) {
+        let gain = 1.0 - f.rmse_px / best_without;
+        if f.excluded.is_none() && best_without.is_finite() && gain < MIN_TANGENTIAL_GAIN {
+            f.excluded = Some(format!(
+                "tangential distortion lowers the RMSE by only {:.2} % (at least {:.0} % needed: it trades against the principal point)",
+                100.0 * gain,
+                100.0 * MIN_TANGENTIAL_GAIN
+            ));
+        }
+    }
     let Some(k) = (0..fits.len())
         .filter(|&k| fits[k].excluded.is_none())
         .min_by(|&a, &b| fits[a].bic.total_cmp(&fits[b].bic))
@@ -264,6 +288,30 @@ mod tests {
         (rec, images)
     }
 
+    /// Real decentering distortion (several pixels at the corners) is kept.
+    #[test]
+    fn keeps_tangential_distortion_the_data_show() {
+        let opt = MapperOptions {
+            refine_intrinsics: true,
+            ..Default::default()
+        };
+        let decentred = Camera::new(
+            CameraModel::OpenCv,
+            640,
+            480,
+            &[554.0, 554.0, 320.0, 240.0, 0.0, 0.0, 0.006, -0.004],
+        )
+        .unwrap();
+        let (mut rec, images) = model(&decentred, 5);
+        let (fits, k) = select_camera_model(&mut rec, &images, &AUTO_CANDIDATES, &opt);
+        assert_eq!(fits[k].model, CameraModel::OpenCv, "{fits:?}");
+        let p = rec.cameras[0].params();
+        assert!(
+            (p[6] - 0.006).abs() < 0.001 && (p[7] + 0.004).abs() < 0.001,
+            "{p:?}"
+        );
+    }
+
     #[test]
     fn picks_the_simplest_model_that_explains_the_data() {
         let opt = MapperOptions {
@@ -288,7 +336,15 @@ mod tests {
         .unwrap();
         let (mut rec, images) = model(&aspect, 4);
         let (fits, k) = select_camera_model(&mut rec, &images, &AUTO_CANDIDATES, &opt);
-        assert!(fits.iter().all(|f| f.excluded.is_none()), "{fits:?}");
+        // The second focal is determined; tangential distortion, absent here, gains
+        // nothing and is excluded.
+        for f in &fits {
+            assert_eq!(
+                f.excluded.is_some(),
+                f.model == CameraModel::OpenCv,
+                "{fits:?}"
+            );
+        }
         assert_eq!(fits[k].model, CameraModel::Pinhole, "{fits:?}");
         let c = &rec.cameras[0];
         assert!(

@@ -1327,6 +1327,41 @@ mod tests {
             / truth.len() as f64
     }
 
+    /// Verified pairs made from the tracks (their common points as inliers) and the
+    /// true relative poses, for the pairs given that share at least `min_inliers`.
+    fn pairs_from_tracks(
+        tracks: &[Track],
+        truth: &[Rigid3],
+        pairs: impl Iterator<Item = (usize, usize)>,
+        min_inliers: usize,
+    ) -> Vec<VerifiedPair> {
+        pairs
+            .filter_map(|(i, k)| {
+                let inliers: Vec<[u32; 2]> = tracks
+                    .iter()
+                    .enumerate()
+                    .filter(|(_, t)| {
+                        t.iter().any(|o| o.0 as usize == i) && t.iter().any(|o| o.0 as usize == k)
+                    })
+                    .map(|(j, _)| [j as u32, j as u32])
+                    .collect();
+                if inliers.len() < min_inliers {
+                    return None;
+                }
+                let rel = truth[k].compose(&truth[i].inverse());
+                let pose = Rigid3::from_rt(&rel.rotation_matrix(), &rel.translation.normalize());
+                Some(VerifiedPair {
+                    i,
+                    j: k,
+                    inliers,
+                    configuration: Configuration::Calibrated,
+                    pose: Some(pose),
+                    median_triangulation_angle_deg: None,
+                })
+            })
+            .collect()
+    }
+
     /// A long synthetic sequence (local adjustments beyond the first images, global
     /// ones as the model grows) is reconstructed whole and accurately.
     #[test]
@@ -1353,29 +1388,8 @@ mod tests {
                     .collect()
             })
             .collect();
-        let mut pairs = Vec::new();
-        for i in 0..n {
-            for k in i + 1..(i + 4).min(n) {
-                let inliers: Vec<[u32; 2]> = tracks
-                    .iter()
-                    .enumerate()
-                    .filter(|(_, t)| {
-                        t.iter().any(|o| o.0 as usize == i) && t.iter().any(|o| o.0 as usize == k)
-                    })
-                    .map(|(j, _)| [j as u32, j as u32])
-                    .collect();
-                let rel = s.cam_from_world[k].compose(&s.cam_from_world[i].inverse());
-                let pose = Rigid3::from_rt(&rel.rotation_matrix(), &rel.translation.normalize());
-                pairs.push(VerifiedPair {
-                    i,
-                    j: k,
-                    inliers,
-                    configuration: Configuration::Calibrated,
-                    pose: Some(pose),
-                    median_triangulation_angle_deg: None,
-                });
-            }
-        }
+        let near = (0..n).flat_map(|i| (i + 1..(i + 4).min(n)).map(move |k| (i, k)));
+        let pairs = pairs_from_tracks(&tracks, &s.cam_from_world, near, 0);
         let opt = MapperOptions {
             global_ba_every_image_up_to: 10,
             ..Default::default()
@@ -1449,32 +1463,8 @@ mod tests {
                 t
             })
             .collect();
-        let mut pairs = Vec::new();
-        for i in 0..n {
-            for k in i + 1..n {
-                let inliers: Vec<[u32; 2]> = tracks
-                    .iter()
-                    .enumerate()
-                    .filter(|(_, t)| {
-                        t.iter().any(|o| o.0 as usize == i) && t.iter().any(|o| o.0 as usize == k)
-                    })
-                    .map(|(j, _)| [j as u32, j as u32])
-                    .collect();
-                if inliers.len() < 50 {
-                    continue;
-                }
-                let rel = s.cam_from_world[k].compose(&s.cam_from_world[i].inverse());
-                let pose = Rigid3::from_rt(&rel.rotation_matrix(), &rel.translation.normalize());
-                pairs.push(VerifiedPair {
-                    i,
-                    j: k,
-                    inliers,
-                    configuration: Configuration::Calibrated,
-                    pose: Some(pose),
-                    median_triangulation_angle_deg: None,
-                });
-            }
-        }
+        let all = (0..n).flat_map(|i| (i + 1..n).map(move |k| (i, k)));
+        let pairs = pairs_from_tracks(&tracks, &s.cam_from_world, all, 50);
         let run = |ext: Option<TrackExtension>| {
             let opt = MapperOptions {
                 track_extension: ext,
