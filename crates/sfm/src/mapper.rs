@@ -1327,6 +1327,19 @@ mod tests {
             / truth.len() as f64
     }
 
+    /// The mapping of a scene that must give one model.
+    fn single_model(
+        images: &[MapperImage],
+        camera: &Camera,
+        pairs: &[VerifiedPair],
+        tracks: &[Track],
+        opt: &MapperOptions,
+    ) -> Reconstruction {
+        let rep = incremental_mapping(images, std::slice::from_ref(camera), pairs, tracks, opt);
+        assert_eq!(rep.models.len(), 1, "{:?}", rep.unregistered);
+        rep.models.into_iter().next().unwrap()
+    }
+
     /// Verified pairs made from the tracks (their common points as inliers) and the
     /// true relative poses, for the pairs given that share at least `min_inliers`.
     fn pairs_from_tracks(
@@ -1394,15 +1407,7 @@ mod tests {
             global_ba_every_image_up_to: 10,
             ..Default::default()
         };
-        let rep = incremental_mapping(
-            &images,
-            std::slice::from_ref(&s.camera),
-            &pairs,
-            &tracks,
-            &opt,
-        );
-        assert_eq!(rep.models.len(), 1, "{:?}", rep.unregistered);
-        let m = &rep.models[0];
+        let m = &single_model(&images, &s.camera, &pairs, &tracks, &opt);
         assert_eq!(m.num_registered(), n);
         let err = mean_centre_error(m, &s.cam_from_world);
         // Views on an arc of radius 10: centimetre-level with 0.5 px noise.
@@ -1470,15 +1475,7 @@ mod tests {
                 track_extension: ext,
                 ..Default::default()
             };
-            let rep = incremental_mapping(
-                &images,
-                std::slice::from_ref(&s.camera),
-                &pairs,
-                &tracks,
-                &opt,
-            );
-            assert_eq!(rep.models.len(), 1, "{:?}", rep.unregistered);
-            rep.models.into_iter().next().unwrap()
+            single_model(&images, &s.camera, &pairs, &tracks, &opt)
         };
         let plain = run(None);
         let extended = run(Some(TrackExtension::default()));
