@@ -641,19 +641,27 @@ impl<'a> State<'a> {
                 }
             }
         }
+        // Within a long track (video) only the NEAR images on either side of an image
+        // count, so the work stays linear in the observations.
+        const NEAR: usize = 32;
         let mut neighbours: Vec<Vec<u32>> = vec![Vec::new(); n];
-        for t in self.tracks {
-            for &(a, _) in t {
-                for &(b, _) in t {
-                    if a != b {
-                        neighbours[a as usize].push(b);
+        let mut mark = vec![usize::MAX; n];
+        for &m in &registered {
+            for &t in self.feature_track[m].iter().flatten() {
+                let t = &self.tracks[t as usize];
+                let Ok(k) = t.binary_search_by_key(&(m as u32), |o| o.0) else {
+                    continue;
+                };
+                let (lo, hi) = (k.saturating_sub(NEAR), (k + NEAR + 1).min(t.len()));
+                for &(b, _) in &t[lo..hi] {
+                    let b = b as usize;
+                    if b != m && mark[b] != m {
+                        mark[b] = m;
+                        neighbours[m].push(b as u32);
                     }
                 }
             }
-        }
-        for nb in &mut neighbours {
-            nb.sort_unstable();
-            nb.dedup();
+            neighbours[m].sort_unstable();
         }
         let inv_norm = |d: &[u8]| {
             let s: u32 = d.iter().map(|&v| v as u32 * v as u32).sum();
