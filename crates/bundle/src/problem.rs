@@ -17,29 +17,26 @@ pub enum Loss {
 }
 
 impl Loss {
-    /// `(rho(s), rho'(s))`.
+    /// `rho(s)`.
     #[inline]
-    pub fn evaluate(&self, s: f64) -> (f64, f64) {
+    pub fn rho(&self, s: f64) -> f64 {
         match *self {
-            Loss::Trivial => (s, 1.0),
+            Loss::Trivial => s,
             Loss::Huber(a) => {
-                let a2 = a * a;
-                if s <= a2 {
-                    (s, 1.0)
+                if s <= a * a {
+                    s
                 } else {
-                    let r = s.sqrt();
-                    (2.0 * a * r - a2, a / r)
+                    2.0 * a * s.sqrt() - a * a
                 }
             }
             Loss::Cauchy(a) => {
                 let a2 = a * a;
-                (a2 * (s / a2).ln_1p(), 1.0 / (1.0 + s / a2))
+                a2 * (s / a2).ln_1p()
             }
         }
     }
 
-    /// `rho'(s)` alone: the weight of iteratively reweighted least squares (no
-    /// logarithm to take where the cost is not needed).
+    /// `rho'(s)`: the weight of iteratively reweighted least squares.
     pub fn weight(&self, s: f64) -> f64 {
         match *self {
             Loss::Trivial => 1.0,
@@ -145,7 +142,7 @@ impl BundleProblem {
                         Some(px) => (px - o.pixel).norm_squared(),
                         None => 1e12,
                     };
-                    cost += 0.5 * self.loss.evaluate(s * o.weight * o.weight).0;
+                    cost += 0.5 * self.loss.rho(s * o.weight * o.weight);
                     sse += s;
                 }
                 (cost, sse)

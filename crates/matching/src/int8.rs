@@ -157,6 +157,26 @@ pub(crate) fn amx_available() -> bool {
     }
 }
 
+/// Offers features `j..j + LANES` with similarities `lanes` (those `mask` selects,
+/// real features only) to a query's candidates; returns the worst one kept.
+#[cfg_attr(not(target_arch = "x86_64"), allow(dead_code))]
+#[inline]
+fn offer(
+    top: &mut TopList,
+    kept: usize,
+    lanes: &[f32; LANES],
+    mask: u16,
+    j: usize,
+    n: usize,
+) -> f32 {
+    for (l, &v) in lanes.iter().enumerate() {
+        if (mask >> l) & 1 == 1 && j + l < n && v > top[kept - 1].1 {
+            insert(top, kept, (j + l) as u32, v);
+        }
+    }
+    top[kept - 1].1
+}
+
 /// Whether this CPU runs the VNNI kernel.
 pub(crate) fn available() -> bool {
     #[cfg(target_arch = "x86_64")]
@@ -373,13 +393,8 @@ mod vnni {
                         if m != 0 {
                             let mut lanes = [0f32; LANES];
                             _mm512_storeu_ps(lanes.as_mut_ptr(), s);
-                            let top = &mut tops[q0 - start + qq];
-                            for (l, &v) in lanes.iter().enumerate() {
-                                if (m >> l) & 1 == 1 && j + l < packed.n && v > top[kept - 1].1 {
-                                    insert(top, kept, (j + l) as u32, v);
-                                }
-                            }
-                            worst[qq] = top[kept - 1].1;
+                            worst[qq] =
+                                offer(&mut tops[q0 - start + qq], kept, &lanes, m, j, packed.n);
                         }
                     }
                 }
@@ -527,13 +542,7 @@ mod amx {
                         if m != 0 {
                             let mut lanes = [0f32; LANES];
                             _mm512_storeu_ps(lanes.as_mut_ptr(), s);
-                            let top = &mut tops[q];
-                            for (l, &v) in lanes.iter().enumerate() {
-                                if (m >> l) & 1 == 1 && j + l < packed.n && v > top[kept - 1].1 {
-                                    insert(top, kept, (j + l) as u32, v);
-                                }
-                            }
-                            worst[q] = top[kept - 1].1;
+                            worst[q] = offer(&mut tops[q], kept, &lanes, m, j, packed.n);
                         }
                     }
                     _mm512_storeu_ps(rev_v.as_mut_ptr().add(j), bv);

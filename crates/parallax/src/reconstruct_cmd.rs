@@ -691,7 +691,7 @@ fn sample_photos(
                     want.iter()
                         .map(|(_, _, kp)| img.color_at(kp.x, kp.y))
                         .collect(),
-                    Some(img.thumbnail(thumbnail_side).to_jpeg(80)),
+                    Some(crate::report_cmd::thumbnail_jpeg(&img, thumbnail_side)),
                 ),
                 Err(_) => (vec![[200, 200, 200]; want.len()], None),
             },

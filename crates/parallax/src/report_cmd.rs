@@ -80,8 +80,12 @@ pub fn write_exports(out: &Path, model: &ColmapModel, image_dir: &Path) -> Resul
 }
 
 fn thumbnail(path: &Path, max_side: usize) -> Option<Vec<u8>> {
-    let img = parallax_io::load_rgb(path).ok()?;
-    Some(img.thumbnail(max_side).to_jpeg(80))
+    Some(thumbnail_jpeg(&parallax_io::load_rgb(path).ok()?, max_side))
+}
+
+/// The report's thumbnail of a decoded photo: at most `max_side` pixels, JPEG.
+pub fn thumbnail_jpeg(img: &parallax_io::RgbImage, max_side: usize) -> Vec<u8> {
+    img.thumbnail(max_side).to_jpeg(80)
 }
 
 /// The longer side of the report's thumbnails (pixels) for `num_images` rows.

@@ -663,20 +663,37 @@ impl<'a> State<'a> {
             }
             neighbours[m].sort_unstable();
         }
-        let inv_norm = |d: &[u8]| {
-            let s: u32 = d.iter().map(|&v| v as u32 * v as u32).sum();
-            if s == 0 {
-                0.0
-            } else {
-                1.0 / (s as f32).sqrt()
-            }
-        };
         let desc = |i: usize, f: usize| {
             &self.images[i].descriptors[f * DESCRIPTOR_SIZE..(f + 1) * DESCRIPTOR_SIZE]
         };
-        let similarity = |a: &[u8], ia: f32, b: &[u8], ib: f32| {
-            let dot: u32 = a.iter().zip(b).map(|(&x, &y)| x as u32 * y as u32).sum();
-            dot as f32 * ia * ib
+        // 1 / |d| of every keypoint of the registered images, once.
+        let mut inv: Vec<Vec<f32>> = vec![Vec::new(); n];
+        for &i in &registered {
+            inv[i] = self.images[i]
+                .descriptors
+                .chunks_exact(DESCRIPTOR_SIZE)
+                .map(|d| {
+                    let s: u32 = d.iter().map(|&v| v as u32 * v as u32).sum();
+                    if s == 0 {
+                        0.0
+                    } else {
+                        1.0 / (s as f32).sqrt()
+                    }
+                })
+                .collect();
+        }
+        // Cosine similarity of keypoints (i, f) and (j, g); 0 where an image has no
+        // descriptors.
+        let similarity = |i: usize, f: usize, j: usize, g: usize| {
+            if inv[i].is_empty() || inv[j].is_empty() {
+                return 0.0;
+            }
+            let dot: u32 = desc(i, f)
+                .iter()
+                .zip(desc(j, g))
+                .map(|(&x, &y)| x as u32 * y as u32)
+                .sum();
+            dot as f32 * inv[i][f] * inv[j][g]
         };
         let r = ext.radius_px;
         let cell = (2.0 * r).max(1.0);
@@ -696,7 +713,6 @@ impl<'a> State<'a> {
                     (h / cell).ceil() as usize + 1,
                 );
                 let mut grid: Vec<Vec<u32>> = vec![Vec::new(); gw * gh];
-                let mut inv = vec![0f32; im.keypoints.len()];
                 // Positions already used (SIFT gives a keypoint per orientation at one
                 // position: none of them may become a second point's observation).
                 let key = |v: &Vector2<f64>| (v.x.to_bits(), v.y.to_bits());
@@ -715,7 +731,6 @@ impl<'a> State<'a> {
                         continue;
                     }
                     grid[(kp.y / cell) as usize * gw + (kp.x / cell) as usize].push(f as u32);
-                    inv[f] = inv_norm(desc(m, f));
                 }
                 // Candidate points: seen in a neighbour, not in this image.
                 let mut cand: Vec<u32> = neighbours[m]
@@ -757,13 +772,11 @@ impl<'a> State<'a> {
                                 if (im.keypoints[f as usize] - u).norm() > r {
                                     continue;
                                 }
-                                let d = desc(m, f as usize);
                                 let sim = p
                                     .observations
                                     .iter()
                                     .map(|&(i, g)| {
-                                        let dg = desc(i as usize, g as usize);
-                                        similarity(d, inv[f as usize], dg, inv_norm(dg))
+                                        similarity(m, f as usize, i as usize, g as usize)
                                     })
                                     .fold(0.0f32, f32::max);
                                 cands.push((sim, f));
