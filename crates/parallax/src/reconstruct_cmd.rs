@@ -513,23 +513,25 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
             if k == 0 {
                 if let Some(c) = fits.get(chosen) {
                     println!(
-                        "camera model: {} chosen by BIC among {} (RMSE {:.4} px)",
+                        "camera model: {} chosen by BIC among {} (inlier RMSE {:.4} px)",
                         c.model.name(),
                         fits.iter()
                             .map(|f| f.model.name())
                             .collect::<Vec<_>>()
                             .join(", "),
-                        c.rmse_px
+                        c.inlier_rmse_px
                     );
-                    if let Some(why) = fits.iter().find_map(|f| f.excluded.as_ref()) {
-                        println!("camera model: two-focal models excluded: {why}");
+                    for f in &fits {
+                        if let Some(why) = &f.excluded {
+                            println!("camera model: {} not chosen: {why}", f.model.name());
+                        }
                     }
                 }
             }
             model_selection.push(json!({
                 "model": format!("sparse/{k}"),
                 "chosen": fits.get(chosen).map(|f| f.model.name()),
-                "fits": fits.iter().map(|f| json!({"camera_model": f.model.name(), "parameters": f.parameters, "rmse_px": f.rmse_px, "bic": f.bic, "excluded": f.excluded})).collect::<Vec<_>>(),
+                "fits": fits.iter().map(|f| json!({"camera_model": f.model.name(), "parameters": f.parameters, "rmse_px": f.rmse_px, "inlier_rmse_px": f.inlier_rmse_px, "bic": f.bic, "excluded": f.excluded})).collect::<Vec<_>>(),
             }));
         }
     }

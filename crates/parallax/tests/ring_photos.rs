@@ -73,10 +73,12 @@ fn temple_ring_without_intrinsics_keeps_one_focal_and_is_accurate() {
     let sel = &s["camera_model"]["selection"][0];
     let chosen = sel["chosen"].as_str().unwrap();
     // A second focal is not determined on a ring at one height (fitted freely, fx
-    // lands 17 % off): the two-focal models are excluded, with the reason.
+    // lands 17 % off): the two-focal models are excluded, with that reason (others
+    // may be for gaining too little).
     for f in sel["fits"].as_array().unwrap() {
         let two = matches!(f["camera_model"].as_str().unwrap(), "PINHOLE" | "OPENCV");
-        assert_eq!(f["excluded"].is_string(), two, "{f}");
+        let why = f["excluded"].as_str().unwrap_or("");
+        assert_eq!(why.contains("aspect ratio"), two, "{f}");
     }
     assert!(!matches!(chosen, "PINHOLE" | "OPENCV"), "{chosen}");
     let cams = std::fs::read_to_string(out.path().join("sparse/0/cameras.txt")).unwrap();

@@ -2,7 +2,8 @@
 //! candidate (SIMPLE_PINHOLE … OPENCV) is fitted by a full bundle adjustment of the
 //! finished model, and the Bayesian information criterion
 //! `N ln(SSE / N) + k ln N` (N residuals, k intrinsic parameters; Schwarz 1978)
-//! weighs the fit against the number of parameters.
+//! weighs the fit against the number of parameters; a model must also lower the
+//! inlier RMSE by [`MIN_RMSE_GAIN`] over every simpler one.
 
 use crate::mapper::{adjust_model, MapperImage, MapperOptions, Reconstruction};
 use parallax_bundle::ParameterPrior;
@@ -25,6 +26,10 @@ pub struct CameraModelFit {
     /// Intrinsic parameters refined, over all cameras.
     pub parameters: usize,
     pub rmse_px: f64,
+    /// RMSE over the observations within the mapper's reprojection-error bound in
+    /// every fit, weighted as the first fit's adjustment weighs them: what
+    /// [`MIN_RMSE_GAIN`] compares.
+    pub inlier_rmse_px: f64,
     pub bic: f64,
     /// Why the model could not be chosen whatever its BIC (e.g. a second focal length
     /// the data do not determine).
@@ -37,13 +42,17 @@ pub struct CameraModelFit {
 /// object: a 17 % error in fx, measured on the Middlebury temple).
 pub const MAX_ASPECT_SIGMA: f64 = 0.01;
 
-/// The least relative RMSE gain of tangential (decentering) distortion over the best
-/// model without it for the OPENCV model to be chosen. Decentering is nearly
-/// interchangeable with the principal point and a rotation (Fraser 1997); the BIC,
-/// which takes the tens of thousands of residuals as independent, accepts it for
-/// gains far below the noise (Herz-Jesus: RMSE 0.05 % lower, the principal point
-/// moved 11 px from the truth, centre error 4.02 → 4.22 mm).
-pub const MIN_TANGENTIAL_GAIN: f64 = 0.01;
+/// The least relative gain in inlier RMSE a model must show over every simpler
+/// candidate (fewer parameters) to be chosen. The BIC takes the tens of thousands of
+/// residuals as independent and accepts parameters whose effect is a hundredth of
+/// the noise; such terms explain nothing a pose needs and trade against the focal,
+/// the principal point and the poses. A 1 % gain is a systematic pattern of about
+/// 14 % of the residual RMS (0.05 px at 0.4 px noise); real lens distortion of a
+/// pixel or more at the corners gains far more. Measured without K on Herz-Jesus-P8:
+/// RADIAL was chosen by the BIC for a 0.08 % gain, centre error 3.96 mm against
+/// 3.44 mm with SIMPLE_PINHOLE; on fountain-P11 PINHOLE for a 0.03 % gain with fy
+/// 0.4 % short; tangential distortion for a 0.05 % gain moved the principal point 11 px.
+pub const MIN_RMSE_GAIN: f64 = 0.01;
 
 /// `cam` converted to `model`: focal(s), principal point and the radial and
 /// tangential terms the target has (missing ones start at zero).
@@ -120,8 +129,13 @@ pub fn principal_point_priors(cameras: &[Camera], sigma_fraction: f64) -> Vec<Pa
 }
 
 /// Bundle-adjusts a finished model (intrinsics refined as `opt` says); returns the
-/// plain SSE over the observations.
-fn adjust(rec: &mut Reconstruction, images: &[MapperImage], opt: &MapperOptions) -> f64 {
+/// squared residual and the adjustment's weight of each observation (in the model's
+/// point and observation order, which adjustment keeps).
+fn adjust(
+    rec: &mut Reconstruction,
+    images: &[MapperImage],
+    opt: &MapperOptions,
+) -> (Vec<f64>, Vec<f64>) {
     let problem = adjust_model(
         images,
         &mut rec.cameras,
@@ -137,14 +151,17 @@ fn adjust(rec: &mut Reconstruction, images: &[MapperImage], opt: &MapperOptions)
         .map(|o| {
             let cam = &problem.cameras[problem.image_camera[o.image]];
             let xc = problem.poses[o.image].transform_point(&problem.points[o.point]);
-            cam.project(&xc)
-                .map_or(1e6, |p| (p - o.pixel).norm_squared().min(1e6))
+            let r2 = cam
+                .project(&xc)
+                .map_or(1e6, |p| (p - o.pixel).norm_squared().min(1e6));
+            (r2, o.weight * o.weight)
         })
-        .sum()
+        .unzip()
 }
 
 /// Fits every candidate model to `rec` and keeps the one with the lowest BIC among
-/// those the data determine; returns all fits (in candidate order) and the index of
+/// those the data determine and that gain [`MIN_RMSE_GAIN`] over every simpler one;
+/// returns all fits (in candidate order) and the index of
 /// the chosen one.
 ///
 /// A second focal length must be determined: with SIMPLE_PINHOLE and PINHOLE among
@@ -161,6 +178,7 @@ pub fn select_camera_model(
     let n = 2.0 * rec.num_observations().max(1) as f64;
     let mut fits = Vec::new();
     let mut adjusted = Vec::new();
+    let (mut residuals, mut weights) = (Vec::<Vec<f64>>::new(), Vec::new());
     let pp = opt.refine_principal_point && rec.order.len() >= opt.principal_point_min_images;
     for &model in candidates {
         let mut r = rec.clone();
@@ -170,16 +188,33 @@ pub fn select_camera_model(
             .iter()
             .map(|c| free_intrinsics(c, pp).iter().filter(|&&b| b).count())
             .sum();
-        let sse = adjust(&mut r, images, opt);
+        let (r2, w2) = adjust(&mut r, images, opt);
+        let sse: f64 = r2.iter().sum();
         let bic = n * (sse / n).max(1e-300).ln() + params as f64 * n.ln();
         fits.push(CameraModelFit {
             model,
             parameters: params,
             rmse_px: (sse / (n / 2.0)).sqrt(),
+            inlier_rmse_px: f64::NAN,
             bic,
             excluded: None,
         });
         adjusted.push((sse, r));
+        residuals.push(r2);
+        if weights.is_empty() {
+            weights = w2;
+        }
+    }
+    // The inlier RMSE of every fit over the same observations (within the bound in
+    // all fits) under the same weights (the first fit's), so that the fits compare.
+    let bound = opt.max_reproj_error * opt.max_reproj_error;
+    let common: Vec<usize> = (0..weights.len())
+        .filter(|&o| residuals.iter().all(|r| r[o] <= bound))
+        .collect();
+    let total: f64 = common.iter().map(|&o| weights[o]).sum();
+    for (f, r) in fits.iter_mut().zip(&residuals) {
+        let sum: f64 = common.iter().map(|&o| weights[o] * r[o]).sum();
+        f.inlier_rmse_px = (sum / total.max(1e-300)).sqrt();
     }
     let position = |m: CameraModel| candidates.iter().position(|&c| c == m);
     if let (Some(s1), Some(s2)) = (
@@ -211,20 +246,31 @@ pub fn select_camera_model(
             }
         }
     }
-    // Tangential distortion must earn its place.
-    let best_without = fits
-        .iter()
-        .filter(|f| f.excluded.is_none() && f.model != CameraModel::OpenCv)
-        .map(|f| f.rmse_px)
-        .fold(f64::INFINITY, f64::min);
-    for f in fits.iter_mut().filter(|f| f.model == CameraModel::OpenCv) {
-        let gain = 1.0 - f.rmse_px / best_without;
-        if f.excluded.is_none() && best_without.is_finite() && gain < MIN_TANGENTIAL_GAIN {
-            f.excluded = Some(format!(
-                "tangential distortion lowers the RMSE by only {:.2} % (at least {:.0} % needed: it trades against the principal point)",
-                100.0 * gain,
-                100.0 * MIN_TANGENTIAL_GAIN
-            ));
+    // Every parameter beyond the simplest model must earn its place.
+    let mut by_size: Vec<usize> = (0..fits.len()).collect();
+    by_size.sort_by_key(|&k| fits[k].parameters);
+    for &k in &by_size {
+        if fits[k].excluded.is_some() {
+            continue;
+        }
+        let Some(simpler) = (0..fits.len())
+            .filter(|&j| fits[j].excluded.is_none() && fits[j].parameters < fits[k].parameters)
+            .min_by(|&a, &b| fits[a].inlier_rmse_px.total_cmp(&fits[b].inlier_rmse_px))
+        else {
+            continue;
+        };
+        let gain = 1.0 - fits[k].inlier_rmse_px / fits[simpler].inlier_rmse_px;
+        if gain.is_nan() || gain < MIN_RMSE_GAIN {
+            let name = fits[simpler].model.name();
+            fits[k].excluded = Some(if gain > 0.0 {
+                format!(
+                    "it lowers the inlier RMSE by only {:.2} % from {name}'s (at least {:.0} % needed: smaller gains trade against the poses)",
+                    100.0 * gain,
+                    100.0 * MIN_RMSE_GAIN
+                )
+            } else {
+                format!("it does not lower the inlier RMSE below {name}'s")
+            });
         }
     }
     let Some(k) = (0..fits.len())
@@ -336,12 +382,12 @@ mod tests {
         .unwrap();
         let (mut rec, images) = model(&aspect, 4);
         let (fits, k) = select_camera_model(&mut rec, &images, &AUTO_CANDIDATES, &opt);
-        // The second focal is determined; tangential distortion, absent here, gains
-        // nothing and is excluded.
+        // The second focal is determined and earns its place; distortion, absent
+        // here, gains nothing and is excluded.
         for f in &fits {
             assert_eq!(
                 f.excluded.is_some(),
-                f.model == CameraModel::OpenCv,
+                !matches!(f.model, CameraModel::SimplePinhole | CameraModel::Pinhole),
                 "{fits:?}"
             );
         }
@@ -371,6 +417,39 @@ mod tests {
         assert!(fits[0].rmse_px > 1.1 * fits[k].rmse_px, "{fits:?}");
         let c = convert_camera(&rec.cameras[0], CameraModel::Radial);
         assert!((c.params()[3] + 0.3).abs() < 0.02, "{c:?}");
+    }
+
+    /// Distortion that a pinhole explains to within a sixth of a pixel over the
+    /// observed rays (k = -0.008, the focal absorbing most of it; 0.3 px noise),
+    /// which the BIC alone would model, is left out.
+    #[test]
+    fn leaves_out_distortion_below_the_noise() {
+        let opt = MapperOptions {
+            refine_intrinsics: true,
+            ..Default::default()
+        };
+        let faint = Camera::new(
+            CameraModel::SimpleRadial,
+            640,
+            480,
+            &[554.0, 320.0, 240.0, -0.008],
+        )
+        .unwrap();
+        let (mut rec, images) = model(&faint, 6);
+        let (fits, k) = select_camera_model(&mut rec, &images, &AUTO_CANDIDATES, &opt);
+        let bic_best = (0..fits.len())
+            .min_by(|&a, &b| fits[a].bic.total_cmp(&fits[b].bic))
+            .unwrap();
+        assert_ne!(fits[bic_best].model, CameraModel::SimplePinhole, "{fits:?}");
+        assert_eq!(fits[k].model, CameraModel::SimplePinhole, "{fits:?}");
+        // What the pinhole leaves unexplained, over the observed rays.
+        let c = &rec.cameras[0];
+        let mut worst = 0f64;
+        for px in images.iter().flat_map(|im| &im.keypoints) {
+            let ray = faint.unproject(px).unwrap();
+            worst = worst.max((c.image_from_normalized(&ray) - px).norm());
+        }
+        assert!(worst < 0.2, "{worst} px ({c:?})");
     }
 
     /// Each distortion model is refined from k = 0 to its truth: OPENCV (radial and
