@@ -334,13 +334,18 @@ mod tests {
         (rec, images)
     }
 
+    /// Mapper options that refine the intrinsics.
+    fn refining() -> MapperOptions {
+        MapperOptions {
+            refine_intrinsics: true,
+            ..Default::default()
+        }
+    }
+
     /// Real decentering distortion (several pixels at the corners) is kept.
     #[test]
     fn keeps_tangential_distortion_the_data_show() {
-        let opt = MapperOptions {
-            refine_intrinsics: true,
-            ..Default::default()
-        };
+        let opt = refining();
         let decentred = Camera::new(
             CameraModel::OpenCv,
             640,
@@ -360,10 +365,7 @@ mod tests {
 
     #[test]
     fn picks_the_simplest_model_that_explains_the_data() {
-        let opt = MapperOptions {
-            refine_intrinsics: true,
-            ..Default::default()
-        };
+        let opt = refining();
         let pinhole =
             Camera::new(CameraModel::SimplePinhole, 640, 480, &[554.0, 320.0, 240.0]).unwrap();
         let (mut rec, images) = model(&pinhole, 1);
@@ -424,10 +426,7 @@ mod tests {
     /// which the BIC alone would model, is left out.
     #[test]
     fn leaves_out_distortion_below_the_noise() {
-        let opt = MapperOptions {
-            refine_intrinsics: true,
-            ..Default::default()
-        };
+        let opt = refining();
         let faint = Camera::new(
             CameraModel::SimpleRadial,
             640,
@@ -459,10 +458,7 @@ mod tests {
     /// observed rays: within a pixel everywhere (a wrong model is off by tens).
     #[test]
     fn refines_opencv_and_fisheye_distortion() {
-        let opt = MapperOptions {
-            refine_intrinsics: true,
-            ..Default::default()
-        };
+        let opt = refining();
         for truth in [
             Camera::new(
                 CameraModel::OpenCv,
