@@ -49,8 +49,8 @@ pub const MAX_ASPECT_SIGMA: f64 = 0.01;
 /// the principal point and the poses. A 1 % gain is a systematic pattern of about
 /// 14 % of the residual RMS (0.05 px at 0.4 px noise); real lens distortion of a
 /// pixel or more at the corners gains far more. Measured without K on Herz-Jesus-P8:
-/// RADIAL was chosen by the BIC for a 0.08 % gain, centre error 3.96 mm against
-/// 3.44 mm with SIMPLE_PINHOLE; on fountain-P11 PINHOLE for a 0.03 % gain with fy
+/// RADIAL was chosen by the BIC for a 0.09 % gain, centre error 3.96 mm against
+/// 3.44 mm with SIMPLE_PINHOLE; on fountain-P11 PINHOLE for a 0.02 % gain with fy
 /// 0.4 % short; tangential distortion for a 0.05 % gain moved the principal point 11 px.
 pub const MIN_RMSE_GAIN: f64 = 0.01;
 
@@ -421,9 +421,9 @@ mod tests {
         assert!((c.params()[3] + 0.3).abs() < 0.02, "{c:?}");
     }
 
-    /// Distortion that a pinhole explains to within a sixth of a pixel over the
-    /// observed rays (k = -0.008, the focal absorbing most of it; 0.3 px noise),
-    /// which the BIC alone would model, is left out.
+    /// Distortion that a pinhole explains to within 0.15 px over the observed rays
+    /// (k = -0.012, the focal absorbing most of it; 0.3 px noise), which the BIC
+    /// alone would model, is left out.
     #[test]
     fn leaves_out_distortion_below_the_noise() {
         let opt = refining();
@@ -431,7 +431,7 @@ mod tests {
             CameraModel::SimpleRadial,
             640,
             480,
-            &[554.0, 320.0, 240.0, -0.008],
+            &[554.0, 320.0, 240.0, -0.012],
         )
         .unwrap();
         let (mut rec, images) = model(&faint, 6);
@@ -448,7 +448,7 @@ mod tests {
             let ray = faint.unproject(px).unwrap();
             worst = worst.max((c.image_from_normalized(&ray) - px).norm());
         }
-        assert!(worst < 0.2, "{worst} px ({c:?})");
+        assert!(worst < 0.15, "{worst} px ({c:?})");
     }
 
     /// Each distortion model is refined from k = 0 to its truth: OPENCV (radial and
