@@ -199,7 +199,7 @@ pub fn select_camera_model(
             bic,
             excluded: None,
         });
-        adjusted.push((sse, r));
+        adjusted.push(r);
         residuals.push(r2);
         if weights.is_empty() {
             weights = w2;
@@ -221,11 +221,11 @@ pub fn select_camera_model(
         position(CameraModel::SimplePinhole),
         position(CameraModel::Pinhole),
     ) {
-        let (sse1, sse2) = (adjusted[s1].0, adjusted[s2].0);
+        let sse = |k: usize| residuals[k].iter().sum::<f64>();
+        let (sse1, sse2) = (sse(s1), sse(s2));
         let sigma2 = sse2 / n;
         let chi2 = (sse1 - sse2) / sigma2.max(1e-300);
         let deviation = adjusted[s2]
-            .1
             .cameras
             .iter()
             .map(|c| (c.fy() / c.fx() - 1.0).abs())
@@ -279,7 +279,7 @@ pub fn select_camera_model(
     else {
         return (fits, 0);
     };
-    *rec = adjusted.swap_remove(k).1;
+    *rec = adjusted.swap_remove(k);
     rec.update_point_errors(images);
     (fits, k)
 }

@@ -740,6 +740,8 @@ impl<'a> State<'a> {
                 cand.sort_unstable();
                 cand.dedup();
                 let mut found = Vec::new();
+                // The keypoints near one projection (reused from point to point).
+                let mut cands: Vec<(f32, u32)> = Vec::new();
                 for pid in cand {
                     let p = self.points[pid as usize]
                         .as_ref()
@@ -765,7 +767,7 @@ impl<'a> State<'a> {
                     );
                     // (similarity, feature) of the best, and the best at another position.
                     let mut best: Option<(f32, u32)> = None;
-                    let mut cands: Vec<(f32, u32)> = Vec::new();
+                    cands.clear();
                     for gy in cy0..=cy1 {
                         for gx in cx0..=cx1 {
                             for &f in &grid[gy * gw + gx] {
