@@ -1,7 +1,7 @@
 //! The bundle adjustment problem: cameras (shared intrinsics), images (poses),
 //! points and observations.
 
-use nalgebra::{Vector2, Vector3};
+use nalgebra::{Matrix2, Vector2, Vector3};
 use parallax_geometry::{Camera, Rigid3};
 use rayon::prelude::*;
 
@@ -85,6 +85,11 @@ pub struct Observation {
     /// pixel (1 / its noise standard deviation in pixels, up to a common scale):
     /// the residual is multiplied by it. 1 for equally trusted observations.
     pub weight: f64,
+    /// The shape of the observation's noise: a symmetric positive-definite whitening
+    /// of determinant 1 applied before `weight` (residual
+    /// `weight * shape * (projected - observed)`), for keypoints located more
+    /// sharply one way than the other. The identity for isotropic noise.
+    pub shape: Matrix2<f64>,
 }
 
 /// What bundle adjustment refines.
@@ -139,11 +144,14 @@ impl BundleProblem {
                     let cam = &self.cameras[self.image_camera[o.image]];
                     let xc = self.poses[o.image].transform_point(&self.points[o.point]);
                     let s = match cam.project_any_depth(&xc) {
-                        Some(px) => (px - o.pixel).norm_squared(),
-                        None => 1e12,
+                        Some(px) => px - o.pixel,
+                        None => Vector2::new(1e6, 0.0),
                     };
-                    cost += 0.5 * self.loss.rho(s * o.weight * o.weight);
-                    sse += s;
+                    cost += 0.5
+                        * self
+                            .loss
+                            .rho((o.shape * s).norm_squared() * o.weight * o.weight);
+                    sse += s.norm_squared();
                 }
                 (cost, sse)
             })

@@ -143,19 +143,20 @@ fn evaluate<const K: usize>(
     };
     // Weighted residual; the loss's IRLS weight applies to it, the Jacobians carry
     // both factors.
-    let r = (proj.pixel - o.pixel) * o.weight;
+    let r = o.shape * (proj.pixel - o.pixel) * o.weight;
     let w = p.loss.weight(r.norm_squared());
     j.r = r * w.sqrt();
-    let sw = w.sqrt() * o.weight;
+    let sw = o.shape * (w.sqrt() * o.weight);
     // d xc / d(delta_w, delta_t) for R <- exp(delta_w) R, t <- t + delta_t.
     let mut dxc = SMatrix::<f64, 3, 6>::zeros();
     dxc.fixed_view_mut::<3, 3>(0, 0).copy_from(&(-skew(&rx)));
     dxc.fixed_view_mut::<3, 3>(0, 3)
         .copy_from(&Matrix3::identity());
-    j.pose = proj.d_point * dxc * sw;
-    j.point = proj.d_point * rot * sw;
+    let d_point = sw * proj.d_point;
+    j.pose = d_point * dxc;
+    j.point = d_point * rot;
     for (k, &pi) in layout.intr_free[c].iter().enumerate() {
-        j.intr.set_column(k, &(proj.d_params.column(pi) * sw));
+        j.intr.set_column(k, &(sw * proj.d_params.column(pi)));
     }
     j.valid = true;
     j

@@ -43,6 +43,7 @@ fn sized_problem(
                 point: j,
                 pixel: *px,
                 weight: 1.0,
+                shape: nalgebra::Matrix2::identity(),
             });
         }
     }
@@ -248,4 +249,53 @@ fn loss_parsing() {
     assert!(Loss::parse("huber:-1").is_err());
     assert!(Loss::parse("tukey:1").is_err());
     assert!(Loss::parse("huber:x").is_err());
+}
+
+/// Observations with anisotropic noise shapes: the adjustment minimises the
+/// whitened cost (its gradient vanishes at the solution, which the isotropic
+/// solution does not do for that cost).
+#[test]
+fn anisotropic_shapes_are_minimised() {
+    let shape = |k: usize| {
+        let a = 1.0 + 2.0 * (k as f64 * 0.618_034).fract();
+        let t = std::f64::consts::PI * (k as f64 * 0.414_214).fract();
+        let v = nalgebra::Vector2::new(t.cos(), t.sin());
+        let p = v * v.transpose();
+        p * a + (nalgebra::Matrix2::identity() - p) / a
+    };
+    let (mut whitened, _) = problem(3, 0.5, Loss::Trivial);
+    for (k, o) in whitened.observations.iter_mut().enumerate() {
+        o.shape = shape(k);
+    }
+    let (mut isotropic, _) = problem(3, 0.5, Loss::Trivial);
+    let opt = BundleOptions {
+        function_tolerance: 1e-14,
+        ..Default::default()
+    };
+    solve(&mut whitened, &opt);
+    solve(&mut isotropic, &opt);
+    // The isotropic solution under the whitened cost.
+    let mut iso_under_shapes = isotropic.clone();
+    iso_under_shapes.observations = whitened.observations.clone();
+    let (c_w, c_i) = (whitened.cost().0, iso_under_shapes.cost().0);
+    assert!(
+        c_w < c_i,
+        "whitened cost {c_w} at its solution, {c_i} at the isotropic one"
+    );
+    // Central differences of the whitened cost along the first points' coordinates.
+    let grad = |p: &BundleProblem, j: usize, axis: usize| {
+        let h = 1e-5;
+        let (mut a, mut b) = (p.clone(), p.clone());
+        a.points[j][axis] += h;
+        b.points[j][axis] -= h;
+        (a.cost().0 - b.cost().0) / (2.0 * h)
+    };
+    let (mut g_w, mut g_i) = (0.0f64, 0.0f64);
+    for j in 0..20 {
+        for axis in 0..3 {
+            g_w = g_w.max(grad(&whitened, j, axis).abs());
+            g_i = g_i.max(grad(&iso_under_shapes, j, axis).abs());
+        }
+    }
+    assert!(g_w < 0.02 * g_i, "gradient {g_w} at the solution vs {g_i}");
 }

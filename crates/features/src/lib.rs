@@ -16,4 +16,4 @@ pub mod sift;
 pub use align::{align, AlignOptions, Alignment, Pyramid, ReferencePatch};
 pub use harris::{harris_corners, HarrisOptions};
 pub use image::GrayImage;
-pub use sift::{extract_sift, Features, Keypoint, SiftOptions, DESCRIPTOR_SIZE};
+pub use sift::{extract_sift, Features, Keypoint, SiftOptions, DESCRIPTOR_SIZE, ISOTROPIC};

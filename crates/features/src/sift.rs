@@ -58,7 +58,18 @@ pub struct Keypoint {
     pub orientation: f32,
     /// |DoG| at the refined extremum (used to keep the strongest).
     pub response: f32,
+    /// Shape of the extremum: the spatial Hessian of the DoG there, signed to be
+    /// positive definite and scaled to determinant 1, as `(h11, h12, h22)`. The
+    /// offset of a refined extremum is `-H^-1 g`, so its localisation covariance
+    /// goes as `H^-2` (Zeisl, Georgel, Schweiger, Steinbach & Navab, "Estimation of
+    /// location uncertainty for scale invariant feature points", BMVC 2009):
+    /// blob-like keypoints are as sharp every way, edge-like ones less so along the
+    /// edge. `[1, 0, 1]` (isotropic) when unknown.
+    pub shape: [f32; 3],
 }
+
+/// The shape of an isotropic keypoint (see [`Keypoint::shape`]).
+pub const ISOTROPIC: [f32; 3] = [1.0, 0.0, 1.0];
 
 /// Keypoints with their descriptors, stored as one contiguous array
 /// (`descriptors[i * 128 .. (i + 1) * 128]`, unit L2 norm scaled by 512 and clamped to u8).
@@ -91,6 +102,7 @@ impl Features {
             scale: 1.0,
             orientation: 0.0,
             response: 0.0,
+            shape: ISOTROPIC,
         };
         Self {
             keypoints: vec![origin; descriptors.len() / DESCRIPTOR_SIZE],
@@ -225,6 +237,8 @@ struct Extremum {
     /// Continuous scale index within the octave (1..=s).
     s: f32,
     response: f32,
+    /// See [`Keypoint::shape`].
+    shape: [f32; 3],
 }
 
 fn is_extremum(dog: &[GrayImage], si: usize, x: usize, y: usize, v: f32) -> bool {
@@ -329,12 +343,15 @@ fn refine(
         if det2 <= 0.0 || tr * tr * r >= (r + 1.0) * (r + 1.0) * det2 {
             return None;
         }
+        // det2 > 0 here: H is definite, with the sign of its trace.
+        let norm = tr.signum() / det2.sqrt();
         return Some(Extremum {
             octave: o,
             x: x as f32 + ox,
             y: y as f32 + oy,
             s: si as f32 + os,
             response: response.abs(),
+            shape: [hxx * norm, hxy * norm, hyy * norm],
         });
     }
     None
@@ -676,6 +693,7 @@ pub fn extract_sift(image: &GrayImage, opt: &SiftOptions) -> Features {
                     scale: sigma * pix,
                     orientation: *a,
                     response: e.response,
+                    shape: e.shape,
                 },
                 d,
             )
@@ -708,6 +726,57 @@ mod tests {
         }
         assert!(worst < 2e-5, "{worst}");
         assert_eq!(fast_atan2(0.0, 0.0), 0.0);
+    }
+
+    /// A keypoint's shape: a round blob is isotropic, an elongated one is sharp
+    /// across its long axis; shapes have determinant 1.
+    #[test]
+    fn keypoint_shape_follows_the_blob() {
+        let (w, h) = (128usize, 128usize);
+        let t = 30f32.to_radians();
+        let blob = |x: f32, y: f32| {
+            let round = (-((x - 36.0).powi(2) + (y - 64.0).powi(2)) / (2.0 * 16.0)).exp();
+            // Long axis along (cos t, sin t): sigma 6 along it, 3 across.
+            let (u, v) = (x - 92.0, y - 64.0);
+            let (along, across) = (u * t.cos() + v * t.sin(), -u * t.sin() + v * t.cos());
+            let long = (-(along * along) / 72.0 - (across * across) / 18.0).exp();
+            0.2 + 0.6 * (round + long)
+        };
+        let mut img = GrayImage::new(w, h);
+        for y in 0..h {
+            for x in 0..w {
+                img.data[y * w + x] = blob(x as f32 + 0.5, y as f32 + 0.5);
+            }
+        }
+        let f = extract_sift(&img, &SiftOptions::default());
+        let near = |cx: f32, cy: f32| {
+            f.keypoints
+                .iter()
+                .filter(|k| (k.x - cx).hypot(k.y - cy) < 1.5)
+                .max_by(|a, b| a.response.total_cmp(&b.response))
+                .copied()
+                .unwrap_or_else(|| panic!("no keypoint at ({cx}, {cy}): {:?}", f.keypoints))
+        };
+        // Anisotropy sqrt(l1 / l2) and the sharp axis of a unit-determinant shape.
+        let axes = |k: &Keypoint| {
+            let [a, b, c] = k.shape;
+            assert!(((a * c - b * b) - 1.0).abs() < 1e-4, "{:?}", k.shape);
+            let half = 0.5 * (a + c);
+            let big = half + (half * half - 1.0).max(0.0).sqrt();
+            (big, (big - a).atan2(b))
+        };
+        let (a_round, _) = axes(&near(36.0, 64.0));
+        assert!(a_round < 1.05, "round blob anisotropy {a_round}");
+        let (a_long, angle) = axes(&near(92.0, 64.0));
+        assert!(a_long > 1.3, "elongated blob anisotropy {a_long}");
+        // The sharp axis is across the long one: at t + 90 degrees (mod 180).
+        let off = (angle - t - std::f32::consts::FRAC_PI_2).rem_euclid(std::f32::consts::PI);
+        let off = off.min(std::f32::consts::PI - off);
+        assert!(
+            off < 5f32.to_radians(),
+            "sharp axis {} deg",
+            angle.to_degrees()
+        );
     }
 
     #[test]

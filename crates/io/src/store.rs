@@ -7,16 +7,19 @@
 //! | table | columns |
 //! |---|---|
 //! | `images` | `image_id` INTEGER PRIMARY KEY, `name` TEXT UNIQUE (file name), `width`, `height` INTEGER, `make`, `model` TEXT, `focal_length_mm`, `focal_length_35mm` REAL, `settings` TEXT (the extraction settings that produced the features) |
-//! | `keypoints` | `image_id` PRIMARY KEY, `rows`, `cols` = 4, `data` BLOB of f32 `x y scale orientation` (Parallax pixel convention) |
+//! | `keypoints` | `image_id` PRIMARY KEY, `rows`, `cols` = 7, `data` BLOB of f32 `x y scale orientation h11 h12 h22` (Parallax pixel convention; `h` the keypoint's shape, `Keypoint::shape`; databases with `cols` = 4 and no shape are read as isotropic) |
 //! | `descriptors` | `image_id` PRIMARY KEY, `rows`, `cols` = 128, `data` BLOB of u8 |
 //! | `matches` | `pair_id` PRIMARY KEY, `rows`, `cols` = 2, `data` BLOB of u32 feature indices (image 1, image 2) |
 //! | `two_view_geometries` | `pair_id` PRIMARY KEY, `rows`, `cols` = 2, `data` BLOB of u32 inlier matches, `config` TEXT, `F`, `E`, `H` BLOB of 9 f64 (row-major), `R` BLOB of 9 f64, `t` BLOB of 3 f64 |
 //!
 //! `pair_id = 2147483647 * id1 + id2` with `id1 < id2`, as in COLMAP.
 
-use parallax_features::{Features, Keypoint, DESCRIPTOR_SIZE};
+use parallax_features::{Features, Keypoint, DESCRIPTOR_SIZE, ISOTROPIC};
 use rusqlite::{params, Connection, OptionalExtension};
 use std::path::Path;
+
+/// Columns of a keypoint row: `x y scale orientation h11 h12 h22`.
+const KEYPOINT_COLS: usize = 7;
 
 #[derive(Debug, thiserror::Error)]
 pub enum StoreError {
@@ -176,14 +179,22 @@ impl Database {
             .keypoints
             .iter()
             .flat_map(|k| {
-                [k.x, k.y, k.scale, k.orientation]
-                    .into_iter()
-                    .flat_map(|v| v.to_le_bytes())
+                [
+                    k.x,
+                    k.y,
+                    k.scale,
+                    k.orientation,
+                    k.shape[0],
+                    k.shape[1],
+                    k.shape[2],
+                ]
+                .into_iter()
+                .flat_map(|v| v.to_le_bytes())
             })
             .collect();
         tx.execute(
-            "INSERT OR REPLACE INTO keypoints (image_id, rows, cols, data) VALUES (?1, ?2, 4, ?3)",
-            params![id, features.len() as i64, kp],
+            "INSERT OR REPLACE INTO keypoints (image_id, rows, cols, data) VALUES (?1, ?2, ?3, ?4)",
+            params![id, features.len() as i64, KEYPOINT_COLS as i64, kp],
         )
         .map_err(sql)?;
         tx.execute(
@@ -273,12 +284,12 @@ impl Database {
             path: self.path.clone(),
             why,
         };
-        let (n, kp): (i64, Vec<u8>) = self
+        let (n, cols, kp): (i64, i64, Vec<u8>) = self
             .conn
             .query_row(
-                "SELECT rows, data FROM keypoints WHERE image_id = ?1",
+                "SELECT rows, cols, data FROM keypoints WHERE image_id = ?1",
                 params![image_id],
-                |r| Ok((r.get(0)?, r.get(1)?)),
+                |r| Ok((r.get(0)?, r.get(1)?, r.get(2)?)),
             )
             .map_err(|e| self.sql(e))?;
         let desc: Vec<u8> = self
@@ -290,7 +301,17 @@ impl Database {
             )
             .map_err(|e| self.sql(e))?;
         let n = n as usize;
-        if kp.len() != n * 16 || desc.len() != n * DESCRIPTOR_SIZE {
+        // 4 columns: databases written before keypoint shapes were stored.
+        let cols = match cols {
+            4 => 4,
+            c if c == KEYPOINT_COLS as i64 => KEYPOINT_COLS,
+            c => {
+                return Err(corrupt(format!(
+                    "image {image_id}: keypoints have {c} columns, expected 4 or {KEYPOINT_COLS}"
+                )))
+            }
+        };
+        if kp.len() != n * cols * 4 || desc.len() != n * DESCRIPTOR_SIZE {
             return Err(corrupt(format!(
                 "image {image_id}: {n} features but blobs of {} and {} bytes",
                 kp.len(),
@@ -299,12 +320,20 @@ impl Database {
         }
         let f = |i: usize| f32::from_le_bytes(kp[4 * i..4 * i + 4].try_into().unwrap());
         let keypoints = (0..n)
-            .map(|i| Keypoint {
-                x: f(4 * i),
-                y: f(4 * i + 1),
-                scale: f(4 * i + 2),
-                orientation: f(4 * i + 3),
-                response: 0.0,
+            .map(|i| {
+                let r = cols * i;
+                Keypoint {
+                    x: f(r),
+                    y: f(r + 1),
+                    scale: f(r + 2),
+                    orientation: f(r + 3),
+                    response: 0.0,
+                    shape: if cols == 4 {
+                        ISOTROPIC
+                    } else {
+                        [f(r + 4), f(r + 5), f(r + 6)]
+                    },
+                }
             })
             .collect();
         Ok(Features {
@@ -438,7 +467,8 @@ mod tests {
                     y: 2.5,
                     scale: 3.0,
                     orientation: 0.5,
-                    response: 0.0
+                    response: 0.0,
+                    shape: [1.25, 0.5, 1.0]
                 };
                 3
             ],
@@ -481,5 +511,52 @@ mod tests {
         assert_eq!(r2.inlier_matches, vec![[2, 0], [1, 1]]);
         assert_eq!(r.t, Some([0.0, 0.0, 1.0]));
         assert_eq!(db.images().unwrap().len(), 2);
+    }
+
+    /// Keypoints written without shapes (4 columns, before shapes were stored) read
+    /// as isotropic; any other column count is a clear error.
+    #[test]
+    fn reads_keypoints_without_shapes() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("db.sqlite");
+        let feats = Features {
+            keypoints: vec![
+                Keypoint {
+                    x: 1.5,
+                    y: 2.5,
+                    scale: 3.0,
+                    orientation: 0.5,
+                    response: 0.0,
+                    shape: [2.0, 0.0, 0.5]
+                };
+                2
+            ],
+            descriptors: vec![7; 2 * 128],
+        };
+        let mut db = Database::open(&path).unwrap();
+        let a = db
+            .put_image_features("a.jpg", 640, 480, None, "s1", &feats)
+            .unwrap();
+        let old: Vec<u8> = [1.5f32, 2.5, 3.0, 0.5]
+            .repeat(2)
+            .iter()
+            .flat_map(|v| v.to_le_bytes())
+            .collect();
+        let set = |cols: i64, data: &[u8]| {
+            db.conn
+                .execute(
+                    "UPDATE keypoints SET cols = ?1, data = ?2 WHERE image_id = ?3",
+                    params![cols, data, a],
+                )
+                .unwrap();
+        };
+        set(4, &old);
+        let f = db.features(a).unwrap();
+        assert_eq!(f.keypoints.len(), 2);
+        assert_eq!(f.keypoints[1].scale, 3.0);
+        assert_eq!(f.keypoints[1].shape, ISOTROPIC);
+        set(5, &old);
+        let err = db.features(a).unwrap_err().to_string();
+        assert!(err.contains("5 columns"), "{err}");
     }
 }

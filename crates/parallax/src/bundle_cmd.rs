@@ -67,6 +67,7 @@ pub fn problem_from_bal(b: &parallax_io::bal::BalProblem, loss: Loss) -> Result<
                 point: p,
                 pixel: Vector2::new(x, -y),
                 weight: 1.0,
+                shape: nalgebra::Matrix2::identity(),
             })
             .collect(),
         loss,

@@ -286,6 +286,11 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
             name: name.clone(),
             camera: cam_index,
             scales: f.keypoints.iter().map(|k| k.scale as f64).collect(),
+            shapes: f
+                .keypoints
+                .iter()
+                .map(|k| k.shape.map(|v| v as f64))
+                .collect(),
             keypoints: f
                 .keypoints
                 .iter()

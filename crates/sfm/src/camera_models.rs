@@ -302,6 +302,7 @@ mod tests {
                 camera: 0,
                 keypoints: Vec::new(),
                 scales: Vec::new(),
+                shapes: Vec::new(),
                 descriptors: Vec::new(),
             })
             .collect();

@@ -8,7 +8,7 @@
 
 use crate::tracks::{observations_within, Track};
 use crate::two_view::Configuration;
-use nalgebra::{Matrix3x4, Vector2, Vector3};
+use nalgebra::{Matrix2, Matrix2x3, Matrix3x4, Vector2, Vector3};
 use parallax_bundle::{solve, BundleOptions, BundleProblem, Loss, Observation};
 use parallax_geometry::{Camera, Rigid3};
 use parallax_robust::{ransac, AbsolutePoseEstimator, RansacOptions};
@@ -24,6 +24,11 @@ pub struct MapperImage {
     /// Detection scale of each keypoint (pixels; empty when unknown), for the
     /// scale-dependent noise model of bundle adjustment.
     pub scales: Vec<f64>,
+    /// Shape of each keypoint (`Keypoint::shape` of the features crate: the DoG
+    /// Hessian, positive definite with determinant 1, as `(h11, h12, h22)`; empty when
+    /// unknown, taken as isotropic), for the anisotropic noise model of bundle
+    /// adjustment.
+    pub shapes: Vec<[f64; 3]>,
     /// The keypoints' 8-bit descriptors, `DESCRIPTOR_SIZE` bytes each (empty when
     /// not given: the image takes no part in [`TrackExtension`]).
     pub descriptors: Vec<u8>,
@@ -122,6 +127,10 @@ pub struct MapperOptions {
     /// the model's own residuals (maximum likelihood under heteroscedastic noise:
     /// coarse-scale keypoints are located less precisely). Default true.
     pub scale_dependent_noise: bool,
+    /// Whiten each observation by its keypoint's shape (the DoG Hessian,
+    /// `MapperImage::shapes`), to a power fitted to the model's leave-one-out
+    /// residuals: edge-like keypoints count less along their edge. Default true.
+    pub anisotropic_noise: bool,
     /// Extend tracks by guided matching before the final adjustment (needs the
     /// images' descriptors). Default on.
     pub track_extension: Option<TrackExtension>,
@@ -148,6 +157,7 @@ impl Default for MapperOptions {
             growth_ba_iterations: 10,
             min_model_size: 2,
             scale_dependent_noise: true,
+            anisotropic_noise: true,
             track_extension: Some(TrackExtension::default()),
             seed: 0,
         }
@@ -947,6 +957,11 @@ pub(crate) fn adjust_model<'p>(
     } else {
         NoiseByScale::default()
     };
+    let shape = if opt.anisotropic_noise {
+        noise_by_shape(images, cameras, poses, &points, &weight)
+    } else {
+        NoiseByShape::default()
+    };
     for (k, p) in points.iter().enumerate() {
         for &(i, f) in &p.observations {
             let im = &images[i as usize];
@@ -955,6 +970,10 @@ pub(crate) fn adjust_model<'p>(
                 point: k,
                 pixel: im.keypoints[f as usize],
                 weight: weight.of(im.scales.get(f as usize).copied()),
+                shape: im
+                    .shapes
+                    .get(f as usize)
+                    .map_or(Matrix2::identity(), |h| shape.whitening(h)),
             });
         }
     }
@@ -1014,6 +1033,251 @@ pub(crate) fn adjust_model<'p>(
         p.xyz = *x;
     }
     problem
+}
+
+/// Noise of keypoint positions by keypoint shape: an extremum of anisotropic
+/// curvature is located less precisely along its flat direction. With the shape
+/// `H` (the DoG Hessian scaled to determinant 1, eigenvalues `a >= 1` and `1/a`),
+/// the model takes the ratio of the error's standard deviations along the flat and
+/// the sharp axis as `a^(2e)` and whitens the residual by `H^e`. `e` is fitted to
+/// the model's own residuals ([`noise_by_shape`]): the `H^-2` covariance of image
+/// noise alone (Zeisl et al., BMVC 2009) is `e = 1`; between photos taken from
+/// different viewpoints the Strecha and Middlebury sets measure `e` ≈ 0.45–0.6.
+#[derive(Clone, Debug, Default)]
+struct NoiseByShape {
+    /// 0 for isotropic noise.
+    exponent: f64,
+}
+
+impl NoiseByShape {
+    const MIN_PER_BIN: usize = 200;
+    /// Tracks shorter than this leave too few other views to re-triangulate from.
+    const MIN_TRACK: usize = 3;
+    /// Bisection steps for the exponent: 1.5 / 2^8, a resolution of 0.006.
+    const BISECTIONS: usize = 8;
+    /// Leave-one-out residuals used at most (an even subset of the tracks beyond).
+    const MAX_SAMPLES: usize = 40_000;
+    /// Bins of anisotropy, a quarter of log2 wide (the edge test keeps `a` below
+    /// ~3.2, bin 6, for the default edge threshold of 10).
+    const BINS: usize = 12;
+
+    /// The residual whitening of a keypoint of shape `h`.
+    fn whitening(&self, h: &[f64; 3]) -> Matrix2<f64> {
+        match shape_axes(h) {
+            Some((a, v)) => self.whitening_on_axes(a, &v),
+            None => Matrix2::identity(),
+        }
+    }
+
+    /// The whitening of a keypoint of anisotropy `a` and sharp axis `v` (unit):
+    /// `H^e = a^e v v^T + a^-e (I - v v^T)`.
+    fn whitening_on_axes(&self, a: f64, v: &Vector2<f64>) -> Matrix2<f64> {
+        if self.exponent == 0.0 {
+            return Matrix2::identity();
+        }
+        let (hi, lo) = (a.powf(self.exponent), a.powf(-self.exponent));
+        let p = v * v.transpose();
+        p * hi + (Matrix2::identity() - p) * lo
+    }
+}
+
+/// The anisotropy `a >= 1` of a keypoint shape (symmetric positive definite
+/// `(h11, h12, h22)`, any determinant) and its sharp axis: the unit eigenvector
+/// of the larger eigenvalue. `None` for shapes that are not positive definite.
+fn shape_axes(h: &[f64; 3]) -> Option<(f64, Vector2<f64>)> {
+    let [a, b, c] = *h;
+    let det = a * c - b * b;
+    if !(det > 0.0 && a > 0.0 && det.is_finite()) {
+        return None;
+    }
+    let half_tr = 0.5 * (a + c) / det.sqrt();
+    let gap = (half_tr * half_tr - 1.0).max(0.0).sqrt();
+    let big = half_tr + gap;
+    // Eigenvector of the larger eigenvalue of the unit-determinant shape.
+    let (a1, b1, c1) = (a / det.sqrt(), b / det.sqrt(), c / det.sqrt());
+    let v = if (big - c1).abs() >= (big - a1).abs() {
+        Vector2::new(big - c1, b1)
+    } else {
+        Vector2::new(b1, big - a1)
+    };
+    let n = v.norm();
+    Some(if n > 1e-12 {
+        (big, v / n)
+    } else {
+        (1.0, Vector2::new(1.0, 0.0))
+    })
+}
+
+/// One observation as [`noise_by_shape`] sees it.
+struct ShapeSample {
+    residual: Vector2<f64>,
+    /// d pixel / d point (world).
+    jacobian: Matrix2x3<f64>,
+    /// Anisotropy and sharp axis of the keypoint's shape.
+    anisotropy: f64,
+    axis: Vector2<f64>,
+    /// The scale model's weight.
+    weight: f64,
+}
+
+/// Estimates [`NoiseByShape`] from the model's leave-one-out residuals: each
+/// observation of a track of at least [`NoiseByShape::MIN_TRACK`] images against its
+/// point re-triangulated (one Gauss-Newton step) from the track's other
+/// observations. The residuals of the adjusted model itself would not do: a point
+/// seen a few times takes up the error where the weighting lets it, so they show
+/// whatever anisotropy was assumed. A leave-one-out residual's covariance is the
+/// observation's plus that of the re-triangulated point (Cook & Weisberg 1982);
+/// for an exponent `e`, each residual's components along and across its keypoint's
+/// sharp axis are standardised by that predicted covariance, and the exponent
+/// chosen is the one at which they show no anisotropy: in bins of anisotropy, the
+/// log-ratio of their robust spreads fitted through the origin (weighted by count)
+/// is zero (bisection on `[0, 1.5]`).
+fn noise_by_shape(
+    images: &[MapperImage],
+    cameras: &[Camera],
+    poses: &[Option<Rigid3>],
+    points: &[&mut Point3D],
+    scale: &NoiseByScale,
+) -> NoiseByShape {
+    // Tracks (ranges into one sample list) of samples within 4 px.
+    use rayon::prelude::*;
+    let mut samples: Vec<ShapeSample> = Vec::new();
+    let mut tracks: Vec<std::ops::Range<usize>> = Vec::new();
+    for p in points {
+        let start = samples.len();
+        for &(i, f) in &p.observations {
+            let im = &images[i as usize];
+            let (Some(h), Some(pose)) = (im.shapes.get(f as usize), poses[i as usize]) else {
+                continue;
+            };
+            let Some((anisotropy, axis)) = shape_axes(h) else {
+                continue;
+            };
+            let Some(pr) = cameras[im.camera].project_with_jacobians(&pose.transform_point(&p.xyz))
+            else {
+                continue;
+            };
+            let residual = pr.pixel - im.keypoints[f as usize];
+            if residual.norm_squared() > 16.0 {
+                continue;
+            }
+            samples.push(ShapeSample {
+                residual,
+                jacobian: pr.d_point * pose.rotation_matrix(),
+                anisotropy,
+                axis,
+                weight: scale.of(im.scales.get(f as usize).copied()),
+            });
+        }
+        if samples.len() - start >= NoiseByShape::MIN_TRACK {
+            tracks.push(start..samples.len());
+        } else {
+            samples.truncate(start);
+        }
+    }
+    if samples.len() < 4 * NoiseByShape::MIN_PER_BIN {
+        return NoiseByShape::default();
+    }
+    // The anisotropy slope of the standardised leave-one-out residuals under `e`.
+    // An even subset of the tracks is plenty for one number.
+    let stride = samples.len().div_ceil(NoiseByShape::MAX_SAMPLES);
+    let tracks: Vec<std::ops::Range<usize>> = tracks.into_iter().step_by(stride).collect();
+    let slope = |e: f64| -> Option<f64> {
+        let model = NoiseByShape { exponent: e };
+        // (bin, standardised |sharp component|, |flat component|) in track order.
+        let standardised: Vec<(usize, f64, f64)> = tracks
+            .par_chunks(256)
+            .flat_map_iter(|chunk: &[std::ops::Range<usize>]| {
+                let mut out = Vec::new();
+                let mut info: Vec<Matrix2<f64>> = Vec::new();
+                for t in chunk {
+                    let obs = &samples[t.clone()];
+                    // Information of each observation (inverse covariance, up to the
+                    // common noise variance): (w S)^T (w S) with S = H^e.
+                    info.clear();
+                    info.extend(obs.iter().map(|o| {
+                        let w = model.whitening_on_axes(o.anisotropy, &o.axis) * o.weight;
+                        w.transpose() * w
+                    }));
+                    let (mut n, mut g) = (nalgebra::Matrix3::zeros(), Vector3::zeros());
+                    for (o, m) in obs.iter().zip(&info) {
+                        let jt = o.jacobian.transpose() * m;
+                        n += jt * o.jacobian;
+                        g += jt * o.residual;
+                    }
+                    for (o, m) in obs.iter().zip(&info) {
+                        let jt = o.jacobian.transpose() * m;
+                        let (Some(n_other), Some(cov_obs)) =
+                            ((n - jt * o.jacobian).try_inverse(), m.try_inverse())
+                        else {
+                            continue;
+                        };
+                        // The point without this view: X + d, d = -N_other^-1 (g - J^T M r).
+                        let d = -(n_other * (g - jt * o.residual));
+                        let r = o.residual + o.jacobian * d;
+                        let cov = cov_obs + o.jacobian * n_other * o.jacobian.transpose();
+                        let across = Vector2::new(-o.axis.y, o.axis.x);
+                        let (vs, vf) = (o.axis.dot(&(cov * o.axis)), across.dot(&(cov * across)));
+                        if !(vs > 0.0 && vf > 0.0) {
+                            continue;
+                        }
+                        let bin = ((4.0 * o.anisotropy.log2()).floor() as usize)
+                            .min(NoiseByShape::BINS - 1);
+                        out.push((
+                            bin,
+                            r.dot(&o.axis).abs() / vs.sqrt(),
+                            r.dot(&across).abs() / vf.sqrt(),
+                        ));
+                    }
+                }
+                out
+            })
+            .collect();
+        let mut by_bin: Vec<(Vec<f64>, Vec<f64>)> = vec![Default::default(); NoiseByShape::BINS];
+        for &(bin, sharp, flat) in &standardised {
+            by_bin[bin].0.push(sharp);
+            by_bin[bin].1.push(flat);
+        }
+        let median = |v: &mut Vec<f64>| {
+            let k = v.len() / 2;
+            *v.select_nth_unstable_by(k, f64::total_cmp).1
+        };
+        let (mut num, mut den) = (0.0, 0.0);
+        for (bin, (sharp, flat)) in by_bin.iter_mut().enumerate() {
+            if sharp.len() < NoiseByShape::MIN_PER_BIN {
+                continue;
+            }
+            let (s, f) = (median(sharp), median(flat));
+            if !(s > 1e-12 && f > 1e-12) {
+                continue;
+            }
+            // The bin's centre anisotropy, as log2.
+            let la = (bin as f64 + 0.5) / 4.0;
+            let n = sharp.len() as f64;
+            num += n * (f / s).log2() * la;
+            den += n * la * la;
+        }
+        (den > 0.0).then(|| num / den)
+    };
+    // The slope falls as e grows; no anisotropy left at e = 0 means none to model.
+    let (mut lo, mut hi) = (0.0, 1.5);
+    match (slope(lo), slope(hi)) {
+        (Some(s), _) if s <= 0.0 => return NoiseByShape::default(),
+        (Some(_), Some(s)) if s >= 0.0 => return NoiseByShape { exponent: hi },
+        (Some(_), Some(_)) => {}
+        _ => return NoiseByShape::default(),
+    }
+    for _ in 0..NoiseByShape::BISECTIONS {
+        let mid = 0.5 * (lo + hi);
+        match slope(mid) {
+            Some(s) if s > 0.0 => lo = mid,
+            Some(_) => hi = mid,
+            None => break,
+        }
+    }
+    NoiseByShape {
+        exponent: 0.5 * (lo + hi),
+    }
 }
 
 /// Noise of keypoint positions by detection scale: a robust standard deviation of
@@ -1411,6 +1675,7 @@ mod tests {
                 camera: 0,
                 keypoints: s.observations.iter().map(|o| o[i]).collect(),
                 scales: vec![1.6; s.observations.len()],
+                shapes: Vec::new(),
                 descriptors: Vec::new(),
             })
             .collect();
@@ -1436,6 +1701,99 @@ mod tests {
         // Views on an arc of radius 10: centimetre-level with 0.5 px noise.
         assert!(err < 0.05, "mean centre error {err}");
         assert!(m.mean_reprojection_error(&images) < 0.8);
+    }
+
+    /// Keypoint noise whose spread along the flat axis of each keypoint's shape is
+    /// `a^(2e)` times that along its sharp axis (anisotropy `a` up to 3, random
+    /// axes, e = 0.5): the exponent is recovered from the model's leave-one-out
+    /// residuals, whether the model was adjusted with isotropic or anisotropic
+    /// weights, and whitening by it makes the poses more accurate.
+    #[test]
+    fn noise_by_shape_recovers_the_exponent_and_helps() {
+        let mut rng = synth::rng(23);
+        let n = 8;
+        let s = synth::multi_view(&mut rng, n, 1500, 0.0, 60.0);
+        let e_true = 0.5;
+        let mut images: Vec<MapperImage> = (0..n)
+            .map(|i| MapperImage {
+                name: format!("{i}"),
+                camera: 0,
+                keypoints: Vec::new(),
+                scales: vec![1.6; s.points.len()],
+                shapes: Vec::new(),
+                descriptors: Vec::new(),
+            })
+            .collect();
+        // Anisotropies and axes spread evenly (Weyl sequences).
+        let mut k = 0.0;
+        for obs in &s.observations {
+            for (i, px) in obs.iter().enumerate() {
+                k += 1.0;
+                let a = 1.0 + 2.0 * (k * 0.618_034f64).fract();
+                let t = std::f64::consts::PI * (k * 0.414_214f64).fract();
+                let (sharp, flat) = (
+                    Vector2::new(t.cos(), t.sin()),
+                    Vector2::new(-t.sin(), t.cos()),
+                );
+                let noise = sharp * (0.4 * a.powf(-e_true) * synth::gaussian(&mut rng))
+                    + flat * (0.4 * a.powf(e_true) * synth::gaussian(&mut rng));
+                images[i].keypoints.push(px + noise);
+                // H = a v v^T + (1/a) w w^T, scaled by 3 (any determinant will do).
+                let h = (sharp * sharp.transpose() * a + flat * flat.transpose() / a) * 3.0;
+                images[i].shapes.push([h[(0, 0)], h[(0, 1)], h[(1, 1)]]);
+            }
+        }
+        let tracks: Vec<Track> = (0..s.points.len())
+            .map(|j| (0..n as u32).map(|i| (i, j as u32)).collect())
+            .collect();
+        let all = (0..n).flat_map(|i| (i + 1..n).map(move |k| (i, k)));
+        let pairs = pairs_from_tracks(&tracks, &s.cam_from_world, all, 50);
+        let run = |anisotropic_noise: bool| {
+            let opt = MapperOptions {
+                anisotropic_noise,
+                ..Default::default()
+            };
+            let mut m = single_model(&images, &s.camera, &pairs, &tracks, &opt);
+            assert_eq!(m.num_registered(), n);
+            let points: Vec<&mut Point3D> = m.points.iter_mut().collect();
+            let e = noise_by_shape(&images, &m.cameras, &m.poses, &points, &Default::default())
+                .exponent;
+            (mean_centre_error(&m, &s.cam_from_world), e)
+        };
+        let (iso_err, iso_e) = run(false);
+        let (aniso_err, aniso_e) = run(true);
+        for e in [iso_e, aniso_e] {
+            assert!(
+                (e - e_true).abs() < 0.05,
+                "exponent {e} (iso {iso_e}, aniso {aniso_e})"
+            );
+        }
+        assert!(
+            aniso_err < 0.9 * iso_err,
+            "centre error {aniso_err} with shapes, {iso_err} without"
+        );
+    }
+
+    /// The sharp axis and anisotropy of a keypoint shape.
+    #[test]
+    fn shape_axes_of_a_known_shape() {
+        let t: f64 = 0.3;
+        let (v, w) = (
+            Vector2::new(t.cos(), t.sin()),
+            Vector2::new(-t.sin(), t.cos()),
+        );
+        let h = (v * v.transpose() * 2.5 + w * w.transpose() / 2.5) * 0.7;
+        let (a, axis) = shape_axes(&[h[(0, 0)], h[(0, 1)], h[(1, 1)]]).unwrap();
+        assert!((a - 2.5).abs() < 1e-9, "{a}");
+        assert!(axis.dot(&v).abs() > 1.0 - 1e-9, "{axis:?}");
+        let (a, _) = shape_axes(&[2.0, 0.0, 2.0]).unwrap();
+        assert!((a - 1.0).abs() < 1e-12);
+        assert!(shape_axes(&[1.0, 2.0, 1.0]).is_none());
+        assert!(shape_axes(&[-1.0, 0.0, -1.0]).is_none());
+        // Whitening by H^e, e = 0.5: det 1, eigenvalues a^(1/2) on the sharp axis.
+        let wgt = NoiseByShape { exponent: 0.5 }.whitening(&[h[(0, 0)], h[(0, 1)], h[(1, 1)]]);
+        assert!((wgt.determinant() - 1.0).abs() < 1e-9);
+        assert!(((wgt * v).norm() - 2.5f64.sqrt()).abs() < 1e-9);
     }
 
     /// Track extension: points whose tracks hold only some of the views that see
@@ -1477,6 +1835,7 @@ mod tests {
                     name: format!("{i}"),
                     camera: 0,
                     scales: vec![1.6; keypoints.len()],
+                    shapes: Vec::new(),
                     keypoints,
                     descriptors,
                 }
@@ -1560,6 +1919,7 @@ mod tests {
                 camera: 0,
                 keypoints: obs.iter().map(|o| o[i]).collect(),
                 scales: vec![1.6; obs.len()],
+                shapes: Vec::new(),
                 descriptors: Vec::new(),
             })
             .collect();
