@@ -124,8 +124,9 @@ pub struct MapperOptions {
     /// Smallest model worth reporting (images). Default 2.
     pub min_model_size: usize,
     /// Weight observations by the noise of their keypoints' scale, estimated from
-    /// the model's own residuals (maximum likelihood under heteroscedastic noise:
-    /// coarse-scale keypoints are located less precisely). Default true.
+    /// the model's own leave-one-out residuals (maximum likelihood under
+    /// heteroscedastic noise: coarse-scale keypoints are located less precisely).
+    /// Default true.
     pub scale_dependent_noise: bool,
     /// Whiten each observation by its keypoint's shape (the DoG Hessian,
     /// `MapperImage::shapes`), to a power fitted to the model's leave-one-out
@@ -957,10 +958,10 @@ pub(crate) fn adjust_model<'p>(
     } else {
         NoiseByScale::default()
     };
-    let shape = if opt.anisotropic_noise {
-        noise_by_shape(images, cameras, poses, &points, &weight)
+    let (weight, shape) = if opt.anisotropic_noise || opt.scale_dependent_noise {
+        leave_one_out_noise(images, cameras, poses, &points, &weight, opt)
     } else {
-        NoiseByShape::default()
+        (weight, NoiseByShape::default())
     };
     for (k, p) in points.iter().enumerate() {
         for &(i, f) in &p.observations {
@@ -1055,6 +1056,9 @@ impl NoiseByShape {
     const MIN_TRACK: usize = 3;
     /// Bisection steps for the exponent: 1.5 / 2^8, a resolution of 0.006.
     const BISECTIONS: usize = 8;
+    /// Rounds of the scale weights' fixed point at most (each stops early once no
+    /// weight moves by 2 %).
+    const SCALE_ROUNDS: usize = 6;
     /// Leave-one-out residuals used at most (an even subset of the tracks beyond).
     const MAX_SAMPLES: usize = 40_000;
     /// Bins of anisotropy, a quarter of log2 wide (the edge test keeps `a` below
@@ -1116,29 +1120,38 @@ struct ShapeSample {
     /// Anisotropy and sharp axis of the keypoint's shape.
     anisotropy: f64,
     axis: Vector2<f64>,
-    /// The scale model's weight.
-    weight: f64,
+    /// Detection scale of the keypoint, if known.
+    scale: Option<f64>,
 }
 
-/// Estimates [`NoiseByShape`] from the model's leave-one-out residuals: each
-/// observation of a track of at least [`NoiseByShape::MIN_TRACK`] images against its
-/// point re-triangulated (one Gauss-Newton step) from the track's other
-/// observations. The residuals of the adjusted model itself would not do: a point
-/// seen a few times takes up the error where the weighting lets it, so they show
-/// whatever anisotropy was assumed. A leave-one-out residual's covariance is the
-/// observation's plus that of the re-triangulated point (Cook & Weisberg 1982);
-/// for an exponent `e`, each residual's components along and across its keypoint's
-/// sharp axis are standardised by that predicted covariance, and the exponent
-/// chosen is the one at which they show no anisotropy: in bins of anisotropy, the
-/// log-ratio of their robust spreads fitted through the origin (weighted by count)
-/// is zero (bisection on `[0, 1.5]`).
-fn noise_by_shape(
+/// Estimates the noise model ([`NoiseByScale`] and [`NoiseByShape`]) from the
+/// model's leave-one-out residuals: each observation of a track of at least
+/// [`NoiseByShape::MIN_TRACK`] images against its point re-triangulated (one
+/// weighted Gauss-Newton step) from the track's other observations. The residuals
+/// of the adjusted model itself would not do: a point seen a few times takes up the
+/// error where the weighting lets it, so they show whatever noise model was
+/// assumed, and more (a synthetic test: coarse keypoints three times as noisy as fine
+/// ones look 5.7 times as noisy in the residuals). A leave-one-out residual's
+/// covariance is the observation's plus that of the re-triangulated point (Cook &
+/// Weisberg 1982), and each residual is standardised by it:
+///
+/// - the shape exponent `e` is the one at which the residuals' components along
+///   and across their keypoints' sharp axes show no anisotropy (in bins of
+///   anisotropy, the log-ratio of their robust spreads fitted through the origin,
+///   weighted by count, is zero; bisection on `[0, 1.5]`);
+/// - each scale bin's weight is rescaled by the median standardised residual of all
+///   bins over its own, to a fixed point, starting from `scale` (the estimate from
+///   the adjusted model's residuals).
+///
+/// `opt.anisotropic_noise` and `opt.scale_dependent_noise` say which parts to fit.
+fn leave_one_out_noise(
     images: &[MapperImage],
     cameras: &[Camera],
     poses: &[Option<Rigid3>],
     points: &[&mut Point3D],
     scale: &NoiseByScale,
-) -> NoiseByShape {
+    opt: &MapperOptions,
+) -> (NoiseByScale, NoiseByShape) {
     // Tracks (ranges into one sample list) of samples within 4 px.
     use rayon::prelude::*;
     let mut samples: Vec<ShapeSample> = Vec::new();
@@ -1147,12 +1160,15 @@ fn noise_by_shape(
         let start = samples.len();
         for &(i, f) in &p.observations {
             let im = &images[i as usize];
-            let (Some(h), Some(pose)) = (im.shapes.get(f as usize), poses[i as usize]) else {
+            let Some(pose) = poses[i as usize] else {
                 continue;
             };
-            let Some((anisotropy, axis)) = shape_axes(h) else {
-                continue;
-            };
+            // Keypoints without a shape count as isotropic.
+            let (anisotropy, axis) = im
+                .shapes
+                .get(f as usize)
+                .and_then(shape_axes)
+                .unwrap_or((1.0, Vector2::x()));
             let Some(pr) = cameras[im.camera].project_with_jacobians(&pose.transform_point(&p.xyz))
             else {
                 continue;
@@ -1166,7 +1182,7 @@ fn noise_by_shape(
                 jacobian: pr.d_point * pose.rotation_matrix(),
                 anisotropy,
                 axis,
-                weight: scale.of(im.scales.get(f as usize).copied()),
+                scale: im.scales.get(f as usize).copied(),
             });
         }
         if samples.len() - start >= NoiseByShape::MIN_TRACK {
@@ -1176,16 +1192,15 @@ fn noise_by_shape(
         }
     }
     if samples.len() < 4 * NoiseByShape::MIN_PER_BIN {
-        return NoiseByShape::default();
+        return (scale.clone(), NoiseByShape::default());
     }
     // The anisotropy slope of the standardised leave-one-out residuals under `e`.
     // An even subset of the tracks is plenty for one number.
     let stride = samples.len().div_ceil(NoiseByShape::MAX_SAMPLES);
     let tracks: Vec<std::ops::Range<usize>> = tracks.into_iter().step_by(stride).collect();
-    let slope = |e: f64| -> Option<f64> {
+    let pass = |scale: &NoiseByScale, e: f64| -> Vec<(usize, f64, f64, Option<f64>, f64)> {
         let model = NoiseByShape { exponent: e };
-        // (bin, standardised |sharp component|, |flat component|) in track order.
-        let standardised: Vec<(usize, f64, f64)> = tracks
+        tracks
             .par_chunks(256)
             .flat_map_iter(|chunk: &[std::ops::Range<usize>]| {
                 let mut out = Vec::new();
@@ -1196,7 +1211,7 @@ fn noise_by_shape(
                     // common noise variance): (w S)^T (w S) with S = H^e.
                     info.clear();
                     info.extend(obs.iter().map(|o| {
-                        let w = model.whitening_on_axes(o.anisotropy, &o.axis) * o.weight;
+                        let w = model.whitening_on_axes(o.anisotropy, &o.axis) * scale.of(o.scale);
                         w.transpose() * w
                     }));
                     let (mut n, mut g) = (nalgebra::Matrix3::zeros(), Vector3::zeros());
@@ -1223,18 +1238,26 @@ fn noise_by_shape(
                         }
                         let bin = ((4.0 * o.anisotropy.log2()).floor() as usize)
                             .min(NoiseByShape::BINS - 1);
+                        let Some(ci) = cov.try_inverse() else {
+                            continue;
+                        };
                         out.push((
                             bin,
                             r.dot(&o.axis).abs() / vs.sqrt(),
                             r.dot(&across).abs() / vf.sqrt(),
+                            o.scale,
+                            r.dot(&(ci * r)).max(0.0).sqrt(),
                         ));
                     }
                 }
                 out
             })
-            .collect();
+            .collect()
+    };
+    let slope = |scale: &NoiseByScale, e: f64| -> Option<f64> {
+        let standardised = pass(scale, e);
         let mut by_bin: Vec<(Vec<f64>, Vec<f64>)> = vec![Default::default(); NoiseByShape::BINS];
-        for &(bin, sharp, flat) in &standardised {
+        for &(bin, sharp, flat, _, _) in &standardised {
             by_bin[bin].0.push(sharp);
             by_bin[bin].1.push(flat);
         }
@@ -1260,29 +1283,94 @@ fn noise_by_shape(
         (den > 0.0).then(|| num / den)
     };
     // The slope falls as e grows; no anisotropy left at e = 0 means none to model.
-    let (mut lo, mut hi) = (0.0, 1.5);
-    match (slope(lo), slope(hi)) {
-        (Some(s), _) if s <= 0.0 => return NoiseByShape::default(),
-        (Some(_), Some(s)) if s >= 0.0 => return NoiseByShape { exponent: hi },
-        (Some(_), Some(_)) => {}
-        _ => return NoiseByShape::default(),
-    }
-    for _ in 0..NoiseByShape::BISECTIONS {
-        let mid = 0.5 * (lo + hi);
-        match slope(mid) {
-            Some(s) if s > 0.0 => lo = mid,
-            Some(_) => hi = mid,
-            None => break,
+    // Bisection for the root of the slope within [lo, hi], widened to [0, 1.5]
+    // when the root lies outside.
+    let exponent = |scale: &NoiseByScale, lo: f64, hi: f64, steps: usize| -> f64 {
+        let (mut lo, mut hi, mut steps) = (lo, hi, steps);
+        loop {
+            match (slope(scale, lo), slope(scale, hi)) {
+                (Some(a), Some(b)) if a > 0.0 && b < 0.0 => break,
+                (Some(a), _) if a <= 0.0 && lo == 0.0 => return 0.0,
+                (Some(_), Some(b)) if b >= 0.0 && hi == 1.5 => return 1.5,
+                (Some(_), Some(_)) if lo > 0.0 || hi < 1.5 => {
+                    (lo, hi, steps) = (0.0, 1.5, NoiseByShape::BISECTIONS);
+                }
+                _ => return 0.0,
+            }
+        }
+        for _ in 0..steps {
+            let mid = 0.5 * (lo + hi);
+            match slope(scale, mid) {
+                Some(s) if s > 0.0 => lo = mid,
+                Some(_) => hi = mid,
+                None => break,
+            }
+        }
+        0.5 * (lo + hi)
+    };
+    let fit_exponent = |scale: &NoiseByScale, around: Option<f64>| match around {
+        _ if !opt.anisotropic_noise => 0.0,
+        None => exponent(scale, 0.0, 1.5, NoiseByShape::BISECTIONS),
+        Some(e) => exponent(scale, (e - 0.05).max(0.0), (e + 0.05).min(1.5), 3),
+    };
+    let mut scale = scale.clone();
+    let mut e = fit_exponent(&scale, None);
+    // Rescale each scale bin's weight by the spread of its standardised residuals
+    // against all of them', to a fixed point (the starting weights, from the adjusted
+    // model's residuals, overstate the spread between scales), refitting the
+    // exponent near where it was after each round.
+    for _ in 0..NoiseByShape::SCALE_ROUNDS {
+        if !opt.scale_dependent_noise {
+            break;
+        }
+        let z = pass(&scale, e);
+        let mut by_bin: std::collections::BTreeMap<i32, Vec<f64>> = Default::default();
+        let mut all: Vec<f64> = Vec::with_capacity(z.len());
+        for &(_, _, _, sc, m) in &z {
+            if let Some(sc) = sc {
+                by_bin.entry(NoiseByScale::bin(sc)).or_default().push(m);
+            }
+            all.push(m);
+        }
+        if all.len() < 4 * NoiseByScale::MIN_PER_BIN {
+            break;
+        }
+        let median = |v: &mut Vec<f64>| {
+            let k = v.len() / 2;
+            *v.select_nth_unstable_by(k, f64::total_cmp).1
+        };
+        let global = median(&mut all).max(1e-12);
+        let first = *by_bin.keys().next().unwrap_or(&0);
+        let last = *by_bin.keys().last().unwrap_or(&0);
+        let mut change = 0.0f64;
+        let weights: Vec<Option<f64>> = (first..=last)
+            .map(|b| match by_bin.get_mut(&b) {
+                Some(v) if v.len() >= NoiseByScale::MIN_PER_BIN => {
+                    let old = scale.of_bin(b);
+                    let new = (old * global / median(v).max(1e-12)).clamp(0.25, 4.0);
+                    change = change.max((new / old - 1.0).abs());
+                    Some(new)
+                }
+                _ => None,
+            })
+            .collect();
+        if !weights.iter().any(Option::is_some) {
+            break;
+        }
+        scale = NoiseByScale::from_bins(first, weights);
+        e = fit_exponent(&scale, Some(e));
+        if change < 0.02 {
+            break;
         }
     }
-    NoiseByShape {
-        exponent: 0.5 * (lo + hi),
-    }
+    (scale, NoiseByShape { exponent: e })
 }
 
 /// Noise of keypoint positions by detection scale: a robust standard deviation of
-/// the reprojection residuals in each half-octave of scale, relative to that of
-/// all residuals. Bins with too few residuals take the global value.
+/// the residuals in each half-octave of scale, relative to that of all residuals
+/// (from the adjusted model's residuals by [`noise_by_scale`], then from the
+/// leave-one-out ones by [`leave_one_out_noise`]). Bins with too few residuals take
+/// the weight of the nearest bin that has enough.
 #[derive(Clone, Debug, Default)]
 struct NoiseByScale {
     /// (first bin, relative weights by bin)
@@ -1299,12 +1387,41 @@ impl NoiseByScale {
 
     /// The weight (1 / relative noise) of a keypoint of this scale.
     fn of(&self, scale: Option<f64>) -> f64 {
-        let Some(s) = scale else { return 1.0 };
-        let k = Self::bin(s) - self.first;
-        if k < 0 || k as usize >= self.weights.len() {
+        match scale {
+            Some(s) => self.of_bin(Self::bin(s)),
+            None => 1.0,
+        }
+    }
+
+    /// The weight of a bin (that of the nearest bin estimated outside them; 1 when
+    /// none was).
+    fn of_bin(&self, bin: i32) -> f64 {
+        if self.weights.is_empty() {
             return 1.0;
         }
+        let k = (bin - self.first).clamp(0, self.weights.len() as i32 - 1);
         self.weights[k as usize]
+    }
+
+    /// The model from the weights of bins `first..`, `None` where a bin has too few
+    /// residuals: those take the weight of the nearest bin that has enough (the
+    /// lower one on a tie), not the global value — the coarsest keypoints, rare,
+    /// are the least precise.
+    fn from_bins(first: i32, bins: Vec<Option<f64>>) -> Self {
+        let known: Vec<usize> = (0..bins.len()).filter(|&k| bins[k].is_some()).collect();
+        if known.is_empty() {
+            return Self::default();
+        }
+        let weights = (0..bins.len())
+            .map(|k| {
+                let near = *known
+                    .iter()
+                    .min_by_key(|&&j| (j as i64 - k as i64).abs())
+                    .unwrap();
+                bins[near].unwrap()
+            })
+            .collect();
+        Self { first, weights }
     }
 }
 
@@ -1344,12 +1461,12 @@ fn noise_by_scale(
     let weights = (first..=last)
         .map(|b| match by_bin.get_mut(&b) {
             Some(v) if v.len() >= NoiseByScale::MIN_PER_BIN => {
-                (global / median(v).max(1e-9)).clamp(0.25, 4.0)
+                Some((global / median(v).max(1e-9)).clamp(0.25, 4.0))
             }
-            _ => 1.0,
+            _ => None,
         })
         .collect();
-    NoiseByScale { first, weights }
+    NoiseByScale::from_bins(first, weights)
 }
 
 /// The track of each image feature, if any (the inverse of `tracks`).
@@ -1756,8 +1873,16 @@ mod tests {
             let mut m = single_model(&images, &s.camera, &pairs, &tracks, &opt);
             assert_eq!(m.num_registered(), n);
             let points: Vec<&mut Point3D> = m.points.iter_mut().collect();
-            let e = noise_by_shape(&images, &m.cameras, &m.poses, &points, &Default::default())
-                .exponent;
+            let e = leave_one_out_noise(
+                &images,
+                &m.cameras,
+                &m.poses,
+                &points,
+                &Default::default(),
+                &MapperOptions::default(),
+            )
+            .1
+            .exponent;
             (mean_centre_error(&m, &s.cam_from_world), e)
         };
         let (iso_err, iso_e) = run(false);
@@ -1771,6 +1896,80 @@ mod tests {
         assert!(
             aniso_err < 0.9 * iso_err,
             "centre error {aniso_err} with shapes, {iso_err} without"
+        );
+    }
+
+    /// Keypoints at two scales, the coarse ones three times as noisy, on tracks of
+    /// four views: the leave-one-out estimate gives them a third of the fine ones'
+    /// weight, where the residuals of the adjusted model alone overstate the ratio
+    /// (a point seen a few times sits nearer its more trusted observations).
+    #[test]
+    fn scale_noise_from_leave_one_out_residuals() {
+        let mut rng = synth::rng(29);
+        let n = 8;
+        let s = synth::multi_view(&mut rng, n, 2000, 0.0, 60.0);
+        let mut images: Vec<MapperImage> = (0..n)
+            .map(|i| MapperImage {
+                name: format!("{i}"),
+                camera: 0,
+                keypoints: Vec::new(),
+                scales: Vec::new(),
+                shapes: Vec::new(),
+                descriptors: Vec::new(),
+            })
+            .collect();
+        for (j, obs) in s.observations.iter().enumerate() {
+            for (i, px) in obs.iter().enumerate() {
+                let (scale, sigma) = if (i + j) % 2 == 0 {
+                    (1.6, 0.2)
+                } else {
+                    (6.4, 0.6)
+                };
+                let noise = Vector2::new(synth::gaussian(&mut rng), synth::gaussian(&mut rng));
+                images[i].keypoints.push(px + noise * sigma);
+                images[i].scales.push(scale);
+            }
+        }
+        // Each point in 4 consecutive views (wrapping).
+        let tracks: Vec<Track> = (0..s.points.len())
+            .map(|j| {
+                let mut t: Vec<(u32, u32)> =
+                    (0..4).map(|k| (((j + k) % n) as u32, j as u32)).collect();
+                t.sort_unstable();
+                t
+            })
+            .collect();
+        let all = (0..n).flat_map(|i| (i + 1..n).map(move |k| (i, k)));
+        let pairs = pairs_from_tracks(&tracks, &s.cam_from_world, all, 50);
+        let mut m = single_model(
+            &images,
+            &s.camera,
+            &pairs,
+            &tracks,
+            &MapperOptions::default(),
+        );
+        let points: Vec<&mut Point3D> = m.points.iter_mut().collect();
+        let raw = noise_by_scale(&images, &m.cameras, &m.poses, &points);
+        let (loo, _) = leave_one_out_noise(
+            &images,
+            &m.cameras,
+            &m.poses,
+            &points,
+            &raw,
+            &MapperOptions::default(),
+        );
+        let ratio = |w: &NoiseByScale| w.of(Some(1.6)) / w.of(Some(6.4));
+        assert!(
+            (ratio(&loo) - 3.0).abs() < 0.3,
+            "leave-one-out weight ratio {} (residuals {})",
+            ratio(&loo),
+            ratio(&raw)
+        );
+        assert!(
+            (ratio(&loo) - 3.0).abs() < (ratio(&raw) - 3.0).abs(),
+            "leave-one-out {} vs residuals {}",
+            ratio(&loo),
+            ratio(&raw)
         );
     }
 
