@@ -1054,13 +1054,15 @@ impl NoiseByShape {
     const MIN_PER_BIN: usize = 200;
     /// Tracks shorter than this leave too few other views to re-triangulate from.
     const MIN_TRACK: usize = 3;
-    /// Bisection steps for the exponent: 1.5 / 2^8, a resolution of 0.006.
-    const BISECTIONS: usize = 8;
+    /// Steps of the root search for the exponent at most, and the bracket's width
+    /// or step at which it stops.
+    const ROOT_STEPS: usize = 8;
+    const TOLERANCE: f64 = 0.005;
     /// Rounds of the scale weights' fixed point at most (each stops early once no
     /// weight moves by 2 %).
     const SCALE_ROUNDS: usize = 6;
     /// Leave-one-out residuals used at most (an even subset of the tracks beyond).
-    const MAX_SAMPLES: usize = 40_000;
+    const MAX_SAMPLES: usize = 20_000;
     /// Bins of anisotropy, a quarter of log2 wide (the edge test keeps `a` below
     /// ~3.2, bin 6, for the default edge threshold of 10).
     const BINS: usize = 12;
@@ -1156,7 +1158,10 @@ fn leave_one_out_noise(
     use rayon::prelude::*;
     let mut samples: Vec<ShapeSample> = Vec::new();
     let mut tracks: Vec<std::ops::Range<usize>> = Vec::new();
-    for p in points {
+    // An even subset of the points is plenty for a few numbers.
+    let observations: usize = points.iter().map(|p| p.observations.len()).sum();
+    let stride = observations.div_ceil(NoiseByShape::MAX_SAMPLES).max(1);
+    for p in points.iter().step_by(stride) {
         let start = samples.len();
         for &(i, f) in &p.observations {
             let im = &images[i as usize];
@@ -1195,9 +1200,6 @@ fn leave_one_out_noise(
         return (scale.clone(), NoiseByShape::default());
     }
     // The anisotropy slope of the standardised leave-one-out residuals under `e`.
-    // An even subset of the tracks is plenty for one number.
-    let stride = samples.len().div_ceil(NoiseByShape::MAX_SAMPLES);
-    let tracks: Vec<std::ops::Range<usize>> = tracks.into_iter().step_by(stride).collect();
     let pass = |scale: &NoiseByScale, e: f64| -> Vec<(usize, f64, f64, Option<f64>, f64)> {
         let model = NoiseByShape { exponent: e };
         tracks
@@ -1283,35 +1285,54 @@ fn leave_one_out_noise(
         (den > 0.0).then(|| num / den)
     };
     // The slope falls as e grows; no anisotropy left at e = 0 means none to model.
-    // Bisection for the root of the slope within [lo, hi], widened to [0, 1.5]
-    // when the root lies outside.
-    let exponent = |scale: &NoiseByScale, lo: f64, hi: f64, steps: usize| -> f64 {
-        let (mut lo, mut hi, mut steps) = (lo, hi, steps);
-        loop {
+    // The root of the slope within [lo, hi] (widened to [0, 1.5] when it lies
+    // outside) by false position with the Illinois modification: the slope is
+    // smooth and nearly linear in e, so a few evaluations reach the tolerance.
+    let exponent = |scale: &NoiseByScale, lo: f64, hi: f64| -> f64 {
+        let (mut lo, mut hi) = (lo, hi);
+        let (mut s_lo, mut s_hi) = loop {
             match (slope(scale, lo), slope(scale, hi)) {
-                (Some(a), Some(b)) if a > 0.0 && b < 0.0 => break,
+                (Some(a), Some(b)) if a > 0.0 && b < 0.0 => break (a, b),
                 (Some(a), _) if a <= 0.0 && lo == 0.0 => return 0.0,
                 (Some(_), Some(b)) if b >= 0.0 && hi == 1.5 => return 1.5,
-                (Some(_), Some(_)) if lo > 0.0 || hi < 1.5 => {
-                    (lo, hi, steps) = (0.0, 1.5, NoiseByShape::BISECTIONS);
-                }
+                (Some(_), Some(_)) if lo > 0.0 || hi < 1.5 => (lo, hi) = (0.0, 1.5),
                 _ => return 0.0,
             }
-        }
-        for _ in 0..steps {
-            let mid = 0.5 * (lo + hi);
-            match slope(scale, mid) {
-                Some(s) if s > 0.0 => lo = mid,
-                Some(_) => hi = mid,
-                None => break,
+        };
+        let mut side = 0;
+        let mut last = f64::NAN;
+        for _ in 0..NoiseByShape::ROOT_STEPS {
+            let mid = (lo * s_hi - hi * s_lo) / (s_hi - s_lo);
+            if hi - lo < NoiseByShape::TOLERANCE || (mid - last).abs() < NoiseByShape::TOLERANCE {
+                return mid;
+            }
+            last = mid;
+            let Some(s) = slope(scale, mid) else {
+                break;
+            };
+            if s > 0.0 {
+                (lo, s_lo) = (mid, s);
+                if side == 1 {
+                    s_hi *= 0.5;
+                }
+                side = 1;
+            } else {
+                (hi, s_hi) = (mid, s);
+                if side == -1 {
+                    s_lo *= 0.5;
+                }
+                side = -1;
+            }
+            if s.abs() < 1e-9 {
+                return mid;
             }
         }
-        0.5 * (lo + hi)
+        (lo * s_hi - hi * s_lo) / (s_hi - s_lo)
     };
     let fit_exponent = |scale: &NoiseByScale, around: Option<f64>| match around {
         _ if !opt.anisotropic_noise => 0.0,
-        None => exponent(scale, 0.0, 1.5, NoiseByShape::BISECTIONS),
-        Some(e) => exponent(scale, (e - 0.05).max(0.0), (e + 0.05).min(1.5), 3),
+        None => exponent(scale, 0.0, 1.5),
+        Some(e) => exponent(scale, (e - 0.05).max(0.0), (e + 0.05).min(1.5)),
     };
     let mut scale = scale.clone();
     let mut e = fit_exponent(&scale, None);
