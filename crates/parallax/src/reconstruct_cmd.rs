@@ -582,6 +582,7 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
                 "mean_track_length": m.mean_track_length(),
                 "mean_reprojection_error_px": m.mean_reprojection_error(&images),
                 "cameras": m.cameras.iter().map(|c| json!({"model": c.model.name(), "params": c.params()})).collect::<Vec<_>>(),
+                "keypoint_noise": keypoint_noise_json(&parallax_sfm::keypoint_noise(&images, m, &mopt)),
             })
         })
         .collect();
@@ -766,6 +767,18 @@ fn colmap_model(m: &Reconstruction, images: &[MapperImage], rgb: &[[u8; 3]]) -> 
             })
             .collect(),
     }
+}
+
+/// `summary.json`'s account of a model's keypoint noise.
+fn keypoint_noise_json(n: &parallax_sfm::KeypointNoise) -> serde_json::Value {
+    json!({
+        "shape_exponent": n.shape_exponent,
+        "relative_noise_by_scale": n
+            .relative_noise_by_scale
+            .iter()
+            .map(|(s, r)| json!({"scale_px": s, "relative_noise": r}))
+            .collect::<Vec<_>>(),
+    })
 }
 
 /// The command line as typed (arguments with spaces quoted), for the summary and report.

@@ -89,6 +89,14 @@ fn fountain_quarter_all_registered_and_accurate() {
         "{s}"
     );
     assert!(s["num_points"].as_u64().unwrap() > 3000, "{s}");
+    // The noise model: edge-like keypoints less precise along the edge, coarse
+    // keypoints less precise than fine ones.
+    let noise = &s["models"][0]["keypoint_noise"];
+    let e = noise["shape_exponent"].as_f64().unwrap();
+    assert!(e > 0.2 && e < 1.2, "{noise}");
+    let by_scale = noise["relative_noise_by_scale"].as_array().unwrap();
+    let rel = |k: usize| by_scale[k]["relative_noise"].as_f64().unwrap();
+    assert!(rel(0) < 1.0 && rel(by_scale.len() - 1) > 1.5, "{noise}");
     for f in ["cameras", "images", "points3D"] {
         assert!(out.join("sparse/0").join(format!("{f}.txt")).exists());
         assert!(
@@ -109,7 +117,7 @@ fn fountain_quarter_all_registered_and_accurate() {
         mean * 1e3,
         errs.iter().cloned().fold(0.0, f64::max) * 1e3
     );
-    assert!(mean < 0.008, "mean centre error {mean} m");
+    assert!(mean < 0.003, "mean centre error {mean} m");
     // The report, the glTF model and nerfstudio's transforms.json.
     let html = std::fs::read_to_string(out.join("report.html")).unwrap();
     assert_eq!(html.matches("<tr id=\"img-").count(), 11);
@@ -177,7 +185,7 @@ fn fountain_quarter_all_registered_and_accurate() {
         "fountain quarter, refined keypoints: mean centre error {:.2} mm",
         mean * 1e3
     );
-    assert!(mean < 0.008, "mean centre error {mean} m");
+    assert!(mean < 0.003, "mean centre error {mean} m");
 }
 
 #[test]
@@ -361,16 +369,16 @@ fn fountain_quarter_without_intrinsics_self_calibrates() {
         k[2] + 0.5,
         k[5] + 0.5
     );
-    assert!((f / f_true - 1.0).abs() < 0.005, "focal {f} vs {f_true}");
+    assert!((f / f_true - 1.0).abs() < 0.003, "focal {f} vs {f_true}");
     // Refined from the image centre (6 px away) towards the truth.
     let pp_err = ((cx - k[2] - 0.5).powi(2) + (cy - k[5] - 0.5).powi(2)).sqrt();
-    assert!(pp_err < 3.5, "principal point error {pp_err} px");
+    assert!(pp_err < 2.5, "principal point error {pp_err} px");
     let mean = mean_centre_error(&out.join("sparse/0"), &set);
     eprintln!(
         "fountain quarter without K: mean centre error {:.2} mm",
         mean * 1e3
     );
-    assert!(mean < 0.0065, "mean centre error {mean} m");
+    assert!(mean < 0.0035, "mean centre error {mean} m");
 }
 
 #[test]

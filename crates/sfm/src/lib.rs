@@ -12,8 +12,8 @@ pub mod two_view;
 pub use calibration::{focal_from_fundamentals, FocalEstimate, FocalSearchOptions};
 pub use camera_models::{convert_camera, select_camera_model, CameraModelFit, AUTO_CANDIDATES};
 pub use mapper::{
-    continue_mapping, incremental_mapping, readjust, MapperImage, MapperOptions, MapperReport,
-    Point3D, Reconstruction, VerifiedPair,
+    continue_mapping, incremental_mapping, keypoint_noise, readjust, KeypointNoise, MapperImage,
+    MapperOptions, MapperReport, Point3D, Reconstruction, VerifiedPair,
 };
 pub use refine::{refine_keypoints, KeypointRefinementOptions, RefinementSummary};
 pub use tracks::{build_tracks, same_position_representatives, Track};

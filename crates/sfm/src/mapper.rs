@@ -1146,11 +1146,11 @@ struct ShapeSample {
 ///   the adjusted model's residuals).
 ///
 /// `opt.anisotropic_noise` and `opt.scale_dependent_noise` say which parts to fit.
-fn leave_one_out_noise(
+fn leave_one_out_noise<P: std::borrow::Borrow<Point3D>>(
     images: &[MapperImage],
     cameras: &[Camera],
     poses: &[Option<Rigid3>],
-    points: &[&mut Point3D],
+    points: &[P],
     scale: &NoiseByScale,
     opt: &MapperOptions,
 ) -> (NoiseByScale, NoiseByShape) {
@@ -1159,9 +1159,10 @@ fn leave_one_out_noise(
     let mut samples: Vec<ShapeSample> = Vec::new();
     let mut tracks: Vec<std::ops::Range<usize>> = Vec::new();
     // An even subset of the points is plenty for a few numbers.
-    let observations: usize = points.iter().map(|p| p.observations.len()).sum();
+    let observations: usize = points.iter().map(|p| p.borrow().observations.len()).sum();
     let stride = observations.div_ceil(NoiseByShape::MAX_SAMPLES).max(1);
     for p in points.iter().step_by(stride) {
+        let p: &Point3D = p.borrow();
         let start = samples.len();
         for &(i, f) in &p.observations {
             let im = &images[i as usize];
@@ -1387,6 +1388,47 @@ fn leave_one_out_noise(
     (scale, NoiseByShape { exponent: e })
 }
 
+/// The keypoint noise model a finished reconstruction supports (what its final
+/// adjustment weighed the observations by), for reports.
+#[derive(Clone, Debug, PartialEq)]
+pub struct KeypointNoise {
+    /// Residuals are whitened by `H^e` of each keypoint's shape `H`
+    /// ([`NoiseByShape`]); 0 for isotropic noise.
+    pub shape_exponent: f64,
+    /// `(lowest detection scale of the half-octave in pixels, noise relative to all
+    /// keypoints')`, from the finest half-octave estimated to the coarsest.
+    pub relative_noise_by_scale: Vec<(f64, f64)>,
+}
+
+/// Estimates the [`KeypointNoise`] of `rec` as its adjustments do (from its
+/// leave-one-out residuals, as `opt` asks).
+pub fn keypoint_noise(
+    images: &[MapperImage],
+    rec: &Reconstruction,
+    opt: &MapperOptions,
+) -> KeypointNoise {
+    let points = &rec.points;
+    let scale = if opt.scale_dependent_noise {
+        noise_by_scale(images, &rec.cameras, &rec.poses, points)
+    } else {
+        NoiseByScale::default()
+    };
+    let (scale, shape) = if opt.anisotropic_noise || opt.scale_dependent_noise {
+        leave_one_out_noise(images, &rec.cameras, &rec.poses, points, &scale, opt)
+    } else {
+        (scale, NoiseByShape::default())
+    };
+    KeypointNoise {
+        shape_exponent: shape.exponent,
+        relative_noise_by_scale: scale
+            .weights
+            .iter()
+            .enumerate()
+            .map(|(k, w)| (2f64.powf((scale.first + k as i32) as f64 / 2.0), 1.0 / w))
+            .collect(),
+    }
+}
+
 /// Noise of keypoint positions by detection scale: a robust standard deviation of
 /// the residuals in each half-octave of scale, relative to that of all residuals
 /// (from the adjusted model's residuals by [`noise_by_scale`], then from the
@@ -1447,15 +1489,16 @@ impl NoiseByScale {
 }
 
 /// Estimates [`NoiseByScale`] from the current residuals of `points`.
-fn noise_by_scale(
+fn noise_by_scale<P: std::borrow::Borrow<Point3D>>(
     images: &[MapperImage],
     cameras: &[Camera],
     poses: &[Option<Rigid3>],
-    points: &[&mut Point3D],
+    points: &[P],
 ) -> NoiseByScale {
     let mut by_bin: std::collections::BTreeMap<i32, Vec<f64>> = Default::default();
     let mut all = Vec::new();
     for p in points {
+        let p: &Point3D = p.borrow();
         for &(i, f) in &p.observations {
             let im = &images[i as usize];
             let (Some(&s), Some(pose)) = (im.scales.get(f as usize), poses[i as usize]) else {
