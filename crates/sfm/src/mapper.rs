@@ -1054,6 +1054,10 @@ impl NoiseByShape {
     const MIN_PER_BIN: usize = 200;
     /// Tracks shorter than this leave too few other views to re-triangulate from.
     const MIN_TRACK: usize = 3;
+    /// The largest exponent: image noise alone (the `H^-2` covariance of Zeisl et
+    /// al.); the viewpoint changes between photos only make keypoints less
+    /// anisotropic in their errors.
+    const MAX_EXPONENT: f64 = 1.0;
     /// Steps of the root search for the exponent at most, and the bracket's width
     /// or step at which it stops.
     const ROOT_STEPS: usize = 8;
@@ -1140,7 +1144,7 @@ struct ShapeSample {
 /// - the shape exponent `e` is the one at which the residuals' components along
 ///   and across their keypoints' sharp axes show no anisotropy (in bins of
 ///   anisotropy, the log-ratio of their robust spreads fitted through the origin,
-///   weighted by count, is zero; bisection on `[0, 1.5]`);
+///   weighted by count, is zero; false position on `[0, 1]`);
 /// - each scale bin's weight is rescaled by the median standardised residual of all
 ///   bins over its own, to a fixed point, starting from `scale` (the estimate from
 ///   the adjusted model's residuals).
@@ -1286,7 +1290,7 @@ fn leave_one_out_noise<P: std::borrow::Borrow<Point3D>>(
         (den > 0.0).then(|| num / den)
     };
     // The slope falls as e grows; no anisotropy left at e = 0 means none to model.
-    // The root of the slope within [lo, hi] (widened to [0, 1.5] when it lies
+    // The root of the slope within [lo, hi] (widened to [0, MAX_EXPONENT] when it lies
     // outside) by false position with the Illinois modification: the slope is
     // smooth and nearly linear in e, so a few evaluations reach the tolerance.
     let exponent = |scale: &NoiseByScale, lo: f64, hi: f64| -> f64 {
@@ -1295,8 +1299,10 @@ fn leave_one_out_noise<P: std::borrow::Borrow<Point3D>>(
             match (slope(scale, lo), slope(scale, hi)) {
                 (Some(a), Some(b)) if a > 0.0 && b < 0.0 => break (a, b),
                 (Some(a), _) if a <= 0.0 && lo == 0.0 => return 0.0,
-                (Some(_), Some(b)) if b >= 0.0 && hi == 1.5 => return 1.5,
-                (Some(_), Some(_)) if lo > 0.0 || hi < 1.5 => (lo, hi) = (0.0, 1.5),
+                (Some(_), Some(b)) if b >= 0.0 && hi == NoiseByShape::MAX_EXPONENT => return hi,
+                (Some(_), Some(_)) if lo > 0.0 || hi < NoiseByShape::MAX_EXPONENT => {
+                    (lo, hi) = (0.0, NoiseByShape::MAX_EXPONENT)
+                }
                 _ => return 0.0,
             }
         };
@@ -1332,8 +1338,12 @@ fn leave_one_out_noise<P: std::borrow::Borrow<Point3D>>(
     };
     let fit_exponent = |scale: &NoiseByScale, around: Option<f64>| match around {
         _ if !opt.anisotropic_noise => 0.0,
-        None => exponent(scale, 0.0, 1.5),
-        Some(e) => exponent(scale, (e - 0.05).max(0.0), (e + 0.05).min(1.5)),
+        None => exponent(scale, 0.0, NoiseByShape::MAX_EXPONENT),
+        Some(e) => exponent(
+            scale,
+            (e - 0.05).max(0.0),
+            (e + 0.05).min(NoiseByShape::MAX_EXPONENT),
+        ),
     };
     let mut scale = scale.clone();
     let mut e = fit_exponent(&scale, None);
