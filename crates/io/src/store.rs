@@ -456,22 +456,27 @@ impl Database {
 mod tests {
     use super::*;
 
+    /// `n` copies of one keypoint of shape `shape`.
+    fn keypoints(n: usize, shape: [f32; 3]) -> Vec<Keypoint> {
+        vec![
+            Keypoint {
+                x: 1.5,
+                y: 2.5,
+                scale: 3.0,
+                orientation: 0.5,
+                response: 0.0,
+                shape,
+            };
+            n
+        ]
+    }
+
     #[test]
     fn round_trip_and_resume() {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("db.sqlite");
         let feats = Features {
-            keypoints: vec![
-                Keypoint {
-                    x: 1.5,
-                    y: 2.5,
-                    scale: 3.0,
-                    orientation: 0.5,
-                    response: 0.0,
-                    shape: [1.25, 0.5, 1.0]
-                };
-                3
-            ],
+            keypoints: keypoints(3, [1.25, 0.5, 1.0]),
             descriptors: (0..3 * 128).map(|i| (i % 251) as u8).collect(),
         };
         let (a, b);
@@ -520,17 +525,7 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("db.sqlite");
         let feats = Features {
-            keypoints: vec![
-                Keypoint {
-                    x: 1.5,
-                    y: 2.5,
-                    scale: 3.0,
-                    orientation: 0.5,
-                    response: 0.0,
-                    shape: [2.0, 0.0, 0.5]
-                };
-                2
-            ],
+            keypoints: keypoints(2, [2.0, 0.0, 0.5]),
             descriptors: vec![7; 2 * 128],
         };
         let mut db = Database::open(&path).unwrap();

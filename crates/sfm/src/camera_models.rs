@@ -297,14 +297,7 @@ mod tests {
         let mut rng = synth::rng(seed);
         let s = synth::multi_view(&mut rng, 8, 400, 0.0, 60.0);
         let mut images: Vec<MapperImage> = (0..8)
-            .map(|i| MapperImage {
-                name: format!("{i}"),
-                camera: 0,
-                keypoints: Vec::new(),
-                scales: Vec::new(),
-                shapes: Vec::new(),
-                descriptors: Vec::new(),
-            })
+            .map(|i| MapperImage::new(format!("{i}"), 0))
             .collect();
         let mut points = Vec::new();
         for x in &s.points {

@@ -34,6 +34,20 @@ pub struct MapperImage {
     pub descriptors: Vec<u8>,
 }
 
+impl MapperImage {
+    /// An image of camera `camera` with no keypoints yet.
+    pub fn new(name: impl Into<String>, camera: usize) -> Self {
+        Self {
+            name: name.into(),
+            camera,
+            keypoints: Vec::new(),
+            scales: Vec::new(),
+            shapes: Vec::new(),
+            descriptors: Vec::new(),
+        }
+    }
+}
+
 /// Track extension by guided matching against the model (the guided matching of
 /// H&Z alg. 11.4 step (v), with a known 3D point instead of an epipolar line): before the final
 /// adjustment, each point is projected into the registered images near those that
@@ -1805,6 +1819,18 @@ mod tests {
             / truth.len() as f64
     }
 
+    /// Point `j` seen as feature `j` in the `len` views `j, j + 1, ...` (mod `n`).
+    fn wrapping_tracks(points: usize, n: usize, len: usize) -> Vec<Track> {
+        (0..points)
+            .map(|j| {
+                let mut t: Vec<(u32, u32)> =
+                    (0..len).map(|k| (((j + k) % n) as u32, j as u32)).collect();
+                t.sort_unstable();
+                t
+            })
+            .collect()
+    }
+
     /// The mapping of a scene that must give one model.
     fn single_model(
         images: &[MapperImage],
@@ -1983,14 +2009,7 @@ mod tests {
         let n = 8;
         let s = synth::multi_view(&mut rng, n, 2000, 0.0, 60.0);
         let mut images: Vec<MapperImage> = (0..n)
-            .map(|i| MapperImage {
-                name: format!("{i}"),
-                camera: 0,
-                keypoints: Vec::new(),
-                scales: Vec::new(),
-                shapes: Vec::new(),
-                descriptors: Vec::new(),
-            })
+            .map(|i| MapperImage::new(format!("{i}"), 0))
             .collect();
         for (j, obs) in s.observations.iter().enumerate() {
             for (i, px) in obs.iter().enumerate() {
@@ -2004,15 +2023,7 @@ mod tests {
                 images[i].scales.push(scale);
             }
         }
-        // Each point in 4 consecutive views (wrapping).
-        let tracks: Vec<Track> = (0..s.points.len())
-            .map(|j| {
-                let mut t: Vec<(u32, u32)> =
-                    (0..4).map(|k| (((j + k) % n) as u32, j as u32)).collect();
-                t.sort_unstable();
-                t
-            })
-            .collect();
+        let tracks = wrapping_tracks(s.points.len(), n, 4);
         let all = (0..n).flat_map(|i| (i + 1..n).map(move |k| (i, k)));
         let pairs = pairs_from_tracks(&tracks, &s.cam_from_world, all, 50);
         let mut m = single_model(
@@ -2114,15 +2125,7 @@ mod tests {
                 }
             })
             .collect();
-        // Each track holds 4 of the 8 views (consecutive, wrapping).
-        let tracks: Vec<Track> = (0..np)
-            .map(|j| {
-                let mut t: Vec<(u32, u32)> =
-                    (0..4).map(|k| (((j + k) % n) as u32, j as u32)).collect();
-                t.sort_unstable();
-                t
-            })
-            .collect();
+        let tracks = wrapping_tracks(np, n, 4);
         let all = (0..n).flat_map(|i| (i + 1..n).map(move |k| (i, k)));
         let pairs = pairs_from_tracks(&tracks, &s.cam_from_world, all, 50);
         let run = |ext: Option<TrackExtension>| {

@@ -250,14 +250,7 @@ mod tests {
         };
         let mut rng = synth::rng(5);
         let mut images: Vec<MapperImage> = (0..4)
-            .map(|i| MapperImage {
-                name: format!("{i}"),
-                camera: 0,
-                keypoints: Vec::new(),
-                scales: Vec::new(),
-                shapes: Vec::new(),
-                descriptors: Vec::new(),
-            })
+            .map(|i| MapperImage::new(format!("{i}"), 0))
             .collect();
         let mut points = Vec::new();
         for gy in (30..270).step_by(12) {
