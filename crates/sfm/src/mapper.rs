@@ -1055,9 +1055,10 @@ pub(crate) fn adjust_model<'p>(
 /// `H` (the DoG Hessian scaled to determinant 1, eigenvalues `a >= 1` and `1/a`),
 /// the model takes the ratio of the error's standard deviations along the flat and
 /// the sharp axis as `a^(2e)` and whitens the residual by `H^e`. `e` is fitted to
-/// the model's own residuals ([`noise_by_shape`]): the `H^-2` covariance of image
-/// noise alone (Zeisl et al., BMVC 2009) is `e = 1`; between photos taken from
-/// different viewpoints the Strecha and Middlebury sets measure `e` ≈ 0.45–0.6.
+/// the model's own leave-one-out residuals ([`leave_one_out_noise`]): the `H^-2`
+/// covariance of image noise alone (Zeisl et al., BMVC 2009) is `e = 1`; between
+/// photos taken from different viewpoints the shared sets measure 0.63–0.72
+/// (Strecha), 0.80 (the Middlebury temple) and 0.90 (the dinosaur's video frames).
 #[derive(Clone, Debug, Default)]
 struct NoiseByShape {
     /// 0 for isotropic noise.
@@ -1069,8 +1070,8 @@ impl NoiseByShape {
     /// Tracks shorter than this leave too few other views to re-triangulate from.
     const MIN_TRACK: usize = 3;
     /// The largest exponent: image noise alone (the `H^-2` covariance of Zeisl et
-    /// al.); the viewpoint changes between photos only make keypoints less
-    /// anisotropic in their errors.
+    /// al.); the changes of viewpoint between photos add errors of their own, not
+    /// aligned with the keypoints' axes.
     const MAX_EXPONENT: f64 = 1.0;
     /// Steps of the root search for the exponent at most, and the bracket's width
     /// or step at which it stops.
@@ -1132,8 +1133,8 @@ fn shape_axes(h: &[f64; 3]) -> Option<(f64, Vector2<f64>)> {
     })
 }
 
-/// One observation as [`noise_by_shape`] sees it.
-struct ShapeSample {
+/// One observation as [`leave_one_out_noise`] sees it.
+struct NoiseSample {
     residual: Vector2<f64>,
     /// d pixel / d point (world).
     jacobian: Matrix2x3<f64>,
@@ -1172,9 +1173,9 @@ fn leave_one_out_noise<P: std::borrow::Borrow<Point3D>>(
     scale: &NoiseByScale,
     opt: &MapperOptions,
 ) -> (NoiseByScale, NoiseByShape) {
-    // Tracks (ranges into one sample list) of samples within 4 px.
     use rayon::prelude::*;
-    let mut samples: Vec<ShapeSample> = Vec::new();
+    // Tracks (ranges into one sample list) of observations within 4 px.
+    let mut samples: Vec<NoiseSample> = Vec::new();
     let mut tracks: Vec<std::ops::Range<usize>> = Vec::new();
     // An even subset of the points is plenty for a few numbers.
     let observations: usize = points.iter().map(|p| p.borrow().observations.len()).sum();
@@ -1201,7 +1202,7 @@ fn leave_one_out_noise<P: std::borrow::Borrow<Point3D>>(
             if residual.norm_squared() > 16.0 {
                 continue;
             }
-            samples.push(ShapeSample {
+            samples.push(NoiseSample {
                 residual,
                 jacobian: pr.d_point * pose.rotation_matrix(),
                 anisotropy,
@@ -1218,7 +1219,9 @@ fn leave_one_out_noise<P: std::borrow::Borrow<Point3D>>(
     if samples.len() < 4 * NoiseByShape::MIN_PER_BIN {
         return (scale.clone(), NoiseByShape::default());
     }
-    // The anisotropy slope of the standardised leave-one-out residuals under `e`.
+    // The leave-one-out residuals standardised under the model (`scale`, `e`), in
+    // track order: (anisotropy bin, |component along the sharp axis|, |across it|,
+    // detection scale, Mahalanobis norm).
     let pass = |scale: &NoiseByScale, e: f64| -> Vec<(usize, f64, f64, Option<f64>, f64)> {
         let model = NoiseByShape { exponent: e };
         tracks
@@ -1275,6 +1278,8 @@ fn leave_one_out_noise<P: std::borrow::Borrow<Point3D>>(
             })
             .collect()
     };
+    // The anisotropy left in them: the slope of log(spread across / along) on
+    // log(anisotropy), through the origin.
     let slope = |scale: &NoiseByScale, e: f64| -> Option<f64> {
         let standardised = pass(scale, e);
         let mut by_bin: Vec<(Vec<f64>, Vec<f64>)> = vec![Default::default(); NoiseByShape::BINS];
@@ -1416,8 +1421,8 @@ fn leave_one_out_noise<P: std::borrow::Borrow<Point3D>>(
 /// adjustment weighed the observations by), for reports.
 #[derive(Clone, Debug, PartialEq)]
 pub struct KeypointNoise {
-    /// Residuals are whitened by `H^e` of each keypoint's shape `H`
-    /// ([`NoiseByShape`]); 0 for isotropic noise.
+    /// `e`: residuals are whitened by `H^e`, `H` the keypoint's shape
+    /// ([`MapperImage::shapes`]); 0 for isotropic noise.
     pub shape_exponent: f64,
     /// `(lowest detection scale of the half-octave in pixels, noise relative to all
     /// keypoints')`, from the finest half-octave estimated to the coarsest.
