@@ -1073,6 +1073,8 @@ impl NoiseByShape {
     /// al.); the changes of viewpoint between photos add errors of their own, not
     /// aligned with the keypoints' axes.
     const MAX_EXPONENT: f64 = 1.0;
+    /// The largest anisotropy a whitening uses.
+    const MAX_ANISOTROPY: f64 = 10.0;
     /// Steps of the root search for the exponent at most, and the bracket's width
     /// or step at which it stops.
     const ROOT_STEPS: usize = 8;
@@ -1100,6 +1102,8 @@ impl NoiseByShape {
         if self.exponent == 0.0 {
             return Matrix2::identity();
         }
+        // SIFT's edge test keeps `a` below ~3.2; shapes from elsewhere are capped.
+        let a = a.min(Self::MAX_ANISOTROPY);
         let (hi, lo) = (a.powf(self.exponent), a.powf(-self.exponent));
         let p = v * v.transpose();
         p * hi + (Matrix2::identity() - p) * lo
