@@ -32,6 +32,27 @@ pub fn run(a: ReportArgs) -> Result<()> {
 const MAX_VIEWER_POINTS: usize = 120_000;
 
 /// `to` relative to the folder `from` when both resolve, else `to` as it is.
+/// The primary model's noise model in a line: the shape exponent, and the relative
+/// noise of the finest and coarsest keypoints.
+fn keypoint_noise_line(n: &Value) -> Option<String> {
+    let e = n["shape_exponent"].as_f64()?;
+    let by_scale = n["relative_noise_by_scale"].as_array()?;
+    let at = |v: &Value| Some((v["scale_px"].as_f64()?, v["relative_noise"].as_f64()?));
+    let mut line = format!("residuals whitened by the keypoint's DoG Hessian to the power {e:.2}");
+    let bins: Vec<(f64, f64)> = by_scale.iter().filter_map(at).collect();
+    // The coarsest bins repeat the last one estimated: quote where that run starts.
+    let last = bins
+        .iter()
+        .rposition(|b| b.1 != bins.last().map_or(f64::NAN, |l| l.1))
+        .map_or(0, |k| k + 1);
+    if let (Some(&(s0, r0)), Some(&(s1, r1))) = (bins.first(), bins.get(last)) {
+        line += &format!(
+            "; relative noise {r0:.2} at {s0:.1} px detection scale, {r1:.2} at {s1:.0} px and above"
+        );
+    }
+    Some(line)
+}
+
 fn relative_path(from: &Path, to: &Path) -> PathBuf {
     let (Ok(from), Ok(to)) = (from.canonicalize(), to.canonicalize()) else {
         return to.to_path_buf();
@@ -320,6 +341,9 @@ pub fn write_report_with(
         if let Some(v) = s(key) {
             run.push((label.to_string(), v));
         }
+    }
+    if let Some(line) = keypoint_noise_line(&summary["models"][0]["keypoint_noise"]) {
+        run.push(("keypoint noise".to_string(), line));
     }
     let mut stage_times = Vec::new();
     if let Some(t) = summary["time_s"].as_object() {

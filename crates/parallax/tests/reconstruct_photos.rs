@@ -121,6 +121,10 @@ fn fountain_quarter_all_registered_and_accurate() {
     // The report, the glTF model and nerfstudio's transforms.json.
     let html = std::fs::read_to_string(out.join("report.html")).unwrap();
     assert_eq!(html.matches("<tr id=\"img-").count(), 11);
+    assert!(
+        html.contains("keypoint noise</th><td>residuals whitened"),
+        "report"
+    );
     assert!(!html.contains("src=\"http") && !html.contains("href=\"http"));
     let glb = std::fs::read(out.join("model.glb")).unwrap();
     assert_eq!(&glb[..4], b"glTF");
