@@ -26,8 +26,9 @@ pub struct CameraModelFit {
     /// Intrinsic parameters refined, over all cameras.
     pub parameters: usize,
     pub rmse_px: f64,
-    /// RMSE over the observations within the mapper's reprojection-error bound in
-    /// every fit, weighted as the first fit's adjustment weighs them: what
+    /// RMSE in pixels over the observations within the mapper's reprojection-error
+    /// bound in every fit, weighted by the first fit's scale weights (its shape
+    /// whitening left out, so that the fits compare in pixels): what
     /// [`MIN_RMSE_GAIN`] compares.
     pub inlier_rmse_px: f64,
     pub bic: f64,

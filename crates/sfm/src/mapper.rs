@@ -967,16 +967,7 @@ pub(crate) fn adjust_model<'p>(
     }
     let mut points: Vec<&mut Point3D> = points.collect();
     let mut observations = Vec::new();
-    let weight = if opt.scale_dependent_noise {
-        noise_by_scale(images, cameras, poses, &points)
-    } else {
-        NoiseByScale::default()
-    };
-    let (weight, shape) = if opt.anisotropic_noise || opt.scale_dependent_noise {
-        leave_one_out_noise(images, cameras, poses, &points, &weight, opt)
-    } else {
-        (weight, NoiseByShape::default())
-    };
+    let (weight, shape) = estimate_noise(images, cameras, poses, &points, opt);
     for (k, p) in points.iter().enumerate() {
         for &(i, f) in &p.observations {
             let im = &images[i as usize];
@@ -1137,6 +1128,33 @@ fn shape_axes(h: &[f64; 3]) -> Option<(f64, Vector2<f64>)> {
     })
 }
 
+/// The noise model an adjustment of `points` weighs by, as `opt` asks: the scale
+/// weights from the residuals, then both parts from the leave-one-out residuals.
+fn estimate_noise<P: std::borrow::Borrow<Point3D>>(
+    images: &[MapperImage],
+    cameras: &[Camera],
+    poses: &[Option<Rigid3>],
+    points: &[P],
+    opt: &MapperOptions,
+) -> (NoiseByScale, NoiseByShape) {
+    let scale = if opt.scale_dependent_noise {
+        noise_by_scale(images, cameras, poses, points)
+    } else {
+        NoiseByScale::default()
+    };
+    if opt.anisotropic_noise || opt.scale_dependent_noise {
+        leave_one_out_noise(images, cameras, poses, points, &scale, opt)
+    } else {
+        (scale, NoiseByShape::default())
+    }
+}
+
+/// The middle element of `v` (the upper one of an even count), reordering it.
+fn median_in_place(v: &mut [f64]) -> f64 {
+    let k = v.len() / 2;
+    *v.select_nth_unstable_by(k, f64::total_cmp).1
+}
+
 /// One observation as [`leave_one_out_noise`] sees it.
 struct NoiseSample {
     residual: Vector2<f64>,
@@ -1178,7 +1196,8 @@ fn leave_one_out_noise<P: std::borrow::Borrow<Point3D>>(
     opt: &MapperOptions,
 ) -> (NoiseByScale, NoiseByShape) {
     use rayon::prelude::*;
-    // Tracks (ranges into one sample list) of observations within 4 px.
+    // Tracks (ranges into one sample list) of observations within the mapper's
+    // reprojection-error bound.
     let mut samples: Vec<NoiseSample> = Vec::new();
     let mut tracks: Vec<std::ops::Range<usize>> = Vec::new();
     // An even subset of the points is plenty for a few numbers.
@@ -1203,7 +1222,7 @@ fn leave_one_out_noise<P: std::borrow::Borrow<Point3D>>(
                 continue;
             };
             let residual = pr.pixel - im.keypoints[f as usize];
-            if residual.norm_squared() > 16.0 {
+            if residual.norm() > opt.max_reproj_error {
                 continue;
             }
             samples.push(NoiseSample {
@@ -1291,16 +1310,12 @@ fn leave_one_out_noise<P: std::borrow::Borrow<Point3D>>(
             by_bin[bin].0.push(sharp);
             by_bin[bin].1.push(flat);
         }
-        let median = |v: &mut Vec<f64>| {
-            let k = v.len() / 2;
-            *v.select_nth_unstable_by(k, f64::total_cmp).1
-        };
         let (mut num, mut den) = (0.0, 0.0);
         for (bin, (sharp, flat)) in by_bin.iter_mut().enumerate() {
             if sharp.len() < NoiseByShape::MIN_PER_BIN {
                 continue;
             }
-            let (s, f) = (median(sharp), median(flat));
+            let (s, f) = (median_in_place(sharp), median_in_place(flat));
             if !(s > 1e-12 && f > 1e-12) {
                 continue;
             }
@@ -1312,7 +1327,7 @@ fn leave_one_out_noise<P: std::borrow::Borrow<Point3D>>(
         }
         (den > 0.0).then(|| num / den)
     };
-    // The slope falls as e grows; no anisotropy left at e = 0 means none to model.
+    // The slope falls as e grows; none left at e = 0 means no anisotropy to model.
     // The root of the slope within [lo, hi] (widened to [0, MAX_EXPONENT] when it lies
     // outside) by false position with the Illinois modification: the slope is
     // smooth and nearly linear in e, so a few evaluations reach the tolerance.
@@ -1390,11 +1405,7 @@ fn leave_one_out_noise<P: std::borrow::Borrow<Point3D>>(
         if all.len() < 4 * NoiseByScale::MIN_PER_BIN {
             break;
         }
-        let median = |v: &mut Vec<f64>| {
-            let k = v.len() / 2;
-            *v.select_nth_unstable_by(k, f64::total_cmp).1
-        };
-        let global = median(&mut all).max(1e-12);
+        let global = median_in_place(&mut all).max(1e-12);
         let first = *by_bin.keys().next().unwrap_or(&0);
         let last = *by_bin.keys().last().unwrap_or(&0);
         let mut change = 0.0f64;
@@ -1402,7 +1413,7 @@ fn leave_one_out_noise<P: std::borrow::Borrow<Point3D>>(
             .map(|b| match by_bin.get_mut(&b) {
                 Some(v) if v.len() >= NoiseByScale::MIN_PER_BIN => {
                     let old = scale.of_bin(b);
-                    let new = (old * global / median(v).max(1e-12)).clamp(0.25, 4.0);
+                    let new = (old * global / median_in_place(v).max(1e-12)).clamp(0.25, 4.0);
                     change = change.max((new / old - 1.0).abs());
                     Some(new)
                 }
@@ -1421,8 +1432,8 @@ fn leave_one_out_noise<P: std::borrow::Borrow<Point3D>>(
     (scale, NoiseByShape { exponent: e })
 }
 
-/// The keypoint noise model a finished reconstruction supports (what its final
-/// adjustment weighed the observations by), for reports.
+/// The keypoint noise model a finished reconstruction's residuals give (what a
+/// further adjustment would weigh its observations by), for reports.
 #[derive(Clone, Debug, PartialEq)]
 pub struct KeypointNoise {
     /// `e`: residuals are whitened by `H^e`, `H` the keypoint's shape
@@ -1440,17 +1451,7 @@ pub fn keypoint_noise(
     rec: &Reconstruction,
     opt: &MapperOptions,
 ) -> KeypointNoise {
-    let points = &rec.points;
-    let scale = if opt.scale_dependent_noise {
-        noise_by_scale(images, &rec.cameras, &rec.poses, points)
-    } else {
-        NoiseByScale::default()
-    };
-    let (scale, shape) = if opt.anisotropic_noise || opt.scale_dependent_noise {
-        leave_one_out_noise(images, &rec.cameras, &rec.poses, points, &scale, opt)
-    } else {
-        (scale, NoiseByShape::default())
-    };
+    let (scale, shape) = estimate_noise(images, &rec.cameras, &rec.poses, &rec.points, opt);
     KeypointNoise {
         shape_exponent: shape.exponent,
         relative_noise_by_scale: scale
@@ -1548,17 +1549,13 @@ fn noise_by_scale<P: std::borrow::Borrow<Point3D>>(
     if all.len() < 4 * NoiseByScale::MIN_PER_BIN {
         return NoiseByScale::default();
     }
-    let median = |v: &mut Vec<f64>| {
-        v.sort_by(f64::total_cmp);
-        v[v.len() / 2]
-    };
-    let global = median(&mut all).max(1e-9);
+    let global = median_in_place(&mut all).max(1e-9);
     let first = *by_bin.keys().next().unwrap_or(&0);
     let last = *by_bin.keys().last().unwrap_or(&0);
     let weights = (first..=last)
         .map(|b| match by_bin.get_mut(&b) {
             Some(v) if v.len() >= NoiseByScale::MIN_PER_BIN => {
-                Some((global / median(v).max(1e-9)).clamp(0.25, 4.0))
+                Some((global / median_in_place(v).max(1e-9)).clamp(0.25, 4.0))
             }
             _ => None,
         })
