@@ -385,6 +385,55 @@ fn fountain_quarter_without_intrinsics_self_calibrates() {
     assert!(mean < 0.0035, "mean centre error {mean} m");
 }
 
+/// Four photos along the arc (every third of fountain-P11 at quarter resolution),
+/// no intrinsics. The pair with the most inliers is a dead end: from 0001 and 0004,
+/// 0007 sees too few points. A later initial pair registers all four, and the
+/// principal point is refined although the model has only four images.
+#[test]
+fn four_photos_without_intrinsics() {
+    let set = shared().join("strecha-quarter/fountain-P11");
+    let tmp = tempfile::tempdir().unwrap();
+    let images = tmp.path().join("images");
+    std::fs::create_dir(&images).unwrap();
+    for name in ["0001.jpg", "0004.jpg", "0007.jpg", "0010.jpg"] {
+        std::fs::copy(set.join("images").join(name), images.join(name)).unwrap();
+    }
+    let out = tmp.path().join("out");
+    let (ok, stdout, err) = reconstruct(&images, &out, &[]);
+    assert!(ok, "{err}");
+    assert!(stdout.contains("4 of 4 images registered"), "{stdout}");
+    let k: Vec<f64> = std::fs::read_to_string(set.join("K.txt"))
+        .unwrap()
+        .split_whitespace()
+        .map(|v| v.parse().unwrap())
+        .collect();
+    let p = summary(&out)["models"][0]["cameras"][0]["params"].clone();
+    let p: Vec<f64> = p
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_f64().unwrap())
+        .collect();
+    let f_true = 0.5 * (k[0] + k[4]);
+    let pp_err = ((p[1] - k[2] - 0.5).powi(2) + (p[2] - k[5] - 0.5).powi(2)).sqrt();
+    let mean = mean_centre_error(&out.join("sparse/0"), &set);
+    eprintln!(
+        "four fountain photos without K: focal {:.2} (true {f_true:.2}), principal point error {pp_err:.2} px, mean centre error {:.2} mm",
+        p[0],
+        mean * 1e3
+    );
+    assert!(
+        (p[0] / f_true - 1.0).abs() < 0.005,
+        "focal {} vs {f_true}",
+        p[0]
+    );
+    // The image centre is 5.6 px from the truth; measured 0.9 px.
+    assert!(pp_err < 3.0, "principal point error {pp_err} px");
+    // Measured 1.9 mm here (eval_sfm: 1.5 mm; with the principal point held at the
+    // image centre, as it was below five images, 5.6 mm).
+    assert!(mean < 0.003, "mean centre error {mean} m");
+}
+
 #[test]
 fn killed_run_resumes_to_the_same_result() {
     let set = shared().join("strecha-quarter/Herz-Jesus-P8/images");

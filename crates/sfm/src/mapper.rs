@@ -118,7 +118,10 @@ pub struct MapperOptions {
     /// views to move it where the data put it, strong enough to keep it from drifting
     /// when they don't determine it.
     pub principal_point_prior: f64,
-    /// Registered images before the principal point is freed. Default 5.
+    /// Registered images before the principal point is freed. Default 3, the
+    /// fewest whose poses do not absorb it: under the prior, four Strecha photos
+    /// without intrinsics come out 2–3x more accurate with it freed than held at
+    /// the image centre (5 before; sets of five or more are unchanged).
     pub principal_point_min_images: usize,
     /// Bundle-adjust all images after each registration while the model has at most
     /// this many images; beyond, a local adjustment after each registration and a
@@ -137,6 +140,13 @@ pub struct MapperOptions {
     pub growth_ba_iterations: usize,
     /// Smallest model worth reporting (images). Default 2.
     pub min_model_size: usize,
+    /// Initial pairs tried for one model while it ends up smaller than 80 % of the
+    /// images still to be placed that verified pairs connect to its initial pair,
+    /// up to 10 images (rounded up), as COLMAP retries its initialisation; the
+    /// largest trial is kept. Which of two near-equal pairs starts decides whether a small set
+    /// registers whole (four photos along an arc: the pair at one end may share
+    /// too few points with the next image). Default 5; 1 takes the first pair.
+    pub init_trials: usize,
     /// Weight observations by the noise of their keypoints' scale, estimated from
     /// the model's own leave-one-out residuals (maximum likelihood under
     /// heteroscedastic noise: coarse-scale keypoints are located less precisely).
@@ -165,12 +175,13 @@ impl Default for MapperOptions {
             refine_intrinsics: false,
             refine_principal_point: false,
             principal_point_prior: 0.01,
-            principal_point_min_images: 5,
+            principal_point_min_images: 3,
             global_ba_every_image_up_to: 30,
             global_ba_growth: 1.1,
             local_ba_images: 6,
             growth_ba_iterations: 10,
             min_model_size: 2,
+            init_trials: 5,
             scale_dependent_noise: true,
             anisotropic_noise: true,
             track_extension: Some(TrackExtension::default()),
@@ -1656,9 +1667,14 @@ fn mapping(
     let mut reasons: Vec<Option<String>> = vec![None; n];
     let mut models = Vec::new();
     let mut cams = cameras.to_vec();
+    // Initial pairs tried for the model being built, and its largest trial so far
+    // (registered images, cameras, model).
+    let mut tried: Vec<(usize, usize)> = Vec::new();
+    let mut best_trial: Option<(Vec<usize>, Vec<Camera>, Reconstruction)> = None;
     loop {
         let mut failed: Vec<Option<usize>> = vec![None; n];
         let mut st = State::new(images, tracks, opt, cams.clone(), feature_track.clone());
+        let mut init_pair = None;
         if let Some(rec) = initial.take() {
             st.seed(rec);
             st.bundle_adjust(30);
@@ -1675,7 +1691,12 @@ fn mapping(
                 for p in pairs {
                     let usable = p.configuration == Configuration::Calibrated
                         || (planar && p.configuration == Configuration::Planar);
-                    if used[p.i] || used[p.j] || p.pose.is_none() || !usable {
+                    if used[p.i]
+                        || used[p.j]
+                        || p.pose.is_none()
+                        || !usable
+                        || tried.contains(&(p.i, p.j))
+                    {
                         continue;
                     }
                     let angle = p
@@ -1709,7 +1730,20 @@ fn mapping(
                     break;
                 }
             }
-            let Some((_, init)) = best else { break };
+            let Some((_, init)) = best else {
+                // No pair left to try: the largest trial, if any, is the model.
+                match best_trial.take() {
+                    Some((order, c, rec)) => {
+                        accept(&order, &mut used, &mut reasons);
+                        cams = c;
+                        models.push(rec);
+                        tried.clear();
+                        continue;
+                    }
+                    None => break,
+                }
+            };
+            init_pair = Some((init.i, init.j));
             st.order = vec![init.i, init.j];
             st.poses[init.i] = Some(Rigid3::identity());
             st.poses[init.j] = init.pose;
@@ -1766,12 +1800,27 @@ fn mapping(
         }
         // Final global adjustment with track completion and re-triangulation.
         st.finish();
-        for &i in &st.order {
-            used[i] = true;
+        let order = st.order.clone();
+        let trial = (order.clone(), st.cameras.clone(), st.into_reconstruction());
+        let best = match best_trial.take() {
+            Some(b) if b.0.len() >= trial.0.len() => b,
+            _ => trial,
+        };
+        if let Some(pair) = init_pair {
+            let placeable = placeable_images(pairs, &used, opt.abs_pose_min_inliers, pair.0);
+            let wanted = ((0.8 * placeable as f64).ceil() as usize).min(10);
+            if best.0.len() < wanted && tried.len() + 1 < opt.init_trials {
+                tried.push(pair);
+                best_trial = Some(best);
+                continue;
+            }
         }
-        if st.order.len() >= opt.min_model_size {
-            cams = st.cameras.clone();
-            models.push(st.into_reconstruction());
+        tried.clear();
+        let (order, c, rec) = best;
+        accept(&order, &mut used, &mut reasons);
+        if order.len() >= opt.min_model_size {
+            cams = c;
+            models.push(rec);
         } else {
             break;
         }
@@ -1803,6 +1852,49 @@ fn mapping(
         models,
         unregistered,
     }
+}
+
+/// Marks a model's images as placed; their reasons for not registering, left by
+/// earlier trials, no longer apply.
+fn accept(order: &[usize], used: &mut [bool], reasons: &mut [Option<String>]) {
+    for &i in order {
+        used[i] = true;
+        reasons[i] = None;
+    }
+}
+
+/// Images not yet in a model that verified pairs of at least `min_inliers` connect
+/// (through other such images) to `start`: what a model grown from it could take in.
+fn placeable_images(
+    pairs: &[VerifiedPair],
+    used: &[bool],
+    min_inliers: usize,
+    start: usize,
+) -> usize {
+    let mut reached = vec![false; used.len()];
+    reached[start] = true;
+    let mut stack = vec![start];
+    let mut count = 1;
+    while let Some(a) = stack.pop() {
+        for p in pairs {
+            if p.inliers.len() < min_inliers || used[p.i] || used[p.j] {
+                continue;
+            }
+            let b = if p.i == a {
+                p.j
+            } else if p.j == a {
+                p.i
+            } else {
+                continue;
+            };
+            if !reached[b] {
+                reached[b] = true;
+                count += 1;
+                stack.push(b);
+            }
+        }
+    }
+    count
 }
 
 #[cfg(test)]
@@ -1924,6 +2016,64 @@ mod tests {
         // Views on an arc of radius 10: centimetre-level with 0.5 px noise.
         assert!(err < 0.05, "mean centre error {err}");
         assert!(m.mean_reprojection_error(&images) < 0.8);
+    }
+
+    /// Four views where the pair with the most inliers is a dead end: from views 0
+    /// and 1, view 2 sees only 20 of their points and view 3 none. Taking the first
+    /// pair leaves half the set out; trying further initial pairs registers all four.
+    #[test]
+    fn another_initial_pair_when_the_first_is_a_dead_end() {
+        let mut rng = synth::rng(23);
+        let n = 4;
+        let s = synth::multi_view(&mut rng, n, 900, 0.5, 60.0);
+        let images: Vec<MapperImage> = (0..n)
+            .map(|i| MapperImage {
+                keypoints: s.observations.iter().map(|o| o[i]).collect(),
+                scales: vec![1.6; s.observations.len()],
+                ..MapperImage::new(format!("{i}"), 0)
+            })
+            .collect();
+        // Points 0..420 in views 0 and 1 (400 of them only there, 20 also in 2),
+        // 420..770 in views 1, 2 and 3, 770..810 in views 0, 2 and 3.
+        let tracks: Vec<Track> = (0..810u32)
+            .map(|j| {
+                let views: &[u32] = match j {
+                    0..400 => &[0, 1],
+                    400..420 => &[0, 1, 2],
+                    420..770 => &[1, 2, 3],
+                    _ => &[0, 2, 3],
+                };
+                views.iter().map(|&i| (i, j)).collect()
+            })
+            .collect();
+        let all = (0..n).flat_map(|i| (i + 1..n).map(move |k| (i, k)));
+        let pairs = pairs_from_tracks(&tracks, &s.cam_from_world, all, 15);
+        let first = MapperOptions {
+            init_trials: 1,
+            ..Default::default()
+        };
+        let rep = incremental_mapping(
+            &images,
+            std::slice::from_ref(&s.camera),
+            &pairs,
+            &tracks,
+            &first,
+        );
+        assert_eq!(
+            rep.models[0].num_registered(),
+            2,
+            "the first pair is not a dead end"
+        );
+        let m = &single_model(
+            &images,
+            &s.camera,
+            &pairs,
+            &tracks,
+            &MapperOptions::default(),
+        );
+        assert_eq!(m.num_registered(), n);
+        let err = mean_centre_error(m, &s.cam_from_world);
+        assert!(err < 0.05, "mean centre error {err}");
     }
 
     /// Keypoint noise whose spread along the flat axis of each keypoint's shape is
