@@ -25,8 +25,11 @@ EVAL = os.path.join(ROOT, "..", "shared", "tools", "eval_sfm.py")
 def evaluate(model, gt):
     out = subprocess.run([sys.executable, EVAL, model, gt], check=True, capture_output=True, text=True).stdout
     j = json.loads(out)
-    return (j["num_registered"], j["num_gt_images"], j["center_error_m"]["mean"], j["mean_reproj_error_px"],
-            j["rotation_error_deg"]["mean"], j["focal_rel_error"]["mean"], j["principal_point_error_px"]["mean"])
+    # Below three registered images there is no similarity alignment: no centre,
+    # rotation or intrinsics errors.
+    mean = lambda k: (j.get(k) or {}).get("mean", float("nan"))
+    return (j["num_registered"], j["num_gt_images"], mean("center_error_m"), j["mean_reproj_error_px"],
+            mean("rotation_error_deg"), mean("focal_rel_error"), mean("principal_point_error_px"))
 
 
 def run_parallax(ds, tmp, a, cam):

@@ -19,17 +19,24 @@ pub struct DemoArgs {
     /// Number of rendered views.
     #[arg(long, default_value_t = 12)]
     pub views: usize,
+    /// Reconstruct without the camera's intrinsics (as `reconstruct` without
+    /// `--camera`: focal prior, self-calibration, principal point and camera model
+    /// estimated) and report the focal and principal-point errors too.
+    #[arg(long)]
+    pub uncalibrated: bool,
 }
 
 pub fn run(a: DemoArgs) -> Result<()> {
     if a.views < 3 {
         bail!("--views {}: the demo needs at least 3 views", a.views);
     }
+    // The principal point off the image centre, as in real cameras, so that an
+    // uncalibrated run has to find it.
     let camera = Camera::new(
         CameraModel::Pinhole,
         640,
         480,
-        &[554.0, 554.0, 320.0, 240.0],
+        &[554.0, 554.0, 326.0, 236.5],
     )?;
     let scene = Scene::default();
     let truth = demo_cameras(a.views, 80.0);
@@ -48,7 +55,7 @@ pub fn run(a: DemoArgs) -> Result<()> {
     let args = ReconstructArgs {
         image_dir: images,
         output: a.output.clone(),
-        camera: Some(camera.clone()),
+        camera: (!a.uncalibrated).then(|| camera.clone()),
         single_camera: true,
         max_image_size: 0,
         max_features: 8192,
@@ -107,7 +114,19 @@ pub fn run(a: DemoArgs) -> Result<()> {
     let mean = errs.iter().sum::<f64>() / errs.len() as f64;
     let max = errs.iter().cloned().fold(0.0, f64::max);
     let mean_rot = rot.iter().sum::<f64>() / rot.len() as f64;
-    let extent = gt.iter().map(|c| (c - gt[0]).norm()).fold(0.0, f64::max);
+    // The camera path's length: the largest distance between two true centres (not
+    // from the first registered one, which depends on the registration order).
+    let extent = gt
+        .iter()
+        .flat_map(|a| gt.iter().map(move |b| (a - b).norm()))
+        .fold(0.0, f64::max);
+    // Intrinsics against the rendering camera's (zero where they were given).
+    let (mut focal_err, mut pp_err) = (0.0f64, 0.0f64);
+    for (_, c) in &model.cameras {
+        let f = 0.5 * (c.fx() + c.fy());
+        focal_err = focal_err.max((f / camera.fx() - 1.0).abs());
+        pp_err = pp_err.max((c.principal_point() - camera.principal_point()).norm());
+    }
     let report = json!({
         "views": a.views,
         "registered": model.poses.len(),
@@ -118,6 +137,10 @@ pub fn run(a: DemoArgs) -> Result<()> {
         "mean_relative_rotation_error_deg": mean_rel,
         "num_points": model.num_points,
         "mean_reprojection_error_px": model.mean_reprojection_error_px,
+        "intrinsics": if a.uncalibrated { "estimated" } else { "given" },
+        "camera_model": model.cameras.first().map(|(_, c)| c.model.to_string()),
+        "max_focal_rel_error": focal_err,
+        "max_principal_point_error_px": pp_err,
     });
     parallax_io::write_atomic(
         &a.output.join("demo.json"),
@@ -136,7 +159,16 @@ pub fn run(a: DemoArgs) -> Result<()> {
         model.num_points,
         model.mean_reprojection_error_px
     );
-    if model.poses.len() < a.views || mean > 0.01 * extent {
+    if a.uncalibrated {
+        println!(
+            "demo: intrinsics estimated ({}): focal within {:.3} % of the truth, principal point within {:.2} px.",
+            model.cameras.first().map_or("-".to_string(), |(_, c)| c.model.to_string()),
+            100.0 * focal_err,
+            pp_err
+        );
+    }
+    // Gross failures only: 1 % of the camera path, 1 % of the focal, 10 px.
+    if model.poses.len() < a.views || mean > 0.01 * extent || focal_err > 0.01 || pp_err > 10.0 {
         bail!(
             "demo: the reconstruction is worse than expected (see {})",
             a.output.join("demo.json").display()

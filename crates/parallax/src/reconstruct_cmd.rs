@@ -141,9 +141,11 @@ pub fn run(a: ReconstructArgs) -> Result<()> {
     pool.install(|| reconstruct(&a)).map(|_| ())
 }
 
-/// The primary model of a run: registered images by name with their poses.
+/// The primary model of a run: registered images by name with their poses and
+/// cameras (as estimated, or as given).
 pub struct PrimaryModel {
     pub poses: Vec<(String, Rigid3)>,
+    pub cameras: Vec<(String, Camera)>,
     pub num_points: usize,
     pub mean_reprojection_error_px: f64,
 }
@@ -655,6 +657,11 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
             .order
             .iter()
             .map(|&i| (images[i].name.clone(), m.poses[i].unwrap()))
+            .collect(),
+        cameras: m
+            .order
+            .iter()
+            .map(|&i| (images[i].name.clone(), m.cameras[images[i].camera].clone()))
             .collect(),
         num_points: m.points.len(),
         mean_reprojection_error_px: m.mean_reprojection_error(&images),

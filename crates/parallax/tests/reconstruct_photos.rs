@@ -300,6 +300,33 @@ fn demo_reconstructs_the_synthetic_scene() {
     );
 }
 
+/// The synthetic scene without its intrinsics: the principal point is rendered
+/// 6.9 px off the image centre, and the run must find it and the focal.
+#[test]
+fn demo_without_intrinsics_finds_them() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("demo");
+    let o = Command::new(env!("CARGO_BIN_EXE_parallax"))
+        .args(["demo", "--uncalibrated", "-o", out.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let j: Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("demo.json")).unwrap()).unwrap();
+    eprintln!("{j}");
+    assert_eq!(j["registered"], 12, "{j}");
+    assert_eq!(j["intrinsics"], "estimated", "{j}");
+    // Measured: focal 0.13 % low, principal point 2.3 px off; the prior (6.4 px
+    // here) pulls it towards the centre, as far as 12 views of 640x480 leave it free.
+    assert!(j["max_focal_rel_error"].as_f64().unwrap() < 0.003, "{j}");
+    assert!(
+        j["max_principal_point_error_px"].as_f64().unwrap() < 4.0,
+        "{j}"
+    );
+    let rel = j["mean_center_error"].as_f64().unwrap() / j["camera_extent"].as_f64().unwrap();
+    assert!(rel < 0.0005, "{j}");
+}
+
 #[test]
 fn report_without_a_model_or_without_points() {
     let tmp = tempfile::tempdir().unwrap();
