@@ -589,6 +589,20 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
         })
         .collect();
     let primary = mapped.models.first();
+    // Without a model and without intrinsics, where the projective route found the
+    // focal length undetermined (forward motion, a turntable seen from its plane),
+    // the parallax measured through the prior focal is what failed: say so.
+    let critical = known.is_none()
+        && projective["upgrade"]["determined"] == json!(false)
+        && priors.iter().all(|p| p.1 == FocalPrior::Default);
+    let hint = if critical {
+        format!(
+            "; these views do not determine the focal length (forward motion or another critical motion), so their parallax is measured through the prior focal ({:.0} px), which may be far off: give the intrinsics with --camera",
+            priors[0].0
+        )
+    } else {
+        String::new()
+    };
     let summary = json!({
         "image_dir": a.image_dir.display().to_string(),
         "num_images": images.len(),
@@ -598,7 +612,7 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
         "skipped_files": fr.failures.iter().map(|f| f.1.clone()).collect::<Vec<_>>(),
         "skipped": fr.failures.iter().map(|(n, why)| json!({"name": n, "reason": why})).collect::<Vec<_>>(),
         "images": images_db.iter().map(|(_, n, w, h)| json!({"name": n, "width": w, "height": h})).collect::<Vec<_>>(),
-        "no_model_reason": if primary.is_none() { json!(format!("no image pair had enough verified inliers and triangulation angle to start from ({} images, {} verified pairs)", images.len(), pairs.iter().filter(|p| !matches!(p.configuration, Configuration::Unrelated | Configuration::Degenerate)).count())) } else { json!(null) },
+        "no_model_reason": if primary.is_none() { json!(format!("no image pair had enough verified inliers and triangulation angle to start from ({} images, {} verified pairs){hint}", images.len(), pairs.iter().filter(|p| !matches!(p.configuration, Configuration::Unrelated | Configuration::Degenerate)).count())) } else { json!(null) },
         "command_line": command_line(),
         "version": env!("CARGO_PKG_VERSION"),
         "threads": rayon::current_num_threads(),
@@ -643,7 +657,7 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
             t_mapping
         ),
         None => println!(
-            "reconstruct: no model — no image pair had enough verified inliers and parallax to start from ({} images); see {} for the reasons.",
+            "reconstruct: no model — no image pair had enough verified inliers and parallax to start from ({} images){hint}; see {} for the reasons.",
             images.len(),
             a.output.join("summary.json").display()
         ),

@@ -85,3 +85,34 @@ fn five_kitti_frames_of_forward_motion_are_reconstructed() {
     assert!(mean < 0.05, "mean centre error {mean} m");
     assert!(worst < 1.0, "relative rotation error {worst} deg");
 }
+
+/// Without intrinsics the same frames do not determine the focal length (forward
+/// motion is critical for self-calibration): the run says so, rather than building
+/// a model on the 2x-too-long prior focal or blaming the pairs alone.
+#[test]
+fn forward_motion_without_intrinsics_reports_the_undetermined_focal() {
+    let out = tempfile::tempdir().unwrap();
+    let o = Command::new(env!("CARGO_BIN_EXE_parallax"))
+        .arg("reconstruct")
+        .arg(kitti().join("image_0"))
+        .arg("-o")
+        .arg(out.path())
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let s: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.path().join("summary.json")).unwrap())
+            .unwrap();
+    // The projective route registers the frames, and finds its upgrade undetermined.
+    assert_eq!(s["projective"]["upgrade"]["determined"], false, "{s}");
+    assert_eq!(s["self_calibration"][0]["determined"], false, "{s}");
+    assert_eq!(s["num_registered"], 0, "{s}");
+    let why = s["no_model_reason"].as_str().unwrap();
+    assert!(why.contains("do not determine the focal length"), "{why}");
+    assert!(why.contains("--camera"), "{why}");
+    assert!(
+        stdout.contains("give the intrinsics with --camera"),
+        "{stdout}"
+    );
+}
