@@ -141,6 +141,10 @@ pub fn run(a: ReconstructArgs) -> Result<()> {
     pool.install(|| reconstruct(&a)).map(|_| ())
 }
 
+/// An estimated focal counts as determined by the model's observations when its
+/// relative standard deviation ([`parallax_sfm::focal_uncertainty`]) is at most this.
+const MAX_FOCAL_UNCERTAINTY: f64 = 0.01;
+
 /// The primary model of a run: registered images by name with their poses and
 /// cameras (as estimated, or as given).
 pub struct PrimaryModel {
@@ -575,6 +579,25 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
         .iter()
         .enumerate()
         .map(|(k, m)| {
+            // How firmly the model fixes each estimated focal (none when given).
+            let focal_sigma = if known.is_none() {
+                parallax_sfm::focal_uncertainty(m, &images, &mopt)
+            } else {
+                vec![None; m.cameras.len()]
+            };
+            let cameras: Vec<serde_json::Value> = m
+                .cameras
+                .iter()
+                .zip(&focal_sigma)
+                .map(|(c, sigma)| {
+                    let mut j = json!({"model": c.model.name(), "params": c.params()});
+                    if let Some(sigma) = sigma {
+                        j["focal_relative_uncertainty"] = json!(sigma.is_finite().then_some(*sigma));
+                        j["focal_determined"] = json!(*sigma <= MAX_FOCAL_UNCERTAINTY);
+                    }
+                    j
+                })
+                .collect();
             json!({
                 "path": format!("sparse/{k}"),
                 "num_registered": m.num_registered(),
@@ -583,7 +606,7 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
                 "num_observations": m.num_observations(),
                 "mean_track_length": m.mean_track_length(),
                 "mean_reprojection_error_px": m.mean_reprojection_error(&images),
-                "cameras": m.cameras.iter().map(|c| json!({"model": c.model.name(), "params": c.params()})).collect::<Vec<_>>(),
+                "cameras": cameras,
                 "keypoint_noise": keypoint_noise_json(&parallax_sfm::keypoint_noise(&images, m, &mopt)),
             })
         })
@@ -661,6 +684,25 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
             images.len(),
             a.output.join("summary.json").display()
         ),
+    }
+    for (c, cam) in summary["models"][0]["cameras"]
+        .as_array()
+        .into_iter()
+        .flatten()
+        .enumerate()
+    {
+        if cam["focal_determined"] == json!(false) {
+            let how = cam["focal_relative_uncertainty"]
+                .as_f64()
+                .map_or("any focal fits them".to_string(), |u| {
+                    format!("formal uncertainty {:.1} %", 100.0 * u)
+                });
+            eprintln!(
+                "warning: the focal length of camera {} ({:.1} px) is not determined by these views ({how}) and may be far off; give the intrinsics with --camera if they are known",
+                c + 1,
+                cam["params"][0].as_f64().unwrap_or(f64::NAN)
+            );
+        }
     }
     for (i, why) in &mapped.unregistered {
         eprintln!("warning: {} not registered: {why}", images[*i].name);

@@ -53,6 +53,26 @@ fn keypoint_noise_line(n: &Value) -> Option<String> {
     Some(line)
 }
 
+/// The primary model's estimated focal lengths in a line, with how firmly its views
+/// fix them; `None` where the intrinsics were given (or older summaries).
+fn focal_line(model: &Value) -> Option<String> {
+    let parts: Vec<String> = model["cameras"]
+        .as_array()?
+        .iter()
+        .filter(|c| c.get("focal_determined").is_some())
+        .map(|c| {
+            let f = c["params"][0].as_f64().unwrap_or(f64::NAN);
+            let name = c["model"].as_str().unwrap_or("?");
+            match (c["focal_relative_uncertainty"].as_f64(), c["focal_determined"].as_bool()) {
+                (Some(u), Some(true)) => format!("{f:.1} px ({name}), formal uncertainty {:.3} % (independent errors only)", 100.0 * u),
+                (Some(u), _) => format!("{f:.1} px ({name}), NOT determined by these views (formal uncertainty {:.1} %)", 100.0 * u),
+                (None, _) => format!("{f:.1} px ({name}), NOT determined by these views (any focal fits them)"),
+            }
+        })
+        .collect();
+    (!parts.is_empty()).then(|| parts.join("; "))
+}
+
 fn relative_path(from: &Path, to: &Path) -> PathBuf {
     let (Ok(from), Ok(to)) = (from.canonicalize(), to.canonicalize()) else {
         return to.to_path_buf();
@@ -344,6 +364,9 @@ pub fn write_report_with(
     }
     if let Some(line) = keypoint_noise_line(&summary["models"][0]["keypoint_noise"]) {
         run.push(("keypoint noise".to_string(), line));
+    }
+    if let Some(line) = focal_line(&summary["models"][0]) {
+        run.push(("focal length".to_string(), line));
     }
     let mut stage_times = Vec::new();
     if let Some(t) = summary["time_s"].as_object() {

@@ -401,6 +401,14 @@ fn fountain_quarter_without_intrinsics_self_calibrates() {
         k[5] + 0.5
     );
     assert!((f / f_true - 1.0).abs() < 0.003, "focal {f} vs {f_true}");
+    // The model says its views fix the focal (a formal uncertainty: measured
+    // 0.011 %, where the reference is 0.08 % away).
+    let cam = &s["models"][0]["cameras"][0];
+    assert_eq!(cam["focal_determined"], true, "{cam}");
+    assert!(
+        cam["focal_relative_uncertainty"].as_f64().unwrap() < 0.001,
+        "{cam}"
+    );
     // Refined from the image centre (6 px away) towards the truth.
     let pp_err = ((cx - k[2] - 0.5).powi(2) + (cy - k[5] - 0.5).powi(2)).sqrt();
     assert!(pp_err < 2.5, "principal point error {pp_err} px");

@@ -91,6 +91,13 @@ fn temple_ring_without_intrinsics_keeps_one_focal_and_is_accurate() {
         (focal / f_true - 1.0).abs() < 0.01,
         "focal {focal} vs {f_true}"
     );
+    // Sixteen views fix it, and the summary says how firmly (formally).
+    let cam = &s["models"][0]["cameras"][0];
+    assert_eq!(cam["focal_determined"], true, "{cam}");
+    assert!(
+        cam["focal_relative_uncertainty"].as_f64().unwrap() < 0.005,
+        "{cam}"
+    );
     // Relative rotations between all pairs, and centres after a similarity alignment.
     let est = poses(&out.path().join("sparse/0"));
     let mut worst: f64 = 0.0;
@@ -131,5 +138,41 @@ fn temple_ring_without_intrinsics_keeps_one_focal_and_is_accurate() {
     assert!(
         mean < 0.005 * extent,
         "mean centre error {mean} of extent {extent}"
+    );
+}
+
+/// Two neighbouring photos of the ring, at one height and both looking at the
+/// temple: their optical axes meet, which leaves the focal undetermined (Sturm
+/// 1997). The run must say so rather than hand out a confident wrong focal.
+#[test]
+fn two_ring_photos_say_their_focal_is_undetermined() {
+    let tmp = tempfile::tempdir().unwrap();
+    let images = tmp.path().join("images");
+    std::fs::create_dir(&images).unwrap();
+    for name in ["templeSR0001.png", "templeSR0002.png"] {
+        std::fs::copy(temple().join(name), images.join(name)).unwrap();
+    }
+    let out = tmp.path().join("out");
+    let o = Command::new(env!("CARGO_BIN_EXE_parallax"))
+        .arg("reconstruct")
+        .arg(&images)
+        .arg("-o")
+        .arg(&out)
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{stderr}");
+    let s: Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(s["num_registered"], 2, "{s}");
+    let cam = &s["models"][0]["cameras"][0];
+    let k = ground_truth()["templeSR0001.png"].0;
+    let f_true = 0.5 * (k[(0, 0)] + k[(1, 1)]);
+    let focal = cam["params"][0].as_f64().unwrap();
+    eprintln!("two temple photos: focal {focal:.1} (truth {f_true:.1}), {cam}");
+    assert_eq!(cam["focal_determined"], false, "{cam}");
+    assert!(
+        stderr.contains("is not determined by these views"),
+        "{stderr}"
     );
 }

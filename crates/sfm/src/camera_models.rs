@@ -5,8 +5,8 @@
 //! weighs the fit against the number of parameters; a model must also lower the
 //! inlier RMSE by [`MIN_RMSE_GAIN`] over every simpler one.
 
-use crate::mapper::{adjust_model, MapperImage, MapperOptions, Reconstruction};
-use parallax_bundle::ParameterPrior;
+use crate::mapper::{adjust_model, median_in_place, MapperImage, MapperOptions, Reconstruction};
+use parallax_bundle::{solve, BundleOptions, ParameterPrior};
 use parallax_geometry::{Camera, CameraModel};
 
 /// The models `auto` chooses among, simplest first. (OPENCV_FISHEYE and FOV are
@@ -285,6 +285,88 @@ pub fn select_camera_model(
     (fits, k)
 }
 
+/// How firmly a finished model's own observations fix each camera's focal length:
+/// its relative standard deviation from the profile of the adjustment's cost along
+/// the focal. Everything else is re-adjusted, the principal point under its prior
+/// included. Held `δ` away (relatively), the focal costs `ΔJ` more, and
+/// `σ_f / f = δ σ / sqrt(2 ΔJ)`, with `σ²` the variance of the whitened residuals
+/// per coordinate (a robust estimate). `δ` starts at 0.5 % and grows tenfold while
+/// the rise stays below two noise variances, up to 50 %. Beyond that it is
+/// `f64::INFINITY`: the views do not determine the focal (two views with coplanar
+/// optical axes, forward motion). `None` where the focal is held (given
+/// intrinsics). A formal uncertainty under independent errors: systematic ones
+/// (the reference's disagreement on the Strecha photos, BENCHMARKS.md) come on top.
+pub fn focal_uncertainty(
+    rec: &Reconstruction,
+    images: &[MapperImage],
+    opt: &MapperOptions,
+) -> Vec<Option<f64>> {
+    let mut r = rec.clone();
+    let base = adjust_model(
+        images,
+        &mut r.cameras,
+        &mut r.poses,
+        &r.order,
+        r.points.iter_mut(),
+        opt,
+        &crate::mapper::Adjustment::global(50),
+    );
+    let mut s2: Vec<f64> = base
+        .observations
+        .iter()
+        .map(|o| {
+            let cam = &base.cameras[base.image_camera[o.image]];
+            let xc = base.poses[o.image].transform_point(&base.points[o.point]);
+            cam.project_any_depth(&xc).map_or(f64::INFINITY, |px| {
+                (o.shape * (px - o.pixel)).norm_squared() * o.weight * o.weight
+            })
+        })
+        .collect();
+    // The median of a chi-square with 2 degrees of freedom is 1.386 variances.
+    let sigma2 = median_in_place(&mut s2) / 1.386;
+    let j0 = base.cost().0;
+    (0..base.cameras.len())
+        .map(|c| {
+            let names = base.cameras[c].model.param_names();
+            let focal: Vec<usize> = (0..names.len())
+                .filter(|&k| matches!(names[k], "f" | "fx" | "fy") && base.camera_free[c][k])
+                .collect();
+            if focal.is_empty()
+                || !base.image_camera.contains(&c)
+                || sigma2.is_nan()
+                || sigma2 <= 0.0
+            {
+                return None;
+            }
+            let mut delta = 0.005;
+            while delta <= 0.5 {
+                let mut p = base.clone();
+                let added = p.camera_priors.len();
+                for &k in &focal {
+                    let value = base.cameras[c].params()[k];
+                    p.camera_priors.push(ParameterPrior {
+                        camera: c,
+                        parameter: k,
+                        mean: value * (1.0 + delta),
+                        sigma: 1e-4 * delta * value,
+                    });
+                }
+                solve(&mut p, &BundleOptions::default());
+                let held: f64 = p.camera_priors[added..]
+                    .iter()
+                    .map(|pr| 0.5 * pr.residual(&p.cameras).powi(2))
+                    .sum();
+                let rise = p.cost().0 - held - j0;
+                if rise >= 2.0 * sigma2 {
+                    return Some(delta * (sigma2 / (2.0 * rise)).sqrt());
+                }
+                delta *= 10.0;
+            }
+            Some(f64::INFINITY)
+        })
+        .collect()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -335,6 +417,91 @@ mod tests {
             refine_intrinsics: true,
             ..Default::default()
         }
+    }
+
+    /// The focal's formal uncertainty matches the spread of the focal over noise
+    /// draws (8 views on a 60° arc, 0.3 px), and two views whose optical axes meet
+    /// (coplanar: the focal is not determined by them, Sturm 1997) say so.
+    #[test]
+    fn focal_uncertainty_matches_the_spread_and_flags_two_views() {
+        let opt = MapperOptions {
+            refine_principal_point: true,
+            ..refining()
+        };
+        let pinhole =
+            Camera::new(CameraModel::SimplePinhole, 640, 480, &[554.0, 320.0, 240.0]).unwrap();
+        let (mut sq, mut sigmas) = (0.0, Vec::new());
+        for seed in 0..8 {
+            let (mut rec, images) = model(&pinhole, 100 + seed);
+            rec.cameras = vec![convert_camera(&rec.cameras[0], CameraModel::SimplePinhole)];
+            adjust(&mut rec, &images, &opt);
+            let err = rec.cameras[0].params()[0] / 554.0 - 1.0;
+            let sigma = focal_uncertainty(&rec, &images, &opt)[0].unwrap();
+            sq += err * err;
+            sigmas.push(sigma);
+        }
+        let spread = (sq / 8.0).sqrt();
+        let sigma = sigmas.iter().sum::<f64>() / 8.0;
+        eprintln!("focal: spread over draws {spread:.2e}, formal uncertainty {sigma:.2e}");
+        // Eight draws estimate a spread to about ±25 %.
+        assert!(
+            spread > 0.5 * sigma && spread < 2.0 * sigma,
+            "spread {spread} vs formal {sigma} ({sigmas:?})"
+        );
+        assert!(sigma < 0.01, "{sigma}");
+
+        // Two views at one height, both looking at the scene's centre.
+        let mut rng = synth::rng(9);
+        let look = |c: Vector3<f64>| {
+            let z = -c.normalize();
+            let x = Vector3::new(0.0, 1.0, 0.0).cross(&z).normalize();
+            let y = z.cross(&x);
+            let r = nalgebra::Matrix3::from_rows(&[x.transpose(), y.transpose(), z.transpose()]);
+            parallax_geometry::Rigid3::from_rt(&r, &(-(r * c)))
+        };
+        let poses = [
+            look(Vector3::new(-4.0, 0.0, -9.0)),
+            look(Vector3::new(4.0, 0.0, -9.0)),
+        ];
+        let mut images: Vec<MapperImage> = (0..2)
+            .map(|i| MapperImage::new(format!("{i}"), 0))
+            .collect();
+        let mut points = Vec::new();
+        while points.len() < 400 {
+            let x = Vector3::new(
+                synth::gaussian(&mut rng),
+                synth::gaussian(&mut rng),
+                synth::gaussian(&mut rng),
+            ) * 1.5;
+            let px: Vec<_> = poses
+                .iter()
+                .filter_map(|p| pinhole.project(&p.transform_point(&x)))
+                .collect();
+            if px.len() < 2 {
+                continue;
+            }
+            let mut obs = Vec::new();
+            for (i, u) in px.iter().enumerate() {
+                let n =
+                    nalgebra::Vector2::new(synth::gaussian(&mut rng), synth::gaussian(&mut rng));
+                obs.push((i as u32, images[i].keypoints.len() as u32));
+                images[i].keypoints.push(u + 0.3 * n);
+            }
+            points.push(Point3D {
+                xyz: x,
+                observations: obs,
+                error: 0.0,
+            });
+        }
+        let rec = Reconstruction {
+            cameras: vec![pinhole.clone()],
+            poses: poses.iter().map(|p| Some(*p)).collect(),
+            points,
+            order: vec![0, 1],
+        };
+        let two = focal_uncertainty(&rec, &images, &refining())[0].unwrap();
+        eprintln!("two views with meeting axes: formal uncertainty {two:.3}");
+        assert!(two > 0.05, "two views with meeting axes: {two}");
     }
 
     /// Real decentering distortion (several pixels at the corners) is kept.

@@ -10,7 +10,9 @@ pub mod tracks;
 pub mod two_view;
 
 pub use calibration::{focal_from_fundamentals, FocalEstimate, FocalSearchOptions};
-pub use camera_models::{convert_camera, select_camera_model, CameraModelFit, AUTO_CANDIDATES};
+pub use camera_models::{
+    convert_camera, focal_uncertainty, select_camera_model, CameraModelFit, AUTO_CANDIDATES,
+};
 pub use mapper::{
     continue_mapping, incremental_mapping, keypoint_noise, readjust, KeypointNoise, MapperImage,
     MapperOptions, MapperReport, Point3D, Reconstruction, VerifiedPair,

@@ -1161,7 +1161,7 @@ fn estimate_noise<P: std::borrow::Borrow<Point3D>>(
 }
 
 /// The middle element of `v` (the upper one of an even count), reordering it.
-fn median_in_place(v: &mut [f64]) -> f64 {
+pub(crate) fn median_in_place(v: &mut [f64]) -> f64 {
     let k = v.len() / 2;
     *v.select_nth_unstable_by(k, f64::total_cmp).1
 }
