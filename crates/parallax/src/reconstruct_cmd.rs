@@ -546,6 +546,18 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
             }));
         }
     }
+    // How firmly each model fixes its estimated focals: adjustments too, so mapping time.
+    let focal_sigmas: Vec<Vec<Option<f64>>> = mapped
+        .models
+        .iter()
+        .map(|m| {
+            if known.is_none() {
+                parallax_sfm::focal_uncertainty(m, &images, &mopt)
+            } else {
+                vec![None; m.cameras.len()]
+            }
+        })
+        .collect();
     let t_mapping = t.elapsed().as_secs_f64();
     // 4. Export.
     let t = Instant::now();
@@ -579,16 +591,10 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
         .iter()
         .enumerate()
         .map(|(k, m)| {
-            // How firmly the model fixes each estimated focal (none when given).
-            let focal_sigma = if known.is_none() {
-                parallax_sfm::focal_uncertainty(m, &images, &mopt)
-            } else {
-                vec![None; m.cameras.len()]
-            };
             let cameras: Vec<serde_json::Value> = m
                 .cameras
                 .iter()
-                .zip(&focal_sigma)
+                .zip(&focal_sigmas[k])
                 .map(|(c, sigma)| {
                     let mut j = json!({"model": c.model.name(), "params": c.params()});
                     if let Some(sigma) = sigma {

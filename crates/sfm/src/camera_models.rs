@@ -144,7 +144,7 @@ fn adjust(
         &rec.order,
         rec.points.iter_mut(),
         opt,
-        &crate::mapper::Adjustment::global(50),
+        &crate::mapper::Adjustment::finished(50),
     );
     problem
         .observations
@@ -180,7 +180,7 @@ pub fn select_camera_model(
     let mut fits = Vec::new();
     let mut adjusted = Vec::new();
     let (mut residuals, mut weights) = (Vec::<Vec<f64>>::new(), Vec::new());
-    let pp = opt.refine_principal_point && rec.order.len() >= opt.principal_point_min_images;
+    let pp = opt.refine_principal_point && rec.order.len() >= opt.principal_point_final_min_images;
     for &model in candidates {
         let mut r = rec.clone();
         r.cameras = r.cameras.iter().map(|c| convert_camera(c, model)).collect();
@@ -309,7 +309,7 @@ pub fn focal_uncertainty(
         &r.order,
         r.points.iter_mut(),
         opt,
-        &crate::mapper::Adjustment::global(50),
+        &crate::mapper::Adjustment::finished(50),
     );
     let mut s2: Vec<f64> = base
         .observations

@@ -118,11 +118,16 @@ pub struct MapperOptions {
     /// views to move it where the data put it, strong enough to keep it from drifting
     /// when they don't determine it.
     pub principal_point_prior: f64,
-    /// Registered images before the principal point is freed. Default 3, the
-    /// fewest whose poses do not absorb it: under the prior, four Strecha photos
-    /// without intrinsics come out 2–3x more accurate with it freed than held at
-    /// the image centre (5 before; sets of five or more are unchanged).
+    /// Registered images before the principal point is freed while the model
+    /// grows. Default 5.
     pub principal_point_min_images: usize,
+    /// Registered images from which the final adjustments of a finished model
+    /// (and the camera-model fits) free the principal point. Default 3, the fewest
+    /// whose poses do not absorb it: under the prior, three or four Strecha photos
+    /// without intrinsics come out 1.5–3x more accurate with it freed than held
+    /// at the image centre. Freeing it this early during growth too changed the
+    /// dinosaur's path, and its camera model, for the worse.
+    pub principal_point_final_min_images: usize,
     /// Bundle-adjust all images after each registration while the model has at most
     /// this many images; beyond, a local adjustment after each registration and a
     /// global one whenever the model has grown by `global_ba_growth`. Default 30.
@@ -175,7 +180,8 @@ impl Default for MapperOptions {
             refine_intrinsics: false,
             refine_principal_point: false,
             principal_point_prior: 0.01,
-            principal_point_min_images: 3,
+            principal_point_min_images: 5,
+            principal_point_final_min_images: 3,
             global_ba_every_image_up_to: 30,
             global_ba_growth: 1.1,
             local_ba_images: 6,
@@ -445,7 +451,7 @@ impl<'a> State<'a> {
     /// again — with the extension, repeated while it finds observations (at most
     /// three rounds: on the Strecha sets the first finds nine tenths of them).
     fn finish(&mut self) {
-        self.bundle_adjust(50);
+        self.bundle_adjust_finished(50);
         self.filter();
         let rounds = if self.opt.track_extension.is_some() {
             3
@@ -462,7 +468,7 @@ impl<'a> State<'a> {
             }
             self.complete_tracks();
             self.triangulate_new();
-            self.bundle_adjust(50);
+            self.bundle_adjust_finished(50);
             self.filter();
         }
     }
@@ -561,6 +567,15 @@ impl<'a> State<'a> {
     }
 
     fn bundle_adjust(&mut self, iterations: usize) {
+        self.adjust_all(&Adjustment::global(iterations));
+    }
+
+    /// The final adjustments of [`Self::finish`].
+    fn bundle_adjust_finished(&mut self, iterations: usize) {
+        self.adjust_all(&Adjustment::finished(iterations));
+    }
+
+    fn adjust_all(&mut self, run: &Adjustment) {
         if self.order.len() < 2 {
             return;
         }
@@ -571,7 +586,7 @@ impl<'a> State<'a> {
             &self.order,
             self.points.iter_mut().flatten(),
             self.opt,
-            &Adjustment::global(iterations),
+            run,
         );
     }
 
@@ -644,6 +659,7 @@ impl<'a> State<'a> {
             &Adjustment {
                 iterations,
                 free_poses: Some(&free),
+                finished: false,
             },
         );
     }
@@ -949,13 +965,26 @@ pub(crate) struct Adjustment<'a> {
     /// `None`: a global one, all poses but the first of `order` (the gauge) free and
     /// the intrinsics as the options say.
     pub free_poses: Option<&'a [bool]>,
+    /// An adjustment of the finished model (the principal point is freed from
+    /// `principal_point_final_min_images` instead of `principal_point_min_images`).
+    pub finished: bool,
 }
 
 impl Adjustment<'_> {
+    /// A global adjustment while the model grows.
     pub(crate) fn global(iterations: usize) -> Self {
         Self {
             iterations,
             free_poses: None,
+            finished: false,
+        }
+    }
+
+    /// A global adjustment of the finished model.
+    pub(crate) fn finished(iterations: usize) -> Self {
+        Self {
+            finished: true,
+            ..Self::global(iterations)
         }
     }
 }
@@ -997,7 +1026,12 @@ pub(crate) fn adjust_model<'p>(
     let refine_intrinsics = opt.refine_intrinsics && run.free_poses.is_none();
     let free_pp = refine_intrinsics
         && opt.refine_principal_point
-        && order.len() >= opt.principal_point_min_images;
+        && order.len()
+            >= if run.finished {
+                opt.principal_point_final_min_images
+            } else {
+                opt.principal_point_min_images
+            };
     // Only the cameras of the adjusted images: another model's camera has no
     // observations here, and free parameters without any would make the system singular.
     let mut in_use = vec![false; cameras.len()];
