@@ -124,7 +124,7 @@ pub struct MapperOptions {
     /// Registered images from which the final adjustments of a finished model
     /// (and the camera-model fits) free the principal point. Default 3, the fewest
     /// whose poses do not absorb it: under the prior, three or four Strecha photos
-    /// without intrinsics come out 1.5–3x more accurate with it freed than held
+    /// without intrinsics come out 1.3–3x more accurate with it freed than held
     /// at the image centre. Freeing it this early during growth too changed the
     /// dinosaur's path, and its camera model, for the worse.
     pub principal_point_final_min_images: usize,
@@ -145,12 +145,12 @@ pub struct MapperOptions {
     pub growth_ba_iterations: usize,
     /// Smallest model worth reporting (images). Default 2.
     pub min_model_size: usize,
-    /// Initial pairs tried for one model while it ends up smaller than 80 % of the
-    /// images still to be placed that verified pairs connect to its initial pair,
-    /// up to 10 images (rounded up), as COLMAP retries its initialisation; the
-    /// largest trial is kept. Which of two near-equal pairs starts decides whether a small set
-    /// registers whole (four photos along an arc: the pair at one end may share
-    /// too few points with the next image). Default 5; 1 takes the first pair.
+    /// Initial pairs tried for one model while it ends up smaller than 80 % (rounded
+    /// up, at most 10) of the images still to be placed that verified pairs connect
+    /// to its initial pair, as COLMAP retries its initialisation; the largest trial
+    /// is kept. Which of two near-equal pairs starts can decide whether a small set
+    /// registers whole (four photos along an arc: the pair at one end may share too
+    /// few points with the next image). Default 5; 1 takes the first pair.
     pub init_trials: usize,
     /// Weight observations by the noise of their keypoints' scale, estimated from
     /// the model's own leave-one-out residuals (maximum likelihood under
