@@ -41,18 +41,26 @@ fn poses(model: &Path) -> Vec<(usize, Matrix3<f64>, Vector3<f64>)> {
     out
 }
 
-#[test]
-fn five_kitti_frames_of_forward_motion_are_reconstructed() {
-    let out = tempfile::tempdir().unwrap();
-    let o = Command::new(env!("CARGO_BIN_EXE_parallax"))
+/// `parallax reconstruct` of the five frames into `out`, with `extra` arguments.
+fn reconstruct(out: &Path, extra: &[&str]) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_parallax"))
         .arg("reconstruct")
         .arg(kitti().join("image_0"))
         .arg("-o")
-        .arg(out.path())
-        // calib_00_P0.txt, centre of the top-left pixel moved to (0.5, 0.5).
-        .args(["--camera", "PINHOLE:718.856,718.856,607.6928,185.7157"])
+        .arg(out)
+        .args(extra)
         .output()
-        .unwrap();
+        .unwrap()
+}
+
+#[test]
+fn five_kitti_frames_of_forward_motion_are_reconstructed() {
+    let out = tempfile::tempdir().unwrap();
+    // calib_00_P0.txt, centre of the top-left pixel moved to (0.5, 0.5).
+    let o = reconstruct(
+        out.path(),
+        &["--camera", "PINHOLE:718.856,718.856,607.6928,185.7157"],
+    );
     let stdout = String::from_utf8_lossy(&o.stdout);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     assert!(stdout.contains("5 of 5 images registered"), "{stdout}");
@@ -92,13 +100,7 @@ fn five_kitti_frames_of_forward_motion_are_reconstructed() {
 #[test]
 fn forward_motion_without_intrinsics_reports_the_undetermined_focal() {
     let out = tempfile::tempdir().unwrap();
-    let o = Command::new(env!("CARGO_BIN_EXE_parallax"))
-        .arg("reconstruct")
-        .arg(kitti().join("image_0"))
-        .arg("-o")
-        .arg(out.path())
-        .output()
-        .unwrap();
+    let o = reconstruct(out.path(), &[]);
     let stdout = String::from_utf8_lossy(&o.stdout);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let s: serde_json::Value =

@@ -69,6 +69,17 @@ fn mean_centre_error(model: &Path, set: &Path) -> f64 {
     common::mean(&centre_errors(model, set))
 }
 
+/// Copies the photos `names` of the folder `from` into `dir/images` (a set of
+/// some photos only); returns that folder.
+fn copy_images(from: &Path, names: &[&str], dir: &Path) -> PathBuf {
+    let images = dir.join("images");
+    std::fs::create_dir(&images).unwrap();
+    for name in names {
+        std::fs::copy(from.join(name), images.join(name)).unwrap();
+    }
+    images
+}
+
 fn summary(out: &Path) -> Value {
     serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap()
 }
@@ -196,11 +207,11 @@ fn fountain_quarter_all_registered_and_accurate() {
 fn same_output_at_one_and_two_threads_and_unknown_intrinsics() {
     let set = shared().join("strecha-quarter/Herz-Jesus-P8/images");
     let tmp = tempfile::tempdir().unwrap();
-    let imgs = tmp.path().join("images");
-    std::fs::create_dir(&imgs).unwrap();
-    for n in ["0000.jpg", "0001.jpg", "0002.jpg", "0003.jpg"] {
-        std::fs::copy(set.join(n), imgs.join(n)).unwrap();
-    }
+    let imgs = copy_images(
+        &set,
+        &["0000.jpg", "0001.jpg", "0002.jpg", "0003.jpg"],
+        tmp.path(),
+    );
     let (a, b) = (tmp.path().join("a"), tmp.path().join("b"));
     let (ok, _, err) = reconstruct(&imgs, &a, &["--threads", "1"]);
     assert!(ok, "{err}");
@@ -428,11 +439,11 @@ fn fountain_quarter_without_intrinsics_self_calibrates() {
 fn four_photos_without_intrinsics() {
     let set = shared().join("strecha-quarter/fountain-P11");
     let tmp = tempfile::tempdir().unwrap();
-    let images = tmp.path().join("images");
-    std::fs::create_dir(&images).unwrap();
-    for name in ["0001.jpg", "0004.jpg", "0007.jpg", "0010.jpg"] {
-        std::fs::copy(set.join("images").join(name), images.join(name)).unwrap();
-    }
+    let images = copy_images(
+        &set.join("images"),
+        &["0001.jpg", "0004.jpg", "0007.jpg", "0010.jpg"],
+        tmp.path(),
+    );
     let out = tmp.path().join("out");
     let (ok, stdout, err) = reconstruct(&images, &out, &[]);
     assert!(ok, "{err}");

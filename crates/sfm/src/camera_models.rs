@@ -129,6 +129,24 @@ pub fn principal_point_priors(cameras: &[Camera], sigma_fraction: f64) -> Vec<Pa
     v
 }
 
+/// The final adjustment of a finished model, in place (intrinsics refined as `opt`
+/// says); returns the solved problem.
+fn adjust_finished(
+    rec: &mut Reconstruction,
+    images: &[MapperImage],
+    opt: &MapperOptions,
+) -> parallax_bundle::BundleProblem {
+    adjust_model(
+        images,
+        &mut rec.cameras,
+        &mut rec.poses,
+        &rec.order,
+        rec.points.iter_mut(),
+        opt,
+        &crate::mapper::Adjustment::finished(50),
+    )
+}
+
 /// Bundle-adjusts a finished model (intrinsics refined as `opt` says); returns the
 /// squared residual and the adjustment's weight of each observation (in the model's
 /// point and observation order, which adjustment keeps).
@@ -137,15 +155,7 @@ fn adjust(
     images: &[MapperImage],
     opt: &MapperOptions,
 ) -> (Vec<f64>, Vec<f64>) {
-    let problem = adjust_model(
-        images,
-        &mut rec.cameras,
-        &mut rec.poses,
-        &rec.order,
-        rec.points.iter_mut(),
-        opt,
-        &crate::mapper::Adjustment::finished(50),
-    );
+    let problem = adjust_finished(rec, images, opt);
     problem
         .observations
         .iter()
@@ -301,16 +311,7 @@ pub fn focal_uncertainty(
     images: &[MapperImage],
     opt: &MapperOptions,
 ) -> Vec<Option<f64>> {
-    let mut r = rec.clone();
-    let base = adjust_model(
-        images,
-        &mut r.cameras,
-        &mut r.poses,
-        &r.order,
-        r.points.iter_mut(),
-        opt,
-        &crate::mapper::Adjustment::finished(50),
-    );
+    let base = adjust_finished(&mut rec.clone(), images, opt);
     let mut s2: Vec<f64> = base
         .observations
         .iter()
