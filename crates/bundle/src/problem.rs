@@ -130,6 +130,27 @@ impl ParameterPrior {
 }
 
 impl BundleProblem {
+    /// The pixel residual `projected - observed` of one observation at the current
+    /// parameters, (1e6, 0) for a point at the camera's centre.
+    pub fn residual(&self, o: &Observation) -> Vector2<f64> {
+        let cam = &self.cameras[self.image_camera[o.image]];
+        let xc = self.poses[o.image].transform_point(&self.points[o.point]);
+        match cam.project_any_depth(&xc) {
+            Some(px) => px - o.pixel,
+            None => Vector2::new(1e6, 0.0),
+        }
+    }
+
+    /// `|weight * shape * residual|^2` of one observation: its squared whitened
+    /// residual, before the loss.
+    pub fn whitened_squared_residual(&self, o: &Observation) -> f64 {
+        Self::whiten(o, &self.residual(o))
+    }
+
+    fn whiten(o: &Observation, r: &Vector2<f64>) -> f64 {
+        (o.shape * r).norm_squared() * o.weight * o.weight
+    }
+
     /// `1/2 sum rho(|r|^2)` and the plain RMSE (pixels) at the current parameters.
     /// Summed in parallel over fixed chunks of observations, added in order: the
     /// same bits at any thread count.
@@ -141,17 +162,9 @@ impl BundleProblem {
             .map(|chunk| {
                 let (mut cost, mut sse) = (0.0, 0.0);
                 for o in chunk {
-                    let cam = &self.cameras[self.image_camera[o.image]];
-                    let xc = self.poses[o.image].transform_point(&self.points[o.point]);
-                    let s = match cam.project_any_depth(&xc) {
-                        Some(px) => px - o.pixel,
-                        None => Vector2::new(1e6, 0.0),
-                    };
-                    cost += 0.5
-                        * self
-                            .loss
-                            .rho((o.shape * s).norm_squared() * o.weight * o.weight);
-                    sse += s.norm_squared();
+                    let r = self.residual(o);
+                    cost += 0.5 * self.loss.rho(Self::whiten(o, &r));
+                    sse += r.norm_squared();
                 }
                 (cost, sse)
             })

@@ -30,11 +30,7 @@ fn reconstruct(images: &Path, out: &Path, extra: &[&str]) -> (bool, String, Stri
 
 /// The camera spec of a Strecha set's K (pixel centres at integers -> +0.5).
 fn camera_of(set: &Path) -> String {
-    let k: Vec<f64> = std::fs::read_to_string(set.join("K.txt"))
-        .unwrap()
-        .split_whitespace()
-        .map(|v| v.parse().unwrap())
-        .collect();
+    let k = common::strecha_k(set);
     format!("PINHOLE:{},{},{},{}", k[0], k[4], k[2] + 0.5, k[5] + 0.5)
 }
 
@@ -67,17 +63,6 @@ fn centre_errors(model: &Path, set: &Path) -> Vec<f64> {
 
 fn mean_centre_error(model: &Path, set: &Path) -> f64 {
     common::mean(&centre_errors(model, set))
-}
-
-/// Copies the photos `names` of the folder `from` into `dir/images` (a set of
-/// some photos only); returns that folder.
-fn copy_images(from: &Path, names: &[&str], dir: &Path) -> PathBuf {
-    let images = dir.join("images");
-    std::fs::create_dir(&images).unwrap();
-    for name in names {
-        std::fs::copy(from.join(name), images.join(name)).unwrap();
-    }
-    images
 }
 
 fn summary(out: &Path) -> Value {
@@ -207,7 +192,7 @@ fn fountain_quarter_all_registered_and_accurate() {
 fn same_output_at_one_and_two_threads_and_unknown_intrinsics() {
     let set = shared().join("strecha-quarter/Herz-Jesus-P8/images");
     let tmp = tempfile::tempdir().unwrap();
-    let imgs = copy_images(
+    let imgs = common::copy_images(
         &set,
         &["0000.jpg", "0001.jpg", "0002.jpg", "0003.jpg"],
         tmp.path(),
@@ -394,11 +379,7 @@ fn fountain_quarter_without_intrinsics_self_calibrates() {
         "{s}"
     );
     // Focal and principal point against the truth (K scaled to 768 px, +0.5 convention).
-    let k: Vec<f64> = std::fs::read_to_string(set.join("K.txt"))
-        .unwrap()
-        .split_whitespace()
-        .map(|v| v.parse().unwrap())
-        .collect();
+    let k = common::strecha_k(&set);
     let p = s["models"][0]["cameras"][0]["params"].as_array().unwrap();
     let (f, cx, cy) = (
         p[0].as_f64().unwrap(),
@@ -439,7 +420,7 @@ fn fountain_quarter_without_intrinsics_self_calibrates() {
 fn four_photos_without_intrinsics() {
     let set = shared().join("strecha-quarter/fountain-P11");
     let tmp = tempfile::tempdir().unwrap();
-    let images = copy_images(
+    let images = common::copy_images(
         &set.join("images"),
         &["0001.jpg", "0004.jpg", "0007.jpg", "0010.jpg"],
         tmp.path(),
@@ -448,11 +429,7 @@ fn four_photos_without_intrinsics() {
     let (ok, stdout, err) = reconstruct(&images, &out, &[]);
     assert!(ok, "{err}");
     assert!(stdout.contains("4 of 4 images registered"), "{stdout}");
-    let k: Vec<f64> = std::fs::read_to_string(set.join("K.txt"))
-        .unwrap()
-        .split_whitespace()
-        .map(|v| v.parse().unwrap())
-        .collect();
+    let k = common::strecha_k(&set);
     let p = summary(&out)["models"][0]["cameras"][0]["params"].clone();
     let p: Vec<f64> = p
         .as_array()

@@ -147,11 +147,11 @@ fn temple_ring_without_intrinsics_keeps_one_focal_and_is_accurate() {
 #[test]
 fn two_ring_photos_say_their_focal_is_undetermined() {
     let tmp = tempfile::tempdir().unwrap();
-    let images = tmp.path().join("images");
-    std::fs::create_dir(&images).unwrap();
-    for name in ["templeSR0001.png", "templeSR0002.png"] {
-        std::fs::copy(temple().join(name), images.join(name)).unwrap();
-    }
+    let images = common::copy_images(
+        &temple(),
+        &["templeSR0001.png", "templeSR0002.png"],
+        tmp.path(),
+    );
     let out = tmp.path().join("out");
     let o = Command::new(env!("CARGO_BIN_EXE_parallax"))
         .arg("reconstruct")

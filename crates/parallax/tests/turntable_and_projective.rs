@@ -2,6 +2,7 @@
 //! camera centres on a circle, the given tracks through our cameras), the
 //! projective route on strecha-quarter, and the undistorted export.
 
+mod common;
 use nalgebra::{Matrix3, Vector2, Vector3};
 use parallax_io::colmap::{read_text, ColmapModel};
 use std::path::{Path, PathBuf};
@@ -222,11 +223,7 @@ fn fountain_quarter_projective_route_then_undistort() {
         p["mean_reprojection_error_px"].as_f64().unwrap() < 0.5,
         "{p}"
     );
-    let k: Vec<f64> = std::fs::read_to_string(set.join("K.txt"))
-        .unwrap()
-        .split_whitespace()
-        .map(|v| v.parse().unwrap())
-        .collect();
+    let k = common::strecha_k(&set);
     let f_true = 0.5 * (k[0] + k[4]);
     // The linear upgrade (with its soft focal prior) lands within a few percent;
     // the metric adjustment then finishes the job.

@@ -315,13 +315,7 @@ pub fn focal_uncertainty(
     let mut s2: Vec<f64> = base
         .observations
         .iter()
-        .map(|o| {
-            let cam = &base.cameras[base.image_camera[o.image]];
-            let xc = base.poses[o.image].transform_point(&base.points[o.point]);
-            cam.project_any_depth(&xc).map_or(f64::INFINITY, |px| {
-                (o.shape * (px - o.pixel)).norm_squared() * o.weight * o.weight
-            })
-        })
+        .map(|o| base.whitened_squared_residual(o))
         .collect();
     // The median of a chi-square with 2 degrees of freedom is 1.386 variances.
     let sigma2 = median_in_place(&mut s2) / 1.386;

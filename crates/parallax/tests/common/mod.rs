@@ -2,7 +2,7 @@
 #![allow(dead_code)]
 
 use nalgebra::{Matrix3, Quaternion, UnitQuaternion, Vector3};
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 /// One registered image of a COLMAP text model.
 pub struct ModelImage {
@@ -44,4 +44,24 @@ pub fn aligned_centre_errors(est: &[Vector3<f64>], truth: &[Vector3<f64>]) -> Ve
 
 pub fn mean(v: &[f64]) -> f64 {
     v.iter().sum::<f64>() / v.len() as f64
+}
+
+/// The nine entries of a Strecha-style set's `K.txt`, row by row.
+pub fn strecha_k(set: &Path) -> Vec<f64> {
+    std::fs::read_to_string(set.join("K.txt"))
+        .unwrap()
+        .split_whitespace()
+        .map(|v| v.parse().unwrap())
+        .collect()
+}
+
+/// Copies the photos `names` of the folder `from` into `dir/images` (a set of
+/// some photos only); returns that folder.
+pub fn copy_images(from: &Path, names: &[&str], dir: &Path) -> PathBuf {
+    let images = dir.join("images");
+    std::fs::create_dir(&images).unwrap();
+    for name in names {
+        std::fs::copy(from.join(name), images.join(name)).unwrap();
+    }
+    images
 }
