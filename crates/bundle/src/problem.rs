@@ -107,18 +107,24 @@ pub struct BundleProblem {
     pub points: Vec<Vector3<f64>>,
     pub observations: Vec<Observation>,
     pub loss: Loss,
-    /// Gaussian priors on camera parameters, e.g. a principal point that should stay
-    /// near the image centre: each adds `((value - mean) / sigma)^2 / 2` to the cost.
+    /// Priors on camera parameters, e.g. a principal point that should stay near
+    /// the image centre: each adds `loss((value - mean)^2 / sigma^2) / 2` to the cost.
     pub camera_priors: Vec<ParameterPrior>,
 }
 
-/// A Gaussian prior on one intrinsic parameter (COLMAP order) of one camera.
+/// A prior on one intrinsic parameter (COLMAP order) of one camera.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct ParameterPrior {
     pub camera: usize,
     pub parameter: usize,
     pub mean: f64,
     pub sigma: f64,
+    /// The prior's shape, applied to the squared whitened residual as an
+    /// observation's loss is: `Loss::Trivial` for a Gaussian; `Loss::Cauchy(a)` for a
+    /// heavy-tailed prior with the Gaussian's curvature at the mean, whose pull stays
+    /// below `a / sigma` however far the data move the parameter (a Cauchy density
+    /// of scale `a * sigma`, up to a factor on its log).
+    pub loss: Loss,
 }
 
 impl ParameterPrior {
@@ -126,6 +132,19 @@ impl ParameterPrior {
     #[inline]
     pub fn residual(&self, cameras: &[Camera]) -> f64 {
         (cameras[self.camera].params()[self.parameter] - self.mean) / self.sigma
+    }
+
+    /// The prior's term of the cost, `loss(residual^2) / 2`.
+    #[inline]
+    pub fn cost(&self, cameras: &[Camera]) -> f64 {
+        0.5 * self.loss.rho(self.residual(cameras).powi(2))
+    }
+
+    /// The prior's weight in iteratively reweighted least squares at the current
+    /// value (`loss'(residual^2)`; 1 for a Gaussian).
+    #[inline]
+    pub fn weight(&self, cameras: &[Camera]) -> f64 {
+        self.loss.weight(self.residual(cameras).powi(2))
     }
 }
 
@@ -175,7 +194,7 @@ impl BundleProblem {
             sse += s;
         }
         for pr in &self.camera_priors {
-            cost += 0.5 * pr.residual(&self.cameras).powi(2);
+            cost += pr.cost(&self.cameras);
         }
         (cost, (sse / self.observations.len().max(1) as f64).sqrt())
     }

@@ -303,16 +303,17 @@ fn solve_blocks<const K: usize>(p: &mut BundleProblem, opt: &BundleOptions) -> B
                     }
                 },
             );
-            // Priors on intrinsics: whitened residual r = (x - mean) / sigma, J = 1 / sigma.
+            // Priors on intrinsics: whitened residual r = (x - mean) / sigma, J = 1 / sigma,
+            // reweighted by the prior's loss as the observations are.
             for pr in &p.camera_priors {
                 let c = pr.camera;
                 let Some(k) = layout.intr_free[c].iter().position(|&q| q == pr.parameter) else {
                     continue;
                 };
                 let off = layout.intr_offset[c] + k;
-                let r = pr.residual(&p.cameras);
-                gc[off] += r / pr.sigma;
-                u.add_diagonal(off, 1.0 / (pr.sigma * pr.sigma));
+                let (r, w) = (pr.residual(&p.cameras), pr.weight(&p.cameras));
+                gc[off] += w * r / pr.sigma;
+                u.add_diagonal(off, w / (pr.sigma * pr.sigma));
             }
             v.par_iter_mut()
                 .zip(gp.par_iter_mut())
@@ -727,7 +728,7 @@ fn model_decrease<const K: usize>(
     for pr in &p.camera_priors {
         let c = pr.camera;
         if let Some(k) = layout.intr_free[c].iter().position(|&q| q == pr.parameter) {
-            prior += (dc[layout.intr_offset[c] + k] / pr.sigma).powi(2);
+            prior += pr.weight(&p.cameras) * (dc[layout.intr_offset[c] + k] / pr.sigma).powi(2);
         }
     }
     let g: f64 = gc.iter().zip(dc).map(|(a, b)| a * b).sum::<f64>()

@@ -412,6 +412,59 @@ fn fountain_quarter_without_intrinsics_self_calibrates() {
     assert!(mean < 0.0035, "mean centre error {mean} m");
 }
 
+/// Herz-Jesus-P8 at quarter resolution, cropped to 576x416 from (0, 96): the
+/// principal point lies 92 px right of and 52 px above the crop's centre, as in a
+/// cropped photo. Without intrinsics the views put it there; the prior that keeps
+/// principal points near the centre gives way (with a Gaussian prior of the same
+/// width, measured: 32 px off and the cameras 30 mm off; with this one 1.6 px and
+/// 3.9 mm).
+#[test]
+fn cropped_photos_without_intrinsics_find_the_principal_point() {
+    let set = shared().join("strecha-quarter/Herz-Jesus-P8");
+    let tmp = tempfile::tempdir().unwrap();
+    let images = tmp.path().join("images");
+    std::fs::create_dir(&images).unwrap();
+    let (x0, y0, w, h) = (0, 96, 576, 416);
+    for e in std::fs::read_dir(set.join("images")).unwrap() {
+        let path = e.unwrap().path();
+        let crop = image::open(&path).unwrap().crop_imm(x0, y0, w, h);
+        let name = path.file_stem().unwrap().to_str().unwrap().to_string();
+        crop.save(images.join(format!("{name}.png"))).unwrap();
+    }
+    let out = tmp.path().join("out");
+    let (ok, stdout, err) = reconstruct(&images, &out, &[]);
+    assert!(ok, "{err}");
+    assert!(stdout.contains("8 of 8 images registered"), "{stdout}");
+    let k = common::strecha_k(&set);
+    let p: Vec<f64> = summary(&out)["models"][0]["cameras"][0]["params"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_f64().unwrap())
+        .collect();
+    let (cx, cy) = (k[2] + 0.5 - x0 as f64, k[5] + 0.5 - y0 as f64);
+    let pp_err = ((p[1] - cx).powi(2) + (p[2] - cy).powi(2)).sqrt();
+    // The ground-truth centres, by the photos' original names.
+    let model = out.join("sparse/0");
+    let c = centres(&model);
+    let est: Vec<Vector3<f64>> = c.iter().map(|x| x.1).collect();
+    let gt: Vec<Vector3<f64>> = c
+        .iter()
+        .map(|x| gt_centre(&set, &x.0.replace(".png", ".jpg")))
+        .collect();
+    let mean = common::mean(&common::aligned_centre_errors(&est, &gt));
+    eprintln!(
+        "cropped Herz-Jesus without K: principal point ({:.1}, {:.1}), truth ({cx:.1}, {cy:.1}), error {pp_err:.2} px; focal {:.1} (truth {:.1}); mean centre error {:.2} mm",
+        p[1],
+        p[2],
+        p[0],
+        0.5 * (k[0] + k[4]),
+        mean * 1e3
+    );
+    assert!(pp_err < 5.0, "principal point error {pp_err} px");
+    assert!(mean < 0.007, "mean centre error {mean} m");
+}
+
 /// Four photos along the arc (every third of fountain-P11 at quarter resolution),
 /// no intrinsics. The pair with the most inliers is a dead end: from 0001 and 0004,
 /// 0007 sees too few points. A later initial pair registers all four, and the

@@ -6,7 +6,7 @@
 //! inlier RMSE by [`MIN_RMSE_GAIN`] over every simpler one.
 
 use crate::mapper::{adjust_model, median_in_place, MapperImage, MapperOptions, Reconstruction};
-use parallax_bundle::{solve, BundleOptions, ParameterPrior};
+use parallax_bundle::{solve, BundleOptions, Loss, ParameterPrior};
 use parallax_geometry::{Camera, CameraModel};
 
 /// The models `auto` chooses among, simplest first. (OPENCV_FISHEYE and FOV are
@@ -107,8 +107,13 @@ pub fn free_intrinsics(cam: &Camera, principal_point: bool) -> Vec<bool> {
         .collect()
 }
 
-/// Gaussian priors holding each principal point near its image centre.
-pub fn principal_point_priors(cameras: &[Camera], sigma_fraction: f64) -> Vec<ParameterPrior> {
+/// Priors holding each principal point near its image centre, with standard
+/// deviation `sigma_fraction` of the image's longer side and shape `loss`.
+pub fn principal_point_priors(
+    cameras: &[Camera],
+    sigma_fraction: f64,
+    loss: Loss,
+) -> Vec<ParameterPrior> {
     let mut v = Vec::new();
     for (c, cam) in cameras.iter().enumerate() {
         let sigma = sigma_fraction * cam.width.max(cam.height) as f64;
@@ -123,6 +128,7 @@ pub fn principal_point_priors(cameras: &[Camera], sigma_fraction: f64) -> Vec<Pa
                 parameter: k,
                 mean,
                 sigma,
+                loss,
             });
         }
     }
@@ -344,12 +350,13 @@ pub fn focal_uncertainty(
                         parameter: k,
                         mean: value * (1.0 + delta),
                         sigma: 1e-4 * delta * value,
+                        loss: Loss::Trivial,
                     });
                 }
                 solve(&mut p, &BundleOptions::default());
                 let held: f64 = p.camera_priors[added..]
                     .iter()
-                    .map(|pr| 0.5 * pr.residual(&p.cameras).powi(2))
+                    .map(|pr| pr.cost(&p.cameras))
                     .sum();
                 let rise = p.cost().0 - held - j0;
                 if rise >= 2.0 * sigma2 {
@@ -497,6 +504,68 @@ mod tests {
         let two = focal_uncertainty(&rec, &images, &refining())[0].unwrap();
         eprintln!("two views with meeting axes: formal uncertainty {two:.3}");
         assert!(two > 0.05, "two views with meeting axes: {two}");
+    }
+
+    /// A principal point 72 px from the image centre (a cropped photo; 11 standard
+    /// deviations of the prior), seen by views that fix it to a few pixels, with
+    /// 1 px noise: the heavy-tailed prior lets the adjustment put it where the
+    /// views do, where a Gaussian prior of the same width holds it back. A
+    /// principal point at the centre stays there under both.
+    #[test]
+    fn off_centre_principal_point_is_not_held_back() {
+        let opt = |loss| MapperOptions {
+            refine_principal_point: true,
+            principal_point_prior_loss: loss,
+            ..refining()
+        };
+        let pp_error = |truth: [f64; 2], loss| {
+            let cam = Camera::new(
+                CameraModel::SimplePinhole,
+                640,
+                480,
+                &[554.0, truth[0], truth[1]],
+            )
+            .unwrap();
+            let (mut rec, mut images) = model(&cam, 31);
+            // Noise of 1 px in all (0.3 px from `model`, 0.95 px more here).
+            let mut rng = synth::rng(32);
+            for im in &mut images {
+                for k in &mut im.keypoints {
+                    *k += nalgebra::Vector2::new(
+                        synth::gaussian(&mut rng),
+                        synth::gaussian(&mut rng),
+                    ) * 0.95;
+                }
+            }
+            let mut start = convert_camera(&rec.cameras[0], CameraModel::SimplePinhole);
+            start.params_mut()[1] = 320.0;
+            start.params_mut()[2] = 240.0;
+            rec.cameras = vec![start];
+            adjust(&mut rec, &images, &opt(loss));
+            let p = rec.cameras[0].params();
+            ((p[1] - truth[0]).powi(2) + (p[2] - truth[1]).powi(2)).sqrt()
+        };
+        let off = [384.0, 208.0];
+        let (heavy, gaussian) = (
+            pp_error(off, MapperOptions::default().principal_point_prior_loss),
+            pp_error(off, Loss::Trivial),
+        );
+        let (heavy0, gaussian0) = (
+            pp_error(
+                [320.0, 240.0],
+                MapperOptions::default().principal_point_prior_loss,
+            ),
+            pp_error([320.0, 240.0], Loss::Trivial),
+        );
+        eprintln!(
+            "principal point 72 px off-centre: error {heavy:.2} px (Gaussian prior {gaussian:.2}); at the centre: {heavy0:.2} px ({gaussian0:.2})"
+        );
+        assert!(heavy < 0.35 * gaussian, "{heavy} vs Gaussian {gaussian}");
+        assert!(heavy < 2.0, "{heavy}");
+        assert!(
+            heavy0 < 3.0 && (heavy0 - gaussian0).abs() < 1.0,
+            "{heavy0} vs {gaussian0}"
+        );
     }
 
     /// Real decentering distortion (several pixels at the corners) is kept.

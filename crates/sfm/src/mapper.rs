@@ -118,6 +118,14 @@ pub struct MapperOptions {
     /// views to move it where the data put it, strong enough to keep it from drifting
     /// when they don't determine it.
     pub principal_point_prior: f64,
+    /// The shape of the principal-point prior. Default `Loss::Cauchy(2.0)`: the
+    /// Gaussian's pull within two standard deviations of the centre, bounded beyond
+    /// it, so that a principal point which the views put far off-centre (a cropped
+    /// photo, a shifted lens) is not held back, while one they leave loose stays
+    /// near the centre. On quarter-size Herz-Jesus photos cropped to put the
+    /// principal point 106 px off-centre, a Gaussian prior left it 32 px from the
+    /// truth and the cameras 30 mm off; this one, 1.6 px and 3.9 mm.
+    pub principal_point_prior_loss: Loss,
     /// Registered images before the principal point is freed while the model
     /// grows. Default 5.
     pub principal_point_min_images: usize,
@@ -180,6 +188,7 @@ impl Default for MapperOptions {
             refine_intrinsics: false,
             refine_principal_point: false,
             principal_point_prior: 0.01,
+            principal_point_prior_loss: Loss::Cauchy(2.0),
             principal_point_min_images: 5,
             principal_point_final_min_images: 3,
             global_ba_every_image_up_to: 30,
@@ -1050,7 +1059,11 @@ pub(crate) fn adjust_model<'p>(
         })
         .collect();
     let camera_priors = if free_pp {
-        crate::camera_models::principal_point_priors(cameras, opt.principal_point_prior)
+        crate::camera_models::principal_point_priors(
+            cameras,
+            opt.principal_point_prior,
+            opt.principal_point_prior_loss,
+        )
     } else {
         vec![]
     };
