@@ -56,7 +56,8 @@ pub struct ReconstructArgs {
     #[arg(long, default_value_t = 0)]
     pub guided_rounds: usize,
     /// Without --camera: keep the principal point at the image centre (`fixed`) or
-    /// refine it with a prior that keeps it near the centre (`refined`, the default).
+    /// refine it with a prior that keeps it near the centre unless the views put it
+    /// well away, as in a cropped photo (`refined`, the default).
     #[arg(long, value_enum, default_value_t = PrincipalPoint::Refined)]
     pub principal_point: PrincipalPoint,
     /// Without --camera: the camera model to estimate, or `auto` to fit SIMPLE_PINHOLE,

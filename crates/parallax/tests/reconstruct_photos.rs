@@ -412,6 +412,48 @@ fn fountain_quarter_without_intrinsics_self_calibrates() {
     assert!(mean < 0.0035, "mean centre error {mean} m");
 }
 
+/// Writes `alter(photo)` of every photo of `set` as `NNNN.png` into `dir/images`.
+fn altered_photos(
+    set: &Path,
+    dir: &Path,
+    alter: impl Fn(image::DynamicImage) -> image::DynamicImage,
+) -> PathBuf {
+    let images = dir.join("images");
+    std::fs::create_dir(&images).unwrap();
+    for e in std::fs::read_dir(set.join("images")).unwrap() {
+        let path = e.unwrap().path();
+        let name = path.file_stem().unwrap().to_str().unwrap().to_string();
+        alter(image::open(&path).unwrap())
+            .save(images.join(format!("{name}.png")))
+            .unwrap();
+    }
+    images
+}
+
+/// Mean camera-centre error (metres) of a model of `altered_photos` copies against
+/// the originals' ground truth.
+fn mean_centre_error_of_copies(model: &Path, set: &Path) -> f64 {
+    let c = centres(model);
+    let est: Vec<Vector3<f64>> = c.iter().map(|x| x.1).collect();
+    let gt: Vec<Vector3<f64>> = c
+        .iter()
+        .map(|x| gt_centre(set, &x.0.replace(".png", ".jpg")))
+        .collect();
+    common::mean(&common::aligned_centre_errors(&est, &gt))
+}
+
+/// The first model's first camera in `summary.json`: its model name and parameters.
+fn first_camera(out: &Path) -> (String, Vec<f64>) {
+    let cam = summary(out)["models"][0]["cameras"][0].clone();
+    let params = cam["params"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_f64().unwrap())
+        .collect();
+    (cam["model"].as_str().unwrap().to_string(), params)
+}
+
 /// Herz-Jesus-P8 at quarter resolution, cropped to 576x416 from (0, 96): the
 /// principal point lies 92 px right of and 52 px above the crop's centre, as in a
 /// cropped photo. Without intrinsics the views put it there; the prior that keeps
@@ -422,37 +464,17 @@ fn fountain_quarter_without_intrinsics_self_calibrates() {
 fn cropped_photos_without_intrinsics_find_the_principal_point() {
     let set = shared().join("strecha-quarter/Herz-Jesus-P8");
     let tmp = tempfile::tempdir().unwrap();
-    let images = tmp.path().join("images");
-    std::fs::create_dir(&images).unwrap();
-    let (x0, y0, w, h) = (0, 96, 576, 416);
-    for e in std::fs::read_dir(set.join("images")).unwrap() {
-        let path = e.unwrap().path();
-        let crop = image::open(&path).unwrap().crop_imm(x0, y0, w, h);
-        let name = path.file_stem().unwrap().to_str().unwrap().to_string();
-        crop.save(images.join(format!("{name}.png"))).unwrap();
-    }
+    let (x0, y0) = (0, 96);
+    let images = altered_photos(&set, tmp.path(), |im| im.crop_imm(x0, y0, 576, 416));
     let out = tmp.path().join("out");
     let (ok, stdout, err) = reconstruct(&images, &out, &[]);
     assert!(ok, "{err}");
     assert!(stdout.contains("8 of 8 images registered"), "{stdout}");
     let k = common::strecha_k(&set);
-    let p: Vec<f64> = summary(&out)["models"][0]["cameras"][0]["params"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|v| v.as_f64().unwrap())
-        .collect();
+    let (_, p) = first_camera(&out);
     let (cx, cy) = (k[2] + 0.5 - x0 as f64, k[5] + 0.5 - y0 as f64);
     let pp_err = ((p[1] - cx).powi(2) + (p[2] - cy).powi(2)).sqrt();
-    // The ground-truth centres, by the photos' original names.
-    let model = out.join("sparse/0");
-    let c = centres(&model);
-    let est: Vec<Vector3<f64>> = c.iter().map(|x| x.1).collect();
-    let gt: Vec<Vector3<f64>> = c
-        .iter()
-        .map(|x| gt_centre(&set, &x.0.replace(".png", ".jpg")))
-        .collect();
-    let mean = common::mean(&common::aligned_centre_errors(&est, &gt));
+    let mean = mean_centre_error_of_copies(&out.join("sparse/0"), &set);
     eprintln!(
         "cropped Herz-Jesus without K: principal point ({:.1}, {:.1}), truth ({cx:.1}, {cy:.1}), error {pp_err:.2} px; focal {:.1} (truth {:.1}); mean centre error {:.2} mm",
         p[1],
@@ -463,6 +485,72 @@ fn cropped_photos_without_intrinsics_find_the_principal_point() {
     );
     assert!(pp_err < 5.0, "principal point error {pp_err} px");
     assert!(mean < 0.007, "mean centre error {mean} m");
+}
+
+/// Herz-Jesus-P8 at quarter resolution seen through a barrel-distorting lens: each
+/// photo resampled (bilinear) so that a point at normalised radius r moves to
+/// r (1 + k r^2), k = -0.12 (8 % at the corners, 20 px). Without intrinsics a
+/// radial model is chosen, its coefficient found, and the cameras come out as
+/// accurate as from the undistorted photos (3.6 mm; measured here 4.3 mm).
+#[test]
+fn distorted_photos_without_intrinsics_find_the_distortion() {
+    let set = shared().join("strecha-quarter/Herz-Jesus-P8");
+    let k = common::strecha_k(&set);
+    let (fx, fy, cx, cy, k1) = (k[0], k[4], k[2], k[5], -0.12);
+    let tmp = tempfile::tempdir().unwrap();
+    let images = altered_photos(&set, tmp.path(), |im| {
+        let src = im.to_rgb8();
+        let (w, h) = src.dimensions();
+        let sample = |x: f64, y: f64, c: usize| -> u8 {
+            if x < 0.0 || y < 0.0 || x > (w - 1) as f64 || y > (h - 1) as f64 {
+                return 0;
+            }
+            let (x0, y0) = (x.floor() as u32, y.floor() as u32);
+            let (x1, y1) = ((x0 + 1).min(w - 1), (y0 + 1).min(h - 1));
+            let (a, b) = (x - x0 as f64, y - y0 as f64);
+            let v = |xx, yy| src.get_pixel(xx, yy)[c] as f64;
+            let top = v(x0, y0) * (1.0 - a) + v(x1, y0) * a;
+            let bottom = v(x0, y1) * (1.0 - a) + v(x1, y1) * a;
+            (top * (1.0 - b) + bottom * b).round() as u8
+        };
+        // K as given puts pixel centres at integers.
+        image::DynamicImage::ImageRgb8(image::RgbImage::from_fn(w, h, |u, v| {
+            let (xd, yd) = ((u as f64 - cx) / fx, (v as f64 - cy) / fy);
+            let (mut xu, mut yu) = (xd, yd);
+            for _ in 0..20 {
+                let s = 1.0 + k1 * (xu * xu + yu * yu);
+                (xu, yu) = (xd / s, yd / s);
+            }
+            let (x, y) = (xu * fx + cx, yu * fy + cy);
+            image::Rgb([sample(x, y, 0), sample(x, y, 1), sample(x, y, 2)])
+        }))
+    });
+    let out = tmp.path().join("out");
+    let (ok, stdout, err) = reconstruct(&images, &out, &[]);
+    assert!(ok, "{err}");
+    assert!(stdout.contains("8 of 8 images registered"), "{stdout}");
+    let (model, p) = first_camera(&out);
+    let f_true = 0.5 * (fx + fy);
+    let mean = mean_centre_error_of_copies(&out.join("sparse/0"), &set);
+    eprintln!(
+        "distorted Herz-Jesus without K: {model} {p:?} (truth focal {f_true:.1}, k {k1}); mean centre error {:.2} mm",
+        mean * 1e3
+    );
+    assert!(
+        model == "SIMPLE_RADIAL" || model == "RADIAL",
+        "{model} {p:?}"
+    );
+    assert!(
+        (p[3] - k1).abs() < 0.01,
+        "radial coefficient {} vs {k1}",
+        p[3]
+    );
+    assert!(
+        (p[0] / f_true - 1.0).abs() < 0.005,
+        "focal {} vs {f_true}",
+        p[0]
+    );
+    assert!(mean < 0.0065, "mean centre error {mean} m");
 }
 
 /// Four photos along the arc (every third of fountain-P11 at quarter resolution),

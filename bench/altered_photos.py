@@ -1,0 +1,160 @@
+#!/usr/bin/env python3
+"""Photos unlike the shared sets, made from them with known truth: the Strecha
+quarter-size sets cropped off-centre (the principal point far from the image
+centre, as in a cropped photo) or warped through a known lens distortion (radial
+barrel distortion, an equidistant fisheye mapping). Each variant is written to a
+temporary folder laid out like the sets (images/, gt/ with the principal point
+moved by the crop, K.txt), reconstructed by Parallax without intrinsics, and
+scored by ../shared/tools/eval_sfm.py; optionally also by COLMAP without
+intrinsics (`--colmap`, pycolmap) and by a second Parallax binary (`--before`,
+e.g. an older build, for a side-by-side of a change).
+
+The warps sample the original photo at the undistorted position of each output
+pixel (bicubic), with K as given (pixel centres at integers), so the truth is the
+set's K with the distortion below:
+
+  radial k1[,k2]: x_d = x_u (1 + k1 r^2 + k2 r^4) in normalised coordinates
+  fisheye:        r_d = atan(r_u) (equidistant, the OPENCV_FISHEYE model with k = 0)
+
+Prints per variant: principal-point offset from the image centre, registered
+images, the camera model chosen and its distortion, mean centre error (mm),
+rotation error (deg), focal error (%), principal point error (px).
+
+Usage: bench/.venv/bin/python bench/altered_photos.py [--threads 2] [--colmap]
+       [--before PATH/TO/parallax] [--full]
+"""
+import argparse, glob, json, os, subprocess, sys, tempfile
+
+import cv2
+import numpy as np
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+BIN = os.path.join(ROOT, "target", "release", "parallax")
+DATA = os.path.join(ROOT, "..", "shared", "data")
+EVAL = os.path.join(ROOT, "..", "shared", "tools", "eval_sfm.py")
+VS_COLMAP = os.path.join(ROOT, "bench", "reconstruct_vs_colmap.py")
+
+QF, QH = "strecha-quarter/fountain-P11", "strecha-quarter/Herz-Jesus-P8"
+# name, set, ("crop", x0, y0, w, h) | ("radial", k1, k2) | ("fisheye",)
+VARIANTS = [
+    ("qf-crop-a", QF, ("crop", 0, 0, 640, 448)),
+    ("qf-crop-b", QF, ("crop", 192, 0, 576, 512)),
+    ("qh-crop-a", QH, ("crop", 128, 64, 640, 448)),
+    ("qh-crop-b", QH, ("crop", 0, 96, 576, 416)),
+    ("qf-radial-0.12", QF, ("radial", -0.12, 0.0)),
+    ("qh-radial-0.12", QH, ("radial", -0.12, 0.0)),
+    ("qf-radial-0.25", QF, ("radial", -0.25, 0.05)),
+    ("qf-fisheye", QF, ("fisheye",)),
+]
+FULL = [
+    ("f-crop", "strecha/fountain-P11", ("crop", 0, 0, 2304, 1536)),
+    ("h-crop", "strecha/Herz-Jesus-P8", ("crop", 768, 512, 2304, 1536)),
+]
+
+
+def make(src, dst, how):
+    """Writes the altered set; returns the principal point's offset from the centre."""
+    K = np.loadtxt(os.path.join(src, "K.txt"))
+    fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
+    for sub in ("images", "gt"):
+        os.makedirs(os.path.join(dst, sub))
+    Kn = K.copy()
+    for path in sorted(glob.glob(os.path.join(src, "images", "*.jpg"))):
+        name = os.path.basename(path)
+        im = cv2.imread(path, cv2.IMREAD_COLOR)
+        h, w = im.shape[:2]
+        lines = open(os.path.join(src, "gt", name + ".camera")).read().split("\n")
+        if how[0] == "crop":
+            x0, y0, cw, ch = how[1:]
+            out = im[y0:y0 + ch, x0:x0 + cw]
+            Kn = K.copy()
+            Kn[0, 2] -= x0
+            Kn[1, 2] -= y0
+            size = f"{cw} {ch}"
+        else:
+            u, v = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
+            xd, yd = (u - cx) / fx, (v - cy) / fy
+            if how[0] == "radial":
+                k1, k2 = how[1:]
+                xu, yu = xd.copy(), yd.copy()
+                for _ in range(50):  # fixed point of x_u = x_d / (1 + k1 r_u^2 + k2 r_u^4)
+                    r2 = xu * xu + yu * yu
+                    s = 1 + k1 * r2 + k2 * r2 * r2
+                    xu, yu = xd / s, yd / s
+            else:
+                rd = np.sqrt(xd * xd + yd * yd) + 1e-12
+                s = np.tan(np.minimum(rd, 1.5)) / rd
+                xu, yu = xd * s, yd * s
+            out = cv2.remap(im, (xu * fx + cx).astype(np.float32), (yu * fy + cy).astype(np.float32),
+                            cv2.INTER_CUBIC, borderMode=cv2.BORDER_CONSTANT)
+            size = f"{w} {h}"
+        for i in range(3):
+            lines[i] = " ".join(f"{x:.6f}" for x in Kn[i])
+        last = max(i for i, l in enumerate(lines) if l.strip())
+        lines[last] = size
+        cv2.imwrite(os.path.join(dst, "images", os.path.splitext(name)[0] + ".png"), out)
+        open(os.path.join(dst, "gt", os.path.splitext(name)[0] + ".png.camera"), "w").write("\n".join(lines))
+    np.savetxt(os.path.join(dst, "K.txt"), Kn, fmt="%.6f")
+    oh, ow = out.shape[:2]
+    return float(np.hypot(Kn[0, 2] - (ow / 2 - 0.5), Kn[1, 2] - (oh / 2 - 0.5)))
+
+
+def parallax(binary, d, out, threads):
+    subprocess.run([binary, "reconstruct", os.path.join(d, "images"), "-o", out, "--threads", str(threads)],
+                   check=True, capture_output=True)
+    s = json.load(open(os.path.join(out, "summary.json")))
+    if not s["models"]:
+        return "0", "-", *([float("nan")] * 4)
+    j = json.loads(subprocess.run([sys.executable, EVAL, os.path.join(out, "sparse", "0"), os.path.join(d, "gt")],
+                                  check=True, capture_output=True, text=True).stdout)
+    cam = s["models"][0]["cameras"][0]
+    extra = cam["params"][3:] if cam["model"] not in ("PINHOLE", "OPENCV") else cam["params"][4:]
+    model = cam["model"] + ("" if not extra else " " + ", ".join(f"{k:.3f}" for k in extra))
+    mean = lambda key: (j.get(key) or {}).get("mean", float("nan"))
+    return (f"{j['num_registered']}/{j['num_gt_images']}", model, 1e3 * mean("center_error_m"),
+            mean("rotation_error_deg"), 100 * mean("focal_rel_error"), mean("principal_point_error_px"))
+
+
+def colmap(d, threads):
+    out = subprocess.run([sys.executable, VS_COLMAP, d, "--uncalibrated", "--threads", str(threads)],
+                         check=True, capture_output=True, text=True).stdout
+    row = next(l for l in out.splitlines() if l.startswith("| COLMAP"))
+    c = [x.strip() for x in row.strip("|").split("|")]
+    return c[5], float(c[6]), float(c[7]), float(c[9]), float(c[10])
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--colmap", action="store_true", help="also COLMAP without intrinsics (pycolmap)")
+    ap.add_argument("--before", help="a second parallax binary to run side by side")
+    ap.add_argument("--full", action="store_true", help="also two full-resolution crops")
+    a = ap.parse_args()
+    head = "| variant | pp offset px | registered | model chosen | centre mm | rotation ° | focal % | pp px |"
+    rule = "|---|---|---|---|---|---|---|---|"
+    if a.before:
+        head += " before: centre mm | rotation ° | focal % | pp px |"
+        rule += "---|---|---|---|"
+    if a.colmap:
+        head += " COLMAP: registered | centre mm | rotation ° | focal % | pp px |"
+        rule += "---|---|---|---|---|"
+    print(f"# {a.threads} threads")
+    print(head)
+    print(rule)
+    with tempfile.TemporaryDirectory() as tmp:
+        for name, rel, how in VARIANTS + (FULL if a.full else []):
+            d = os.path.join(tmp, name)
+            offset = make(os.path.join(DATA, rel), d, how)
+            p = parallax(BIN, d, os.path.join(tmp, name + "-p"), a.threads)
+            row = f"| {name} | {offset:.0f} | {p[0]} | {p[1]} | {p[2]:.2f} | {p[3]:.3f} | {p[4]:.3f} | {p[5]:.2f} |"
+            if a.before:
+                b = parallax(a.before, d, os.path.join(tmp, name + "-b"), a.threads)
+                row += f" {b[2]:.2f} | {b[3]:.3f} | {b[4]:.3f} | {b[5]:.2f} |"
+            if a.colmap:
+                c = colmap(d, a.threads)
+                row += f" {c[0]} | {c[1]:.2f} | {c[2]:.3f} | {c[3]:.3f} | {c[4]:.2f} |"
+            print(row, flush=True)
+
+
+if __name__ == "__main__":
+    main()
