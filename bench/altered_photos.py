@@ -2,7 +2,8 @@
 """Photos unlike the shared sets, made from them with known truth: the Strecha
 quarter-size sets cropped off-centre (the principal point far from the image
 centre, as in a cropped photo) or warped through a known lens distortion (radial
-barrel distortion, an equidistant fisheye mapping). Each variant is written to a
+barrel distortion, an equidistant fisheye mapping), or every other photo resized
+(two cameras of different sizes in one folder). Each variant is written to a
 temporary folder laid out like the sets (images/, gt/ with the principal point
 moved by the crop, K.txt), reconstructed by Parallax without intrinsics, and
 scored by ../shared/tools/eval_sfm.py; optionally also by COLMAP without
@@ -15,13 +16,16 @@ set's K with the distortion below:
 
   radial k1[,k2]: x_d = x_u (1 + k1 r^2 + k2 r^4) in normalised coordinates
   fisheye:        r_d = atan(r_u) (equidistant, the OPENCV_FISHEYE model with k = 0)
+  resize s:       odd-numbered photos resized by s (INTER_AREA) to round(s w) x round(s h),
+                  their K scaled per axis (c' = (c + 0.5) s' - 0.5), so that a size
+                  whose rounding changes the aspect ratio gives fy/fx != 1
 
 Prints per variant: principal-point offset from the image centre, registered
 images, the camera model chosen and its distortion, mean centre error (mm),
 rotation error (deg), focal error (%), principal point error (px).
 
 Usage: bench/.venv/bin/python bench/altered_photos.py [--threads 2] [--colmap]
-       [--before PATH/TO/parallax] [--full]
+       [--before PATH/TO/parallax] [--full] [--only NAME,NAME]
 """
 import argparse, glob, json, os, subprocess, sys, tempfile
 
@@ -45,6 +49,9 @@ VARIANTS = [
     ("qh-radial-0.12", QH, ("radial", -0.12, 0.0)),
     ("qf-radial-0.25", QF, ("radial", -0.25, 0.05)),
     ("qf-fisheye", QF, ("fisheye",)),
+    ("qf-resize-0.8", QF, ("resize", 0.8)),
+    ("qh-resize-0.8", QH, ("resize", 0.8)),
+    ("qh-resize-0.75", QH, ("resize", 0.75)),
 ]
 FULL = [
     ("f-crop", "strecha/fountain-P11", ("crop", 0, 0, 2304, 1536)),
@@ -71,6 +78,15 @@ def make(src, dst, how):
             Kn[0, 2] -= x0
             Kn[1, 2] -= y0
             size = f"{cw} {ch}"
+        elif how[0] == "resize":
+            out, Kn, size = im, K.copy(), f"{w} {h}"
+            if int(os.path.splitext(name)[0]) % 2 == 1:
+                nw, nh = round(w * how[1]), round(h * how[1])
+                out = cv2.resize(im, (nw, nh), interpolation=cv2.INTER_AREA)
+                sx, sy = nw / w, nh / h
+                Kn[0, 0], Kn[1, 1] = fx * sx, fy * sy
+                Kn[0, 2], Kn[1, 2] = (cx + 0.5) * sx - 0.5, (cy + 0.5) * sy - 0.5
+                size = f"{nw} {nh}"
         else:
             u, v = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
             xd, yd = (u - cx) / fx, (v - cy) / fy
@@ -94,6 +110,8 @@ def make(src, dst, how):
         lines[last] = size
         cv2.imwrite(os.path.join(dst, "images", os.path.splitext(name)[0] + ".png"), out)
         open(os.path.join(dst, "gt", os.path.splitext(name)[0] + ".png.camera"), "w").write("\n".join(lines))
+    if how[0] == "resize":  # the offset of the photos kept at their size
+        Kn, out = K, im
     np.savetxt(os.path.join(dst, "K.txt"), Kn, fmt="%.6f")
     oh, ow = out.shape[:2]
     return float(np.hypot(Kn[0, 2] - (ow / 2 - 0.5), Kn[1, 2] - (oh / 2 - 0.5)))
@@ -129,6 +147,7 @@ def main():
     ap.add_argument("--colmap", action="store_true", help="also COLMAP without intrinsics (pycolmap)")
     ap.add_argument("--before", help="a second parallax binary to run side by side")
     ap.add_argument("--full", action="store_true", help="also two full-resolution crops")
+    ap.add_argument("--only", help="comma-separated variant names to run")
     a = ap.parse_args()
     head = "| variant | pp offset px | registered | model chosen | centre mm | rotation ° | focal % | pp px |"
     rule = "|---|---|---|---|---|---|---|---|"
@@ -143,6 +162,8 @@ def main():
     print(rule)
     with tempfile.TemporaryDirectory() as tmp:
         for name, rel, how in VARIANTS + (FULL if a.full else []):
+            if a.only and name not in a.only.split(","):
+                continue
             d = os.path.join(tmp, name)
             offset = make(os.path.join(DATA, rel), d, how)
             p = parallax(BIN, d, os.path.join(tmp, name + "-p"), a.threads)
