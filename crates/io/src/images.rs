@@ -1,5 +1,5 @@
 //! Image decoding: JPEG straight to luma with zune-jpeg; PNG (8/16-bit, grey or
-//! colour) and other formats through the `image` crate.
+//! colour), TIFF (8/16-bit), BMP, PGM/PPM and WebP through the `image` crate.
 
 use parallax_features::GrayImage;
 use std::path::{Path, PathBuf};
@@ -45,7 +45,7 @@ pub fn is_image_path(p: &Path) -> bool {
             .and_then(|e| e.to_str())
             .map(|e| e.to_ascii_lowercase())
             .as_deref(),
-        Some("jpg" | "jpeg" | "png" | "tif" | "tiff" | "bmp" | "pgm" | "ppm")
+        Some("jpg" | "jpeg" | "png" | "tif" | "tiff" | "bmp" | "pgm" | "ppm" | "webp")
     )
 }
 
@@ -194,7 +194,8 @@ impl RgbImage {
     }
 
     /// Encodes in the format that `path`'s extension names (JPEG at `jpeg_quality`,
-    /// PNG, TIFF, BMP, PPM); an error names the file when the extension is unknown.
+    /// PNG, TIFF, BMP, PPM, lossless WebP); an error names the file when the
+    /// extension is unknown.
     pub fn encode_for(&self, path: &Path, jpeg_quality: u8) -> Result<Vec<u8>, ImageError> {
         let format = image::ImageFormat::from_path(path).map_err(|e| ImageError::Decode {
             path: path.to_path_buf(),
@@ -233,5 +234,88 @@ impl RgbImage {
             image::ExtendedColorType::Rgb8,
         );
         out
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A 37x23 colour gradient, red along x, green along y, blue constant.
+    fn gradient() -> image::RgbImage {
+        image::RgbImage::from_fn(37, 23, |x, y| {
+            image::Rgb([(x * 6) as u8, (y * 10) as u8, 90])
+        })
+    }
+
+    /// Every extension `is_image_path` accepts decodes, to grey and to colour, at
+    /// 8 bits and (PNG, TIFF) 16 bits, and the folder listing finds them whatever
+    /// the case of the extension.
+    #[test]
+    fn every_listed_format_decodes() {
+        let dir = tempfile::tempdir().unwrap();
+        let rgb = image::DynamicImage::ImageRgb8(gradient());
+        let wide = image::DynamicImage::ImageRgb16(rgb.to_rgb16());
+        let files: Vec<(&str, &image::DynamicImage)> = vec![
+            ("a.png", &rgb),
+            ("b16.png", &wide),
+            ("c.tif", &rgb),
+            ("d16.TIFF", &wide),
+            ("e.bmp", &rgb),
+            ("f.ppm", &rgb),
+            ("h.webp", &rgb),
+            ("i.JPG", &rgb),
+        ];
+        for (name, img) in &files {
+            let path = dir.path().join(name);
+            let format = image::ImageFormat::from_path(&path).unwrap();
+            img.save_with_format(&path, format).unwrap();
+        }
+        let grey = image::DynamicImage::ImageLuma8(rgb.to_luma8());
+        grey.save(dir.path().join("g.pgm")).unwrap();
+        let listed = list_images(dir.path()).unwrap();
+        assert_eq!(listed.len(), files.len() + 1, "{listed:?}");
+        // Rec. 709 luma of (6x, 10y, 90) at (20, 11): what `to_luma32f` gives.
+        let luma = (0.2126 * 120.0 + 0.7152 * 110.0 + 0.0722 * 90.0) / 255.0;
+        for path in &listed {
+            let g = load_gray(path).unwrap();
+            assert_eq!((g.width, g.height), (37, 23), "{path:?}");
+            let v = g.data[11 * 37 + 20] as f64;
+            let lossy = path.extension().unwrap() == "JPG";
+            let tol = if lossy { 0.03 } else { 0.005 };
+            assert!((v - luma).abs() < tol, "{path:?}: {v} vs {luma}");
+            let c = load_rgb(path).unwrap();
+            assert_eq!((c.width, c.height), (37, 23), "{path:?}");
+            if !lossy && !path.to_string_lossy().ends_with("g.pgm") {
+                assert_eq!(c.color_at(20.5, 11.5), [120, 110, 90], "{path:?}");
+            }
+        }
+    }
+
+    /// Undistorted images are written in the format their name says and read back.
+    #[test]
+    fn encodes_every_output_format() {
+        let dir = tempfile::tempdir().unwrap();
+        let g = gradient();
+        let img = RgbImage {
+            width: 37,
+            height: 23,
+            data: g.pixels().map(|p| p.0).collect(),
+        };
+        for name in ["a.png", "b.tif", "c.bmp", "d.ppm", "e.webp", "f.jpg"] {
+            let path = dir.path().join(name);
+            std::fs::write(&path, img.encode_for(&path, 95).unwrap()).unwrap();
+            let back = load_rgb(&path).unwrap();
+            let c = back.color_at(20.5, 11.5);
+            let tol = if name.ends_with("jpg") { 8 } else { 0 };
+            for k in 0..3 {
+                assert!(
+                    (c[k] as i32 - [120, 110, 90][k]).abs() <= tol,
+                    "{name}: {c:?}"
+                );
+            }
+        }
+        let err = img.encode_for(Path::new("x.unknown"), 95).unwrap_err();
+        assert!(err.to_string().contains("x.unknown"), "{err}");
     }
 }
