@@ -49,14 +49,64 @@ pub fn is_image_path(p: &Path) -> bool {
     )
 }
 
-/// The image files of a folder, sorted by name (deterministic order).
+/// The files of an image folder: its images and the other files it holds,
+/// subfolders included, each sorted by [`image_name`] (deterministic order).
+#[derive(Clone, Debug, Default)]
+pub struct ImageFolder {
+    pub images: Vec<PathBuf>,
+    /// Files that are not images by their extension (hidden ones left out).
+    pub others: Vec<PathBuf>,
+}
+
+/// Walks an image folder and its subfolders, as COLMAP does. Hidden files and
+/// folders are left out, and so are folders that hold a reconstruction (a
+/// `database.db` file or a `sparse` folder: the output of `parallax reconstruct`,
+/// `parallax undistort` or COLMAP placed inside the image folder), whose images
+/// are copies.
+pub fn scan_image_folder(dir: &Path) -> std::io::Result<ImageFolder> {
+    fn walk(d: &Path, top: bool, out: &mut ImageFolder) -> std::io::Result<()> {
+        if !top && (d.join("database.db").is_file() || d.join("sparse").is_dir()) {
+            return Ok(());
+        }
+        for e in std::fs::read_dir(d)? {
+            let p = e?.path();
+            if p.file_name()
+                .is_some_and(|n| n.to_string_lossy().starts_with('.'))
+            {
+                continue;
+            }
+            if p.is_dir() {
+                walk(&p, false, out)?;
+            } else if p.is_file() {
+                if is_image_path(&p) {
+                    out.images.push(p);
+                } else {
+                    out.others.push(p);
+                }
+            }
+        }
+        Ok(())
+    }
+    let mut f = ImageFolder::default();
+    walk(dir, true, &mut f)?;
+    f.images.sort_by_cached_key(|p| image_name(dir, p));
+    f.others.sort_by_cached_key(|p| image_name(dir, p));
+    Ok(f)
+}
+
+/// The image files of a folder and its subfolders ([`scan_image_folder`]).
 pub fn list_images(dir: &Path) -> std::io::Result<Vec<PathBuf>> {
-    let mut v: Vec<PathBuf> = std::fs::read_dir(dir)?
-        .filter_map(|e| e.ok().map(|e| e.path()))
-        .filter(|p| p.is_file() && is_image_path(p))
-        .collect();
-    v.sort();
-    Ok(v)
+    Ok(scan_image_folder(dir)?.images)
+}
+
+/// An image's name: its path relative to the image folder, with `/` between
+/// folders (COLMAP's convention), e.g. `0001.jpg` or `flight2/0001.jpg`.
+pub fn image_name(dir: &Path, path: &Path) -> String {
+    let rel = path.strip_prefix(dir).unwrap_or(path);
+    rel.components()
+        .map(|c| c.as_os_str().to_string_lossy())
+        .collect::<Vec<_>>()
+        .join("/")
 }
 
 fn is_jpeg(bytes: &[u8]) -> bool {
@@ -290,6 +340,35 @@ mod tests {
                 assert_eq!(c.color_at(20.5, 11.5), [120, 110, 90], "{path:?}");
             }
         }
+    }
+
+    /// Subfolders are walked and name their images by relative path; hidden entries
+    /// and folders holding a reconstruction are left out.
+    #[test]
+    fn subfolders_are_walked() {
+        let dir = tempfile::tempdir().unwrap();
+        let d = dir.path();
+        for sub in ["b", "a/deeper", ".hidden", "out/sparse", "old"] {
+            std::fs::create_dir_all(d.join(sub)).unwrap();
+        }
+        for f in [
+            "2.jpg",
+            "b/1.png",
+            "a/deeper/3.tif",
+            ".hidden/4.jpg",
+            ".5.jpg",
+            "out/6.jpg",
+            "old/database.db",
+            "old/7.jpg",
+            "notes.txt",
+        ] {
+            std::fs::write(d.join(f), b"x").unwrap();
+        }
+        let f = scan_image_folder(d).unwrap();
+        let names: Vec<String> = f.images.iter().map(|p| image_name(d, p)).collect();
+        assert_eq!(names, ["2.jpg", "a/deeper/3.tif", "b/1.png"]);
+        let others: Vec<String> = f.others.iter().map(|p| image_name(d, p)).collect();
+        assert_eq!(others, ["notes.txt"]);
     }
 
     /// Undistorted images are written in the format their name says and read back.

@@ -14,8 +14,8 @@ pub mod strecha;
 
 pub use exif::ExifInfo;
 pub use images::{
-    image_size, is_image_path, list_images, load_gray, load_rgb, save_gray_png, ImageError,
-    RgbImage,
+    image_name, image_size, is_image_path, list_images, load_gray, load_rgb, save_gray_png,
+    scan_image_folder, ImageError, ImageFolder, RgbImage,
 };
 pub use store::{pair_id, Database, StoreError, TwoViewRecord};
 

@@ -111,17 +111,15 @@ pub fn extract_all(
     database: &std::path::Path,
     opt: &ExtractOptions,
 ) -> Result<FeatureRun> {
-    let images = parallax_io::list_images(image_dir)
+    let folder = parallax_io::scan_image_folder(image_dir)
         .with_context(|| format!("cannot list {}", image_dir.display()))?;
+    let images = folder.images;
     // Say which files are not read at all (hidden files and folders aside).
-    let mut others: Vec<String> = std::fs::read_dir(image_dir)
-        .with_context(|| format!("cannot list {}", image_dir.display()))?
-        .filter_map(|e| e.ok().map(|e| e.path()))
-        .filter(|p| p.is_file() && !parallax_io::is_image_path(p))
-        .filter_map(|p| p.file_name().map(|n| n.to_string_lossy().to_string()))
-        .filter(|n| !n.starts_with('.'))
+    let others: Vec<String> = folder
+        .others
+        .iter()
+        .map(|p| parallax_io::image_name(image_dir, p))
         .collect();
-    others.sort();
     if !others.is_empty() {
         eprintln!(
             "warning: skipped {} file(s) that are not images (by extension): {}",
@@ -131,7 +129,7 @@ pub fn extract_all(
     }
     if images.is_empty() {
         bail!(
-            "{}: no images (JPEG, PNG, TIFF, BMP, PGM/PPM) in this folder",
+            "{}: no images (JPEG, PNG, TIFF, BMP, PGM/PPM, WebP) in this folder or its subfolders",
             image_dir.display()
         );
     }
@@ -141,7 +139,7 @@ pub fn extract_all(
         let db = db.lock().unwrap();
         let mut v = Vec::new();
         for p in &images {
-            let name = p.file_name().unwrap().to_string_lossy().to_string();
+            let name = parallax_io::image_name(image_dir, p);
             if db.image_with_features(&name, &settings)?.is_none() {
                 v.push(p);
             }
@@ -156,7 +154,7 @@ pub fn extract_all(
     let failures: Vec<(String, String)> = todo
         .par_iter()
         .filter_map(|p| {
-            let name = p.file_name().unwrap().to_string_lossy().to_string();
+            let name = parallax_io::image_name(image_dir, p);
             let need =
                 parallax_io::image_size(p).map_or(0, |(w, h)| extraction_peak_bytes(w, h, opt));
             let ticket = gate.acquire(need);

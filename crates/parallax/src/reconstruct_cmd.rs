@@ -187,7 +187,7 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
     let db = Database::open(&db_path)?;
     let listed: Vec<String> = parallax_io::list_images(&a.image_dir)?
         .iter()
-        .map(|p| p.file_name().unwrap().to_string_lossy().to_string())
+        .map(|p| parallax_io::image_name(&a.image_dir, p))
         .collect();
     let stored = db.images()?;
     // By name, not by id: ids follow the (parallel) order of extraction.

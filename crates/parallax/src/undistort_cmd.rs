@@ -190,6 +190,10 @@ fn undistort_model(
 /// the model's image names stay valid), into an existing folder.
 fn write_image(path: &Path, img: &parallax_io::RgbImage, quality: u8) -> Result<()> {
     let bytes = img.encode_for(path, quality)?;
+    // Images from subfolders keep their folders.
+    if let Some(dir) = path.parent() {
+        std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    }
     parallax_io::write_atomic(path, &bytes)
         .with_context(|| format!("cannot write {}", path.display()))
 }

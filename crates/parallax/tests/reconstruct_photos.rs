@@ -553,6 +553,59 @@ fn distorted_photos_without_intrinsics_find_the_distortion() {
     assert!(mean < 0.0065, "mean centre error {mean} m");
 }
 
+/// Photos in subfolders are found and named by their relative paths (COLMAP's
+/// convention); an output folder inside the image folder is not read as photos on
+/// a rerun, and `undistort` keeps the subfolders.
+#[test]
+fn photos_in_subfolders() {
+    let set = shared().join("strecha-quarter/Herz-Jesus-P8/images");
+    let tmp = tempfile::tempdir().unwrap();
+    let images = tmp.path().join("images");
+    for (sub, names) in [
+        ("a", ["0001.jpg", "0003.jpg"]),
+        ("b/c", ["0005.jpg", "0007.jpg"]),
+    ] {
+        std::fs::create_dir_all(images.join(sub)).unwrap();
+        for n in names {
+            std::fs::copy(set.join(n), images.join(sub).join(n)).unwrap();
+        }
+    }
+    let out = images.join("out");
+    for _ in 0..2 {
+        let (ok, stdout, err) = reconstruct(&images, &out, &[]);
+        assert!(ok, "{err}");
+        assert!(stdout.contains("4 of 4 images registered"), "{stdout}");
+        assert!(!err.contains("skipped"), "{err}");
+    }
+    let mut names: Vec<String> = common::model_images(&out.join("sparse/0"))
+        .into_iter()
+        .map(|m| m.name)
+        .collect();
+    names.sort();
+    assert_eq!(
+        names,
+        ["a/0001.jpg", "a/0003.jpg", "b/c/0005.jpg", "b/c/0007.jpg"]
+    );
+    let und = images.join("undistorted");
+    let o = Command::new(env!("CARGO_BIN_EXE_parallax"))
+        .arg("undistort")
+        .arg(&out)
+        .arg("-o")
+        .arg(&und)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    for n in &names {
+        assert!(und.join("images").join(n).is_file(), "{n}");
+    }
+    // Neither output folder is taken for more photos.
+    let (ok, stdout, err) = reconstruct(&images, &out, &[]);
+    assert!(
+        ok && stdout.contains("4 of 4 images registered"),
+        "{stdout}{err}"
+    );
+}
+
 /// Four photos along the arc (every third of fountain-P11 at quarter resolution),
 /// no intrinsics. The pair with the most inliers is a dead end: from 0001 and 0004,
 /// 0007 sees too few points. A later initial pair registers all four, and the
