@@ -105,6 +105,41 @@ pub fn features(a: FeaturesArgs) -> Result<()> {
     Ok(())
 }
 
+/// The warning for files of an image folder that are not read: the first ten
+/// names, and what to do with photos in formats Parallax does not decode.
+fn skipped_files_warning(others: &[String]) -> String {
+    const SHOWN: usize = 10;
+    let mut w = format!(
+        "warning: skipped {} file(s) that are not images (by extension): {}",
+        others.len(),
+        others[..others.len().min(SHOWN)].join(", ")
+    );
+    if others.len() > SHOWN {
+        w += &format!(" and {} more", others.len() - SHOWN);
+    }
+    let unread = others.iter().any(|n| {
+        let ext = n.rsplit('.').next().unwrap_or("").to_ascii_lowercase();
+        matches!(
+            ext.as_str(),
+            "heic"
+                | "heif"
+                | "avif"
+                | "dng"
+                | "cr2"
+                | "cr3"
+                | "nef"
+                | "arw"
+                | "orf"
+                | "rw2"
+                | "raf"
+        )
+    });
+    if unread {
+        w += " (HEIC/AVIF and camera raw files are not decoded: convert them to JPEG, PNG or TIFF)";
+    }
+    w
+}
+
 /// Extracts the features of every image of `image_dir` not yet in the database.
 pub fn extract_all(
     image_dir: &std::path::Path,
@@ -121,11 +156,7 @@ pub fn extract_all(
         .map(|p| parallax_io::image_name(image_dir, p))
         .collect();
     if !others.is_empty() {
-        eprintln!(
-            "warning: skipped {} file(s) that are not images (by extension): {}",
-            others.len(),
-            others.join(", ")
-        );
+        eprintln!("{}", skipped_files_warning(&others));
     }
     if images.is_empty() {
         bail!(
@@ -556,6 +587,24 @@ fn verify_pairs(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Long lists are cut after ten names, and photos in formats that are not
+    /// decoded get a hint.
+    #[test]
+    fn skipped_files_are_summarised() {
+        let many: Vec<String> = (0..14).map(|i| format!("{i}.xmp")).collect();
+        let w = skipped_files_warning(&many);
+        assert!(
+            w.contains("skipped 14 file(s)") && w.contains("9.xmp and 4 more"),
+            "{w}"
+        );
+        assert!(!w.contains("convert"), "{w}");
+        let w = skipped_files_warning(&["a/IMG_1.HEIC".to_string(), "notes.txt".to_string()]);
+        assert!(
+            w.contains("a/IMG_1.HEIC, notes.txt") && w.contains("convert them"),
+            "{w}"
+        );
+    }
 
     #[test]
     fn pair_specs() {
