@@ -64,19 +64,30 @@ pub struct ImageFolder {
 /// `parallax undistort` or COLMAP placed inside the image folder), whose images
 /// are copies.
 pub fn scan_image_folder(dir: &Path) -> std::io::Result<ImageFolder> {
-    fn walk(d: &Path, top: bool, out: &mut ImageFolder) -> std::io::Result<()> {
+    fn walk(
+        d: &Path,
+        top: bool,
+        seen: &mut std::collections::HashSet<PathBuf>,
+        out: &mut ImageFolder,
+    ) -> std::io::Result<()> {
         if !top && (d.join("database.db").is_file() || d.join("sparse").is_dir()) {
             return Ok(());
         }
-        for e in std::fs::read_dir(d)? {
-            let p = e?.path();
+        let named =
+            |e: std::io::Error| std::io::Error::new(e.kind(), format!("{}: {e}", d.display()));
+        // Linked folders are followed once: a link back up would loop.
+        if !seen.insert(std::fs::canonicalize(d).map_err(named)?) {
+            return Ok(());
+        }
+        for e in std::fs::read_dir(d).map_err(named)? {
+            let p = e.map_err(named)?.path();
             if p.file_name()
                 .is_some_and(|n| n.to_string_lossy().starts_with('.'))
             {
                 continue;
             }
             if p.is_dir() {
-                walk(&p, false, out)?;
+                walk(&p, false, seen, out)?;
             } else if p.is_file() {
                 if is_image_path(&p) {
                     out.images.push(p);
@@ -88,7 +99,7 @@ pub fn scan_image_folder(dir: &Path) -> std::io::Result<ImageFolder> {
         Ok(())
     }
     let mut f = ImageFolder::default();
-    walk(dir, true, &mut f)?;
+    walk(dir, true, &mut Default::default(), &mut f)?;
     f.images.sort_by_cached_key(|p| image_name(dir, p));
     f.others.sort_by_cached_key(|p| image_name(dir, p));
     Ok(f)
@@ -364,6 +375,9 @@ mod tests {
         ] {
             std::fs::write(d.join(f), b"x").unwrap();
         }
+        // A link back up to the folder itself is not walked again.
+        #[cfg(unix)]
+        std::os::unix::fs::symlink(d, d.join("a/loop")).unwrap();
         let f = scan_image_folder(d).unwrap();
         let names: Vec<String> = f.images.iter().map(|p| image_name(d, p)).collect();
         assert_eq!(names, ["2.jpg", "a/deeper/3.tif", "b/1.png"]);
