@@ -9,7 +9,10 @@ the left-out image is resected (PnP + refinement, intrinsics held) against the
 adjusted points, and its residuals are kept (clipped at 4 px). Intrinsics that fit
 something of the training images' own (not of the lens) do not carry over to a new
 image; a real lens pattern does. Prints the held-out RMSE per model and the
-parameters of the fit with every image.
+parameters of the fit with every image, then each model against the first: the
+mean per-image difference of held-out mean squared error (% of the first's), its
+standard error over the images, and their ratio t (negative: the model predicts
+new images better).
 
 Usage: bench/.venv/bin/python bench/camera_model_cv.py MODEL_DIR [MODEL ...]
 """
@@ -70,8 +73,10 @@ def main():
     d = sys.argv[1]
     models = sys.argv[2:] or ['SIMPLE_PINHOLE', 'PINHOLE', 'SIMPLE_RADIAL', 'RADIAL', 'OPENCV']
     cams, pts, ims = load(d)
+    per = {}
     for model in models:
         sse, n, full = 0.0, 0, None
+        per[model] = {}
         for skip in list(ims) + [None]:
             with tempfile.TemporaryDirectory() as t:
                 write(t, cams, pts, ims, model, skip)
@@ -100,7 +105,17 @@ def main():
             e2 = ((uv - p2) ** 2).sum(1)
             e2 = np.minimum(e2, 16.0)
             sse += e2.sum(); n += len(e2)
+            per[model][skip] = (e2.sum(), len(e2))
         c = list(full.cameras.values())[0]
         print(f"{d} {model:15s} cv_rmse {np.sqrt(sse / n):.5f} n {n} params {np.round(c.params, 4).tolist()}", flush=True)
 
-main()
+    return per
+
+per = main()
+ms = list(per)
+base = ms[0]
+for m in ms[1:]:
+    common = [i for i in per[base] if i in per[m]]
+    d = np.array([(per[m][i][0] - per[base][i][0]) / per[base][i][1] for i in common])
+    tot = sum(per[base][i][0] for i in common) / sum(per[base][i][1] for i in common)
+    print(f"{m} vs {base}: mean per-image diff {d.mean()/tot*100:+.3f} % of MSE, SE {d.std(ddof=1)/np.sqrt(len(d))/tot*100:.3f} %, t {d.mean()/(d.std(ddof=1)/np.sqrt(len(d))):+.2f}")

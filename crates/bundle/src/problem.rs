@@ -121,9 +121,10 @@ pub struct ParameterPrior {
     pub sigma: f64,
     /// The prior's shape, applied to the squared whitened residual as an
     /// observation's loss is: `Loss::Trivial` for a Gaussian; `Loss::Cauchy(a)` for a
-    /// heavy-tailed prior with the Gaussian's curvature at the mean, whose pull stays
-    /// below `a / sigma` however far the data move the parameter (a Cauchy density
-    /// of scale `a * sigma`, up to a factor on its log).
+    /// heavy-tailed prior with the Gaussian's curvature at the mean, whose pull is
+    /// at most `a / (2 sigma)` however far the data move the parameter (reached at
+    /// `a` standard deviations; a Cauchy density of scale `a * sigma`, up to a
+    /// factor on its log).
     pub loss: Loss,
 }
 
