@@ -32,11 +32,13 @@ import argparse, glob, json, os, subprocess, sys, tempfile
 import cv2
 import numpy as np
 
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from small_sets import colmap_row  # noqa: E402
+
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 BIN = os.path.join(ROOT, "target", "release", "parallax")
 DATA = os.path.join(ROOT, "..", "shared", "data")
 EVAL = os.path.join(ROOT, "..", "shared", "tools", "eval_sfm.py")
-VS_COLMAP = os.path.join(ROOT, "bench", "reconstruct_vs_colmap.py")
 
 QF, QH = "strecha-quarter/fountain-P11", "strecha-quarter/Herz-Jesus-P8"
 # name, set, ("crop", x0, y0, w, h) | ("radial", k1, k2) | ("fisheye",)
@@ -134,10 +136,7 @@ def parallax(binary, d, out, threads):
 
 
 def colmap(d, threads):
-    out = subprocess.run([sys.executable, VS_COLMAP, d, "--uncalibrated", "--threads", str(threads)],
-                         check=True, capture_output=True, text=True).stdout
-    row = next(l for l in out.splitlines() if l.startswith("| COLMAP"))
-    c = [x.strip() for x in row.strip("|").split("|")]
+    c = colmap_row(d, threads)
     return c[5], float(c[6]), float(c[7]), float(c[9]), float(c[10])
 
 

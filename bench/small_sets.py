@@ -63,11 +63,18 @@ def parallax(d, out, threads, known):
             mean("principal_point_error_px"), float("nan") if sigma is None else 100 * sigma)
 
 
-def colmap(d, threads):
+def colmap_row(d, threads):
+    """COLMAP without intrinsics on the set laid out in `d` (bench/reconstruct_vs_colmap.py):
+    its table row's cells, `COLMAP`, total / features / matching / mapping s, registered,
+    centre mm, rotation deg, reprojection px, focal %, principal point px."""
     out = subprocess.run([sys.executable, VS_COLMAP, d, "--uncalibrated", "--threads", str(threads)],
                          check=True, capture_output=True, text=True).stdout
     row = next(l for l in out.splitlines() if l.startswith("| COLMAP"))
-    c = [x.strip() for x in row.strip("|").split("|")]
+    return [x.strip() for x in row.strip("|").split("|")]
+
+
+def colmap(d, threads):
+    c = colmap_row(d, threads)
     return c[5], float(c[6]), float(c[9]), float(c[10])
 
 
