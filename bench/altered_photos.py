@@ -16,7 +16,7 @@ set's K with the distortion below:
 
   radial k1[,k2]: x_d = x_u (1 + k1 r^2 + k2 r^4) in normalised coordinates
   fisheye:        r_d = atan(r_u) (equidistant, the OPENCV_FISHEYE model with k = 0)
-  resize s:       odd-numbered photos resized by s (INTER_AREA) to round(s w) x round(s h),
+  resize s [all]: odd-numbered (or all) photos resized by s (INTER_AREA) to round(s w) x round(s h),
                   their K scaled per axis (c' = (c + 0.5) s' - 0.5), so that a size
                   whose rounding changes the aspect ratio gives fy/fx != 1
 
@@ -54,6 +54,7 @@ VARIANTS = [
     ("qf-resize-0.8", QF, ("resize", 0.8)),
     ("qh-resize-0.8", QH, ("resize", 0.8)),
     ("qh-resize-0.75", QH, ("resize", 0.75)),
+    ("qf-half", QF, ("resize", 0.5, "all")),
 ]
 FULL = [
     ("f-crop", "strecha/fountain-P11", ("crop", 0, 0, 2304, 1536)),
@@ -82,7 +83,7 @@ def make(src, dst, how):
             size = f"{cw} {ch}"
         elif how[0] == "resize":
             out, Kn, size = im, K.copy(), f"{w} {h}"
-            if int(os.path.splitext(name)[0]) % 2 == 1:
+            if len(how) > 2 or int(os.path.splitext(name)[0]) % 2 == 1:
                 nw, nh = round(w * how[1]), round(h * how[1])
                 out = cv2.resize(im, (nw, nh), interpolation=cv2.INTER_AREA)
                 sx, sy = nw / w, nh / h
@@ -112,7 +113,7 @@ def make(src, dst, how):
         lines[last] = size
         cv2.imwrite(os.path.join(dst, "images", os.path.splitext(name)[0] + ".png"), out)
         open(os.path.join(dst, "gt", os.path.splitext(name)[0] + ".png.camera"), "w").write("\n".join(lines))
-    if how[0] == "resize":  # the offset of the photos kept at their size
+    if how[0] == "resize" and len(how) == 2:  # the offset of the photos kept at their size
         Kn, out = K, im
     np.savetxt(os.path.join(dst, "K.txt"), Kn, fmt="%.6f")
     oh, ow = out.shape[:2]
