@@ -692,22 +692,21 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
             a.output.join("summary.json").display()
         ),
     }
-    for (c, cam) in summary["models"][0]["cameras"]
-        .as_array()
-        .into_iter()
-        .flatten()
-        .enumerate()
-    {
-        if cam["focal_determined"] == json!(false) {
-            let how = cam["focal_relative_uncertainty"]
-                .as_f64()
-                .map_or("any focal fits them".to_string(), |u| {
-                    format!("formal uncertainty {:.1} %", 100.0 * u)
-                });
+    if let (Some(m), Some(sigmas)) = (primary, focal_sigmas.first()) {
+        for (c, (cam, sigma)) in m.cameras.iter().zip(sigmas).enumerate() {
+            let Some(sigma) = *sigma else { continue };
+            if sigma <= MAX_FOCAL_UNCERTAINTY {
+                continue;
+            }
+            let how = if sigma.is_finite() {
+                format!("formal uncertainty {:.1} %", 100.0 * sigma)
+            } else {
+                "any focal fits them".to_string()
+            };
             eprintln!(
                 "warning: the focal length of camera {} ({:.1} px) is not determined by these views ({how}) and may be far off; give the intrinsics with --camera if they are known",
                 c + 1,
-                cam["params"][0].as_f64().unwrap_or(f64::NAN)
+                cam.params()[0]
             );
         }
     }

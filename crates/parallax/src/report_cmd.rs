@@ -31,7 +31,6 @@ pub fn run(a: ReportArgs) -> Result<()> {
 /// Points beyond this many are subsampled in the viewer (the report stays mailable).
 const MAX_VIEWER_POINTS: usize = 120_000;
 
-/// `to` relative to the folder `from` when both resolve, else `to` as it is.
 /// The primary model's noise model in a line: the shape exponent, and the relative
 /// noise of the finest and coarsest keypoints.
 fn keypoint_noise_line(n: &Value) -> Option<String> {
@@ -73,6 +72,7 @@ fn focal_line(model: &Value) -> Option<String> {
     (!parts.is_empty()).then(|| parts.join("; "))
 }
 
+/// `to` relative to the folder `from` when both resolve, else `to` as it is.
 fn relative_path(from: &Path, to: &Path) -> PathBuf {
     let (Ok(from), Ok(to)) = (from.canonicalize(), to.canonicalize()) else {
         return to.to_path_buf();

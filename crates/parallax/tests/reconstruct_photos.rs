@@ -55,9 +55,17 @@ fn gt_centre(set: &Path, name: &str) -> Vector3<f64> {
 /// Camera-centre errors (metres) of a model against a Strecha set's ground truth,
 /// after a similarity alignment.
 fn centre_errors(model: &Path, set: &Path) -> Vec<f64> {
+    centre_errors_named(model, set, |n| n.to_string())
+}
+
+/// [`centre_errors`] where the model's image `n` is the set's `truth_name(n)`.
+fn centre_errors_named(model: &Path, set: &Path, truth_name: impl Fn(&str) -> String) -> Vec<f64> {
     let c = centres(model);
     let est: Vec<Vector3<f64>> = c.iter().map(|x| x.1).collect();
-    let gt: Vec<Vector3<f64>> = c.iter().map(|x| gt_centre(set, &x.0)).collect();
+    let gt: Vec<Vector3<f64>> = c
+        .iter()
+        .map(|x| gt_centre(set, &truth_name(&x.0)))
+        .collect();
     common::aligned_centre_errors(&est, &gt)
 }
 
@@ -433,13 +441,9 @@ fn altered_photos(
 /// Mean camera-centre error (metres) of a model of `altered_photos` copies against
 /// the originals' ground truth.
 fn mean_centre_error_of_copies(model: &Path, set: &Path) -> f64 {
-    let c = centres(model);
-    let est: Vec<Vector3<f64>> = c.iter().map(|x| x.1).collect();
-    let gt: Vec<Vector3<f64>> = c
-        .iter()
-        .map(|x| gt_centre(set, &x.0.replace(".png", ".jpg")))
-        .collect();
-    common::mean(&common::aligned_centre_errors(&est, &gt))
+    common::mean(&centre_errors_named(model, set, |n| {
+        n.replace(".png", ".jpg")
+    }))
 }
 
 /// The first model's first camera in `summary.json`: its model name and parameters.
@@ -624,13 +628,7 @@ fn four_photos_without_intrinsics() {
     assert!(ok, "{err}");
     assert!(stdout.contains("4 of 4 images registered"), "{stdout}");
     let k = common::strecha_k(&set);
-    let p = summary(&out)["models"][0]["cameras"][0]["params"].clone();
-    let p: Vec<f64> = p
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|v| v.as_f64().unwrap())
-        .collect();
+    let (_, p) = first_camera(&out);
     let f_true = 0.5 * (k[0] + k[4]);
     let pp_err = ((p[1] - k[2] - 0.5).powi(2) + (p[2] - k[5] - 0.5).powi(2)).sqrt();
     let mean = mean_centre_error(&out.join("sparse/0"), &set);

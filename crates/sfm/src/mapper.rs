@@ -1714,10 +1714,9 @@ fn mapping(
     let mut reasons: Vec<Option<String>> = vec![None; n];
     let mut models = Vec::new();
     let mut cams = cameras.to_vec();
-    // Initial pairs tried for the model being built, and its largest trial so far
-    // (registered images, cameras, model).
+    // Initial pairs tried for the model being built, and its largest trial so far.
     let mut tried: Vec<(usize, usize)> = Vec::new();
-    let mut best_trial: Option<(Vec<usize>, Vec<Camera>, Reconstruction)> = None;
+    let mut best_trial: Option<Reconstruction> = None;
     loop {
         let mut failed: Vec<Option<usize>> = vec![None; n];
         let mut st = State::new(images, tracks, opt, cams.clone(), feature_track.clone());
@@ -1780,9 +1779,9 @@ fn mapping(
             let Some((_, init)) = best else {
                 // No pair left to try: the largest trial, if any, is the model.
                 match best_trial.take() {
-                    Some((order, c, rec)) => {
-                        accept(&order, &mut used, &mut reasons);
-                        cams = c;
+                    Some(rec) => {
+                        accept(&rec.order, &mut used, &mut reasons);
+                        cams = rec.cameras.clone();
                         models.push(rec);
                         tried.clear();
                         continue;
@@ -1847,27 +1846,25 @@ fn mapping(
         }
         // Final global adjustment with track completion and re-triangulation.
         st.finish();
-        let order = st.order.clone();
-        let trial = (order.clone(), st.cameras.clone(), st.into_reconstruction());
+        let trial = st.into_reconstruction();
         let best = match best_trial.take() {
-            Some(b) if b.0.len() >= trial.0.len() => b,
+            Some(b) if b.num_registered() >= trial.num_registered() => b,
             _ => trial,
         };
         if let Some(pair) = init_pair {
             let placeable = placeable_images(pairs, &used, opt.abs_pose_min_inliers, pair.0);
             let wanted = ((0.8 * placeable as f64).ceil() as usize).min(10);
-            if best.0.len() < wanted && tried.len() + 1 < opt.init_trials {
+            if best.num_registered() < wanted && tried.len() + 1 < opt.init_trials {
                 tried.push(pair);
                 best_trial = Some(best);
                 continue;
             }
         }
         tried.clear();
-        let (order, c, rec) = best;
-        accept(&order, &mut used, &mut reasons);
-        if order.len() >= opt.min_model_size {
-            cams = c;
-            models.push(rec);
+        accept(&best.order, &mut used, &mut reasons);
+        if best.num_registered() >= opt.min_model_size {
+            cams = best.cameras.clone();
+            models.push(best);
         } else {
             break;
         }
