@@ -516,34 +516,54 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
     let mut model_selection = Vec::new();
     if known.is_none() && a.camera_model.0.is_none() {
         for (k, m) in mapped.models.iter_mut().enumerate() {
-            let (fits, chosen) = parallax_sfm::select_camera_model(
+            let sel = parallax_sfm::select_camera_model(
                 m,
                 &images,
                 &parallax_sfm::AUTO_CANDIDATES,
                 &mopt,
             );
+            let used: Vec<usize> = (0..sel.cameras.len())
+                .filter(|&c| sel.cameras[c].observations > 0)
+                .collect();
+            let names: Vec<&str> = used.iter().map(|&c| sel.chosen(c).model.name()).collect();
+            let uniform = names.windows(2).all(|w| w[0] == w[1]);
             if k == 0 {
-                if let Some(c) = fits.get(chosen) {
+                let among = (sel.fits.iter().map(|f| f.model.name()))
+                    .collect::<Vec<_>>()
+                    .join(", ");
+                for &c in &used {
+                    let s = &sel.cameras[c];
+                    let chosen = sel.chosen(c);
+                    let whose = if used.len() > 1 {
+                        format!(" for camera {} ({} observations)", c + 1, s.observations)
+                    } else {
+                        String::new()
+                    };
                     println!(
-                        "camera model: {} chosen by BIC among {} (inlier RMSE {:.4} px)",
-                        c.model.name(),
-                        fits.iter()
-                            .map(|f| f.model.name())
-                            .collect::<Vec<_>>()
-                            .join(", "),
-                        c.inlier_rmse_px
+                        "camera model{whose}: {} chosen by BIC among {among} (inlier RMSE {:.4} px)",
+                        chosen.model.name(),
+                        chosen.inlier_rmse_px
                     );
-                    for f in &fits {
+                    for f in &s.fits {
                         if let Some(why) = &f.excluded {
-                            println!("camera model: {} not chosen: {why}", f.model.name());
+                            println!("camera model{whose}: {} not chosen: {why}", f.model.name());
                         }
                     }
                 }
             }
+            let fits_json = |fits: &[parallax_sfm::CameraModelFit]| {
+                fits.iter().map(|f| json!({"camera_model": f.model.name(), "parameters": f.parameters, "rmse_px": f.rmse_px, "inlier_rmse_px": f.inlier_rmse_px, "bic": f.bic, "excluded": f.excluded})).collect::<Vec<_>>()
+            };
             model_selection.push(json!({
                 "model": format!("sparse/{k}"),
-                "chosen": fits.get(chosen).map(|f| f.model.name()),
-                "fits": fits.iter().map(|f| json!({"camera_model": f.model.name(), "parameters": f.parameters, "rmse_px": f.rmse_px, "inlier_rmse_px": f.inlier_rmse_px, "bic": f.bic, "excluded": f.excluded})).collect::<Vec<_>>(),
+                "chosen": if uniform { names.first().copied() } else { Some("mixed") },
+                "fits": fits_json(&sel.fits),
+                "cameras": used.iter().map(|&c| json!({
+                    "camera": c + 1,
+                    "observations": sel.cameras[c].observations,
+                    "chosen": sel.chosen(c).model.name(),
+                    "fits": fits_json(&sel.cameras[c].fits),
+                })).collect::<Vec<_>>(),
             }));
         }
     }

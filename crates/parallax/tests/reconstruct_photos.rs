@@ -420,6 +420,58 @@ fn fountain_quarter_without_intrinsics_self_calibrates() {
     assert!(mean < 0.0035, "mean centre error {mean} m");
 }
 
+/// Herz-Jesus-P8 at quarter resolution without intrinsics: the candidate camera
+/// models are fitted under one noise model, so a model that contains another fits
+/// at least as well (measured: 0.007 % better or more; when each fit weighted the
+/// observations by its own noise estimate, SIMPLE_RADIAL came out 0.55 % worse than
+/// SIMPLE_PINHOLE here, and 4.2 % on four full-size photos of the set). No
+/// distortion or second focal earns its place in these undistorted photos.
+#[test]
+fn herz_quarter_without_intrinsics_compares_nested_camera_models() {
+    let set = shared().join("strecha-quarter/Herz-Jesus-P8");
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("out");
+    let (ok, stdout, err) = reconstruct(&set.join("images"), &out, &[]);
+    assert!(ok, "{err}");
+    assert!(stdout.contains("8 of 8 images registered"), "{stdout}");
+    let s = summary(&out);
+    let sel = &s["camera_model"]["selection"][0];
+    let rmse = |m: &str| {
+        sel["fits"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|f| f["camera_model"] == m)
+            .unwrap()["inlier_rmse_px"]
+            .as_f64()
+            .unwrap()
+    };
+    // (richer, simpler it contains)
+    for (rich, simple) in [
+        ("PINHOLE", "SIMPLE_PINHOLE"),
+        ("SIMPLE_RADIAL", "SIMPLE_PINHOLE"),
+        ("RADIAL", "SIMPLE_RADIAL"),
+        ("OPENCV", "RADIAL"),
+        ("OPENCV", "PINHOLE"),
+    ] {
+        let gain = 1.0 - rmse(rich) / rmse(simple);
+        eprintln!(
+            "Herz-Jesus quarter: {rich} over {simple}: {:.3} %",
+            100.0 * gain
+        );
+        assert!(gain > -0.001, "{rich} fits worse than {simple}: {sel}");
+    }
+    assert_eq!(sel["chosen"], "SIMPLE_PINHOLE", "{sel}");
+    assert_eq!(sel["cameras"][0]["chosen"], "SIMPLE_PINHOLE", "{sel}");
+    let mean = mean_centre_error(&out.join("sparse/0"), &set);
+    eprintln!(
+        "Herz-Jesus quarter without K: mean centre error {:.2} mm",
+        mean * 1e3
+    );
+    // Measured 3.62 mm.
+    assert!(mean < 0.0045, "mean centre error {mean} m");
+}
+
 /// Writes `alter(photo)` of every photo of `set` as `NNNN.png` into `dir/images`.
 fn altered_photos(
     set: &Path,

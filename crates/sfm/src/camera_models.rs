@@ -1,11 +1,15 @@
 //! Choosing the camera model: the simplest model that explains the data. Each
 //! candidate (SIMPLE_PINHOLE … OPENCV) is fitted by a full bundle adjustment of the
-//! finished model, and the Bayesian information criterion
-//! `N ln(SSE / N) + k ln N` (N residuals, k intrinsic parameters; Schwarz 1978)
-//! weighs the fit against the number of parameters; a model must also lower the
-//! inlier RMSE by [`MIN_RMSE_GAIN`] over every simpler one.
+//! finished model, all under one noise model, and the Bayesian information
+//! criterion `N ln(SSE / N) + k ln N` (N residuals, k intrinsic parameters;
+//! Schwarz 1978) weighs the fit against the number of parameters; a model must also
+//! lower the inlier RMSE by [`MIN_RMSE_GAIN`] over every simpler one. With several
+//! cameras, each is judged on its own photos.
 
-use crate::mapper::{adjust_model, median_in_place, MapperImage, MapperOptions, Reconstruction};
+use crate::mapper::{
+    adjust_model, median_in_place, Adjustment, MapperImage, MapperOptions, NoiseModel,
+    Reconstruction,
+};
 use parallax_bundle::{solve, BundleOptions, Loss, ParameterPrior};
 use parallax_geometry::{Camera, CameraModel};
 
@@ -53,6 +57,9 @@ pub const MAX_ASPECT_SIGMA: f64 = 0.01;
 /// RADIAL was chosen by the BIC for a 0.09 % gain, centre error 3.96 mm against
 /// 3.44 mm with SIMPLE_PINHOLE; on fountain-P11 PINHOLE for a 0.02 % gain with fy
 /// 0.4 % short; tangential distortion for a 0.05 % gain moved the principal point 11 px.
+/// With the fits under one noise model, such gains on undistorted photos reach
+/// 0.42 % on the shared sets (BENCHMARKS.md), as much as a real second radial term
+/// gains (k2 = 0.05 on k1 = -0.25): a lower threshold would not separate them.
 pub const MIN_RMSE_GAIN: f64 = 0.01;
 
 /// `cam` converted to `model`: focal(s), principal point and the radial and
@@ -141,6 +148,7 @@ fn adjust_finished(
     rec: &mut Reconstruction,
     images: &[MapperImage],
     opt: &MapperOptions,
+    noise: Option<&NoiseModel>,
 ) -> parallax_bundle::BundleProblem {
     adjust_model(
         images,
@@ -149,37 +157,88 @@ fn adjust_finished(
         &rec.order,
         rec.points.iter_mut(),
         opt,
-        &crate::mapper::Adjustment::finished(50),
+        &Adjustment {
+            noise,
+            ..Adjustment::finished(50)
+        },
     )
 }
 
-/// Bundle-adjusts a finished model (intrinsics refined as `opt` says); returns the
-/// squared residual and the adjustment's weight of each observation (in the model's
-/// point and observation order, which adjustment keeps).
+/// Bundle-adjusts a finished model (intrinsics refined as `opt` says); returns, per
+/// observation (in the model's point and observation order, which adjustment keeps),
+/// its squared residual, the adjustment's weight and its camera.
 fn adjust(
     rec: &mut Reconstruction,
     images: &[MapperImage],
     opt: &MapperOptions,
-) -> (Vec<f64>, Vec<f64>) {
-    let problem = adjust_finished(rec, images, opt);
-    problem
-        .observations
-        .iter()
-        .map(|o| {
-            let cam = &problem.cameras[problem.image_camera[o.image]];
-            let xc = problem.poses[o.image].transform_point(&problem.points[o.point]);
-            let r2 = cam
-                .project(&xc)
-                .map_or(1e6, |p| (p - o.pixel).norm_squared().min(1e6));
-            (r2, o.weight * o.weight)
-        })
-        .unzip()
+    noise: Option<&NoiseModel>,
+) -> Residuals {
+    let problem = adjust_finished(rec, images, opt, noise);
+    let mut out = Residuals::default();
+    for o in &problem.observations {
+        let c = problem.image_camera[o.image];
+        let xc = problem.poses[o.image].transform_point(&problem.points[o.point]);
+        let r2 = problem.cameras[c]
+            .project(&xc)
+            .map_or(1e6, |p| (p - o.pixel).norm_squared().min(1e6));
+        out.squared.push(r2);
+        out.weight.push(o.weight * o.weight);
+        out.camera.push(c);
+    }
+    out
 }
 
-/// Fits every candidate model to `rec` and keeps the one with the lowest BIC among
-/// those the data determine and that gain [`MIN_RMSE_GAIN`] over every simpler one;
-/// returns all fits (in candidate order) and the index of
-/// the chosen one.
+/// Per-observation results of one adjustment.
+#[derive(Default)]
+struct Residuals {
+    squared: Vec<f64>,
+    weight: Vec<f64>,
+    camera: Vec<usize>,
+}
+
+/// The outcome of [`select_camera_model`].
+#[derive(Clone, Debug)]
+pub struct CameraModelSelection {
+    /// Each candidate fitted to every camera at once, judged over all observations
+    /// (candidate order).
+    pub fits: Vec<CameraModelFit>,
+    /// Per camera (the model's camera order): each candidate judged over that
+    /// camera's own observations, and the one chosen for it.
+    pub cameras: Vec<CameraSelection>,
+}
+
+/// One camera's choice: the candidates judged over its observations.
+#[derive(Clone, Debug)]
+pub struct CameraSelection {
+    pub fits: Vec<CameraModelFit>,
+    pub chosen: usize,
+    /// Observations of the camera in the model (none: the model does not use it,
+    /// and it takes the model chosen for all).
+    pub observations: usize,
+}
+
+impl CameraModelSelection {
+    /// The fit chosen for camera `c`.
+    pub fn chosen(&self, c: usize) -> &CameraModelFit {
+        let s = &self.cameras[c];
+        &s.fits[s.chosen]
+    }
+}
+
+/// The most cameras in use for which [`select_camera_model`] judges each camera
+/// apart (a refit per camera and candidate); beyond that, one model for all.
+pub const MAX_CAMERAS_JUDGED_APART: usize = 4;
+
+/// Fits every candidate model to `rec` and chooses the one with the lowest BIC
+/// among those the data determine and that gain [`MIN_RMSE_GAIN`] over every
+/// simpler one; `rec` becomes the chosen fit.
+///
+/// Where several cameras take part (up to [`MAX_CAMERAS_JUDGED_APART`]), each is
+/// then judged on its own observations: every candidate is refitted for that
+/// camera alone, the others keeping the model chosen for all, so that one lens's
+/// distortion neither earns parameters for a camera whose photos do not need them
+/// nor is diluted by the other cameras' photos. The cameras' choices are then
+/// adjusted together.
 ///
 /// A second focal length must be determined: with SIMPLE_PINHOLE and PINHOLE among
 /// the candidates, the profile of the cost along the aspect ratio `a = fy / fx`
@@ -191,65 +250,164 @@ pub fn select_camera_model(
     images: &[MapperImage],
     candidates: &[CameraModel],
     opt: &MapperOptions,
-) -> (Vec<CameraModelFit>, usize) {
-    let n = 2.0 * rec.num_observations().max(1) as f64;
-    let mut fits = Vec::new();
-    let mut adjusted = Vec::new();
-    let (mut residuals, mut weights) = (Vec::<Vec<f64>>::new(), Vec::new());
+) -> CameraModelSelection {
     let pp = opt.refine_principal_point && rec.order.len() >= opt.principal_point_final_min_images;
+    // One noise model for every fit, so that each fit minimises the same cost of the
+    // same observations and their costs compare (a nested model cannot fit worse).
+    let noise = NoiseModel::of(rec, images, opt);
+    let mut adjusted = Vec::new();
+    let mut residuals = Vec::new();
     for &model in candidates {
         let mut r = rec.clone();
         r.cameras = r.cameras.iter().map(|c| convert_camera(c, model)).collect();
-        let params: usize = r
-            .cameras
-            .iter()
-            .map(|c| free_intrinsics(c, pp).iter().filter(|&&b| b).count())
-            .sum();
-        let (r2, w2) = adjust(&mut r, images, opt);
-        let sse: f64 = r2.iter().sum();
-        let bic = n * (sse / n).max(1e-300).ln() + params as f64 * n.ln();
-        fits.push(CameraModelFit {
-            model,
-            parameters: params,
-            rmse_px: (sse / (n / 2.0)).sqrt(),
-            inlier_rmse_px: f64::NAN,
-            bic,
-            excluded: None,
-        });
+        residuals.push(adjust(&mut r, images, opt, Some(&noise)));
         adjusted.push(r);
-        residuals.push(r2);
-        if weights.is_empty() {
-            weights = w2;
+    }
+    if residuals.is_empty() {
+        return CameraModelSelection {
+            fits: Vec::new(),
+            cameras: Vec::new(),
+        };
+    }
+    // Every fit is judged under the same weights (the first fit's).
+    let weight = residuals[0].weight.clone();
+    let camera = residuals[0].camera.clone();
+    let bound = opt.max_reproj_error * opt.max_reproj_error;
+    let judge = |fits: &[(&Reconstruction, &Residuals)], cams: &[usize]| {
+        let mine = |o: usize| cams.contains(&camera[o]);
+        // The observations within the bound in every fit, so that the fits compare.
+        let common = |o: usize| fits.iter().all(|(_, r)| r.squared[o] <= bound);
+        let evidence: Vec<Evidence> = fits
+            .iter()
+            .map(|(a, r)| {
+                let (mut sse, mut n, mut inlier, mut total) = (0.0, 0usize, 0.0, 0.0);
+                for o in (0..r.squared.len()).filter(|&o| mine(o)) {
+                    sse += r.squared[o];
+                    n += 2;
+                    if common(o) {
+                        inlier += weight[o] * r.squared[o];
+                        total += weight[o];
+                    }
+                }
+                Evidence {
+                    model: a.cameras[cams[0]].model,
+                    parameters: (cams.iter())
+                        .map(|&c| {
+                            free_intrinsics(&a.cameras[c], pp)
+                                .iter()
+                                .filter(|&&b| b)
+                                .count()
+                        })
+                        .sum(),
+                    sse,
+                    n,
+                    inlier_rmse_px: (inlier / total.max(1e-300)).sqrt(),
+                    aspect_deviation: (cams.iter())
+                        .map(|&c| (a.cameras[c].fy() / a.cameras[c].fx() - 1.0).abs())
+                        .fold(0.0, f64::max),
+                }
+            })
+            .collect();
+        choose(&evidence)
+    };
+    let observations: Vec<usize> = (0..rec.cameras.len())
+        .map(|c| camera.iter().filter(|&&k| k == c).count())
+        .collect();
+    let used: Vec<usize> = (0..rec.cameras.len())
+        .filter(|&c| observations[c] > 0)
+        .collect();
+    let all: Vec<(&Reconstruction, &Residuals)> = adjusted.iter().zip(&residuals).collect();
+    let (fits, uniform) = judge(&all, &used);
+    let apart = used.len() > 1 && used.len() <= MAX_CAMERAS_JUDGED_APART;
+    let mut cameras: Vec<CameraSelection> = (0..rec.cameras.len())
+        .map(|c| {
+            let (fits, _) = judge(&all, &[c]);
+            CameraSelection {
+                fits,
+                chosen: uniform,
+                observations: observations[c],
+            }
+        })
+        .collect();
+    let mut best = adjusted[uniform].clone();
+    if apart {
+        let base = &adjusted[uniform];
+        let mut chosen_cameras = base.cameras.clone();
+        for &c in &used {
+            // Camera `c` refitted as each candidate, the others as chosen for all.
+            // (The fit for all is converged under the same noise model: it stands.)
+            let refits: Vec<Option<(Reconstruction, Residuals)>> = (0..candidates.len())
+                .map(|k| {
+                    (k != uniform).then(|| {
+                        let mut r = base.clone();
+                        r.cameras[c] = convert_camera(&adjusted[k].cameras[c], candidates[k]);
+                        let res = adjust(&mut r, images, opt, Some(&noise));
+                        (r, res)
+                    })
+                })
+                .collect();
+            let fits_c: Vec<(&Reconstruction, &Residuals)> = (refits.iter().enumerate())
+                .map(|(k, f)| match f {
+                    Some((r, res)) => (r, res),
+                    None => (base, &residuals[k]),
+                })
+                .collect();
+            let (fits, chosen) = judge(&fits_c, &[c]);
+            chosen_cameras[c] = fits_c[chosen].0.cameras[c].clone();
+            cameras[c].fits = fits;
+            cameras[c].chosen = chosen;
+        }
+        if cameras.iter().any(|s| s.chosen != uniform) {
+            best.cameras = chosen_cameras;
+            adjust_finished(&mut best, images, opt, Some(&noise));
         }
     }
-    // The inlier RMSE of every fit over the same observations (within the bound in
-    // all fits) under the same weights (the first fit's), so that the fits compare.
-    let bound = opt.max_reproj_error * opt.max_reproj_error;
-    let common: Vec<usize> = (0..weights.len())
-        .filter(|&o| residuals.iter().all(|r| r[o] <= bound))
+    *rec = best;
+    rec.update_point_errors(images);
+    CameraModelSelection { fits, cameras }
+}
+
+/// What one candidate's fit shows over a set of observations.
+struct Evidence {
+    model: CameraModel,
+    parameters: usize,
+    /// Sum of squared residuals (px²) and number of residuals (2 per observation).
+    sse: f64,
+    n: usize,
+    /// See [`CameraModelFit::inlier_rmse_px`].
+    inlier_rmse_px: f64,
+    /// Largest |fy / fx - 1| over the cameras.
+    aspect_deviation: f64,
+}
+
+/// The rule of [`select_camera_model`] over one set of observations: returns the
+/// fits (in candidate order) and the index of the chosen one.
+fn choose(evidence: &[Evidence]) -> (Vec<CameraModelFit>, usize) {
+    let mut fits: Vec<CameraModelFit> = evidence
+        .iter()
+        .map(|e| {
+            let n = e.n.max(1) as f64;
+            CameraModelFit {
+                model: e.model,
+                parameters: e.parameters,
+                rmse_px: (e.sse / (n / 2.0)).sqrt(),
+                inlier_rmse_px: e.inlier_rmse_px,
+                bic: n * (e.sse / n).max(1e-300).ln() + e.parameters as f64 * n.ln(),
+                excluded: None,
+            }
+        })
         .collect();
-    let total: f64 = common.iter().map(|&o| weights[o]).sum();
-    for (f, r) in fits.iter_mut().zip(&residuals) {
-        let sum: f64 = common.iter().map(|&o| weights[o] * r[o]).sum();
-        f.inlier_rmse_px = (sum / total.max(1e-300)).sqrt();
-    }
-    let position = |m: CameraModel| candidates.iter().position(|&c| c == m);
+    let position = |m: CameraModel| evidence.iter().position(|e| e.model == m);
     if let (Some(s1), Some(s2)) = (
         position(CameraModel::SimplePinhole),
         position(CameraModel::Pinhole),
     ) {
-        let sse = |k: usize| residuals[k].iter().sum::<f64>();
-        let (sse1, sse2) = (sse(s1), sse(s2));
-        let sigma2 = sse2 / n;
-        let chi2 = (sse1 - sse2) / sigma2.max(1e-300);
-        let deviation = adjusted[s2]
-            .cameras
-            .iter()
-            .map(|c| (c.fy() / c.fx() - 1.0).abs())
-            .fold(0.0, f64::max);
+        let (e1, e2) = (&evidence[s1], &evidence[s2]);
+        let sigma2 = e2.sse / e2.n.max(1) as f64;
+        let chi2 = (e1.sse - e2.sse) / sigma2.max(1e-300);
         // No evidence for a second focal at all counts as undetermined too.
         let sigma_a = if chi2 > 1.0 {
-            deviation / chi2.sqrt()
+            e2.aspect_deviation / chi2.sqrt()
         } else {
             f64::INFINITY
         };
@@ -290,15 +448,11 @@ pub fn select_camera_model(
             });
         }
     }
-    let Some(k) = (0..fits.len())
+    let chosen = (0..fits.len())
         .filter(|&k| fits[k].excluded.is_none())
         .min_by(|&a, &b| fits[a].bic.total_cmp(&fits[b].bic))
-    else {
-        return (fits, 0);
-    };
-    *rec = adjusted.swap_remove(k);
-    rec.update_point_errors(images);
-    (fits, k)
+        .unwrap_or(0);
+    (fits, chosen)
 }
 
 /// How firmly a finished model's own observations fix each camera's focal length:
@@ -317,7 +471,7 @@ pub fn focal_uncertainty(
     images: &[MapperImage],
     opt: &MapperOptions,
 ) -> Vec<Option<f64>> {
-    let base = adjust_finished(&mut rec.clone(), images, opt);
+    let base = adjust_finished(&mut rec.clone(), images, opt, None);
     let mut s2: Vec<f64> = base
         .observations
         .iter()
@@ -379,16 +533,22 @@ mod tests {
     /// A finished model of a synthetic scene seen through `truth` with 0.3 px noise,
     /// its camera starting as a SIMPLE_RADIAL with k = 0.
     fn model(truth: &Camera, seed: u64) -> (Reconstruction, Vec<MapperImage>) {
+        model_of(std::slice::from_ref(truth), 8, seed)
+    }
+
+    /// As [`model`], with `views` views on a 60° arc, view `i` taken by camera
+    /// `i % truths.len()`, each camera starting from its truth's focal 2 % long.
+    fn model_of(truths: &[Camera], views: usize, seed: u64) -> (Reconstruction, Vec<MapperImage>) {
         let mut rng = synth::rng(seed);
-        let s = synth::multi_view(&mut rng, 8, 400, 0.0, 60.0);
-        let mut images: Vec<MapperImage> = (0..8)
-            .map(|i| MapperImage::new(format!("{i}"), 0))
+        let s = synth::multi_view(&mut rng, views, 400, 0.0, 60.0);
+        let mut images: Vec<MapperImage> = (0..views)
+            .map(|i| MapperImage::new(format!("{i}"), i % truths.len()))
             .collect();
         let mut points = Vec::new();
         for x in &s.points {
             let mut obs = Vec::new();
             for (i, pose) in s.cam_from_world.iter().enumerate() {
-                if let Some(px) = truth.project(&pose.transform_point(x)) {
+                if let Some(px) = truths[i % truths.len()].project(&pose.transform_point(x)) {
                     let n = Vector3::new(synth::gaussian(&mut rng), synth::gaussian(&mut rng), 0.0)
                         * 0.3;
                     obs.push((i as u32, images[i].keypoints.len() as u32));
@@ -401,14 +561,20 @@ mod tests {
                 error: 0.0,
             });
         }
-        let start = convert_camera(truth, CameraModel::SimpleRadial);
-        let mut start = convert_camera(&start, CameraModel::SimplePinhole);
-        start.params_mut()[0] *= 1.02;
+        let cameras = truths
+            .iter()
+            .map(|truth| {
+                let start = convert_camera(truth, CameraModel::SimpleRadial);
+                let mut start = convert_camera(&start, CameraModel::SimplePinhole);
+                start.params_mut()[0] *= 1.02;
+                convert_camera(&start, CameraModel::SimpleRadial)
+            })
+            .collect();
         let rec = Reconstruction {
-            cameras: vec![convert_camera(&start, CameraModel::SimpleRadial)],
+            cameras,
             poses: s.cam_from_world.iter().map(|p| Some(*p)).collect(),
             points,
-            order: (0..8).collect(),
+            order: (0..views).collect(),
         };
         (rec, images)
     }
@@ -436,7 +602,7 @@ mod tests {
         for seed in 0..8 {
             let (mut rec, images) = model(&pinhole, 100 + seed);
             rec.cameras = vec![convert_camera(&rec.cameras[0], CameraModel::SimplePinhole)];
-            adjust(&mut rec, &images, &opt);
+            adjust(&mut rec, &images, &opt, None);
             let err = rec.cameras[0].params()[0] / 554.0 - 1.0;
             let sigma = focal_uncertainty(&rec, &images, &opt)[0].unwrap();
             sq += err * err;
@@ -541,7 +707,7 @@ mod tests {
             start.params_mut()[1] = 320.0;
             start.params_mut()[2] = 240.0;
             rec.cameras = vec![start];
-            adjust(&mut rec, &images, &opt(loss));
+            adjust(&mut rec, &images, &opt(loss), None);
             let p = rec.cameras[0].params();
             ((p[1] - truth[0]).powi(2) + (p[2] - truth[1]).powi(2)).sqrt()
         };
@@ -580,7 +746,8 @@ mod tests {
         )
         .unwrap();
         let (mut rec, images) = model(&decentred, 5);
-        let (fits, k) = select_camera_model(&mut rec, &images, &AUTO_CANDIDATES, &opt);
+        let sel = select_camera_model(&mut rec, &images, &AUTO_CANDIDATES, &opt);
+        let (fits, k) = (&sel.cameras[0].fits, sel.cameras[0].chosen);
         assert_eq!(fits[k].model, CameraModel::OpenCv, "{fits:?}");
         let p = rec.cameras[0].params();
         assert!(
@@ -595,7 +762,8 @@ mod tests {
         let pinhole =
             Camera::new(CameraModel::SimplePinhole, 640, 480, &[554.0, 320.0, 240.0]).unwrap();
         let (mut rec, images) = model(&pinhole, 1);
-        let (fits, k) = select_camera_model(&mut rec, &images, &AUTO_CANDIDATES, &opt);
+        let sel = select_camera_model(&mut rec, &images, &AUTO_CANDIDATES, &opt);
+        let (fits, k) = (&sel.cameras[0].fits, sel.cameras[0].chosen);
         assert_eq!(fits[k].model, CameraModel::SimplePinhole, "{fits:?}");
         let c = &rec.cameras[0];
         assert!((c.mean_focal() / 554.0 - 1.0).abs() < 0.003, "{c:?}");
@@ -609,10 +777,11 @@ mod tests {
         )
         .unwrap();
         let (mut rec, images) = model(&aspect, 4);
-        let (fits, k) = select_camera_model(&mut rec, &images, &AUTO_CANDIDATES, &opt);
+        let sel = select_camera_model(&mut rec, &images, &AUTO_CANDIDATES, &opt);
+        let (fits, k) = (&sel.cameras[0].fits, sel.cameras[0].chosen);
         // The second focal is determined and earns its place; distortion, absent
         // here, gains nothing and is excluded.
-        for f in &fits {
+        for f in fits {
             assert_eq!(
                 f.excluded.is_some(),
                 !matches!(f.model, CameraModel::SimplePinhole | CameraModel::Pinhole),
@@ -634,7 +803,8 @@ mod tests {
         )
         .unwrap();
         let (mut rec, images) = model(&radial, 2);
-        let (fits, k) = select_camera_model(&mut rec, &images, &AUTO_CANDIDATES, &opt);
+        let sel = select_camera_model(&mut rec, &images, &AUTO_CANDIDATES, &opt);
+        let (fits, k) = (&sel.cameras[0].fits, sel.cameras[0].chosen);
         assert!(
             matches!(
                 fits[k].model,
@@ -661,7 +831,8 @@ mod tests {
         )
         .unwrap();
         let (mut rec, images) = model(&faint, 6);
-        let (fits, k) = select_camera_model(&mut rec, &images, &AUTO_CANDIDATES, &opt);
+        let sel = select_camera_model(&mut rec, &images, &AUTO_CANDIDATES, &opt);
+        let (fits, k) = (&sel.cameras[0].fits, sel.cameras[0].chosen);
         let bic_best = (0..fits.len())
             .min_by(|&a, &b| fits[a].bic.total_cmp(&fits[b].bic))
             .unwrap();
@@ -675,6 +846,43 @@ mod tests {
             worst = worst.max((c.image_from_normalized(&ray) - px).norm());
         }
         assert!(worst < 0.15, "{worst} px ({c:?})");
+    }
+
+    /// Two cameras in one model, one with barrel distortion and one without: each
+    /// is judged on its own photos and gets its own model, the distortion found
+    /// where it is.
+    #[test]
+    fn each_camera_gets_the_model_its_photos_need() {
+        let opt = refining();
+        let truths = [
+            Camera::new(
+                CameraModel::SimpleRadial,
+                640,
+                480,
+                &[554.0, 320.0, 240.0, -0.25],
+            )
+            .unwrap(),
+            Camera::new(CameraModel::SimplePinhole, 800, 600, &[700.0, 400.0, 300.0]).unwrap(),
+        ];
+        let (mut rec, images) = model_of(&truths, 12, 7);
+        let sel = select_camera_model(&mut rec, &images, &AUTO_CANDIDATES, &opt);
+        let chosen: Vec<CameraModel> = (0..2).map(|c| sel.chosen(c).model).collect();
+        eprintln!("two cameras: {chosen:?}, {:?}", rec.cameras);
+        assert!(
+            matches!(chosen[0], CameraModel::SimpleRadial | CameraModel::Radial),
+            "{sel:?}"
+        );
+        assert_eq!(chosen[1], CameraModel::SimplePinhole, "{sel:?}");
+        assert_eq!(rec.cameras[0].model, chosen[0]);
+        assert_eq!(rec.cameras[1].model, chosen[1]);
+        let k = convert_camera(&rec.cameras[0], CameraModel::Radial).params()[3];
+        assert!((k + 0.25).abs() < 0.02, "{:?}", rec.cameras[0]);
+        for (c, t) in rec.cameras.iter().zip(&truths) {
+            assert!(
+                (c.mean_focal() / t.mean_focal() - 1.0).abs() < 0.005,
+                "{c:?}"
+            );
+        }
     }
 
     /// Each distortion model is refined from k = 0 to its truth: OPENCV (radial and
@@ -702,7 +910,8 @@ mod tests {
             .unwrap(),
         ] {
             let (mut rec, images) = model(&truth, 3);
-            let (fits, k) = select_camera_model(&mut rec, &images, &[truth.model], &opt);
+            let sel = select_camera_model(&mut rec, &images, &[truth.model], &opt);
+            let (fits, k) = (&sel.cameras[0].fits, sel.cameras[0].chosen);
             let c = &rec.cameras[0];
             // 0.3 px per coordinate: RMSE per observation near 0.3 * sqrt(2).
             assert!(fits[k].rmse_px < 0.5, "{}: {fits:?}", truth.model.name());

@@ -669,6 +669,7 @@ impl<'a> State<'a> {
                 iterations,
                 free_poses: Some(&free),
                 finished: false,
+                noise: None,
             },
         );
     }
@@ -977,6 +978,26 @@ pub(crate) struct Adjustment<'a> {
     /// An adjustment of the finished model (the principal point is freed from
     /// `principal_point_final_min_images` instead of `principal_point_min_images`).
     pub finished: bool,
+    /// The noise model to weight the observations by; `None`: estimated from the
+    /// model as it stands.
+    pub noise: Option<&'a NoiseModel>,
+}
+
+/// The keypoint noise model the adjustment weights observations by: per detection
+/// scale and by keypoint shape ([`estimate_noise`]).
+#[derive(Clone, Debug)]
+pub(crate) struct NoiseModel {
+    scale: NoiseByScale,
+    shape: NoiseByShape,
+}
+
+impl NoiseModel {
+    /// The noise model `rec`'s residuals show.
+    pub(crate) fn of(rec: &Reconstruction, images: &[MapperImage], opt: &MapperOptions) -> Self {
+        let points: Vec<&Point3D> = rec.points.iter().collect();
+        let (scale, shape) = estimate_noise(images, &rec.cameras, &rec.poses, &points, opt);
+        Self { scale, shape }
+    }
 }
 
 impl Adjustment<'_> {
@@ -986,6 +1007,7 @@ impl Adjustment<'_> {
             iterations,
             free_poses: None,
             finished: false,
+            noise: None,
         }
     }
 
@@ -1016,7 +1038,10 @@ pub(crate) fn adjust_model<'p>(
     }
     let mut points: Vec<&mut Point3D> = points.collect();
     let mut observations = Vec::new();
-    let (weight, shape) = estimate_noise(images, cameras, poses, &points, opt);
+    let (weight, shape) = match run.noise {
+        Some(n) => (n.scale.clone(), n.shape.clone()),
+        None => estimate_noise(images, cameras, poses, &points, opt),
+    };
     for (k, p) in points.iter().enumerate() {
         for &(i, f) in &p.observations {
             let im = &images[i as usize];
