@@ -47,13 +47,28 @@ pub fn read_camera(path: &Path) -> Result<GroundTruthCamera, String> {
     })
 }
 
-/// Reads every `*.camera` file of a folder, sorted by name.
+/// Reads every `*.camera` file of a folder and its subfolders, sorted by name; a
+/// camera in a subfolder is named by its path relative to `dir` with `/` (as images
+/// in subfolders are: `a/0000.jpg` for `dir/a/0000.jpg.camera`).
 pub fn read_dir(dir: &Path) -> Result<Vec<GroundTruthCamera>, String> {
-    let entries = std::fs::read_dir(dir).map_err(|e| format!("{}: {e}", dir.display()))?;
-    let mut paths: Vec<_> = entries
-        .filter_map(|e| e.ok().map(|e| e.path()))
-        .filter(|p| p.extension().is_some_and(|e| e == "camera"))
-        .collect();
+    let mut paths = Vec::new();
+    let mut pending = vec![dir.to_path_buf()];
+    while let Some(d) = pending.pop() {
+        let entries = std::fs::read_dir(&d).map_err(|e| format!("{}: {e}", d.display()))?;
+        for p in entries.filter_map(|e| e.ok().map(|e| e.path())) {
+            let hidden = p
+                .file_name()
+                .is_some_and(|n| n.to_string_lossy().starts_with('.'));
+            if hidden {
+                continue;
+            }
+            if p.is_dir() {
+                pending.push(p);
+            } else if p.extension().is_some_and(|e| e == "camera") {
+                paths.push(p);
+            }
+        }
+    }
     paths.sort();
     if paths.is_empty() {
         return Err(format!(
@@ -61,5 +76,56 @@ pub fn read_dir(dir: &Path) -> Result<Vec<GroundTruthCamera>, String> {
             dir.display()
         ));
     }
-    paths.iter().map(|p| read_camera(p)).collect()
+    paths
+        .iter()
+        .map(|p| {
+            let mut cam = read_camera(p)?;
+            if let Some(parent) = p.parent().and_then(|q| q.strip_prefix(dir).ok()) {
+                let prefix: Vec<String> = parent
+                    .components()
+                    .map(|c| c.as_os_str().to_string_lossy().into_owned())
+                    .collect();
+                if !prefix.is_empty() {
+                    cam.name = format!("{}/{}", prefix.join("/"), cam.name);
+                }
+            }
+            Ok(cam)
+        })
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const CAMERA: &str = "2759.48 0 1520.69\n0 2764.16 1006.81\n0 0 1\n0 0 0\n1 0 0\n0 1 0\n0 0 1\n1 2 3\n3072 2048\n";
+
+    #[test]
+    fn cameras_in_subfolders_are_named_by_relative_path() {
+        let tmp = tempfile::tempdir().unwrap();
+        std::fs::create_dir_all(tmp.path().join("a/b")).unwrap();
+        std::fs::create_dir_all(tmp.path().join(".hidden")).unwrap();
+        for f in [
+            "0000.jpg.camera",
+            "a/0001.jpg.camera",
+            "a/b/0002.jpg.camera",
+            ".hidden/9.jpg.camera",
+        ] {
+            std::fs::write(tmp.path().join(f), CAMERA).unwrap();
+        }
+        std::fs::write(tmp.path().join("a/notes.txt"), "x").unwrap();
+        let names: Vec<String> = read_dir(tmp.path())
+            .unwrap()
+            .into_iter()
+            .map(|c| c.name)
+            .collect();
+        assert_eq!(names, ["0000.jpg", "a/0001.jpg", "a/b/0002.jpg"]);
+        let c = read_camera(&tmp.path().join("a/0001.jpg.camera")).unwrap();
+        assert_eq!(c.centre, Vector3::new(1.0, 2.0, 3.0));
+        assert_eq!((c.width, c.height), (3072, 2048));
+        // A bad file is named.
+        std::fs::write(tmp.path().join("a/bad.jpg.camera"), "1 2\n").unwrap();
+        let err = read_dir(tmp.path()).unwrap_err();
+        assert!(err.contains("bad.jpg.camera"), "{err}");
+    }
 }

@@ -4,7 +4,7 @@
 
 use crate::median;
 use nalgebra::{Matrix3, Vector3};
-use parallax_io::colmap::ColmapModel;
+use parallax_io::colmap::{ColmapImage, ColmapModel};
 use parallax_io::strecha::GroundTruthCamera;
 use parallax_solvers::alignment::{umeyama, Similarity3};
 
@@ -60,19 +60,36 @@ fn triples(n: usize) -> Vec<[usize; 3]> {
     v
 }
 
+/// The model's image a ground-truth camera named `name` belongs to: the image of
+/// that name (a relative path where the photos lie in subfolders), else, for a
+/// ground truth kept flat, the one image whose file name it is (none if several).
+fn ground_truth_image<'m>(model: &'m ColmapModel, name: &str) -> Option<&'m ColmapImage> {
+    if let Some(im) = model.images.iter().find(|im| im.name == name) {
+        return Some(im);
+    }
+    if name.contains('/') {
+        return None;
+    }
+    let mut by_file = model
+        .images
+        .iter()
+        .filter(|im| im.name.rsplit('/').next() == Some(name));
+    match (by_file.next(), by_file.next()) {
+        (Some(im), None) => Some(im),
+        _ => None,
+    }
+}
+
 /// Compares a model with ground truth; `None` when fewer than 3 registered images have it.
 pub fn evaluate(model: &ColmapModel, gt: &[GroundTruthCamera]) -> Option<Accuracy> {
     let mut pairs = Vec::new();
+    let mut missing = Vec::new();
     for g in gt {
-        if let Some(im) = model.images.iter().find(|im| im.name == g.name) {
-            pairs.push((im, g));
+        match ground_truth_image(model, &g.name) {
+            Some(im) => pairs.push((im, g)),
+            None => missing.push(g.name.clone()),
         }
     }
-    let missing = gt
-        .iter()
-        .filter(|g| !model.images.iter().any(|im| im.name == g.name))
-        .map(|g| g.name.clone())
-        .collect();
     if pairs.len() < 3 {
         return None;
     }
@@ -202,7 +219,6 @@ pub fn plan_axes(points: &[Vector3<f64>]) -> (Vector3<f64>, [Vector3<f64>; 2]) {
 mod tests {
     use super::*;
     use parallax_geometry::{exp_so3, Rigid3};
-    use parallax_io::colmap::ColmapImage;
 
     #[test]
     fn recovers_similarity_and_flags_an_outlier() {
@@ -235,7 +251,12 @@ mod tests {
             images.push(ColmapImage {
                 id: k + 1,
                 camera_id: 1,
-                name: format!("{k}.jpg"),
+                // Photos 6 and 7 in a subfolder, their ground truth kept flat.
+                name: if k >= 6 {
+                    format!("sub/{k}.jpg")
+                } else {
+                    format!("{k}.jpg")
+                },
                 cam_from_world: pose,
                 points2d: vec![],
             });
@@ -251,6 +272,7 @@ mod tests {
         };
         let acc = evaluate(&model, &gt).unwrap();
         assert_eq!(acc.missing, vec!["missing.jpg".to_string()]);
+        assert_eq!(acc.images.len(), 8);
         assert!((acc.alignment.scale - 0.5).abs() < 1e-9);
         for im in &acc.images {
             if im.name == "5.jpg" {
@@ -260,5 +282,13 @@ mod tests {
                 assert!(im.rotation_error_deg < 1e-6);
             }
         }
+        // A ground-truth name in a subfolder matches only that path, and a flat name
+        // two images share matches neither.
+        let mut model = model;
+        model.images[6].name = "x/7.jpg".into();
+        assert!(ground_truth_image(&model, "7.jpg").is_none());
+        assert_eq!(ground_truth_image(&model, "x/7.jpg").unwrap().id, 7);
+        assert!(ground_truth_image(&model, "y/7.jpg").is_none());
+        assert_eq!(ground_truth_image(&model, "3.jpg").unwrap().id, 4);
     }
 }
