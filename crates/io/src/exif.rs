@@ -21,7 +21,13 @@ impl ExifInfo {
 pub fn read_exif(path: &Path) -> Option<ExifInfo> {
     let file = std::fs::File::open(path).ok()?;
     let mut reader = std::io::BufReader::new(file);
-    let ex = exif::Reader::new().read_from_container(&mut reader).ok()?;
+    // Damaged blocks (a truncated IFD, a bad offset: some editors write them) give
+    // what they hold rather than nothing.
+    let ex = exif::Reader::new()
+        .continue_on_error(true)
+        .read_from_container(&mut reader)
+        .or_else(|e| e.distill_partial_result(|_| {}))
+        .ok()?;
     let text = |tag| {
         ex.get_field(tag, exif::In::PRIMARY).map(|f| {
             f.display_value()
@@ -157,5 +163,54 @@ mod tests {
         };
         assert!(focal_prior_px(&e, 4000, 3000).is_none());
         assert!(focal_prior_px(&ExifInfo::default(), 4000, 3000).is_none());
+    }
+
+    /// An APP1 segment whose EXIF IFD lacks its next-IFD offset (truncated, as
+    /// some writers leave it): Make "Acme", Model "Phone 1",
+    /// FocalLengthIn35mmFilm 24.
+    const TRUNCATED_APP1: [u8; 87] = [
+        0xff, 0xe1, 0x00, 0x55, 0x45, 0x78, 0x69, 0x66, 0x00, 0x00, 0x4d, 0x4d, 0x00, 0x2a, 0x00,
+        0x00, 0x00, 0x08, 0x00, 0x03, 0x01, 0x0f, 0x00, 0x02, 0x00, 0x00, 0x00, 0x05, 0x00, 0x00,
+        0x00, 0x32, 0x01, 0x10, 0x00, 0x02, 0x00, 0x00, 0x00, 0x08, 0x00, 0x00, 0x00, 0x37, 0x87,
+        0x69, 0x00, 0x04, 0x00, 0x00, 0x00, 0x01, 0x00, 0x00, 0x00, 0x3f, 0x00, 0x00, 0x00, 0x00,
+        0x41, 0x63, 0x6d, 0x65, 0x00, 0x50, 0x68, 0x6f, 0x6e, 0x65, 0x20, 0x31, 0x00, 0x00, 0x01,
+        0xa4, 0x05, 0x00, 0x03, 0x00, 0x00, 0x00, 0x01, 0x00, 0x18, 0x00, 0x00,
+    ];
+
+    /// A small JPEG with `app1` spliced in after its start-of-image marker.
+    fn jpeg_with(app1: &[u8], dir: &Path, name: &str) -> std::path::PathBuf {
+        let mut jpeg = std::io::Cursor::new(Vec::new());
+        image::DynamicImage::new_rgb8(16, 16)
+            .write_to(&mut jpeg, image::ImageFormat::Jpeg)
+            .unwrap();
+        let jpeg = jpeg.into_inner();
+        let mut bytes = jpeg[..2].to_vec();
+        bytes.extend_from_slice(app1);
+        bytes.extend_from_slice(&jpeg[2..]);
+        let path = dir.join(name);
+        std::fs::write(&path, bytes).unwrap();
+        path
+    }
+
+    #[test]
+    fn damaged_exif_still_gives_what_it_holds() {
+        let tmp = tempfile::tempdir().unwrap();
+        let expected = ExifInfo {
+            make: Some("Acme".into()),
+            model: Some("Phone 1".into()),
+            focal_length_mm: None,
+            focal_length_35mm: Some(24.0),
+        };
+        let broken = jpeg_with(&TRUNCATED_APP1, tmp.path(), "broken.jpg");
+        assert_eq!(read_exif(&broken), Some(expected.clone()));
+        // The same block mended (its next-IFD offset added, the length 4 more).
+        let mut mended = TRUNCATED_APP1.to_vec();
+        mended[3] += 4;
+        mended.extend_from_slice(&[0, 0, 0, 0]);
+        let good = jpeg_with(&mended, tmp.path(), "good.jpg");
+        assert_eq!(read_exif(&good), Some(expected));
+        // No EXIF at all.
+        let none = jpeg_with(&[], tmp.path(), "none.jpg");
+        assert_eq!(read_exif(&none), None);
     }
 }
