@@ -72,6 +72,63 @@ fn focal_line(model: &Value) -> Option<String> {
     (!parts.is_empty()).then(|| parts.join("; "))
 }
 
+/// The report's line on the camera model: which was chosen for each camera and
+/// how well it fits against the simplest, or that it was requested; `None` where
+/// the intrinsics were given.
+fn camera_model_line(summary: &Value) -> Option<String> {
+    let choice = &summary["camera_model"];
+    if let Some(name) = choice["requested"].as_str().filter(|n| *n != "auto") {
+        return Some(format!("{name} (requested with --camera-model)"));
+    }
+    let sel = choice["selection"].get(0)?;
+    let cameras = sel["cameras"].as_array()?;
+    let several = cameras.len() > 1;
+    let parts: Vec<String> = cameras
+        .iter()
+        .filter_map(|c| {
+            let chosen = c["chosen"].as_str()?;
+            let fits = c["fits"].as_array()?;
+            let rmse = |m: &str| {
+                fits.iter()
+                    .find(|f| f["camera_model"] == m)
+                    .and_then(|f| f["inlier_rmse_px"].as_f64())
+            };
+            let simplest = fits.first()?["camera_model"].as_str()?;
+            let mut line = format!("{chosen} chosen among {} fitted", fits.len());
+            let index = c["camera"].as_u64()?.checked_sub(1)? as usize;
+            let cam = &summary["models"][0]["cameras"][index];
+            if let (Ok(model), Some(params)) = (
+                cam["model"]
+                    .as_str()
+                    .unwrap_or("")
+                    .parse::<parallax_geometry::CameraModel>(),
+                cam["params"].as_array(),
+            ) {
+                let terms: Vec<String> = (model.param_names().iter().zip(params))
+                    .filter(|(n, _)| !matches!(**n, "f" | "fx" | "fy" | "cx" | "cy"))
+                    .map(|(n, v)| format!("{n} = {:.4}", v.as_f64().unwrap_or(f64::NAN)))
+                    .collect();
+                if !terms.is_empty() {
+                    line += &format!(", {}", terms.join(", "));
+                }
+            }
+            if let Some(r) = rmse(chosen) {
+                line += &format!(" (inlier RMSE {r:.4} px");
+                match rmse(simplest) {
+                    Some(r0) if simplest != chosen => line += &format!("; {simplest} {r0:.4} px)"),
+                    _ => line += ")",
+                }
+            }
+            Some(if several {
+                format!("camera {}: {line}", c["camera"])
+            } else {
+                line
+            })
+        })
+        .collect();
+    (!parts.is_empty()).then(|| parts.join("; "))
+}
+
 /// `to` relative to the folder `from` when both resolve, else `to` as it is.
 fn relative_path(from: &Path, to: &Path) -> PathBuf {
     let (Ok(from), Ok(to)) = (from.canonicalize(), to.canonicalize()) else {
@@ -364,6 +421,9 @@ pub fn write_report_with(
     }
     if let Some(line) = keypoint_noise_line(&summary["models"][0]["keypoint_noise"]) {
         run.push(("keypoint noise".to_string(), line));
+    }
+    if let Some(line) = camera_model_line(&summary) {
+        run.push(("camera model".to_string(), line));
     }
     if let Some(line) = focal_line(&summary["models"][0]) {
         run.push(("focal length".to_string(), line));

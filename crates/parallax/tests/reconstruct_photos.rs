@@ -601,6 +601,14 @@ fn distorted_photos_without_intrinsics_find_the_distortion() {
         "radial coefficient {} vs {k1}",
         p[3]
     );
+    // The report says which model was chosen, with its coefficient.
+    let report = std::fs::read_to_string(out.join("report.html")).unwrap();
+    let line = format!(
+        "{model} chosen among 5 fitted, {} = {:.4}",
+        if model == "RADIAL" { "k1" } else { "k" },
+        p[3]
+    );
+    assert!(report.contains(&line), "{line} not in the report");
     assert!(
         (p[0] / f_true - 1.0).abs() < 0.005,
         "focal {} vs {f_true}",
