@@ -316,6 +316,12 @@ pub fn select_camera_model(
     let used: Vec<usize> = (0..rec.cameras.len())
         .filter(|&c| observations[c] > 0)
         .collect();
+    if used.is_empty() {
+        return CameraModelSelection {
+            fits: Vec::new(),
+            cameras: Vec::new(),
+        };
+    }
     let all: Vec<(&Reconstruction, &Residuals)> = adjusted.iter().zip(&residuals).collect();
     let (fits, uniform) = judge(&all, &used);
     let apart = used.len() > 1 && used.len() <= MAX_CAMERAS_JUDGED_APART;
