@@ -210,7 +210,10 @@ pub struct CameraModelSelection {
 /// One camera's choice: the candidates judged over its observations.
 #[derive(Clone, Debug)]
 pub struct CameraSelection {
+    /// Each candidate (candidate order), over this camera's observations: refitted
+    /// for it alone where the cameras are judged apart.
     pub fits: Vec<CameraModelFit>,
+    /// Index into `fits` of the model the camera gets.
     pub chosen: usize,
     /// Observations of the camera in the model (none: the model does not use it,
     /// and it takes the model chosen for all).
