@@ -67,6 +67,7 @@ pub fn run(a: DemoArgs) -> Result<()> {
         principal_point: crate::reconstruct_cmd::PrincipalPoint::Refined,
         camera_model: crate::reconstruct_cmd::CameraModelChoice(None),
         projective: false,
+        focal_jackknife: false,
         refine_keypoints: false,
     };
     let Some(model) = reconstruct(&args)? else {

@@ -73,6 +73,13 @@ pub struct ReconstructArgs {
     /// no self-calibration), and kept only where it does better.
     #[arg(long)]
     pub projective: bool,
+    /// Without --camera: also measure each focal's spread by a jackknife over the
+    /// registered images (the model re-adjusted without each of up to 12 groups of
+    /// images), an uncertainty that does not take the images' errors as
+    /// independent (`focal_jackknife_uncertainty` in summary.json; one adjustment
+    /// per group, so mapping takes longer).
+    #[arg(long)]
+    pub focal_jackknife: bool,
     /// Refine the keypoints of every 3D point by aligning their image patches to
     /// the finest-scale one (Lucas–Kanade under the point's local plane), then
     /// adjust again: `true` or `false` (the default: on the Strecha sets it lowers
@@ -145,6 +152,10 @@ pub fn run(a: ReconstructArgs) -> Result<()> {
 /// An estimated focal counts as determined by the model's observations when its
 /// relative standard deviation ([`parallax_sfm::focal_uncertainty`]) is at most this.
 const MAX_FOCAL_UNCERTAINTY: f64 = 0.01;
+
+/// Groups of images `--focal-jackknife` leaves out in turn (images dealt round
+/// robin): one adjustment each.
+const JACKKNIFE_GROUPS: usize = 12;
 
 /// The primary model of a run: registered images by name with their poses and
 /// cameras (as estimated, or as given).
@@ -579,6 +590,18 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
             }
         })
         .collect();
+    // The focals' spread over the images, on request.
+    let focal_jackknife: Vec<Vec<Option<f64>>> = mapped
+        .models
+        .iter()
+        .map(|m| {
+            if a.focal_jackknife && known.is_none() {
+                parallax_sfm::focal_jackknife(m, &images, &mopt, JACKKNIFE_GROUPS)
+            } else {
+                vec![None; m.cameras.len()]
+            }
+        })
+        .collect();
     let t_mapping = t.elapsed().as_secs_f64();
     // 4. Export.
     let t = Instant::now();
@@ -616,11 +639,15 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
                 .cameras
                 .iter()
                 .zip(&focal_sigmas[k])
-                .map(|(c, sigma)| {
+                .zip(&focal_jackknife[k])
+                .map(|((c, sigma), jack)| {
                     let mut j = json!({"model": c.model.name(), "params": c.params()});
                     if let Some(sigma) = sigma {
                         j["focal_relative_uncertainty"] = json!(sigma.is_finite().then_some(*sigma));
                         j["focal_determined"] = json!(*sigma <= MAX_FOCAL_UNCERTAINTY);
+                    }
+                    if let Some(jack) = jack {
+                        j["focal_jackknife_uncertainty"] = json!(jack.is_finite().then_some(*jack));
                     }
                     j
                 })
@@ -728,6 +755,18 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
                 c + 1,
                 cam.params()[0]
             );
+        }
+    }
+    if let (Some(m), Some(jacks)) = (primary, focal_jackknife.first()) {
+        for (c, (cam, jack)) in m.cameras.iter().zip(jacks).enumerate() {
+            if let Some(jack) = jack {
+                println!(
+                    "focal: camera {} {:.1} px, jackknife over the images {:.3} %",
+                    c + 1,
+                    cam.mean_focal(),
+                    100.0 * jack
+                );
+            }
         }
     }
     for (i, why) in &mapped.unregistered {

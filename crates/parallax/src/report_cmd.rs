@@ -62,10 +62,14 @@ fn focal_line(model: &Value) -> Option<String> {
         .map(|c| {
             let f = c["params"][0].as_f64().unwrap_or(f64::NAN);
             let name = c["model"].as_str().unwrap_or("?");
-            match (c["focal_relative_uncertainty"].as_f64(), c["focal_determined"].as_bool()) {
+            let line = match (c["focal_relative_uncertainty"].as_f64(), c["focal_determined"].as_bool()) {
                 (Some(u), Some(true)) => format!("{f:.1} px ({name}), formal uncertainty {:.3} % (independent errors only)", 100.0 * u),
                 (Some(u), _) => format!("{f:.1} px ({name}), NOT determined by these views (formal uncertainty {:.1} %)", 100.0 * u),
                 (None, _) => format!("{f:.1} px ({name}), NOT determined by these views (any focal fits them)"),
+            };
+            match c["focal_jackknife_uncertainty"].as_f64() {
+                Some(j) => format!("{line}, jackknife over the images {:.3} %", 100.0 * j),
+                None => line,
             }
         })
         .collect();

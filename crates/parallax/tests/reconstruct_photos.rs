@@ -371,7 +371,7 @@ fn fountain_quarter_without_intrinsics_self_calibrates() {
     let set = shared().join("strecha-quarter/fountain-P11");
     let tmp = tempfile::tempdir().unwrap();
     let out = tmp.path().join("out");
-    let (ok, stdout, err) = reconstruct(&set.join("images"), &out, &[]);
+    let (ok, stdout, err) = reconstruct(&set.join("images"), &out, &["--focal-jackknife"]);
     assert!(ok, "{err}");
     assert!(stdout.contains("11 of 11 images registered"), "{stdout}");
     let s = summary(&out);
@@ -409,6 +409,19 @@ fn fountain_quarter_without_intrinsics_self_calibrates() {
         cam["focal_relative_uncertainty"].as_f64().unwrap() < 0.001,
         "{cam}"
     );
+    // The jackknife over the images is the honest error bar: the reference lies
+    // within three of its deviations, where it lies seven formal ones away
+    // (measured: 0.081 % off, jackknife 0.042 %, formal 0.011 %).
+    let formal = cam["focal_relative_uncertainty"].as_f64().unwrap();
+    let jack = cam["focal_jackknife_uncertainty"].as_f64().unwrap();
+    let off = (f / f_true - 1.0).abs();
+    eprintln!(
+        "fountain quarter without K: focal {:.3} % off, jackknife {:.3} %, formal {:.3} %",
+        100.0 * off,
+        100.0 * jack,
+        100.0 * formal
+    );
+    assert!(off < 3.0 * jack && jack > 2.0 * formal, "{cam}");
     // Refined from the image centre (6 px away) towards the truth.
     let pp_err = ((cx - k[2] - 0.5).powi(2) + (cy - k[5] - 0.5).powi(2)).sqrt();
     assert!(pp_err < 2.5, "principal point error {pp_err} px");

@@ -532,6 +532,62 @@ pub fn focal_uncertainty(
         .collect()
 }
 
+/// The jackknife standard deviation of each camera's mean focal length over the
+/// registered images (Quenouille 1956, Tukey 1958): the model re-adjusted without
+/// each group of images in turn (at most `max_groups` groups, images dealt round
+/// robin in registration order), `sqrt((g - 1) / g * sum (f_i - f_mean)^2)`,
+/// relative to the focal. Unlike [`focal_uncertainty`], it does not assume the
+/// images' errors independent: structure one image's photo carries and the others do
+/// not shows as spread. `None` where the focal is held, or a camera has fewer than
+/// three groups.
+pub fn focal_jackknife(
+    rec: &Reconstruction,
+    images: &[MapperImage],
+    opt: &MapperOptions,
+    max_groups: usize,
+) -> Vec<Option<f64>> {
+    let noise = NoiseModel::of(rec, images, opt);
+    let g = rec.order.len().min(max_groups);
+    let mut focals: Vec<Vec<f64>> = vec![Vec::new(); rec.cameras.len()];
+    if g >= 3 && opt.refine_intrinsics {
+        for k in 0..g {
+            let left_out: Vec<usize> = (rec.order.iter().enumerate())
+                .filter(|(j, _)| j % g == k)
+                .map(|(_, &i)| i)
+                .collect();
+            let mut r = rec.clone();
+            for &i in &left_out {
+                r.poses[i] = None;
+            }
+            r.order.retain(|i| !left_out.contains(i));
+            for p in &mut r.points {
+                p.observations
+                    .retain(|(i, _)| !left_out.contains(&(*i as usize)));
+            }
+            r.points.retain(|p| p.observations.len() >= 2);
+            adjust_finished(&mut r, images, opt, Some(&noise));
+            for (c, cam) in r.cameras.iter().enumerate() {
+                if r.order.iter().any(|&i| images[i].camera == c) {
+                    focals[c].push(cam.mean_focal());
+                }
+            }
+        }
+    }
+    focals
+        .iter()
+        .zip(&rec.cameras)
+        .map(|(f, cam)| {
+            if f.len() < 3 {
+                return None;
+            }
+            let n = f.len() as f64;
+            let mean = f.iter().sum::<f64>() / n;
+            let ss: f64 = f.iter().map(|x| (x - mean) * (x - mean)).sum();
+            Some(((n - 1.0) / n * ss).sqrt() / cam.mean_focal())
+        })
+        .collect()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -679,6 +735,41 @@ mod tests {
         let two = focal_uncertainty(&rec, &images, &refining())[0].unwrap();
         eprintln!("two views with meeting axes: formal uncertainty {two:.3}");
         assert!(two > 0.05, "two views with meeting axes: {two}");
+    }
+
+    /// Under independent noise the jackknife over images agrees with the spread of
+    /// the focal over noise draws (8 views on a 60° arc, 0.3 px), as the formal
+    /// uncertainty does.
+    #[test]
+    fn focal_jackknife_matches_the_spread_under_independent_noise() {
+        let opt = MapperOptions {
+            refine_principal_point: true,
+            ..refining()
+        };
+        let pinhole =
+            Camera::new(CameraModel::SimplePinhole, 640, 480, &[554.0, 320.0, 240.0]).unwrap();
+        let (mut sq, mut jacks) = (0.0, Vec::new());
+        for seed in 0..8 {
+            let (mut rec, images) = model(&pinhole, 200 + seed);
+            rec.cameras = vec![convert_camera(&rec.cameras[0], CameraModel::SimplePinhole)];
+            adjust(&mut rec, &images, &opt, None);
+            let err = rec.cameras[0].params()[0] / 554.0 - 1.0;
+            sq += err * err;
+            jacks.push(focal_jackknife(&rec, &images, &opt, 12)[0].unwrap());
+        }
+        let spread = (sq / 8.0).sqrt();
+        let jack = jacks.iter().sum::<f64>() / 8.0;
+        eprintln!("focal: spread over draws {spread:.2e}, jackknife {jack:.2e}");
+        assert!(
+            spread > 0.5 * jack && spread < 2.0 * jack,
+            "spread {spread} vs jackknife {jack} ({jacks:?})"
+        );
+        // Given intrinsics: nothing to measure.
+        let (rec, images) = model(&pinhole, 300);
+        assert_eq!(
+            focal_jackknife(&rec, &images, &MapperOptions::default(), 12),
+            vec![None]
+        );
     }
 
     /// A principal point 72 px from the image centre (a cropped photo; 11 standard
