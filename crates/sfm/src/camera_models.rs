@@ -652,6 +652,27 @@ mod tests {
         }
     }
 
+    /// Over 8 noise draws (seeds from `seed`) of [`model`] through `pinhole`, each
+    /// adjusted as a SIMPLE_PINHOLE: the RMS relative focal error, and `measure` of
+    /// each adjusted draw.
+    fn spread_over_draws(
+        pinhole: &Camera,
+        seed: u64,
+        opt: &MapperOptions,
+        measure: impl Fn(&Reconstruction, &[MapperImage]) -> f64,
+    ) -> (f64, Vec<f64>) {
+        let (mut sq, mut measured) = (0.0, Vec::new());
+        for k in 0..8 {
+            let (mut rec, images) = model(pinhole, seed + k);
+            rec.cameras = vec![convert_camera(&rec.cameras[0], CameraModel::SimplePinhole)];
+            adjust(&mut rec, &images, opt, None);
+            let err = rec.cameras[0].mean_focal() / pinhole.mean_focal() - 1.0;
+            sq += err * err;
+            measured.push(measure(&rec, &images));
+        }
+        ((sq / 8.0).sqrt(), measured)
+    }
+
     /// The focal's formal uncertainty matches the spread of the focal over noise
     /// draws (8 views on a 60° arc, 0.3 px), and two views whose optical axes meet
     /// (coplanar: the focal is not determined by them, Sturm 1997) say so.
@@ -663,17 +684,9 @@ mod tests {
         };
         let pinhole =
             Camera::new(CameraModel::SimplePinhole, 640, 480, &[554.0, 320.0, 240.0]).unwrap();
-        let (mut sq, mut sigmas) = (0.0, Vec::new());
-        for seed in 0..8 {
-            let (mut rec, images) = model(&pinhole, 100 + seed);
-            rec.cameras = vec![convert_camera(&rec.cameras[0], CameraModel::SimplePinhole)];
-            adjust(&mut rec, &images, &opt, None);
-            let err = rec.cameras[0].params()[0] / 554.0 - 1.0;
-            let sigma = focal_uncertainty(&rec, &images, &opt)[0].unwrap();
-            sq += err * err;
-            sigmas.push(sigma);
-        }
-        let spread = (sq / 8.0).sqrt();
+        let (spread, sigmas) = spread_over_draws(&pinhole, 100, &opt, |rec, images| {
+            focal_uncertainty(rec, images, &opt)[0].unwrap()
+        });
         let sigma = sigmas.iter().sum::<f64>() / 8.0;
         eprintln!("focal: spread over draws {spread:.2e}, formal uncertainty {sigma:.2e}");
         // Eight draws estimate a spread to about ±25 %.
@@ -748,16 +761,9 @@ mod tests {
         };
         let pinhole =
             Camera::new(CameraModel::SimplePinhole, 640, 480, &[554.0, 320.0, 240.0]).unwrap();
-        let (mut sq, mut jacks) = (0.0, Vec::new());
-        for seed in 0..8 {
-            let (mut rec, images) = model(&pinhole, 200 + seed);
-            rec.cameras = vec![convert_camera(&rec.cameras[0], CameraModel::SimplePinhole)];
-            adjust(&mut rec, &images, &opt, None);
-            let err = rec.cameras[0].params()[0] / 554.0 - 1.0;
-            sq += err * err;
-            jacks.push(focal_jackknife(&rec, &images, &opt, 12)[0].unwrap());
-        }
-        let spread = (sq / 8.0).sqrt();
+        let (spread, jacks) = spread_over_draws(&pinhole, 200, &opt, |rec, images| {
+            focal_jackknife(rec, images, &opt, 12)[0].unwrap()
+        });
         let jack = jacks.iter().sum::<f64>() / 8.0;
         eprintln!("focal: spread over draws {spread:.2e}, jackknife {jack:.2e}");
         assert!(
