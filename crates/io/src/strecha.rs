@@ -47,29 +47,15 @@ pub fn read_camera(path: &Path) -> Result<GroundTruthCamera, String> {
     })
 }
 
-/// Reads every `*.camera` file of a folder and its subfolders, sorted by name; a
-/// camera in a subfolder is named by its path relative to `dir` with `/` (as images
-/// in subfolders are: `a/0000.jpg` for `dir/a/0000.jpg.camera`).
+/// Reads every `*.camera` file of a folder and its subfolders (walked as image
+/// folders are, [`crate::scan_image_folder`]), sorted by name; a camera in a
+/// subfolder is named by its path relative to `dir` ([`crate::image_name`]:
+/// `a/0000.jpg` for `dir/a/0000.jpg.camera`).
 pub fn read_dir(dir: &Path) -> Result<Vec<GroundTruthCamera>, String> {
-    let mut paths = Vec::new();
-    let mut pending = vec![dir.to_path_buf()];
-    while let Some(d) = pending.pop() {
-        let entries = std::fs::read_dir(&d).map_err(|e| format!("{}: {e}", d.display()))?;
-        for p in entries.filter_map(|e| e.ok().map(|e| e.path())) {
-            let hidden = p
-                .file_name()
-                .is_some_and(|n| n.to_string_lossy().starts_with('.'));
-            if hidden {
-                continue;
-            }
-            if p.is_dir() {
-                pending.push(p);
-            } else if p.extension().is_some_and(|e| e == "camera") {
-                paths.push(p);
-            }
-        }
-    }
-    paths.sort();
+    let folder = crate::scan_image_folder(dir).map_err(|e| e.to_string())?;
+    let paths: Vec<_> = (folder.others.iter())
+        .filter(|p| p.extension().is_some_and(|e| e == "camera"))
+        .collect();
     if paths.is_empty() {
         return Err(format!(
             "{}: no .camera files (Strecha format)",
@@ -80,15 +66,9 @@ pub fn read_dir(dir: &Path) -> Result<Vec<GroundTruthCamera>, String> {
         .iter()
         .map(|p| {
             let mut cam = read_camera(p)?;
-            if let Some(parent) = p.parent().and_then(|q| q.strip_prefix(dir).ok()) {
-                let prefix: Vec<String> = parent
-                    .components()
-                    .map(|c| c.as_os_str().to_string_lossy().into_owned())
-                    .collect();
-                if !prefix.is_empty() {
-                    cam.name = format!("{}/{}", prefix.join("/"), cam.name);
-                }
-            }
+            cam.name = crate::image_name(dir, p)
+                .trim_end_matches(".camera")
+                .to_string();
             Ok(cam)
         })
         .collect()

@@ -277,17 +277,21 @@ pub fn select_camera_model(
     let camera = residuals[0].camera.clone();
     let bound = opt.max_reproj_error * opt.max_reproj_error;
     let judge = |fits: &[(&Reconstruction, &Residuals)], cams: &[usize]| {
-        let mine = |o: usize| cams.contains(&camera[o]);
+        let mine: Vec<usize> = (0..camera.len())
+            .filter(|&o| cams.contains(&camera[o]))
+            .collect();
         // The observations within the bound in every fit, so that the fits compare.
-        let common = |o: usize| fits.iter().all(|(_, r)| r.squared[o] <= bound);
+        let common: Vec<bool> = (mine.iter())
+            .map(|&o| fits.iter().all(|(_, r)| r.squared[o] <= bound))
+            .collect();
         let evidence: Vec<Evidence> = fits
             .iter()
             .map(|(a, r)| {
                 let (mut sse, mut n, mut inlier, mut total) = (0.0, 0usize, 0.0, 0.0);
-                for o in (0..r.squared.len()).filter(|&o| mine(o)) {
+                for (&o, &common) in mine.iter().zip(&common) {
                     sse += r.squared[o];
                     n += 2;
-                    if common(o) {
+                    if common {
                         inlier += weight[o] * r.squared[o];
                         total += weight[o];
                     }
@@ -551,18 +555,17 @@ pub fn focal_jackknife(
     let mut focals: Vec<Vec<f64>> = vec![Vec::new(); rec.cameras.len()];
     if g >= 3 && opt.refine_intrinsics {
         for k in 0..g {
-            let left_out: Vec<usize> = (rec.order.iter().enumerate())
-                .filter(|(j, _)| j % g == k)
-                .map(|(_, &i)| i)
-                .collect();
-            let mut r = rec.clone();
-            for &i in &left_out {
-                r.poses[i] = None;
+            let mut left_out = vec![false; images.len()];
+            for (_, &i) in (rec.order.iter().enumerate()).filter(|(j, _)| j % g == k) {
+                left_out[i] = true;
             }
-            r.order.retain(|i| !left_out.contains(i));
+            let mut r = rec.clone();
+            for (pose, _) in r.poses.iter_mut().zip(&left_out).filter(|(_, &l)| l) {
+                *pose = None;
+            }
+            r.order.retain(|&i| !left_out[i]);
             for p in &mut r.points {
-                p.observations
-                    .retain(|(i, _)| !left_out.contains(&(*i as usize)));
+                p.observations.retain(|&(i, _)| !left_out[i as usize]);
             }
             r.points.retain(|p| p.observations.len() >= 2);
             adjust_finished(&mut r, images, opt, Some(&noise));
