@@ -141,32 +141,21 @@ pub fn load_gray(path: &Path) -> Result<GrayImage, ImageError> {
         path: path.to_path_buf(),
         why,
     };
-    let img = if is_jpeg(&bytes) {
-        use zune_core::colorspace::ColorSpace;
-        use zune_core::options::DecoderOptions;
-        let opts = DecoderOptions::default().jpeg_set_out_colorspace(ColorSpace::Luma);
-        let mut dec = zune_jpeg::JpegDecoder::new_with_options(
-            zune_core::bytestream::ZCursor::new(&bytes),
-            opts,
-        );
-        let px = dec.decode().map_err(|e| decode_err(format!("{e:?}")))?;
-        let info = dec
-            .info()
-            .ok_or_else(|| decode_err("no image information".into()))?;
-        let (w, h) = (info.width as usize, info.height as usize);
-        if px.len() != w * h {
-            return Err(decode_err(format!(
-                "decoder returned {} values for {w}x{h}",
-                px.len()
-            )));
+    // JPEGs decode straight to grey (zune-jpeg keeps the Y channel); those it cannot
+    // give as grey (CMYK, YCCK from print workflows) go through colour below.
+    let img = match is_jpeg(&bytes).then(|| decode_jpeg_luma(&bytes)) {
+        Some(Ok(img)) => img,
+        grey => {
+            let dynimg = image::load_from_memory(&bytes).map_err(|e| {
+                decode_err(match &grey {
+                    Some(Err(first)) => format!("{first}; as colour: {e}"),
+                    _ => e.to_string(),
+                })
+            })?;
+            let luma = dynimg.to_luma32f();
+            let (w, h) = (luma.width() as usize, luma.height() as usize);
+            GrayImage::from_data(w, h, luma.into_raw()).expect("size matches")
         }
-        let data = px.iter().map(|&v| v as f32 * (1.0 / 255.0)).collect();
-        GrayImage::from_data(w, h, data).expect("size checked")
-    } else {
-        let dynimg = image::load_from_memory(&bytes).map_err(|e| decode_err(e.to_string()))?;
-        let luma = dynimg.to_luma32f();
-        let (w, h) = (luma.width() as usize, luma.height() as usize);
-        GrayImage::from_data(w, h, luma.into_raw()).expect("size matches")
     };
     if img.width == 0 || img.height == 0 {
         return Err(ImageError::Empty {
@@ -176,6 +165,23 @@ pub fn load_gray(path: &Path) -> Result<GrayImage, ImageError> {
         });
     }
     Ok(img)
+}
+
+/// A JPEG's luma channel in [0, 1], or why zune-jpeg cannot give it.
+fn decode_jpeg_luma(bytes: &[u8]) -> Result<GrayImage, String> {
+    use zune_core::colorspace::ColorSpace;
+    use zune_core::options::DecoderOptions;
+    let opts = DecoderOptions::default().jpeg_set_out_colorspace(ColorSpace::Luma);
+    let mut dec =
+        zune_jpeg::JpegDecoder::new_with_options(zune_core::bytestream::ZCursor::new(bytes), opts);
+    let px = dec.decode().map_err(|e| format!("{e:?}"))?;
+    let info = dec.info().ok_or("no image information")?;
+    let (w, h) = (info.width as usize, info.height as usize);
+    if px.len() != w * h {
+        return Err(format!("decoder returned {} values for {w}x{h}", px.len()));
+    }
+    let data = px.iter().map(|&v| v as f32 * (1.0 / 255.0)).collect();
+    Ok(GrayImage::from_data(w, h, data).expect("size checked"))
 }
 
 /// Decodes an image to 8-bit RGB (for colouring points).
@@ -334,15 +340,20 @@ mod tests {
         }
         let grey = image::DynamicImage::ImageLuma8(rgb.to_luma8());
         grey.save(dir.path().join("g.pgm")).unwrap();
+        // The same gradient as a CMYK JPEG (made by Pillow; print workflows write
+        // them), which zune-jpeg cannot give as grey directly.
+        let cmyk = concat!(env!("CARGO_MANIFEST_DIR"), "/testdata/gradient-cmyk.jpg");
+        std::fs::copy(cmyk, dir.path().join("j-cmyk.jpeg")).unwrap();
         let listed = list_images(dir.path()).unwrap();
-        assert_eq!(listed.len(), files.len() + 1, "{listed:?}");
+        assert_eq!(listed.len(), files.len() + 2, "{listed:?}");
         // Rec. 709 luma of (6x, 10y, 90) at (20, 11): what `to_luma32f` gives.
         let luma = (0.2126 * 120.0 + 0.7152 * 110.0 + 0.0722 * 90.0) / 255.0;
         for path in &listed {
             let g = load_gray(path).unwrap();
             assert_eq!((g.width, g.height), (37, 23), "{path:?}");
             let v = g.data[11 * 37 + 20] as f64;
-            let lossy = path.extension().unwrap() == "JPG";
+            let ext = path.extension().unwrap().to_string_lossy().to_lowercase();
+            let lossy = ext == "jpg" || ext == "jpeg";
             let tol = if lossy { 0.03 } else { 0.005 };
             assert!((v - luma).abs() < tol, "{path:?}: {v} vs {luma}");
             let c = load_rgb(path).unwrap();

@@ -425,12 +425,20 @@ fn choose(evidence: &[Evidence]) -> (Vec<CameraModelFit>, usize) {
             f64::INFINITY
         };
         if sigma_a.is_nan() || sigma_a > MAX_ASPECT_SIGMA {
-            for f in fits.iter_mut().filter(|f| !f.model.single_focal()) {
-                f.excluded = Some(format!(
+            let why = if sigma_a.is_finite() {
+                format!(
                     "the aspect ratio fy/fx is not determined (its standard deviation is {:.2} %, above {:.0} %)",
-                    100.0 * sigma_a.min(1.0),
+                    100.0 * sigma_a,
                     100.0 * MAX_ASPECT_SIGMA
-                ));
+                )
+            } else {
+                format!(
+                    "the aspect ratio fy/fx is not determined: a second focal length does not lower the cost by one noise variance (|fy/fx - 1| = {:.3} % in PINHOLE's fit)",
+                    100.0 * e2.aspect_deviation
+                )
+            };
+            for f in fits.iter_mut().filter(|f| !f.model.single_focal()) {
+                f.excluded = Some(why.clone());
             }
         }
     }
