@@ -27,8 +27,15 @@ pub struct ReconstructArgs {
     /// Known intrinsics of all images (held fixed), e.g. PINHOLE:fx,fy,cx,cy.
     #[arg(long, value_parser = crate::parse_camera)]
     pub camera: Option<Camera>,
-    /// One camera for all images even when their sizes differ.
-    #[arg(long)]
+    /// Which images share a camera (one set of intrinsics): `auto` (the default: one
+    /// per device, image size and EXIF focal length, so a zoom's settings differ),
+    /// `single` (all images, even when their sizes differ), `per-folder` (one per
+    /// subfolder and image size, as for the cameras of a rig each in its own folder)
+    /// or `per-image` (every image its own, as for photos from many unknown cameras).
+    #[arg(long, value_enum, default_value_t = CameraGrouping::Auto)]
+    pub cameras: CameraGrouping,
+    /// The same as `--cameras single`.
+    #[arg(long, conflicts_with = "cameras")]
     pub single_camera: bool,
     #[arg(long, default_value_t = 0)]
     pub max_image_size: usize,
@@ -121,6 +128,15 @@ impl std::fmt::Display for FocalPrior {
             FocalPrior::Default => write!(f, "default (1.2 max(w, h))"),
         }
     }
+}
+
+/// Which images share a camera, see [`ReconstructArgs::cameras`].
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum CameraGrouping {
+    Auto,
+    Single,
+    PerFolder,
+    PerImage,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
@@ -244,8 +260,21 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
     let db = Database::open(&db_path)?;
     let mut images = Vec::with_capacity(images_db.len());
     let mut cameras: Vec<Camera> = Vec::new();
-    // One camera per device, image size and focal length (zooms differ), unless told.
-    type DeviceKey = (usize, usize, Option<String>, Option<String>, Option<u64>);
+    // One camera per device, image size and focal length (zooms differ), unless told:
+    // the last field is the folder or the image of `--cameras per-folder|per-image`.
+    type DeviceKey = (
+        usize,
+        usize,
+        Option<String>,
+        Option<String>,
+        Option<u64>,
+        Option<String>,
+    );
+    let grouping = if a.single_camera || known.is_some() {
+        CameraGrouping::Single
+    } else {
+        a.cameras
+    };
     let mut camera_of_key: Vec<(DeviceKey, usize)> = Vec::new();
     // Per camera: the focal prior and where it came from.
     let mut priors: Vec<(f64, FocalPrior)> = Vec::new();
@@ -279,9 +308,18 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
             exif.make.clone(),
             exif.model.clone(),
             exif.focal_length_mm.map(|f| (f * 100.0).round() as u64),
+            match grouping {
+                CameraGrouping::PerFolder => Some(
+                    name.rsplit_once('/')
+                        .map_or("", |(folder, _)| folder)
+                        .to_string(),
+                ),
+                CameraGrouping::PerImage => Some(name.clone()),
+                CameraGrouping::Auto | CameraGrouping::Single => None,
+            },
         );
         let found = camera_of_key.iter().find(|(k, _)| *k == key).map(|e| e.1);
-        let cam_index = if (a.single_camera || known.is_some()) && !cameras.is_empty() {
+        let cam_index = if grouping == CameraGrouping::Single && !cameras.is_empty() {
             0
         } else if let Some(c) = found {
             c

@@ -683,6 +683,78 @@ fn photos_in_subfolders() {
     );
 }
 
+/// `--cameras per-folder` gives each subfolder its own camera (a rig's cameras), and
+/// `per-image` each photo; `auto` shares one among photos of one size and device.
+#[test]
+fn cameras_per_folder_and_per_image() {
+    let set = shared().join("strecha-quarter/Herz-Jesus-P8");
+    let tmp = tempfile::tempdir().unwrap();
+    let images = tmp.path().join("images");
+    for (sub, names) in [
+        ("left", ["0000.jpg", "0002.jpg", "0004.jpg", "0006.jpg"]),
+        ("right", ["0001.jpg", "0003.jpg", "0005.jpg", "0007.jpg"]),
+    ] {
+        std::fs::create_dir_all(images.join(sub)).unwrap();
+        for n in names {
+            std::fs::copy(set.join("images").join(n), images.join(sub).join(n)).unwrap();
+        }
+    }
+    // The camera of each registered image, by name, from images.txt.
+    let camera_ids = |model: &Path| -> Vec<(String, String)> {
+        let text = std::fs::read_to_string(model.join("images.txt")).unwrap();
+        let lines: Vec<&str> = text.lines().filter(|l| !l.starts_with('#')).collect();
+        let mut v: Vec<(String, String)> = (lines.chunks(2))
+            .map(|c| {
+                let f: Vec<&str> = c[0].split_whitespace().collect();
+                (f[9].to_string(), f[8].to_string())
+            })
+            .collect();
+        v.sort();
+        v
+    };
+    for (grouping, cameras) in [("auto", 1), ("per-folder", 2), ("per-image", 8)] {
+        let out = tmp.path().join(format!("out-{grouping}"));
+        let (ok, stdout, err) = reconstruct(&images, &out, &["--cameras", grouping]);
+        assert!(ok, "{err}");
+        assert!(stdout.contains("8 of 8 images registered"), "{stdout}");
+        let ids = camera_ids(&out.join("sparse/0"));
+        let mut distinct: Vec<&String> = ids.iter().map(|(_, c)| c).collect();
+        distinct.sort();
+        distinct.dedup();
+        assert_eq!(distinct.len(), cameras, "{grouping}: {ids:?}");
+        if grouping == "per-folder" {
+            for (name, camera) in &ids {
+                let folder = name.split('/').next().unwrap();
+                let first = ids.iter().find(|(n, _)| n.starts_with(folder)).unwrap();
+                assert_eq!(camera, &first.1, "{name} and {} share a folder", first.0);
+            }
+        }
+        let s = summary(&out);
+        assert_eq!(s["focal_priors"].as_array().unwrap().len(), cameras, "{s}");
+        let errors = centre_errors_named(&out.join("sparse/0"), &set, |n| {
+            n.rsplit('/').next().unwrap().to_string()
+        });
+        let mean = common::mean(&errors);
+        eprintln!(
+            "--cameras {grouping}: mean centre error {:.2} mm",
+            mean * 1e3
+        );
+        // Measured: auto 3.5, per-folder 4.8, per-image 8.9 mm (each photo's own
+        // focal is fixed by fewer points). Per image, with each principal point
+        // freed as a shared one is, 28.5 mm: a camera's principal point is held at
+        // the centre until the camera has three images.
+        let bound = if cameras == 8 { 0.015 } else { 0.0065 };
+        assert!(mean < bound, "--cameras {grouping}: {mean} m");
+    }
+    // --single-camera is `--cameras single`, and the two do not combine.
+    let (ok, _, err) = reconstruct(
+        &images,
+        &tmp.path().join("out-both"),
+        &["--cameras", "per-image", "--single-camera"],
+    );
+    assert!(!ok && err.contains("cannot be used with"), "{err}");
+}
+
 /// Four photos along the arc (every third of fountain-P11 at quarter resolution),
 /// no intrinsics. The pair with the most inliers is a dead end: from 0001 and 0004,
 /// 0007 sees too few points. A later initial pair registers all four, and the

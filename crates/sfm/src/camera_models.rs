@@ -254,7 +254,7 @@ pub fn select_camera_model(
     candidates: &[CameraModel],
     opt: &MapperOptions,
 ) -> CameraModelSelection {
-    let pp = opt.refine_principal_point && rec.order.len() >= opt.principal_point_final_min_images;
+    let pp = crate::mapper::free_principal_points(&rec.order, images, rec.cameras.len(), opt, true);
     // One noise model for every fit, so that each fit minimises the same cost of the
     // same observations and their costs compare (a nested model cannot fit worse).
     let noise = NoiseModel::of(rec, images, opt);
@@ -300,7 +300,7 @@ pub fn select_camera_model(
                     model: a.cameras[cams[0]].model,
                     parameters: (cams.iter())
                         .map(|&c| {
-                            free_intrinsics(&a.cameras[c], pp)
+                            free_intrinsics(&a.cameras[c], pp[c])
                                 .iter()
                                 .filter(|&&b| b)
                                 .count()

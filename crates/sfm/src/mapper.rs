@@ -126,11 +126,11 @@ pub struct MapperOptions {
     /// principal point 106 px off-centre, a Gaussian prior left it 32 px from the
     /// truth and the cameras 30 mm off; this one, 1.6 px and 3.9 mm.
     pub principal_point_prior_loss: Loss,
-    /// Registered images before the principal point is freed while the model
-    /// grows. Default 5.
+    /// Registered images of a camera before its principal point is freed while the
+    /// model grows. Default 5.
     pub principal_point_min_images: usize,
-    /// Registered images from which the final adjustments of a finished model
-    /// (and the camera-model fits) free the principal point. Default 3, the fewest
+    /// Registered images of a camera from which the final adjustments of a finished
+    /// model (and the camera-model fits) free its principal point. Default 3, the fewest
     /// whose poses do not absorb it: under the prior, three or four Strecha photos
     /// without intrinsics come out 1.3–3x more accurate with it freed than held
     /// at the image centre. Freeing it this early during growth too changed the
@@ -1058,40 +1058,37 @@ pub(crate) fn adjust_model<'p>(
         }
     }
     let refine_intrinsics = opt.refine_intrinsics && run.free_poses.is_none();
-    let free_pp = refine_intrinsics
-        && opt.refine_principal_point
-        && order.len()
-            >= if run.finished {
-                opt.principal_point_final_min_images
-            } else {
-                opt.principal_point_min_images
-            };
     // Only the cameras of the adjusted images: another model's camera has no
-    // observations here, and free parameters without any would make the system singular.
-    let mut in_use = vec![false; cameras.len()];
+    // observations here, and free parameters without any would make the system
+    // singular.
+    let mut images_of = vec![0usize; cameras.len()];
     for &i in order {
-        in_use[images[i].camera] = true;
+        images_of[images[i].camera] += 1;
     }
+    let free_pp: Vec<bool> = free_principal_points(order, images, cameras.len(), opt, run.finished)
+        .into_iter()
+        .map(|free| free && refine_intrinsics)
+        .collect();
     let camera_free = cameras
         .iter()
-        .zip(&in_use)
-        .map(|(c, &used)| {
-            if refine_intrinsics && used {
-                crate::camera_models::free_intrinsics(c, free_pp)
+        .zip(&images_of)
+        .zip(&free_pp)
+        .map(|((c, &n), &pp)| {
+            if refine_intrinsics && n > 0 {
+                crate::camera_models::free_intrinsics(c, pp)
             } else {
                 vec![false; c.model.num_params()]
             }
         })
         .collect();
-    let camera_priors = if free_pp {
-        crate::camera_models::principal_point_priors(
-            cameras,
-            opt.principal_point_prior,
-            opt.principal_point_prior_loss,
-        )
-    } else {
-        vec![]
-    };
+    let camera_priors = crate::camera_models::principal_point_priors(
+        cameras,
+        opt.principal_point_prior,
+        opt.principal_point_prior_loss,
+    )
+    .into_iter()
+    .filter(|p| free_pp[p.camera])
+    .collect();
     let fixed: Vec<bool> = match run.free_poses {
         Some(free) => order.iter().map(|&i| !free[i]).collect(),
         None => (0..order.len()).map(|k| k == 0).collect(),
@@ -1964,6 +1961,33 @@ fn placeable_images(
         }
     }
     count
+}
+
+/// Which cameras' principal points an adjustment of the images `order` frees (with
+/// `opt.refine_principal_point`): those with at least `principal_point_min_images`
+/// of them while a model grows, `principal_point_final_min_images` once it is
+/// finished. Seen from fewer images, a principal point trades against their poses:
+/// with one camera per photo, Herz-Jesus quarter's cameras came out 23 mm off with
+/// each principal point free, 8.6 mm with them held at the centre.
+pub(crate) fn free_principal_points(
+    order: &[usize],
+    images: &[MapperImage],
+    cameras: usize,
+    opt: &MapperOptions,
+    finished: bool,
+) -> Vec<bool> {
+    let mut images_of = vec![0usize; cameras];
+    for &i in order {
+        images_of[images[i].camera] += 1;
+    }
+    let min = if finished {
+        opt.principal_point_final_min_images
+    } else {
+        opt.principal_point_min_images
+    };
+    (images_of.iter())
+        .map(|&n| opt.refine_principal_point && n > 0 && n >= min)
+        .collect()
 }
 
 #[cfg(test)]
