@@ -6,7 +6,7 @@
 //!
 //! | table | columns |
 //! |---|---|
-//! | `images` | `image_id` INTEGER PRIMARY KEY, `name` TEXT UNIQUE (file name), `width`, `height` INTEGER, `make`, `model` TEXT, `focal_length_mm`, `focal_length_35mm` REAL, `settings` TEXT (the extraction settings that produced the features) |
+//! | `images` | `image_id` INTEGER PRIMARY KEY, `name` TEXT UNIQUE (file name), `width`, `height` INTEGER, `make`, `model` TEXT, `focal_length_mm`, `focal_length_35mm` REAL, `settings` TEXT (the extraction settings that produced the features), `focal_plane_width_mm` REAL (added to older databases on opening) |
 //! | `keypoints` | `image_id` PRIMARY KEY, `rows`, `cols` = 7, `data` BLOB of f32 `x y scale orientation h11 h12 h22` (Parallax pixel convention; `h` the keypoint's shape, `Keypoint::shape`; databases with `cols` = 4 and no shape are read as isotropic) |
 //! | `descriptors` | `image_id` PRIMARY KEY, `rows`, `cols` = 128, `data` BLOB of u8 |
 //! | `matches` | `pair_id` PRIMARY KEY, `rows`, `cols` = 2, `data` BLOB of u32 feature indices (image 1, image 2) |
@@ -97,6 +97,24 @@ impl Database {
                 F BLOB, E BLOB, H BLOB, R BLOB, t BLOB);",
         )
         .map_err(sql)?;
+        // Columns added since the first schema, added to older databases.
+        let has_column = |name: &str| -> Result<bool, rusqlite::Error> {
+            let mut st = conn.prepare("SELECT name FROM pragma_table_info('images')")?;
+            let names = st.query_map([], |r| r.get::<_, String>(0))?;
+            for n in names {
+                if n? == name {
+                    return Ok(true);
+                }
+            }
+            Ok(false)
+        };
+        if !has_column("focal_plane_width_mm").map_err(sql)? {
+            conn.execute(
+                "ALTER TABLE images ADD COLUMN focal_plane_width_mm REAL",
+                [],
+            )
+            .map_err(sql)?;
+        }
         Ok(Self { conn, path: p })
     }
 
@@ -152,8 +170,8 @@ impl Database {
         let id = match existing {
             Some(id) => {
                 tx.execute(
-                    "UPDATE images SET width=?2, height=?3, make=?4, model=?5, focal_length_mm=?6, focal_length_35mm=?7, settings=?8 WHERE image_id=?1",
-                    params![id, width as i64, height as i64, e.make, e.model, e.focal_length_mm, e.focal_length_35mm, settings],
+                    "UPDATE images SET width=?2, height=?3, make=?4, model=?5, focal_length_mm=?6, focal_length_35mm=?7, settings=?8, focal_plane_width_mm=?9 WHERE image_id=?1",
+                    params![id, width as i64, height as i64, e.make, e.model, e.focal_length_mm, e.focal_length_35mm, settings, e.focal_plane_width_mm],
                 )
                 .map_err(sql)?;
                 // Features changed: matches involving this image are stale.
@@ -168,8 +186,8 @@ impl Database {
             }
             None => {
                 tx.execute(
-                    "INSERT INTO images (name, width, height, make, model, focal_length_mm, focal_length_35mm, settings) VALUES (?1,?2,?3,?4,?5,?6,?7,?8)",
-                    params![name, width as i64, height as i64, e.make, e.model, e.focal_length_mm, e.focal_length_35mm, settings],
+                    "INSERT INTO images (name, width, height, make, model, focal_length_mm, focal_length_35mm, settings, focal_plane_width_mm) VALUES (?1,?2,?3,?4,?5,?6,?7,?8,?9)",
+                    params![name, width as i64, height as i64, e.make, e.model, e.focal_length_mm, e.focal_length_35mm, settings, e.focal_plane_width_mm],
                 )
                 .map_err(sql)?;
                 tx.last_insert_rowid()
@@ -231,7 +249,7 @@ impl Database {
     pub fn exif(&self, image_id: i64) -> Result<crate::ExifInfo, StoreError> {
         self.conn
             .query_row(
-                "SELECT make, model, focal_length_mm, focal_length_35mm FROM images WHERE image_id = ?1",
+                "SELECT make, model, focal_length_mm, focal_length_35mm, focal_plane_width_mm FROM images WHERE image_id = ?1",
                 params![image_id],
                 |r| {
                     Ok(crate::ExifInfo {
@@ -239,6 +257,7 @@ impl Database {
                         model: r.get(1)?,
                         focal_length_mm: r.get(2)?,
                         focal_length_35mm: r.get(3)?,
+                        focal_plane_width_mm: r.get(4)?,
                     })
                 },
             )
@@ -516,6 +535,47 @@ mod tests {
         assert_eq!(r2.inlier_matches, vec![[2, 0], [1, 1]]);
         assert_eq!(r.t, Some([0.0, 0.0, 1.0]));
         assert_eq!(db.images().unwrap().len(), 2);
+    }
+
+    /// A database of the first schema (no `focal_plane_width_mm`) gains the column
+    /// on opening and keeps its images; EXIF fields round-trip.
+    #[test]
+    fn older_schema_gains_the_focal_plane_column() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("db.sqlite");
+        {
+            let conn = Connection::open(&path).unwrap();
+            conn.execute_batch(
+                "CREATE TABLE images (image_id INTEGER PRIMARY KEY, name TEXT NOT NULL UNIQUE,
+                    width INTEGER NOT NULL, height INTEGER NOT NULL, make TEXT, model TEXT,
+                    focal_length_mm REAL, focal_length_35mm REAL, settings TEXT NOT NULL);
+                 INSERT INTO images (name, width, height, make, focal_length_mm, settings)
+                    VALUES ('old.jpg', 640, 480, 'Acme', 4.2, 's1');",
+            )
+            .unwrap();
+        }
+        let mut db = Database::open(&path).unwrap();
+        let old = db.exif(1).unwrap();
+        assert_eq!(old.make.as_deref(), Some("Acme"));
+        assert_eq!(old.focal_length_mm, Some(4.2));
+        assert_eq!(old.focal_plane_width_mm, None);
+        let e = crate::ExifInfo {
+            make: Some("Acme".into()),
+            model: Some("Cam 2".into()),
+            focal_length_mm: Some(24.0),
+            focal_length_35mm: None,
+            focal_plane_width_mm: Some(23.5),
+        };
+        let feats = Features {
+            keypoints: keypoints(1, [1.0, 0.0, 1.0]),
+            descriptors: vec![1; 128],
+        };
+        let id = db
+            .put_image_features("new.jpg", 640, 480, Some(&e), "s1", &feats)
+            .unwrap();
+        drop(db);
+        let db = Database::open(&path).unwrap();
+        assert_eq!(db.exif(id).unwrap(), e);
     }
 
     /// Keypoints written without shapes (4 columns, before shapes were stored) read
