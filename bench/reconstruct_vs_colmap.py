@@ -36,7 +36,7 @@ def run_parallax(ds, tmp, a, cam):
     out = os.path.join(tmp, "parallax")
     t0 = time.perf_counter()
     subprocess.run([BIN, "reconstruct", os.path.join(ds, "images"), "-o", out, *cam,
-                    "--threads", str(a.threads)], check=True, capture_output=True)
+                    "--threads", str(a.threads), "--cameras", a.cameras], check=True, capture_output=True)
     tp = time.perf_counter() - t0
     stages = json.load(open(os.path.join(out, "summary.json")))["time_s"]
     ours = evaluate(os.path.join(out, "sparse", "0"), os.path.join(ds, "gt"))
@@ -55,8 +55,9 @@ def run_colmap(ds, tmp, a, fx, fy, cx, cy):
     mopt = pycolmap.FeatureMatchingOptions()
     mopt.num_threads = a.threads
     mopt.use_gpu = False
+    camera_mode = pycolmap.CameraMode.PER_IMAGE if a.cameras == "per-image" else pycolmap.CameraMode.SINGLE
     t0 = time.perf_counter()
-    pycolmap.extract_features(db, os.path.join(ds, "images"), camera_mode=pycolmap.CameraMode.SINGLE, reader_options=reader,
+    pycolmap.extract_features(db, os.path.join(ds, "images"), camera_mode=camera_mode, reader_options=reader,
                               extraction_options=ext, device=pycolmap.Device.cpu)
     t1 = time.perf_counter()
     pycolmap.match_exhaustive(db, matching_options=mopt, device=pycolmap.Device.cpu)
@@ -89,6 +90,9 @@ def main():
     ap.add_argument("dataset")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--uncalibrated", action="store_true", help="no intrinsics given to either system")
+    ap.add_argument("--cameras", choices=["single", "per-image"], default="single",
+                    help="with --uncalibrated: one camera for all photos (the default) or one per photo, "
+                         "in both systems (Parallax --cameras per-image, COLMAP CameraMode.PER_IMAGE)")
     ap.add_argument("--repeat", type=int, default=1,
                     help="runs of each system, alternating; the fastest of each is reported (this VM's speed varies)")
     ap.add_argument("--keep", metavar="DIR", help="keep each run's output folder under DIR (for inspection)")

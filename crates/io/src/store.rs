@@ -245,6 +245,17 @@ impl Database {
         Ok(rows)
     }
 
+    /// Replaces the EXIF fields stored with an image (its features stay).
+    pub fn set_exif(&self, image_id: i64, e: &crate::ExifInfo) -> Result<(), StoreError> {
+        self.conn
+            .execute(
+                "UPDATE images SET make=?2, model=?3, focal_length_mm=?4, focal_length_35mm=?5, focal_plane_width_mm=?6 WHERE image_id=?1",
+                params![image_id, e.make, e.model, e.focal_length_mm, e.focal_length_35mm, e.focal_plane_width_mm],
+            )
+            .map_err(|err| self.sql(err))?;
+        Ok(())
+    }
+
     /// The EXIF fields stored with an image (empty when it had none).
     pub fn exif(&self, image_id: i64) -> Result<crate::ExifInfo, StoreError> {
         self.conn
@@ -559,6 +570,12 @@ mod tests {
         assert_eq!(old.make.as_deref(), Some("Acme"));
         assert_eq!(old.focal_length_mm, Some(4.2));
         assert_eq!(old.focal_plane_width_mm, None);
+        let mended = crate::ExifInfo {
+            focal_plane_width_mm: Some(6.4),
+            ..old.clone()
+        };
+        db.set_exif(1, &mended).unwrap();
+        assert_eq!(db.exif(1).unwrap(), mended);
         let e = crate::ExifInfo {
             make: Some("Acme".into()),
             model: Some("Cam 2".into()),

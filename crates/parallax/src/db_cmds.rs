@@ -171,8 +171,17 @@ pub fn extract_all(
         let mut v = Vec::new();
         for p in &images {
             let name = parallax_io::image_name(image_dir, p);
-            if db.image_with_features(&name, &settings)?.is_none() {
-                v.push(p);
+            match db.image_with_features(&name, &settings)? {
+                None => v.push(p),
+                // Features are reused, but the EXIF is read again: a photo whose EXIF
+                // was mended since (or a database from before a field was stored)
+                // gets the focal prior a fresh run would.
+                Some(id) => {
+                    let exif = parallax_io::exif::read_exif(p).unwrap_or_default();
+                    if db.exif(id)? != exif {
+                        db.set_exif(id, &exif)?;
+                    }
+                }
             }
         }
         v

@@ -123,9 +123,13 @@ pub fn run(a: UndistortArgs) -> Result<()> {
         .with_context(|| format!("cannot write {}", sparse.display()))?;
     colmap::write_binary(&sparse, &undistorted)
         .with_context(|| format!("cannot write {}", sparse.display()))?;
-    let cams: Vec<String> = model
+    // The first few cameras by name, then how many more (one camera per photo would
+    // make a line per photo).
+    const CAMERAS_LISTED: usize = 4;
+    let mut cams: Vec<String> = model
         .cameras
         .iter()
+        .take(CAMERAS_LISTED)
         .map(|(id, c)| {
             let p = &pinholes[id].1;
             format!(
@@ -138,6 +142,12 @@ pub fn run(a: UndistortArgs) -> Result<()> {
             )
         })
         .collect();
+    if model.cameras.len() > CAMERAS_LISTED {
+        cams.push(format!(
+            "and {} more cameras (sparse/cameras.txt)",
+            model.cameras.len() - CAMERAS_LISTED
+        ));
+    }
     println!(
         "undistort: {} images and a PINHOLE model in {} ({}); {:.1} s",
         model.images.len(),

@@ -840,3 +840,56 @@ fn killed_run_resumes_to_the_same_result() {
         .collect();
     assert!(leftovers.is_empty());
 }
+
+/// A photo whose EXIF is mended after its features were extracted keeps its
+/// features, and its new EXIF is stored, so the focal prior is what a fresh run
+/// would take.
+#[test]
+fn exif_mended_after_extraction_is_read_again() {
+    let set = shared().join("strecha-quarter/fountain-P11/images");
+    let tmp = tempfile::tempdir().unwrap();
+    let images = tmp.path().join("images");
+    std::fs::create_dir(&images).unwrap();
+    let photo = images.join("0000.jpg");
+    let jpeg = std::fs::read(set.join("0000.jpg")).unwrap();
+    std::fs::write(&photo, &jpeg).unwrap();
+    let db = tmp.path().join("database.db");
+    let features = || {
+        let o = Command::new(env!("CARGO_BIN_EXE_parallax"))
+            .arg("features")
+            .arg(&images)
+            .arg("--database")
+            .arg(&db)
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        let db = parallax_io::Database::open(&db).unwrap();
+        let (id, ..) = db.images().unwrap()[0].clone();
+        (
+            String::from_utf8_lossy(&o.stdout).to_string(),
+            db.exif(id).unwrap(),
+        )
+    };
+    let (stdout, exif) = features();
+    assert!(stdout.contains("1 images extracted"), "{stdout}");
+    assert_eq!(exif, parallax_io::ExifInfo::default());
+    // The same pixels with an EXIF block spliced in after the start-of-image
+    // marker: FocalLengthIn35mmFilm 24 in an Exif IFD (a big-endian TIFF block).
+    let mut tiff = b"MM\0\x2a\0\0\0\x08".to_vec();
+    tiff.extend_from_slice(&[0, 1, 0x87, 0x69, 0, 4, 0, 0, 0, 1, 0, 0, 0, 26, 0, 0, 0, 0]);
+    tiff.extend_from_slice(&[0, 1, 0xa4, 0x05, 0, 3, 0, 0, 0, 1, 0, 24, 0, 0, 0, 0, 0, 0]);
+    let mut app1 = vec![0xff, 0xe1];
+    app1.extend_from_slice(&((2 + 6 + tiff.len()) as u16).to_be_bytes());
+    app1.extend_from_slice(b"Exif\0\0");
+    app1.extend_from_slice(&tiff);
+    let mut mended = jpeg[..2].to_vec();
+    mended.extend_from_slice(&app1);
+    mended.extend_from_slice(&jpeg[2..]);
+    std::fs::write(&photo, &mended).unwrap();
+    let (stdout, exif) = features();
+    assert!(
+        stdout.contains("1 already in"),
+        "the features are reused: {stdout}"
+    );
+    assert_eq!(exif.focal_length_35mm, Some(24.0), "{exif:?}");
+}
