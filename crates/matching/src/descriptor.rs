@@ -85,7 +85,9 @@ pub fn match_descriptors(
         );
     }
     let kept = opt.candidates.clamp(2, NUM_CANDIDATES);
-    let (lists, best_rev) = if crate::int8::available() {
+    // An exact SIMD kernel where the CPU has one (AVX2 or AVX-512), else the f32
+    // GEMM, whose results are bit-identical.
+    let (lists, best_rev) = if crate::int8::Kernel::best() != crate::int8::Kernel::Portable {
         let (tops, rev) = crate::int8::search(a, b, kept, true);
         let lists = tops
             .into_iter()
@@ -123,12 +125,29 @@ pub fn match_descriptors(
     (matches, Candidates { lists })
 }
 
-/// Best candidates per query and best query per feature by f32 matrix products of
-/// the unit descriptors (faer GEMM), for CPUs without the integer kernel.
+/// The descriptors of `f` as f32, row by row: their byte values, unscaled.
+fn to_f32(f: &Features) -> Vec<f32> {
+    (0..f.len())
+        .flat_map(|i| f.descriptor(i).iter().map(|&v| v as f32))
+        .collect()
+}
+
+/// Best candidates per query and best query per feature by f32 matrix products
+/// (faer GEMM), for CPUs without the integer kernel. The products are of the byte
+/// values themselves: every partial sum is an integer below 2^24 (128 x 255²), so
+/// each dot product is exact whatever the summation order, and the similarities,
+/// `(dot · 1/|a|) · 1/|b|` as the integer kernels compute them, are bit-identical
+/// to theirs: the same matches on every CPU.
 fn gemm_search(a: &Features, b: &Features, kept: usize) -> crate::int8::SearchResult {
     let (n1, n2) = (a.len(), b.len());
-    let da = to_unit_f32(a);
-    let db = to_unit_f32(b);
+    let da = to_f32(a);
+    let db = to_f32(b);
+    let inv_a: Vec<f32> = (0..n1)
+        .map(|i| crate::int8::inv_norm(a.descriptor(i)))
+        .collect();
+    let inv_b: Vec<f32> = (0..n2)
+        .map(|j| crate::int8::inv_norm(b.descriptor(j)))
+        .collect();
     let bm = MatRef::from_row_major_slice(&db, n2, DESCRIPTOR_SIZE);
     // Per block of queries: S^T = B A_blk^T (n2 x blk, column-major, so each query's
     // similarities are contiguous), then top-K per query and best query per B row.
@@ -136,8 +155,8 @@ fn gemm_search(a: &Features, b: &Features, kept: usize) -> crate::int8::SearchRe
         .into_par_iter()
         // One similarity buffer per worker, reused across blocks (no page faults, no zeroing).
         .map_init(
-            || Mat::<f32>::zeros(n2, BLOCK),
-            |buf, blk| {
+            || (Mat::<f32>::zeros(n2, BLOCK), vec![0f32; n2]),
+            |(buf, col), blk| {
                 let start = blk * BLOCK;
                 let len = BLOCK.min(n1 - start);
                 let am = MatRef::from_row_major_slice(
@@ -158,8 +177,13 @@ fn gemm_search(a: &Features, b: &Features, kept: usize) -> crate::int8::SearchRe
                 let mut rev_v = vec![f32::NEG_INFINITY; n2];
                 let mut rev_i = vec![u32::MAX; n2];
                 for q in 0..len {
-                    let col = s.rb().col(q);
-                    let col = col.try_as_col_major().expect("column-major").as_slice();
+                    let dots = s.rb().col(q);
+                    let dots = dots.try_as_col_major().expect("column-major").as_slice();
+                    let ia = inv_a[start + q];
+                    for ((c, &d), &ib) in col.iter_mut().zip(dots).zip(&inv_b) {
+                        *c = (d * ia) * ib;
+                    }
+                    let col = &col[..];
                     // Best query of every feature of image 2: branch-free so that it vectorises;
                     // strict `>` keeps the lowest query index on ties.
                     let qi = (start + q) as u32;
@@ -346,10 +370,10 @@ pub(crate) mod tests {
         assert!(g.len() >= 595);
     }
 
-    /// The f32 GEMM path (CPUs without the 8-bit kernel) and the 8-bit kernel find
-    /// the same nearest neighbours (their similarities differ only by rounding).
+    /// The f32 GEMM path (CPUs without the 8-bit kernel) and the integer kernels give
+    /// bit-identical candidates and best queries: its dot products are exact.
     #[test]
-    fn gemm_and_integer_searches_agree() {
+    fn gemm_and_integer_searches_agree_exactly() {
         let mut s = 7u64;
         let mut next = || {
             s = s
@@ -357,21 +381,31 @@ pub(crate) mod tests {
                 .wrapping_add(1442695040888963407);
             (s >> 33) as u8
         };
-        let a = features((0..300).map(|_| std::array::from_fn(|_| next())).collect());
-        let b = features((0..280).map(|_| std::array::from_fn(|_| next())).collect());
-        let (la, ra) = gemm_search(&a, &b, 2);
-        let (lb, rb) = crate::int8::search(&a, &b, 2, true);
-        let same_top = la
-            .iter()
-            .zip(&lb)
-            .filter(|(x, y)| x[0].0 == y[0].0 && x[1].0 == y[1].0)
-            .count();
-        assert!(same_top >= 297, "{same_top} of 300 queries agree");
-        let same_rev = ra.iter().zip(&rb).filter(|(x, y)| x.1 == y.1).count();
-        assert!(same_rev >= 277, "{same_rev} of 280 features agree");
-        for (x, y) in la.iter().zip(&lb) {
-            // Squared distance of unit vectors vs similarity.
-            assert!((x[0].1 - (2.0 - 2.0 * y[0].1)).abs() < 1e-4);
+        // Full-range bytes (the largest dot products), and near-duplicates so that
+        // ties and close runners-up occur.
+        let mut da: Vec<[u8; 128]> = (0..300).map(|_| std::array::from_fn(|_| next())).collect();
+        da[1] = [255; 128];
+        let mut db: Vec<[u8; 128]> = (0..280).map(|_| std::array::from_fn(|_| next())).collect();
+        db[5] = da[7];
+        db[6] = da[7];
+        db[9] = [255; 128];
+        let (a, b) = (features(da), features(db));
+        let (la, ra) = gemm_search(&a, &b, NUM_CANDIDATES);
+        let (lb, rb) = crate::int8::search(&a, &b, NUM_CANDIDATES, false);
+        for (q, (x, y)) in la.iter().zip(&lb).enumerate() {
+            for (cx, cy) in x.iter().zip(y) {
+                assert_eq!(cx.0, cy.0, "query {q}");
+                // Squared distance of unit vectors from the same similarity.
+                assert_eq!(
+                    cx.1.to_bits(),
+                    (2.0 - 2.0 * cy.1).max(0.0).to_bits(),
+                    "query {q}"
+                );
+            }
+        }
+        assert_eq!(ra.len(), rb.len());
+        for (j, (x, y)) in ra.iter().zip(&rb).enumerate() {
+            assert_eq!((x.0.to_bits(), x.1), (y.0.to_bits(), y.1), "feature {j}");
         }
     }
 }

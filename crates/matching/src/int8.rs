@@ -6,6 +6,10 @@
 //! Where the CPU has Intel AMX (`tdpbusd`: a 16x16 block of 64-byte dot products
 //! per instruction) and Linux grants it, 32 queries x 32 features are multiplied
 //! in the tile registers and only their 4 KB of products go through memory.
+//! CPUs with AVX2 and FMA but no AVX-512 (most laptops, AMD before Zen 4) get
+//! the same fused search with f32 FMA on the byte values, 6 queries x 16
+//! features per tile: every partial sum is an integer below 2^24, so the dot
+//! products are exact there too.
 //!
 //! Similarities are `(a · b) / (|a| |b|)` with the dot product exact in i32 and the
 //! same float operations in every code path, so the SIMD kernel and the portable
@@ -41,7 +45,8 @@ struct Packed {
     n: usize,
 }
 
-fn inv_norm(d: &[u8]) -> f32 {
+/// `1 / |d|` of a descriptor (0 for the zero descriptor), the same in every path.
+pub(crate) fn inv_norm(d: &[u8]) -> f32 {
     let s: u32 = d.iter().map(|&v| v as u32 * v as u32).sum();
     if s == 0 {
         0.0
@@ -73,6 +78,24 @@ fn pack(b: &Features) -> Packed {
     }
 }
 
+/// Features per block of the AVX2 kernel's layout (two 256-bit registers).
+const AVX2_BLOCK: usize = 16;
+
+/// The features of image 2 for the AVX2 kernel: blocks of 16 features, each
+/// `[descriptor element][feature]` as f32, zero-padded to `padded` features.
+fn pack_f32(b: &Features, padded: usize) -> Vec<f32> {
+    debug_assert_eq!(padded % AVX2_BLOCK, 0);
+    let mut data = vec![0f32; padded * DESCRIPTOR_SIZE];
+    for j in 0..b.len() {
+        let d = b.descriptor(j);
+        let (blk, lane) = (j / AVX2_BLOCK, j % AVX2_BLOCK);
+        for (k, &v) in d.iter().enumerate() {
+            data[blk * AVX2_BLOCK * DESCRIPTOR_SIZE + k * AVX2_BLOCK + lane] = v as f32;
+        }
+    }
+    data
+}
+
 /// The similarity of an exact dot product, identically in every code path.
 #[inline(always)]
 fn similarity(dot: i32, inv_a: f32, inv_b: f32) -> f32 {
@@ -94,6 +117,9 @@ fn insert(top: &mut TopList, kept: usize, j: u32, v: f32) {
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub(crate) enum Kernel {
     Portable,
+    /// AVX2 and FMA, on the bytes as f32 (exact: every partial sum is an integer
+    /// below 2^24), for the many CPUs without AVX-512.
+    Avx2,
     /// AVX-512 VNNI.
     Vnni,
     /// AMX-INT8 tiles, AVX-512 for the rest.
@@ -107,6 +133,8 @@ impl Kernel {
             Kernel::Amx
         } else if available() {
             Kernel::Vnni
+        } else if avx2_available() {
+            Kernel::Avx2
         } else {
             Kernel::Portable
         }
@@ -116,6 +144,7 @@ impl Kernel {
     pub(crate) fn runs_here(self) -> bool {
         match self {
             Kernel::Portable => true,
+            Kernel::Avx2 => avx2_available(),
             Kernel::Vnni => available(),
             Kernel::Amx => amx_available(),
         }
@@ -191,6 +220,18 @@ pub(crate) fn available() -> bool {
     }
 }
 
+/// Whether this CPU runs the AVX2 kernel.
+pub(crate) fn avx2_available() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
+}
+
 /// Per query its `kept` best candidates `(feature, similarity)`; per feature of
 /// image 2 its best query `(similarity, query)` (lowest query on ties). Uses the
 /// fastest kernel the CPU has when `simd`, else the portable loop (same results).
@@ -210,6 +251,11 @@ pub(crate) fn search_with(a: &Features, b: &Features, kept: usize, kernel: Kerne
         "the {kernel:?} kernel does not run on this machine"
     );
     let packed = pack(b);
+    let packed_f32 = if kernel == Kernel::Avx2 {
+        pack_f32(b, packed.inv_norm.len())
+    } else {
+        Vec::new()
+    };
     let n1 = a.len();
     let tasks: Vec<SearchResult> = (0..n1.div_ceil(TASK))
         .into_par_iter()
@@ -220,6 +266,7 @@ pub(crate) fn search_with(a: &Features, b: &Features, kept: usize, kernel: Kerne
                 start,
                 end: (start + TASK).min(n1),
                 packed: &packed,
+                packed_f32: &packed_f32,
                 kept,
             };
             let mut best = Best::new(&task);
@@ -231,6 +278,9 @@ pub(crate) fn search_with(a: &Features, b: &Features, kept: usize, kernel: Kerne
                 #[cfg(target_arch = "x86_64")]
                 // SAFETY: the CPU has AVX-512 F/BW/VNNI (checked by `runs_here`).
                 Kernel::Vnni => unsafe { vnni::task(&task, &mut best) },
+                #[cfg(target_arch = "x86_64")]
+                // SAFETY: the CPU has AVX2 and FMA (checked by `runs_here`).
+                Kernel::Avx2 => unsafe { avx2::task(&task, &mut best) },
                 _ => portable_task(&task, &mut best),
             }
             best.into_result(packed.n)
@@ -256,6 +306,8 @@ struct Task<'a> {
     start: usize,
     end: usize,
     packed: &'a Packed,
+    /// The AVX2 kernel's layout of the same features (empty for the others).
+    packed_f32: &'a [f32],
     kept: usize,
 }
 
@@ -401,6 +453,96 @@ mod vnni {
                 j0 += TILE_BLOCKS * LANES;
             }
             q0 += 4;
+        }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+mod avx2 {
+    use super::*;
+    use std::arch::x86_64::*;
+
+    /// Queries per tile: 6 queries x 16 features keep 12 accumulators, two
+    /// feature registers and one broadcast in the 16 registers.
+    const ROWS: usize = 6;
+
+    /// Queries `start..end` against all packed features. Features outermost, in
+    /// blocks of 16 that stay in L1 while every query of the task meets them, so
+    /// that each query still sees the features in increasing order and each
+    /// feature the queries (the same ties as the other kernels).
+    #[target_feature(enable = "avx2,fma")]
+    pub(super) unsafe fn task(t: &Task, best: &mut Best) {
+        let (a, start, end, packed, kept) = (t.a, t.start, t.end, t.packed, t.kept);
+        let (tops, rev_v, rev_i) = (&mut best.tops, &mut best.rev_v, &mut best.rev_i);
+        let count = end - start;
+        let groups = count.div_ceil(ROWS);
+        // The task's queries as f32, zero-padded to whole tiles.
+        let mut qbuf = vec![0f32; groups * ROWS * DESCRIPTOR_SIZE];
+        for (k, row) in qbuf
+            .chunks_exact_mut(DESCRIPTOR_SIZE)
+            .take(count)
+            .enumerate()
+        {
+            for (o, &v) in row.iter_mut().zip(a.descriptor(start + k)) {
+                *o = v as f32;
+            }
+        }
+        let inv_a: Vec<f32> = (0..count)
+            .map(|k| inv_norm(a.descriptor(start + k)))
+            .collect();
+        let mut worst: Vec<f32> = tops.iter().map(|t| t[kept - 1].1).collect();
+        let npad = packed.inv_norm.len();
+        for j0 in (0..npad).step_by(AVX2_BLOCK) {
+            let bp = t.packed_f32.as_ptr().add(j0 * DESCRIPTOR_SIZE);
+            let inv_b = [
+                _mm256_loadu_ps(packed.inv_norm.as_ptr().add(j0)),
+                _mm256_loadu_ps(packed.inv_norm.as_ptr().add(j0 + 8)),
+            ];
+            for g in 0..groups {
+                let qp = qbuf.as_ptr().add(g * ROWS * DESCRIPTOR_SIZE);
+                let mut acc = [[_mm256_setzero_ps(); 2]; ROWS];
+                for k in 0..DESCRIPTOR_SIZE {
+                    let b0 = _mm256_loadu_ps(bp.add(k * AVX2_BLOCK));
+                    let b1 = _mm256_loadu_ps(bp.add(k * AVX2_BLOCK + 8));
+                    for (r, acc) in acc.iter_mut().enumerate() {
+                        let av = _mm256_broadcast_ss(&*qp.add(r * DESCRIPTOR_SIZE + k));
+                        acc[0] = _mm256_fmadd_ps(av, b0, acc[0]);
+                        acc[1] = _mm256_fmadd_ps(av, b1, acc[1]);
+                    }
+                }
+                let rows = (count - g * ROWS).min(ROWS);
+                for h in 0..2 {
+                    let j = j0 + 8 * h;
+                    // Best query per feature over the tile's rows, in query order
+                    // (strict: the lowest query keeps ties), then one update.
+                    let mut bv = _mm256_loadu_ps(rev_v.as_ptr().add(j));
+                    let mut bi = _mm256_loadu_si256(rev_i.as_ptr().add(j) as *const _);
+                    for (r, acc) in acc.iter().enumerate().take(rows) {
+                        let q = g * ROWS + r;
+                        let s = _mm256_mul_ps(
+                            _mm256_mul_ps(acc[h], _mm256_set1_ps(inv_a[q])),
+                            inv_b[h],
+                        );
+                        let m = _mm256_cmp_ps::<_CMP_GT_OQ>(s, bv);
+                        bv = _mm256_blendv_ps(bv, s, m);
+                        bi = _mm256_blendv_epi8(
+                            bi,
+                            _mm256_set1_epi32((start + q) as i32),
+                            _mm256_castps_si256(m),
+                        );
+                        // Candidates of the query: rarely anything beats the kept worst.
+                        let m = _mm256_cmp_ps::<_CMP_GT_OQ>(s, _mm256_set1_ps(worst[q]));
+                        let bits = _mm256_movemask_ps(m) as u16;
+                        if bits != 0 {
+                            let mut lanes = [0f32; LANES];
+                            _mm256_storeu_ps(lanes.as_mut_ptr(), s);
+                            worst[q] = offer(&mut tops[q], kept, &lanes, bits, j, packed.n);
+                        }
+                    }
+                    _mm256_storeu_ps(rev_v.as_mut_ptr().add(j), bv);
+                    _mm256_storeu_si256(rev_i.as_mut_ptr().add(j) as *mut _, bi);
+                }
+            }
         }
     }
 }
@@ -600,7 +742,7 @@ mod tests {
         for (a, b) in [(&a, &b), (&a2, &b), (&b, &a2)] {
             for kept in [2, NUM_CANDIDATES] {
                 let reference = search_with(a, b, kept, Kernel::Portable);
-                for kernel in [Kernel::Vnni, Kernel::Amx] {
+                for kernel in [Kernel::Avx2, Kernel::Vnni, Kernel::Amx] {
                     if kernel.runs_here() {
                         assert_eq!(search_with(a, b, kept, kernel), reference, "{kernel:?}");
                     }
