@@ -737,7 +737,7 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
         "mean_reprojection_error_px": primary.map_or(0.0, |m| m.mean_reprojection_error(&images)),
         "primary_model": if primary.is_some() { json!("sparse/0") } else { json!(null) },
         "models": models,
-        "intrinsics": if known.is_some() { "given (held fixed)".to_string() } else { format!("estimated: focal from the prior below, refined; principal point {}", if a.principal_point == PrincipalPoint::Refined { "refined with a prior at the image centre" } else { "fixed at the image centre" }) },
+        "intrinsics": if known.is_some() { "given (held fixed)".to_string() } else { format!("estimated: focal from the prior below, refined; principal point {}", if a.principal_point == PrincipalPoint::Refined { "refined with a prior at the image centre, for each camera with at least three registered images (held there for the others)" } else { "fixed at the image centre" }) },
         "focal_priors": camera_priors,
         "camera_model": if known.is_some() { json!("given") } else { match a.camera_model.0 { Some(m) => json!({"requested": m.name()}), None => json!({"requested": "auto", "selection": model_selection}) } },
         "self_calibration": self_calibration,

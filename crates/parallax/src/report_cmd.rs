@@ -52,6 +52,18 @@ fn keypoint_noise_line(n: &Value) -> Option<String> {
     Some(line)
 }
 
+/// Per-camera parts of a report line: the first few, then how many more (one
+/// camera per photo would make a paragraph per photo).
+fn join_cameras(parts: Vec<String>) -> Option<String> {
+    const LISTED: usize = 4;
+    let more = parts.len().saturating_sub(LISTED);
+    let mut shown: Vec<String> = parts.into_iter().take(LISTED).collect();
+    if more > 0 {
+        shown.push(format!("and {more} more cameras (summary.json)"));
+    }
+    (!shown.is_empty()).then(|| shown.join("; "))
+}
+
 /// The primary model's estimated focal lengths in a line, with how firmly its views
 /// fix them; `None` where the intrinsics were given (or older summaries).
 fn focal_line(model: &Value) -> Option<String> {
@@ -73,7 +85,7 @@ fn focal_line(model: &Value) -> Option<String> {
             }
         })
         .collect();
-    (!parts.is_empty()).then(|| parts.join("; "))
+    join_cameras(parts)
 }
 
 /// The report's line on the camera model: which was chosen for each camera and
@@ -130,7 +142,7 @@ fn camera_model_line(summary: &Value) -> Option<String> {
             })
         })
         .collect();
-    (!parts.is_empty()).then(|| parts.join("; "))
+    join_cameras(parts)
 }
 
 /// `to` relative to the folder `from` when both resolve, else `to` as it is.

@@ -731,6 +731,13 @@ fn cameras_per_folder_and_per_image() {
         }
         let s = summary(&out);
         assert_eq!(s["focal_priors"].as_array().unwrap().len(), cameras, "{s}");
+        // The report lists four cameras by name and counts the rest.
+        let report = std::fs::read_to_string(out.join("report.html")).unwrap();
+        assert_eq!(
+            report.contains("and 4 more cameras (summary.json)"),
+            cameras == 8,
+            "{grouping}"
+        );
         let errors = centre_errors_named(&out.join("sparse/0"), &set, |n| {
             n.rsplit('/').next().unwrap().to_string()
         });
