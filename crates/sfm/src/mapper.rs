@@ -1061,9 +1061,9 @@ pub(crate) fn adjust_model<'p>(
     // Only the cameras of the adjusted images: another model's camera has no
     // observations here, and free parameters without any would make the system
     // singular.
-    let mut images_of = vec![0usize; cameras.len()];
+    let mut in_use = vec![false; cameras.len()];
     for &i in order {
-        images_of[images[i].camera] += 1;
+        in_use[images[i].camera] = true;
     }
     let free_pp: Vec<bool> = free_principal_points(order, images, cameras.len(), opt, run.finished)
         .into_iter()
@@ -1071,10 +1071,10 @@ pub(crate) fn adjust_model<'p>(
         .collect();
     let camera_free = cameras
         .iter()
-        .zip(&images_of)
+        .zip(&in_use)
         .zip(&free_pp)
-        .map(|((c, &n), &pp)| {
-            if refine_intrinsics && n > 0 {
+        .map(|((c, &used), &pp)| {
+            if refine_intrinsics && used {
                 crate::camera_models::free_intrinsics(c, pp)
             } else {
                 vec![false; c.model.num_params()]
