@@ -52,14 +52,14 @@ fn keypoint_noise_line(n: &Value) -> Option<String> {
     Some(line)
 }
 
-/// Per-camera parts of a report line: the first few, then how many more (one
-/// camera per photo would make a paragraph per photo).
-fn join_cameras(parts: Vec<String>) -> Option<String> {
+/// Per-camera parts of a line, joined: the first four, then how many more and
+/// where they are listed (one camera per photo would make a paragraph per photo).
+pub(crate) fn join_cameras(parts: Vec<String>, listed_in: &str) -> Option<String> {
     const LISTED: usize = 4;
     let more = parts.len().saturating_sub(LISTED);
     let mut shown: Vec<String> = parts.into_iter().take(LISTED).collect();
     if more > 0 {
-        shown.push(format!("and {more} more cameras (summary.json)"));
+        shown.push(format!("and {more} more cameras ({listed_in})"));
     }
     (!shown.is_empty()).then(|| shown.join("; "))
 }
@@ -85,7 +85,7 @@ fn focal_line(model: &Value) -> Option<String> {
             }
         })
         .collect();
-    join_cameras(parts)
+    join_cameras(parts, "summary.json")
 }
 
 /// The report's line on the camera model: which was chosen for each camera and
@@ -142,7 +142,7 @@ fn camera_model_line(summary: &Value) -> Option<String> {
             })
         })
         .collect();
-    join_cameras(parts)
+    join_cameras(parts, "summary.json")
 }
 
 /// `to` relative to the folder `from` when both resolve, else `to` as it is.

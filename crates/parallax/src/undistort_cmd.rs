@@ -123,13 +123,9 @@ pub fn run(a: UndistortArgs) -> Result<()> {
         .with_context(|| format!("cannot write {}", sparse.display()))?;
     colmap::write_binary(&sparse, &undistorted)
         .with_context(|| format!("cannot write {}", sparse.display()))?;
-    // The first few cameras by name, then how many more (one camera per photo would
-    // make a line per photo).
-    const CAMERAS_LISTED: usize = 4;
-    let mut cams: Vec<String> = model
+    let cams: Vec<String> = model
         .cameras
         .iter()
-        .take(CAMERAS_LISTED)
         .map(|(id, c)| {
             let p = &pinholes[id].1;
             format!(
@@ -142,17 +138,11 @@ pub fn run(a: UndistortArgs) -> Result<()> {
             )
         })
         .collect();
-    if model.cameras.len() > CAMERAS_LISTED {
-        cams.push(format!(
-            "and {} more cameras (sparse/cameras.txt)",
-            model.cameras.len() - CAMERAS_LISTED
-        ));
-    }
     println!(
         "undistort: {} images and a PINHOLE model in {} ({}); {:.1} s",
         model.images.len(),
         a.output.display(),
-        cams.join("; "),
+        crate::report_cmd::join_cameras(cams, "sparse/cameras.txt").unwrap_or_default(),
         t.elapsed().as_secs_f64()
     );
     Ok(())
