@@ -170,17 +170,29 @@ impl BlockPattern {
     /// triangle is written.
     #[inline(always)]
     #[allow(clippy::too_many_arguments)]
-    fn add_block<const K: usize>(
+    fn add_block<const R: usize, const C: usize>(
         &self,
         values: &mut [f64],
         oa: usize,
         ob: usize,
         wa: usize,
         wb: usize,
-        blk: &SMatrix<f64, K, K>,
+        blk: &SMatrix<f64, R, C>,
         scale: f64,
     ) {
         if oa == ob {
+            if wa == R && wb == C {
+                // The common full-width block, in fixed-size loops (the same sums).
+                for c in 0..C.min(R) {
+                    let base = self.diag[ob + c];
+                    let dst = &mut values[base..base + R - c];
+                    let src = &blk.as_slice()[c * R + c..(c + 1) * R];
+                    for (v, b) in dst.iter_mut().zip(src) {
+                        *v += scale * b;
+                    }
+                }
+                return;
+            }
             for c in 0..wb {
                 let base = self.diag[ob + c];
                 for r in c..wa {
@@ -208,16 +220,31 @@ impl BlockPattern {
     /// whose [`prefix`](Self::prefix) is known.
     #[inline(always)]
     #[allow(clippy::too_many_arguments)]
-    fn add_block_at<const K: usize>(
+    fn add_block_at<const R: usize, const C: usize>(
         &self,
         values: &mut [f64],
         prefix: usize,
         ob: usize,
         wa: usize,
         wb: usize,
-        blk: &SMatrix<f64, K, K>,
+        blk: &SMatrix<f64, R, C>,
         scale: f64,
     ) {
+        if wa == R && wb == C {
+            // The common full-width block, in fixed-size loops (the same sums).
+            for c in 0..C {
+                let base = self.diag[ob + c] + (C - c) + prefix;
+                let dst: &mut [f64; R] =
+                    (&mut values[base..base + R]).try_into().expect("R entries");
+                let src: &[f64; R] = blk.as_slice()[c * R..(c + 1) * R]
+                    .try_into()
+                    .expect("R entries");
+                for r in 0..R {
+                    dst[r] += scale * src[r];
+                }
+            }
+            return;
+        }
         for c in 0..wb {
             let base = self.diag[ob + c] + (wb - c) + prefix;
             for (r, v) in values[base..base + wa].iter_mut().enumerate() {
@@ -375,23 +402,34 @@ impl ReducedMatrix {
     /// Adds `scale * blk[..wa, ..wb]` at block `(oa, ob)`, `oa >= ob`.
     #[inline(always)]
     #[allow(clippy::too_many_arguments)]
-    pub(crate) fn add_block<const K: usize>(
+    pub(crate) fn add_block<const R: usize, const C: usize>(
         &mut self,
         oa: usize,
         ob: usize,
         wa: usize,
         wb: usize,
-        blk: &SMatrix<f64, K, K>,
+        blk: &SMatrix<f64, R, C>,
         scale: f64,
     ) {
         match self {
             Self::Dense(m) => {
+                if wa == R && wb == C {
+                    // The common full-width block, in fixed-size loops (the same sums).
+                    for b in 0..C {
+                        let dst: &mut [f64; R] = (&mut m.col_as_slice_mut(ob + b)[oa..oa + R])
+                            .try_into()
+                            .expect("R entries");
+                        let src: &[f64; R] = blk.as_slice()[b * R..(b + 1) * R]
+                            .try_into()
+                            .expect("R entries");
+                        for a in 0..R {
+                            dst[a] += scale * src[a];
+                        }
+                    }
+                    return;
+                }
                 for b in 0..wb {
-                    let col = m
-                        .col_mut(ob + b)
-                        .try_as_col_major_mut()
-                        .expect("column-major")
-                        .as_slice_mut();
+                    let col = m.col_as_slice_mut(ob + b);
                     for (a, d) in col[oa..oa + wa].iter_mut().enumerate() {
                         *d += scale * blk[(a, b)];
                     }
@@ -406,13 +444,14 @@ impl ReducedMatrix {
     /// Adds `scale * blk[..wa, ..wb]` at the off-diagonal block of column `ob`
     /// whose [`BlockPattern::prefix`] is `prefix` (sparse storage only).
     #[inline(always)]
-    pub(crate) fn add_block_at<const K: usize>(
+    #[allow(clippy::too_many_arguments)]
+    pub(crate) fn add_block_at<const R: usize, const C: usize>(
         &mut self,
         prefix: usize,
         ob: usize,
         wa: usize,
         wb: usize,
-        blk: &SMatrix<f64, K, K>,
+        blk: &SMatrix<f64, R, C>,
         scale: f64,
     ) {
         match self {

@@ -190,6 +190,24 @@ fn camera_blocks<const K: usize>(
     ]
 }
 
+/// `a[.., ..wa]^T b[.., ..wb]` of two two-row Jacobians, zero beyond: each entry
+/// `a[0, i] b[0, j] + a[1, i] b[1, j]`, as nalgebra's `tr_mul` sums it.
+#[inline(always)]
+fn gram<const R: usize, const C: usize>(
+    a: &SMatrix<f64, 2, R>,
+    b: &SMatrix<f64, 2, C>,
+    wa: usize,
+    wb: usize,
+) -> SMatrix<f64, R, C> {
+    let mut m = SMatrix::<f64, R, C>::zeros();
+    for jc in 0..wb {
+        for i in 0..wa {
+            m[(i, jc)] = a[(0, i)] * b[(0, jc)] + a[(1, i)] * b[(1, jc)];
+        }
+    }
+    m
+}
+
 /// Solves a bundle adjustment problem in place.
 pub fn solve(p: &mut BundleProblem, opt: &BundleOptions) -> BundleSummary {
     // Parameter blocks are padded to a fixed width in the inner products: 6 (a pose)
@@ -260,6 +278,10 @@ fn solve_blocks<const K: usize>(p: &mut BundleProblem, opt: &BundleOptions) -> B
     let mut gc = vec![0.0; n];
     let mut v: Vec<Matrix3<f64>> = vec![Matrix3::zeros(); np];
     let mut gp: Vec<Vector3<f64>> = vec![Vector3::zeros(); np];
+    let mut vinv: Vec<Option<Matrix3<f64>>> = Vec::with_capacity(np);
+    let mut dp: Vec<Vector3<f64>> = Vec::with_capacity(np);
+    let (mut old_poses, mut old_cams, mut old_points) =
+        (p.poses.clone(), p.cameras.clone(), p.points.clone());
     while iterations < opt.max_iterations {
         iterations += 1;
         if recompute {
@@ -284,21 +306,32 @@ fn solve_blocks<const K: usize>(p: &mut BundleProblem, opt: &BundleOptions) -> B
                         if !j.valid {
                             continue;
                         }
-                        let blocks = camera_blocks(j, o, p, &layout);
-                        for (oa, wa, ja) in blocks.iter() {
-                            let Some(oa) = *oa else { continue };
-                            let g = ja.tr_mul(&j.r);
-                            for a in 0..*wa {
-                                gc[oa + a] += g[a];
+                        // J^T J and J^T r of the observation's pose and intrinsics blocks
+                        // (only the lower triangle: the Cholesky factorisation reads no
+                        // more); the products skip the intrinsics' padding columns.
+                        let c = p.image_camera[o.image];
+                        let pose = layout.pose_offset[o.image];
+                        let k = layout.intr_free[c].len();
+                        if let Some(po) = pose {
+                            let g = j.pose.tr_mul(&j.r);
+                            for a in 0..6 {
+                                gc[po + a] += g[a];
                             }
-                            for (ob, wb, jb) in blocks.iter() {
-                                // Only the lower triangle: the Cholesky factorisation reads no more.
-                                let Some(ob) = ob.filter(|&ob| ob <= oa) else {
-                                    continue;
-                                };
-                                let prod = ja.tr_mul(jb);
-                                u.add_block(oa, ob, *wa, *wb, &prod, 1.0);
+                            u.add_block(po, po, 6, 6, &j.pose.tr_mul(&j.pose), 1.0);
+                        }
+                        if k > 0 {
+                            let io = layout.intr_offset[c];
+                            for a in 0..k {
+                                gc[io + a] += j.intr[(0, a)] * j.r[0] + j.intr[(1, a)] * j.r[1];
                             }
+                            if let Some(po) = pose {
+                                if po < io {
+                                    u.add_block(io, po, k, 6, &gram(&j.intr, &j.pose, k, 6), 1.0);
+                                } else {
+                                    u.add_block(po, io, 6, k, &gram(&j.pose, &j.intr, 6, k), 1.0);
+                                }
+                            }
+                            u.add_block(io, io, k, k, &gram(&j.intr, &j.intr, k, k), 1.0);
                         }
                     }
                 },
@@ -347,8 +380,7 @@ fn solve_blocks<const K: usize>(p: &mut BundleProblem, opt: &BundleOptions) -> B
         for (i, d) in diag_u.iter().enumerate() {
             s.add_diagonal(i, lambda * d);
         }
-        let vinv: Vec<Option<Matrix3<f64>>> = v
-            .par_iter()
+        v.par_iter()
             .map(|vj| {
                 let mut d = *vj;
                 for k in 0..3 {
@@ -356,7 +388,7 @@ fn solve_blocks<const K: usize>(p: &mut BundleProblem, opt: &BundleOptions) -> B
                 }
                 d.try_inverse()
             })
-            .collect();
+            .collect_into_vec(&mut vinv);
         let chunks = chunk_count(np, schur_work, s.bytes());
         accumulate(
             &mut s,
@@ -378,12 +410,19 @@ fn solve_blocks<const K: usize>(p: &mut BundleProblem, opt: &BundleOptions) -> B
                         if !jk.valid {
                             continue;
                         }
-                        for (off, _, jblk) in camera_blocks(jk, o, p, &layout) {
-                            let Some(off) = off else { continue };
-                            let at = mine
-                                .binary_search_by_key(&off, |b| b.0)
-                                .expect("the point's blocks");
-                            wblocks[at].2 += jblk.tr_mul(&jk.point);
+                        let at = |off: usize| {
+                            mine.binary_search_by_key(&off, |b| b.0)
+                                .expect("the point's blocks")
+                        };
+                        // W = J_camera^T J_point of the pose and the intrinsics blocks.
+                        if let Some(po) = layout.pose_offset[o.image] {
+                            let mut wp = wblocks[at(po)].2.fixed_view_mut::<6, 3>(0, 0);
+                            wp += jk.pose.tr_mul(&jk.point);
+                        }
+                        let c = p.image_camera[o.image];
+                        if !layout.intr_free[c].is_empty() {
+                            let io = layout.intr_offset[c];
+                            wblocks[at(io)].2 += jk.intr.tr_mul(&jk.point);
                         }
                     }
                     let vg = vi * gp[jpt];
@@ -417,7 +456,7 @@ fn solve_blocks<const K: usize>(p: &mut BundleProblem, opt: &BundleOptions) -> B
             }
         };
         // Back-substitution for the points: dp_j = (V_j + lambda D_j)^-1 (-g_j - W_j^T dc).
-        let dp: Vec<Vector3<f64>> = obs_of_point
+        obs_of_point
             .par_iter()
             .enumerate()
             .map(|(jpt, obs)| {
@@ -442,7 +481,7 @@ fn solve_blocks<const K: usize>(p: &mut BundleProblem, opt: &BundleOptions) -> B
                 }
                 vi * t
             })
-            .collect();
+            .collect_into_vec(&mut dp);
         let pred = if linear_solver == LinearSolver::ConjugateGradients {
             // An inexact step: evaluate the model, -(g^T d + |J d|^2 / 2).
             model_decrease(p, &layout, &jac, &dc, &dp, &gc, &gp)
@@ -462,9 +501,10 @@ fn solve_blocks<const K: usize>(p: &mut BundleProblem, opt: &BundleOptions) -> B
             pred
         };
         // Candidate parameters.
-        let old_poses = p.poses.clone();
-        let old_cams = p.cameras.clone();
-        let old_points = p.points.clone();
+        // The current parameters, restored if the step is rejected (buffers reused).
+        old_poses.clone_from(&p.poses);
+        old_cams.clone_from(&p.cameras);
+        old_points.clone_from(&p.points);
         let mut step_norm2 = 0.0;
         let mut param_norm2 = 0.0;
         for (i, pose) in p.poses.iter_mut().enumerate() {
@@ -516,9 +556,9 @@ fn solve_blocks<const K: usize>(p: &mut BundleProblem, opt: &BundleOptions) -> B
                 break;
             }
         } else {
-            p.poses = old_poses;
-            p.cameras = old_cams;
-            p.points = old_points;
+            std::mem::swap(&mut p.poses, &mut old_poses);
+            std::mem::swap(&mut p.cameras, &mut old_cams);
+            std::mem::swap(&mut p.points, &mut old_points);
             recompute = false;
             if !increase_damping(&mut lambda, &mut nu) {
                 termination = "damping too large";
