@@ -6,10 +6,10 @@
 //! Where the CPU has Intel AMX (`tdpbusd`: a 16x16 block of 64-byte dot products
 //! per instruction) and Linux grants it, 32 queries x 32 features are multiplied
 //! in the tile registers and only their 4 KB of products go through memory.
-//! CPUs with AVX2 and FMA but no AVX-512 (most laptops, AMD before Zen 4) get
-//! the same fused search with f32 FMA on the byte values, 6 queries x 16
-//! features per tile: every partial sum is an integer below 2^24, so the dot
-//! products are exact there too.
+//! CPUs with AVX2 but no AVX-512 (most laptops, AMD before Zen 4) get the same
+//! fused search with `vpmaddwd` on the bytes widened to i16 (16 products summed
+//! in pairs into i32 lanes per instruction), 6 queries x 16 features per tile,
+//! so the dot products are exact there too.
 //!
 //! Similarities are `(a · b) / (|a| |b|)` with the dot product exact in i32 and the
 //! same float operations in every code path, so the SIMD kernel and the portable
@@ -81,16 +81,19 @@ fn pack(b: &Features) -> Packed {
 /// Features per block of the AVX2 kernel's layout (two 256-bit registers).
 const AVX2_BLOCK: usize = 16;
 
-/// The features of image 2 for the AVX2 kernel: blocks of 16 features, each
-/// `[descriptor element][feature]` as f32, zero-padded to `padded` features.
-fn pack_f32(b: &Features, padded: usize) -> Vec<f32> {
+/// The features of image 2 for the AVX2 `vpmaddwd` kernel: blocks of 16 features,
+/// each `[element pair][feature][2 elements]` as i16, zero-padded to `padded`.
+fn pack_i16(b: &Features, padded: usize) -> Vec<i16> {
     debug_assert_eq!(padded % AVX2_BLOCK, 0);
-    let mut data = vec![0f32; padded * DESCRIPTOR_SIZE];
+    let mut data = vec![0i16; padded * DESCRIPTOR_SIZE];
     for j in 0..b.len() {
         let d = b.descriptor(j);
         let (blk, lane) = (j / AVX2_BLOCK, j % AVX2_BLOCK);
         for (k, &v) in d.iter().enumerate() {
-            data[blk * AVX2_BLOCK * DESCRIPTOR_SIZE + k * AVX2_BLOCK + lane] = v as f32;
+            data[blk * AVX2_BLOCK * DESCRIPTOR_SIZE
+                + (k / 2) * 2 * AVX2_BLOCK
+                + lane * 2
+                + k % 2] = v as i16;
         }
     }
     data
@@ -117,8 +120,8 @@ fn insert(top: &mut TopList, kept: usize, j: u32, v: f32) {
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub(crate) enum Kernel {
     Portable,
-    /// AVX2 and FMA, on the bytes as f32 (exact: every partial sum is an integer
-    /// below 2^24), for the many CPUs without AVX-512.
+    /// AVX2 `vpmaddwd` on the bytes as i16 (pair products summed in i32, exact),
+    /// for the many CPUs without AVX-512.
     Avx2,
     /// AVX-512 VNNI.
     Vnni,
@@ -224,7 +227,7 @@ pub(crate) fn available() -> bool {
 pub(crate) fn avx2_available() -> bool {
     #[cfg(target_arch = "x86_64")]
     {
-        std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
+        std::arch::is_x86_feature_detected!("avx2")
     }
     #[cfg(not(target_arch = "x86_64"))]
     {
@@ -251,8 +254,8 @@ pub(crate) fn search_with(a: &Features, b: &Features, kept: usize, kernel: Kerne
         "the {kernel:?} kernel does not run on this machine"
     );
     let packed = pack(b);
-    let packed_f32 = if kernel == Kernel::Avx2 {
-        pack_f32(b, packed.inv_norm.len())
+    let packed_i16 = if kernel == Kernel::Avx2 {
+        pack_i16(b, packed.inv_norm.len())
     } else {
         Vec::new()
     };
@@ -266,7 +269,7 @@ pub(crate) fn search_with(a: &Features, b: &Features, kept: usize, kernel: Kerne
                 start,
                 end: (start + TASK).min(n1),
                 packed: &packed,
-                packed_f32: &packed_f32,
+                packed_i16: &packed_i16,
                 kept,
             };
             let mut best = Best::new(&task);
@@ -279,7 +282,7 @@ pub(crate) fn search_with(a: &Features, b: &Features, kept: usize, kernel: Kerne
                 // SAFETY: the CPU has AVX-512 F/BW/VNNI (checked by `runs_here`).
                 Kernel::Vnni => unsafe { vnni::task(&task, &mut best) },
                 #[cfg(target_arch = "x86_64")]
-                // SAFETY: the CPU has AVX2 and FMA (checked by `runs_here`).
+                // SAFETY: the CPU has AVX2 (checked by `runs_here`).
                 Kernel::Avx2 => unsafe { avx2::task(&task, &mut best) },
                 _ => portable_task(&task, &mut best),
             }
@@ -307,7 +310,7 @@ struct Task<'a> {
     end: usize,
     packed: &'a Packed,
     /// The AVX2 kernel's layout of the same features (empty for the others).
-    packed_f32: &'a [f32],
+    packed_i16: &'a [i16],
     kept: usize,
 }
 
@@ -465,26 +468,24 @@ mod avx2 {
     /// Queries per tile: 6 queries x 16 features keep 12 accumulators, two
     /// feature registers and one broadcast in the 16 registers.
     const ROWS: usize = 6;
+    /// Descriptor elements are taken in pairs, as `vpmaddwd` sums them.
+    const PAIRS: usize = DESCRIPTOR_SIZE / 2;
 
     /// Queries `start..end` against all packed features. Features outermost, in
     /// blocks of 16 that stay in L1 while every query of the task meets them, so
     /// that each query still sees the features in increasing order and each
     /// feature the queries (the same ties as the other kernels).
-    #[target_feature(enable = "avx2,fma")]
+    #[target_feature(enable = "avx2")]
     pub(super) unsafe fn task(t: &Task, best: &mut Best) {
         let (a, start, end, packed, kept) = (t.a, t.start, t.end, t.packed, t.kept);
         let (tops, rev_v, rev_i) = (&mut best.tops, &mut best.rev_v, &mut best.rev_i);
         let count = end - start;
         let groups = count.div_ceil(ROWS);
         // The task's queries as f32, zero-padded to whole tiles.
-        let mut qbuf = vec![0f32; groups * ROWS * DESCRIPTOR_SIZE];
-        for (k, row) in qbuf
-            .chunks_exact_mut(DESCRIPTOR_SIZE)
-            .take(count)
-            .enumerate()
-        {
-            for (o, &v) in row.iter_mut().zip(a.descriptor(start + k)) {
-                *o = v as f32;
+        let mut qbuf = vec![0i32; groups * ROWS * PAIRS];
+        for (k, row) in qbuf.chunks_exact_mut(PAIRS).take(count).enumerate() {
+            for (o, v) in row.iter_mut().zip(a.descriptor(start + k).chunks_exact(2)) {
+                *o = (v[0] as u32 | (v[1] as u32) << 16) as i32;
             }
         }
         let inv_a: Vec<f32> = (0..count)
@@ -493,23 +494,29 @@ mod avx2 {
         let mut worst: Vec<f32> = tops.iter().map(|t| t[kept - 1].1).collect();
         let npad = packed.inv_norm.len();
         for j0 in (0..npad).step_by(AVX2_BLOCK) {
-            let bp = t.packed_f32.as_ptr().add(j0 * DESCRIPTOR_SIZE);
+            let bp = t.packed_i16.as_ptr().add(j0 * DESCRIPTOR_SIZE);
             let inv_b = [
                 _mm256_loadu_ps(packed.inv_norm.as_ptr().add(j0)),
                 _mm256_loadu_ps(packed.inv_norm.as_ptr().add(j0 + 8)),
             ];
             for g in 0..groups {
-                let qp = qbuf.as_ptr().add(g * ROWS * DESCRIPTOR_SIZE);
-                let mut acc = [[_mm256_setzero_ps(); 2]; ROWS];
-                for k in 0..DESCRIPTOR_SIZE {
-                    let b0 = _mm256_loadu_ps(bp.add(k * AVX2_BLOCK));
-                    let b1 = _mm256_loadu_ps(bp.add(k * AVX2_BLOCK + 8));
-                    for (r, acc) in acc.iter_mut().enumerate() {
-                        let av = _mm256_broadcast_ss(&*qp.add(r * DESCRIPTOR_SIZE + k));
-                        acc[0] = _mm256_fmadd_ps(av, b0, acc[0]);
-                        acc[1] = _mm256_fmadd_ps(av, b1, acc[1]);
+                let qp = qbuf.as_ptr().add(g * ROWS * PAIRS);
+                let mut iacc = [[_mm256_setzero_si256(); 2]; ROWS];
+                for kp in 0..PAIRS {
+                    let b0 = _mm256_loadu_si256(bp.add(kp * 2 * AVX2_BLOCK) as *const __m256i);
+                    let b1 = _mm256_loadu_si256(bp.add(kp * 2 * AVX2_BLOCK + 16) as *const __m256i);
+                    for (r, acc) in iacc.iter_mut().enumerate() {
+                        let av = _mm256_set1_epi32(*qp.add(r * PAIRS + kp));
+                        acc[0] = _mm256_add_epi32(acc[0], _mm256_madd_epi16(av, b0));
+                        acc[1] = _mm256_add_epi32(acc[1], _mm256_madd_epi16(av, b1));
                     }
                 }
+                let acc: [[__m256; 2]; ROWS] = std::array::from_fn(|r| {
+                    [
+                        _mm256_cvtepi32_ps(iacc[r][0]),
+                        _mm256_cvtepi32_ps(iacc[r][1]),
+                    ]
+                });
                 let rows = (count - g * ROWS).min(ROWS);
                 for h in 0..2 {
                     let j = j0 + 8 * h;
