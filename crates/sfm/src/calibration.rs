@@ -222,6 +222,37 @@ mod tests {
     }
 
     #[test]
+    fn forward_motion_pairs_are_reported_undetermined() {
+        // A car's camera: moving along its optical axis, turning a little between
+        // frames. Without rotation every focal makes F essential
+        // (D [t]x D = det D [D^-1 t]x for D = K^-1 K'), and these small turns
+        // leave the cost nearly flat: the estimate must not be trusted.
+        let mut rng = synth::rng(11);
+        let fs: Vec<_> = (0..8)
+            .map(|_| {
+                let r = synth::random_rotation_of_angle(&mut rng, 0.01);
+                let t = Vector3::new(
+                    0.03 * synth::gaussian(&mut rng),
+                    0.01 * synth::gaussian(&mut rng),
+                    1.0,
+                );
+                pair_f(&mut rng, 720.0, &r, &t.normalize(), 0.5)
+            })
+            .collect();
+        let e = estimate(&fs);
+        assert!(!e.determined, "{e:?}");
+        // Pure translation: flat to the last digit.
+        let pure: Vec<_> = (0..4)
+            .map(|k| {
+                let t = Vector3::new(0.1 * k as f64, 0.05, 1.0).normalize();
+                pair_f(&mut rng, 720.0, &Matrix3::identity(), &t, 0.0)
+            })
+            .collect();
+        let e = estimate(&pure);
+        assert!(!e.determined && e.contrast < 1e-9, "{e:?}");
+    }
+
+    #[test]
     fn turntable_pairs_are_reported_undetermined() {
         // Cameras on a circle looking at its centre: the optical axes all meet,
         // the classical degeneracy of focal-from-F (Bougnoux / Sturm).
