@@ -80,6 +80,9 @@ pub struct FeatureRun {
     pub reused: usize,
     /// Files that could not be used: (file name, reason).
     pub failures: Vec<(String, String)>,
+    /// Files of the folder not read because they are not images by extension
+    /// (HEIC, camera raw, notes…), by name.
+    pub not_images: Vec<String>,
 }
 
 pub fn features(a: FeaturesArgs) -> Result<()> {
@@ -230,6 +233,7 @@ pub fn extract_all(
         extracted: todo.len() - failures.len(),
         reused: skipped,
         failures,
+        not_images: others,
     })
 }
 

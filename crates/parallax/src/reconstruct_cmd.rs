@@ -726,6 +726,7 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
         "unregistered": mapped.unregistered.iter().map(|(i, why)| json!({"name": images[*i].name, "reason": why})).collect::<Vec<_>>(),
         "skipped_files": fr.failures.iter().map(|f| f.1.clone()).collect::<Vec<_>>(),
         "skipped": fr.failures.iter().map(|(n, why)| json!({"name": n, "reason": why})).collect::<Vec<_>>(),
+        "not_images": fr.not_images,
         "images": images_db.iter().map(|(_, n, w, h)| json!({"name": n, "width": w, "height": h})).collect::<Vec<_>>(),
         "no_model_reason": if primary.is_none() { json!(format!("no image pair had enough verified inliers and triangulation angle to start from ({} images, {} verified pairs){hint}", images.len(), pairs.iter().filter(|p| !matches!(p.configuration, Configuration::Unrelated | Configuration::Degenerate)).count())) } else { json!(null) },
         "command_line": command_line(),

@@ -247,6 +247,10 @@ fn bad_input_folders() {
         "{err}"
     );
     assert!(stdout.contains("3 of 3 images registered"), "{stdout}");
+    // summary.json names both: the file that did not decode and the one not read.
+    let s = summary(&tmp.path().join("o2"));
+    assert_eq!(s["skipped"][0]["name"], "broken.jpg", "{s}");
+    assert_eq!(s["not_images"], serde_json::json!(["readme.txt"]), "{s}");
     // Unrelated scenes: separate models or none, each image accounted for.
     let unrelated = tmp.path().join("unrelated");
     std::fs::create_dir(&unrelated).unwrap();
