@@ -500,8 +500,8 @@ fn solve_blocks<const K: usize>(p: &mut BundleProblem, opt: &BundleOptions) -> B
             }
             pred
         };
-        // Candidate parameters.
-        // The current parameters, restored if the step is rejected (buffers reused).
+        // Candidate parameters; the current ones are kept (in reused buffers) to be
+        // restored if the step is rejected.
         old_poses.clone_from(&p.poses);
         old_cams.clone_from(&p.cameras);
         old_points.clone_from(&p.points);
