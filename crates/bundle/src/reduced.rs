@@ -234,14 +234,7 @@ impl BlockPattern {
             // The common full-width block, in fixed-size loops (the same sums).
             for c in 0..C {
                 let base = self.diag[ob + c] + (C - c) + prefix;
-                let dst: &mut [f64; R] =
-                    (&mut values[base..base + R]).try_into().expect("R entries");
-                let src: &[f64; R] = blk.as_slice()[c * R..(c + 1) * R]
-                    .try_into()
-                    .expect("R entries");
-                for r in 0..R {
-                    dst[r] += scale * src[r];
-                }
+                add_column(&mut values[base..base + R], blk, c, scale);
             }
             return;
         }
@@ -318,6 +311,24 @@ impl Clone for ReducedMatrix {
                 values: values.clone(),
             },
         }
+    }
+}
+
+/// `dst += scale * blk[.., c]` for a whole column of `R` entries, in a fixed-size
+/// loop.
+#[inline(always)]
+fn add_column<const R: usize, const C: usize>(
+    dst: &mut [f64],
+    blk: &SMatrix<f64, R, C>,
+    c: usize,
+    scale: f64,
+) {
+    let dst: &mut [f64; R] = dst.try_into().expect("R entries");
+    let src: &[f64; R] = blk.as_slice()[c * R..(c + 1) * R]
+        .try_into()
+        .expect("R entries");
+    for r in 0..R {
+        dst[r] += scale * src[r];
     }
 }
 
@@ -416,15 +427,7 @@ impl ReducedMatrix {
                 if wa == R && wb == C {
                     // The common full-width block, in fixed-size loops (the same sums).
                     for b in 0..C {
-                        let dst: &mut [f64; R] = (&mut m.col_as_slice_mut(ob + b)[oa..oa + R])
-                            .try_into()
-                            .expect("R entries");
-                        let src: &[f64; R] = blk.as_slice()[b * R..(b + 1) * R]
-                            .try_into()
-                            .expect("R entries");
-                        for a in 0..R {
-                            dst[a] += scale * src[a];
-                        }
+                        add_column(&mut m.col_as_slice_mut(ob + b)[oa..oa + R], blk, b, scale);
                     }
                     return;
                 }
