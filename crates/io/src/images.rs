@@ -147,9 +147,14 @@ pub fn load_gray(path: &Path) -> Result<GrayImage, ImageError> {
         Some(Ok(img)) => img,
         grey => {
             let dynimg = image::load_from_memory(&bytes).map_err(|e| {
+                // One line, and the colour decoder's reason alone where it only
+                // repeats the first.
+                let colour = e.to_string().trim().to_string();
                 decode_err(match &grey {
-                    Some(Err(first)) => format!("{first}; as colour: {e}"),
-                    _ => e.to_string(),
+                    Some(Err(first)) if !colour.contains(first.trim()) => {
+                        format!("{}; as colour: {colour}", first.trim())
+                    }
+                    _ => colour,
                 })
             })?;
             let luma = dynimg.to_luma32f();
@@ -313,6 +318,19 @@ mod tests {
         image::RgbImage::from_fn(37, 23, |x, y| {
             image::Rgb([(x * 6) as u8, (y * 10) as u8, 90])
         })
+    }
+
+    /// A truncated JPEG fails both decoders; the error names the file, on one line,
+    /// without the same reason twice.
+    #[test]
+    fn a_broken_jpeg_is_named_on_one_line() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("broken.jpg");
+        std::fs::write(&path, b"\xFF\xD8\xFF garbage").unwrap();
+        let msg = load_gray(&path).unwrap_err().to_string();
+        assert!(msg.contains("broken.jpg"), "{msg}");
+        assert_eq!(msg.lines().count(), 1, "{msg:?}");
+        assert!(!msg.contains("as colour"), "{msg}");
     }
 
     /// Every extension `is_image_path` accepts decodes, to grey and to colour, at
