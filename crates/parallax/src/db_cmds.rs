@@ -108,6 +108,16 @@ pub fn features(a: FeaturesArgs) -> Result<()> {
     Ok(())
 }
 
+/// Whether a file name is a photo in a format Parallax does not decode (HEIC/HEIF,
+/// AVIF, camera raw), by its extension.
+pub fn is_undecoded_photo(name: &str) -> bool {
+    let ext = name.rsplit('.').next().unwrap_or("").to_ascii_lowercase();
+    matches!(
+        ext.as_str(),
+        "heic" | "heif" | "avif" | "dng" | "cr2" | "cr3" | "nef" | "arw" | "orf" | "rw2" | "raf"
+    )
+}
+
 /// The warning for files of an image folder that are not read: the first ten
 /// names, and what to do with photos in formats Parallax does not decode.
 fn skipped_files_warning(others: &[String]) -> String {
@@ -120,23 +130,7 @@ fn skipped_files_warning(others: &[String]) -> String {
     if others.len() > SHOWN {
         w += &format!(" and {} more", others.len() - SHOWN);
     }
-    let unread = others.iter().any(|n| {
-        let ext = n.rsplit('.').next().unwrap_or("").to_ascii_lowercase();
-        matches!(
-            ext.as_str(),
-            "heic"
-                | "heif"
-                | "avif"
-                | "dng"
-                | "cr2"
-                | "cr3"
-                | "nef"
-                | "arw"
-                | "orf"
-                | "rw2"
-                | "raf"
-        )
-    });
+    let unread = others.iter().any(|n| is_undecoded_photo(n));
     if unread {
         w += " (HEIC/AVIF and camera raw files are not decoded: convert them to JPEG, PNG or TIFF)";
     }

@@ -312,6 +312,24 @@ pub fn write_report_with(
             ..row(name, 0, 0)
         });
     }
+    // Photos in formats that are not decoded (the folder's other files are not
+    // photos and are left out).
+    for name in summary["not_images"].as_array().into_iter().flatten() {
+        let Some(name) = name
+            .as_str()
+            .filter(|n| crate::db_cmds::is_undecoded_photo(n))
+        else {
+            continue;
+        };
+        by_name.entry(name.to_string()).or_insert_with(|| ImageRow {
+            reason: Some(
+                "not read: HEIC/AVIF and camera raw files are not decoded (convert them to \
+                 JPEG, PNG or TIFF)"
+                    .to_string(),
+            ),
+            ..row(name, 0, 0)
+        });
+    }
     let mut rows: Vec<ImageRow> = by_name.into_values().collect();
     let row_of: HashMap<String, usize> = rows
         .iter()

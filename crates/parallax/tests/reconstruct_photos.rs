@@ -240,6 +240,7 @@ fn bad_input_folders() {
     }
     std::fs::write(mixed.join("broken.jpg"), b"\xFF\xD8\xFF garbage").unwrap();
     std::fs::write(mixed.join("readme.txt"), b"hello").unwrap();
+    std::fs::write(mixed.join("IMG_1.HEIC"), b"\0\0\0\x18ftypheic").unwrap();
     let (ok, stdout, err) = reconstruct(&mixed, &tmp.path().join("o2"), &[]);
     assert!(ok, "{err}");
     assert!(
@@ -250,7 +251,18 @@ fn bad_input_folders() {
     // summary.json names both: the file that did not decode and the one not read.
     let s = summary(&tmp.path().join("o2"));
     assert_eq!(s["skipped"][0]["name"], "broken.jpg", "{s}");
-    assert_eq!(s["not_images"], serde_json::json!(["readme.txt"]), "{s}");
+    assert_eq!(
+        s["not_images"],
+        serde_json::json!(["IMG_1.HEIC", "readme.txt"]),
+        "{s}"
+    );
+    // The report lists the photo it could not read, and why; not the notes.
+    let report = std::fs::read_to_string(tmp.path().join("o2/report.html")).unwrap();
+    assert!(
+        report.contains("IMG_1.HEIC") && report.contains("not decoded"),
+        "report without the HEIC photo"
+    );
+    assert!(!report.contains("readme.txt"), "report lists the notes");
     // Unrelated scenes: separate models or none, each image accounted for.
     let unrelated = tmp.path().join("unrelated");
     std::fs::create_dir(&unrelated).unwrap();
