@@ -427,8 +427,9 @@ fn solve_blocks<const K: usize>(p: &mut BundleProblem, opt: &BundleOptions) -> B
                     }
                     let vg = vi * gp[jpt];
                     for (ia, (oa, wa, wma)) in wblocks.iter().enumerate() {
-                        let wv = wma * vi; // K x 3
-                                           // The reduced right-hand side is -(g_c - W V^-1 g_p).
+                        // W_a V^-1 (K x 3); the reduced right-hand side is
+                        // -(g_c - W V^-1 g_p).
+                        let wv = wma * vi;
                         let t = wma * vg;
                         for a in 0..*wa {
                             rhs[oa + a] += t[a];
