@@ -811,6 +811,9 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
     for (i, why) in &mapped.unregistered {
         eprintln!("warning: {} not registered: {why}", images[*i].name);
     }
+    if let Some(w) = spaced_names_warning(images.iter().map(|im| im.name.as_str())) {
+        eprintln!("{w}");
+    }
     println!("report: {} ({t_report:.1} s)", report.display());
     Ok(primary.map(|m| PrimaryModel {
         poses: m
@@ -1014,4 +1017,47 @@ fn projective_route(
         if used { "; the upgrade is determined and the metric mapper continues from it" } else { "; not determined by the data (a critical motion such as a turntable or forward motion?), the metric route is used" }
     ));
     (r, if used { metric } else { None })
+}
+
+/// The warning for image names with whitespace: the binary model keeps them, but
+/// COLMAP's text reader and most tools that read `images.txt` split at spaces.
+fn spaced_names_warning<'a>(names: impl Iterator<Item = &'a str>) -> Option<String> {
+    let spaced: Vec<&str> = names
+        .filter(|n| n.chars().any(char::is_whitespace))
+        .collect();
+    if spaced.is_empty() {
+        return None;
+    }
+    const SHOWN: usize = 3;
+    let mut list = spaced[..spaced.len().min(SHOWN)].join("\", \"");
+    if spaced.len() > SHOWN {
+        list += &format!("\" and {} more", spaced.len() - SHOWN);
+    } else {
+        list.push('"');
+    }
+    Some(format!(
+        "warning: {} image name(s) contain spaces (\"{list}): sparse/*/images.bin keeps \
+         them, but COLMAP's own text reader and most tools that read images.txt cut a \
+         name at its first space; rename the photos if such a tool will read the model",
+        spaced.len()
+    ))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn names_with_spaces_are_warned_about() {
+        assert_eq!(
+            spaced_names_warning(["a.jpg", "sub/b.jpg"].into_iter()),
+            None
+        );
+        let w = spaced_names_warning(["a.jpg", "IMG 1.jpg", "x\ty.png"].into_iter()).unwrap();
+        assert!(w.starts_with("warning: 2 image name(s)"), "{w}");
+        assert!(w.contains("\"IMG 1.jpg\", \"x\ty.png\")"), "{w}");
+        let many = ["a 1", "a 2", "a 3", "a 4", "a 5"];
+        let w = spaced_names_warning(many.into_iter()).unwrap();
+        assert!(w.contains("\"a 1\", \"a 2\", \"a 3\" and 2 more)"), "{w}");
+    }
 }
