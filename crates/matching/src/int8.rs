@@ -481,7 +481,8 @@ mod avx2 {
         let (tops, rev_v, rev_i) = (&mut best.tops, &mut best.rev_v, &mut best.rev_i);
         let count = end - start;
         let groups = count.div_ceil(ROWS);
-        // The task's queries as f32, zero-padded to whole tiles.
+        // The task's queries as pairs of elements (two i16 in one i32, the lower
+        // first, as `vpmaddwd` pairs them), zero-padded to whole tiles.
         let mut qbuf = vec![0i32; groups * ROWS * PAIRS];
         for (k, row) in qbuf.chunks_exact_mut(PAIRS).take(count).enumerate() {
             for (o, v) in row.iter_mut().zip(a.descriptor(start + k).chunks_exact(2)) {
