@@ -468,12 +468,40 @@ fn descriptor(g: &GradientMap, x: f32, y: f32, sigma: f32, angle: f32, root: boo
         gaussian_profile(y, yi, radius, inv),
     );
     let angle_scale = N as f32 / std::f32::consts::TAU;
+    // The rotated window is a square of half-side `half` (pixels) inside the
+    // sampled one: per row, only the columns where it can lie are visited (a pixel
+    // of margin each side; the exact test below still decides each sample).
+    let half = 0.5 * (D as f32 + 1.0) * hist_width;
+    let slab = |a: f32, b: f32| -> (f32, f32) {
+        // {ox : |a ox + b| < half}; every ox when a is (nearly) zero and |b| < half.
+        if a.abs() < 1e-6 {
+            if b.abs() < half {
+                (f32::NEG_INFINITY, f32::INFINITY)
+            } else {
+                (f32::INFINITY, f32::NEG_INFINITY)
+            }
+        } else {
+            let (p, q) = ((-half - b) / a, (half - b) / a);
+            (p.min(q), p.max(q))
+        }
+    };
     for dy in -radius..=radius {
         let py = yi + dy;
         if py < 1 || py >= g.height as isize - 1 {
             continue;
         }
-        for dx in -radius..=radius {
+        let oy = py as f32 - y;
+        let (l1, h1) = slab(c, s * oy);
+        let (l2, h2) = slab(-s, c * oy);
+        let (lo, hi) = (l1.max(l2), h1.min(h2));
+        if lo > hi {
+            continue;
+        }
+        // ox = xi + dx - x.
+        let shift = x - xi as f32;
+        let first = ((lo + shift).floor() as isize - 1).max(-radius);
+        let last = ((hi + shift).ceil() as isize + 1).min(radius);
+        for dx in first..=last {
             let px = xi + dx;
             if px < 1 || px >= g.width as isize - 1 {
                 continue;
