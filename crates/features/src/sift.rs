@@ -453,6 +453,22 @@ fn orientations(g: &GradientMap, x: f32, y: f32, sigma: f32, max: usize) -> Vec<
 /// The 4x4x8 descriptor (Lowe §6.1) with trilinear interpolation, Gaussian
 /// weighting, normalisation and clipping at 0.2.
 fn descriptor(g: &GradientMap, x: f32, y: f32, sigma: f32, angle: f32, root: bool, out: &mut [u8]) {
+    descriptor_sampled(g, x, y, sigma, angle, root, out, false)
+}
+
+/// [`descriptor`], visiting every column of the sampled square when `all_columns`
+/// (the reference the row ranges are tested against).
+#[allow(clippy::too_many_arguments)]
+fn descriptor_sampled(
+    g: &GradientMap,
+    x: f32,
+    y: f32,
+    sigma: f32,
+    angle: f32,
+    root: bool,
+    out: &mut [u8],
+    all_columns: bool,
+) {
     const D: usize = 4;
     const N: usize = 8;
     let hist_width = 3.0 * sigma;
@@ -473,9 +489,10 @@ fn descriptor(g: &GradientMap, x: f32, y: f32, sigma: f32, angle: f32, root: boo
     // of margin each side; the exact test below still decides each sample).
     let half = 0.5 * (D as f32 + 1.0) * hist_width;
     let slab = |a: f32, b: f32| -> (f32, f32) {
-        // {ox : |a ox + b| < half}; every ox when a is (nearly) zero and |b| < half.
+        // {ox : |a ox + b| < half}, or a superset: with a (nearly) zero, every ox
+        // where |b| is within a pixel of half (|a ox| stays far below that).
         if a.abs() < 1e-6 {
-            if b.abs() < half {
+            if b.abs() < half + 1.0 {
                 (f32::NEG_INFINITY, f32::INFINITY)
             } else {
                 (f32::INFINITY, f32::NEG_INFINITY)
@@ -494,13 +511,19 @@ fn descriptor(g: &GradientMap, x: f32, y: f32, sigma: f32, angle: f32, root: boo
         let (l1, h1) = slab(c, s * oy);
         let (l2, h2) = slab(-s, c * oy);
         let (lo, hi) = (l1.max(l2), h1.min(h2));
-        if lo > hi {
+        if lo > hi && !all_columns {
             continue;
         }
         // ox = xi + dx - x.
         let shift = x - xi as f32;
-        let first = ((lo + shift).floor() as isize - 1).max(-radius);
-        let last = ((hi + shift).ceil() as isize + 1).min(radius);
+        let (first, last) = if all_columns {
+            (-radius, radius)
+        } else {
+            (
+                ((lo + shift).floor() as isize - 1).max(-radius),
+                ((hi + shift).ceil() as isize + 1).min(radius),
+            )
+        };
         for dx in first..=last {
             let px = xi + dx;
             if px < 1 || px >= g.width as isize - 1 {
@@ -741,6 +764,54 @@ pub fn extract_sift(image: &GrayImage, opt: &SiftOptions) -> Features {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The descriptor visits only the columns its rotated window can cover: the
+    /// same bytes as visiting the whole sampled square, at every angle (the axes
+    /// and diagonals included), scale and sub-pixel position, near the border too.
+    #[test]
+    fn descriptor_row_ranges_lose_no_sample() {
+        let (w, h) = (96usize, 80usize);
+        let mut img = GrayImage::new(w, h);
+        for y in 0..h {
+            for x in 0..w {
+                let (u, v) = (x as f32, y as f32);
+                img.data[y * w + x] =
+                    0.5 + 0.25 * (0.31 * u + 0.17 * v).sin() * (0.23 * v - 0.11 * u).cos();
+            }
+        }
+        let g = GradientMap::new(&img);
+        let mut angles: Vec<f32> = (0..64)
+            .map(|k| k as f32 * std::f32::consts::TAU / 64.0)
+            .collect();
+        angles.extend([
+            1e-7,
+            -1e-7,
+            std::f32::consts::FRAC_PI_2,
+            std::f32::consts::PI,
+        ]);
+        let (mut a, mut b) = ([0u8; 128], [0u8; 128]);
+        let mut compared = 0;
+        for &angle in &angles {
+            for &(x, y, sigma) in &[
+                (40.3, 37.8, 1.6),
+                (47.5, 40.5, 3.1),
+                (6.2, 9.9, 2.2),
+                (90.7, 75.1, 1.2),
+            ] {
+                for root in [false, true] {
+                    descriptor_sampled(&g, x, y, sigma, angle, root, &mut a, false);
+                    descriptor_sampled(&g, x, y, sigma, angle, root, &mut b, true);
+                    assert_eq!(a, b, "angle {angle} at ({x}, {y}), sigma {sigma}");
+                    compared += 1;
+                }
+            }
+        }
+        assert_eq!(compared, angles.len() * 8);
+        assert!(
+            a.iter().any(|&v| v > 0),
+            "an empty descriptor proves nothing"
+        );
+    }
 
     #[test]
     fn fast_atan2_is_accurate() {
