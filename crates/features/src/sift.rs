@@ -502,6 +502,8 @@ fn descriptor_sampled(
             (p.min(q), p.max(q))
         }
     };
+    // ox = xi + dx - x.
+    let shift = x - xi as f32;
     for dy in -radius..=radius {
         let py = yi + dy;
         if py < 1 || py >= g.height as isize - 1 {
@@ -514,8 +516,6 @@ fn descriptor_sampled(
         if lo > hi && !all_columns {
             continue;
         }
-        // ox = xi + dx - x.
-        let shift = x - xi as f32;
         let (first, last) = if all_columns {
             (-radius, radius)
         } else {
@@ -790,7 +790,6 @@ mod tests {
             std::f32::consts::PI,
         ]);
         let (mut a, mut b) = ([0u8; 128], [0u8; 128]);
-        let mut compared = 0;
         for &angle in &angles {
             for &(x, y, sigma) in &[
                 (40.3, 37.8, 1.6),
@@ -802,15 +801,11 @@ mod tests {
                     descriptor_sampled(&g, x, y, sigma, angle, root, &mut a, false);
                     descriptor_sampled(&g, x, y, sigma, angle, root, &mut b, true);
                     assert_eq!(a, b, "angle {angle} at ({x}, {y}), sigma {sigma}");
-                    compared += 1;
+                    // An empty descriptor would prove nothing.
+                    assert!(a.iter().any(|&v| v > 0), "empty at ({x}, {y})");
                 }
             }
         }
-        assert_eq!(compared, angles.len() * 8);
-        assert!(
-            a.iter().any(|&v| v > 0),
-            "an empty descriptor proves nothing"
-        );
     }
 
     #[test]

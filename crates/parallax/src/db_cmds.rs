@@ -108,6 +108,10 @@ pub fn features(a: FeaturesArgs) -> Result<()> {
     Ok(())
 }
 
+/// What to do with photos [`is_undecoded_photo`] finds, for the warning and the report.
+pub const UNDECODED_ADVICE: &str =
+    "HEIC/AVIF and camera raw files are not decoded: convert them to JPEG, PNG or TIFF";
+
 /// Whether a file name is a photo in a format Parallax does not decode (HEIC/HEIF,
 /// AVIF, camera raw), by its extension.
 pub fn is_undecoded_photo(name: &str) -> bool {
@@ -132,7 +136,7 @@ fn skipped_files_warning(others: &[String]) -> String {
     }
     let unread = others.iter().any(|n| is_undecoded_photo(n));
     if unread {
-        w += " (HEIC/AVIF and camera raw files are not decoded: convert them to JPEG, PNG or TIFF)";
+        w += &format!(" ({UNDECODED_ADVICE})");
     }
     w
 }

@@ -322,11 +322,7 @@ pub fn write_report_with(
             continue;
         };
         by_name.entry(name.to_string()).or_insert_with(|| ImageRow {
-            reason: Some(
-                "not read: HEIC/AVIF and camera raw files are not decoded (convert them to \
-                 JPEG, PNG or TIFF)"
-                    .to_string(),
-            ),
+            reason: Some(format!("not read: {}", crate::db_cmds::UNDECODED_ADVICE)),
             ..row(name, 0, 0)
         });
     }
