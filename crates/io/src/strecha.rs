@@ -47,6 +47,47 @@ pub fn read_camera(path: &Path) -> Result<GroundTruthCamera, String> {
     })
 }
 
+/// The text of a `.camera` file (no distortion), which [`read_camera`] reads back
+/// to the last digit (Rust's shortest round-trip formatting).
+pub fn camera_text(cam: &GroundTruthCamera) -> String {
+    let mut t = String::new();
+    let row = |t: &mut String, v: [f64; 3]| t.push_str(&format!("{} {} {}\n", v[0], v[1], v[2]));
+    for i in 0..3 {
+        row(&mut t, [cam.k[(i, 0)], cam.k[(i, 1)], cam.k[(i, 2)]]);
+    }
+    row(&mut t, [0.0; 3]);
+    let r = &cam.world_from_cam_rotation;
+    for i in 0..3 {
+        row(&mut t, [r[(i, 0)], r[(i, 1)], r[(i, 2)]]);
+    }
+    row(&mut t, [cam.centre.x, cam.centre.y, cam.centre.z]);
+    t.push_str(&format!("{} {}\n", cam.width, cam.height));
+    t
+}
+
+/// Writes `dir/NAME.camera` for each camera (atomically, file by file), and
+/// `K.txt` beside `dir` when all cameras share one K, as the Strecha sets do.
+pub fn write_dir(dir: &Path, cameras: &[GroundTruthCamera]) -> Result<(), String> {
+    std::fs::create_dir_all(dir).map_err(|e| format!("{}: {e}", dir.display()))?;
+    for cam in cameras {
+        let path = dir.join(format!("{}.camera", cam.name));
+        crate::write_atomic(&path, camera_text(cam).as_bytes())
+            .map_err(|e| format!("{}: {e}", path.display()))?;
+    }
+    if let Some(first) = cameras.first() {
+        if cameras.iter().all(|c| c.k == first.k) {
+            let k = &first.k;
+            let text: String = (0..3)
+                .map(|i| format!("{} {} {}\n", k[(i, 0)], k[(i, 1)], k[(i, 2)]))
+                .collect();
+            let path = dir.parent().unwrap_or(Path::new(".")).join("K.txt");
+            crate::write_atomic(&path, text.as_bytes())
+                .map_err(|e| format!("{}: {e}", path.display()))?;
+        }
+    }
+    Ok(())
+}
+
 /// Reads every `*.camera` file of a folder and its subfolders (walked as image
 /// folders are, [`crate::scan_image_folder`]), sorted by name; a camera in a
 /// subfolder is named by its path relative to `dir` ([`crate::image_name`]:
@@ -79,6 +120,33 @@ mod tests {
     use super::*;
 
     const CAMERA: &str = "2759.48 0 1520.69\n0 2764.16 1006.81\n0 0 1\n0 0 0\n1 0 0\n0 1 0\n0 0 1\n1 2 3\n3072 2048\n";
+
+    #[test]
+    fn written_cameras_read_back_exactly() {
+        let tmp = tempfile::tempdir().unwrap();
+        let r = nalgebra::Rotation3::from_euler_angles(0.3, -1.1, 2.0).into_inner();
+        let cam = |name: &str, c: f64| GroundTruthCamera {
+            name: name.to_string(),
+            k: Matrix3::new(554.0, 0.0, 325.5, 0.0, 553.25, 236.0, 0.0, 0.0, 1.0),
+            world_from_cam_rotation: r,
+            centre: Vector3::new(c, -1.0 / 3.0, 1e-9),
+            width: 640,
+            height: 480,
+        };
+        let cams = [cam("view_000.png", 0.1), cam("view_001.png", 2.0 / 7.0)];
+        write_dir(&tmp.path().join("gt"), &cams).unwrap();
+        let back = read_dir(&tmp.path().join("gt")).unwrap();
+        assert_eq!(back.len(), 2);
+        for (a, b) in cams.iter().zip(&back) {
+            assert_eq!(a.name, b.name);
+            assert_eq!(a.k, b.k);
+            assert_eq!(a.world_from_cam_rotation, b.world_from_cam_rotation);
+            assert_eq!(a.centre, b.centre);
+            assert_eq!((a.width, a.height), (b.width, b.height));
+        }
+        let k = std::fs::read_to_string(tmp.path().join("K.txt")).unwrap();
+        assert_eq!(k, "554 0 325.5\n0 553.25 236\n0 0 1\n");
+    }
 
     #[test]
     fn cameras_in_subfolders_are_named_by_relative_path() {

@@ -6,6 +6,7 @@ use crate::reconstruct_cmd::{reconstruct, ReconstructArgs};
 use anyhow::{bail, Result};
 use clap::Args;
 use parallax_geometry::{angle_between_deg, Camera, CameraModel};
+use parallax_io::strecha::GroundTruthCamera;
 use parallax_synthetic::render::{demo_cameras, Scene};
 use rayon::prelude::*;
 use serde_json::json;
@@ -43,10 +44,41 @@ pub fn run(a: DemoArgs) -> Result<()> {
     let images = a.output.join("images");
     std::fs::create_dir_all(&images)?;
     let t = std::time::Instant::now();
+    // Names padded to the count's width, so that they sort in path order.
+    let width = (a.views - 1).to_string().len().max(2);
+    let name = |i: usize| format!("view_{i:0width$}.png");
     truth.par_iter().enumerate().try_for_each(|(i, pose)| {
         let px = scene.render(&camera, pose);
-        parallax_io::save_gray_png(&images.join(format!("view_{i:02}.png")), 640, 480, &px)
+        parallax_io::save_gray_png(&images.join(name(i)), 640, 480, &px)
     })?;
+    // The truth in the Strecha format, so that `eval_sfm.py`, `parallax report --gt`
+    // and the bench scripts score the demo as they score the Strecha sets. Its K puts
+    // pixel centres at integer coordinates, half a pixel from ours (the bench scripts
+    // add 0.5 to cx and cy).
+    let pp = camera.principal_point();
+    let k = nalgebra::Matrix3::new(
+        camera.fx(),
+        0.0,
+        pp.x - 0.5,
+        0.0,
+        camera.fy(),
+        pp.y - 0.5,
+        0.0,
+        0.0,
+        1.0,
+    );
+    let gt: Vec<GroundTruthCamera> = (truth.iter().enumerate())
+        .map(|(i, pose)| GroundTruthCamera {
+            name: name(i),
+            k,
+            world_from_cam_rotation: pose.rotation_matrix().transpose(),
+            centre: pose.center(),
+            width: 640,
+            height: 480,
+        })
+        .collect();
+    let gt_dir = a.output.join("gt");
+    parallax_io::strecha::write_dir(&gt_dir, &gt).map_err(anyhow::Error::msg)?;
     println!(
         "demo: rendered {} views of a textured synthetic scene in {:.1} s",
         a.views,
@@ -148,6 +180,13 @@ pub fn run(a: DemoArgs) -> Result<()> {
         &a.output.join("demo.json"),
         serde_json::to_string_pretty(&report)?.as_bytes(),
     )?;
+    // The report again, now with the accuracy table and plan view against the truth.
+    let report_path = crate::report_cmd::write_report(&a.output, Some(&gt_dir))?;
+    println!(
+        "demo: truth in {} (Strecha format, for eval_sfm.py); report with its accuracy table: {}",
+        gt_dir.display(),
+        report_path.display()
+    );
     println!(
         "demo: {}/{} views registered; camera centres within {:.4} (mean) / {:.4} (max) of the truth for a camera path {:.1} long ({:.3} %); rotations within {:.4} deg ({:.4} deg between views); {} points, {:.3} px mean reprojection error.",
         model.poses.len(),

@@ -318,6 +318,22 @@ fn demo_reconstructs_the_synthetic_scene() {
         j["mean_reprojection_error_px"].as_f64().unwrap() < 0.5,
         "{j}"
     );
+    // The truth in the Strecha format: a camera per image, their K the rendering
+    // camera's (PINHOLE 554, 554, 326, 236.5) with pixel centres at integers, and the
+    // report scored against it.
+    let gt = parallax_io::strecha::read_dir(&out.join("gt")).unwrap();
+    let names: Vec<String> = gt.iter().map(|c| c.name.clone()).collect();
+    let expected: Vec<String> = (0..12).map(|i| format!("view_{i:02}.png")).collect();
+    assert_eq!(names, expected);
+    assert!(out.join("images").join(&names[11]).is_file());
+    assert_eq!(
+        gt[0].k,
+        nalgebra::Matrix3::new(554.0, 0.0, 325.5, 0.0, 554.0, 236.0, 0.0, 0.0, 1.0)
+    );
+    let k = std::fs::read_to_string(out.join("K.txt")).unwrap();
+    assert_eq!(k, "554 0 325.5\n0 554 236\n0 0 1\n");
+    let html = std::fs::read_to_string(out.join("report.html")).unwrap();
+    assert!(html.contains("id=\"accuracy-table\""), "no accuracy table");
 }
 
 /// The synthetic scene without its intrinsics: the principal point is rendered

@@ -524,6 +524,10 @@ impl LeastSquares<8> for HProblem<'_> {
         let basis = sphere_tangent9(&hv);
         let g = st.h_inv;
         let (s1, s2) = self.est.norm.scales();
+        let (inv1, inv2) = (1.0 / s1, 1.0 / s2);
+        // The basis split into its row blocks B_r (3x8, r = row of H).
+        let br: [SMatrix<f64, 3, 8>; 3] =
+            std::array::from_fn(|r| basis.fixed_view::<3, 8>(3 * r, 0).into_owned());
         let mut cost = 0.0;
         for &i in self.inliers {
             let (x1, x2) = (&self.est.norm.n1[i], &self.est.norm.n2[i]);
@@ -536,26 +540,22 @@ impl LeastSquares<8> for HProblem<'_> {
             }
             let e1 = Vector2::new(p.x / p.z - b.x, p.y / p.z - b.y);
             let e2 = Vector2::new(q.x / q.z - a.x, q.y / q.z - a.y);
-            let jp = proj_jac(&p);
-            let jq = proj_jac(&q);
-            // d e1 / d H_rc = jp[:, r] a_c ; d e2 / d H_rc = -(jq G)[:, r] q_c
-            let jqg = jq * g;
-            // d e1 / d H_rc = jp[:, r] a_c and d e2 / d H_rc = -(jq G)[:, r] q_c, so with
-            // the basis split into row blocks B_r (3x8): J = sum_r jp[:, r] (B_r^T a), etc.
-            let mut j = SMatrix::<f64, 4, 8>::zeros();
-            for r in 0..3 {
-                let br = basis.fixed_view::<3, 8>(3 * r, 0);
-                let ma = br.tr_mul(&a);
-                let mq = br.tr_mul(&q);
-                for k in 0..8 {
-                    j[(0, k)] += jp[(0, r)] * ma[k] / s2;
-                    j[(1, k)] += jp[(1, r)] * ma[k] / s2;
-                    j[(2, k)] -= jqg[(0, r)] * mq[k] / s1;
-                    j[(3, k)] -= jqg[(1, r)] * mq[k] / s1;
-                }
+            // d e1 / d H_rc = jp[:, r] a_c and d e2 / d H_rc = -(jq G)[:, r] q_c, so in
+            // the tangent basis J = jp M_a over -(jq G) M_q, where row r of M_v is
+            // (B_r^T v)^T. Image-2 errors are back in pixels through 1 / s2, image-1
+            // errors through 1 / s1.
+            let jp = proj_jac(&p) * inv2;
+            let jqg = proj_jac(&q) * g * (-inv1);
+            let mut ma = SMatrix::<f64, 3, 8>::zeros();
+            let mut mq = SMatrix::<f64, 3, 8>::zeros();
+            for (r, b_r) in br.iter().enumerate() {
+                ma.set_row(r, &(b_r.tr_mul(&a)).transpose());
+                mq.set_row(r, &(b_r.tr_mul(&q)).transpose());
             }
-            // Back to pixels: image-2 errors divide by s2, image-1 errors by s1 (above).
-            let res = nalgebra::Vector4::new(e1.x / s2, e1.y / s2, e2.x / s1, e2.y / s1);
+            let mut j = SMatrix::<f64, 4, 8>::zeros();
+            j.fixed_view_mut::<2, 8>(0, 0).copy_from(&(jp * ma));
+            j.fixed_view_mut::<2, 8>(2, 0).copy_from(&(jqg * mq));
+            let res = nalgebra::Vector4::new(e1.x * inv2, e1.y * inv2, e2.x * inv1, e2.y * inv1);
             // The loss acts on the scored residual, half the symmetric transfer error,
             // so that its scale means the same as for the threshold.
             let (rho, w) = cauchy(0.5 * res.norm_squared(), self.loss);
@@ -567,14 +567,15 @@ impl LeastSquares<8> for HProblem<'_> {
     }
     fn cost(&self, st: &HomographyModel) -> f64 {
         let (s1, s2) = self.est.norm.scales();
+        let (inv1, inv2) = (1.0 / s1, 1.0 / s2);
         self.inliers
             .iter()
             .map(|&i| {
                 let (a, b) = (&self.est.norm.n1[i], &self.est.norm.n2[i]);
                 let p = st.h * Vector3::new(a.x, a.y, 1.0);
                 let q = st.h_inv * Vector3::new(b.x, b.y, 1.0);
-                let e1 = (Vector2::new(p.x / p.z, p.y / p.z) - b) / s2;
-                let e2 = (Vector2::new(q.x / q.z, q.y / q.z) - a) / s1;
+                let e1 = (Vector2::new(p.x / p.z, p.y / p.z) - b) * inv2;
+                let e2 = (Vector2::new(q.x / q.z, q.y / q.z) - a) * inv1;
                 cauchy(0.5 * (e1.norm_squared() + e2.norm_squared()), self.loss).0
             })
             .sum()
