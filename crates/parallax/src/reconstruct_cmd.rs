@@ -1007,8 +1007,14 @@ fn projective_route(
     let metric = metric_reconstruction(&rec, &up, images, cameras);
     let used = up.determined && metric.is_some();
     r["used"] = json!(used);
+    let limit = if registered >= popt.max_images {
+        " (its limit: the metric mapper registers the rest)"
+    } else {
+        ""
+    };
+    r["max_images"] = json!(popt.max_images);
     r["summary"] = json!(format!(
-        "{registered} images, {} points, {:.3} px; absolute dual quadric: focal {:.1} px (spread {:.2} %, separation {:.1}){}",
+        "{registered} images{limit}, {} points, {:.3} px; absolute dual quadric: focal {:.1} px (spread {:.2} %, separation {:.1}){}",
         rec.points.len(),
         rec.mean_reprojection_error,
         up.focal_px,

@@ -12,6 +12,7 @@ use crate::mapper::{
 };
 use parallax_bundle::{solve, BundleOptions, Loss, ParameterPrior};
 use parallax_geometry::{Camera, CameraModel};
+use rayon::prelude::*;
 
 /// The models `auto` chooses among, simplest first. (OPENCV_FISHEYE and FOV are
 /// for lenses a perspective start cannot reach; ask for them by name.)
@@ -232,6 +233,11 @@ impl CameraModelSelection {
 /// apart (a refit per camera and candidate); beyond that, one model for all.
 pub const MAX_CAMERAS_JUDGED_APART: usize = 4;
 
+/// Observations up to which [`select_camera_model`] fits its candidates side by
+/// side; beyond, one after the other, since each fit holds its own copy of the
+/// model and its Jacobians.
+pub const PARALLEL_FITS_MAX_OBSERVATIONS: usize = 1_000_000;
+
 /// Fits every candidate model to `rec` and chooses the one with the lowest BIC
 /// among those the data determine and that gain [`MIN_RMSE_GAIN`] over every
 /// simpler one; `rec` becomes the chosen fit.
@@ -258,14 +264,21 @@ pub fn select_camera_model(
     // One noise model for every fit, so that each fit minimises the same cost of the
     // same observations and their costs compare (a nested model cannot fit worse).
     let noise = NoiseModel::of(rec, images, opt);
-    let mut adjusted = Vec::new();
-    let mut residuals = Vec::new();
-    for &model in candidates {
+    // The fits side by side where their memory allows: each adjustment is
+    // deterministic on its own, so this changes nothing but the time (one
+    // adjustment alone does not keep every core busy).
+    let fit = |&model: &CameraModel| {
         let mut r = rec.clone();
         r.cameras = r.cameras.iter().map(|c| convert_camera(c, model)).collect();
-        residuals.push(adjust(&mut r, images, opt, Some(&noise)));
-        adjusted.push(r);
-    }
+        let res = adjust(&mut r, images, opt, Some(&noise));
+        (r, res)
+    };
+    let (adjusted, residuals): (Vec<Reconstruction>, Vec<Residuals>) =
+        if rec.num_observations() <= PARALLEL_FITS_MAX_OBSERVATIONS {
+            candidates.par_iter().map(fit).unzip()
+        } else {
+            candidates.iter().map(fit).unzip()
+        };
     if residuals.is_empty() {
         return CameraModelSelection {
             fits: Vec::new(),

@@ -27,7 +27,7 @@ use rayon::prelude::*;
 
 /// Options of [`projective_reconstruction`]. Defaults: 4 px thresholds, 100 inliers
 /// for the initial pair and 30 for a resection, adjustment after every image up
-/// to 5 images, then whenever the model has grown by 20 %.
+/// to 5 images, then whenever the model has grown by 20 %, and at most 40 images.
 #[derive(Clone, Debug)]
 pub struct ProjectiveOptions {
     /// Reprojection threshold of resection and triangulation (pixels).
@@ -35,6 +35,11 @@ pub struct ProjectiveOptions {
     pub init_min_inliers: usize,
     pub min_inliers: usize,
     pub adjust_every_image_up_to: usize,
+    /// The most images the projective reconstruction takes in. The upgrade needs
+    /// views, not all of them, and the projective adjustment solves its reduced
+    /// camera system densely (11 parameters a camera): beyond this the metric
+    /// mapper, whose adjustment is sparse, registers the rest. Default 40.
+    pub max_images: usize,
     pub seed: u64,
 }
 
@@ -45,6 +50,7 @@ impl Default for ProjectiveOptions {
             init_min_inliers: 100,
             min_inliers: 30,
             adjust_every_image_up_to: 5,
+            max_images: 40,
             seed: 0,
         }
     }
@@ -869,7 +875,7 @@ pub fn projective_reconstruction(
     b.filter();
     let mut failed = vec![usize::MAX; n];
     let mut last_adjusted = b.order.len();
-    loop {
+    while b.order.len() < opt.max_images {
         let mut cands: Vec<(usize, usize)> = (0..n)
             .filter(|&i| b.cameras[i].is_none())
             .map(|i| {
@@ -1357,6 +1363,75 @@ mod tests {
         if let Some(up) = upgrade_to_metric(&rec) {
             assert!(!up.determined, "{up:?}");
         }
+    }
+
+    /// The projective reconstruction takes in at most `max_images` views, and the
+    /// metric mapper, continuing from its upgrade, registers the rest: a synthetic
+    /// sequence of 14 views (0.3 px noise, unknown focal 20 % off the prior) whose
+    /// points are each seen by 6 consecutive views.
+    #[test]
+    fn image_limit_leaves_the_rest_to_the_metric_mapper() {
+        let mut rng = synth::rng(23);
+        let n = 14;
+        let s = synth::multi_view(&mut rng, n, 1200, 0.3, 90.0);
+        let images: Vec<MapperImage> = (0..n)
+            .map(|i| MapperImage {
+                name: format!("{i:03}"),
+                camera: 0,
+                keypoints: s.observations.iter().map(|o| o[i]).collect(),
+                scales: vec![1.6; s.observations.len()],
+                shapes: Vec::new(),
+                descriptors: Vec::new(),
+            })
+            .collect();
+        let window = 6;
+        let tracks: Vec<Track> = (0..s.points.len())
+            .map(|j| {
+                let first = j % (n - window + 1);
+                (first..first + window)
+                    .map(|i| (i as u32, j as u32))
+                    .collect()
+            })
+            .collect();
+        let pairs: Vec<VerifiedPair> = (0..n)
+            .flat_map(|i| (i + 1..(i + window).min(n)).map(move |k| (i, k)))
+            .map(|(i, k)| VerifiedPair {
+                i,
+                j: k,
+                inliers: (tracks.iter().enumerate())
+                    .filter(|(_, t)| {
+                        t.iter().any(|o| o.0 as usize == i) && t.iter().any(|o| o.0 as usize == k)
+                    })
+                    .map(|(j, _)| [j as u32, j as u32])
+                    .collect(),
+                configuration: Configuration::Uncalibrated,
+                pose: None,
+                median_triangulation_angle_deg: None,
+            })
+            .collect();
+        let truth = s.camera.mean_focal();
+        let mut prior = s.camera.clone();
+        prior.set_focal(1.2 * truth);
+        let cameras = vec![prior];
+        let opt = ProjectiveOptions {
+            max_images: 6,
+            ..Default::default()
+        };
+        let rec = projective_reconstruction(&images, &cameras, &pairs, &tracks, &opt).unwrap();
+        assert_eq!(rec.order.len(), 6, "{:?}", rec.order);
+        assert_eq!(rec.cameras.iter().flatten().count(), 6);
+        let up = upgrade_to_metric(&rec).expect("an upgrade");
+        let initial = metric_reconstruction(&rec, &up, &images, &cameras).expect("a metric model");
+        let mopt = crate::mapper::MapperOptions {
+            refine_intrinsics: true,
+            ..Default::default()
+        };
+        let rep = crate::mapper::continue_mapping(&images, &pairs, &tracks, &mopt, initial);
+        let m = &rep.models[0];
+        assert_eq!(m.num_registered(), n);
+        let f = m.cameras[0].mean_focal();
+        assert!((f - truth).abs() / truth < 0.01, "focal {f} vs {truth}");
+        assert!(m.mean_reprojection_error(&images) < 0.6);
     }
 
     #[test]
