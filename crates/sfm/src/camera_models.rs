@@ -273,12 +273,12 @@ pub fn select_camera_model(
         let res = adjust(&mut r, images, opt, Some(&noise));
         (r, res)
     };
-    let (adjusted, residuals): (Vec<Reconstruction>, Vec<Residuals>) =
-        if rec.num_observations() <= PARALLEL_FITS_MAX_OBSERVATIONS {
-            candidates.par_iter().map(fit).unzip()
-        } else {
-            candidates.iter().map(fit).unzip()
-        };
+    let side_by_side = rec.num_observations() <= PARALLEL_FITS_MAX_OBSERVATIONS;
+    let (adjusted, residuals): (Vec<Reconstruction>, Vec<Residuals>) = if side_by_side {
+        candidates.par_iter().map(fit).unzip()
+    } else {
+        candidates.iter().map(fit).unzip()
+    };
     if residuals.is_empty() {
         return CameraModelSelection {
             fits: Vec::new(),
@@ -362,16 +362,19 @@ pub fn select_camera_model(
         for &c in &used {
             // Camera `c` refitted as each candidate, the others as chosen for all.
             // (The fit for all is converged under the same noise model: it stands.)
-            let refits: Vec<Option<(Reconstruction, Residuals)>> = (0..candidates.len())
-                .map(|k| {
-                    (k != uniform).then(|| {
-                        let mut r = base.clone();
-                        r.cameras[c] = convert_camera(&adjusted[k].cameras[c], candidates[k]);
-                        let res = adjust(&mut r, images, opt, Some(&noise));
-                        (r, res)
-                    })
+            let refit = |k: usize| {
+                (k != uniform).then(|| {
+                    let mut r = base.clone();
+                    r.cameras[c] = convert_camera(&adjusted[k].cameras[c], candidates[k]);
+                    let res = adjust(&mut r, images, opt, Some(&noise));
+                    (r, res)
                 })
-                .collect();
+            };
+            let refits: Vec<Option<(Reconstruction, Residuals)>> = if side_by_side {
+                (0..candidates.len()).into_par_iter().map(refit).collect()
+            } else {
+                (0..candidates.len()).map(refit).collect()
+            };
             let fits_c: Vec<(&Reconstruction, &Residuals)> = (refits.iter().enumerate())
                 .map(|(k, f)| match f {
                     Some((r, res)) => (r, res),
