@@ -333,28 +333,40 @@ pub fn projective_bundle_adjustment(
                 .map(|(c, chunk)| {
                     let mut s = DMatrix::<f64>::zeros(n, n);
                     let mut rhs = DVector::<f64>::zeros(n);
+                    // The point's observations in free cameras: (camera, observation).
+                    let mut mine: Vec<(usize, usize)> = Vec::new();
                     for (jj, obs_j) in chunk.iter().enumerate() {
                         let j = c * POINTS_PER_CHUNK + jj;
                         let vj = &vinv[j];
                         let gj = -gp[j];
-                        for &a in obs_j {
-                            let Some(fa) = free[observations[a].camera] else {
-                                continue;
-                            };
+                        mine.clear();
+                        mine.extend(
+                            obs_j
+                                .iter()
+                                .filter_map(|&a| free[observations[a].camera].map(|f| (f, a))),
+                        );
+                        for &(fa, a) in &mine {
                             let wa_v = w[a] * vj;
                             let t = wa_v * gj;
                             let mut r = rhs.fixed_rows_mut::<C>(fa * C);
                             r -= t;
-                            for &b in obs_j {
-                                let Some(fb) = free[observations[b].camera] else {
-                                    continue;
-                                };
+                            for &(fb, b) in &mine {
                                 if fb > fa {
                                     continue;
                                 }
-                                let blk = wa_v * w[b].transpose();
-                                let mut dst = s.fixed_view_mut::<C, C>(fa * C, fb * C);
-                                dst -= blk;
+                                // dst -= wa_v w_b^T, column by column (the sums in the
+                                // order of the matrix product).
+                                let wb = &w[b];
+                                for col in 0..C {
+                                    let (b0, b1, b2) = (wb[(col, 0)], wb[(col, 1)], wb[(col, 2)]);
+                                    let mut column = s.column_mut(fb * C + col);
+                                    let dst = &mut column.as_mut_slice()[fa * C..fa * C + C];
+                                    for (row, d) in dst.iter_mut().enumerate() {
+                                        *d -= wa_v[(row, 0)] * b0
+                                            + wa_v[(row, 1)] * b1
+                                            + wa_v[(row, 2)] * b2;
+                                    }
+                                }
                             }
                         }
                     }
