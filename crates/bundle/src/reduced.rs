@@ -246,6 +246,35 @@ impl BlockPattern {
         }
     }
 
+    /// `values[block (oa, ob)] -= a b^T` for full `K x K` blocks, `oa >= ob`: the
+    /// diagonal block's lower triangle, or the off-diagonal block at `prefix`
+    /// (found when `None`).
+    #[inline(always)]
+    fn sub_outer<const K: usize>(
+        &self,
+        values: &mut [f64],
+        prefix: Option<usize>,
+        oa: usize,
+        ob: usize,
+        a: &SMatrix<f64, K, 3>,
+        b: &SMatrix<f64, K, 3>,
+    ) {
+        if oa == ob {
+            for c in 0..K {
+                let base = self.diag[ob + c];
+                let bc = [b[(c, 0)], b[(c, 1)], b[(c, 2)]];
+                sub_outer_column(&mut values[base..base + K - c], a, c, bc);
+            }
+            return;
+        }
+        let prefix = prefix.unwrap_or_else(|| self.prefix(oa, ob));
+        for c in 0..K {
+            let base = self.diag[ob + c] + (K - c) + prefix;
+            let bc = [b[(c, 0)], b[(c, 1)], b[(c, 2)]];
+            sub_outer_column(&mut values[base..base + K], a, 0, bc);
+        }
+    }
+
     /// `y = S x` for the symmetric `S` whose lower triangle is `values`.
     fn mul(&self, values: &[f64], x: &[f64], y: &mut [f64]) {
         y.iter_mut().for_each(|v| *v = 0.0);
@@ -329,6 +358,20 @@ fn add_column<const R: usize, const C: usize>(
         .expect("R entries");
     for r in 0..R {
         dst[r] += scale * src[r];
+    }
+}
+
+/// `dst[r - first] -= sum_k a[(r, k)] b[k]` for rows `first..R`: one column of
+/// `-a b^T`, each entry summed in the order of the matrix product.
+#[inline(always)]
+fn sub_outer_column<const R: usize>(
+    dst: &mut [f64],
+    a: &SMatrix<f64, R, 3>,
+    first: usize,
+    b: [f64; 3],
+) {
+    for (r, d) in (first..R).zip(dst) {
+        *d -= a[(r, 0)] * b[0] + a[(r, 1)] * b[1] + a[(r, 2)] * b[2];
     }
 }
 
@@ -462,6 +505,30 @@ impl ReducedMatrix {
             Self::Sparse { pattern, values } => {
                 pattern.add_block_at(values, prefix, ob, wa, wb, blk, scale)
             }
+        }
+    }
+
+    /// `S[block (oa, ob)] -= a b^T` for full `K x K` blocks, `oa >= ob`: the same
+    /// entries and sums as adding `-1 * (a * b^T)` by [`Self::add_block`] or
+    /// [`Self::add_block_at`], without the product's temporary. `prefix` as for
+    /// `add_block_at` where known (sparse storage only).
+    #[inline(always)]
+    pub(crate) fn sub_outer<const K: usize>(
+        &mut self,
+        prefix: Option<usize>,
+        oa: usize,
+        ob: usize,
+        a: &SMatrix<f64, K, 3>,
+        b: &SMatrix<f64, K, 3>,
+    ) {
+        match self {
+            Self::Dense(m) => {
+                for c in 0..K {
+                    let bc = [b[(c, 0)], b[(c, 1)], b[(c, 2)]];
+                    sub_outer_column(&mut m.col_as_slice_mut(ob + c)[oa..oa + K], a, 0, bc);
+                }
+            }
+            Self::Sparse { pattern, values } => pattern.sub_outer(values, prefix, oa, ob, a, b),
         }
     }
 

@@ -435,8 +435,13 @@ fn solve_blocks<const K: usize>(p: &mut BundleProblem, opt: &BundleOptions) -> B
                             rhs[oa + a] += t[a];
                         }
                         for (ib, (ob, wb, wmb)) in wblocks[..=ia].iter().enumerate() {
+                            let prefix = point_blocks.pair_prefix(jpt, ia, ib);
+                            if *wa == K && *wb == K {
+                                s.sub_outer(prefix, *oa, *ob, &wv, wmb);
+                                continue;
+                            }
                             let prod: SMatrix<f64, K, K> = wv * wmb.transpose();
-                            match point_blocks.pair_prefix(jpt, ia, ib) {
+                            match prefix {
                                 Some(prefix) => s.add_block_at(prefix, *ob, *wa, *wb, &prod, -1.0),
                                 None => s.add_block(*oa, *ob, *wa, *wb, &prod, -1.0),
                             }
