@@ -1991,9 +1991,43 @@ pub(crate) fn free_principal_points(
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use parallax_synthetic as synth;
+
+    /// A synthetic sequence of `n` views on an arc of `arc_deg` (`synth::multi_view`,
+    /// seeded), its images, and tracks in which point `j` is seen by the `window`
+    /// consecutive views from `j % (n - window + 1)`.
+    pub(crate) fn windowed_sequence(
+        seed: u64,
+        n: usize,
+        points: usize,
+        noise_px: f64,
+        arc_deg: f64,
+        window: usize,
+    ) -> (synth::MultiViewScene, Vec<MapperImage>, Vec<Track>) {
+        let mut rng = synth::rng(seed);
+        let s = synth::multi_view(&mut rng, n, points, noise_px, arc_deg);
+        let images: Vec<MapperImage> = (0..n)
+            .map(|i| MapperImage {
+                name: format!("{i:03}"),
+                camera: 0,
+                keypoints: s.observations.iter().map(|o| o[i]).collect(),
+                scales: vec![1.6; s.observations.len()],
+                shapes: Vec::new(),
+                descriptors: Vec::new(),
+            })
+            .collect();
+        let tracks: Vec<Track> = (0..s.points.len())
+            .map(|j| {
+                let first = j % (n - window + 1);
+                (first..first + window)
+                    .map(|i| (i as u32, j as u32))
+                    .collect()
+            })
+            .collect();
+        (s, images, tracks)
+    }
 
     /// Mean distance of the model's camera centres from the truth's after a
     /// similarity alignment.
@@ -2074,29 +2108,9 @@ mod tests {
     /// ones as the model grows) is reconstructed whole and accurately.
     #[test]
     fn long_sequence_with_local_adjustments() {
-        let mut rng = synth::rng(17);
         let n = 40;
-        let s = synth::multi_view(&mut rng, n, 1500, 0.5, 150.0);
-        let images: Vec<MapperImage> = (0..n)
-            .map(|i| MapperImage {
-                name: format!("{i:03}"),
-                camera: 0,
-                keypoints: s.observations.iter().map(|o| o[i]).collect(),
-                scales: vec![1.6; s.observations.len()],
-                shapes: Vec::new(),
-                descriptors: Vec::new(),
-            })
-            .collect();
         // Each point is seen by a window of 8 consecutive views.
-        let window = 8;
-        let tracks: Vec<Track> = (0..s.points.len())
-            .map(|j| {
-                let first = j % (n - window + 1);
-                (first..first + window)
-                    .map(|i| (i as u32, j as u32))
-                    .collect()
-            })
-            .collect();
+        let (s, images, tracks) = windowed_sequence(17, n, 1500, 0.5, 150.0, 8);
         let near = (0..n).flat_map(|i| (i + 1..(i + 4).min(n)).map(move |k| (i, k)));
         let pairs = pairs_from_tracks(&tracks, &s.cam_from_world, near, 0);
         let opt = MapperOptions {

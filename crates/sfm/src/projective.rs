@@ -1383,28 +1383,9 @@ mod tests {
     /// points are each seen by 6 consecutive views.
     #[test]
     fn image_limit_leaves_the_rest_to_the_metric_mapper() {
-        let mut rng = synth::rng(23);
-        let n = 14;
-        let s = synth::multi_view(&mut rng, n, 1200, 0.3, 90.0);
-        let images: Vec<MapperImage> = (0..n)
-            .map(|i| MapperImage {
-                name: format!("{i:03}"),
-                camera: 0,
-                keypoints: s.observations.iter().map(|o| o[i]).collect(),
-                scales: vec![1.6; s.observations.len()],
-                shapes: Vec::new(),
-                descriptors: Vec::new(),
-            })
-            .collect();
-        let window = 6;
-        let tracks: Vec<Track> = (0..s.points.len())
-            .map(|j| {
-                let first = j % (n - window + 1);
-                (first..first + window)
-                    .map(|i| (i as u32, j as u32))
-                    .collect()
-            })
-            .collect();
+        let (n, window) = (14, 6);
+        let (s, images, tracks) =
+            crate::mapper::tests::windowed_sequence(23, n, 1200, 0.3, 90.0, window);
         let pairs: Vec<VerifiedPair> = (0..n)
             .flat_map(|i| (i + 1..(i + window).min(n)).map(move |k| (i, k)))
             .map(|(i, k)| VerifiedPair {
