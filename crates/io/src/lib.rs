@@ -19,6 +19,27 @@ pub use images::{
 };
 pub use store::{pair_id, Database, StoreError, TwoViewRecord};
 
+/// What identifies a file's content when a run resumes: its size and the CRC-32
+/// of its bytes, as `"SIZE:CRC"`. A photo replaced under the same name (frames
+/// extracted again at another rate, a re-exported image) then has its features
+/// extracted again instead of reusing the old ones; a copied folder keeps its work.
+pub fn file_fingerprint(path: &std::path::Path) -> std::io::Result<String> {
+    use std::io::Read;
+    let mut file = std::fs::File::open(path)?;
+    let mut hasher = crc32fast::Hasher::new();
+    let mut buf = vec![0u8; 1 << 20];
+    let mut size: u64 = 0;
+    loop {
+        let n = file.read(&mut buf)?;
+        if n == 0 {
+            break;
+        }
+        hasher.update(&buf[..n]);
+        size += n as u64;
+    }
+    Ok(format!("{size}:{:08x}", hasher.finalize()))
+}
+
 /// Writes `contents` to `path` through a temporary file and a rename, so that a
 /// reader never sees a half-written file.
 pub fn write_atomic(path: &std::path::Path, contents: &[u8]) -> std::io::Result<()> {

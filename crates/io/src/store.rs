@@ -115,6 +115,12 @@ impl Database {
             )
             .map_err(sql)?;
         }
+        // The file's fingerprint (`file_fingerprint`); NULL in older databases, whose
+        // images are extracted again once.
+        if !has_column("source").map_err(sql)? {
+            conn.execute("ALTER TABLE images ADD COLUMN source TEXT", [])
+                .map_err(sql)?;
+        }
         Ok(Self { conn, path: p })
     }
 
@@ -130,12 +136,13 @@ impl Database {
         &self,
         name: &str,
         settings: &str,
+        source: &str,
     ) -> Result<Option<i64>, StoreError> {
         self.conn
             .query_row(
                 "SELECT i.image_id FROM images i JOIN descriptors d ON d.image_id = i.image_id
-                 WHERE i.name = ?1 AND i.settings = ?2",
-                params![name, settings],
+                 WHERE i.name = ?1 AND i.settings = ?2 AND i.source = ?3",
+                params![name, settings, source],
                 |r| r.get(0),
             )
             .optional()
@@ -150,6 +157,7 @@ impl Database {
         height: usize,
         exif: Option<&crate::ExifInfo>,
         settings: &str,
+        source: &str,
         features: &Features,
     ) -> Result<i64, StoreError> {
         let path = self.path.clone();
@@ -170,8 +178,8 @@ impl Database {
         let id = match existing {
             Some(id) => {
                 tx.execute(
-                    "UPDATE images SET width=?2, height=?3, make=?4, model=?5, focal_length_mm=?6, focal_length_35mm=?7, settings=?8, focal_plane_width_mm=?9 WHERE image_id=?1",
-                    params![id, width as i64, height as i64, e.make, e.model, e.focal_length_mm, e.focal_length_35mm, settings, e.focal_plane_width_mm],
+                    "UPDATE images SET width=?2, height=?3, make=?4, model=?5, focal_length_mm=?6, focal_length_35mm=?7, settings=?8, focal_plane_width_mm=?9, source=?10 WHERE image_id=?1",
+                    params![id, width as i64, height as i64, e.make, e.model, e.focal_length_mm, e.focal_length_35mm, settings, e.focal_plane_width_mm, source],
                 )
                 .map_err(sql)?;
                 // Features changed: matches involving this image are stale.
@@ -186,8 +194,8 @@ impl Database {
             }
             None => {
                 tx.execute(
-                    "INSERT INTO images (name, width, height, make, model, focal_length_mm, focal_length_35mm, settings, focal_plane_width_mm) VALUES (?1,?2,?3,?4,?5,?6,?7,?8,?9)",
-                    params![name, width as i64, height as i64, e.make, e.model, e.focal_length_mm, e.focal_length_35mm, settings, e.focal_plane_width_mm],
+                    "INSERT INTO images (name, width, height, make, model, focal_length_mm, focal_length_35mm, settings, focal_plane_width_mm, source) VALUES (?1,?2,?3,?4,?5,?6,?7,?8,?9,?10)",
+                    params![name, width as i64, height as i64, e.make, e.model, e.focal_length_mm, e.focal_length_35mm, settings, e.focal_plane_width_mm, source],
                 )
                 .map_err(sql)?;
                 tx.last_insert_rowid()
@@ -513,10 +521,10 @@ mod tests {
         {
             let mut db = Database::open(&path).unwrap();
             a = db
-                .put_image_features("a.jpg", 640, 480, None, "s1", &feats)
+                .put_image_features("a.jpg", 640, 480, None, "s1", "f1", &feats)
                 .unwrap();
             b = db
-                .put_image_features("b.jpg", 640, 480, None, "s1", &feats)
+                .put_image_features("b.jpg", 640, 480, None, "s1", "f2", &feats)
                 .unwrap();
             let rec = TwoViewRecord {
                 config: "calibrated".into(),
@@ -530,8 +538,13 @@ mod tests {
             db.put_pair(b, a, &[[0, 2], [1, 1], [2, 0]], &rec).unwrap();
         }
         let db = Database::open(&path).unwrap();
-        assert_eq!(db.image_with_features("a.jpg", "s1").unwrap(), Some(a));
-        assert_eq!(db.image_with_features("a.jpg", "s2").unwrap(), None);
+        assert_eq!(
+            db.image_with_features("a.jpg", "s1", "f1").unwrap(),
+            Some(a)
+        );
+        assert_eq!(db.image_with_features("a.jpg", "s2", "f1").unwrap(), None);
+        // The same name with other content (another fingerprint) is not reused.
+        assert_eq!(db.image_with_features("a.jpg", "s1", "f9").unwrap(), None);
         assert_eq!(
             db.features(a).unwrap(),
             Features {
@@ -588,7 +601,7 @@ mod tests {
             descriptors: vec![1; 128],
         };
         let id = db
-            .put_image_features("new.jpg", 640, 480, Some(&e), "s1", &feats)
+            .put_image_features("new.jpg", 640, 480, Some(&e), "s1", "f3", &feats)
             .unwrap();
         drop(db);
         let db = Database::open(&path).unwrap();
@@ -607,7 +620,7 @@ mod tests {
         };
         let mut db = Database::open(&path).unwrap();
         let a = db
-            .put_image_features("a.jpg", 640, 480, None, "s1", &feats)
+            .put_image_features("a.jpg", 640, 480, None, "s1", "f1", &feats)
             .unwrap();
         let old: Vec<u8> = [1.5f32, 2.5, 3.0, 0.5]
             .repeat(2)

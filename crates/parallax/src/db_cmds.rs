@@ -167,13 +167,20 @@ pub fn extract_all(
     }
     let settings = opt.fingerprint();
     let db = Mutex::new(Database::open(database)?);
-    let todo: Vec<&PathBuf> = {
+    // Each file's content fingerprint: work stored for a file of that name is reused
+    // only while the file is the same. (A file that cannot be read is extracted, which
+    // reports why.)
+    let sources: Vec<String> = images
+        .par_iter()
+        .map(|p| parallax_io::file_fingerprint(p).unwrap_or_default())
+        .collect();
+    let todo: Vec<(&PathBuf, &str)> = {
         let db = db.lock().unwrap();
         let mut v = Vec::new();
-        for p in &images {
+        for (p, source) in images.iter().zip(&sources) {
             let name = parallax_io::image_name(image_dir, p);
-            match db.image_with_features(&name, &settings)? {
-                None => v.push(p),
+            match db.image_with_features(&name, &settings, source)? {
+                None => v.push((p, source.as_str())),
                 // Features are reused, but the EXIF is read again: a photo whose EXIF
                 // was mended since (or a database from before a field was stored)
                 // gets the focal prior a fresh run would.
@@ -194,7 +201,7 @@ pub fn extract_all(
     let gate = MemoryGate::new(available_memory().map_or(usize::MAX, |m| m / 10 * 6));
     let failures: Vec<(String, String)> = todo
         .par_iter()
-        .filter_map(|p| {
+        .filter_map(|&(p, source)| {
             let name = parallax_io::image_name(image_dir, p);
             let need =
                 parallax_io::image_size(p).map_or(0, |(w, h)| extraction_peak_bytes(w, h, opt));
@@ -207,6 +214,7 @@ pub fn extract_all(
                     e.height,
                     exif.as_ref(),
                     &settings,
+                    source,
                     &e.features,
                 )?;
                 Ok(e.features.len())

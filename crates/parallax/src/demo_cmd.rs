@@ -47,6 +47,26 @@ pub fn run(a: DemoArgs) -> Result<()> {
     // Names padded to the count's width, so that they sort in path order.
     let width = (a.views - 1).to_string().len().max(2);
     let name = |i: usize| format!("view_{i:0width$}.png");
+    // Views and truth an earlier demo with another count left in this folder would
+    // join this run's: they go.
+    let keep: std::collections::HashSet<String> = (0..a.views).map(name).collect();
+    for (dir, ext) in [
+        (images.clone(), ".png"),
+        (a.output.join("gt"), ".png.camera"),
+    ] {
+        let Ok(entries) = std::fs::read_dir(&dir) else {
+            continue;
+        };
+        for e in entries.flatten() {
+            let file = e.file_name().to_string_lossy().to_string();
+            let Some(view) = file.strip_suffix(ext).map(|v| format!("{v}.png")) else {
+                continue;
+            };
+            if view.starts_with("view_") && !keep.contains(&view) {
+                std::fs::remove_file(e.path())?;
+            }
+        }
+    }
     truth.par_iter().enumerate().try_for_each(|(i, pose)| {
         let px = scene.render(&camera, pose);
         parallax_io::save_gray_png(&images.join(name(i)), 640, 480, &px)
@@ -115,6 +135,12 @@ pub fn run(a: DemoArgs) -> Result<()> {
             .trim_start_matches("view_")
             .trim_end_matches(".png")
             .parse()?;
+        if i >= truth.len() {
+            bail!(
+                "demo: {name} is not one of this run's {} views",
+                truth.len()
+            );
+        }
         est.push(pose.center());
         gt.push(truth[i].center());
         pairs.push((*pose, truth[i]));

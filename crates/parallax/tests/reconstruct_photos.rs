@@ -334,6 +334,21 @@ fn demo_reconstructs_the_synthetic_scene() {
     assert_eq!(k, "554 0 325.5\n0 554 236\n0 0 1\n");
     let html = std::fs::read_to_string(out.join("report.html")).unwrap();
     assert!(html.contains("id=\"accuracy-table\""), "no accuracy table");
+    // Again in the same folder with fewer views: other images under the same names
+    // (the views' spacing depends on their count), whose stored features must not be
+    // reused, and two views too many left from the first run, which must go.
+    let o = Command::new(env!("CARGO_BIN_EXE_parallax"))
+        .args(["demo", "--views", "10", "-o", out.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let j: Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("demo.json")).unwrap()).unwrap();
+    assert_eq!(j["registered"], 10, "{j}");
+    let rel = j["mean_center_error"].as_f64().unwrap() / j["camera_extent"].as_f64().unwrap();
+    assert!(rel < 0.002, "{j}");
+    assert_eq!(std::fs::read_dir(out.join("images")).unwrap().count(), 10);
+    assert_eq!(std::fs::read_dir(out.join("gt")).unwrap().count(), 10);
 }
 
 /// The synthetic scene without its intrinsics: the principal point is rendered

@@ -244,6 +244,15 @@ fn features_and_match_into_the_database_resume() {
         .unwrap();
     assert_eq!(g.config, "calibrated");
     assert!(g.inlier_matches.len() > 1000, "{}", g.inlier_matches.len());
+    drop(store);
+    // A photo replaced under the same name is extracted again, and its pairs matched
+    // again; the others' work stands. (A copied folder keeps all of it: the
+    // fingerprint is of the content, not of the time stamps.)
+    std::fs::copy(src.join("0003.jpg"), imgs.join("0001.jpg")).unwrap();
+    let (ok, out, _) = parallax(&["features", d, "--database", db_s]);
+    assert!(ok && out.contains("1 images extracted, 2 already"), "{out}");
+    let (ok, out, _) = parallax(&["match", "--database", db_s, "--pairs", "exhaustive"]);
+    assert!(ok && out.contains("2 pairs verified, 1 already"), "{out}");
     // Bad arguments.
     let (ok, _, err) = parallax(&["match", "--database", db_s, "--pairs", "sequential:x"]);
     assert!(!ok && err.contains("sequential:x"), "{err}");
