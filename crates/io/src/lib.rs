@@ -19,25 +19,61 @@ pub use images::{
 };
 pub use store::{pair_id, Database, StoreError, TwoViewRecord};
 
-/// What identifies a file's content when a run resumes: its size and the CRC-32
-/// of its bytes, as `"SIZE:CRC"`. A photo replaced under the same name (frames
-/// extracted again at another rate, a re-exported image) then has its features
-/// extracted again instead of reusing the old ones; a copied folder keeps its work.
+/// What identifies a file's image content when a run resumes: the CRC-32 of its
+/// bytes and their count, as `"SIZE:CRC"`. A photo replaced under the same name
+/// (frames extracted again at another rate, a re-exported image) then has its
+/// features extracted again instead of reusing the old ones, and a copied folder
+/// keeps its work. In a JPEG the metadata segments (APP1: EXIF and XMP, APP13: IPTC,
+/// comments) are left out, so that mending a photo's EXIF keeps its features.
 pub fn file_fingerprint(path: &std::path::Path) -> std::io::Result<String> {
-    use std::io::Read;
-    let mut file = std::fs::File::open(path)?;
+    let bytes = std::fs::read(path)?;
     let mut hasher = crc32fast::Hasher::new();
-    let mut buf = vec![0u8; 1 << 20];
-    let mut size: u64 = 0;
-    loop {
-        let n = file.read(&mut buf)?;
-        if n == 0 {
-            break;
-        }
-        hasher.update(&buf[..n]);
-        size += n as u64;
+    let mut size = 0usize;
+    let mut add = |part: &[u8]| {
+        hasher.update(part);
+        size += part.len();
+    };
+    match jpeg_without_metadata(&bytes) {
+        Some(parts) => parts.into_iter().for_each(&mut add),
+        None => add(&bytes),
     }
     Ok(format!("{size}:{:08x}", hasher.finalize()))
+}
+
+/// The byte ranges of a JPEG without its metadata segments (APP1, APP13, COM), up
+/// to and with the first start-of-scan and all that follows; `None` where the file
+/// is not a JPEG whose markers up to the scan parse.
+fn jpeg_without_metadata(b: &[u8]) -> Option<Vec<&[u8]>> {
+    if b.len() < 4 || b[0] != 0xFF || b[1] != 0xD8 {
+        return None;
+    }
+    let mut parts = vec![&b[..2]];
+    let mut i = 2;
+    loop {
+        if i + 4 > b.len() || b[i] != 0xFF {
+            return None;
+        }
+        let marker = b[i + 1];
+        if marker == 0xFF {
+            // Fill byte before a marker.
+            i += 1;
+            continue;
+        }
+        if marker == 0xDA {
+            // Start of scan: the header and the entropy-coded data to the end.
+            parts.push(&b[i..]);
+            return Some(parts);
+        }
+        let len = u16::from_be_bytes([b[i + 2], b[i + 3]]) as usize;
+        let end = i + 2 + len;
+        if len < 2 || end > b.len() {
+            return None;
+        }
+        if !matches!(marker, 0xE1 | 0xED | 0xFE) {
+            parts.push(&b[i..end]);
+        }
+        i = end;
+    }
 }
 
 /// Writes `contents` to `path` through a temporary file and a rename, so that a
@@ -66,4 +102,66 @@ pub fn write_atomic(path: &std::path::Path, contents: &[u8]) -> std::io::Result<
         let _ = std::fs::remove_file(&tmp);
     }
     result
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A JPEG's marker structure (not decodable, which the fingerprint never does):
+    /// SOI, APP0, an optional APP1, DQT, SOS with "scan data", EOI.
+    fn jpeg(app1: Option<&[u8]>, scan: &[u8]) -> Vec<u8> {
+        let segment = |marker: u8, body: &[u8]| {
+            let mut v = vec![0xFF, marker];
+            v.extend_from_slice(&((body.len() + 2) as u16).to_be_bytes());
+            v.extend_from_slice(body);
+            v
+        };
+        let mut b = vec![0xFF, 0xD8];
+        b.extend(segment(0xE0, b"JFIF\0\x01\x02"));
+        if let Some(a) = app1 {
+            b.extend(segment(0xE1, a));
+        }
+        b.extend(segment(0xDB, &[0; 65]));
+        b.extend(segment(0xDA, &[1, 1, 0, 0, 63, 0]));
+        b.extend_from_slice(scan);
+        b.extend_from_slice(&[0xFF, 0xD9]);
+        b
+    }
+
+    #[test]
+    fn fingerprints_follow_the_image_not_its_metadata() {
+        let tmp = tempfile::tempdir().unwrap();
+        let print = |name: &str, bytes: &[u8]| {
+            let p = tmp.path().join(name);
+            std::fs::write(&p, bytes).unwrap();
+            file_fingerprint(&p).unwrap()
+        };
+        let plain = print("a.jpg", &jpeg(None, b"scan data"));
+        // EXIF spliced in (or changed): the same image.
+        assert_eq!(
+            print("b.jpg", &jpeg(Some(b"Exif\0\0MM"), b"scan data")),
+            plain
+        );
+        assert_eq!(
+            print("c.jpg", &jpeg(Some(b"Exif\0\0II"), b"scan data")),
+            plain
+        );
+        // Other scan data, or other tables: another image.
+        assert_ne!(print("d.jpg", &jpeg(None, b"scan dbta")), plain);
+        let mut tables = jpeg(None, b"scan data");
+        tables[30] = 7;
+        assert_ne!(print("e.jpg", &tables), plain);
+        // Not a JPEG (or one whose markers do not parse): all its bytes count.
+        let png = print("f.png", b"\x89PNG\r\n\x1a\n0123");
+        assert_ne!(print("g.png", b"\x89PNG\r\n\x1a\n0124"), png);
+        assert_eq!(
+            png,
+            format!("12:{:08x}", crc32fast::hash(b"\x89PNG\r\n\x1a\n0123"))
+        );
+        assert_ne!(
+            print("h.jpg", b"\xFF\xD8\xFF\xE1\xFF\xFF"),
+            print("i.jpg", b"\xFF\xD8\xFF\xE1\xFF\xFE")
+        );
+    }
 }
