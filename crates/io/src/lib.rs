@@ -26,16 +26,35 @@ pub use store::{pair_id, Database, StoreError, TwoViewRecord};
 /// keeps its work. In a JPEG the metadata segments (APP1: EXIF and XMP, APP13: IPTC,
 /// comments) are left out, so that mending a photo's EXIF keeps its features.
 pub fn file_fingerprint(path: &std::path::Path) -> std::io::Result<String> {
-    let bytes = std::fs::read(path)?;
+    use std::io::Read;
+    let mut file = std::fs::File::open(path)?;
     let mut hasher = crc32fast::Hasher::new();
     let mut size = 0usize;
     let mut add = |part: &[u8]| {
         hasher.update(part);
         size += part.len();
     };
-    match jpeg_without_metadata(&bytes) {
-        Some(parts) => parts.into_iter().for_each(&mut add),
-        None => add(&bytes),
+    let mut head = Vec::with_capacity(2);
+    (&mut file).take(2).read_to_end(&mut head)?;
+    if head == [0xFF, 0xD8] {
+        // A JPEG is read whole, to find its segments.
+        let mut bytes = head;
+        file.read_to_end(&mut bytes)?;
+        match jpeg_without_metadata(&bytes) {
+            Some(parts) => parts.into_iter().for_each(&mut add),
+            None => add(&bytes),
+        }
+    } else {
+        // Anything else in pieces, so that a large TIFF is never held whole.
+        add(&head);
+        let mut buf = vec![0u8; 1 << 20];
+        loop {
+            let k = file.read(&mut buf)?;
+            if k == 0 {
+                break;
+            }
+            add(&buf[..k]);
+        }
     }
     Ok(format!("{size}:{:08x}", hasher.finalize()))
 }
