@@ -296,17 +296,24 @@ fn bad_input_folders() {
     );
 }
 
+/// Runs `parallax demo -o OUT ARGS...`, which must succeed, and reads its `demo.json`.
+fn run_demo(out: &Path, args: &[&str]) -> Value {
+    let o = Command::new(env!("CARGO_BIN_EXE_parallax"))
+        .arg("demo")
+        .args(args)
+        .arg("-o")
+        .arg(out)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    serde_json::from_str(&std::fs::read_to_string(out.join("demo.json")).unwrap()).unwrap()
+}
+
 #[test]
 fn demo_reconstructs_the_synthetic_scene() {
     let tmp = tempfile::tempdir().unwrap();
     let out = tmp.path().join("demo");
-    let o = Command::new(env!("CARGO_BIN_EXE_parallax"))
-        .args(["demo", "-o", out.to_str().unwrap()])
-        .output()
-        .unwrap();
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let j: Value =
-        serde_json::from_str(&std::fs::read_to_string(out.join("demo.json")).unwrap()).unwrap();
+    let j = run_demo(&out, &[]);
     assert_eq!(j["registered"], 12, "{j}");
     let rel = j["mean_center_error"].as_f64().unwrap() / j["camera_extent"].as_f64().unwrap();
     assert!(rel < 0.002, "{j}");
@@ -337,13 +344,7 @@ fn demo_reconstructs_the_synthetic_scene() {
     // Again in the same folder with fewer views: other images under the same names
     // (the views' spacing depends on their count), whose stored features must not be
     // reused, and two views too many left from the first run, which must go.
-    let o = Command::new(env!("CARGO_BIN_EXE_parallax"))
-        .args(["demo", "--views", "10", "-o", out.to_str().unwrap()])
-        .output()
-        .unwrap();
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let j: Value =
-        serde_json::from_str(&std::fs::read_to_string(out.join("demo.json")).unwrap()).unwrap();
+    let j = run_demo(&out, &["--views", "10"]);
     assert_eq!(j["registered"], 10, "{j}");
     let rel = j["mean_center_error"].as_f64().unwrap() / j["camera_extent"].as_f64().unwrap();
     assert!(rel < 0.002, "{j}");
@@ -357,13 +358,7 @@ fn demo_reconstructs_the_synthetic_scene() {
 fn demo_without_intrinsics_finds_them() {
     let tmp = tempfile::tempdir().unwrap();
     let out = tmp.path().join("demo");
-    let o = Command::new(env!("CARGO_BIN_EXE_parallax"))
-        .args(["demo", "--uncalibrated", "-o", out.to_str().unwrap()])
-        .output()
-        .unwrap();
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let j: Value =
-        serde_json::from_str(&std::fs::read_to_string(out.join("demo.json")).unwrap()).unwrap();
+    let j = run_demo(&out, &["--uncalibrated"]);
     eprintln!("{j}");
     assert_eq!(j["registered"], 12, "{j}");
     assert_eq!(j["intrinsics"], "estimated", "{j}");
