@@ -322,9 +322,124 @@ impl BlockPattern {
     }
 }
 
+/// Side of the square tiles of [`TiledMatrix`]: a pose's six parameters.
+const TILE: usize = 6;
+
+/// A dense symmetric matrix stored by its lower-triangle tiles of `TILE x TILE`
+/// entries (column-major within a tile, tiles column by column). The Schur
+/// complement adds one `6 x 6` block per pair of a point's poses, and pose blocks
+/// start at multiples of six: here each block is 288 contiguous bytes, where
+/// column-major storage spreads it over six columns a matrix height apart (on 150
+/// cameras, six pages per block and 561 blocks per point of a 33-view track).
+/// Entries above the diagonal are not kept, except inside the diagonal tiles,
+/// where they hold whatever is added there and are never read.
+#[derive(Clone)]
+pub(crate) struct TiledMatrix {
+    n: usize,
+    /// Tiles per side.
+    tiles: usize,
+    values: Vec<f64>,
+}
+
+impl TiledMatrix {
+    fn zeros(n: usize) -> Self {
+        let tiles = n.div_ceil(TILE);
+        Self {
+            n,
+            tiles,
+            values: vec![0.0; tiles * (tiles + 1) / 2 * TILE * TILE],
+        }
+    }
+
+    /// First entry of tile `(ti, tj)`, `ti >= tj`.
+    #[inline(always)]
+    fn tile_start(&self, ti: usize, tj: usize) -> usize {
+        debug_assert!(ti >= tj);
+        // Tile columns before tj hold tiles - k tiles each (k = 0..tj).
+        (tj * self.tiles - tj * (tj.saturating_sub(1)) / 2 + (ti - tj)) * TILE * TILE
+    }
+
+    /// Position of entry `(i, j)`, `i >= j` or both in one diagonal tile.
+    #[inline(always)]
+    fn index(&self, i: usize, j: usize) -> usize {
+        self.tile_start(i / TILE, j / TILE) + i % TILE + TILE * (j % TILE)
+    }
+
+    /// `(i, j) += v` where `(i, j)` is stored: the lower triangle and the diagonal
+    /// tiles (an entry above them is never read, so it is dropped).
+    #[inline(always)]
+    fn add(&mut self, i: usize, j: usize, v: f64) {
+        if i / TILE >= j / TILE {
+            let k = self.index(i, j);
+            self.values[k] += v;
+        }
+    }
+
+    /// `(oa + r, ob + c) += f(r, c)` over a `wa x wb` block, `oa >= ob`, as
+    /// [`Self::add`] would add each entry, walking each column's run of entries
+    /// within a tile instead of locating every entry.
+    #[inline(always)]
+    fn add_block_with(
+        &mut self,
+        oa: usize,
+        ob: usize,
+        wa: usize,
+        wb: usize,
+        f: impl Fn(usize, usize) -> f64,
+    ) {
+        for c in 0..wb {
+            let j = ob + c;
+            let (tj, jc) = (j / TILE, j % TILE);
+            let mut r = 0;
+            while r < wa {
+                let i = oa + r;
+                let (ti, ir) = (i / TILE, i % TILE);
+                let run = (TILE - ir).min(wa - r);
+                if ti >= tj {
+                    let start = self.tile_start(ti, tj) + TILE * jc + ir;
+                    for (q, v) in self.values[start..start + run].iter_mut().enumerate() {
+                        *v += f(r + q, c);
+                    }
+                }
+                r += run;
+            }
+        }
+    }
+
+    /// Entry `(i, j)` of the lower triangle, `i >= j`.
+    #[inline(always)]
+    fn get(&self, i: usize, j: usize) -> f64 {
+        self.values[self.index(i, j)]
+    }
+
+    /// The tile holding a block that starts at `(oa, ob)`, when both start on a
+    /// tile boundary.
+    #[inline(always)]
+    fn aligned_tile(&mut self, oa: usize, ob: usize) -> Option<&mut [f64; TILE * TILE]> {
+        if !oa.is_multiple_of(TILE) || !ob.is_multiple_of(TILE) || oa + TILE > self.tiles * TILE {
+            return None;
+        }
+        let k = self.tile_start(oa / TILE, ob / TILE);
+        Some(
+            (&mut self.values[k..k + TILE * TILE])
+                .try_into()
+                .expect("a whole tile"),
+        )
+    }
+
+    /// The lower triangle into `m` (`n x n`), for the dense factorisation.
+    fn lower_into(&self, m: &mut Mat<f64>) {
+        for j in 0..self.n {
+            for i in j..self.n {
+                m[(i, j)] = self.get(i, j);
+            }
+        }
+    }
+}
+
 /// The reduced camera system's matrix (lower triangle).
 pub(crate) enum ReducedMatrix {
-    Dense(Mat<f64>),
+    Dense(TiledMatrix),
     Sparse {
         pattern: Arc<BlockPattern>,
         values: Vec<f64>,
@@ -375,12 +490,54 @@ fn sub_outer_column<const R: usize>(
     }
 }
 
+/// `tile -= a b^T` for one `TILE x TILE` tile and `a`, `b` of `TILE x 3` (both
+/// column-major), each entry `t - (a0 b0 + a1 b1 + a2 b2)` as in
+/// [`sub_outer_column`]. Where the CPU has AVX it runs four rows at once: the same
+/// operations in the same order (no fused multiply-add), so the same sums to the
+/// last bit.
+#[inline(always)]
+fn sub_outer_tile(tile: &mut [f64; TILE * TILE], a: &[f64; TILE * 3], b: &[f64; TILE * 3]) {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx") {
+        // SAFETY: the CPU has AVX, checked just above.
+        unsafe { sub_outer_tile_avx(tile, a, b) };
+        return;
+    }
+    sub_outer_tile_portable(tile, a, b);
+}
+
+#[inline(always)]
+fn sub_outer_tile_portable(
+    tile: &mut [f64; TILE * TILE],
+    a: &[f64; TILE * 3],
+    b: &[f64; TILE * 3],
+) {
+    for c in 0..TILE {
+        let (b0, b1, b2) = (b[c], b[TILE + c], b[2 * TILE + c]);
+        for r in 0..TILE {
+            tile[c * TILE + r] -= a[r] * b0 + a[TILE + r] * b1 + a[2 * TILE + r] * b2;
+        }
+    }
+}
+
+/// [`sub_outer_tile_portable`] compiled for AVX: LLVM runs its rows four (and two)
+/// at a time.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx")]
+unsafe fn sub_outer_tile_avx(
+    tile: &mut [f64; TILE * TILE],
+    a: &[f64; TILE * 3],
+    b: &[f64; TILE * 3],
+) {
+    sub_outer_tile_portable(tile, a, b);
+}
+
 /// Why a reduced system could not be solved.
 pub(crate) struct NotPositiveDefinite;
 
 impl ReducedMatrix {
     pub(crate) fn dense(n: usize) -> Self {
-        Self::Dense(Mat::zeros(n, n))
+        Self::Dense(TiledMatrix::zeros(n))
     }
 
     pub(crate) fn sparse(pattern: Arc<BlockPattern>) -> Self {
@@ -391,7 +548,7 @@ impl ReducedMatrix {
     /// Makes `self` a copy of `other` (same storage kind and size), reusing its memory.
     pub(crate) fn copy_from(&mut self, other: &Self) {
         match (self, other) {
-            (Self::Dense(a), Self::Dense(b)) => a.copy_from(b),
+            (Self::Dense(a), Self::Dense(b)) => a.values.copy_from_slice(&b.values),
             (Self::Sparse { values: a, .. }, Self::Sparse { values: b, .. }) => {
                 a.copy_from_slice(b)
             }
@@ -402,15 +559,12 @@ impl ReducedMatrix {
     /// `self += other` (same storage kind and size).
     pub(crate) fn add_assign(&mut self, other: &Self) {
         match (self, other) {
-            (Self::Dense(a), Self::Dense(b)) => {
-                let n = a.nrows();
-                for j in 0..n {
-                    let ca = a.col_mut(j).try_as_col_major_mut().expect("column-major");
-                    let cb = b.col(j).try_as_col_major().expect("column-major");
-                    // The lower triangle (and the diagonal) is all that is read.
-                    for (x, y) in ca.as_slice_mut()[j..].iter_mut().zip(&cb.as_slice()[j..]) {
-                        *x += y;
-                    }
+            (
+                Self::Dense(TiledMatrix { values: a, .. }),
+                Self::Dense(TiledMatrix { values: b, .. }),
+            ) => {
+                for (x, y) in a.iter_mut().zip(b) {
+                    *x += y;
                 }
             }
             (Self::Sparse { values: a, .. }, Self::Sparse { values: b, .. }) => {
@@ -425,14 +579,14 @@ impl ReducedMatrix {
     /// Bytes of matrix storage.
     pub(crate) fn bytes(&self) -> usize {
         8 * match self {
-            Self::Dense(m) => m.nrows() * m.ncols(),
+            Self::Dense(m) => m.values.len(),
             Self::Sparse { values, .. } => values.len(),
         }
     }
 
     pub(crate) fn fill_zero(&mut self) {
         match self {
-            Self::Dense(m) => m.fill(0.0),
+            Self::Dense(m) => m.values.iter_mut().for_each(|v| *v = 0.0),
             Self::Sparse { values, .. } => values.iter_mut().for_each(|v| *v = 0.0),
         }
     }
@@ -440,7 +594,7 @@ impl ReducedMatrix {
     #[inline(always)]
     pub(crate) fn diagonal(&self, i: usize) -> f64 {
         match self {
-            Self::Dense(m) => m[(i, i)],
+            Self::Dense(m) => m.get(i, i),
             Self::Sparse { pattern, values } => values[pattern.diag[i]],
         }
     }
@@ -448,7 +602,7 @@ impl ReducedMatrix {
     #[inline(always)]
     pub(crate) fn add_diagonal(&mut self, i: usize, v: f64) {
         match self {
-            Self::Dense(m) => m[(i, i)] += v,
+            Self::Dense(m) => m.add(i, i, v),
             Self::Sparse { pattern, values } => values[pattern.diag[i]] += v,
         }
     }
@@ -467,19 +621,16 @@ impl ReducedMatrix {
     ) {
         match self {
             Self::Dense(m) => {
-                if wa == R && wb == C {
-                    // The common full-width block, in fixed-size loops (the same sums).
-                    for b in 0..C {
-                        add_column(&mut m.col_as_slice_mut(ob + b)[oa..oa + R], blk, b, scale);
-                    }
-                    return;
-                }
-                for b in 0..wb {
-                    let col = m.col_as_slice_mut(ob + b);
-                    for (a, d) in col[oa..oa + wa].iter_mut().enumerate() {
-                        *d += scale * blk[(a, b)];
+                if R == TILE && C == TILE && wa == R && wb == C {
+                    if let Some(tile) = m.aligned_tile(oa, ob) {
+                        // The common pose block, one tile (the same sums).
+                        for b in 0..C {
+                            add_column(&mut tile[b * TILE..(b + 1) * TILE], blk, b, scale);
+                        }
+                        return;
                     }
                 }
+                m.add_block_with(oa, ob, wa, wb, |a, b| scale * blk[(a, b)]);
             }
             Self::Sparse { pattern, values } => {
                 pattern.add_block(values, oa, ob, wa, wb, blk, scale)
@@ -523,10 +674,20 @@ impl ReducedMatrix {
     ) {
         match self {
             Self::Dense(m) => {
-                for c in 0..K {
-                    let bc = [b[(c, 0)], b[(c, 1)], b[(c, 2)]];
-                    sub_outer_column(&mut m.col_as_slice_mut(ob + c)[oa..oa + K], a, 0, bc);
+                if K == TILE {
+                    if let Some(tile) = m.aligned_tile(oa, ob) {
+                        let (a, b) = (a.as_slice(), b.as_slice());
+                        sub_outer_tile(
+                            tile,
+                            a.try_into().expect("6 x 3"),
+                            b.try_into().expect("6 x 3"),
+                        );
+                        return;
+                    }
                 }
+                m.add_block_with(oa, ob, K, K, |r, c| {
+                    -(a[(r, 0)] * b[(c, 0)] + a[(r, 1)] * b[(c, 1)] + a[(r, 2)] * b[(c, 2)])
+                });
             }
             Self::Sparse { pattern, values } => pattern.sub_outer(values, prefix, oa, ob, a, b),
         }
@@ -540,10 +701,10 @@ impl ReducedMatrix {
         match self {
             Self::Dense(m) => {
                 for j in 0..n {
-                    y[j] += m[(j, j)] * x[j];
+                    y[j] += m.get(j, j) * x[j];
                     for i in j + 1..n {
-                        y[i] += m[(i, j)] * x[j];
-                        y[j] += m[(i, j)] * x[i];
+                        y[i] += m.get(i, j) * x[j];
+                        y[j] += m.get(i, j) * x[i];
                     }
                 }
             }
@@ -558,6 +719,8 @@ impl ReducedMatrix {
 #[derive(Default)]
 pub(crate) struct ReducedSolver {
     symbolic: Option<SymbolicLlt<usize>>,
+    /// The dense matrix factorised, reused across iterations.
+    dense: Option<Mat<f64>>,
 }
 
 /// Options of the conjugate-gradient solve.
@@ -582,7 +745,12 @@ impl ReducedSolver {
         }
         match (s, solver) {
             (ReducedMatrix::Dense(m), _) => {
-                let llt = Llt::new(m.as_ref(), Side::Lower).map_err(|_| NotPositiveDefinite)?;
+                let dense = match &mut self.dense {
+                    Some(d) if d.nrows() == n => d,
+                    slot => slot.insert(Mat::zeros(n, n)),
+                };
+                m.lower_into(dense);
+                let llt = Llt::new(dense.as_ref(), Side::Lower).map_err(|_| NotPositiveDefinite)?;
                 let mut x = Mat::<f64>::from_fn(n, 1, |i, _| b[i]);
                 llt.solve_in_place(x.as_mut());
                 Ok((0..n).map(|i| x[(i, 0)]).collect())
@@ -766,6 +934,55 @@ mod tests {
             .map(|(a, c)| (a - c).abs())
             .fold(0.0, f64::max);
         assert!(res < 1e-10, "{res}");
+    }
+
+    /// The dense (tiled) storage takes the Schur complement's rank-3 updates as
+    /// the sparse one does: whole tiles for blocks on tile boundaries (0, 6),
+    /// entry runs for those off them (15, 21), diagonal and off-diagonal blocks,
+    /// with the same entries to the last bit.
+    #[test]
+    fn outer_products_agree_between_storages() {
+        let (mut dense, mut sparse, b) = system();
+        let mut seed = 777u64;
+        let mut rnd = || {
+            seed = seed
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            ((seed >> 11) as f64 / (1u64 << 53) as f64) - 0.5
+        };
+        for (oa, ob) in [
+            (0, 0),
+            (6, 0),
+            (6, 6),
+            (15, 6),
+            (21, 15),
+            (21, 21),
+            (15, 15),
+        ] {
+            let a = SMatrix::<f64, 6, 3>::from_fn(|_, _| rnd());
+            let c = SMatrix::<f64, 6, 3>::from_fn(|_, _| rnd());
+            dense.sub_outer(None, oa, ob, &a, &c);
+            sparse.sub_outer(None, oa, ob, &a, &c);
+        }
+        // The kernel this CPU runs and the portable one give the same bits.
+        let a: [f64; 18] = std::array::from_fn(|_| rnd());
+        let c: [f64; 18] = std::array::from_fn(|_| rnd());
+        let mut t1: [f64; 36] = std::array::from_fn(|_| rnd());
+        let mut t2 = t1;
+        sub_outer_tile(&mut t1, &a, &c);
+        sub_outer_tile_portable(&mut t2, &a, &c);
+        assert_eq!(t1.map(f64::to_bits), t2.map(f64::to_bits));
+        let (ReducedMatrix::Dense(d), ReducedMatrix::Sparse { pattern, values }) =
+            (&dense, &sparse)
+        else {
+            unreachable!()
+        };
+        for j in 0..b.len() {
+            for k in pattern.col_ptr[j]..pattern.col_ptr[j + 1] {
+                let i = pattern.row_idx[k];
+                assert_eq!(d.get(i, j).to_bits(), values[k].to_bits(), "({i}, {j})");
+            }
+        }
     }
 
     #[test]

@@ -190,6 +190,39 @@ fn camera_blocks<const K: usize>(
     ]
 }
 
+/// One image's share of the normal equations: its pose's gradient and `J^T J`
+/// block, the block coupling the pose with its camera's free intrinsics, and its
+/// observations' share of the intrinsics' own gradient and block.
+struct ImageNormal<const K: usize> {
+    gradient: SVector<f64, 6>,
+    pose: SMatrix<f64, 6, 6>,
+    coupling: SMatrix<f64, K, 6>,
+    intrinsics_gradient: SVector<f64, K>,
+    intrinsics: SMatrix<f64, K, K>,
+}
+
+impl<const K: usize> ImageNormal<K> {
+    fn add(&mut self, other: &Self) {
+        self.gradient += other.gradient;
+        self.pose += other.pose;
+        self.coupling += other.coupling;
+        self.intrinsics_gradient += other.intrinsics_gradient;
+        self.intrinsics += other.intrinsics;
+    }
+}
+
+impl<const K: usize> Default for ImageNormal<K> {
+    fn default() -> Self {
+        Self {
+            gradient: SVector::zeros(),
+            pose: SMatrix::zeros(),
+            coupling: SMatrix::zeros(),
+            intrinsics_gradient: SVector::zeros(),
+            intrinsics: SMatrix::zeros(),
+        }
+    }
+}
+
 /// `a[.., ..wa]^T b[.., ..wb]` of two two-row Jacobians, zero beyond: each entry
 /// `a[0, i] b[0, j] + a[1, i] b[1, j]`, as nalgebra's `tr_mul` sums it.
 #[inline(always)]
@@ -245,6 +278,16 @@ fn solve_blocks<const K: usize>(p: &mut BundleProblem, opt: &BundleOptions) -> B
     let mut termination = "maximum iterations";
     let mut jac: Vec<ObsJacobian<K>> = Vec::with_capacity(p.observations.len());
     let mut recompute = true;
+    // Ranges of the observations whose normal equations are summed side by side:
+    // one per 16384 observations, at most 16, and at most 64 MiB of per-image sums.
+    let normal_chunks = (p.observations.len() / 16384)
+        .min((64 << 20) / (std::mem::size_of::<ImageNormal<K>>() * p.poses.len()).max(1))
+        .clamp(1, 16);
+    let mut image_partials: Vec<ImageNormal<K>> = (0..normal_chunks * p.poses.len())
+        .map(|_| ImageNormal::default())
+        .collect();
+    let mut camera_normals: Vec<(SVector<f64, K>, SMatrix<f64, K, K>)> =
+        vec![(SVector::zeros(), SMatrix::zeros()); p.cameras.len()];
     let mut point_blocks = PointBlocks::new(p, &layout, &obs_of_point);
     let mut pattern = None;
     let linear_solver = opt
@@ -294,48 +337,87 @@ fn solve_blocks<const K: usize>(p: &mut BundleProblem, opt: &BundleOptions) -> B
                 .collect_into_vec(&mut jac);
             u.fill_zero();
             gc.iter_mut().for_each(|x| *x = 0.0);
-            let chunks = chunk_count(p.observations.len(), 384 * p.observations.len(), u.bytes());
-            accumulate(
-                &mut u,
-                &mut gc,
-                p.observations.len(),
-                &mut scratch,
-                chunks,
-                |range, u, gc| {
+            // J^T J and J^T r (only the lower triangle: the Cholesky factorisation
+            // reads no more; the products skip the intrinsics' padding columns).
+            // Each image's share is summed over fixed ranges of the observations,
+            // side by side, each range in order into its own compact per-image
+            // sums (the Jacobians are read in the order they are stored); the
+            // ranges are then added in order, so the sums are the same at any
+            // thread count.
+            let step = p.observations.len().div_ceil(normal_chunks).max(1);
+            image_partials
+                .par_chunks_mut(p.poses.len())
+                .enumerate()
+                .for_each(|(chunk, sums)| {
+                    sums.iter_mut().for_each(|s| *s = ImageNormal::default());
+                    let range = (chunk * step).min(p.observations.len())
+                        ..((chunk + 1) * step).min(p.observations.len());
                     for (j, o) in jac[range.clone()].iter().zip(&p.observations[range]) {
                         if !j.valid {
                             continue;
                         }
-                        // J^T J and J^T r of the observation's pose and intrinsics blocks
-                        // (only the lower triangle: the Cholesky factorisation reads no
-                        // more); the products skip the intrinsics' padding columns.
-                        let c = p.image_camera[o.image];
-                        let pose = layout.pose_offset[o.image];
-                        let k = layout.intr_free[c].len();
-                        if let Some(po) = pose {
-                            let g = j.pose.tr_mul(&j.r);
-                            for a in 0..6 {
-                                gc[po + a] += g[a];
-                            }
-                            u.add_block(po, po, 6, 6, &j.pose.tr_mul(&j.pose), 1.0);
+                        let sum = &mut sums[o.image];
+                        let k = layout.intr_free[p.image_camera[o.image]].len();
+                        let free_pose = layout.pose_offset[o.image].is_some();
+                        if free_pose {
+                            sum.gradient += j.pose.tr_mul(&j.r);
+                            sum.pose += j.pose.tr_mul(&j.pose);
                         }
                         if k > 0 {
-                            let io = layout.intr_offset[c];
                             for a in 0..k {
-                                gc[io + a] += j.intr[(0, a)] * j.r[0] + j.intr[(1, a)] * j.r[1];
+                                sum.intrinsics_gradient[a] +=
+                                    j.intr[(0, a)] * j.r[0] + j.intr[(1, a)] * j.r[1];
                             }
-                            if let Some(po) = pose {
-                                if po < io {
-                                    u.add_block(io, po, k, 6, &gram(&j.intr, &j.pose, k, 6), 1.0);
-                                } else {
-                                    u.add_block(po, io, 6, k, &gram(&j.pose, &j.intr, 6, k), 1.0);
-                                }
+                            sum.intrinsics += gram(&j.intr, &j.intr, k, k);
+                            if free_pose {
+                                sum.coupling += gram(&j.intr, &j.pose, k, 6);
                             }
-                            u.add_block(io, io, k, k, &gram(&j.intr, &j.intr, k, k), 1.0);
                         }
                     }
-                },
-            );
+                });
+            let (first, rest) = image_partials.split_at_mut(p.poses.len());
+            for later in rest.chunks(p.poses.len()) {
+                for (sum, part) in first.iter_mut().zip(later) {
+                    sum.add(part);
+                }
+            }
+            let image_normals = &*first;
+            camera_normals
+                .iter_mut()
+                .for_each(|(g, m)| (*g, *m) = (SVector::zeros(), SMatrix::zeros()));
+            for (i, sum) in image_normals.iter().enumerate() {
+                let c = p.image_camera[i];
+                let k = layout.intr_free[c].len();
+                let io = layout.intr_offset[c];
+                if k > 0 {
+                    camera_normals[c].0 += sum.intrinsics_gradient;
+                    camera_normals[c].1 += sum.intrinsics;
+                }
+                let Some(po) = layout.pose_offset[i] else {
+                    continue;
+                };
+                for a in 0..6 {
+                    gc[po + a] += sum.gradient[a];
+                }
+                u.add_block(po, po, 6, 6, &sum.pose, 1.0);
+                if k > 0 {
+                    if po < io {
+                        u.add_block(io, po, k, 6, &sum.coupling, 1.0);
+                    } else {
+                        u.add_block(po, io, 6, k, &sum.coupling.transpose(), 1.0);
+                    }
+                }
+            }
+            for (c, (g, m)) in camera_normals.iter().enumerate() {
+                let k = layout.intr_free[c].len();
+                if k > 0 {
+                    let io = layout.intr_offset[c];
+                    for a in 0..k {
+                        gc[io + a] += g[a];
+                    }
+                    u.add_block(io, io, k, k, m, 1.0);
+                }
+            }
             // Priors on intrinsics: whitened residual r = (x - mean) / sigma, J = 1 / sigma,
             // reweighted by the prior's loss as the observations are.
             for pr in &p.camera_priors {
@@ -438,6 +520,16 @@ fn solve_blocks<const K: usize>(p: &mut BundleProblem, opt: &BundleOptions) -> B
                             let prefix = point_blocks.pair_prefix(jpt, ia, ib);
                             if *wa == K && *wb == K {
                                 s.sub_outer(prefix, *oa, *ob, &wv, wmb);
+                                continue;
+                            }
+                            if *wa == 6 && *wb == 6 {
+                                // Two poses where blocks are wider (a camera refines
+                                // more than six intrinsics): their six rows.
+                                let (a6, b6) = (
+                                    wv.fixed_rows::<6>(0).into_owned(),
+                                    wmb.fixed_rows::<6>(0).into_owned(),
+                                );
+                                s.sub_outer(prefix, *oa, *ob, &a6, &b6);
                                 continue;
                             }
                             let prod: SMatrix<f64, K, K> = wv * wmb.transpose();
@@ -593,7 +685,7 @@ fn increase_damping(lambda: &mut f64, nu: &mut f64) -> bool {
     *lambda <= 1e16
 }
 
-/// How many chunks an assembly over `items` observations or points, `work`
+/// How many chunks the Schur complement's assembly over `items` points, `work`
 /// multiply-adds in all, runs in: a function of the problem's size only (never of
 /// the thread count, so sums are the same at any thread count). Each chunk has at
 /// least 1024 items and 64 multiply-adds per matrix entry it must zero and add

@@ -323,19 +323,23 @@ impl<'a> State<'a> {
         Some((px - self.images[i].keypoints[f]).norm())
     }
 
-    /// The largest angle (degrees) at `x` between the rays of any two observations.
-    fn max_ray_angle_deg(&self, obs: &[(u32, u32)], x: &Vector3<f64>) -> f64 {
+    /// Whether the rays of some two observations meet at `x` at an angle of at
+    /// least `min_deg` degrees. The first such pair ends the search, so a long
+    /// track costs about its length, not its square; the outermost pair is tried
+    /// first, since along a path it is usually the widest.
+    fn rays_span(&self, obs: &[(u32, u32)], x: &Vector3<f64>, min_deg: f64) -> bool {
         let centers: Vec<Vector3<f64>> = obs
             .iter()
             .map(|(i, _)| self.poses[*i as usize].unwrap().center())
             .collect();
-        let mut best = 0f64;
-        for a in 0..centers.len() {
-            for b in a + 1..centers.len() {
-                best = best.max(solvers::triangulation_angle(&centers[a], &centers[b], x));
-            }
+        let wide = |a: usize, b: usize| {
+            solvers::triangulation_angle(&centers[a], &centers[b], x).to_degrees() >= min_deg
+        };
+        let n = centers.len();
+        if n >= 2 && wide(0, n - 1) {
+            return true;
         }
-        best.to_degrees()
+        (0..n).any(|a| (a + 1..n).any(|b| wide(a, b)))
     }
 
     /// Triangulates a track from its registered observations, keeping those that
@@ -358,7 +362,7 @@ impl<'a> State<'a> {
                 self.reproj_error(i, f, &x)
             });
             if good.len() == obs.len() {
-                if self.max_ray_angle_deg(&obs, &x) < self.opt.min_tri_angle_deg {
+                if !self.rays_span(&obs, &x, self.opt.min_tri_angle_deg) {
                     return None;
                 }
                 let err = obs
@@ -940,8 +944,7 @@ impl<'a> State<'a> {
             for &(i, f) in &p.observations {
                 self.feature_point[i as usize][f as usize] = None;
             }
-            if keep.len() < 2 || self.max_ray_angle_deg(&keep, &p.xyz) < self.opt.min_tri_angle_deg
-            {
+            if keep.len() < 2 || !self.rays_span(&keep, &p.xyz, self.opt.min_tri_angle_deg) {
                 self.points[pid] = None;
                 // The track may be triangulated again later from better poses.
                 self.track_points[self.point_track[pid]].retain(|&q| q != pid);
@@ -1328,7 +1331,7 @@ fn leave_one_out_noise<P: std::borrow::Borrow<Point3D>>(
     let pass = |scale: &NoiseByScale, e: f64| -> Vec<(usize, f64, f64, Option<f64>, f64)> {
         let model = NoiseByShape { exponent: e };
         tracks
-            .par_chunks(256)
+            .par_chunks(32)
             .flat_map_iter(|chunk: &[std::ops::Range<usize>]| {
                 let mut out = Vec::new();
                 let mut info: Vec<Matrix2<f64>> = Vec::new();
