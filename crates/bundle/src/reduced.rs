@@ -326,27 +326,45 @@ impl BlockPattern {
 const TILE: usize = 6;
 
 /// A dense symmetric matrix stored by its lower-triangle tiles of `TILE x TILE`
-/// entries (column-major within a tile, tiles column by column). The Schur
-/// complement adds one `6 x 6` block per pair of a point's poses, and pose blocks
-/// start at multiples of six: here each block is 288 contiguous bytes, where
-/// column-major storage spreads it over six columns a matrix height apart (on 150
-/// cameras, six pages per block and 561 blocks per point of a 33-view track).
-/// Entries above the diagonal are not kept, except inside the diagonal tiles,
-/// where they hold whatever is added there and are never read.
+/// entries (column-major within a tile, tiles column by column). Every parameter
+/// block starts a tile (a block wider than a tile takes several): the Schur
+/// complement adds one block per pair of a point's parameter blocks, here into
+/// 288 contiguous bytes, where column-major storage spreads it over six columns a
+/// matrix height apart (on 150 cameras, six pages per block and 561 blocks per
+/// point of a 33-view track). A narrower block (a camera's three intrinsics)
+/// leaves the rest of its tiles unused. Entries above the diagonal are not kept,
+/// except inside the diagonal tiles, where they hold whatever is added there and
+/// are never read.
 #[derive(Clone)]
 pub(crate) struct TiledMatrix {
     n: usize,
     /// Tiles per side.
     tiles: usize,
+    /// Tile row (and column) of each scalar parameter, and its place in the tile.
+    tile_of: Vec<u32>,
+    within: Vec<u8>,
     values: Vec<f64>,
 }
 
 impl TiledMatrix {
-    fn zeros(n: usize) -> Self {
-        let tiles = n.div_ceil(TILE);
+    /// Storage for parameter blocks `(offset, width)` that cover `0..n` in order.
+    fn zeros(n: usize, blocks: &[(usize, usize)]) -> Self {
+        let (mut tile_of, mut within) = (Vec::with_capacity(n), Vec::with_capacity(n));
+        let mut tiles = 0;
+        for &(off, w) in blocks {
+            debug_assert_eq!(off, tile_of.len(), "blocks cover the parameters in order");
+            for q in 0..w {
+                tile_of.push((tiles + q / TILE) as u32);
+                within.push((q % TILE) as u8);
+            }
+            tiles += w.div_ceil(TILE);
+        }
+        assert_eq!(tile_of.len(), n, "blocks cover the parameters");
         Self {
             n,
             tiles,
+            tile_of,
+            within,
             values: vec![0.0; tiles * (tiles + 1) / 2 * TILE * TILE],
         }
     }
@@ -359,67 +377,39 @@ impl TiledMatrix {
         (tj * self.tiles - tj * (tj.saturating_sub(1)) / 2 + (ti - tj)) * TILE * TILE
     }
 
-    /// Position of entry `(i, j)`, `i >= j` or both in one diagonal tile.
+    /// Position of entry `(i, j)` when it is stored (`None` above the diagonal
+    /// tiles).
     #[inline(always)]
-    fn index(&self, i: usize, j: usize) -> usize {
-        self.tile_start(i / TILE, j / TILE) + i % TILE + TILE * (j % TILE)
+    fn index(&self, i: usize, j: usize) -> Option<usize> {
+        let (ti, tj) = (self.tile_of[i] as usize, self.tile_of[j] as usize);
+        (ti >= tj).then(|| {
+            self.tile_start(ti, tj) + self.within[i] as usize + TILE * self.within[j] as usize
+        })
     }
 
-    /// `(i, j) += v` where `(i, j)` is stored: the lower triangle and the diagonal
-    /// tiles (an entry above them is never read, so it is dropped).
+    /// `(i, j) += v` where `(i, j)` is stored (an entry above the diagonal tiles is
+    /// never read, so it is dropped).
     #[inline(always)]
     fn add(&mut self, i: usize, j: usize, v: f64) {
-        if i / TILE >= j / TILE {
-            let k = self.index(i, j);
+        if let Some(k) = self.index(i, j) {
             self.values[k] += v;
-        }
-    }
-
-    /// `(oa + r, ob + c) += f(r, c)` over a `wa x wb` block, `oa >= ob`, as
-    /// [`Self::add`] would add each entry, walking each column's run of entries
-    /// within a tile instead of locating every entry.
-    #[inline(always)]
-    fn add_block_with(
-        &mut self,
-        oa: usize,
-        ob: usize,
-        wa: usize,
-        wb: usize,
-        f: impl Fn(usize, usize) -> f64,
-    ) {
-        for c in 0..wb {
-            let j = ob + c;
-            let (tj, jc) = (j / TILE, j % TILE);
-            let mut r = 0;
-            while r < wa {
-                let i = oa + r;
-                let (ti, ir) = (i / TILE, i % TILE);
-                let run = (TILE - ir).min(wa - r);
-                if ti >= tj {
-                    let start = self.tile_start(ti, tj) + TILE * jc + ir;
-                    for (q, v) in self.values[start..start + run].iter_mut().enumerate() {
-                        *v += f(r + q, c);
-                    }
-                }
-                r += run;
-            }
         }
     }
 
     /// Entry `(i, j)` of the lower triangle, `i >= j`.
     #[inline(always)]
     fn get(&self, i: usize, j: usize) -> f64 {
-        self.values[self.index(i, j)]
+        self.values[self.index(i, j).expect("the lower triangle")]
     }
 
-    /// The tile holding a block that starts at `(oa, ob)`, when both start on a
-    /// tile boundary.
+    /// The tile that starts at entry `(oa, ob)`, when both start a tile: the tile
+    /// of a block pair whose blocks are at most a tile wide.
     #[inline(always)]
-    fn aligned_tile(&mut self, oa: usize, ob: usize) -> Option<&mut [f64; TILE * TILE]> {
-        if !oa.is_multiple_of(TILE) || !ob.is_multiple_of(TILE) || oa + TILE > self.tiles * TILE {
+    fn tile_at(&mut self, oa: usize, ob: usize) -> Option<&mut [f64; TILE * TILE]> {
+        if self.within[oa] != 0 || self.within[ob] != 0 {
             return None;
         }
-        let k = self.tile_start(oa / TILE, ob / TILE);
+        let k = self.index(oa, ob)?;
         Some(
             (&mut self.values[k..k + TILE * TILE])
                 .try_into()
@@ -430,8 +420,9 @@ impl TiledMatrix {
     /// The lower triangle into `m` (`n x n`), for the dense factorisation.
     fn lower_into(&self, m: &mut Mat<f64>) {
         for j in 0..self.n {
-            for i in j..self.n {
-                m[(i, j)] = self.get(i, j);
+            let col = m.col_as_slice_mut(j);
+            for (i, v) in col.iter_mut().enumerate().skip(j) {
+                *v = self.get(i, j);
             }
         }
     }
@@ -536,8 +527,10 @@ unsafe fn sub_outer_tile_avx(
 pub(crate) struct NotPositiveDefinite;
 
 impl ReducedMatrix {
-    pub(crate) fn dense(n: usize) -> Self {
-        Self::Dense(TiledMatrix::zeros(n))
+    /// Dense storage for the parameter blocks `(offset, width)`, which cover
+    /// `0..n` in order.
+    pub(crate) fn dense(n: usize, blocks: &[(usize, usize)]) -> Self {
+        Self::Dense(TiledMatrix::zeros(n, blocks))
     }
 
     pub(crate) fn sparse(pattern: Arc<BlockPattern>) -> Self {
@@ -621,16 +614,21 @@ impl ReducedMatrix {
     ) {
         match self {
             Self::Dense(m) => {
-                if R == TILE && C == TILE && wa == R && wb == C {
-                    if let Some(tile) = m.aligned_tile(oa, ob) {
-                        // The common pose block, one tile (the same sums).
+                if R == TILE && C == TILE {
+                    if let Some(tile) = m.tile_at(oa, ob) {
+                        // Blocks of at most a tile each, one tile (the same sums; the
+                        // entries beyond wa x wb fall in the tile's unused part).
                         for b in 0..C {
                             add_column(&mut tile[b * TILE..(b + 1) * TILE], blk, b, scale);
                         }
                         return;
                     }
                 }
-                m.add_block_with(oa, ob, wa, wb, |a, b| scale * blk[(a, b)]);
+                for b in 0..wb {
+                    for a in 0..wa {
+                        m.add(oa + a, ob + b, scale * blk[(a, b)]);
+                    }
+                }
             }
             Self::Sparse { pattern, values } => {
                 pattern.add_block(values, oa, ob, wa, wb, blk, scale)
@@ -675,7 +673,7 @@ impl ReducedMatrix {
         match self {
             Self::Dense(m) => {
                 if K == TILE {
-                    if let Some(tile) = m.aligned_tile(oa, ob) {
+                    if let Some(tile) = m.tile_at(oa, ob) {
                         let (a, b) = (a.as_slice(), b.as_slice());
                         sub_outer_tile(
                             tile,
@@ -685,9 +683,17 @@ impl ReducedMatrix {
                         return;
                     }
                 }
-                m.add_block_with(oa, ob, K, K, |r, c| {
-                    -(a[(r, 0)] * b[(c, 0)] + a[(r, 1)] * b[(c, 1)] + a[(r, 2)] * b[(c, 2)])
-                });
+                for c in 0..K {
+                    for r in 0..K {
+                        m.add(
+                            oa + r,
+                            ob + c,
+                            -(a[(r, 0)] * b[(c, 0)]
+                                + a[(r, 1)] * b[(c, 1)]
+                                + a[(r, 2)] * b[(c, 2)]),
+                        );
+                    }
+                }
             }
             Self::Sparse { pattern, values } => pattern.sub_outer(values, prefix, oa, ob, a, b),
         }
@@ -858,7 +864,7 @@ mod tests {
         let pairs = [(6, 0), (12, 0), (12, 6), (21, 15), (15, 6), (12, 21)];
         let n = 27;
         let pattern = Arc::new(BlockPattern::new(n, blocks.clone(), &pairs));
-        let mut dense = ReducedMatrix::dense(n);
+        let mut dense = ReducedMatrix::dense(n, &blocks);
         let mut sparse = ReducedMatrix::sparse(pattern);
         let mut seed = 12345u64;
         let mut rnd = || {
@@ -937,9 +943,10 @@ mod tests {
     }
 
     /// The dense (tiled) storage takes the Schur complement's rank-3 updates as
-    /// the sparse one does: whole tiles for blocks on tile boundaries (0, 6),
-    /// entry runs for those off them (15, 21), diagonal and off-diagonal blocks,
-    /// with the same entries to the last bit.
+    /// the sparse one does, in diagonal and off-diagonal blocks, every block in
+    /// its own tiles (the narrow block at 12 leaves half of its tiles unused),
+    /// with the same entries to the last bit. The blocks `system` adds are eight
+    /// wide, so they go entry by entry.
     #[test]
     fn outer_products_agree_between_storages() {
         let (mut dense, mut sparse, b) = system();

@@ -75,6 +75,22 @@ struct Layout {
 }
 
 impl Layout {
+    /// The parameter blocks `(offset, width)` in order: the free poses, then each
+    /// camera's free intrinsics.
+    fn blocks(&self) -> Vec<(usize, usize)> {
+        let mut blocks: Vec<(usize, usize)> =
+            self.pose_offset.iter().flatten().map(|&o| (o, 6)).collect();
+        blocks.extend(
+            self.intr_offset
+                .iter()
+                .zip(&self.intr_free)
+                .filter(|(_, f)| !f.is_empty())
+                .map(|(&o, f)| (o, f.len())),
+        );
+        blocks.sort_unstable();
+        blocks
+    }
+
     fn new(p: &BundleProblem) -> Self {
         let mut size = 0;
         let pose_offset = (0..p.poses.len())
@@ -295,7 +311,9 @@ fn solve_blocks<const K: usize>(p: &mut BundleProblem, opt: &BundleOptions) -> B
         .resolve(n, || pattern.insert(point_blocks.pattern(&layout)).nnz());
     // Undamped normal equations, kept across rejected steps.
     let mut u = match linear_solver {
-        LinearSolver::DenseCholesky | LinearSolver::Auto => ReducedMatrix::dense(n),
+        LinearSolver::DenseCholesky | LinearSolver::Auto => {
+            ReducedMatrix::dense(n, &layout.blocks())
+        }
         _ => {
             let pattern = pattern.unwrap_or_else(|| point_blocks.pattern(&layout));
             point_blocks.locate_pairs(&pattern);
@@ -346,7 +364,7 @@ fn solve_blocks<const K: usize>(p: &mut BundleProblem, opt: &BundleOptions) -> B
             // thread count.
             let step = p.observations.len().div_ceil(normal_chunks).max(1);
             image_partials
-                .par_chunks_mut(p.poses.len())
+                .par_chunks_mut(p.poses.len().max(1))
                 .enumerate()
                 .for_each(|(chunk, sums)| {
                     sums.iter_mut().for_each(|s| *s = ImageNormal::default());
@@ -376,7 +394,7 @@ fn solve_blocks<const K: usize>(p: &mut BundleProblem, opt: &BundleOptions) -> B
                     }
                 });
             let (first, rest) = image_partials.split_at_mut(p.poses.len());
-            for later in rest.chunks(p.poses.len()) {
+            for later in rest.chunks(p.poses.len().max(1)) {
                 for (sum, part) in first.iter_mut().zip(later) {
                     sum.add(part);
                 }
