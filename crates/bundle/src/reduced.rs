@@ -857,6 +857,14 @@ fn conjugate_gradients(
 mod tests {
     use super::*;
 
+    /// A number uniform in [-0.5, 0.5) from a linear congruential generator.
+    fn uniform(seed: &mut u64) -> f64 {
+        *seed = seed
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        ((*seed >> 11) as f64 / (1u64 << 53) as f64) - 0.5
+    }
+
     /// A random symmetric positive definite block matrix with the pattern of
     /// `pairs`, stored both dense and sparse.
     fn system() -> (ReducedMatrix, ReducedMatrix, Vec<f64>) {
@@ -867,12 +875,7 @@ mod tests {
         let mut dense = ReducedMatrix::dense(n, &blocks);
         let mut sparse = ReducedMatrix::sparse(pattern);
         let mut seed = 12345u64;
-        let mut rnd = || {
-            seed = seed
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            ((seed >> 11) as f64 / (1u64 << 53) as f64) - 0.5
-        };
+        let mut rnd = || uniform(&mut seed);
         // S = sum of J^T J over "observations" touching two blocks, plus a ridge.
         for &(oa, ob) in &pairs {
             let wa = blocks.iter().find(|b| b.0 == oa).unwrap().1;
@@ -951,12 +954,7 @@ mod tests {
     fn outer_products_agree_between_storages() {
         let (mut dense, mut sparse, b) = system();
         let mut seed = 777u64;
-        let mut rnd = || {
-            seed = seed
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            ((seed >> 11) as f64 / (1u64 << 53) as f64) - 0.5
-        };
+        let mut rnd = || uniform(&mut seed);
         for (oa, ob) in [
             (0, 0),
             (6, 0),

@@ -163,13 +163,16 @@ fn evaluate<const K: usize>(
     let w = p.loss.weight(r.norm_squared());
     j.r = r * w.sqrt();
     let sw = o.shape * (w.sqrt() * o.weight);
-    // d xc / d(delta_w, delta_t) for R <- exp(delta_w) R, t <- t + delta_t.
-    let mut dxc = SMatrix::<f64, 3, 6>::zeros();
-    dxc.fixed_view_mut::<3, 3>(0, 0).copy_from(&(-skew(&rx)));
-    dxc.fixed_view_mut::<3, 3>(0, 3)
-        .copy_from(&Matrix3::identity());
     let d_point = sw * proj.d_point;
-    j.pose = d_point * dxc;
+    // d xc / d(delta_w, delta_t) for R <- exp(delta_w) R, t <- t + delta_t; a fixed
+    // pose (most of a local adjustment's) has no block to fill.
+    if layout.pose_offset[o.image].is_some() {
+        let mut dxc = SMatrix::<f64, 3, 6>::zeros();
+        dxc.fixed_view_mut::<3, 3>(0, 0).copy_from(&(-skew(&rx)));
+        dxc.fixed_view_mut::<3, 3>(0, 3)
+            .copy_from(&Matrix3::identity());
+        j.pose = d_point * dxc;
+    }
     j.point = d_point * rot;
     for (k, &pi) in layout.intr_free[c].iter().enumerate() {
         j.intr.set_column(k, &(sw * proj.d_params.column(pi)));
