@@ -324,22 +324,13 @@ impl<'a> State<'a> {
     }
 
     /// Whether the rays of some two observations meet at `x` at an angle of at
-    /// least `min_deg` degrees. The first such pair ends the search, so a long
-    /// track costs about its length, not its square; the outermost pair is tried
-    /// first, since along a path it is usually the widest.
+    /// least `min_deg` degrees ([`rays_span`]).
     fn rays_span(&self, obs: &[(u32, u32)], x: &Vector3<f64>, min_deg: f64) -> bool {
         let centers: Vec<Vector3<f64>> = obs
             .iter()
             .map(|(i, _)| self.poses[*i as usize].unwrap().center())
             .collect();
-        let wide = |a: usize, b: usize| {
-            solvers::triangulation_angle(&centers[a], &centers[b], x).to_degrees() >= min_deg
-        };
-        let n = centers.len();
-        if n >= 2 && wide(0, n - 1) {
-            return true;
-        }
-        (0..n).any(|a| (a + 1..n).any(|b| wide(a, b)))
+        rays_span(&centers, x, min_deg)
     }
 
     /// Triangulates a track from its registered observations, keeping those that
@@ -966,6 +957,21 @@ impl<'a> State<'a> {
         }
         removed
     }
+}
+
+/// Whether the rays from some two of `centers` meet at `x` at an angle of at least
+/// `min_deg` degrees. The first such pair ends the search, so a long track costs
+/// about its length, not its square; the outermost pair is tried first, since
+/// along a path it is usually the widest.
+fn rays_span(centers: &[Vector3<f64>], x: &Vector3<f64>, min_deg: f64) -> bool {
+    let wide = |a: usize, b: usize| {
+        solvers::triangulation_angle(&centers[a], &centers[b], x).to_degrees() >= min_deg
+    };
+    let n = centers.len();
+    if n >= 2 && wide(0, n - 1) {
+        return true;
+    }
+    (0..n).any(|a| (a + 1..n).any(|b| wide(a, b)))
 }
 
 /// The mapper's robust loss (pixels): Cauchy, scale 1.
@@ -2325,6 +2331,46 @@ pub(crate) mod tests {
     }
 
     /// The sharp axis and anisotropy of a keypoint shape.
+    /// The early-stopping check decides as the largest angle over all pairs does,
+    /// on tracks whose widest pair is anywhere, and at the threshold's edge.
+    #[test]
+    fn rays_span_decides_as_the_largest_angle() {
+        let mut seed = 5u64;
+        // Uniform in [0, 1) (a linear congruential generator).
+        let mut uniform = || {
+            seed = seed
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (seed >> 11) as f64 / (1u64 << 53) as f64
+        };
+        for trial in 0..400 {
+            let n = 2 + (uniform() * 10.0) as usize;
+            let spread = [0.01, 0.05, 0.3][trial % 3];
+            let centers: Vec<Vector3<f64>> = (0..n)
+                .map(|_| {
+                    let (u, v) = (uniform(), uniform());
+                    Vector3::new(spread * (2.0 * u - 1.0), spread * (2.0 * v - 1.0), 0.0)
+                })
+                .collect();
+            let x = Vector3::new(0.0, 0.0, 1.0);
+            let mut largest = 0f64;
+            for a in 0..n {
+                for b in a + 1..n {
+                    largest = largest.max(
+                        solvers::triangulation_angle(&centers[a], &centers[b], &x).to_degrees(),
+                    );
+                }
+            }
+            for min_deg in [1.5, largest, largest * (1.0 + 1e-12)] {
+                assert_eq!(
+                    rays_span(&centers, &x, min_deg),
+                    largest >= min_deg,
+                    "{trial}"
+                );
+            }
+        }
+    }
+
     #[test]
     fn shape_axes_of_a_known_shape() {
         let t: f64 = 0.3;
