@@ -2335,21 +2335,14 @@ pub(crate) mod tests {
     /// on tracks whose widest pair is anywhere, and at the threshold's edge.
     #[test]
     fn rays_span_decides_as_the_largest_angle() {
-        let mut seed = 5u64;
-        // Uniform in [0, 1) (a linear congruential generator).
-        let mut uniform = || {
-            seed = seed
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            (seed >> 11) as f64 / (1u64 << 53) as f64
-        };
+        let mut rng = synth::rng(5);
         for trial in 0..400 {
-            let n = 2 + (uniform() * 10.0) as usize;
-            let spread = [0.01, 0.05, 0.3][trial % 3];
+            let n = 2 + trial % 10;
+            let spread = [0.005, 0.02, 0.15][trial % 3];
             let centers: Vec<Vector3<f64>> = (0..n)
                 .map(|_| {
-                    let (u, v) = (uniform(), uniform());
-                    Vector3::new(spread * (2.0 * u - 1.0), spread * (2.0 * v - 1.0), 0.0)
+                    let (u, v) = (synth::gaussian(&mut rng), synth::gaussian(&mut rng));
+                    Vector3::new(spread * u, spread * v, 0.0)
                 })
                 .collect();
             let x = Vector3::new(0.0, 0.0, 1.0);
