@@ -19,6 +19,9 @@ set's K with the distortion below:
   resize s [all]: odd-numbered (or all) photos resized by s (INTER_AREA) to round(s w) x round(s h),
                   their K scaled per axis (c' = (c + 0.5) s' - 0.5), so that a size
                   whose rounding changes the aspect ratio gives fy/fx != 1
+  resize-exif s F: as resize s, and the even-numbered photos (kept at their size, their
+                  JPEG bytes unchanged) get an EXIF block with FocalLengthIn35mmFilm F
+                  (piexif): one camera with a focal prior, one without
 
 Prints per variant: principal-point offset from the image centre, registered
 images, the camera model chosen and its distortion, mean centre error (mm),
@@ -55,6 +58,8 @@ VARIANTS = [
     ("qh-resize-0.8", QH, ("resize", 0.8)),
     ("qh-resize-0.75", QH, ("resize", 0.75)),
     ("qf-half", QF, ("resize", 0.5, "all")),
+    ("qf-resize-0.8-exif", QF, ("resize-exif", 0.8, 32)),
+    ("qh-resize-0.8-exif", QH, ("resize-exif", 0.8, 32)),
 ]
 FULL = [
     ("f-crop", "strecha/fountain-P11", ("crop", 0, 0, 2304, 1536)),
@@ -81,9 +86,9 @@ def make(src, dst, how):
             Kn[0, 2] -= x0
             Kn[1, 2] -= y0
             size = f"{cw} {ch}"
-        elif how[0] == "resize":
+        elif how[0] in ("resize", "resize-exif"):
             out, Kn, size = im, K.copy(), f"{w} {h}"
-            if len(how) > 2 or int(os.path.splitext(name)[0]) % 2 == 1:
+            if (how[0] == "resize" and len(how) > 2) or int(os.path.splitext(name)[0]) % 2 == 1:
                 nw, nh = round(w * how[1]), round(h * how[1])
                 out = cv2.resize(im, (nw, nh), interpolation=cv2.INTER_AREA)
                 sx, sy = nw / w, nh / h
@@ -111,9 +116,17 @@ def make(src, dst, how):
             lines[i] = " ".join(f"{x:.6f}" for x in Kn[i])
         last = max(i for i, l in enumerate(lines) if l.strip())
         lines[last] = size
-        cv2.imwrite(os.path.join(dst, "images", os.path.splitext(name)[0] + ".png"), out)
-        open(os.path.join(dst, "gt", os.path.splitext(name)[0] + ".png.camera"), "w").write("\n".join(lines))
-    if how[0] == "resize" and len(how) == 2:  # the offset of the photos kept at their size
+        if how[0] == "resize-exif" and out is im:
+            import piexif
+            exif = piexif.dump({"0th": {piexif.ImageIFD.Make: b"Acme", piexif.ImageIFD.Model: b"Phone 1"},
+                                "Exif": {piexif.ExifIFD.FocalLengthIn35mmFilm: how[2]}})
+            out_name = name
+            piexif.insert(exif, open(path, "rb").read(), os.path.join(dst, "images", name))
+        else:
+            out_name = os.path.splitext(name)[0] + ".png"
+            cv2.imwrite(os.path.join(dst, "images", out_name), out)
+        open(os.path.join(dst, "gt", out_name + ".camera"), "w").write("\n".join(lines))
+    if how[0] == "resize-exif" or (how[0] == "resize" and len(how) == 2):  # the photos kept at their size
         Kn, out = K, im
     np.savetxt(os.path.join(dst, "K.txt"), Kn, fmt="%.6f")
     oh, ow = out.shape[:2]

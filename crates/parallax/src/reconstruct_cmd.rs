@@ -394,25 +394,45 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
             });
         }
     }
-    // Self-calibration of the focal from the view graph where EXIF gave none.
+    // Self-calibration of the focal from the view graph where EXIF gave none: all
+    // such cameras at once, from the pairs within each and between them, with the
+    // cameras of known focal (EXIF) held as anchors.
     let mut self_calibration = Vec::new();
     if known.is_none() {
-        for (c, cam) in cameras.iter_mut().enumerate() {
+        let calibration_cameras: Vec<parallax_sfm::CalibrationCamera> = cameras
+            .iter()
+            .zip(&priors)
+            .map(|(cam, (focal, source))| parallax_sfm::CalibrationCamera {
+                principal_point: cam.principal_point(),
+                long_side: cam.width.max(cam.height) as f64,
+                known_focal: (*source != FocalPrior::Default).then_some(*focal),
+            })
+            .collect();
+        // x_jᵀ F x_i = 0 for the pair (i, j) of images in name order.
+        let calibration_pairs: Vec<parallax_sfm::CameraPairFundamental> = pairs_f
+            .iter()
+            .map(|(i, j, f)| parallax_sfm::CameraPairFundamental {
+                first: images[*i].camera,
+                second: images[*j].camera,
+                f: *f,
+            })
+            .collect();
+        let estimates = parallax_sfm::focals_from_view_graph(
+            &calibration_cameras,
+            &calibration_pairs,
+            &Default::default(),
+        );
+        for (c, (cam, est)) in cameras.iter_mut().zip(estimates).enumerate() {
             if priors[c].1 != FocalPrior::Default {
                 continue;
             }
-            let fs: Vec<nalgebra::Matrix3<f64>> = pairs_f
+            let touching = |p: &&parallax_sfm::CameraPairFundamental| p.first == c || p.second == c;
+            let within = calibration_pairs
                 .iter()
-                .filter(|(i, j, _)| images[*i].camera == c && images[*j].camera == c)
-                .map(|p| p.2)
-                .collect();
-            let pp = cam.principal_point();
-            let est = parallax_sfm::focal_from_fundamentals(
-                &fs,
-                &pp,
-                cam.width.max(cam.height) as f64,
-                &Default::default(),
-            );
+                .filter(touching)
+                .filter(|p| p.first == p.second)
+                .count();
+            let between = calibration_pairs.iter().filter(touching).count() - within;
             if let Some(e) = &est {
                 if e.determined {
                     cam.set_focal(e.focal);
@@ -421,7 +441,8 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
             }
             self_calibration.push(json!({
                 "camera": c + 1,
-                "pairs": fs.len(),
+                "pairs": within + between,
+                "pairs_with_other_cameras": between,
                 "focal_px": est.as_ref().map(|e| e.focal),
                 "cost": est.as_ref().map(|e| e.cost),
                 "contrast": est.as_ref().map(|e| e.contrast),

@@ -890,6 +890,85 @@ fn killed_run_resumes_to_the_same_result() {
     assert!(leftovers.is_empty());
 }
 
+/// A JPEG with an EXIF block spliced in after the start-of-image marker:
+/// `FocalLengthIn35mmFilm` in an Exif IFD (a big-endian TIFF block).
+fn with_exif_35mm(jpeg: &[u8], focal_35mm: u8) -> Vec<u8> {
+    let mut tiff = b"MM\0\x2a\0\0\0\x08".to_vec();
+    tiff.extend_from_slice(&[0, 1, 0x87, 0x69, 0, 4, 0, 0, 0, 1, 0, 0, 0, 26, 0, 0, 0, 0]);
+    tiff.extend_from_slice(&[
+        0, 1, 0xa4, 0x05, 0, 3, 0, 0, 0, 1, 0, focal_35mm, 0, 0, 0, 0, 0, 0,
+    ]);
+    let mut app1 = vec![0xff, 0xe1];
+    app1.extend_from_slice(&((2 + 6 + tiff.len()) as u16).to_be_bytes());
+    app1.extend_from_slice(b"Exif\0\0");
+    app1.extend_from_slice(&tiff);
+    let mut out = jpeg[..2].to_vec();
+    out.extend_from_slice(&app1);
+    out.extend_from_slice(&jpeg[2..]);
+    out
+}
+
+/// A camera per photo, half of them with an EXIF focal (35 mm equivalent 32, the
+/// truth is 32.4) and half without: each photo without is self-calibrated from
+/// its pairs with the others, the EXIF cameras held as anchors.
+#[test]
+fn a_camera_per_photo_is_self_calibrated_from_pairs_with_other_cameras() {
+    let set = shared().join("strecha-quarter/fountain-P11");
+    let tmp = tempfile::tempdir().unwrap();
+    let images = tmp.path().join("images");
+    std::fs::create_dir(&images).unwrap();
+    for k in 0..11 {
+        let name = format!("{k:04}.jpg");
+        let jpeg = std::fs::read(set.join("images").join(&name)).unwrap();
+        let bytes = if k % 2 == 0 {
+            with_exif_35mm(&jpeg, 32)
+        } else {
+            jpeg
+        };
+        std::fs::write(images.join(&name), bytes).unwrap();
+    }
+    let out = tmp.path().join("out");
+    let (ok, stdout, err) = reconstruct(&images, &out, &["--cameras", "per-image"]);
+    assert!(ok, "{err}");
+    assert!(stdout.contains("11 of 11 images registered"), "{stdout}");
+    let s = summary(&out);
+    let k = common::strecha_k(&set);
+    let f_true = 0.5 * (k[0] + k[4]);
+    let calibrated = s["self_calibration"].as_array().unwrap();
+    assert_eq!(calibrated.len(), 5, "{s}");
+    let mut determined = 0;
+    for c in calibrated {
+        // A photo of its own: every pair is with another camera.
+        assert_eq!(c["pairs"], c["pairs_with_other_cameras"], "{c}");
+        assert!(c["pairs"].as_u64().unwrap() >= 4, "{c}");
+        let f = c["focal_px"].as_f64().unwrap();
+        eprintln!(
+            "camera {}: focal {f:.1} ({:+.2} % from the truth), relative uncertainty {}",
+            c["camera"],
+            100.0 * (f / f_true - 1.0),
+            c["relative_uncertainty"]
+        );
+        // The EXIF anchors are 1.2 % short; the default prior would be 33 % long.
+        assert!((f / f_true - 1.0).abs() < 0.03, "{c}");
+        let prior = &s["focal_priors"][c["camera"].as_u64().unwrap() as usize - 1];
+        let used = prior["source"]
+            .as_str()
+            .unwrap()
+            .starts_with("self_calibration");
+        assert_eq!(used, c["determined"] == true, "{prior} {c}");
+        determined += used as usize;
+    }
+    // Measured: all five determined (relative uncertainty 0.07–0.08, at most 0.1).
+    assert!(determined >= 3, "{s}");
+    let mean = mean_centre_error(&out.join("sparse/0"), &set);
+    eprintln!(
+        "a camera per photo, half with EXIF: mean centre error {:.2} mm",
+        mean * 1e3
+    );
+    // Measured 9.5 mm: each photo's own focal is fixed by fewer points.
+    assert!(mean < 0.015, "{mean} m");
+}
+
 /// A photo whose EXIF is mended after its features were extracted keeps its
 /// features, and its new EXIF is stored, so the focal prior is what a fresh run
 /// would take.
@@ -922,19 +1001,8 @@ fn exif_mended_after_extraction_is_read_again() {
     let (stdout, exif) = features();
     assert!(stdout.contains("1 images extracted"), "{stdout}");
     assert_eq!(exif, parallax_io::ExifInfo::default());
-    // The same pixels with an EXIF block spliced in after the start-of-image
-    // marker: FocalLengthIn35mmFilm 24 in an Exif IFD (a big-endian TIFF block).
-    let mut tiff = b"MM\0\x2a\0\0\0\x08".to_vec();
-    tiff.extend_from_slice(&[0, 1, 0x87, 0x69, 0, 4, 0, 0, 0, 1, 0, 0, 0, 26, 0, 0, 0, 0]);
-    tiff.extend_from_slice(&[0, 1, 0xa4, 0x05, 0, 3, 0, 0, 0, 1, 0, 24, 0, 0, 0, 0, 0, 0]);
-    let mut app1 = vec![0xff, 0xe1];
-    app1.extend_from_slice(&((2 + 6 + tiff.len()) as u16).to_be_bytes());
-    app1.extend_from_slice(b"Exif\0\0");
-    app1.extend_from_slice(&tiff);
-    let mut mended = jpeg[..2].to_vec();
-    mended.extend_from_slice(&app1);
-    mended.extend_from_slice(&jpeg[2..]);
-    std::fs::write(&photo, &mended).unwrap();
+    // The same pixels with an EXIF block.
+    std::fs::write(&photo, with_exif_35mm(&jpeg, 24)).unwrap();
     let (stdout, exif) = features();
     assert!(
         stdout.contains("1 already in"),

@@ -55,15 +55,71 @@ pub struct FocalEstimate {
 
 /// `(s1 − s2) / (s1 + s2)` of `E = Kᵀ F K`: zero when E is a valid essential matrix.
 pub fn essential_cost(f: &Matrix3<f64>, focal: f64, pp: &Vector2<f64>) -> f64 {
-    let k = Matrix3::new(focal, 0.0, pp.x, 0.0, focal, pp.y, 0.0, 0.0, 1.0);
-    let e = k.transpose() * f * k;
-    let sv = e.singular_values();
-    let mut s = [sv[0], sv[1], sv[2]];
-    s.sort_by(|a, b| b.total_cmp(a));
-    if s[0] + s[1] <= 0.0 {
+    essential_cost_between(f, (focal, pp), (focal, pp))
+}
+
+/// `(s1 − s2) / (s1 + s2)` of `E = K2ᵀ F K1` for a pair of two cameras, `(focal,
+/// principal point)` of the first image's (`x1`) and of the second's, where
+/// `x2ᵀ F x1 = 0`.
+pub fn essential_cost_between(
+    f: &Matrix3<f64>,
+    first: (f64, &Vector2<f64>),
+    second: (f64, &Vector2<f64>),
+) -> f64 {
+    let k = |(focal, pp): (f64, &Vector2<f64>)| {
+        Matrix3::new(focal, 0.0, pp.x, 0.0, focal, pp.y, 0.0, 0.0, 1.0)
+    };
+    essential_gap(&(k(second).transpose() * f * k(first)))
+}
+
+/// `(s1 − s2) / (s1 + s2)` of the two larger singular values of a rank-2 matrix
+/// (every estimated F, and so E = K2ᵀ F K1, has rank 2), 1 below rank 2: from
+/// the 2 x 2 Gram matrix of `E` restricted to the plane orthogonal to its null
+/// vector, whose eigenvalue gap has a closed form without cancellation. Exact to
+/// rounding where the two values are equal (a true essential matrix), and a
+/// twentieth of an iterative SVD's time. For a matrix of full rank it uses the
+/// plane orthogonal to the cross product of its two rows spanning most.
+fn essential_gap(e: &Matrix3<f64>) -> f64 {
+    let rows = [
+        e.row(0).transpose(),
+        e.row(1).transpose(),
+        e.row(2).transpose(),
+    ];
+    let null = [
+        rows[0].cross(&rows[1]),
+        rows[0].cross(&rows[2]),
+        rows[1].cross(&rows[2]),
+    ]
+    .into_iter()
+    .max_by(|a, b| a.norm_squared().total_cmp(&b.norm_squared()))
+    .expect("three candidates");
+    let norm = null.norm();
+    if norm.is_nan() || norm <= 0.0 || !norm.is_finite() {
         return 1.0;
     }
-    (s[0] - s[1]) / (s[0] + s[1])
+    let n = null / norm;
+    // An axis far from n, then an orthonormal basis (u, v) of the plane.
+    let axis = if n.x.abs() <= n.y.abs() && n.x.abs() <= n.z.abs() {
+        nalgebra::Vector3::x()
+    } else if n.y.abs() <= n.z.abs() {
+        nalgebra::Vector3::y()
+    } else {
+        nalgebra::Vector3::z()
+    };
+    let u = n.cross(&axis).normalize();
+    let v = n.cross(&u);
+    let (a, b) = (e * u, e * v);
+    let (p, q, r) = (a.norm_squared(), b.norm_squared(), a.dot(&b));
+    // Eigenvalues of [[p, r], [r, q]]: s1², s2².
+    let gap = (p - q).hypot(2.0 * r);
+    let sum = p + q;
+    let (l1, l2) = (0.5 * (sum + gap), (0.5 * (sum - gap)).max(0.0));
+    let total = l1.sqrt() + l2.sqrt();
+    if total.is_nan() || total <= 0.0 {
+        return 1.0;
+    }
+    // s1 - s2 = (s1² - s2²) / (s1 + s2).
+    (gap / (total * total)).min(1.0)
 }
 
 /// The shared focal of images of one camera (size `long_side`, principal point `pp`)
@@ -88,44 +144,14 @@ pub fn focal_from_fundamentals(
             .sum::<f64>()
             / fs.len() as f64
     };
-    // Grid on log focal, then golden-section refinement around the best node.
     let (lo, hi) = (
         (opt.min_factor * long_side).ln(),
         (opt.max_factor * long_side).ln(),
     );
-    let steps = 240;
-    let at = |k: usize| lo + (hi - lo) * k as f64 / steps as f64;
-    let mut best = (f64::INFINITY, 0);
-    for k in 0..=steps {
-        let c = mean_cost(at(k).exp());
-        if c < best.0 {
-            best = (c, k);
-        }
-    }
-    let (mut a, mut b) = (at(best.1.saturating_sub(1)), at((best.1 + 1).min(steps)));
-    let g = 0.5 * (5f64.sqrt() - 1.0);
-    let (mut x1, mut x2) = (b - g * (b - a), a + g * (b - a));
-    let (mut c1, mut c2) = (mean_cost(x1.exp()), mean_cost(x2.exp()));
-    for _ in 0..60 {
-        if c1 < c2 {
-            b = x2;
-            x2 = x1;
-            c2 = c1;
-            x1 = b - g * (b - a);
-            c1 = mean_cost(x1.exp());
-        } else {
-            a = x1;
-            x1 = x2;
-            c1 = c2;
-            x2 = a + g * (b - a);
-            c2 = mean_cost(x2.exp());
-        }
-    }
-    let focal = (0.5 * (a + b)).exp();
+    let (log_focal, inside) = line_search(lo, hi, GRID_STEPS, 60, |t| mean_cost(t.exp()));
+    let focal = log_focal.exp();
     let cost = mean_cost(focal);
     let contrast = 0.5 * (mean_cost(focal / 1.5) + mean_cost(focal * 1.5)) - cost;
-    // An optimum on the border of the range is not an estimate.
-    let inside = best.1 > 0 && best.1 < steps;
     let curvature = contrast / 1.5f64.ln().powi(2);
     let relative_uncertainty = if curvature > 0.0 {
         ((cost.max(0.0) / curvature).sqrt()).exp_m1()
@@ -140,6 +166,574 @@ pub fn focal_from_fundamentals(
         pairs: fs.len(),
         determined: inside && relative_uncertainty <= opt.max_relative_uncertainty,
     })
+}
+
+/// Nodes of the grid over the searched log-focal range.
+const GRID_STEPS: usize = 240;
+
+/// The minimiser of `cost` over `[lo, hi]`: the best of `steps + 1` grid nodes, then
+/// golden-section search between its neighbours. Also says whether the best node
+/// lies inside the range (an optimum on its border is not an estimate).
+fn line_search(
+    lo: f64,
+    hi: f64,
+    steps: usize,
+    golden_steps: usize,
+    mut cost: impl FnMut(f64) -> f64,
+) -> (f64, bool) {
+    let at = |k: usize| lo + (hi - lo) * k as f64 / steps as f64;
+    let mut best = (f64::INFINITY, 0);
+    for k in 0..=steps {
+        let c = cost(at(k));
+        if c < best.0 {
+            best = (c, k);
+        }
+    }
+    let (mut a, mut b) = (at(best.1.saturating_sub(1)), at((best.1 + 1).min(steps)));
+    let g = 0.5 * (5f64.sqrt() - 1.0);
+    let (mut x1, mut x2) = (b - g * (b - a), a + g * (b - a));
+    let (mut c1, mut c2) = (cost(x1), cost(x2));
+    for _ in 0..golden_steps {
+        if c1 < c2 {
+            b = x2;
+            x2 = x1;
+            c2 = c1;
+            x1 = b - g * (b - a);
+            c1 = cost(x1);
+        } else {
+            a = x1;
+            x1 = x2;
+            c1 = c2;
+            x2 = a + g * (b - a);
+            c2 = cost(x2);
+        }
+    }
+    (0.5 * (a + b), best.1 > 0 && best.1 < steps)
+}
+
+/// A camera of [`focals_from_view_graph`].
+#[derive(Clone, Debug, PartialEq)]
+pub struct CalibrationCamera {
+    /// Principal point held during the search (the image centre, as a start).
+    pub principal_point: Vector2<f64>,
+    /// The image's longer side, px: the unit of the searched range.
+    pub long_side: f64,
+    /// A focal known beforehand (EXIF, given), held fixed; `None` to estimate.
+    pub known_focal: Option<f64>,
+}
+
+/// The fundamental matrix of a pair whose first image (`x1`) is of camera `first`
+/// and second (`x2`) of camera `second`: `x2ᵀ F x1 = 0`, pixels. The two cameras
+/// may be the same.
+#[derive(Clone, Debug, PartialEq)]
+pub struct CameraPairFundamental {
+    pub first: usize,
+    pub second: usize,
+    pub f: Matrix3<f64>,
+}
+
+/// The focals of many cameras at once from the fundamental matrices of all pairs,
+/// within a camera and between cameras: the focals that make every pair's
+/// `E = K2ᵀ F K1` most essential (the joint form of GLOMAP's view-graph
+/// calibration; Hartley & Zisserman §19.5 for one pair). Cameras with a known
+/// focal are held and anchor those they share pairs with, so a camera with one
+/// photo, or one per photo (`--cameras per-image`), is still calibrated. Returns
+/// one entry per camera: `None` for a known camera or one with fewer than
+/// `min_pairs` pairs. A camera whose pairs are all within itself gets exactly
+/// [`focal_from_fundamentals`]'s estimate.
+///
+/// Cameras joined by pairs are solved together: all start from one shared focal
+/// in units of their longer sides (the best of a grid over the range), then each
+/// is searched in turn with the others held until no focal moves (block
+/// coordinate descent). A camera counts as determined when its focal's interval
+/// of doubled cost, from the joint curvature of all costs in log focal (so a
+/// focal that trades against another's is not taken as fixed), is at most
+/// `max_relative_uncertainty`: for one camera, the rule of
+/// [`focal_from_fundamentals`].
+pub fn focals_from_view_graph(
+    cameras: &[CalibrationCamera],
+    pairs: &[CameraPairFundamental],
+    opt: &FocalSearchOptions,
+) -> Vec<Option<FocalEstimate>> {
+    let n = cameras.len();
+    let mut out = vec![None; n];
+    let unknown = |c: usize| cameras[c].known_focal.is_none() && cameras[c].long_side > 0.0;
+    let usable_known = |c: usize| {
+        cameras[c]
+            .known_focal
+            .is_some_and(|f| f.is_finite() && f > 0.0)
+    };
+    // The pairs that tell something: at least one camera to estimate, the other
+    // estimated or known. Kept as given (for the one-camera estimate) and
+    // normalised.
+    let given: Vec<&CameraPairFundamental> = pairs
+        .iter()
+        .filter(|p| p.first < n && p.second < n)
+        .filter(|p| unknown(p.first) || unknown(p.second))
+        .filter(|p| {
+            (unknown(p.first) || usable_known(p.first))
+                && (unknown(p.second) || usable_known(p.second))
+        })
+        .filter(|p| p.f.iter().all(|v| v.is_finite()) && p.f.norm() > 0.0)
+        .collect();
+    let pairs: Vec<(usize, usize, Matrix3<f64>)> = given
+        .iter()
+        .map(|p| (p.first, p.second, p.f / p.f.norm()))
+        .collect();
+    let mut touching = vec![Vec::new(); n];
+    for (k, &(a, b, _)) in pairs.iter().enumerate() {
+        if unknown(a) {
+            touching[a].push(k);
+        }
+        if b != a && unknown(b) {
+            touching[b].push(k);
+        }
+    }
+    // Components of the unknown cameras, joined by pairs between two of them.
+    let mut root: Vec<usize> = (0..n).collect();
+    fn find(root: &mut [usize], mut c: usize) -> usize {
+        while root[c] != c {
+            root[c] = root[root[c]];
+            c = root[c];
+        }
+        c
+    }
+    for &(a, b, _) in &pairs {
+        if unknown(a) && unknown(b) {
+            let (ra, rb) = (find(&mut root, a), find(&mut root, b));
+            root[ra.max(rb)] = ra.min(rb);
+        }
+    }
+    let mut components: Vec<Vec<usize>> = Vec::new();
+    let mut component_of = vec![usize::MAX; n];
+    for c in 0..n {
+        if !unknown(c) || touching[c].is_empty() {
+            continue;
+        }
+        let r = find(&mut root, c);
+        if component_of[r] == usize::MAX {
+            component_of[r] = components.len();
+            components.push(Vec::new());
+        }
+        components[component_of[r]].push(c);
+    }
+    for members in components {
+        if let [c] = members[..] {
+            if touching[c]
+                .iter()
+                .all(|&k| pairs[k].0 == c && pairs[k].1 == c)
+            {
+                let fs: Vec<Matrix3<f64>> = touching[c].iter().map(|&k| given[k].f).collect();
+                out[c] = focal_from_fundamentals(
+                    &fs,
+                    &cameras[c].principal_point,
+                    cameras[c].long_side,
+                    opt,
+                );
+                continue;
+            }
+        }
+        for (c, e) in joint_focals(cameras, &pairs, &touching, &members, opt) {
+            out[c] = e;
+        }
+    }
+    out
+}
+
+/// Sweeps of the block coordinate descent at most.
+const MAX_SWEEPS: usize = 100;
+/// Focal changes (in log focal) below which a descent stops: the first, before
+/// Newton's steps take over; the last; and those that only measure a spread
+/// (judged against `max_relative_uncertainty`, a tenth).
+const START_TOLERANCE: f64 = 1e-3;
+const FINAL_TOLERANCE: f64 = 1e-6;
+const SPREAD_TOLERANCE: f64 = 1e-4;
+/// Golden-section steps of each search in the joint descent: from a bracket of
+/// two grid steps to below 1e-9 in log focal.
+const JOINT_GOLDEN_STEPS: usize = 36;
+/// Newton's steps: at most this many, from central differences this wide in log
+/// focal, for at most this many cameras (a dense solve each step).
+const MAX_NEWTON_STEPS: usize = 30;
+const NEWTON_STEP: f64 = 1e-4;
+const MAX_NEWTON_CAMERAS: usize = 2000;
+/// Groups of pairs the jackknife leaves out in turn.
+const JACKKNIFE_GROUPS: usize = 8;
+
+/// One component of [`focals_from_view_graph`]: cameras to estimate (`members`)
+/// joined by pairs, with the known cameras they share pairs with. Focals are
+/// handled as logarithms (`theta`, one per camera of the whole problem).
+struct JointProblem<'a> {
+    cameras: &'a [CalibrationCamera],
+    pairs: &'a [(usize, usize, Matrix3<f64>)],
+    touching: &'a [Vec<usize>],
+    members: &'a [usize],
+    /// Each member's position in `members`; `usize::MAX` for other cameras.
+    index: Vec<usize>,
+    /// The pairs touching any member.
+    in_component: Vec<usize>,
+    cost_cap: f64,
+}
+
+impl JointProblem<'_> {
+    fn range(&self, c: usize, opt: &FocalSearchOptions) -> (f64, f64) {
+        let l = self.cameras[c].long_side;
+        ((opt.min_factor * l).ln(), (opt.max_factor * l).ln())
+    }
+
+    fn pair_cost(&self, theta: &[f64], k: usize) -> f64 {
+        let (a, b, f) = &self.pairs[k];
+        essential_cost_between(
+            f,
+            (theta[*a].exp(), &self.cameras[*a].principal_point),
+            (theta[*b].exp(), &self.cameras[*b].principal_point),
+        )
+        .min(self.cost_cap)
+    }
+
+    /// The summed cost of the pairs in use.
+    fn total(&self, theta: &[f64], used: &[bool]) -> f64 {
+        self.in_component
+            .iter()
+            .filter(|&&k| used[k])
+            .map(|&k| self.pair_cost(theta, k))
+            .sum()
+    }
+
+    /// Block coordinate descent: each member in turn searched with the others
+    /// held (over the whole range in the first sweep, near its focal after),
+    /// then all moved together, which is the direction one focal at a time
+    /// converges slowest in (their common scale). Returns the sweeps taken.
+    fn descend(
+        &self,
+        theta: &mut [f64],
+        mut whole_range: bool,
+        tolerance: f64,
+        used: &[bool],
+        opt: &FocalSearchOptions,
+    ) -> usize {
+        let mut sweeps = 0;
+        while sweeps < MAX_SWEEPS {
+            sweeps += 1;
+            let mut change = 0f64;
+            for &c in self.members {
+                let (lo, hi) = self.range(c, opt);
+                let (a, b, steps) = if whole_range {
+                    (lo, hi, GRID_STEPS)
+                } else {
+                    ((theta[c] - 0.05).max(lo), (theta[c] + 0.05).min(hi), 8)
+                };
+                let before = theta[c];
+                let (best, _) = line_search(a, b, steps, JOINT_GOLDEN_STEPS, |v| {
+                    theta[c] = v;
+                    self.touching[c]
+                        .iter()
+                        .filter(|&&k| used[k])
+                        .map(|&k| self.pair_cost(theta, k))
+                        .sum::<f64>()
+                });
+                change = change.max((best - before).abs());
+                theta[c] = best;
+            }
+            if self.members.len() > 1 {
+                let base = theta.to_vec();
+                let moved = |theta: &mut [f64], d: f64| {
+                    for &c in self.members {
+                        let (lo, hi) = self.range(c, opt);
+                        theta[c] = (base[c] + d).clamp(lo, hi);
+                    }
+                };
+                let (shift, _) = line_search(-0.05, 0.05, 8, JOINT_GOLDEN_STEPS, |d| {
+                    moved(theta, d);
+                    self.total(theta, used)
+                });
+                moved(theta, shift);
+                for &c in self.members {
+                    change = change.max((theta[c] - base[c]).abs());
+                }
+            }
+            whole_range = false;
+            if change < tolerance {
+                break;
+            }
+        }
+        sweeps
+    }
+
+    /// Gradient and curvature of the summed cost in the members' log focals, by
+    /// central differences of step `h`.
+    fn derivatives(
+        &self,
+        theta: &[f64],
+        h: f64,
+        used: &[bool],
+    ) -> (nalgebra::DVector<f64>, nalgebra::DMatrix<f64>) {
+        let m = self.members.len();
+        let mut gradient = nalgebra::DVector::<f64>::zeros(m);
+        let mut hessian = nalgebra::DMatrix::<f64>::zeros(m, m);
+        let mut t = theta.to_vec();
+        let mut shifted = |shifts: &[(usize, f64)], k: usize| {
+            for &(c, d) in shifts {
+                t[c] = theta[c] + d;
+            }
+            let v = self.pair_cost(&t, k);
+            for &(c, _) in shifts {
+                t[c] = theta[c];
+            }
+            v
+        };
+        for &k in self.in_component.iter().filter(|&&k| used[k]) {
+            let (a, b, _) = self.pairs[k];
+            let mid = shifted(&[], k);
+            // One focal moved (a pair within a camera moves both its sides).
+            for c in if a == b { vec![a] } else { vec![a, b] } {
+                let i = self.index[c];
+                if i == usize::MAX {
+                    continue;
+                }
+                let (up, down) = (shifted(&[(c, h)], k), shifted(&[(c, -h)], k));
+                gradient[i] += (up - down) / (2.0 * h);
+                hessian[(i, i)] += (up + down - 2.0 * mid) / (h * h);
+            }
+            let (ia, ib) = (self.index[a], self.index[b]);
+            if a != b && ia != usize::MAX && ib != usize::MAX {
+                let v = (shifted(&[(a, h), (b, h)], k)
+                    - shifted(&[(a, h), (b, -h)], k)
+                    - shifted(&[(a, -h), (b, h)], k)
+                    + shifted(&[(a, -h), (b, -h)], k))
+                    / (4.0 * h * h);
+                hessian[(ia, ib)] += v;
+                hessian[(ib, ia)] += v;
+            }
+        }
+        (gradient, hessian)
+    }
+
+    /// Newton's steps, damped until the cost falls (Levenberg–Marquardt): they
+    /// take the slow modes that searching one focal at a time leaves, such as a
+    /// focal drifting smoothly along a long chain of cameras.
+    fn polish(&self, theta: &mut [f64], used: &[bool], opt: &FocalSearchOptions) {
+        if self.members.len() > MAX_NEWTON_CAMERAS {
+            return;
+        }
+        let mut damping = 1e-6;
+        for _ in 0..MAX_NEWTON_STEPS {
+            let (gradient, hessian) = self.derivatives(theta, NEWTON_STEP, used);
+            let before = self.total(theta, used);
+            let largest = hessian.diagonal().amax().max(1e-300);
+            let step = loop {
+                if damping > 1e6 {
+                    return;
+                }
+                let mut a = hessian.clone();
+                for i in 0..self.members.len() {
+                    a[(i, i)] += damping * (hessian[(i, i)].abs() + 1e-9 * largest);
+                }
+                let Some(ch) = a.cholesky() else {
+                    damping *= 10.0;
+                    continue;
+                };
+                let delta = ch.solve(&(-&gradient));
+                let mut trial = theta.to_vec();
+                for (i, &c) in self.members.iter().enumerate() {
+                    let (lo, hi) = self.range(c, opt);
+                    trial[c] = (trial[c] + delta[i]).clamp(lo, hi);
+                }
+                if self.total(&trial, used) < before {
+                    damping = (damping / 10.0).max(1e-9);
+                    let step = self
+                        .members
+                        .iter()
+                        .map(|&c| (trial[c] - theta[c]).abs())
+                        .fold(0f64, f64::max);
+                    theta.copy_from_slice(&trial);
+                    break step;
+                }
+                damping *= 10.0;
+            };
+            if step < FINAL_TOLERANCE {
+                return;
+            }
+        }
+    }
+
+    /// The minimum from `theta`: descent, Newton's steps, descent again.
+    fn solve(
+        &self,
+        theta: &mut [f64],
+        whole_range: bool,
+        tolerance: f64,
+        used: &[bool],
+        opt: &FocalSearchOptions,
+    ) {
+        self.descend(
+            theta,
+            whole_range,
+            START_TOLERANCE.max(tolerance),
+            used,
+            opt,
+        );
+        self.polish(theta, used, opt);
+        self.descend(theta, false, tolerance, used, opt);
+    }
+}
+
+/// [`focals_from_view_graph`] on one component of cameras joined by pairs.
+fn joint_focals(
+    cameras: &[CalibrationCamera],
+    pairs: &[(usize, usize, Matrix3<f64>)],
+    touching: &[Vec<usize>],
+    members: &[usize],
+    opt: &FocalSearchOptions,
+) -> Vec<(usize, Option<FocalEstimate>)> {
+    let mut index = vec![usize::MAX; cameras.len()];
+    for (i, &c) in members.iter().enumerate() {
+        index[c] = i;
+    }
+    let mut in_component: Vec<usize> = members
+        .iter()
+        .flat_map(|&c| touching[c].iter().copied())
+        .collect();
+    in_component.sort_unstable();
+    in_component.dedup();
+    let problem = JointProblem {
+        cameras,
+        pairs,
+        touching,
+        members,
+        index,
+        in_component,
+        cost_cap: opt.cost_cap,
+    };
+    let all = vec![true; pairs.len()];
+    // Log focals of all cameras: known ones held, members searched, all of them
+    // first at one focal in units of their longer sides (the best of a grid).
+    let mut theta: Vec<f64> = cameras
+        .iter()
+        .map(|c| c.known_focal.map_or(0.0, f64::ln))
+        .collect();
+    let common = |theta: &mut [f64], s: f64| {
+        for &c in members {
+            theta[c] = s + cameras[c].long_side.ln();
+        }
+    };
+    let (start, _) = line_search(
+        opt.min_factor.ln(),
+        opt.max_factor.ln(),
+        GRID_STEPS,
+        JOINT_GOLDEN_STEPS,
+        |s| {
+            common(&mut theta, s);
+            problem.total(&theta, &all)
+        },
+    );
+    common(&mut theta, start);
+    problem.solve(&mut theta, true, FINAL_TOLERANCE, &all, opt);
+    // How far each focal can move. (1) Where the costs leave the focals free
+    // along a curve (optical axes meeting, forward motion), a solve started from
+    // all focals 1.5 times longer or shorter ends elsewhere on it. (2) Where
+    // noise alone picks a point on such a curve, a jackknife over groups of
+    // pairs moves it: the standard deviation of each focal over the solves with
+    // one group left out in turn, each started from the estimate.
+    let mut spread = vec![0f64; cameras.len()];
+    for shift in [1.5f64.ln(), -(1.5f64.ln())] {
+        let mut t = theta.clone();
+        for &c in members {
+            let (lo, hi) = problem.range(c, opt);
+            t[c] = (t[c] + shift).clamp(lo, hi);
+        }
+        problem.solve(&mut t, false, SPREAD_TOLERANCE, &all, opt);
+        for &c in members {
+            spread[c] = spread[c].max((t[c] - theta[c]).abs());
+        }
+    }
+    let groups = JACKKNIFE_GROUPS.min(problem.in_component.len());
+    let mut replicates: Vec<Vec<f64>> = Vec::with_capacity(groups);
+    if groups >= 2 {
+        for g in 0..groups {
+            let mut used = vec![false; pairs.len()];
+            for (r, &k) in problem.in_component.iter().enumerate() {
+                used[k] = r % groups != g;
+            }
+            let mut t = theta.clone();
+            problem.solve(&mut t, false, SPREAD_TOLERANCE, &used, opt);
+            replicates.push(t);
+        }
+    }
+    let jackknife = |c: usize| {
+        if replicates.len() < 2 {
+            return f64::INFINITY;
+        }
+        let g = replicates.len() as f64;
+        let mean = replicates.iter().map(|t| t[c]).sum::<f64>() / g;
+        let ss: f64 = replicates.iter().map(|t| (t[c] - mean).powi(2)).sum();
+        ((g - 1.0) / g * ss).sqrt()
+    };
+    // Curvature over a factor of 1.5 (the step of focal_from_fundamentals):
+    // variances from its inverse; a flat direction (a focal trading against
+    // another) leaves the cameras it involves undetermined.
+    let h = 1.5f64.ln();
+    let (_, hessian) = problem.derivatives(&theta, h, &all);
+    let eigen = nalgebra::SymmetricEigen::new(hessian);
+    let scale = eigen.eigenvalues.iter().fold(0f64, |a, v| a.max(v.abs()));
+    let variance = |i: usize| {
+        let mut v = 0.0;
+        for (k, &l) in eigen.eigenvalues.iter().enumerate() {
+            let w = eigen.eigenvectors[(i, k)].powi(2);
+            if l > 1e-12 * scale && scale > 0.0 {
+                v += w / l;
+            } else if w > 1e-9 {
+                return f64::INFINITY;
+            }
+        }
+        v
+    };
+    let noise = problem.total(&theta, &all) / problem.in_component.len() as f64;
+    members
+        .iter()
+        .enumerate()
+        .map(|(i, &c)| {
+            let nc = touching[c].len();
+            if nc < opt.min_pairs {
+                return (c, None);
+            }
+            let mean = |d: f64| {
+                let mut t = theta.clone();
+                t[c] += d;
+                touching[c]
+                    .iter()
+                    .map(|&k| problem.pair_cost(&t, k))
+                    .sum::<f64>()
+                    / nc as f64
+            };
+            // An optimum within a grid step of the range's border is not an estimate.
+            let (lo, hi) = problem.range(c, opt);
+            let step = (hi - lo) / GRID_STEPS as f64;
+            let inside = theta[c] > lo + step && theta[c] < hi - step;
+            let cost = mean(0.0);
+            let contrast = 0.5 * (mean(-h) + mean(h)) - cost;
+            let relative_uncertainty = (2.0 * noise * nc as f64 * variance(i))
+                .sqrt()
+                .max(spread[c])
+                .max(jackknife(c))
+                .exp_m1();
+            let relative_uncertainty = if relative_uncertainty.is_nan() {
+                f64::INFINITY
+            } else {
+                relative_uncertainty
+            };
+            (
+                c,
+                Some(FocalEstimate {
+                    focal: theta[c].exp(),
+                    cost,
+                    contrast,
+                    relative_uncertainty,
+                    pairs: nc,
+                    determined: inside && relative_uncertainty <= opt.max_relative_uncertainty,
+                }),
+            )
+        })
+        .collect()
 }
 
 #[cfg(test)]
@@ -160,10 +754,23 @@ mod tests {
         t: &Vector3<f64>,
         noise: f64,
     ) -> Matrix3<f64> {
-        let k = Matrix3::new(focal, 0.0, 640.0, 0.0, focal, 480.0, 0.0, 0.0, 1.0);
+        pair_f_between(rng, (focal, focal), r, t, noise)
+    }
+
+    /// [`pair_f`] between two cameras: the first image's focal, then the second's.
+    fn pair_f_between(
+        rng: &mut synth::SceneRng,
+        (focal1, focal2): (f64, f64),
+        r: &Matrix3<f64>,
+        t: &Vector3<f64>,
+        noise: f64,
+    ) -> Matrix3<f64> {
+        let kf = |focal: f64| Matrix3::new(focal, 0.0, 640.0, 0.0, focal, 480.0, 0.0, 0.0, 1.0);
+        let (k, k2) = (kf(focal1), kf(focal2));
         let k_inv = k.try_inverse().unwrap();
+        let k2_inv = k2.try_inverse().unwrap();
         if noise == 0.0 {
-            return k_inv.transpose() * skew(t) * r * k_inv;
+            return k2_inv.transpose() * skew(t) * r * k_inv;
         }
         let (mut x1, mut x2) = (Vec::new(), Vec::new());
         while x1.len() < 200 {
@@ -177,7 +784,7 @@ mod tests {
                 continue;
             }
             let a = k * p / p.z;
-            let b = k * q / q.z;
+            let b = k2 * q / q.z;
             let n = |rng: &mut synth::SceneRng| synth::gaussian(rng) * noise;
             x1.push(Vector2::new(a.x + n(rng), a.y + n(rng)));
             x2.push(Vector2::new(b.x + n(rng), b.y + n(rng)));
@@ -277,5 +884,238 @@ mod tests {
             .collect();
         let e = estimate(&fs);
         assert!(!e.determined, "{e:?}");
+    }
+
+    const PP: Vector2<f64> = Vector2::new(640.0, 480.0);
+
+    fn unknown_camera() -> CalibrationCamera {
+        CalibrationCamera {
+            principal_point: PP,
+            long_side: 1280.0,
+            known_focal: None,
+        }
+    }
+
+    /// A random pair between two cameras, as [`CameraPairFundamental`].
+    fn random_pair(
+        rng: &mut synth::SceneRng,
+        (first, second): (usize, usize),
+        focals: &[f64],
+        noise: f64,
+    ) -> CameraPairFundamental {
+        let r = synth::random_rotation_of_angle(rng, 0.25);
+        let t = synth::random_unit_vector(rng);
+        CameraPairFundamental {
+            first,
+            second,
+            f: pair_f_between(rng, (focals[first], focals[second]), &r, &t, noise),
+        }
+    }
+
+    #[test]
+    fn one_camera_per_photo_from_the_pairs_between_them() {
+        // Six photos from six unknown cameras: no pair lies within a camera.
+        let mut rng = synth::rng(21);
+        let focals = [700.0, 850.0, 1000.0, 1200.0, 900.0, 1500.0];
+        let cameras = vec![unknown_camera(); focals.len()];
+        let mut pairs = Vec::new();
+        for a in 0..focals.len() {
+            for b in a + 1..focals.len() {
+                pairs.push(random_pair(&mut rng, (a, b), &focals, 0.5));
+            }
+        }
+        let est = focals_from_view_graph(&cameras, &pairs, &FocalSearchOptions::default());
+        for (c, e) in est.iter().enumerate() {
+            let e = e.as_ref().expect("an estimate");
+            eprintln!("camera {c} (focal {}): {e:?}", focals[c]);
+            assert_eq!(e.pairs, 5);
+            assert!(e.determined, "camera {c}: {e:?}");
+            assert!(
+                (e.focal / focals[c] - 1.0).abs() < 0.03,
+                "camera {c}: {} against {}",
+                e.focal,
+                focals[c]
+            );
+        }
+        // Exact pairs give the exact focals.
+        let exact: Vec<_> = (0..focals.len())
+            .flat_map(|a| (a + 1..focals.len()).map(move |b| (a, b)))
+            .map(|ab| random_pair(&mut rng, ab, &focals, 0.0))
+            .collect();
+        let est = focals_from_view_graph(&cameras, &exact, &FocalSearchOptions::default());
+        for (c, e) in est.iter().enumerate() {
+            let e = e.as_ref().unwrap();
+            assert!(
+                (e.focal / focals[c] - 1.0).abs() < 1e-6,
+                "camera {c}: {e:?}"
+            );
+        }
+    }
+
+    #[test]
+    fn a_camera_with_one_photo_is_anchored_by_a_known_one() {
+        // Five photos of a camera whose focal is known (EXIF) and one photo of
+        // another camera: its five pairs with the first camera fix its focal.
+        let mut rng = synth::rng(22);
+        let focals = [1000.0, 1400.0];
+        let mut cameras = vec![unknown_camera(); 2];
+        cameras[0].known_focal = Some(1000.0);
+        let mut pairs: Vec<_> = (0..5)
+            .map(|_| random_pair(&mut rng, (0, 1), &focals, 0.5))
+            .collect();
+        // Pairs within the known camera tell nothing and change nothing.
+        let est = focals_from_view_graph(&cameras, &pairs, &FocalSearchOptions::default());
+        pairs.push(random_pair(&mut rng, (0, 0), &focals, 0.5));
+        let again = focals_from_view_graph(&cameras, &pairs, &FocalSearchOptions::default());
+        assert_eq!(est, again);
+        assert!(est[0].is_none());
+        let e = est[1].as_ref().unwrap();
+        assert!(e.determined && e.pairs == 5, "{e:?}");
+        assert!((e.focal / 1400.0 - 1.0).abs() < 0.02, "{e:?}");
+        // The same photo as the second image of each pair: F transposed.
+        let flipped: Vec<_> = pairs[..5]
+            .iter()
+            .map(|p| CameraPairFundamental {
+                first: 1,
+                second: 0,
+                f: p.f.transpose(),
+            })
+            .collect();
+        let e2 = focals_from_view_graph(&cameras, &flipped, &FocalSearchOptions::default());
+        assert!((e2[1].as_ref().unwrap().focal / e.focal - 1.0).abs() < 1e-9);
+        // A pair the wrong way round (the known camera's F read as the other's)
+        // does not fit: so the orientation is used, not ignored.
+        let wrong: Vec<_> = flipped
+            .iter()
+            .map(|p| CameraPairFundamental {
+                f: p.f.transpose(),
+                ..p.clone()
+            })
+            .collect();
+        let e3 = focals_from_view_graph(&cameras, &wrong, &FocalSearchOptions::default());
+        let e3 = e3[1].as_ref().unwrap();
+        assert!(e3.cost > 10.0 * e.cost.max(1e-4), "{e3:?} against {e:?}");
+    }
+
+    #[test]
+    fn a_camera_only_within_itself_gets_the_single_camera_estimate() {
+        let mut rng = synth::rng(23);
+        let focals = [900.0, 1100.0];
+        let mut pairs: Vec<_> = (0..6)
+            .map(|_| random_pair(&mut rng, (0, 0), &focals, 0.5))
+            .collect();
+        pairs.extend((0..4).map(|_| random_pair(&mut rng, (1, 1), &focals, 0.5)));
+        let cameras = vec![unknown_camera(); 2];
+        let est = focals_from_view_graph(&cameras, &pairs, &FocalSearchOptions::default());
+        for c in 0..2 {
+            let fs: Vec<_> = pairs.iter().filter(|p| p.first == c).map(|p| p.f).collect();
+            assert_eq!(est[c], Some(estimate(&fs)), "camera {c}");
+            assert!((est[c].as_ref().unwrap().focal / focals[c] - 1.0).abs() < 0.03);
+        }
+        // Fewer than min_pairs: no estimate.
+        let est = focals_from_view_graph(&cameras, &pairs[..7], &FocalSearchOptions::default());
+        assert!(est[0].is_some() && est[1].is_none());
+    }
+
+    #[test]
+    fn a_turntable_with_a_camera_per_photo_is_undetermined() {
+        // Optical axes all meeting: no focal is fixed, alone or jointly.
+        let mut rng = synth::rng(24);
+        let cam = |a: f64| {
+            let c = Vector3::new(8.0 * a.sin(), 0.0, -8.0 * a.cos());
+            let z = (-c).normalize();
+            let x = Vector3::y().cross(&z).normalize();
+            let y = z.cross(&x);
+            let r = Matrix3::from_rows(&[x.transpose(), y.transpose(), z.transpose()]);
+            (r, -(r * c))
+        };
+        let focals = [900.0, 950.0, 1000.0, 1050.0, 1100.0, 1150.0];
+        let mut pairs = Vec::new();
+        for a in 0..focals.len() {
+            for b in a + 1..(a + 3).min(focals.len()) {
+                let (r1, t1) = cam(0.2 * a as f64);
+                let (r2, t2) = cam(0.2 * b as f64);
+                let r = r2 * r1.transpose();
+                let t = t2 - r * t1;
+                pairs.push(CameraPairFundamental {
+                    first: a,
+                    second: b,
+                    f: pair_f_between(&mut rng, (focals[a], focals[b]), &r, &t.normalize(), 0.3),
+                });
+            }
+        }
+        let cameras = vec![unknown_camera(); focals.len()];
+        let est = focals_from_view_graph(&cameras, &pairs, &FocalSearchOptions::default());
+        for (c, e) in est.iter().enumerate() {
+            let e = e.as_ref().unwrap();
+            eprintln!("turntable, camera {c}: {e:?}");
+            assert!(!e.determined, "camera {c}: {e:?}");
+        }
+    }
+
+    #[test]
+    fn forward_motion_with_a_camera_per_photo_is_undetermined() {
+        let mut rng = synth::rng(25);
+        let focals = [700.0, 720.0, 760.0, 800.0, 740.0];
+        let mut pairs = Vec::new();
+        for a in 0..focals.len() {
+            for b in a + 1..focals.len() {
+                let r = synth::random_rotation_of_angle(&mut rng, 0.01);
+                let t = Vector3::new(
+                    0.03 * synth::gaussian(&mut rng),
+                    0.01 * synth::gaussian(&mut rng),
+                    1.0,
+                );
+                pairs.push(CameraPairFundamental {
+                    first: a,
+                    second: b,
+                    f: pair_f_between(&mut rng, (focals[a], focals[b]), &r, &t.normalize(), 0.5),
+                });
+            }
+        }
+        let cameras = vec![unknown_camera(); focals.len()];
+        let est = focals_from_view_graph(&cameras, &pairs, &FocalSearchOptions::default());
+        for (c, e) in est.iter().enumerate() {
+            eprintln!("forward, camera {c}: {e:?}");
+            assert!(!e.as_ref().unwrap().determined, "camera {c}: {e:?}");
+        }
+    }
+
+    #[test]
+    fn the_essential_gap_agrees_with_the_svd() {
+        let mut rng = synth::rng(31);
+        let by_svd = |a: &Matrix3<f64>| {
+            let mut sv: Vec<f64> = a.singular_values().iter().copied().collect();
+            sv.sort_by(|x, y| y.total_cmp(x));
+            (sv[0] - sv[1]) / (sv[0] + sv[1])
+        };
+        for k in 0..3000 {
+            let a = Matrix3::from_fn(|_, _| synth::gaussian(&mut rng));
+            let svd = a.svd(true, true);
+            let (u, v) = (svd.u.unwrap(), svd.v_t.unwrap());
+            // Rank 2 at scales from 1e-3 to 1e3, some with equal singular values
+            // (essential), some with a small third one.
+            let s1 = 10f64.powi(k % 7 - 3);
+            let s2 = if k % 4 == 0 {
+                s1
+            } else {
+                s1 * (0.05 + 0.9 * (k % 13) as f64 / 13.0)
+            };
+            let s3 = if k % 5 == 0 { 1e-7 * s1 } else { 0.0 };
+            let e = u * Matrix3::from_diagonal(&Vector3::new(s1, s2, s3)) * v;
+            let (ours, svd_gap) = (essential_gap(&e), by_svd(&e));
+            let tolerance = if s3 > 0.0 { 1e-6 } else { 1e-12 };
+            assert!(
+                (ours - svd_gap).abs() <= tolerance,
+                "{k}: {ours} against {svd_gap}"
+            );
+            if k % 4 == 0 && s3 == 0.0 {
+                assert!(ours < 1e-12, "{k}: an essential matrix: {ours}");
+            }
+        }
+        // Below rank 2: not essential.
+        let rank1 = Vector3::new(1.0, 2.0, 3.0) * Vector3::new(0.5, -1.0, 2.0).transpose();
+        assert_eq!(essential_gap(&rank1), 1.0);
+        assert_eq!(essential_gap(&Matrix3::zeros()), 1.0);
     }
 }

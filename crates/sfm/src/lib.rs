@@ -9,7 +9,10 @@ pub mod refine;
 pub mod tracks;
 pub mod two_view;
 
-pub use calibration::{focal_from_fundamentals, FocalEstimate, FocalSearchOptions};
+pub use calibration::{
+    focal_from_fundamentals, focals_from_view_graph, CalibrationCamera, CameraPairFundamental,
+    FocalEstimate, FocalSearchOptions,
+};
 pub use camera_models::{
     convert_camera, focal_jackknife, focal_uncertainty, select_camera_model, CameraModelFit,
     CameraModelSelection, CameraSelection, AUTO_CANDIDATES,
