@@ -442,6 +442,9 @@ impl Database {
     }
 
     /// The verified geometry of a pair, with matches as (feature in id1, feature in id2).
+    /// F, E, H, R and t are as [`Database::put_pair`] was given them, for its image
+    /// order: read a pair in the order it was written (the tools here both write
+    /// and read in name order, `x2ᵀ F x1 = 0` with image 1 the first by name).
     pub fn two_view(&self, id1: i64, id2: i64) -> Result<Option<TwoViewRecord>, StoreError> {
         let row = self
             .conn

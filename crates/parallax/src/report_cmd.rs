@@ -88,6 +88,55 @@ fn focal_line(model: &Value) -> Option<String> {
     join_cameras(parts, "summary.json")
 }
 
+/// Where each camera's focal started (`focal_priors`), with the self-calibration
+/// from F where it was tried and not used; `None` where the intrinsics were given
+/// (or older summaries).
+fn focal_start_line(summary: &Value) -> Option<String> {
+    let priors = summary["focal_priors"].as_array()?;
+    if priors
+        .iter()
+        .any(|p| p["source"].as_str().is_some_and(|s| s.starts_with("given")))
+    {
+        return None;
+    }
+    let tried: HashMap<u64, &Value> = summary["self_calibration"]
+        .as_array()
+        .into_iter()
+        .flatten()
+        .filter_map(|c| Some((c["camera"].as_u64()?, c)))
+        .collect();
+    let parts: Vec<String> = priors
+        .iter()
+        .filter_map(|p| {
+            let mut line = format!(
+                "{:.1} px, {}",
+                p["focal_px"].as_f64()?,
+                p["source"].as_str()?
+            );
+            if priors.len() > 1 {
+                line = format!("camera {}: {line}", p["camera"].as_u64()?);
+            }
+            let c = tried.get(&p["camera"].as_u64()?);
+            if let Some(c) = c.filter(|c| c["determined"] == false) {
+                match (c["focal_px"].as_f64(), c["relative_uncertainty"].as_f64()) {
+                    (Some(f), Some(u)) => {
+                        line += &format!(
+                            " (self-calibration from F: {f:.1} px, not determined, ±{:.0} %)",
+                            100.0 * u
+                        )
+                    }
+                    (Some(f), None) => {
+                        line += &format!(" (self-calibration from F: {f:.1} px, not determined)")
+                    }
+                    _ => {}
+                }
+            }
+            Some(line)
+        })
+        .collect();
+    join_cameras(parts, "summary.json")
+}
+
 /// The report's line on the camera model: which was chosen for each camera and
 /// how well it fits against the simplest, or that it was requested; `None` where
 /// the intrinsics were given.
@@ -451,6 +500,9 @@ pub fn write_report_with(
     }
     if let Some(line) = keypoint_noise_line(&summary["models"][0]["keypoint_noise"]) {
         run.push(("keypoint noise".to_string(), line));
+    }
+    if let Some(line) = focal_start_line(&summary) {
+        run.push(("focal start".to_string(), line));
     }
     if let Some(line) = camera_model_line(&summary) {
         run.push(("camera model".to_string(), line));

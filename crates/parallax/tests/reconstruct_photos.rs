@@ -428,6 +428,12 @@ fn fountain_quarter_without_intrinsics_self_calibrates() {
         s["self_calibration"][0]["pairs"].as_u64().unwrap() >= 40,
         "{s}"
     );
+    // The report says so too.
+    let report = std::fs::read_to_string(out.join("report.html")).unwrap();
+    assert!(
+        report.contains("921.6 px, default (1.2 max(w, h)) (self-calibration from F: "),
+        "{report}"
+    );
     // Focal and principal point against the truth (K scaled to 768 px, +0.5 convention).
     let k = common::strecha_k(&set);
     let p = s["models"][0]["cameras"][0]["params"].as_array().unwrap();
@@ -960,6 +966,13 @@ fn a_camera_per_photo_is_self_calibrated_from_pairs_with_other_cameras() {
     }
     // Measured: all five determined (relative uncertainty 0.07–0.08, at most 0.1).
     assert!(determined >= 3, "{s}");
+    // The report says where each focal started.
+    let report = std::fs::read_to_string(out.join("report.html")).unwrap();
+    assert!(report.contains("focal start"), "{report}");
+    assert!(
+        report.contains("camera 1: 682.7 px, exif_35mm_equivalent; camera 2: "),
+        "{report}"
+    );
     let mean = mean_centre_error(&out.join("sparse/0"), &set);
     eprintln!(
         "a camera per photo, half with EXIF: mean centre error {:.2} mm",

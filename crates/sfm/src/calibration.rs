@@ -94,7 +94,7 @@ fn essential_gap(e: &Matrix3<f64>) -> f64 {
     .max_by(|a, b| a.norm_squared().total_cmp(&b.norm_squared()))
     .expect("three candidates");
     let norm = null.norm();
-    if norm.is_nan() || norm <= 0.0 || !norm.is_finite() {
+    if !norm.is_finite() || norm <= 0.0 {
         return 1.0;
     }
     let n = null / norm;
@@ -115,7 +115,7 @@ fn essential_gap(e: &Matrix3<f64>) -> f64 {
     let sum = p + q;
     let (l1, l2) = (0.5 * (sum + gap), (0.5 * (sum - gap)).max(0.0));
     let total = l1.sqrt() + l2.sqrt();
-    if total.is_nan() || total <= 0.0 {
+    if !total.is_finite() || total <= 0.0 {
         return 1.0;
     }
     // s1 - s2 = (s1² - s2²) / (s1 + s2).
