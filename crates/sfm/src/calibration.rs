@@ -7,6 +7,7 @@
 //! determine the focal (e.g. optical axes all meeting in a turntable's centre).
 
 use nalgebra::{Matrix3, Vector2};
+use rayon::prelude::*;
 
 /// Options of [`focal_from_fundamentals`]; defaults in [`Default`].
 #[derive(Clone, Debug)]
@@ -352,10 +353,11 @@ const SPREAD_TOLERANCE: f64 = 1e-4;
 /// two grid steps to below 1e-9 in log focal.
 const JOINT_GOLDEN_STEPS: usize = 36;
 /// Newton's steps: at most this many, from central differences this wide in log
-/// focal, for at most this many cameras (a dense solve each step).
+/// focal, for at most this many cameras (a dense solve each step; the joint
+/// variances need one decomposition too).
 const MAX_NEWTON_STEPS: usize = 30;
 const NEWTON_STEP: f64 = 1e-4;
-const MAX_NEWTON_CAMERAS: usize = 2000;
+const MAX_NEWTON_CAMERAS: usize = 500;
 /// Groups of pairs the jackknife leaves out in turn.
 const JACKKNIFE_GROUPS: usize = 8;
 
@@ -634,31 +636,44 @@ fn joint_focals(
     // noise alone picks a point on such a curve, a jackknife over groups of
     // pairs moves it: the standard deviation of each focal over the solves with
     // one group left out in turn, each started from the estimate.
+    // The solves are independent: side by side, collected in order.
+    let shift = 1.5f64.ln();
+    let groups = JACKKNIFE_GROUPS.min(problem.in_component.len());
+    let jobs: Vec<Option<usize>> = [None, None]
+        .into_iter()
+        .chain((0..if groups >= 2 { groups } else { 0 }).map(Some))
+        .collect();
+    let solved: Vec<Vec<f64>> = jobs
+        .par_iter()
+        .enumerate()
+        .map(|(j, group)| {
+            let mut t = theta.clone();
+            let mut used = all.clone();
+            match group {
+                None => {
+                    let d = if j == 0 { shift } else { -shift };
+                    for &c in members {
+                        let (lo, hi) = problem.range(c, opt);
+                        t[c] = (t[c] + d).clamp(lo, hi);
+                    }
+                }
+                Some(g) => {
+                    for (r, &k) in problem.in_component.iter().enumerate() {
+                        used[k] = r % groups != *g;
+                    }
+                }
+            }
+            problem.solve(&mut t, false, SPREAD_TOLERANCE, &used, opt);
+            t
+        })
+        .collect();
     let mut spread = vec![0f64; cameras.len()];
-    for shift in [1.5f64.ln(), -(1.5f64.ln())] {
-        let mut t = theta.clone();
-        for &c in members {
-            let (lo, hi) = problem.range(c, opt);
-            t[c] = (t[c] + shift).clamp(lo, hi);
-        }
-        problem.solve(&mut t, false, SPREAD_TOLERANCE, &all, opt);
+    for t in &solved[..2] {
         for &c in members {
             spread[c] = spread[c].max((t[c] - theta[c]).abs());
         }
     }
-    let groups = JACKKNIFE_GROUPS.min(problem.in_component.len());
-    let mut replicates: Vec<Vec<f64>> = Vec::with_capacity(groups);
-    if groups >= 2 {
-        for g in 0..groups {
-            let mut used = vec![false; pairs.len()];
-            for (r, &k) in problem.in_component.iter().enumerate() {
-                used[k] = r % groups != g;
-            }
-            let mut t = theta.clone();
-            problem.solve(&mut t, false, SPREAD_TOLERANCE, &used, opt);
-            replicates.push(t);
-        }
-    }
+    let replicates = &solved[2..];
     let jackknife = |c: usize| {
         if replicates.len() < 2 {
             return f64::INFINITY;
@@ -673,9 +688,20 @@ fn joint_focals(
     // another) leaves the cameras it involves undetermined.
     let h = 1.5f64.ln();
     let (_, hessian) = problem.derivatives(&theta, h, &all);
-    let eigen = nalgebra::SymmetricEigen::new(hessian);
-    let scale = eigen.eigenvalues.iter().fold(0f64, |a, v| a.max(v.abs()));
+    // Beyond the cameras a dense solve is made for, each focal's variance with
+    // the others held (smaller: the spread and the jackknife still count).
+    let dense = members.len() <= MAX_NEWTON_CAMERAS;
+    let diagonal = hessian.diagonal();
+    let eigen = dense.then(|| nalgebra::SymmetricEigen::new(hessian));
     let variance = |i: usize| {
+        let Some(eigen) = &eigen else {
+            return if diagonal[i] > 0.0 {
+                1.0 / diagonal[i]
+            } else {
+                f64::INFINITY
+            };
+        };
+        let scale = eigen.eigenvalues.iter().fold(0f64, |a, v| a.max(v.abs()));
         let mut v = 0.0;
         for (k, &l) in eigen.eigenvalues.iter().enumerate() {
             let w = eigen.eigenvectors[(i, k)].powi(2);
