@@ -487,7 +487,7 @@ impl JointProblem<'_> {
             let (a, b, _) = self.pairs[k];
             let mid = shifted(&[], k);
             // One focal moved (a pair within a camera moves both its sides).
-            for c in if a == b { vec![a] } else { vec![a, b] } {
+            for &c in &[a, b][..if a == b { 1 } else { 2 }] {
                 let i = self.index[c];
                 if i == usize::MAX {
                     continue;
