@@ -818,6 +818,23 @@ mod tests {
         fundamental_eight_point(&x1, &x2).unwrap()
     }
 
+    /// The relative pose (R, unit t) between two cameras on a circle of radius 8
+    /// looking at its centre, at angles `a1` and `a2`: a turntable.
+    fn turntable_pair(a1: f64, a2: f64) -> (Matrix3<f64>, Vector3<f64>) {
+        let cam = |a: f64| {
+            let c = Vector3::new(8.0 * a.sin(), 0.0, -8.0 * a.cos());
+            let z = (-c).normalize();
+            let x = Vector3::y().cross(&z).normalize();
+            let y = z.cross(&x);
+            let r = Matrix3::from_rows(&[x.transpose(), y.transpose(), z.transpose()]);
+            (r, -(r * c))
+        };
+        let ((r1, t1), (r2, t2)) = (cam(a1), cam(a2));
+        let r = r2 * r1.transpose();
+        let t = t2 - r * t1;
+        (r, t / t.norm())
+    }
+
     fn estimate(fs: &[Matrix3<f64>]) -> FocalEstimate {
         let pp = Vector2::new(640.0, 480.0);
         focal_from_fundamentals(fs, &pp, 1280.0, &FocalSearchOptions::default()).unwrap()
@@ -890,22 +907,11 @@ mod tests {
         // Cameras on a circle looking at its centre: the optical axes all meet,
         // the classical degeneracy of focal-from-F (Bougnoux / Sturm).
         let mut rng = synth::rng(5);
-        let cam = |a: f64| {
-            let c = Vector3::new(8.0 * a.sin(), 0.0, -8.0 * a.cos());
-            let z = (-c).normalize();
-            let x = Vector3::y().cross(&z).normalize();
-            let y = z.cross(&x);
-            let r = Matrix3::from_rows(&[x.transpose(), y.transpose(), z.transpose()]);
-            (r, -(r * c))
-        };
         let fs: Vec<_> = (0..8)
             .map(|k| {
-                let (r1, t1) = cam(0.2 * k as f64);
-                let (r2, t2) = cam(0.2 * k as f64 + 0.2);
-                let r = r2 * r1.transpose();
-                let t = t2 - r * t1;
+                let (r, t) = turntable_pair(0.2 * k as f64, 0.2 * k as f64 + 0.2);
                 // Points around the turntable centre, in camera-1 coordinates.
-                pair_f(&mut rng, 900.0, &r, &(t / t.norm()), 0.0)
+                pair_f(&mut rng, 900.0, &r, &t, 0.0)
             })
             .collect();
         let e = estimate(&fs);
@@ -1047,26 +1053,15 @@ mod tests {
     fn a_turntable_with_a_camera_per_photo_is_undetermined() {
         // Optical axes all meeting: no focal is fixed, alone or jointly.
         let mut rng = synth::rng(24);
-        let cam = |a: f64| {
-            let c = Vector3::new(8.0 * a.sin(), 0.0, -8.0 * a.cos());
-            let z = (-c).normalize();
-            let x = Vector3::y().cross(&z).normalize();
-            let y = z.cross(&x);
-            let r = Matrix3::from_rows(&[x.transpose(), y.transpose(), z.transpose()]);
-            (r, -(r * c))
-        };
         let focals = [900.0, 950.0, 1000.0, 1050.0, 1100.0, 1150.0];
         let mut pairs = Vec::new();
         for a in 0..focals.len() {
             for b in a + 1..(a + 3).min(focals.len()) {
-                let (r1, t1) = cam(0.2 * a as f64);
-                let (r2, t2) = cam(0.2 * b as f64);
-                let r = r2 * r1.transpose();
-                let t = t2 - r * t1;
+                let (r, t) = turntable_pair(0.2 * a as f64, 0.2 * b as f64);
                 pairs.push(CameraPairFundamental {
                     first: a,
                     second: b,
-                    f: pair_f_between(&mut rng, (focals[a], focals[b]), &r, &t.normalize(), 0.3),
+                    f: pair_f_between(&mut rng, (focals[a], focals[b]), &r, &t, 0.3),
                 });
             }
         }
