@@ -245,12 +245,15 @@ pub struct CameraPairFundamental {
 ///
 /// Cameras joined by pairs are solved together: all start from one shared focal
 /// in units of their longer sides (the best of a grid over the range), then each
-/// is searched in turn with the others held until no focal moves (block
-/// coordinate descent). A camera counts as determined when its focal's interval
-/// of doubled cost, from the joint curvature of all costs in log focal (so a
-/// focal that trades against another's is not taken as fixed), is at most
-/// `max_relative_uncertainty`: for one camera, the rule of
-/// [`focal_from_fundamentals`].
+/// is searched in turn with the others held (block coordinate descent), damped
+/// Newton steps follow, and a last descent. A camera's `relative_uncertainty` is
+/// the largest of: its interval of doubled cost from the joint curvature of all
+/// costs in log focal (for one camera, the rule of [`focal_from_fundamentals`];
+/// jointly, a focal that trades against another's is not taken as fixed); how
+/// far it ends when solved from all focals 1.5 times longer or shorter (a flat
+/// valley, as where optical axes meet); and its jackknife deviation over groups
+/// of pairs left out in turn (a valley where noise alone picks the point). It
+/// counts as determined when that is at most `max_relative_uncertainty`.
 pub fn focals_from_view_graph(
     cameras: &[CalibrationCamera],
     pairs: &[CameraPairFundamental],
