@@ -69,7 +69,8 @@ pub struct ReconstructArgs {
     pub principal_point: PrincipalPoint,
     /// Without --camera: the camera model to estimate, or `auto` to fit SIMPLE_PINHOLE,
     /// PINHOLE, SIMPLE_RADIAL, RADIAL and OPENCV and keep the simplest that explains the
-    /// data (Bayesian information criterion).
+    /// data (Bayesian information criterion). PINHOLE and OPENCV are grown with one
+    /// focal (as SIMPLE_PINHOLE and RADIAL) and fitted once the model is finished.
     #[arg(long, default_value = "auto", value_parser = parse_camera_model)]
     pub camera_model: CameraModelChoice,
     /// Without --camera: reconstruct projectively first (canonical cameras from F,
@@ -241,7 +242,10 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
                     c
                 })
                 .unwrap_or_else(|| match a.camera_model.0 {
-                    Some(m) => parallax_sfm::convert_camera(&default_camera(w, h), m),
+                    Some(m) => parallax_sfm::convert_camera(
+                        &default_camera(w, h),
+                        parallax_sfm::growth_model(m),
+                    ),
                     None => default_camera(w, h),
                 }),
         )
@@ -547,6 +551,21 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
     }
     let mut mapped =
         mapped.unwrap_or_else(|| incremental_mapping(&images, &cameras, &pairs, &tracks, &mopt));
+    // A requested model with two focals was grown with one: now fitted, with the
+    // mapper's final adjustment.
+    if let Some(m) = a
+        .camera_model
+        .0
+        .filter(|&m| known.is_none() && parallax_sfm::growth_model(m) != m)
+    {
+        for model in mapped.models.iter_mut() {
+            let mut converted = model.clone();
+            converted.cameras = (converted.cameras.iter())
+                .map(|c| parallax_sfm::convert_camera(c, m))
+                .collect();
+            *model = parallax_sfm::readjust(&images, &tracks, &mopt, converted);
+        }
+    }
     // Multi-view keypoint refinement, then the final adjustment again.
     let mut refinement = json!(null);
     if a.refine_keypoints {

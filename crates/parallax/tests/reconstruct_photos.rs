@@ -982,6 +982,53 @@ fn a_camera_per_photo_is_self_calibrated_from_pairs_with_other_cameras() {
     assert!(mean < 0.015, "{mean} m");
 }
 
+/// Two cameras, one with an EXIF focal (the even photos) and one without (the odd
+/// photos, resized to 0.8: its default prior is 33 % long), with a model of two
+/// focals asked for. The model is grown with one focal and fitted at the end:
+/// grown with two from the first pair, it came out mirrored (rotations 178° off,
+/// 1.9 m centre error) although every image registered.
+#[test]
+fn two_focal_models_asked_for_are_fitted_once_the_model_is_grown() {
+    let set = shared().join("strecha-quarter/fountain-P11");
+    let tmp = tempfile::tempdir().unwrap();
+    let images = tmp.path().join("images");
+    std::fs::create_dir(&images).unwrap();
+    for k in 0..11 {
+        let name = format!("{k:04}.jpg");
+        let path = set.join("images").join(&name);
+        if k % 2 == 0 {
+            let jpeg = std::fs::read(&path).unwrap();
+            std::fs::write(images.join(&name), with_exif_35mm(&jpeg, 32)).unwrap();
+        } else {
+            let img = image::open(&path).unwrap();
+            img.resize_exact(614, 410, image::imageops::FilterType::Triangle)
+                .save(images.join(&name))
+                .unwrap();
+        }
+    }
+    for model in ["PINHOLE", "OPENCV"] {
+        let out = tmp.path().join(model);
+        let (ok, stdout, err) = reconstruct(&images, &out, &["--camera-model", model]);
+        assert!(ok, "{err}");
+        assert!(stdout.contains("11 of 11 images registered"), "{stdout}");
+        let cams = common::model_images(&out.join("sparse/0"));
+        assert!(!cams.is_empty());
+        let text = std::fs::read_to_string(out.join("sparse/0/cameras.txt")).unwrap();
+        let models: Vec<&str> = (text.lines())
+            .filter(|l| !l.starts_with('#'))
+            .filter_map(|l| l.split_whitespace().nth(1))
+            .collect();
+        assert_eq!(models, vec![model; 2], "{text}");
+        let mean = mean_centre_error(&out.join("sparse/0"), &set);
+        eprintln!(
+            "{model} asked for, two cameras: mean centre error {:.2} mm",
+            mean * 1e3
+        );
+        // Measured 2.3 (PINHOLE) and 2.4 mm (OPENCV) on the Python-resized set.
+        assert!(mean < 0.006, "{model}: {mean} m");
+    }
+}
+
 /// A photo whose EXIF is mended after its features were extracted keeps its
 /// features, and its new EXIF is stored, so the focal prior is what a fresh run
 /// would take.

@@ -63,6 +63,21 @@ pub const MAX_ASPECT_SIGMA: f64 = 0.01;
 /// gains (k2 = 0.05 on k1 = -0.25): a lower threshold would not separate them.
 pub const MIN_RMSE_GAIN: f64 = 0.01;
 
+/// The model a reconstruction is grown with when `model` is asked for: one focal
+/// length for the models with two (PINHOLE → SIMPLE_PINHOLE, OPENCV → RADIAL),
+/// which are fitted once the model is finished. Freed from the first pair on, a
+/// second focal trades against the poses while few images fix it: two cameras
+/// whose first pair starts one focal 33 % off ended mirrored (rotations 178°
+/// off) with PINHOLE, and with OPENCV, in two of three such sets. The fisheye and
+/// FOV models have no one-focal counterpart here and are grown as they are.
+pub fn growth_model(model: CameraModel) -> CameraModel {
+    match model {
+        CameraModel::Pinhole => CameraModel::SimplePinhole,
+        CameraModel::OpenCv => CameraModel::Radial,
+        other => other,
+    }
+}
+
 /// `cam` converted to `model`: focal(s), principal point and the radial and
 /// tangential terms the target has (missing ones start at zero).
 pub fn convert_camera(cam: &Camera, model: CameraModel) -> Camera {
