@@ -914,6 +914,24 @@ fn with_exif_35mm(jpeg: &[u8], focal_35mm: u8) -> Vec<u8> {
     out
 }
 
+/// Fountain quarter in `dir/images`: the even photos with an EXIF focal (35 mm
+/// equivalent 32, the truth being 32.4), the odd ones as `odd(from, to)` writes them.
+fn fountain_with_exif_on_even(dir: &Path, odd: impl Fn(&Path, &Path)) -> PathBuf {
+    let set = shared().join("strecha-quarter/fountain-P11/images");
+    let images = dir.join("images");
+    std::fs::create_dir(&images).unwrap();
+    for k in 0..11 {
+        let name = format!("{k:04}.jpg");
+        if k % 2 == 0 {
+            let jpeg = std::fs::read(set.join(&name)).unwrap();
+            std::fs::write(images.join(&name), with_exif_35mm(&jpeg, 32)).unwrap();
+        } else {
+            odd(&set.join(&name), &images.join(&name));
+        }
+    }
+    images
+}
+
 /// A camera per photo, half of them with an EXIF focal (35 mm equivalent 32, the
 /// truth is 32.4) and half without: each photo without is self-calibrated from
 /// its pairs with the others, the EXIF cameras held as anchors.
@@ -921,18 +939,9 @@ fn with_exif_35mm(jpeg: &[u8], focal_35mm: u8) -> Vec<u8> {
 fn a_camera_per_photo_is_self_calibrated_from_pairs_with_other_cameras() {
     let set = shared().join("strecha-quarter/fountain-P11");
     let tmp = tempfile::tempdir().unwrap();
-    let images = tmp.path().join("images");
-    std::fs::create_dir(&images).unwrap();
-    for k in 0..11 {
-        let name = format!("{k:04}.jpg");
-        let jpeg = std::fs::read(set.join("images").join(&name)).unwrap();
-        let bytes = if k % 2 == 0 {
-            with_exif_35mm(&jpeg, 32)
-        } else {
-            jpeg
-        };
-        std::fs::write(images.join(&name), bytes).unwrap();
-    }
+    let images = fountain_with_exif_on_even(tmp.path(), |from, to| {
+        std::fs::copy(from, to).unwrap();
+    });
     let out = tmp.path().join("out");
     let (ok, stdout, err) = reconstruct(&images, &out, &["--cameras", "per-image"]);
     assert!(ok, "{err}");
@@ -991,28 +1000,17 @@ fn a_camera_per_photo_is_self_calibrated_from_pairs_with_other_cameras() {
 fn two_focal_models_asked_for_are_fitted_once_the_model_is_grown() {
     let set = shared().join("strecha-quarter/fountain-P11");
     let tmp = tempfile::tempdir().unwrap();
-    let images = tmp.path().join("images");
-    std::fs::create_dir(&images).unwrap();
-    for k in 0..11 {
-        let name = format!("{k:04}.jpg");
-        let path = set.join("images").join(&name);
-        if k % 2 == 0 {
-            let jpeg = std::fs::read(&path).unwrap();
-            std::fs::write(images.join(&name), with_exif_35mm(&jpeg, 32)).unwrap();
-        } else {
-            let img = image::open(&path).unwrap();
-            img.resize_exact(614, 410, image::imageops::FilterType::Triangle)
-                .save(images.join(&name))
-                .unwrap();
-        }
-    }
+    let images = fountain_with_exif_on_even(tmp.path(), |from, to| {
+        (image::open(from).unwrap())
+            .resize_exact(614, 410, image::imageops::FilterType::Triangle)
+            .save(to)
+            .unwrap();
+    });
     for model in ["PINHOLE", "OPENCV"] {
         let out = tmp.path().join(model);
         let (ok, stdout, err) = reconstruct(&images, &out, &["--camera-model", model]);
         assert!(ok, "{err}");
         assert!(stdout.contains("11 of 11 images registered"), "{stdout}");
-        let cams = common::model_images(&out.join("sparse/0"));
-        assert!(!cams.is_empty());
         let text = std::fs::read_to_string(out.join("sparse/0/cameras.txt")).unwrap();
         let models: Vec<&str> = (text.lines())
             .filter(|l| !l.starts_with('#'))
