@@ -376,13 +376,16 @@ struct JointProblem<'a> {
     index: Vec<usize>,
     /// The pairs touching any member.
     in_component: Vec<usize>,
-    cost_cap: f64,
+    opt: &'a FocalSearchOptions,
 }
 
 impl JointProblem<'_> {
-    fn range(&self, c: usize, opt: &FocalSearchOptions) -> (f64, f64) {
+    fn range(&self, c: usize) -> (f64, f64) {
         let l = self.cameras[c].long_side;
-        ((opt.min_factor * l).ln(), (opt.max_factor * l).ln())
+        (
+            (self.opt.min_factor * l).ln(),
+            (self.opt.max_factor * l).ln(),
+        )
     }
 
     fn pair_cost(&self, theta: &[f64], k: usize) -> f64 {
@@ -392,7 +395,7 @@ impl JointProblem<'_> {
             (theta[*a].exp(), &self.cameras[*a].principal_point),
             (theta[*b].exp(), &self.cameras[*b].principal_point),
         )
-        .min(self.cost_cap)
+        .min(self.opt.cost_cap)
     }
 
     /// The summed cost of the pairs in use.
@@ -407,21 +410,12 @@ impl JointProblem<'_> {
     /// Block coordinate descent: each member in turn searched with the others
     /// held (over the whole range in the first sweep, near its focal after),
     /// then all moved together, which is the direction one focal at a time
-    /// converges slowest in (their common scale). Returns the sweeps taken.
-    fn descend(
-        &self,
-        theta: &mut [f64],
-        mut whole_range: bool,
-        tolerance: f64,
-        used: &[bool],
-        opt: &FocalSearchOptions,
-    ) -> usize {
-        let mut sweeps = 0;
-        while sweeps < MAX_SWEEPS {
-            sweeps += 1;
+    /// converges slowest in (their common scale).
+    fn descend(&self, theta: &mut [f64], mut whole_range: bool, tolerance: f64, used: &[bool]) {
+        for _ in 0..MAX_SWEEPS {
             let mut change = 0f64;
             for &c in self.members {
-                let (lo, hi) = self.range(c, opt);
+                let (lo, hi) = self.range(c);
                 let (a, b, steps) = if whole_range {
                     (lo, hi, GRID_STEPS)
                 } else {
@@ -443,7 +437,7 @@ impl JointProblem<'_> {
                 let base = theta.to_vec();
                 let moved = |theta: &mut [f64], d: f64| {
                     for &c in self.members {
-                        let (lo, hi) = self.range(c, opt);
+                        let (lo, hi) = self.range(c);
                         theta[c] = (base[c] + d).clamp(lo, hi);
                     }
                 };
@@ -461,7 +455,6 @@ impl JointProblem<'_> {
                 break;
             }
         }
-        sweeps
     }
 
     /// Gradient and curvature of the summed cost in the members' log focals, by
@@ -516,7 +509,7 @@ impl JointProblem<'_> {
     /// Newton's steps, damped until the cost falls (Levenberg–Marquardt): they
     /// take the slow modes that searching one focal at a time leaves, such as a
     /// focal drifting smoothly along a long chain of cameras.
-    fn polish(&self, theta: &mut [f64], used: &[bool], opt: &FocalSearchOptions) {
+    fn polish(&self, theta: &mut [f64], used: &[bool]) {
         if self.members.len() > MAX_NEWTON_CAMERAS {
             return;
         }
@@ -540,7 +533,7 @@ impl JointProblem<'_> {
                 let delta = ch.solve(&(-&gradient));
                 let mut trial = theta.to_vec();
                 for (i, &c) in self.members.iter().enumerate() {
-                    let (lo, hi) = self.range(c, opt);
+                    let (lo, hi) = self.range(c);
                     trial[c] = (trial[c] + delta[i]).clamp(lo, hi);
                 }
                 if self.total(&trial, used) < before {
@@ -562,23 +555,10 @@ impl JointProblem<'_> {
     }
 
     /// The minimum from `theta`: descent, Newton's steps, descent again.
-    fn solve(
-        &self,
-        theta: &mut [f64],
-        whole_range: bool,
-        tolerance: f64,
-        used: &[bool],
-        opt: &FocalSearchOptions,
-    ) {
-        self.descend(
-            theta,
-            whole_range,
-            START_TOLERANCE.max(tolerance),
-            used,
-            opt,
-        );
-        self.polish(theta, used, opt);
-        self.descend(theta, false, tolerance, used, opt);
+    fn solve(&self, theta: &mut [f64], whole_range: bool, tolerance: f64, used: &[bool]) {
+        self.descend(theta, whole_range, START_TOLERANCE.max(tolerance), used);
+        self.polish(theta, used);
+        self.descend(theta, false, tolerance, used);
     }
 }
 
@@ -607,7 +587,7 @@ fn joint_focals(
         members,
         index,
         in_component,
-        cost_cap: opt.cost_cap,
+        opt,
     };
     let all = vec![true; pairs.len()];
     // Log focals of all cameras: known ones held, members searched, all of them
@@ -632,15 +612,17 @@ fn joint_focals(
         },
     );
     common(&mut theta, start);
-    problem.solve(&mut theta, true, FINAL_TOLERANCE, &all, opt);
+    problem.solve(&mut theta, true, FINAL_TOLERANCE, &all);
     // How far each focal can move. (1) Where the costs leave the focals free
     // along a curve (optical axes meeting, forward motion), a solve started from
     // all focals 1.5 times longer or shorter ends elsewhere on it. (2) Where
     // noise alone picks a point on such a curve, a jackknife over groups of
     // pairs moves it: the standard deviation of each focal over the solves with
     // one group left out in turn, each started from the estimate.
-    // The solves are independent: side by side, collected in order.
-    let shift = 1.5f64.ln();
+    // The solves are independent: side by side, collected in order. The shift is
+    // the factor of 1.5 that the curvature below is also taken over (the step of
+    // focal_from_fundamentals).
+    let h = 1.5f64.ln();
     let groups = JACKKNIFE_GROUPS.min(problem.in_component.len());
     let jobs: Vec<Option<usize>> = [None, None]
         .into_iter()
@@ -654,9 +636,9 @@ fn joint_focals(
             let mut used = all.clone();
             match group {
                 None => {
-                    let d = if j == 0 { shift } else { -shift };
+                    let d = if j == 0 { h } else { -h };
                     for &c in members {
-                        let (lo, hi) = problem.range(c, opt);
+                        let (lo, hi) = problem.range(c);
                         t[c] = (t[c] + d).clamp(lo, hi);
                     }
                 }
@@ -666,7 +648,7 @@ fn joint_focals(
                     }
                 }
             }
-            problem.solve(&mut t, false, SPREAD_TOLERANCE, &used, opt);
+            problem.solve(&mut t, false, SPREAD_TOLERANCE, &used);
             t
         })
         .collect();
@@ -686,16 +668,18 @@ fn joint_focals(
         let ss: f64 = replicates.iter().map(|t| (t[c] - mean).powi(2)).sum();
         ((g - 1.0) / g * ss).sqrt()
     };
-    // Curvature over a factor of 1.5 (the step of focal_from_fundamentals):
-    // variances from its inverse; a flat direction (a focal trading against
-    // another) leaves the cameras it involves undetermined.
-    let h = 1.5f64.ln();
+    // Curvature over the same factor: variances from its inverse; a flat
+    // direction (a focal trading against another) leaves the cameras it involves
+    // undetermined.
     let (_, hessian) = problem.derivatives(&theta, h, &all);
     // Beyond the cameras a dense solve is made for, each focal's variance with
     // the others held (smaller: the spread and the jackknife still count).
     let dense = members.len() <= MAX_NEWTON_CAMERAS;
     let diagonal = hessian.diagonal();
     let eigen = dense.then(|| nalgebra::SymmetricEigen::new(hessian));
+    let scale = (eigen.iter())
+        .flat_map(|e| e.eigenvalues.iter())
+        .fold(0f64, |a, v| a.max(v.abs()));
     let variance = |i: usize| {
         let Some(eigen) = &eigen else {
             return if diagonal[i] > 0.0 {
@@ -704,7 +688,6 @@ fn joint_focals(
                 f64::INFINITY
             };
         };
-        let scale = eigen.eigenvalues.iter().fold(0f64, |a, v| a.max(v.abs()));
         let mut v = 0.0;
         for (k, &l) in eigen.eigenvalues.iter().enumerate() {
             let w = eigen.eigenvectors[(i, k)].powi(2);
@@ -735,21 +718,20 @@ fn joint_focals(
                     / nc as f64
             };
             // An optimum within a grid step of the range's border is not an estimate.
-            let (lo, hi) = problem.range(c, opt);
+            let (lo, hi) = problem.range(c);
             let step = (hi - lo) / GRID_STEPS as f64;
             let inside = theta[c] > lo + step && theta[c] < hi - step;
             let cost = mean(0.0);
             let contrast = 0.5 * (mean(-h) + mean(h)) - cost;
-            let relative_uncertainty = (2.0 * noise * nc as f64 * variance(i))
-                .sqrt()
-                .max(spread[c])
-                .max(jackknife(c))
-                .exp_m1();
-            let relative_uncertainty = if relative_uncertainty.is_nan() {
-                f64::INFINITY
+            // An infinite variance stays infinite (`max` would drop the NaN of
+            // a noise-free 0 · ∞).
+            let v = variance(i);
+            let curvature = if v.is_finite() {
+                (2.0 * noise * nc as f64 * v).sqrt()
             } else {
-                relative_uncertainty
+                f64::INFINITY
             };
+            let relative_uncertainty = curvature.max(spread[c]).max(jackknife(c)).exp_m1();
             (
                 c,
                 Some(FocalEstimate {

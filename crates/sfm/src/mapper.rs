@@ -2330,7 +2330,6 @@ pub(crate) mod tests {
         );
     }
 
-    /// The sharp axis and anisotropy of a keypoint shape.
     /// The early-stopping check decides as the largest angle over all pairs does,
     /// on tracks whose widest pair is anywhere, and at the threshold's edge.
     #[test]
@@ -2364,6 +2363,7 @@ pub(crate) mod tests {
         }
     }
 
+    /// The sharp axis and anisotropy of a keypoint shape.
     #[test]
     fn shape_axes_of_a_known_shape() {
         let t: f64 = 0.3;
