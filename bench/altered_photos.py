@@ -34,6 +34,7 @@ import argparse, glob, json, os, subprocess, sys, tempfile
 
 import cv2
 import numpy as np
+import piexif
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from small_sets import colmap_row  # noqa: E402
@@ -117,7 +118,6 @@ def make(src, dst, how):
         last = max(i for i, l in enumerate(lines) if l.strip())
         lines[last] = size
         if how[0] == "resize-exif" and out is im:
-            import piexif
             exif = piexif.dump({"0th": {piexif.ImageIFD.Make: b"Acme", piexif.ImageIFD.Model: b"Phone 1"},
                                 "Exif": {piexif.ExifIFD.FocalLengthIn35mmFilm: how[2]}})
             out_name = name
