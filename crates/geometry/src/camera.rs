@@ -13,10 +13,14 @@
 //! | 4  | OPENCV          | fx, fy, cx, cy, k1, k2, p1, p2     |
 //! | 5  | OPENCV_FISHEYE  | fx, fy, cx, cy, k1, k2, k3, k4     |
 //! | 7  | FOV             | fx, fy, cx, cy, omega              |
+//! | 8  | SIMPLE_RADIAL_FISHEYE | f, cx, cy, k                 |
+//! | 9  | RADIAL_FISHEYE  | f, cx, cy, k1, k2                  |
 //!
 //! FOV is the field-of-view model of Devernay & Faugeras, "Straight lines have
 //! to be straight" (MVA 2001); OPENCV_FISHEYE is the equidistant model with a
-//! polynomial in the angle (Kannala & Brandt 2006).
+//! polynomial in the angle (Kannala & Brandt 2006), and SIMPLE_RADIAL_FISHEYE and
+//! RADIAL_FISHEYE are the same with one focal length and the polynomial's first one
+//! or two terms (`theta_d = theta (1 + k1 theta^2 + k2 theta^4)`), as in COLMAP.
 
 use nalgebra::{Matrix2, Matrix2x3, SMatrix, Vector2, Vector3};
 use std::fmt;
@@ -35,10 +39,12 @@ pub enum CameraModel {
     OpenCv,
     OpenCvFisheye,
     Fov,
+    SimpleRadialFisheye,
+    RadialFisheye,
 }
 
 impl CameraModel {
-    pub const ALL: [CameraModel; 7] = [
+    pub const ALL: [CameraModel; 9] = [
         CameraModel::SimplePinhole,
         CameraModel::Pinhole,
         CameraModel::SimpleRadial,
@@ -46,6 +52,8 @@ impl CameraModel {
         CameraModel::OpenCv,
         CameraModel::OpenCvFisheye,
         CameraModel::Fov,
+        CameraModel::SimpleRadialFisheye,
+        CameraModel::RadialFisheye,
     ];
 
     /// COLMAP's model id.
@@ -58,6 +66,8 @@ impl CameraModel {
             CameraModel::OpenCv => 4,
             CameraModel::OpenCvFisheye => 5,
             CameraModel::Fov => 7,
+            CameraModel::SimpleRadialFisheye => 8,
+            CameraModel::RadialFisheye => 9,
         }
     }
 
@@ -75,6 +85,8 @@ impl CameraModel {
             CameraModel::OpenCv => "OPENCV",
             CameraModel::OpenCvFisheye => "OPENCV_FISHEYE",
             CameraModel::Fov => "FOV",
+            CameraModel::SimpleRadialFisheye => "SIMPLE_RADIAL_FISHEYE",
+            CameraModel::RadialFisheye => "RADIAL_FISHEYE",
         }
     }
 
@@ -92,6 +104,8 @@ impl CameraModel {
             CameraModel::OpenCv => &["fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2"],
             CameraModel::OpenCvFisheye => &["fx", "fy", "cx", "cy", "k1", "k2", "k3", "k4"],
             CameraModel::Fov => &["fx", "fy", "cx", "cy", "omega"],
+            CameraModel::SimpleRadialFisheye => &["f", "cx", "cy", "k"],
+            CameraModel::RadialFisheye => &["f", "cx", "cy", "k1", "k2"],
         }
     }
 
@@ -99,7 +113,23 @@ impl CameraModel {
     pub fn single_focal(self) -> bool {
         matches!(
             self,
-            CameraModel::SimplePinhole | CameraModel::SimpleRadial | CameraModel::Radial
+            CameraModel::SimplePinhole
+                | CameraModel::SimpleRadial
+                | CameraModel::Radial
+                | CameraModel::SimpleRadialFisheye
+                | CameraModel::RadialFisheye
+        )
+    }
+
+    /// True for the equidistant fisheye models (OPENCV_FISHEYE,
+    /// SIMPLE_RADIAL_FISHEYE, RADIAL_FISHEYE): their distortion is a polynomial in
+    /// the angle from the optical axis, not in the perspective radius.
+    pub fn is_fisheye(self) -> bool {
+        matches!(
+            self,
+            CameraModel::OpenCvFisheye
+                | CameraModel::SimpleRadialFisheye
+                | CameraModel::RadialFisheye
         )
     }
 
@@ -132,7 +162,7 @@ impl FromStr for CameraModel {
 
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum CameraError {
-    #[error("unknown camera model '{0}' (expected one of SIMPLE_PINHOLE, PINHOLE, SIMPLE_RADIAL, RADIAL, OPENCV, OPENCV_FISHEYE, FOV)")]
+    #[error("unknown camera model '{0}' (expected one of SIMPLE_PINHOLE, PINHOLE, SIMPLE_RADIAL, RADIAL, OPENCV, OPENCV_FISHEYE, FOV, SIMPLE_RADIAL_FISHEYE, RADIAL_FISHEYE)")]
     UnknownModel(String),
     #[error("camera model {model} takes {expected} parameters ({names}), got {got}")]
     WrongParamCount {
@@ -357,17 +387,16 @@ impl Camera {
                 d_extra.set_column(3, &Vector2::new(r2 + 2.0 * u * u, 2.0 * u * v));
                 Distorted { p, d_uv, d_extra }
             }
-            CameraModel::OpenCvFisheye => {
+            CameraModel::OpenCvFisheye
+            | CameraModel::SimpleRadialFisheye
+            | CameraModel::RadialFisheye => {
+                let k = fisheye_coefficients(e);
                 let r = r2.sqrt();
                 let (s, h, theta_over_r, theta) = if r < 1e-8 {
-                    (1.0, 2.0 * (e[0] - 1.0 / 3.0), 1.0, r)
+                    (1.0, 2.0 * (k[0] - 1.0 / 3.0), 1.0, r)
                 } else {
                     let theta = r.atan();
-                    let t2 = theta * theta;
-                    let poly = 1.0 + t2 * (e[0] + t2 * (e[1] + t2 * (e[2] + t2 * e[3])));
-                    let dpoly = 1.0
-                        + t2 * (3.0 * e[0]
-                            + t2 * (5.0 * e[1] + t2 * (7.0 * e[2] + t2 * 9.0 * e[3])));
+                    let (poly, dpoly) = fisheye_polynomial(&k, theta * theta);
                     let thetad = theta * poly;
                     let dthetad_dr = dpoly / (1.0 + r2);
                     let s = thetad / r;
@@ -376,7 +405,7 @@ impl Camera {
                 };
                 let t2 = theta * theta;
                 let mut tp = theta_over_r * t2;
-                for i in 0..4 {
+                for i in 0..e.len() {
                     d_extra.set_column(i, &(uv * tp));
                     tp *= t2;
                 }
@@ -507,7 +536,10 @@ impl Camera {
                 };
                 Ok(d * factor)
             }
-            CameraModel::OpenCvFisheye => {
+            CameraModel::OpenCvFisheye
+            | CameraModel::SimpleRadialFisheye
+            | CameraModel::RadialFisheye => {
+                let k = fisheye_coefficients(e);
                 let thetad = d.norm();
                 if thetad < 1e-12 {
                     return Ok(*d);
@@ -516,11 +548,7 @@ impl Camera {
                 let mut theta = thetad;
                 let mut converged = false;
                 for _ in 0..100 {
-                    let t2 = theta * theta;
-                    let poly = 1.0 + t2 * (e[0] + t2 * (e[1] + t2 * (e[2] + t2 * e[3])));
-                    let dpoly = 1.0
-                        + t2 * (3.0 * e[0]
-                            + t2 * (5.0 * e[1] + t2 * (7.0 * e[2] + t2 * 9.0 * e[3])));
+                    let (poly, dpoly) = fisheye_polynomial(&k, theta * theta);
                     if dpoly <= 0.0 {
                         break;
                     }
@@ -582,6 +610,21 @@ impl Camera {
             Err(CameraError::OutOfDomain)
         }
     }
+}
+
+/// The equidistant models' coefficients `k1..k4` (those a model lacks are zero).
+fn fisheye_coefficients(extra: &[f64]) -> [f64; 4] {
+    let mut k = [0.0; 4];
+    k[..extra.len()].copy_from_slice(extra);
+    k
+}
+
+/// `poly(theta) = 1 + k1 t2 + k2 t2^2 + k3 t2^3 + k4 t2^4` at `t2 = theta^2`, and
+/// `d (theta poly) / d theta`.
+fn fisheye_polynomial(k: &[f64; 4], t2: f64) -> (f64, f64) {
+    let poly = 1.0 + t2 * (k[0] + t2 * (k[1] + t2 * (k[2] + t2 * k[3])));
+    let dpoly = 1.0 + t2 * (3.0 * k[0] + t2 * (5.0 * k[1] + t2 * (7.0 * k[2] + t2 * 9.0 * k[3])));
+    (poly, dpoly)
 }
 
 /// FOV distortion factor `atan(2 r tan(w/2)) / (w r)` at `r^2`, with
@@ -649,6 +692,20 @@ mod tests {
             .unwrap(),
             Camera::new(CameraModel::Fov, w, h, &[400.0, 402.0, 320.0, 240.0, 0.9]).unwrap(),
             Camera::new(CameraModel::Fov, w, h, &[400.0, 402.0, 320.0, 240.0, 3e-5]).unwrap(),
+            Camera::new(
+                CameraModel::SimpleRadialFisheye,
+                w,
+                h,
+                &[300.0, 321.0, 239.0, 0.04],
+            )
+            .unwrap(),
+            Camera::new(
+                CameraModel::RadialFisheye,
+                w,
+                h,
+                &[300.0, 320.0, 240.0, 0.06, -0.012],
+            )
+            .unwrap(),
         ]
     }
 
@@ -705,6 +762,54 @@ mod tests {
                     assert!((back - px).norm() < 1e-9, "{}", cam.model);
                 }
             }
+        }
+    }
+
+    /// The one-focal fisheye models are OPENCV_FISHEYE with fx = fy and the
+    /// polynomial's later terms zero (COLMAP's definitions), and with k = 0 the
+    /// equidistant projection `r_d = atan(r)`.
+    #[test]
+    fn one_focal_fisheye_models_are_opencv_fisheye_restricted() {
+        let (w, h) = (640, 480);
+        let simple = Camera::new(
+            CameraModel::SimpleRadialFisheye,
+            w,
+            h,
+            &[310.0, 322.0, 241.0, 0.03],
+        )
+        .unwrap();
+        let radial = Camera::new(
+            CameraModel::RadialFisheye,
+            w,
+            h,
+            &[310.0, 322.0, 241.0, 0.03, -0.004],
+        )
+        .unwrap();
+        let full = |k2| {
+            Camera::new(
+                CameraModel::OpenCvFisheye,
+                w,
+                h,
+                &[310.0, 310.0, 322.0, 241.0, 0.03, k2, 0.0, 0.0],
+            )
+            .unwrap()
+        };
+        let equidistant = Camera::new(
+            CameraModel::SimpleRadialFisheye,
+            w,
+            h,
+            &[310.0, 322.0, 241.0, 0.0],
+        )
+        .unwrap();
+        for (x, y) in [(0.0, 0.0), (0.3, -0.2), (-1.1, 0.7), (2.5, 1.5)] {
+            let p = Vector3::new(x, y, 1.0);
+            let a = simple.project(&p).unwrap();
+            assert!((a - full(0.0).project(&p).unwrap()).norm() < 1e-12);
+            let b = radial.project(&p).unwrap();
+            assert!((b - full(-0.004).project(&p).unwrap()).norm() < 1e-12);
+            let r = (x * x + y * y).sqrt();
+            let e = equidistant.project(&p).unwrap() - Vector2::new(322.0, 241.0);
+            assert!((e.norm() - 310.0 * r.atan()).abs() < 1e-9, "{e:?}");
         }
     }
 

@@ -184,6 +184,10 @@ mod tests {
                 CameraModel::OpenCvFisheye,
                 vec![300.0, 300.0, 320.0, 240.0, 0.05, -0.01, 0.0, 0.0],
             ),
+            (
+                CameraModel::RadialFisheye,
+                vec![300.0, 321.0, 239.0, 0.04, -0.005],
+            ),
         ] {
             let cam = Camera::new(model, 640, 480, &params).unwrap();
             let pin = undistorted_pinhole(&cam).unwrap();

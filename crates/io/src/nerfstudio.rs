@@ -43,6 +43,14 @@ fn intrinsics(c: &Camera) -> Map<String, Value> {
             "OPENCV_FISHEYE",
             [("k1", p[4]), ("k2", p[5]), ("k3", p[6]), ("k4", p[7])],
         ),
+        CameraModel::SimpleRadialFisheye => (
+            "OPENCV_FISHEYE",
+            [("k1", p[3]), ("k2", 0.0), ("k3", 0.0), ("k4", 0.0)],
+        ),
+        CameraModel::RadialFisheye => (
+            "OPENCV_FISHEYE",
+            [("k1", p[3]), ("k2", p[4]), ("k3", 0.0), ("k4", 0.0)],
+        ),
         // No nerfstudio equivalent: the pinhole part only (run `parallax undistort` first).
         CameraModel::Fov => (
             "OPENCV",

@@ -68,9 +68,11 @@ pub struct ReconstructArgs {
     #[arg(long, value_enum, default_value_t = PrincipalPoint::Refined)]
     pub principal_point: PrincipalPoint,
     /// Without --camera: the camera model to estimate, or `auto` to fit SIMPLE_PINHOLE,
-    /// PINHOLE, SIMPLE_RADIAL, RADIAL and OPENCV and keep the simplest that explains the
-    /// data (Bayesian information criterion). PINHOLE and OPENCV are grown with one
-    /// focal (as SIMPLE_PINHOLE and RADIAL) and fitted once the model is finished.
+    /// PINHOLE, SIMPLE_RADIAL, RADIAL, OPENCV, SIMPLE_RADIAL_FISHEYE and RADIAL_FISHEYE
+    /// and keep the simplest that explains the data (Bayesian information criterion).
+    /// PINHOLE, OPENCV, OPENCV_FISHEYE and FOV are grown with one focal (as
+    /// SIMPLE_PINHOLE, RADIAL, RADIAL_FISHEYE and RADIAL_FISHEYE) and fitted once the
+    /// model is finished.
     #[arg(long, default_value = "auto", value_parser = parse_camera_model)]
     pub camera_model: CameraModelChoice,
     /// Without --camera: reconstruct projectively first (canonical cameras from F,
@@ -561,7 +563,7 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
         for model in mapped.models.iter_mut() {
             let mut converted = model.clone();
             converted.cameras = (converted.cameras.iter())
-                .map(|c| parallax_sfm::convert_camera(c, m))
+                .map(|c| parallax_sfm::refit_camera(c, m))
                 .collect();
             *model = parallax_sfm::readjust(&images, &tracks, &mopt, converted);
         }

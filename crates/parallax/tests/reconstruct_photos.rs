@@ -604,18 +604,13 @@ fn cropped_photos_without_intrinsics_find_the_principal_point() {
     assert!(mean < 0.007, "mean centre error {mean} m");
 }
 
-/// Herz-Jesus-P8 at quarter resolution seen through a barrel-distorting lens: each
-/// photo resampled (bilinear) so that a point at normalised radius r moves to
-/// r (1 + k r^2), k = -0.12 (8 % at the corners, 20 px). Without intrinsics a
-/// radial model is chosen, its coefficient found, and the cameras come out as
-/// accurate as from the undistorted photos (3.6 mm; measured here 4.3 mm).
-#[test]
-fn distorted_photos_without_intrinsics_find_the_distortion() {
-    let set = shared().join("strecha-quarter/Herz-Jesus-P8");
-    let k = common::strecha_k(&set);
-    let (fx, fy, cx, cy, k1) = (k[0], k[4], k[2], k[5], -0.12);
-    let tmp = tempfile::tempdir().unwrap();
-    let images = altered_photos(&set, tmp.path(), |im| {
+/// Writes every photo of `set` as seen through a lens that puts the point at
+/// normalised image position `(xu, yu)` (through the set's K) at `(xd, yd)`:
+/// each output pixel samples the photo (bilinear) at `undistort(xd, yd)`.
+fn warped_photos(set: &Path, dir: &Path, undistort: impl Fn(f64, f64) -> (f64, f64)) -> PathBuf {
+    let k = common::strecha_k(set);
+    let (fx, fy, cx, cy) = (k[0], k[4], k[2], k[5]);
+    altered_photos(set, dir, |im| {
         let src = im.to_rgb8();
         let (w, h) = src.dimensions();
         let sample = |x: f64, y: f64, c: usize| -> u8 {
@@ -632,15 +627,31 @@ fn distorted_photos_without_intrinsics_find_the_distortion() {
         };
         // K as given puts pixel centres at integers.
         image::DynamicImage::ImageRgb8(image::RgbImage::from_fn(w, h, |u, v| {
-            let (xd, yd) = ((u as f64 - cx) / fx, (v as f64 - cy) / fy);
-            let (mut xu, mut yu) = (xd, yd);
-            for _ in 0..20 {
-                let s = 1.0 + k1 * (xu * xu + yu * yu);
-                (xu, yu) = (xd / s, yd / s);
-            }
+            let (xu, yu) = undistort((u as f64 - cx) / fx, (v as f64 - cy) / fy);
             let (x, y) = (xu * fx + cx, yu * fy + cy);
             image::Rgb([sample(x, y, 0), sample(x, y, 1), sample(x, y, 2)])
         }))
+    })
+}
+
+/// Herz-Jesus-P8 at quarter resolution seen through a barrel-distorting lens: each
+/// photo resampled (bilinear) so that a point at normalised radius r moves to
+/// r (1 + k r^2), k = -0.12 (8 % at the corners, 20 px). Without intrinsics a
+/// radial model is chosen, its coefficient found, and the cameras come out as
+/// accurate as from the undistorted photos (3.6 mm; measured here 4.3 mm).
+#[test]
+fn distorted_photos_without_intrinsics_find_the_distortion() {
+    let set = shared().join("strecha-quarter/Herz-Jesus-P8");
+    let k = common::strecha_k(&set);
+    let (fx, fy, k1) = (k[0], k[4], -0.12);
+    let tmp = tempfile::tempdir().unwrap();
+    let images = warped_photos(&set, tmp.path(), |xd, yd| {
+        let (mut xu, mut yu) = (xd, yd);
+        for _ in 0..20 {
+            let s = 1.0 + k1 * (xu * xu + yu * yu);
+            (xu, yu) = (xd / s, yd / s);
+        }
+        (xu, yu)
     });
     let out = tmp.path().join("out");
     let (ok, stdout, err) = reconstruct(&images, &out, &[]);
@@ -665,7 +676,7 @@ fn distorted_photos_without_intrinsics_find_the_distortion() {
     // The report says which model was chosen, with its coefficient.
     let report = std::fs::read_to_string(out.join("report.html")).unwrap();
     let line = format!(
-        "{model} chosen among 5 fitted, {} = {:.4}",
+        "{model} chosen among 7 fitted, {} = {:.4}",
         if model == "RADIAL" { "k1" } else { "k" },
         p[3]
     );
@@ -676,6 +687,47 @@ fn distorted_photos_without_intrinsics_find_the_distortion() {
         p[0]
     );
     assert!(mean < 0.0065, "mean centre error {mean} m");
+}
+
+/// fountain-P11 at quarter resolution seen through an equidistant fisheye lens
+/// (`r_d = atan r`, 12 % at the corners): without intrinsics `auto` gives it a
+/// fisheye model with its focal and no further terms, and the cameras come out as
+/// accurate as from the undistorted photos (1.86 mm). Measured: SIMPLE_RADIAL_FISHEYE,
+/// focal 0.04 % off, k = 0.0002, 1.75 mm. Before the fisheye models were candidates
+/// RADIAL was chosen (k1 = -0.33, k2 = 0.14: a perspective polynomial bent to an
+/// angle's), at 1.90 mm from bicubic-resampled copies.
+#[test]
+fn fisheye_photos_without_intrinsics_get_a_fisheye_model() {
+    let set = shared().join("strecha-quarter/fountain-P11");
+    let k = common::strecha_k(&set);
+    let f_true = 0.5 * (k[0] + k[4]);
+    let tmp = tempfile::tempdir().unwrap();
+    let images = warped_photos(&set, tmp.path(), |xd, yd| {
+        let rd = (xd * xd + yd * yd).sqrt().max(1e-12);
+        let s = rd.tan() / rd;
+        (xd * s, yd * s)
+    });
+    let out = tmp.path().join("out");
+    let (ok, stdout, err) = reconstruct(&images, &out, &[]);
+    assert!(ok, "{err}");
+    assert!(stdout.contains("11 of 11 images registered"), "{stdout}");
+    let (model, p) = first_camera(&out);
+    let mean = mean_centre_error_of_copies(&out.join("sparse/0"), &set);
+    eprintln!(
+        "fisheye fountain without K: {model} {p:?} (truth focal {f_true:.1}, equidistant); mean centre error {:.2} mm",
+        mean * 1e3
+    );
+    assert!(
+        model == "SIMPLE_RADIAL_FISHEYE" || model == "RADIAL_FISHEYE",
+        "{model} {p:?}"
+    );
+    assert!(p[3].abs() < 0.01, "k1 = {} (truth 0)", p[3]);
+    assert!(
+        (p[0] / f_true - 1.0).abs() < 0.003,
+        "focal {} vs {f_true}",
+        p[0]
+    );
+    assert!(mean < 0.003, "mean centre error {mean} m");
 }
 
 /// Photos in subfolders are found and named by their relative paths (COLMAP's

@@ -1,5 +1,5 @@
 //! Choosing the camera model: the simplest model that explains the data. Each
-//! candidate (SIMPLE_PINHOLE … OPENCV) is fitted by a full bundle adjustment of the
+//! candidate ([`AUTO_CANDIDATES`]) is fitted by a full bundle adjustment of the
 //! finished model, all under one noise model, and the Bayesian information
 //! criterion `N ln(SSE / N) + k ln N` (N residuals, k intrinsic parameters;
 //! Schwarz 1978) weighs the fit against the number of parameters; a model must also
@@ -14,14 +14,20 @@ use parallax_bundle::{solve, BundleOptions, Loss, ParameterPrior};
 use parallax_geometry::{Camera, CameraModel};
 use rayon::prelude::*;
 
-/// The models `auto` chooses among, simplest first. (OPENCV_FISHEYE and FOV are
-/// for lenses a perspective start cannot reach; ask for them by name.)
-pub const AUTO_CANDIDATES: [CameraModel; 5] = [
+/// The models `auto` chooses among, simplest first: the perspective models and the
+/// equidistant fisheye models with one focal, which a lens whose distortion is a
+/// polynomial in the angle (a fisheye or wide-angle lens) fits with fewer terms. A
+/// fisheye model must gain [`MIN_RMSE_GAIN`] over every perspective model with as
+/// many parameters, too: on a narrow field the two families agree to the noise.
+/// (OPENCV_FISHEYE's four terms and FOV: ask for them by name.)
+pub const AUTO_CANDIDATES: [CameraModel; 7] = [
     CameraModel::SimplePinhole,
     CameraModel::Pinhole,
     CameraModel::SimpleRadial,
     CameraModel::Radial,
     CameraModel::OpenCv,
+    CameraModel::SimpleRadialFisheye,
+    CameraModel::RadialFisheye,
 ];
 
 /// One candidate's fit.
@@ -64,46 +70,62 @@ pub const MAX_ASPECT_SIGMA: f64 = 0.01;
 pub const MIN_RMSE_GAIN: f64 = 0.01;
 
 /// The model a reconstruction is grown with when `model` is asked for: one focal
-/// length for the models with two (PINHOLE → SIMPLE_PINHOLE, OPENCV → RADIAL),
-/// which are fitted once the model is finished. Freed from the first pair on, a
-/// second focal trades against the poses while few images fix it: two cameras
-/// whose first pair starts one focal 33 % off ended mirrored (rotations 178°
-/// off) with PINHOLE, and with OPENCV, in two of three such sets. The fisheye and
-/// FOV models have no one-focal counterpart here and are grown as they are.
+/// length for the models with two (PINHOLE → SIMPLE_PINHOLE, OPENCV → RADIAL,
+/// OPENCV_FISHEYE and FOV → RADIAL_FISHEYE), which are fitted once the model is
+/// finished ([`refit_camera`]). Freed from the first pair on, a second focal trades
+/// against the poses while few images fix it: two cameras whose first pair starts
+/// one focal 33 % off ended mirrored (rotations 178° off) with PINHOLE, and with
+/// OPENCV, in two of three such sets. FOV, a model for wide-angle lenses, is grown
+/// as the equidistant fisheye, which reaches beyond 90° where a perspective model
+/// cannot.
 pub fn growth_model(model: CameraModel) -> CameraModel {
     match model {
         CameraModel::Pinhole => CameraModel::SimplePinhole,
         CameraModel::OpenCv => CameraModel::Radial,
+        CameraModel::OpenCvFisheye | CameraModel::Fov => CameraModel::RadialFisheye,
         other => other,
     }
 }
 
-/// `cam` converted to `model`: focal(s), principal point and the radial and
-/// tangential terms the target has (missing ones start at zero).
+/// The family a model's distortion belongs to: terms carry over between models of
+/// one family, not between families.
+#[derive(Clone, Copy, PartialEq, Eq)]
+enum DistortionFamily {
+    /// Polynomial in the perspective radius (SIMPLE_PINHOLE … OPENCV).
+    Perspective,
+    /// Polynomial in the angle from the axis (the fisheye models).
+    Equidistant,
+    Fov,
+}
+
+fn family(model: CameraModel) -> DistortionFamily {
+    if model.is_fisheye() {
+        DistortionFamily::Equidistant
+    } else if model == CameraModel::Fov {
+        DistortionFamily::Fov
+    } else {
+        DistortionFamily::Perspective
+    }
+}
+
+/// `cam` converted to `model`: focal(s), principal point and the distortion terms
+/// the target shares with it (same family, see [`refit_camera`]); the others start
+/// at zero (FOV's omega at 1e-3). Across families the distortion is dropped: for a
+/// camera whose distortion is not yet known (a start).
 pub fn convert_camera(cam: &Camera, model: CameraModel) -> Camera {
     let (fx, fy) = (cam.fx(), cam.fy());
     let pp = cam.principal_point();
-    let names = cam.model.param_names();
-    let get = |n: &str| {
-        names
-            .iter()
-            .position(|m| *m == n)
-            .map_or(0.0, |k| cam.params()[k])
-    };
-    let k1 = if cam.model == CameraModel::SimpleRadial {
-        get("k")
-    } else if matches!(cam.model, CameraModel::OpenCvFisheye | CameraModel::Fov) {
-        0.0
-    } else {
-        get("k1")
-    };
-    let k2 = if matches!(cam.model, CameraModel::Radial | CameraModel::OpenCv) {
-        get("k2")
-    } else {
-        0.0
-    };
+    let mut k = [0.0; 4];
+    if family(cam.model) == family(model) {
+        let e = cam.extra_params();
+        match cam.model {
+            // OPENCV's tangential terms follow its radial ones.
+            CameraModel::OpenCv => k[..2].copy_from_slice(&e[..2]),
+            _ => k[..e.len()].copy_from_slice(e),
+        }
+    }
     let (p1, p2) = if cam.model == CameraModel::OpenCv {
-        (get("p1"), get("p2"))
+        (cam.extra_params()[2], cam.extra_params()[3])
     } else {
         (0.0, 0.0)
     };
@@ -111,13 +133,115 @@ pub fn convert_camera(cam: &Camera, model: CameraModel) -> Camera {
     let params: Vec<f64> = match model {
         CameraModel::SimplePinhole => vec![f, pp.x, pp.y],
         CameraModel::Pinhole => vec![fx, fy, pp.x, pp.y],
-        CameraModel::SimpleRadial => vec![f, pp.x, pp.y, k1],
-        CameraModel::Radial => vec![f, pp.x, pp.y, k1, k2],
-        CameraModel::OpenCv => vec![fx, fy, pp.x, pp.y, k1, k2, p1, p2],
-        CameraModel::OpenCvFisheye => vec![fx, fy, pp.x, pp.y, 0.0, 0.0, 0.0, 0.0],
-        CameraModel::Fov => vec![fx, fy, pp.x, pp.y, 1e-3],
+        CameraModel::SimpleRadial | CameraModel::SimpleRadialFisheye => {
+            vec![f, pp.x, pp.y, k[0]]
+        }
+        CameraModel::Radial | CameraModel::RadialFisheye => vec![f, pp.x, pp.y, k[0], k[1]],
+        CameraModel::OpenCv => vec![fx, fy, pp.x, pp.y, k[0], k[1], p1, p2],
+        CameraModel::OpenCvFisheye => vec![fx, fy, pp.x, pp.y, k[0], k[1], k[2], k[3]],
+        CameraModel::Fov => {
+            let w = if cam.model == CameraModel::Fov {
+                k[0]
+            } else {
+                1e-3
+            };
+            vec![fx, fy, pp.x, pp.y, w]
+        }
     };
     Camera::new(model, cam.width, cam.height, &params).expect("parameter count matches the model")
+}
+
+/// `cam` as `model`, mapping rays to the same pixels as closely as the model can:
+/// [`convert_camera`] within a family (exact where the target has every term of
+/// `cam`), and across families (a perspective fit to a fisheye, say) the target's
+/// focal(s) and distortion fitted by Gauss–Newton to where `cam` puts a grid of
+/// rays over its image, the principal point kept.
+pub fn refit_camera(cam: &Camera, model: CameraModel) -> Camera {
+    let start = convert_camera(cam, model);
+    if family(cam.model) == family(model) {
+        return start;
+    }
+    let pp = cam.principal_point();
+    let (w, h) = if cam.width > 0 && cam.height > 0 {
+        (cam.width as f64, cam.height as f64)
+    } else {
+        (2.0 * pp.x.abs().max(1.0), 2.0 * pp.y.abs().max(1.0))
+    };
+    const GRID: usize = 16;
+    let samples: Vec<(nalgebra::Vector3<f64>, nalgebra::Vector2<f64>)> = (0..=GRID)
+        .flat_map(|i| (0..=GRID).map(move |j| (i, j)))
+        .filter_map(|(i, j)| {
+            let px = nalgebra::Vector2::new(
+                w * i as f64 / GRID as f64 - 0.5,
+                h * j as f64 / GRID as f64 - 0.5,
+            );
+            let ray = cam.unproject(&px).ok()?;
+            Some((nalgebra::Vector3::new(ray.x, ray.y, 1.0), px))
+        })
+        .collect();
+    // Focal(s) and distortion are fitted; the principal point is where both models
+    // put the axis.
+    let free: Vec<usize> = (0..model.num_params())
+        .filter(|&i| !matches!(model.param_names()[i], "cx" | "cy"))
+        .collect();
+    let cost = |c: &Camera| -> f64 {
+        samples
+            .iter()
+            .map(|(x, px)| c.project(x).map_or(1e12, |p| (p - px).norm_squared()))
+            .sum()
+    };
+    let mut best = start;
+    let mut best_cost = cost(&best);
+    let mut lambda = 1e-6;
+    for _ in 0..50 {
+        let n = free.len();
+        let mut jtj = nalgebra::DMatrix::<f64>::zeros(n, n);
+        let mut jtr = nalgebra::DVector::<f64>::zeros(n);
+        for (x, px) in &samples {
+            let Some(pr) = best.project_with_jacobians(x) else {
+                continue;
+            };
+            let r = pr.pixel - px;
+            for (a, &ia) in free.iter().enumerate() {
+                let ja = pr.d_params.column(ia);
+                jtr[a] += ja.dot(&r);
+                for (b, &ib) in free.iter().enumerate() {
+                    jtj[(a, b)] += ja.dot(&pr.d_params.column(ib));
+                }
+            }
+        }
+        let mut improved = false;
+        while lambda < 1e6 {
+            let mut damped = jtj.clone();
+            for a in 0..n {
+                damped[(a, a)] += lambda * jtj[(a, a)].max(1e-12);
+            }
+            let Some(step) = damped.lu().solve(&(-&jtr)) else {
+                lambda *= 10.0;
+                continue;
+            };
+            let mut params = best.params().to_vec();
+            for (a, &i) in free.iter().enumerate() {
+                params[i] += step[a];
+            }
+            if let Ok(c) = Camera::new(model, cam.width, cam.height, &params) {
+                let c_cost = cost(&c);
+                if c_cost < best_cost {
+                    let small = best_cost - c_cost < 1e-12 * (1.0 + best_cost);
+                    best = c;
+                    best_cost = c_cost;
+                    lambda = (lambda * 0.1).max(1e-9);
+                    improved = !small;
+                    break;
+                }
+            }
+            lambda *= 10.0;
+        }
+        if !improved {
+            break;
+        }
+    }
+    best
 }
 
 /// Which parameters of `cam` bundle adjustment refines: all but the principal
@@ -284,7 +408,7 @@ pub fn select_camera_model(
     // adjustment alone does not keep every core busy).
     let fit = |&model: &CameraModel| {
         let mut r = rec.clone();
-        r.cameras = r.cameras.iter().map(|c| convert_camera(c, model)).collect();
+        r.cameras = r.cameras.iter().map(|c| refit_camera(c, model)).collect();
         let res = adjust(&mut r, images, opt, Some(&noise));
         (r, res)
     };
@@ -473,15 +597,22 @@ fn choose(evidence: &[Evidence]) -> (Vec<CameraModelFit>, usize) {
             }
         }
     }
-    // Every parameter beyond the simplest model must earn its place.
+    // Every parameter beyond the simplest model must earn its place, and a fisheye
+    // model its family over the perspective models with as many parameters.
     let mut by_size: Vec<usize> = (0..fits.len()).collect();
-    by_size.sort_by_key(|&k| fits[k].parameters);
+    by_size.sort_by_key(|&k| (fits[k].parameters, fits[k].model.is_fisheye()));
     for &k in &by_size {
         if fits[k].excluded.is_some() {
             continue;
         }
+        let simpler_than_k = |j: usize| {
+            fits[j].parameters < fits[k].parameters
+                || (fits[k].model.is_fisheye()
+                    && !fits[j].model.is_fisheye()
+                    && fits[j].parameters == fits[k].parameters)
+        };
         let Some(simpler) = (0..fits.len())
-            .filter(|&j| fits[j].excluded.is_none() && fits[j].parameters < fits[k].parameters)
+            .filter(|&j| fits[j].excluded.is_none() && simpler_than_k(j))
             .min_by(|&a, &b| fits[a].inlier_rmse_px.total_cmp(&fits[b].inlier_rmse_px))
         else {
             continue;
@@ -634,7 +765,7 @@ pub fn focal_jackknife(
 mod tests {
     use super::*;
     use crate::mapper::Point3D;
-    use nalgebra::Vector3;
+    use nalgebra::{Vector2, Vector3};
     use parallax_synthetic as synth;
 
     /// A finished model of a synthetic scene seen through `truth` with 0.3 px noise,
@@ -880,6 +1011,188 @@ mod tests {
             heavy0 < 3.0 && (heavy0 - gaussian0).abs() < 1.0,
             "{heavy0} vs {gaussian0}"
         );
+    }
+
+    /// Worst distance, over a grid of pixels of `a`'s image, between where `a`
+    /// and `b` put the same rays.
+    fn worst_mapping_gap(a: &Camera, b: &Camera) -> f64 {
+        let mut worst = 0f64;
+        for i in 0..=20 {
+            for j in 0..=20 {
+                let px = Vector2::new(
+                    a.width as f64 * i as f64 / 20.0,
+                    a.height as f64 * j as f64 / 20.0,
+                );
+                let ray = a.unproject(&px).unwrap();
+                worst = worst.max((b.image_from_normalized(&ray) - px).norm());
+            }
+        }
+        worst
+    }
+
+    /// A camera refitted to a model of another distortion family maps the rays of
+    /// its image to nearly the same pixels (where dropping the distortion is off
+    /// by tens of pixels), and within a family the terms carry over exactly.
+    #[test]
+    fn refit_camera_reproduces_the_mapping_across_families() {
+        let barrel = Camera::new(
+            CameraModel::Radial,
+            640,
+            480,
+            &[400.0, 322.0, 238.0, -0.2, 0.03],
+        )
+        .unwrap();
+        let equidistant = Camera::new(
+            CameraModel::SimpleRadialFisheye,
+            640,
+            480,
+            &[350.0, 320.0, 240.0, 0.02],
+        )
+        .unwrap();
+        let fov = Camera::new(
+            CameraModel::Fov,
+            640,
+            480,
+            &[380.0, 380.0, 320.0, 240.0, 0.8],
+        )
+        .unwrap();
+        for (cam, target, within) in [
+            (&barrel, CameraModel::RadialFisheye, 1.5),
+            (&barrel, CameraModel::Fov, 4.0),
+            (&equidistant, CameraModel::Radial, 10.0),
+            (&equidistant, CameraModel::OpenCv, 10.0),
+            (&equidistant, CameraModel::Fov, 0.6),
+            (&fov, CameraModel::RadialFisheye, 0.1),
+        ] {
+            let refit = refit_camera(cam, target);
+            let dropped = convert_camera(cam, target);
+            let (gap, dropped_gap) = (
+                worst_mapping_gap(cam, &refit),
+                worst_mapping_gap(cam, &dropped),
+            );
+            eprintln!(
+                "{} -> {}: {gap:.3} px (distortion dropped: {dropped_gap:.1} px) {refit:?}",
+                cam.model, target
+            );
+            assert!(gap < within, "{} -> {target}: {gap} px", cam.model);
+            assert!(dropped_gap > 10.0 * gap, "{dropped_gap} vs {gap}");
+            assert_eq!(refit.principal_point(), cam.principal_point());
+        }
+        let four = Camera::new(
+            CameraModel::OpenCvFisheye,
+            640,
+            480,
+            &[350.0, 350.0, 320.0, 240.0, 0.02, -0.01, 0.0, 0.0],
+        )
+        .unwrap();
+        let two = refit_camera(&four, CameraModel::RadialFisheye);
+        assert_eq!(two.params(), &[350.0, 320.0, 240.0, 0.02, -0.01]);
+        assert!(worst_mapping_gap(&four, &two) < 1e-9);
+        assert_eq!(refit_camera(&two, CameraModel::OpenCvFisheye), four);
+    }
+
+    /// A scene that fills a wide field: 6 views a metre apart, turned by up to 10°,
+    /// among 600 points up to 70° off their axis, seen through `truth` with 0.3 px
+    /// noise; the cameras start as in [`model`].
+    fn wide_model(truth: &Camera, seed: u64) -> (Reconstruction, Vec<MapperImage>) {
+        use rand::Rng;
+        let mut rng = synth::rng(seed);
+        let views = 6;
+        let poses: Vec<parallax_geometry::Rigid3> = (0..views)
+            .map(|i| {
+                let axis = Vector3::new(
+                    rng.random_range(-0.17..0.17),
+                    rng.random_range(-0.17..0.17),
+                    rng.random_range(-0.05..0.05),
+                );
+                let r = *nalgebra::Rotation3::from_scaled_axis(axis).matrix();
+                let c = Vector3::new(i as f64 - 2.5, rng.random_range(-0.3..0.3), 0.0);
+                parallax_geometry::Rigid3::from_rt(&r, &(-(r * c)))
+            })
+            .collect();
+        let mut images: Vec<MapperImage> = (0..views)
+            .map(|i| MapperImage::new(format!("{i}"), 0))
+            .collect();
+        let mut points = Vec::new();
+        while points.len() < 600 {
+            let (theta, phi) = (
+                rng.random_range(0.0f64..70f64.to_radians()),
+                rng.random_range(0.0..std::f64::consts::TAU),
+            );
+            let depth = rng.random_range(4.0..12.0);
+            let x = Vector3::new(
+                theta.sin() * phi.cos(),
+                theta.sin() * phi.sin(),
+                theta.cos(),
+            ) * depth;
+            let seen: Vec<(usize, Vector2<f64>)> = (poses.iter().enumerate())
+                .filter_map(|(i, p)| {
+                    let px = truth.project(&p.transform_point(&x))?;
+                    let inside = (0.0..truth.width as f64).contains(&px.x)
+                        && (0.0..truth.height as f64).contains(&px.y);
+                    inside.then_some((i, px))
+                })
+                .collect();
+            if seen.len() < 3 {
+                continue;
+            }
+            let mut obs = Vec::new();
+            for (i, px) in seen {
+                let n = Vector2::new(synth::gaussian(&mut rng), synth::gaussian(&mut rng)) * 0.3;
+                obs.push((i as u32, images[i].keypoints.len() as u32));
+                images[i].keypoints.push(px + n);
+            }
+            points.push(Point3D {
+                xyz: x,
+                observations: obs,
+                error: 0.0,
+            });
+        }
+        let mut start = convert_camera(truth, CameraModel::SimpleRadial);
+        start.params_mut()[0] *= 1.02;
+        let rec = Reconstruction {
+            cameras: vec![start],
+            poses: poses.into_iter().map(Some).collect(),
+            points,
+            order: (0..views).collect(),
+        };
+        (rec, images)
+    }
+
+    /// An equidistant lens with a wide field is given a fisheye model by `auto`,
+    /// with its focal; photos through a perspective lens keep a perspective model
+    /// (`picks_the_simplest_model_that_explains_the_data`).
+    #[test]
+    fn auto_gives_a_fisheye_lens_a_fisheye_model() {
+        let opt = refining();
+        let fisheye = Camera::new(
+            CameraModel::SimpleRadialFisheye,
+            640,
+            480,
+            &[330.0, 320.0, 240.0, 0.03],
+        )
+        .unwrap();
+        let (mut rec, images) = wide_model(&fisheye, 2);
+        let sel = select_camera_model(&mut rec, &images, &AUTO_CANDIDATES, &opt);
+        let (fits, k) = (&sel.cameras[0].fits, sel.cameras[0].chosen);
+        assert_eq!(fits[k].model, CameraModel::SimpleRadialFisheye, "{fits:?}");
+        let c = &rec.cameras[0];
+        assert!((c.fx() / 330.0 - 1.0).abs() < 0.005, "{c:?}");
+        assert!((c.extra_params()[0] - 0.03).abs() < 0.01, "{c:?}");
+        assert!(worst_mapping_gap(&fisheye, c) < 1.0, "{c:?}");
+        // A wide perspective lens on the same scene keeps a perspective model.
+        let wide = Camera::new(
+            CameraModel::SimpleRadial,
+            640,
+            480,
+            &[330.0, 320.0, 240.0, -0.04],
+        )
+        .unwrap();
+        let (mut rec, images) = wide_model(&wide, 2);
+        let sel = select_camera_model(&mut rec, &images, &AUTO_CANDIDATES, &opt);
+        let (fits, k) = (&sel.cameras[0].fits, sel.cameras[0].chosen);
+        assert_eq!(fits[k].model, CameraModel::SimpleRadial, "{fits:?}");
+        assert!(worst_mapping_gap(&wide, &rec.cameras[0]) < 1.0);
     }
 
     /// Real decentering distortion (several pixels at the corners) is kept.
