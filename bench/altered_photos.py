@@ -25,7 +25,9 @@ set's K with the distortion below:
 
 Prints per variant: principal-point offset from the image centre, registered
 images, the camera model chosen and its distortion, mean centre error (mm),
-rotation error (deg), focal error (%), principal point error (px).
+rotation error (deg), focal error (%), principal point error (px). For the models
+eval_sfm.py does not read (the fisheye ones) the focal and principal point are
+compared with K.txt here.
 
 Usage: bench/.venv/bin/python bench/altered_photos.py [--threads 2] [--colmap]
        [--before PATH/TO/parallax] [--full] [--only NAME,NAME]
@@ -55,6 +57,7 @@ VARIANTS = [
     ("qh-radial-0.12", QH, ("radial", -0.12, 0.0)),
     ("qf-radial-0.25", QF, ("radial", -0.25, 0.05)),
     ("qf-fisheye", QF, ("fisheye",)),
+    ("qh-fisheye", QH, ("fisheye",)),
     ("qf-resize-0.8", QF, ("resize", 0.8)),
     ("qh-resize-0.8", QH, ("resize", 0.8)),
     ("qh-resize-0.75", QH, ("resize", 0.75)),
@@ -142,11 +145,20 @@ def parallax(binary, d, out, threads):
     j = json.loads(subprocess.run([sys.executable, EVAL, os.path.join(out, "sparse", "0"), os.path.join(d, "gt")],
                                   check=True, capture_output=True, text=True).stdout)
     cam = s["models"][0]["cameras"][0]
-    extra = cam["params"][3:] if cam["model"] not in ("PINHOLE", "OPENCV") else cam["params"][4:]
+    extra = cam["params"][4:] if cam["model"] in ("PINHOLE", "OPENCV", "OPENCV_FISHEYE", "FOV") else cam["params"][3:]
     model = cam["model"] + ("" if not extra else " " + ", ".join(f"{k:.3f}" for k in extra))
     mean = lambda key: (j.get(key) or {}).get("mean", float("nan"))
+    focal, pp = 100 * mean("focal_rel_error"), mean("principal_point_error_px")
+    if np.isnan(focal):  # a model eval_sfm.py does not read (the fisheye ones): as it would
+        K = np.loadtxt(os.path.join(d, "K.txt"))
+        p = cam["params"]
+        two = cam["model"] in ("PINHOLE", "OPENCV", "OPENCV_FISHEYE", "FOV")
+        f, c = (p[:2], p[2:4]) if two else ([p[0], p[0]], p[1:3])
+        focal = 100 * float(np.mean([abs(f[0] / K[0, 0] - 1), abs(f[1] / K[1, 1] - 1)])) if two \
+            else 100 * abs(f[0] / (0.5 * (K[0, 0] + K[1, 1])) - 1)
+        pp = float(np.hypot(c[0] - K[0, 2], c[1] - K[1, 2]))  # as eval_sfm.py compares
     return (f"{j['num_registered']}/{j['num_gt_images']}", model, 1e3 * mean("center_error_m"),
-            mean("rotation_error_deg"), 100 * mean("focal_rel_error"), mean("principal_point_error_px"))
+            mean("rotation_error_deg"), focal, pp)
 
 
 def colmap(d, threads):

@@ -125,8 +125,11 @@ def main():
     for name in ("Parallax", "COLMAP"):
         r, st = min(runs[name], key=lambda x: x[1][0])
         best[name] = st[0]
+        # eval_sfm.py gives no reprojection error or intrinsics for the models it
+        # does not read (the fisheye ones): "-".
+        num = lambda v, fmt, scale=1.0: "-" if v is None else format(v * scale, fmt)
         print(f"| {name} | {st[0]:.1f} | {st[1]:.1f} | {st[2]:.1f} | {st[3]:.1f} | {r[0]}/{r[1]} | {r[2] * 1e3:.2f} | {r[4]:.3f} "
-              f"| {r[3]:.3f} | {r[5] * 100:.3f} | {r[6]:.2f} |")
+              f"| {num(r[3], '.3f')} | {num(r[5], '.3f', 100)} | {num(r[6], '.2f')} |")
     for name in ("Parallax", "COLMAP"):
         print(f"{name} totals: " + ", ".join(f"{st[0]:.1f} s" for _, st in runs[name])
               + "; centre errors: " + ", ".join(f"{r[2] * 1e3:.2f} mm" for r, _ in runs[name]))
