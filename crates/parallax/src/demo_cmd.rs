@@ -25,6 +25,10 @@ pub struct DemoArgs {
     /// estimated) and report the focal and principal-point errors too.
     #[arg(long)]
     pub uncalibrated: bool,
+    /// Render through an equidistant fisheye lens (SIMPLE_RADIAL_FISHEYE, focal 300 px:
+    /// 122° across the image's width) instead of a pinhole one.
+    #[arg(long)]
+    pub fisheye: bool,
 }
 
 pub fn run(a: DemoArgs) -> Result<()> {
@@ -33,12 +37,21 @@ pub fn run(a: DemoArgs) -> Result<()> {
     }
     // The principal point off the image centre, as in real cameras, so that an
     // uncalibrated run has to find it.
-    let camera = Camera::new(
-        CameraModel::Pinhole,
-        640,
-        480,
-        &[554.0, 554.0, 326.0, 236.5],
-    )?;
+    let camera = if a.fisheye {
+        Camera::new(
+            CameraModel::SimpleRadialFisheye,
+            640,
+            480,
+            &[300.0, 326.0, 236.5, 0.0],
+        )?
+    } else {
+        Camera::new(
+            CameraModel::Pinhole,
+            640,
+            480,
+            &[554.0, 554.0, 326.0, 236.5],
+        )?
+    };
     let scene = Scene::default();
     let truth = demo_cameras(a.views, 80.0);
     let images = a.output.join("images");
@@ -193,11 +206,12 @@ pub fn run(a: DemoArgs) -> Result<()> {
         "mean_center_error": mean,
         "max_center_error": max,
         "camera_extent": extent,
-                "mean_rotation_error_deg": mean_rot,
+        "mean_rotation_error_deg": mean_rot,
         "mean_relative_rotation_error_deg": mean_rel,
         "num_points": model.num_points,
         "mean_reprojection_error_px": model.mean_reprojection_error_px,
         "intrinsics": if a.uncalibrated { "estimated" } else { "given" },
+        "lens": if a.fisheye { "fisheye" } else { "pinhole" },
         "camera_model": model.cameras.first().map(|(_, c)| c.model.to_string()),
         "max_focal_rel_error": focal_err,
         "max_principal_point_error_px": pp_err,

@@ -607,12 +607,22 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
     let mut model_selection = Vec::new();
     if known.is_none() && a.camera_model.0.is_none() {
         for (k, m) in mapped.models.iter_mut().enumerate() {
+            let grown: Vec<CameraModel> = m.cameras.iter().map(|c| c.model).collect();
             let sel = parallax_sfm::select_camera_model(
                 m,
                 &images,
                 &parallax_sfm::AUTO_CANDIDATES,
                 &mopt,
             );
+            // A fisheye model chosen for a model grown with a perspective camera: its
+            // observations were filtered, and its tracks completed, through a mapping
+            // that could not follow the lens towards the edges. Completed, filtered
+            // and adjusted again through the chosen one.
+            let readjusted =
+                (m.cameras.iter().zip(&grown)).any(|(c, g)| c.model.is_fisheye() != g.is_fisheye());
+            if readjusted {
+                *m = parallax_sfm::readjust(&images, &tracks, &mopt, m.clone());
+            }
             let used: Vec<usize> = (0..sel.cameras.len())
                 .filter(|&c| sel.cameras[c].observations > 0)
                 .collect();
@@ -648,6 +658,7 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
             model_selection.push(json!({
                 "model": format!("sparse/{k}"),
                 "chosen": if uniform { names.first().copied() } else { Some("mixed") },
+                "readjusted": readjusted,
                 "fits": fits_json(&sel.fits),
                 "cameras": used.iter().map(|&c| json!({
                     "camera": c + 1,

@@ -373,6 +373,32 @@ fn demo_without_intrinsics_finds_them() {
     assert!(rel < 0.0005, "{j}");
 }
 
+/// The synthetic scene through an equidistant fisheye lens, 122° across the
+/// width, without its intrinsics. Keypoints near the edges lie beyond the fold of
+/// the perspective camera the model grows with; they must not stop an image from
+/// registering (two of twelve did not), and once `auto` has chosen a fisheye model
+/// the tracks are completed and adjusted through it. Measured: SIMPLE_RADIAL_FISHEYE,
+/// focal 0.009 % off, centres 0.003 % of the path, rotations 0.028°; before the
+/// readjustment 0.010 % and 0.099°, as when the model is asked for by name
+/// (`--camera-model SIMPLE_RADIAL_FISHEYE`: 0.003 %, 0.035°).
+#[test]
+fn demo_through_a_fisheye_lens_without_intrinsics() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("demo");
+    let j = run_demo(&out, &["--uncalibrated", "--fisheye"]);
+    eprintln!("{j}");
+    assert_eq!(j["registered"], 12, "{j}");
+    assert_eq!(j["lens"], "fisheye", "{j}");
+    let model = j["camera_model"].as_str().unwrap();
+    assert!(model.ends_with("RADIAL_FISHEYE"), "{j}");
+    assert!(j["max_focal_rel_error"].as_f64().unwrap() < 0.001, "{j}");
+    let rel = j["mean_center_error"].as_f64().unwrap() / j["camera_extent"].as_f64().unwrap();
+    assert!(rel < 6e-5, "{j}");
+    assert!(j["mean_rotation_error_deg"].as_f64().unwrap() < 0.06, "{j}");
+    let summary = summary(&out);
+    assert_eq!(summary["camera_model"]["selection"][0]["readjusted"], true);
+}
+
 #[test]
 fn report_without_a_model_or_without_points() {
     let tmp = tempfile::tempdir().unwrap();
@@ -693,7 +719,7 @@ fn distorted_photos_without_intrinsics_find_the_distortion() {
 /// (`r_d = atan r`, 12 % at the corners): without intrinsics `auto` gives it a
 /// fisheye model with its focal and no further terms, and the cameras come out as
 /// accurate as from the undistorted photos (1.86 mm). Measured: SIMPLE_RADIAL_FISHEYE,
-/// focal 0.04 % off, k = 0.0002, 1.75 mm. Before the fisheye models were candidates
+/// focal 0.02 % off, k = -0.0002, 1.84 mm. Before the fisheye models were candidates
 /// RADIAL was chosen (k1 = -0.33, k2 = 0.14: a perspective polynomial bent to an
 /// angle's), at 1.90 mm from bicubic-resampled copies.
 #[test]

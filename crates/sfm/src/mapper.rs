@@ -515,13 +515,19 @@ impl<'a> State<'a> {
         added
     }
 
-    /// Registers image `i` by P3P LO-RANSAC on its 2D–3D correspondences.
+    /// Registers image `i` by P3P LO-RANSAC on its 2D–3D correspondences. Keypoints
+    /// the camera as it stands cannot unproject (beyond the fold of a strong
+    /// distortion estimated from the middle of the images) take no part.
     fn register(&mut self, i: usize) -> Result<usize, String> {
+        let cam = self.cameras[self.images[i].camera].clone();
         let mut pts = Vec::new();
         let mut pix = Vec::new();
         let mut which = Vec::new();
         for (f, t) in self.feature_track[i].iter().enumerate() {
             let Some(t) = t else { continue };
+            if cam.unproject(&self.images[i].keypoints[f]).is_err() {
+                continue;
+            }
             for &pid in &self.track_points[*t as usize] {
                 let Some(p) = &self.points[pid] else { continue };
                 pts.push(p.xyz);
@@ -536,7 +542,6 @@ impl<'a> State<'a> {
                 self.opt.abs_pose_min_inliers
             ));
         }
-        let cam = self.cameras[self.images[i].camera].clone();
         let est = AbsolutePoseEstimator::new(pts, pix, cam)
             .map_err(|k| format!("keypoint {k} cannot be unprojected"))?;
         let rep = ransac(
