@@ -154,7 +154,7 @@ pub fn convert_camera(cam: &Camera, model: CameraModel) -> Camera {
 /// `cam` as `model`, mapping rays to the same pixels as closely as the model can:
 /// [`convert_camera`] within a family (exact where the target has every term of
 /// `cam`), and across families (a perspective fit to a fisheye, say) the target's
-/// focal(s) and distortion fitted by Gauss–Newton to where `cam` puts a grid of
+/// focal(s) and distortion fitted by Levenberg–Marquardt to where `cam` puts a grid of
 /// rays over its image, the principal point kept.
 pub fn refit_camera(cam: &Camera, model: CameraModel) -> Camera {
     let start = convert_camera(cam, model);
