@@ -25,10 +25,12 @@ pub struct DemoArgs {
     /// estimated) and report the focal and principal-point errors too.
     #[arg(long)]
     pub uncalibrated: bool,
-    /// Render through an equidistant fisheye lens (SIMPLE_RADIAL_FISHEYE, focal 300 px:
-    /// 122° across the image's width) instead of a pinhole one.
-    #[arg(long)]
-    pub fisheye: bool,
+    /// Render through an equidistant fisheye lens (SIMPLE_RADIAL_FISHEYE) of this
+    /// focal length in pixels instead of a pinhole one: 240 (the default) sees 160°
+    /// across the 640-pixel width, its corners beyond 90° off the axis left black;
+    /// 300 sees 122°.
+    #[arg(long, value_name = "FOCAL_PX", num_args = 0..=1, default_missing_value = "240")]
+    pub fisheye: Option<f64>,
 }
 
 pub fn run(a: DemoArgs) -> Result<()> {
@@ -37,12 +39,15 @@ pub fn run(a: DemoArgs) -> Result<()> {
     }
     // The principal point off the image centre, as in real cameras, so that an
     // uncalibrated run has to find it.
-    let camera = if a.fisheye {
+    let camera = if let Some(f) = a.fisheye {
+        if !(f.is_finite() && f >= 100.0) {
+            bail!("--fisheye {f}: the focal length must be at least 100 px");
+        }
         Camera::new(
             CameraModel::SimpleRadialFisheye,
             640,
             480,
-            &[300.0, 326.0, 236.5, 0.0],
+            &[f, 326.0, 236.5, 0.0],
         )?
     } else {
         Camera::new(
@@ -211,7 +216,7 @@ pub fn run(a: DemoArgs) -> Result<()> {
         "num_points": model.num_points,
         "mean_reprojection_error_px": model.mean_reprojection_error_px,
         "intrinsics": if a.uncalibrated { "estimated" } else { "given" },
-        "lens": if a.fisheye { "fisheye" } else { "pinhole" },
+        "lens": if a.fisheye.is_some() { "fisheye" } else { "pinhole" },
         "camera_model": model.cameras.first().map(|(_, c)| c.model.to_string()),
         "max_focal_rel_error": focal_err,
         "max_principal_point_error_px": pp_err,

@@ -148,6 +148,82 @@ pub enum PrincipalPoint {
     Refined,
 }
 
+/// `--camera-model auto` on every model of `mapped`: each camera's model chosen and
+/// fitted, a model grown as perspective readjusted through a fisheye chosen for it.
+/// Returns `summary.json`'s `camera_model.selection` and the lines that say what
+/// was chosen for the primary model.
+fn select_camera_models(
+    mapped: &mut parallax_sfm::MapperReport,
+    images: &[MapperImage],
+    tracks: &[parallax_sfm::Track],
+    mopt: &MapperOptions,
+) -> (Vec<serde_json::Value>, Vec<String>) {
+    let mut model_selection = Vec::new();
+    let mut lines = Vec::new();
+    for (k, m) in mapped.models.iter_mut().enumerate() {
+        let grown: Vec<CameraModel> = m.cameras.iter().map(|c| c.model).collect();
+        let sel =
+            parallax_sfm::select_camera_model(m, images, &parallax_sfm::AUTO_CANDIDATES, mopt);
+        // A fisheye model chosen for a model grown with a perspective camera: its
+        // observations were filtered, and its tracks completed, through a mapping
+        // that could not follow the lens towards the edges. Completed, filtered
+        // and adjusted again through the chosen one.
+        let readjusted =
+            (m.cameras.iter().zip(&grown)).any(|(c, g)| c.model.is_fisheye() != g.is_fisheye());
+        if readjusted {
+            *m = parallax_sfm::readjust(images, tracks, mopt, m.clone());
+        }
+        let used: Vec<usize> = (0..sel.cameras.len())
+            .filter(|&c| sel.cameras[c].observations > 0)
+            .collect();
+        let names: Vec<&str> = used.iter().map(|&c| sel.chosen(c).model.name()).collect();
+        let uniform = names.windows(2).all(|w| w[0] == w[1]);
+        if k == 0 {
+            let among = (sel.fits.iter().map(|f| f.model.name()))
+                .collect::<Vec<_>>()
+                .join(", ");
+            for &c in &used {
+                let s = &sel.cameras[c];
+                let chosen = sel.chosen(c);
+                let whose = if used.len() > 1 {
+                    format!(" for camera {} ({} observations)", c + 1, s.observations)
+                } else {
+                    String::new()
+                };
+                lines.push(format!(
+                    "camera model{whose}: {} chosen by BIC among {among} (inlier RMSE {:.4} px)",
+                    chosen.model.name(),
+                    chosen.inlier_rmse_px
+                ));
+                for f in &s.fits {
+                    if let Some(why) = &f.excluded {
+                        lines.push(format!(
+                            "camera model{whose}: {} not chosen: {why}",
+                            f.model.name()
+                        ));
+                    }
+                }
+            }
+        }
+        let fits_json = |fits: &[parallax_sfm::CameraModelFit]| {
+            fits.iter().map(|f| json!({"camera_model": f.model.name(), "parameters": f.parameters, "rmse_px": f.rmse_px, "inlier_rmse_px": f.inlier_rmse_px, "bic": f.bic, "excluded": f.excluded})).collect::<Vec<_>>()
+        };
+        model_selection.push(json!({
+            "model": format!("sparse/{k}"),
+            "chosen": if uniform { names.first().copied() } else { Some("mixed") },
+            "readjusted": readjusted,
+            "fits": fits_json(&sel.fits),
+            "cameras": used.iter().map(|&c| json!({
+                "camera": c + 1,
+                "observations": sel.cameras[c].observations,
+                "chosen": sel.chosen(c).model.name(),
+                "fits": fits_json(&sel.cameras[c].fits),
+            })).collect::<Vec<_>>(),
+        }));
+    }
+    (model_selection, lines)
+}
+
 /// COLMAP's default for unknown intrinsics: focal 1.2 max(w, h), principal point at
 /// the centre, no distortion yet (SIMPLE_RADIAL, refined by bundle adjustment).
 fn default_camera(w: usize, h: usize) -> Camera {
@@ -605,69 +681,61 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
     }
     // Camera model selection (`--camera-model auto`, the default without --camera).
     let mut model_selection = Vec::new();
+    let mut fisheye_growth = json!(null);
     if known.is_none() && a.camera_model.0.is_none() {
-        for (k, m) in mapped.models.iter_mut().enumerate() {
-            let grown: Vec<CameraModel> = m.cameras.iter().map(|c| c.model).collect();
-            let sel = parallax_sfm::select_camera_model(
-                m,
-                &images,
-                &parallax_sfm::AUTO_CANDIDATES,
-                &mopt,
-            );
-            // A fisheye model chosen for a model grown with a perspective camera: its
-            // observations were filtered, and its tracks completed, through a mapping
-            // that could not follow the lens towards the edges. Completed, filtered
-            // and adjusted again through the chosen one.
-            let readjusted =
-                (m.cameras.iter().zip(&grown)).any(|(c, g)| c.model.is_fisheye() != g.is_fisheye());
-            if readjusted {
-                *m = parallax_sfm::readjust(&images, &tracks, &mopt, m.clone());
-            }
-            let used: Vec<usize> = (0..sel.cameras.len())
-                .filter(|&c| sel.cameras[c].observations > 0)
+        let (mut selection, mut lines) = select_camera_models(&mut mapped, &images, &tracks, &mopt);
+        // A lens far from a pinhole: grown again as a fisheye, the better model kept.
+        let distortion = (mapped.models.first()).map_or(0.0, |m| {
+            (m.cameras.iter())
+                .map(parallax_sfm::corner_distortion)
+                .fold(0.0, f64::max)
+        });
+        if distortion >= parallax_sfm::FISHEYE_TRIAL_MIN_DISTORTION {
+            let fisheye: Vec<Camera> = (cameras.iter())
+                .map(|c| parallax_sfm::convert_camera(c, CameraModel::SimpleRadialFisheye))
                 .collect();
-            let names: Vec<&str> = used.iter().map(|&c| sel.chosen(c).model.name()).collect();
-            let uniform = names.windows(2).all(|w| w[0] == w[1]);
-            if k == 0 {
-                let among = (sel.fits.iter().map(|f| f.model.name()))
-                    .collect::<Vec<_>>()
-                    .join(", ");
-                for &c in &used {
-                    let s = &sel.cameras[c];
-                    let chosen = sel.chosen(c);
-                    let whose = if used.len() > 1 {
-                        format!(" for camera {} ({} observations)", c + 1, s.observations)
-                    } else {
-                        String::new()
-                    };
-                    println!(
-                        "camera model{whose}: {} chosen by BIC among {among} (inlier RMSE {:.4} px)",
-                        chosen.model.name(),
-                        chosen.inlier_rmse_px
-                    );
-                    for f in &s.fits {
-                        if let Some(why) = &f.excluded {
-                            println!("camera model{whose}: {} not chosen: {why}", f.model.name());
-                        }
-                    }
-                }
-            }
-            let fits_json = |fits: &[parallax_sfm::CameraModelFit]| {
-                fits.iter().map(|f| json!({"camera_model": f.model.name(), "parameters": f.parameters, "rmse_px": f.rmse_px, "inlier_rmse_px": f.inlier_rmse_px, "bic": f.bic, "excluded": f.excluded})).collect::<Vec<_>>()
+            let mut trial = incremental_mapping(&images, &fisheye, &pairs, &tracks, &mopt);
+            let (trial_selection, trial_lines) =
+                select_camera_models(&mut trial, &images, &tracks, &mopt);
+            let score = |r: &parallax_sfm::MapperReport| {
+                r.models.first().map_or((0, f64::INFINITY), |m| {
+                    (
+                        m.num_registered(),
+                        m.truncated_cost(&images, &tracks, mopt.max_reproj_error),
+                    )
+                })
             };
-            model_selection.push(json!({
-                "model": format!("sparse/{k}"),
-                "chosen": if uniform { names.first().copied() } else { Some("mixed") },
-                "readjusted": readjusted,
-                "fits": fits_json(&sel.fits),
-                "cameras": used.iter().map(|&c| json!({
-                    "camera": c + 1,
-                    "observations": sel.cameras[c].observations,
-                    "chosen": sel.chosen(c).model.name(),
-                    "fits": fits_json(&sel.cameras[c].fits),
-                })).collect::<Vec<_>>(),
-            }));
+            let (sp, sf) = (score(&mapped), score(&trial));
+            let better = sf.0 > sp.0 || (sf.0 == sp.0 && sf.1 < sp.1);
+            let how_far = if distortion.is_finite() {
+                format!("{:.0} % from a pinhole at the corners", 100.0 * distortion)
+            } else {
+                "its corners beyond what it unprojects".to_string()
+            };
+            println!(
+                "camera model: {how_far}, grown again as a fisheye: {} registered, truncated cost {:.0} px² against {} and {:.0} px²; the {} growth is kept",
+                sf.0,
+                sf.1,
+                sp.0,
+                sp.1,
+                if better { "fisheye" } else { "first" }
+            );
+            fisheye_growth = json!({
+                "corner_distortion": distortion,
+                "first": {"registered": sp.0, "truncated_cost_px2": sp.1},
+                "fisheye": {"registered": sf.0, "truncated_cost_px2": sf.1},
+                "kept": if better { "fisheye" } else { "first" },
+            });
+            if better {
+                mapped = trial;
+                selection = trial_selection;
+                lines = trial_lines;
+            }
         }
+        for l in lines {
+            println!("{l}");
+        }
+        model_selection = selection;
     }
     // How firmly each model fixes its estimated focals: adjustments too, so mapping time.
     let focal_sigmas: Vec<Vec<Option<f64>>> = mapped
@@ -793,7 +861,7 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
         "models": models,
         "intrinsics": if known.is_some() { "given (held fixed)".to_string() } else { format!("estimated: focal from the prior below, refined; principal point {}", if a.principal_point == PrincipalPoint::Refined { "refined with a prior at the image centre, for each camera with at least three registered images (held there for the others)" } else { "fixed at the image centre" }) },
         "focal_priors": camera_priors,
-        "camera_model": if known.is_some() { json!("given") } else { match a.camera_model.0 { Some(m) => json!({"requested": m.name()}), None => json!({"requested": "auto", "selection": model_selection}) } },
+        "camera_model": if known.is_some() { json!("given") } else { match a.camera_model.0 { Some(m) => json!({"requested": m.name()}), None => json!({"requested": "auto", "selection": model_selection, "fisheye_growth": fisheye_growth}) } },
         "self_calibration": self_calibration,
         "projective": projective,
         "keypoint_refinement": refinement,

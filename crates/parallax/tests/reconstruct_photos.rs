@@ -373,19 +373,12 @@ fn demo_without_intrinsics_finds_them() {
     assert!(rel < 0.0005, "{j}");
 }
 
-/// The synthetic scene through an equidistant fisheye lens, 122° across the
-/// width, without its intrinsics. Keypoints near the edges lie beyond the fold of
-/// the perspective camera the model grows with; they must not stop an image from
-/// registering (two of twelve did not), and once `auto` has chosen a fisheye model
-/// the tracks are completed and adjusted through it. Measured: SIMPLE_RADIAL_FISHEYE,
-/// focal 0.009 % off, centres 0.003 % of the path, rotations 0.028°; before the
-/// readjustment 0.010 % and 0.099°, as when the model is asked for by name
-/// (`--camera-model SIMPLE_RADIAL_FISHEYE`: 0.003 %, 0.035°).
-#[test]
-fn demo_through_a_fisheye_lens_without_intrinsics() {
+/// Runs the demo through a fisheye lens of focal `focal` px without intrinsics and
+/// checks what every such run must show; returns `demo.json` and `summary.json`.
+fn fisheye_demo(focal: &str) -> (Value, Value) {
     let tmp = tempfile::tempdir().unwrap();
     let out = tmp.path().join("demo");
-    let j = run_demo(&out, &["--uncalibrated", "--fisheye"]);
+    let j = run_demo(&out, &["--uncalibrated", "--fisheye", focal]);
     eprintln!("{j}");
     assert_eq!(j["registered"], 12, "{j}");
     assert_eq!(j["lens"], "fisheye", "{j}");
@@ -395,8 +388,36 @@ fn demo_through_a_fisheye_lens_without_intrinsics() {
     let rel = j["mean_center_error"].as_f64().unwrap() / j["camera_extent"].as_f64().unwrap();
     assert!(rel < 6e-5, "{j}");
     assert!(j["mean_rotation_error_deg"].as_f64().unwrap() < 0.06, "{j}");
-    let summary = summary(&out);
-    assert_eq!(summary["camera_model"]["selection"][0]["readjusted"], true);
+    (j, summary(&out))
+}
+
+/// The synthetic scene through an equidistant fisheye lens 122° across the width,
+/// without its intrinsics. Keypoints near the edges lie beyond the fold of the
+/// perspective camera the model grows with; they must not stop an image from
+/// registering (two of twelve did not), and once `auto` has chosen a fisheye model
+/// the tracks are completed and adjusted through it. Measured: SIMPLE_RADIAL_FISHEYE,
+/// focal 0.009 % off, centres 0.003 % of the path, rotations 0.028°; before the
+/// readjustment 0.010 % and 0.099°, as when the model is asked for by name
+/// (`--camera-model SIMPLE_RADIAL_FISHEYE`: 0.003 %, 0.035°). Grown again as a
+/// fisheye, the model comes out as good, and the first is kept.
+#[test]
+fn demo_through_a_fisheye_lens_without_intrinsics() {
+    let (_, summary) = fisheye_demo("300");
+    let cm = &summary["camera_model"];
+    assert_eq!(cm["fisheye_growth"]["kept"], "first", "{cm}");
+    assert_eq!(cm["selection"][0]["readjusted"], true, "{cm}");
+}
+
+/// As above, 160° across the width (the demo's default fisheye). The model grown
+/// with a perspective camera goes wrong (SIMPLE_RADIAL chosen, its focal 15 % long,
+/// rotations 5° off); 38 % or more from a pinhole at the corners, it is grown again
+/// as a fisheye, and that model (truncated cost 2943 against 58812 px²) is kept.
+/// Measured: focal 0.003 % off, centres 0.002 % of the path, rotations 0.041°.
+#[test]
+fn demo_through_a_wide_fisheye_lens_is_grown_as_a_fisheye() {
+    let (_, summary) = fisheye_demo("240");
+    let cm = &summary["camera_model"];
+    assert_eq!(cm["fisheye_growth"]["kept"], "fisheye", "{cm}");
 }
 
 #[test]
@@ -748,6 +769,12 @@ fn fisheye_photos_without_intrinsics_get_a_fisheye_model() {
         "{model} {p:?}"
     );
     assert!(p[3].abs() < 0.01, "k1 = {} (truth 0)", p[3]);
+    // 16 % from a pinhole at the corners: grown again as a fisheye and compared.
+    let growth = &summary(&out)["camera_model"]["fisheye_growth"];
+    assert!(
+        growth["corner_distortion"].as_f64().unwrap() > 0.1,
+        "{growth}"
+    );
     assert!(
         (p[0] / f_true - 1.0).abs() < 0.003,
         "focal {} vs {f_true}",

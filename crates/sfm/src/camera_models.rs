@@ -244,6 +244,37 @@ pub fn refit_camera(cam: &Camera, model: CameraModel) -> Camera {
     best
 }
 
+/// How far `cam` is from a pinhole camera at the corners of its image: the largest
+/// `|r_d / r_u - 1|` over the four corners, `r_d` the corner's distance from the
+/// principal point in focal units and `r_u` that of its undistorted ray (infinite
+/// where a corner cannot be unprojected). Zero for a pinhole; an equidistant fisheye
+/// 122° wide gives 0.66.
+pub fn corner_distortion(cam: &Camera) -> f64 {
+    let pp = cam.principal_point();
+    let (w, h) = (cam.width as f64, cam.height as f64);
+    [(0.0, 0.0), (w, 0.0), (0.0, h), (w, h)]
+        .into_iter()
+        .map(|(x, y)| {
+            let px = nalgebra::Vector2::new(x, y);
+            let d = nalgebra::Vector2::new((x - pp.x) / cam.fx(), (y - pp.y) / cam.fy());
+            match cam.unproject(&px) {
+                Ok(u) if u.norm() > 1e-12 => (d.norm() / u.norm() - 1.0).abs(),
+                Ok(_) => 0.0,
+                Err(_) => f64::INFINITY,
+            }
+        })
+        .fold(0.0, f64::max)
+}
+
+/// The [`corner_distortion`] of a camera chosen by `auto` from which a model grown
+/// with a perspective camera is grown again as a fisheye ([`growth_model`]'s
+/// RADIAL_FISHEYE counterpart, SIMPLE_RADIAL_FISHEYE), and the better kept: beyond
+/// it, the perspective camera that grew the model may not have followed the lens
+/// (rendered 160° fisheyes came out with focals 13–15 % off and rotations 2–5°
+/// off). Perspective lenses below it (barrel distortion of 5–10 % at the corners) are
+/// grown once.
+pub const FISHEYE_TRIAL_MIN_DISTORTION: f64 = 0.1;
+
 /// Which parameters of `cam` bundle adjustment refines: all but the principal
 /// point, which is refined (under the prior) only when `principal_point` is set.
 pub fn free_intrinsics(cam: &Camera, principal_point: bool) -> Vec<bool> {

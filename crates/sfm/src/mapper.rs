@@ -261,6 +261,26 @@ impl Reconstruction {
         s / n.max(1) as f64
     }
 
+    /// The truncated least-squares cost (px²) of the model over every track
+    /// observation in its registered images: `min(e², tau²)` for an observation it
+    /// explains with reprojection error `e`, `tau²` for one it leaves out. Two
+    /// models of the same images and tracks compare by it whatever they kept.
+    pub fn truncated_cost(&self, images: &[MapperImage], tracks: &[Track], tau: f64) -> f64 {
+        let tau2 = tau * tau;
+        let (mut cost, mut explained) = (0.0, 0usize);
+        for p in &self.points {
+            for &(i, f) in &p.observations {
+                let e = self.observation_error(images, i as usize, f as usize, &p.xyz);
+                cost += e.map_or(tau2, |e| (e * e).min(tau2));
+                explained += 1;
+            }
+        }
+        let seen = (tracks.iter().flatten())
+            .filter(|&&(i, _)| self.poses.get(i as usize).is_some_and(|p| p.is_some()))
+            .count();
+        cost + tau2 * seen.saturating_sub(explained) as f64
+    }
+
     /// Recomputes each point's stored mean reprojection error (after an adjustment).
     pub fn update_point_errors(&mut self, images: &[MapperImage]) {
         for k in 0..self.points.len() {
