@@ -9,10 +9,21 @@ use nalgebra::{Vector2, Vector3};
 /// Samples along each image edge used to bound the undistorted image.
 const EDGE_SAMPLES: usize = 64;
 
+/// The least focal length of the undistorted camera, as a fraction of the
+/// distorted camera's (per axis). A pinhole image of a wide fisheye that reached
+/// its edges would squeeze the middle of the photo into a few pixels (a 160° lens:
+/// 0.23 of its focal); the field is cropped instead, trading the periphery for
+/// three quarters of the photo's sharpness at its centre (the 160° lens keeps 121°
+/// across its width). Perspective lenses with barrel distortion keep 0.85–1.0 and
+/// are not cropped.
+pub const MIN_FOCAL_SCALE: f64 = 0.75;
+
 /// The PINHOLE camera of the same size whose field of view is the largest
 /// axis-aligned rectangle of undistorted normalised coordinates seen by every
-/// edge of `cam`'s image (so the undistorted image has no blank pixels). A pinhole
-/// camera maps to itself.
+/// edge of `cam`'s image (so the undistorted image has no blank pixels), cropped to
+/// a focal of at least [`MIN_FOCAL_SCALE`] times `cam`'s, with its principal point
+/// then as near to `cam`'s as the rectangle allows. Edge points that no perspective ray reaches (a fisheye's, more than
+/// 90° off the axis) do not bound it. A pinhole camera maps to itself.
 pub fn undistorted_pinhole(cam: &Camera) -> Result<Camera, CameraError> {
     let (w, h) = (cam.width as f64, cam.height as f64);
     if cam.width == 0 || cam.height == 0 {
@@ -35,27 +46,54 @@ pub fn undistorted_pinhole(cam: &Camera) -> Result<Camera, CameraError> {
     let mut right = f64::INFINITY;
     let mut top = f64::NEG_INFINITY;
     let mut bottom = f64::INFINITY;
+    let ray = |x: f64, y: f64| -> Result<Option<Vector2<f64>>, CameraError> {
+        match cam.unproject(&Vector2::new(x, y)) {
+            Ok(n) => Ok(Some(n)),
+            Err(CameraError::OutOfDomain) => Ok(None),
+            Err(e) => Err(e),
+        }
+    };
     for k in 0..=EDGE_SAMPLES {
         let s = k as f64 / EDGE_SAMPLES as f64;
-        left = left.max(cam.unproject(&Vector2::new(0.0, s * h))?.x);
-        right = right.min(cam.unproject(&Vector2::new(w, s * h))?.x);
-        top = top.max(cam.unproject(&Vector2::new(s * w, 0.0))?.y);
-        bottom = bottom.min(cam.unproject(&Vector2::new(s * w, h))?.y);
+        if let Some(n) = ray(0.0, s * h)? {
+            left = left.max(n.x);
+        }
+        if let Some(n) = ray(w, s * h)? {
+            right = right.min(n.x);
+        }
+        if let Some(n) = ray(s * w, 0.0)? {
+            top = top.max(n.y);
+        }
+        if let Some(n) = ray(s * w, h)? {
+            bottom = bottom.min(n.y);
+        }
     }
-    if right <= left || bottom <= top {
+    if !(left.is_finite() && right.is_finite() && top.is_finite() && bottom.is_finite())
+        || right <= left
+        || bottom <= top
+    {
         return Err(CameraError::InvalidParam {
             name: "distortion",
             value: right - left,
             why: "the undistorted image edges cross: the distortion cannot be inverted over the image",
         });
     }
-    let fx = w / (right - left);
-    let fy = h / (bottom - top);
+    let fx = (w / (right - left)).max(MIN_FOCAL_SCALE * cam.fx());
+    let fy = (h / (bottom - top)).max(MIN_FOCAL_SCALE * cam.fy());
+    // The principal point where the rectangle puts it; where the field is cropped,
+    // as near to the distorted camera's as the rectangle allows.
+    let pp = cam.principal_point();
+    let place = |c: f64, size: f64, f: f64, lo: f64, hi: f64| c.max(size - hi * f).min(-lo * f);
     Camera::new(
         CameraModel::Pinhole,
         cam.width,
         cam.height,
-        &[fx, fy, -left * fx, -top * fy],
+        &[
+            fx,
+            fy,
+            place(pp.x, w, fx, left, right),
+            place(pp.y, h, fy, top, bottom),
+        ],
     )
 }
 
@@ -167,6 +205,36 @@ mod tests {
             let (x, y) = ((k % 640) as f32 + 0.5, (k / 640) as f32 + 0.5);
             assert!((s[0] - x).abs() < 1e-3 && (s[1] - y).abs() < 1e-3);
         }
+    }
+
+    /// A fisheye 160° wide, whose corners are more than 90° off the axis: its
+    /// pinhole image is cropped across the width to 3/4 of its focal, around the
+    /// principal point, and every output pixel still samples inside the photo.
+    #[test]
+    fn wide_fisheye_is_cropped_not_squeezed() {
+        let cam = Camera::new(
+            CameraModel::SimpleRadialFisheye,
+            640,
+            480,
+            &[240.0, 326.0, 236.5, 0.0],
+        )
+        .unwrap();
+        assert_eq!(
+            cam.unproject(&Vector2::new(0.0, 0.0)),
+            Err(CameraError::OutOfDomain)
+        );
+        let pin = undistorted_pinhole(&cam).unwrap();
+        // Cropped both ways: down the height (57° each side) the edges would need
+        // a focal of 154 px.
+        assert_eq!(pin.fx(), 180.0);
+        assert_eq!(pin.fy(), 180.0);
+        let m = UndistortionMap::new(&cam, &pin);
+        assert!(m
+            .source
+            .iter()
+            .all(|s| s[0] >= 0.0 && s[1] >= 0.0 && s[0] <= 640.0 && s[1] <= 480.0));
+        // Across the width the principal point stays where it was.
+        assert_eq!(pin.principal_point().x, 326.0);
     }
 
     /// An image rendered through a distorting camera, undistorted, matches the same

@@ -375,10 +375,8 @@ fn demo_without_intrinsics_finds_them() {
 
 /// Runs the demo through a fisheye lens of focal `focal` px without intrinsics and
 /// checks what every such run must show; returns `demo.json` and `summary.json`.
-fn fisheye_demo(focal: &str) -> (Value, Value) {
-    let tmp = tempfile::tempdir().unwrap();
-    let out = tmp.path().join("demo");
-    let j = run_demo(&out, &["--uncalibrated", "--fisheye", focal]);
+fn fisheye_demo(out: &Path, focal: &str) -> (Value, Value) {
+    let j = run_demo(out, &["--uncalibrated", "--fisheye", focal]);
     eprintln!("{j}");
     assert_eq!(j["registered"], 12, "{j}");
     assert_eq!(j["lens"], "fisheye", "{j}");
@@ -388,7 +386,7 @@ fn fisheye_demo(focal: &str) -> (Value, Value) {
     let rel = j["mean_center_error"].as_f64().unwrap() / j["camera_extent"].as_f64().unwrap();
     assert!(rel < 6e-5, "{j}");
     assert!(j["mean_rotation_error_deg"].as_f64().unwrap() < 0.06, "{j}");
-    (j, summary(&out))
+    (j, summary(out))
 }
 
 /// The synthetic scene through an equidistant fisheye lens 122° across the width,
@@ -402,7 +400,8 @@ fn fisheye_demo(focal: &str) -> (Value, Value) {
 /// fisheye, the model comes out as good, and the first is kept.
 #[test]
 fn demo_through_a_fisheye_lens_without_intrinsics() {
-    let (_, summary) = fisheye_demo("300");
+    let tmp = tempfile::tempdir().unwrap();
+    let (_, summary) = fisheye_demo(&tmp.path().join("demo"), "300");
     let cm = &summary["camera_model"];
     assert_eq!(cm["fisheye_growth"]["kept"], "first", "{cm}");
     assert_eq!(cm["selection"][0]["readjusted"], true, "{cm}");
@@ -415,9 +414,33 @@ fn demo_through_a_fisheye_lens_without_intrinsics() {
 /// Measured: focal 0.003 % off, centres 0.002 % of the path, rotations 0.041°.
 #[test]
 fn demo_through_a_wide_fisheye_lens_is_grown_as_a_fisheye() {
-    let (_, summary) = fisheye_demo("240");
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("demo");
+    let (_, summary) = fisheye_demo(&out, "240");
     let cm = &summary["camera_model"];
     assert_eq!(cm["fisheye_growth"]["kept"], "fisheye", "{cm}");
+    // Undistorted for pinhole-only tools: the lens's corners lie beyond 90° off the
+    // axis, so the pinhole image is cropped (to 3/4 of the focal) instead of failing.
+    let und = tmp.path().join("undistorted");
+    let o = Command::new(env!("CARGO_BIN_EXE_parallax"))
+        .arg("undistort")
+        .arg(&out)
+        .arg("-o")
+        .arg(&und)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let cameras = std::fs::read_to_string(und.join("sparse/cameras.txt")).unwrap();
+    let line = cameras.lines().find(|l| !l.starts_with('#')).unwrap();
+    let p: Vec<f64> = line
+        .split_whitespace()
+        .skip(4)
+        .map(|v| v.parse().unwrap())
+        .collect();
+    assert!(
+        line.contains("PINHOLE") && (p[0] - 180.0).abs() < 0.5,
+        "{line}"
+    );
 }
 
 #[test]
