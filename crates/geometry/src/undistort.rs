@@ -14,8 +14,9 @@ const EDGE_SAMPLES: usize = 64;
 /// its edges would squeeze the middle of the photo into a few pixels (a 160° lens:
 /// 0.23 of its focal); the field is cropped instead, trading the periphery for
 /// three quarters of the photo's sharpness at its centre (the 160° lens keeps 121°
-/// across its width). Perspective lenses with barrel distortion keep 0.85–1.0 and
-/// are not cropped.
+/// across its width). Lenses that reach their edges with less squeezing are not
+/// cropped: quarter-size Strecha photos warped through barrel distortion of 5–10 %
+/// at the corners, or a mild fisheye, need 0.89–0.98.
 pub const MIN_FOCAL_SCALE: f64 = 0.75;
 
 /// The PINHOLE camera of the same size whose field of view is the largest
