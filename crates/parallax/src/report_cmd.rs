@@ -138,8 +138,9 @@ fn focal_start_line(summary: &Value) -> Option<String> {
 }
 
 /// The report's line on the camera model: which was chosen for each camera and
-/// how well it fits against the simplest, or that it was requested; `None` where
-/// the intrinsics were given.
+/// how well it fits against the simplest, and which growth was kept where the model
+/// was grown again as a fisheye; or that it was requested; `None` where the
+/// intrinsics were given.
 fn camera_model_line(summary: &Value) -> Option<String> {
     let choice = &summary["camera_model"];
     if let Some(name) = choice["requested"].as_str().filter(|n| *n != "auto") {
@@ -191,7 +192,33 @@ fn camera_model_line(summary: &Value) -> Option<String> {
             })
         })
         .collect();
-    join_cameras(parts, "summary.json")
+    let line = join_cameras(parts, "summary.json")?;
+    // The second growth as a fisheye, where it ran.
+    let growth = &choice["fisheye_growth"];
+    let Some(kept) = growth["kept"].as_str() else {
+        return Some(line);
+    };
+    let other = if kept == "fisheye" {
+        "first"
+    } else {
+        "fisheye"
+    };
+    let how_far = growth["corner_distortion"].as_f64().map_or(
+        "its corners beyond what its first camera unprojects".to_string(),
+        |d| format!("{:.0} % from a pinhole at the corners", 100.0 * d),
+    );
+    let score = |g: &Value| {
+        format!(
+            "{} images, truncated cost {:.0} px²",
+            g["registered"],
+            g["truncated_cost_px2"].as_f64().unwrap_or(f64::NAN)
+        )
+    };
+    Some(format!(
+        "{line}; grown again as a fisheye ({how_far}): the {kept} growth kept ({} against {})",
+        score(&growth[kept]),
+        score(&growth[other])
+    ))
 }
 
 /// `to` relative to the folder `from` when both resolve, else `to` as it is.

@@ -419,6 +419,11 @@ fn demo_through_a_wide_fisheye_lens_is_grown_as_a_fisheye() {
     let (_, summary) = fisheye_demo(&out, "240");
     let cm = &summary["camera_model"];
     assert_eq!(cm["fisheye_growth"]["kept"], "fisheye", "{cm}");
+    let report = std::fs::read_to_string(out.join("report.html")).unwrap();
+    assert!(
+        report.contains("grown again as a fisheye (its corners beyond what its first camera unprojects): the fisheye growth kept (12 images"),
+        "the second growth is not in the report"
+    );
     // Undistorted for pinhole-only tools: the lens's corners lie beyond 90° off the
     // axis, so the pinhole image is cropped (to 3/4 of the focal) instead of failing.
     let und = tmp.path().join("undistorted");
