@@ -685,12 +685,18 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
     if known.is_none() && a.camera_model.0.is_none() {
         let (mut selection, mut lines) = select_camera_models(&mut mapped, &images, &tracks, &mopt);
         // A lens far from a pinhole: grown again as a fisheye, the better model kept.
-        let distortion = (mapped.models.first()).map_or(0.0, |m| {
+        // Not where every image is registered and every camera already got a fisheye
+        // model (the model was readjusted through it).
+        let primary = mapped.models.first();
+        let distortion = primary.map_or(0.0, |m| {
             (m.cameras.iter())
                 .map(parallax_sfm::corner_distortion)
                 .fold(0.0, f64::max)
         });
-        if distortion >= parallax_sfm::FISHEYE_TRIAL_MIN_DISTORTION {
+        let settled = primary.is_some_and(|m| {
+            m.num_registered() == images.len() && m.cameras.iter().all(|c| c.model.is_fisheye())
+        });
+        if distortion >= parallax_sfm::FISHEYE_TRIAL_MIN_DISTORTION && !settled {
             let fisheye: Vec<Camera> = (cameras.iter())
                 .map(|c| parallax_sfm::convert_camera(c, CameraModel::SimpleRadialFisheye))
                 .collect();

@@ -396,14 +396,15 @@ fn fisheye_demo(out: &Path, focal: &str) -> (Value, Value) {
 /// the tracks are completed and adjusted through it. Measured: SIMPLE_RADIAL_FISHEYE,
 /// focal 0.009 % off, centres 0.003 % of the path, rotations 0.028°; before the
 /// readjustment 0.010 % and 0.099°, as when the model is asked for by name
-/// (`--camera-model SIMPLE_RADIAL_FISHEYE`: 0.003 %, 0.035°). Grown again as a
-/// fisheye, the model comes out as good, and the first is kept.
+/// (`--camera-model SIMPLE_RADIAL_FISHEYE`: 0.003 %, 0.035°). Every image registered
+/// and given a fisheye model, it is not grown again (grown again, it came out as
+/// good, and the first was kept).
 #[test]
 fn demo_through_a_fisheye_lens_without_intrinsics() {
     let tmp = tempfile::tempdir().unwrap();
     let (_, summary) = fisheye_demo(&tmp.path().join("demo"), "300");
     let cm = &summary["camera_model"];
-    assert_eq!(cm["fisheye_growth"]["kept"], "first", "{cm}");
+    assert!(cm["fisheye_growth"].is_null(), "{cm}");
     assert_eq!(cm["selection"][0]["readjusted"], true, "{cm}");
 }
 
@@ -797,12 +798,11 @@ fn fisheye_photos_without_intrinsics_get_a_fisheye_model() {
         "{model} {p:?}"
     );
     assert!(p[3].abs() < 0.01, "k1 = {} (truth 0)", p[3]);
-    // 16 % from a pinhole at the corners: grown again as a fisheye and compared.
-    let growth = &summary(&out)["camera_model"]["fisheye_growth"];
-    assert!(
-        growth["corner_distortion"].as_f64().unwrap() > 0.1,
-        "{growth}"
-    );
+    // Readjusted through the fisheye model; every image registered, so not grown
+    // again.
+    let cm = &summary(&out)["camera_model"];
+    assert_eq!(cm["selection"][0]["readjusted"], true, "{cm}");
+    assert!(cm["fisheye_growth"].is_null(), "{cm}");
     assert!(
         (p[0] / f_true - 1.0).abs() < 0.003,
         "focal {} vs {f_true}",
