@@ -296,6 +296,18 @@ fn bad_input_folders() {
     );
 }
 
+/// Runs `parallax undistort OUT -o UNDISTORTED`, which must succeed.
+fn undistort(out: &Path, undistorted: &Path) {
+    let o = Command::new(env!("CARGO_BIN_EXE_parallax"))
+        .arg("undistort")
+        .arg(out)
+        .arg("-o")
+        .arg(undistorted)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+}
+
 /// Runs `parallax demo -o OUT ARGS...`, which must succeed, and reads its `demo.json`.
 fn run_demo(out: &Path, args: &[&str]) -> Value {
     let o = Command::new(env!("CARGO_BIN_EXE_parallax"))
@@ -428,14 +440,7 @@ fn demo_through_a_wide_fisheye_lens_is_grown_as_a_fisheye() {
     // Undistorted for pinhole-only tools: the lens's corners lie beyond 90° off the
     // axis, so the pinhole image is cropped (to 3/4 of the focal) instead of failing.
     let und = tmp.path().join("undistorted");
-    let o = Command::new(env!("CARGO_BIN_EXE_parallax"))
-        .arg("undistort")
-        .arg(&out)
-        .arg("-o")
-        .arg(&und)
-        .output()
-        .unwrap();
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    undistort(&out, &und);
     let cameras = std::fs::read_to_string(und.join("sparse/cameras.txt")).unwrap();
     let line = cameras.lines().find(|l| !l.starts_with('#')).unwrap();
     let p: Vec<f64> = line
@@ -845,14 +850,7 @@ fn photos_in_subfolders() {
         ["a/0001.jpg", "a/0003.jpg", "b/c/0005.jpg", "b/c/0007.jpg"]
     );
     let und = images.join("undistorted");
-    let o = Command::new(env!("CARGO_BIN_EXE_parallax"))
-        .arg("undistort")
-        .arg(&out)
-        .arg("-o")
-        .arg(&und)
-        .output()
-        .unwrap();
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    undistort(&out, &und);
     for n in &names {
         assert!(und.join("images").join(n).is_file(), "{n}");
     }
