@@ -47,6 +47,8 @@ DATA = os.path.join(ROOT, "..", "shared", "data")
 EVAL = os.path.join(ROOT, "..", "shared", "tools", "eval_sfm.py")
 
 QF, QH = "strecha-quarter/fountain-P11", "strecha-quarter/Herz-Jesus-P8"
+# COLMAP's models with two focal lengths (fx, fy, cx, cy, then the distortion).
+TWO_FOCALS = ("PINHOLE", "OPENCV", "OPENCV_FISHEYE", "FOV")
 # name, set, ("crop", x0, y0, w, h) | ("radial", k1, k2) | ("fisheye",)
 VARIANTS = [
     ("qf-crop-a", QF, ("crop", 0, 0, 640, 448)),
@@ -145,14 +147,14 @@ def parallax(binary, d, out, threads):
     j = json.loads(subprocess.run([sys.executable, EVAL, os.path.join(out, "sparse", "0"), os.path.join(d, "gt")],
                                   check=True, capture_output=True, text=True).stdout)
     cam = s["models"][0]["cameras"][0]
-    extra = cam["params"][4:] if cam["model"] in ("PINHOLE", "OPENCV", "OPENCV_FISHEYE", "FOV") else cam["params"][3:]
+    extra = cam["params"][4:] if cam["model"] in TWO_FOCALS else cam["params"][3:]
     model = cam["model"] + ("" if not extra else " " + ", ".join(f"{k:.3f}" for k in extra))
     mean = lambda key: (j.get(key) or {}).get("mean", float("nan"))
     focal, pp = 100 * mean("focal_rel_error"), mean("principal_point_error_px")
     if np.isnan(focal):  # a model eval_sfm.py does not read (the fisheye ones): as it would
         K = np.loadtxt(os.path.join(d, "K.txt"))
         p = cam["params"]
-        two = cam["model"] in ("PINHOLE", "OPENCV", "OPENCV_FISHEYE", "FOV")
+        two = cam["model"] in TWO_FOCALS
         f, c = (p[:2], p[2:4]) if two else ([p[0], p[0]], p[1:3])
         focal = 100 * float(np.mean([abs(f[0] / K[0, 0] - 1), abs(f[1] / K[1, 1] - 1)])) if two \
             else 100 * abs(f[0] / (0.5 * (K[0, 0] + K[1, 1])) - 1)

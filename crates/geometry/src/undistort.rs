@@ -23,8 +23,9 @@ pub const MIN_FOCAL_SCALE: f64 = 0.75;
 /// axis-aligned rectangle of undistorted normalised coordinates seen by every
 /// edge of `cam`'s image (so the undistorted image has no blank pixels), cropped to
 /// a focal of at least [`MIN_FOCAL_SCALE`] times `cam`'s, with its principal point
-/// then as near to `cam`'s as the rectangle allows. Edge points that no perspective ray reaches (a fisheye's, more than
-/// 90° off the axis) do not bound it. A pinhole camera maps to itself.
+/// then as near to `cam`'s as the rectangle allows. Edge points that no
+/// perspective ray reaches (a fisheye's, more than 90° off the axis) do not bound
+/// it. A pinhole camera maps to itself.
 pub fn undistorted_pinhole(cam: &Camera) -> Result<Camera, CameraError> {
     let (w, h) = (cam.width as f64, cam.height as f64);
     if cam.width == 0 || cam.height == 0 {
@@ -69,10 +70,14 @@ pub fn undistorted_pinhole(cam: &Camera) -> Result<Camera, CameraError> {
             bottom = bottom.min(n.y);
         }
     }
-    if !(left.is_finite() && right.is_finite() && top.is_finite() && bottom.is_finite())
-        || right <= left
-        || bottom <= top
-    {
+    if !(left.is_finite() && right.is_finite() && top.is_finite() && bottom.is_finite()) {
+        return Err(CameraError::InvalidParam {
+            name: "distortion",
+            value: f64::INFINITY,
+            why: "no point of an image edge lies within 90° of the axis: no pinhole image reaches them",
+        });
+    }
+    if right <= left || bottom <= top {
         return Err(CameraError::InvalidParam {
             name: "distortion",
             value: right - left,

@@ -76,8 +76,8 @@ pub const MIN_RMSE_GAIN: f64 = 0.01;
 /// against the poses while few images fix it: two cameras whose first pair starts
 /// one focal 33 % off ended mirrored (rotations 178° off) with PINHOLE, and with
 /// OPENCV, in two of three such sets. FOV, a model for wide-angle lenses, is grown
-/// as the equidistant fisheye, which reaches beyond 90° where a perspective model
-/// cannot.
+/// as the equidistant fisheye, whose angle polynomial follows a wide field where a
+/// perspective polynomial folds over.
 pub fn growth_model(model: CameraModel) -> CameraModel {
     match model {
         CameraModel::Pinhole => CameraModel::SimplePinhole,
@@ -247,8 +247,8 @@ pub fn refit_camera(cam: &Camera, model: CameraModel) -> Camera {
 /// How far `cam` is from a pinhole camera at the corners of its image: the largest
 /// `|r_d / r_u - 1|` over the four corners, `r_d` the corner's distance from the
 /// principal point in focal units and `r_u` that of its undistorted ray (infinite
-/// where a corner cannot be unprojected). Zero for a pinhole; an equidistant fisheye
-/// 122° wide gives 0.66.
+/// where a corner cannot be unprojected). Zero for a pinhole; the equidistant
+/// fisheye of `parallax demo --fisheye 300` (122° across) gives 0.70.
 pub fn corner_distortion(cam: &Camera) -> f64 {
     let pp = cam.principal_point();
     let (w, h) = (cam.width as f64, cam.height as f64);
@@ -270,8 +270,8 @@ pub fn corner_distortion(cam: &Camera) -> f64 {
 /// with a perspective camera is grown again as a fisheye ([`growth_model`]'s
 /// RADIAL_FISHEYE counterpart, SIMPLE_RADIAL_FISHEYE), and the better kept: beyond
 /// it, the perspective camera that grew the model may not have followed the lens
-/// (rendered 160° fisheyes came out with focals 13–15 % off and rotations 2–5°
-/// off). Perspective lenses below it (barrel distortion of 5–10 % at the corners) are
+/// (rendered fisheyes 160° and 183° across came out with focals 13–15 % off and
+/// rotations 2–5° off). Perspective lenses below it (barrel distortion of 5–10 % at the corners) are
 /// grown once.
 pub const FISHEYE_TRIAL_MIN_DISTORTION: f64 = 0.1;
 

@@ -545,10 +545,11 @@ impl<'a> State<'a> {
         let mut which = Vec::new();
         for (f, t) in self.feature_track[i].iter().enumerate() {
             let Some(t) = t else { continue };
-            if cam.unproject(&self.images[i].keypoints[f]).is_err() {
+            let pids = &self.track_points[*t as usize];
+            if pids.is_empty() || cam.unproject(&self.images[i].keypoints[f]).is_err() {
                 continue;
             }
-            for &pid in &self.track_points[*t as usize] {
+            for &pid in pids {
                 let Some(p) = &self.points[pid] else { continue };
                 pts.push(p.xyz);
                 pix.push(self.images[i].keypoints[f]);
