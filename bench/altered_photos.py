@@ -16,6 +16,9 @@ set's K with the distortion below:
 
   radial k1[,k2]: x_d = x_u (1 + k1 r^2 + k2 r^4) in normalised coordinates
   fisheye:        r_d = atan(r_u) (equidistant, the OPENCV_FISHEYE model with k = 0)
+  opencv5 k1 k2 p1 p2 k3: OpenCV's five-term distortion (FULL_OPENCV with k4..k6 = 0);
+                  the set also gets calib.yml, its truth as an OpenCV calibration file,
+                  and is reconstructed a second time with `--camera calib.yml`
   resize s [all]: odd-numbered (or all) photos resized by s (INTER_AREA) to round(s w) x round(s h),
                   their K scaled per axis (c' = (c + 0.5) s' - 0.5), so that a size
                   whose rounding changes the aspect ratio gives fy/fx != 1
@@ -48,7 +51,7 @@ EVAL = os.path.join(ROOT, "..", "shared", "tools", "eval_sfm.py")
 
 QF, QH = "strecha-quarter/fountain-P11", "strecha-quarter/Herz-Jesus-P8"
 # COLMAP's models with two focal lengths (fx, fy, cx, cy, then the distortion).
-TWO_FOCALS = ("PINHOLE", "OPENCV", "OPENCV_FISHEYE", "FOV")
+TWO_FOCALS = ("PINHOLE", "OPENCV", "OPENCV_FISHEYE", "FULL_OPENCV", "FOV")
 # name, set, ("crop", x0, y0, w, h) | ("radial", k1, k2) | ("fisheye",)
 VARIANTS = [
     ("qf-crop-a", QF, ("crop", 0, 0, 640, 448)),
@@ -66,6 +69,9 @@ VARIANTS = [
     ("qf-half", QF, ("resize", 0.5, "all")),
     ("qf-resize-0.8-exif", QF, ("resize-exif", 0.8, 32)),
     ("qh-resize-0.8-exif", QH, ("resize-exif", 0.8, 32)),
+    # The lens of OpenCV's chessboard samples (left_intrinsics.yml), at this focal.
+    ("qf-opencv5", QF, ("opencv5", -0.266, -0.0386, 0.00178, -0.00028, 0.238)),
+    ("qh-opencv5", QH, ("opencv5", -0.266, -0.0386, 0.00178, -0.00028, 0.238)),
 ]
 FULL = [
     ("f-crop", "strecha/fountain-P11", ("crop", 0, 0, 2304, 1536)),
@@ -111,6 +117,15 @@ def make(src, dst, how):
                     r2 = xu * xu + yu * yu
                     s = 1 + k1 * r2 + k2 * r2 * r2
                     xu, yu = xd / s, yd / s
+            elif how[0] == "opencv5":
+                k1, k2, p1, p2, k3 = how[1:]
+                xu, yu = xd.copy(), yd.copy()
+                for _ in range(100):  # fixed point of x_u = (x_d - tangential(x_u)) / radial(x_u)
+                    r2 = xu * xu + yu * yu
+                    s = 1 + k1 * r2 + k2 * r2 * r2 + k3 * r2 ** 3
+                    tx = 2 * p1 * xu * yu + p2 * (r2 + 2 * xu * xu)
+                    ty = p1 * (r2 + 2 * yu * yu) + 2 * p2 * xu * yu
+                    xu, yu = (xd - tx) / s, (yd - ty) / s
             else:
                 rd = np.sqrt(xd * xd + yd * yd) + 1e-12
                 s = np.tan(np.minimum(rd, 1.5)) / rd
@@ -134,13 +149,20 @@ def make(src, dst, how):
     if how[0] == "resize-exif" or (how[0] == "resize" and len(how) == 2):  # the photos kept at their size
         Kn, out = K, im
     np.savetxt(os.path.join(dst, "K.txt"), Kn, fmt="%.6f")
+    if how[0] == "opencv5":
+        fs = cv2.FileStorage(os.path.join(dst, "calib.yml"), cv2.FILE_STORAGE_WRITE)
+        fs.write("image_width", w)
+        fs.write("image_height", h)
+        fs.write("camera_matrix", K)
+        fs.write("distortion_coefficients", np.array(how[1:], dtype=np.float64).reshape(5, 1))
+        fs.release()
     oh, ow = out.shape[:2]
     return float(np.hypot(Kn[0, 2] - (ow / 2 - 0.5), Kn[1, 2] - (oh / 2 - 0.5)))
 
 
-def parallax(binary, d, out, threads):
-    subprocess.run([binary, "reconstruct", os.path.join(d, "images"), "-o", out, "--threads", str(threads)],
-                   check=True, capture_output=True)
+def parallax(binary, d, out, threads, extra=()):
+    subprocess.run([binary, "reconstruct", os.path.join(d, "images"), "-o", out, "--threads", str(threads),
+                    *extra], check=True, capture_output=True)
     s = json.load(open(os.path.join(out, "summary.json")))
     if not s["models"]:
         return "0", "-", *([float("nan")] * 4)
@@ -202,6 +224,17 @@ def main():
                 c = colmap(d, a.threads)
                 row += f" {c[0]} | {c[1]:.2f} | {c[2]:.3f} | {c[3]:.3f} | {c[4]:.2f} |"
             print(row, flush=True)
+            calib = os.path.join(d, "calib.yml")
+            if os.path.exists(calib):  # the truth given as a calibration file
+                g = parallax(BIN, d, os.path.join(tmp, name + "-g"), a.threads, ("--camera", calib))
+                row = f"| {name}, `--camera calib.yml` | {offset:.0f} | {g[0]} | {g[1]} | {g[2]:.2f} | {g[3]:.3f} | — | — |"
+                if a.before:
+                    try:
+                        b = parallax(a.before, d, os.path.join(tmp, name + "-bg"), a.threads, ("--camera", calib))
+                        row += f" {b[2]:.2f} | {b[3]:.3f} | — | — |"
+                    except subprocess.CalledProcessError:  # a build that reads no calibration file
+                        row += " fails | | | |"
+                print(row, flush=True)
 
 
 if __name__ == "__main__":

@@ -85,7 +85,8 @@ impl LinearSolver {
     }
 }
 
-pub(crate) const MAXK: usize = 8;
+/// The widest parameter block: FULL_OPENCV's twelve intrinsics.
+pub(crate) const MAXK: usize = 12;
 
 /// The lower-triangle pattern of a block-sparse symmetric matrix in compressed
 /// sparse columns. Blocks are the parameter blocks (a pose, a camera's free

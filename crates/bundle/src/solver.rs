@@ -272,8 +272,12 @@ pub fn solve(p: &mut BundleProblem, opt: &BundleOptions) -> BundleSummary {
         })
         .max()
         .unwrap_or(0);
+    // OPENCV's eight intrinsics get a width of their own, so that only FULL_OPENCV's
+    // twelve pay for the widest padding.
     if widest <= 6 {
         solve_blocks::<6>(p, opt)
+    } else if widest <= 8 {
+        solve_blocks::<8>(p, opt)
     } else {
         solve_blocks::<MAXK>(p, opt)
     }

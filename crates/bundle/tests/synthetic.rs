@@ -299,3 +299,137 @@ fn anisotropic_shapes_are_minimised() {
     }
     assert!(g_w < 0.02 * g_i, "gradient {g_w} at the solution vs {g_i}");
 }
+
+/// FULL_OPENCV's twelve intrinsics, all free (the widest parameter block): a lens
+/// with OpenCV's five-term distortion of its chessboard photos, seen by 6 views
+/// whose points fill the image, is fitted from a pinhole start to the optimum that
+/// the same adjustment reaches from the truth; OPENCV, without k3, fits worse.
+#[test]
+fn full_opencv_intrinsics_are_refined_with_every_term() {
+    let truth = Camera::new(
+        CameraModel::FullOpenCv,
+        640,
+        480,
+        &[
+            536.0, 536.0, 342.3, 235.6, -0.266, -0.0386, 0.0018, -0.0003, 0.238, 0.0, 0.0, 0.0,
+        ],
+    )
+    .unwrap();
+    let mut rng = synth::rng(11);
+    let poses: Vec<Rigid3> = (0..6)
+        .map(|i| {
+            let c = Vector3::new(-1.5 + 0.6 * i as f64, synth::gaussian(&mut rng) * 0.2, -8.0);
+            let r = exp_so3(&(synth::random_unit_vector(&mut rng) * 0.05));
+            Rigid3::from_rt(&r, &(-(r * c)))
+        })
+        .collect();
+    let (mut points, mut observations) = (Vec::new(), Vec::new());
+    while points.len() < 600 {
+        // A ray through a random pixel of the first view, 7 to 11 units deep.
+        let px = nalgebra::Vector2::new(
+            rand::Rng::random_range(&mut rng, 0.0..640.0),
+            rand::Rng::random_range(&mut rng, 0.0..480.0),
+        );
+        let n = truth.unproject(&px).unwrap();
+        let depth = rand::Rng::random_range(&mut rng, 7.0..11.0);
+        let x = poses[0]
+            .inverse()
+            .transform_point(&(Vector3::new(n.x, n.y, 1.0) * depth));
+        let seen: Vec<(usize, nalgebra::Vector2<f64>)> = (poses.iter().enumerate())
+            .filter_map(|(i, p)| {
+                let q = truth.project(&p.transform_point(&x))?;
+                let inside = (0.0..640.0).contains(&q.x) && (0.0..480.0).contains(&q.y);
+                inside.then_some((i, q))
+            })
+            .collect();
+        if seen.len() < 3 {
+            continue;
+        }
+        for (i, q) in seen {
+            let noise =
+                nalgebra::Vector2::new(synth::gaussian(&mut rng), synth::gaussian(&mut rng));
+            observations.push(Observation {
+                image: i,
+                point: points.len(),
+                pixel: q + noise * 0.3,
+                weight: 1.0,
+                shape: nalgebra::Matrix2::identity(),
+            });
+        }
+        points.push(x + synth::random_unit_vector(&mut rng) * 0.03);
+    }
+    let mut start = truth.clone();
+    start.params_mut()[4..].iter_mut().for_each(|k| *k = 0.0);
+    start.params_mut()[0] = 550.0;
+    start.params_mut()[1] = 550.0;
+    let mut fixed = vec![false; 6];
+    fixed[0] = true;
+    let mut p = BundleProblem {
+        cameras: vec![start.clone()],
+        camera_free: vec![vec![true; 12]],
+        poses: (poses.iter().enumerate())
+            .map(|(i, q)| {
+                if i == 0 {
+                    return *q;
+                }
+                let dr = exp_so3(&(synth::random_unit_vector(&mut rng) * 0.005));
+                Rigid3::from_rt(&(dr * q.rotation_matrix()), &q.translation)
+            })
+            .collect(),
+        image_camera: vec![0; 6],
+        fixed_poses: fixed,
+        points,
+        observations,
+        loss: Loss::Trivial,
+        camera_priors: vec![],
+    };
+    // The optimum the noise allows: the same adjustment started from the truth.
+    let mut oracle = p.clone();
+    oracle.cameras = vec![truth.clone()];
+    oracle.poses = poses.clone();
+    let opt = BundleOptions {
+        max_iterations: 200,
+        function_tolerance: 1e-12,
+        ..Default::default()
+    };
+    // OPENCV, which lacks k3, on the same data.
+    let mut opencv = p.clone();
+    let q = start.params();
+    opencv.cameras = vec![Camera::new(CameraModel::OpenCv, 640, 480, &q[..8]).unwrap()];
+    opencv.camera_free = vec![vec![true; 8]];
+    let sum = solve(&mut p, &opt);
+    solve(&mut oracle, &opt);
+    let sum8 = solve(&mut opencv, &opt);
+    // 0.3 px noise per coordinate.
+    assert!(sum.final_rmse_px < 0.45, "{sum:?}");
+    assert!(
+        sum8.final_rmse_px > 1.1 * sum.final_rmse_px,
+        "OPENCV {sum8:?}"
+    );
+    // The worst and the RMS distance between two cameras' pixels for the rays of the
+    // truth's pixels, over the image less a 5 % margin.
+    let gap = |a: &Camera, b: &Camera| {
+        let (mut worst, mut sum) = (0.0f64, 0.0);
+        for i in 0..=16 {
+            for j in 0..=12 {
+                let px = nalgebra::Vector2::new(
+                    32.0 + 576.0 * i as f64 / 16.0,
+                    24.0 + 432.0 * j as f64 / 12.0,
+                );
+                let n = truth.unproject(&px).unwrap();
+                let d = (a.image_from_normalized(&n) - b.image_from_normalized(&n)).norm();
+                worst = worst.max(d);
+                sum += d * d;
+            }
+        }
+        (worst, (sum / (17.0 * 13.0)).sqrt())
+    };
+    let (est, best) = (&p.cameras[0], &oracle.cameras[0]);
+    let (before, after, allowed) = (gap(&start, &truth), gap(est, best), gap(best, &truth));
+    eprintln!(
+        "{sum:?}\nOPENCV: {} px\nmapping gap (worst, RMS) {before:.2?} -> {after:.4?} px from the optimum, which is {allowed:.3?} px from the truth (poses not aligned): {est:?}",
+        sum8.final_rmse_px
+    );
+    assert!(before.0 > 20.0, "{before:?}");
+    assert!(after.0 < 0.05, "{after:?}");
+}

@@ -12,10 +12,15 @@
 //! | 3  | RADIAL          | f, cx, cy, k1, k2                  |
 //! | 4  | OPENCV          | fx, fy, cx, cy, k1, k2, p1, p2     |
 //! | 5  | OPENCV_FISHEYE  | fx, fy, cx, cy, k1, k2, k3, k4     |
+//! | 6  | FULL_OPENCV     | fx, fy, cx, cy, k1, k2, p1, p2, k3, k4, k5, k6 |
 //! | 7  | FOV             | fx, fy, cx, cy, omega              |
 //! | 8  | SIMPLE_RADIAL_FISHEYE | f, cx, cy, k                 |
 //! | 9  | RADIAL_FISHEYE  | f, cx, cy, k1, k2                  |
 //!
+//! FULL_OPENCV is OpenCV's rational model (`calibrateCamera` with
+//! `CALIB_RATIONAL_MODEL`): the radial factor `(1 + k1 r² + k2 r⁴ + k3 r⁶) /
+//! (1 + k4 r² + k5 r⁴ + k6 r⁶)` and OPENCV's tangential terms; OpenCV's common
+//! five-coefficient calibration `(k1, k2, p1, p2, k3)` is it with `k4 = k5 = k6 = 0`.
 //! FOV is the field-of-view model of Devernay & Faugeras, "Straight lines have
 //! to be straight" (MVA 2001); OPENCV_FISHEYE is the equidistant model with a
 //! polynomial in the angle (Kannala & Brandt 2006), and SIMPLE_RADIAL_FISHEYE and
@@ -27,7 +32,7 @@ use std::fmt;
 use std::str::FromStr;
 
 /// Largest number of parameters of any supported model.
-pub const MAX_PARAMS: usize = 8;
+pub const MAX_PARAMS: usize = 12;
 
 /// The camera model, with COLMAP's numeric id.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
@@ -38,19 +43,21 @@ pub enum CameraModel {
     Radial,
     OpenCv,
     OpenCvFisheye,
+    FullOpenCv,
     Fov,
     SimpleRadialFisheye,
     RadialFisheye,
 }
 
 impl CameraModel {
-    pub const ALL: [CameraModel; 9] = [
+    pub const ALL: [CameraModel; 10] = [
         CameraModel::SimplePinhole,
         CameraModel::Pinhole,
         CameraModel::SimpleRadial,
         CameraModel::Radial,
         CameraModel::OpenCv,
         CameraModel::OpenCvFisheye,
+        CameraModel::FullOpenCv,
         CameraModel::Fov,
         CameraModel::SimpleRadialFisheye,
         CameraModel::RadialFisheye,
@@ -65,6 +72,7 @@ impl CameraModel {
             CameraModel::Radial => 3,
             CameraModel::OpenCv => 4,
             CameraModel::OpenCvFisheye => 5,
+            CameraModel::FullOpenCv => 6,
             CameraModel::Fov => 7,
             CameraModel::SimpleRadialFisheye => 8,
             CameraModel::RadialFisheye => 9,
@@ -84,6 +92,7 @@ impl CameraModel {
             CameraModel::Radial => "RADIAL",
             CameraModel::OpenCv => "OPENCV",
             CameraModel::OpenCvFisheye => "OPENCV_FISHEYE",
+            CameraModel::FullOpenCv => "FULL_OPENCV",
             CameraModel::Fov => "FOV",
             CameraModel::SimpleRadialFisheye => "SIMPLE_RADIAL_FISHEYE",
             CameraModel::RadialFisheye => "RADIAL_FISHEYE",
@@ -103,6 +112,9 @@ impl CameraModel {
             CameraModel::Radial => &["f", "cx", "cy", "k1", "k2"],
             CameraModel::OpenCv => &["fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2"],
             CameraModel::OpenCvFisheye => &["fx", "fy", "cx", "cy", "k1", "k2", "k3", "k4"],
+            CameraModel::FullOpenCv => &[
+                "fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3", "k4", "k5", "k6",
+            ],
             CameraModel::Fov => &["fx", "fy", "cx", "cy", "omega"],
             CameraModel::SimpleRadialFisheye => &["f", "cx", "cy", "k"],
             CameraModel::RadialFisheye => &["f", "cx", "cy", "k1", "k2"],
@@ -162,7 +174,7 @@ impl FromStr for CameraModel {
 
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum CameraError {
-    #[error("unknown camera model '{0}' (expected one of SIMPLE_PINHOLE, PINHOLE, SIMPLE_RADIAL, RADIAL, OPENCV, OPENCV_FISHEYE, FOV, SIMPLE_RADIAL_FISHEYE, RADIAL_FISHEYE)")]
+    #[error("unknown camera model '{0}' (expected one of SIMPLE_PINHOLE, PINHOLE, SIMPLE_RADIAL, RADIAL, OPENCV, OPENCV_FISHEYE, FULL_OPENCV, FOV, SIMPLE_RADIAL_FISHEYE, RADIAL_FISHEYE)")]
     UnknownModel(String),
     #[error("camera model {model} takes {expected} parameters ({names}), got {got}")]
     WrongParamCount {
@@ -185,6 +197,13 @@ pub enum CameraError {
     UndistortionFailed(f64, f64),
     #[error("point is outside the domain of the camera model")]
     OutOfDomain,
+    #[error("the camera is for {camera_width}x{camera_height} images, not {width}x{height} (another aspect ratio: a crop, not a resize)")]
+    SizeMismatch {
+        camera_width: u32,
+        camera_height: u32,
+        width: u32,
+        height: u32,
+    },
 }
 
 /// A projection with its analytic Jacobians.
@@ -211,7 +230,7 @@ pub struct Camera {
 struct Distorted {
     p: Vector2<f64>,
     d_uv: Matrix2<f64>,
-    d_extra: SMatrix<f64, 2, 4>,
+    d_extra: SMatrix<f64, 2, { MAX_PARAMS - 4 }>,
 }
 
 impl Camera {
@@ -265,6 +284,48 @@ impl Camera {
             height,
             params: p,
         })
+    }
+
+    /// The camera for images of `width` x `height`: itself where its size is unknown
+    /// (0) or the same, and scaled (focal lengths and principal point; the
+    /// distortion lives in normalised coordinates) for a resized copy of its images,
+    /// the aspect ratio the same to within a pixel of rounding. Another aspect ratio
+    /// is a crop, whose principal point cannot be known: an error.
+    pub fn for_image_size(&self, width: u32, height: u32) -> Result<Camera, CameraError> {
+        let mut c = self.clone();
+        c.width = width;
+        c.height = height;
+        if self.width == 0 || self.height == 0 || (self.width, self.height) == (width, height) {
+            return Ok(c);
+        }
+        let (sx, sy) = (
+            width as f64 / self.width as f64,
+            height as f64 / self.height as f64,
+        );
+        // Rounding a resized side to whole pixels moves its scale by up to half a
+        // pixel of the smaller image.
+        let tolerance =
+            0.5 / width.min(height).max(1) as f64 + 0.5 / self.width.min(self.height) as f64;
+        if ((sx - sy) / sx).abs() > tolerance {
+            return Err(CameraError::SizeMismatch {
+                camera_width: self.width,
+                camera_height: self.height,
+                width,
+                height,
+            });
+        }
+        let n = if self.model.single_focal() { 1 } else { 2 };
+        let scale = [sx, sy];
+        let p = c.params_mut();
+        if n == 1 {
+            p[0] *= 0.5 * (sx + sy);
+        } else {
+            p[0] *= sx;
+            p[1] *= sy;
+        }
+        p[n] *= scale[0];
+        p[n + 1] *= scale[1];
+        Ok(c)
     }
 
     /// A pinhole camera from a calibration matrix's entries.
@@ -342,7 +403,7 @@ impl Camera {
 
     fn distort(&self, u: f64, v: f64) -> Distorted {
         let e = self.extra_params();
-        let mut d_extra = SMatrix::<f64, 2, 4>::zeros();
+        let mut d_extra = SMatrix::<f64, 2, { MAX_PARAMS - 4 }>::zeros();
         let r2 = u * u + v * v;
         let uv = Vector2::new(u, v);
         let outer = uv * uv.transpose();
@@ -366,10 +427,26 @@ impl Camera {
                     d_extra,
                 }
             }
-            CameraModel::OpenCv => {
+            CameraModel::OpenCv | CameraModel::FullOpenCv => {
                 let (k1, k2, p1, p2) = (e[0], e[1], e[2], e[3]);
-                let s = 1.0 + k1 * r2 + k2 * r2 * r2;
-                let g = 2.0 * k1 + 4.0 * k2 * r2;
+                let r4 = r2 * r2;
+                // Radial factor s = n / d and g = 2 ds/d(r²).
+                let (s, g) = if self.model == CameraModel::OpenCv {
+                    (1.0 + k1 * r2 + k2 * r4, 2.0 * k1 + 4.0 * k2 * r2)
+                } else {
+                    let (k3, k4, k5, k6) = (e[4], e[5], e[6], e[7]);
+                    let r6 = r4 * r2;
+                    let n = 1.0 + k1 * r2 + k2 * r4 + k3 * r6;
+                    let d = 1.0 + k4 * r2 + k5 * r4 + k6 * r6;
+                    let dn = k1 + 2.0 * k2 * r2 + 3.0 * k3 * r4;
+                    let dd = k4 + 2.0 * k5 * r2 + 3.0 * k6 * r4;
+                    let s = n / d;
+                    d_extra.set_column(4, &(uv * (r6 / d)));
+                    d_extra.set_column(5, &(uv * (-s * r2 / d)));
+                    d_extra.set_column(6, &(uv * (-s * r4 / d)));
+                    d_extra.set_column(7, &(uv * (-s * r6 / d)));
+                    (s, 2.0 * (dn - s * dd) / d)
+                };
                 let p = Vector2::new(
                     u * s + 2.0 * p1 * u * v + p2 * (r2 + 2.0 * u * u),
                     v * s + p1 * (r2 + 2.0 * v * v) + 2.0 * p2 * u * v,
@@ -381,8 +458,14 @@ impl Camera {
                     cross,
                     s + g * v * v + 6.0 * p1 * v + 2.0 * p2 * u,
                 );
-                d_extra.set_column(0, &(uv * r2));
-                d_extra.set_column(1, &(uv * r2 * r2));
+                // d s / d k1, d k2 (divided by the denominator in FULL_OPENCV).
+                let inv_d = if self.model == CameraModel::OpenCv {
+                    1.0
+                } else {
+                    1.0 / (1.0 + r2 * (e[5] + r2 * (e[6] + r2 * e[7])))
+                };
+                d_extra.set_column(0, &(uv * (r2 * inv_d)));
+                d_extra.set_column(1, &(uv * (r4 * inv_d)));
                 d_extra.set_column(2, &Vector2::new(2.0 * u * v, r2 + 2.0 * v * v));
                 d_extra.set_column(3, &Vector2::new(r2 + 2.0 * u * u, 2.0 * u * v));
                 Distorted { p, d_uv, d_extra }
@@ -567,7 +650,10 @@ impl Camera {
                 }
                 Ok(d * (theta.tan() / thetad))
             }
-            CameraModel::SimpleRadial | CameraModel::Radial | CameraModel::OpenCv => {
+            CameraModel::SimpleRadial
+            | CameraModel::Radial
+            | CameraModel::OpenCv
+            | CameraModel::FullOpenCv => {
                 // Newton's method on distort(u) = d, started at u = d.
                 let mut u = *d;
                 for _ in 0..100 {
@@ -688,6 +774,28 @@ mod tests {
                 w,
                 h,
                 &[300.0, 301.0, 320.0, 240.0, 0.05, -0.01, 0.002, -0.0005],
+            )
+            .unwrap(),
+            // OpenCV's five-coefficient calibration of its chessboard photos.
+            Camera::new(
+                CameraModel::FullOpenCv,
+                w,
+                h,
+                &[
+                    536.0, 536.0, 342.3, 235.6, -0.266, -0.0386, 0.0018, -0.0003, 0.238, 0.0, 0.0,
+                    0.0,
+                ],
+            )
+            .unwrap(),
+            // A rational model with every term.
+            Camera::new(
+                CameraModel::FullOpenCv,
+                w,
+                h,
+                &[
+                    505.0, 498.0, 321.0, 241.0, 0.4, -0.05, 0.001, -0.0015, 0.01, 0.55, -0.02,
+                    0.005,
+                ],
             )
             .unwrap(),
             Camera::new(CameraModel::Fov, w, h, &[400.0, 402.0, 320.0, 240.0, 0.9]).unwrap(),
@@ -811,6 +919,39 @@ mod tests {
             let e = equidistant.project(&p).unwrap() - Vector2::new(322.0, 241.0);
             assert!((e.norm() - 310.0 * r.atan()).abs() < 1e-9, "{e:?}");
         }
+    }
+
+    /// A camera of known size serves resized copies of its images, scaled, and
+    /// refuses another aspect ratio.
+    #[test]
+    fn camera_follows_a_resize_not_a_crop() {
+        let cam = Camera::new(
+            CameraModel::OpenCv,
+            1920,
+            1080,
+            &[1500.0, 1490.0, 961.0, 539.0, -0.1, 0.02, 0.001, 0.0],
+        )
+        .unwrap();
+        let half = cam.for_image_size(960, 540).unwrap();
+        assert_eq!(
+            half.params(),
+            &[750.0, 745.0, 480.5, 269.5, -0.1, 0.02, 0.001, 0.0]
+        );
+        // A ray lands at half the pixel coordinates (the pixel corner at the origin).
+        let x = Vector3::new(0.4, -0.2, 1.0);
+        assert!((half.project(&x).unwrap() - cam.project(&x).unwrap() * 0.5).norm() < 1e-9);
+        // 1080 / 1920 * 1366 = 768.4: rounded sides are accepted.
+        assert!(cam.for_image_size(1366, 768).is_ok());
+        assert!(matches!(
+            cam.for_image_size(1440, 1080),
+            Err(CameraError::SizeMismatch { .. })
+        ));
+        let no_size = Camera::pinhole(500.0, 500.0, 320.0, 240.0);
+        let c = no_size.for_image_size(800, 600).unwrap();
+        assert_eq!(
+            (c.width, c.height, c.params()),
+            (800, 600, no_size.params())
+        );
     }
 
     #[test]

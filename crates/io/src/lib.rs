@@ -3,6 +3,7 @@
 //! Algorithms never read files; this crate is where files are read and written.
 
 pub mod bal;
+pub mod camera_file;
 pub mod colmap;
 pub mod exif;
 pub mod gltf;

@@ -22,6 +22,15 @@ fn intrinsics(c: &Camera) -> Map<String, Value> {
     m.insert("cy".into(), json!(pp.y));
     m.insert("w".into(), json!(c.width));
     m.insert("h".into(), json!(c.height));
+    if c.model == CameraModel::FullOpenCv {
+        // nerfstudio's OPENCV radial polynomial takes k3 (r⁶); the rational terms k4..k6
+        // have no equivalent (see `lacks_equivalent`).
+        m.insert("camera_model".into(), json!("OPENCV"));
+        for (k, i) in [("k1", 4), ("k2", 5), ("k3", 8), ("p1", 6), ("p2", 7)] {
+            m.insert(k.into(), json!(p[i]));
+        }
+        return m;
+    }
     let (model, ks): (&str, [(&str, f64); 4]) = match c.model {
         CameraModel::SimplePinhole | CameraModel::Pinhole => (
             "OPENCV",
@@ -52,7 +61,7 @@ fn intrinsics(c: &Camera) -> Map<String, Value> {
             [("k1", p[3]), ("k2", p[4]), ("k3", 0.0), ("k4", 0.0)],
         ),
         // No nerfstudio equivalent: the pinhole part only (run `parallax undistort` first).
-        CameraModel::Fov => (
+        CameraModel::Fov | CameraModel::FullOpenCv => (
             "OPENCV",
             [("k1", 0.0), ("k2", 0.0), ("p1", 0.0), ("p2", 0.0)],
         ),
@@ -62,6 +71,17 @@ fn intrinsics(c: &Camera) -> Map<String, Value> {
         m.insert(k.into(), json!(v));
     }
     m
+}
+
+/// True when `transforms.json` cannot hold the camera's distortion exactly: FOV, and
+/// FULL_OPENCV with rational terms (k4, k5, k6). Its file then holds the pinhole part
+/// (and for FULL_OPENCV the polynomial terms); `parallax undistort` makes a pinhole copy.
+pub fn lacks_equivalent(c: &Camera) -> bool {
+    match c.model {
+        CameraModel::Fov => true,
+        CameraModel::FullOpenCv => c.params()[9..12].iter().any(|&k| k != 0.0),
+        _ => false,
+    }
 }
 
 /// `transforms.json` of a model; `file_path` gives each image's path as the trainer
@@ -130,6 +150,31 @@ mod tests {
     use crate::colmap::ColmapImage;
     use nalgebra::Vector4;
     use parallax_geometry::Rigid3;
+
+    /// OpenCV's five-term distortion goes into nerfstudio's OPENCV (its radial
+    /// polynomial takes k3); the rational terms have no place there.
+    #[test]
+    fn full_opencv_is_opencv_with_k3() {
+        let mut p = [
+            536.0, 537.0, 342.8, 236.1, -0.266, -0.0386, 0.0018, -0.0003, 0.238, 0.0, 0.0, 0.0,
+        ];
+        let cam = Camera::new(CameraModel::FullOpenCv, 640, 480, &p).unwrap();
+        let m = intrinsics(&cam);
+        assert_eq!(m["camera_model"], "OPENCV");
+        for (k, v) in [
+            ("k1", -0.266),
+            ("k2", -0.0386),
+            ("k3", 0.238),
+            ("p1", 0.0018),
+            ("p2", -0.0003),
+        ] {
+            assert_eq!(m[k], v, "{k}");
+        }
+        assert!(!lacks_equivalent(&cam));
+        p[9] = 0.01;
+        let rational = Camera::new(CameraModel::FullOpenCv, 640, 480, &p).unwrap();
+        assert!(lacks_equivalent(&rational));
+    }
 
     #[test]
     fn camera_centre_and_viewing_direction() {

@@ -47,7 +47,8 @@ pub struct MatchArgs {
     /// e.g. `retrieval:30+sequential:5+transitive:10`.
     #[arg(long, default_value = "exhaustive")]
     pub pairs: String,
-    /// Shared camera of all images, for calibrated verification (E).
+    /// Shared camera of all images, for calibrated verification (E): a calibration
+    /// file or MODEL:p1,p2,... (as `reconstruct --camera`).
     #[arg(long, value_parser = crate::parse_camera)]
     pub camera: Option<Camera>,
     #[arg(long, default_value_t = 4.0)]
@@ -453,13 +454,23 @@ pub fn matches(a: MatchArgs) -> Result<()> {
         );
     }
     let camera = a.camera.clone();
+    if let Some(c) = &camera {
+        let images = Database::open(&a.database)?.images()?;
+        crate::given_camera_for(c, images.iter().map(|i| (i.1.as_str(), i.2, i.3)))?;
+    }
     let verify = TwoViewOptions {
         threshold: a.threshold,
         guided_rounds: a.guided_rounds,
         ..Default::default()
     };
     let choice = parse_pairs(&a.pairs)?;
-    let (done, reused) = match_all(&a.database, &choice, &verify, &|_, _| camera.clone())?;
+    let camera_of = |w: usize, h: usize| {
+        (camera.as_ref()).map(|c| {
+            c.for_image_size(w as u32, h as u32)
+                .expect("sizes checked above")
+        })
+    };
+    let (done, reused) = match_all(&a.database, &choice, &verify, &camera_of)?;
     println!(
         "match: {done} pairs verified, {reused} already in {}",
         a.database.display()

@@ -21,11 +21,12 @@ pub enum GeometryCommand {
         /// Correspondences: one `x1 y1 x2 y2` (pixels) per line.
         #[arg(long)]
         matches: PathBuf,
-        /// Camera of image 1 (and of image 2 unless --camera2), e.g. PINHOLE:fx,fy,cx,cy.
-        #[arg(long, value_parser = parse_camera)]
+        /// Camera of image 1 (and of image 2 unless --camera2), e.g. PINHOLE:fx,fy,cx,cy,
+        /// or a calibration file (as `reconstruct --camera`).
+        #[arg(long, value_parser = crate::parse_camera)]
         camera: Camera,
         /// Camera of image 2.
-        #[arg(long, value_parser = parse_camera)]
+        #[arg(long, value_parser = crate::parse_camera)]
         camera2: Option<Camera>,
         #[command(flatten)]
         common: CommonArgs,
@@ -49,7 +50,7 @@ pub enum GeometryCommand {
         /// 2D-3D correspondences: one `X Y Z x y` per line.
         #[arg(long)]
         correspondences: PathBuf,
-        #[arg(long, value_parser = parse_camera)]
+        #[arg(long, value_parser = crate::parse_camera)]
         camera: Camera,
         #[command(flatten)]
         common: CommonArgs,
@@ -73,10 +74,6 @@ pub struct CommonArgs {
     /// Output JSON file.
     #[arg(long)]
     json: PathBuf,
-}
-
-fn parse_camera(s: &str) -> Result<Camera, String> {
-    Camera::parse_spec(s).map_err(|e| e.to_string())
 }
 
 impl CommonArgs {

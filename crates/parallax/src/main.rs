@@ -73,8 +73,46 @@ pub fn parse_first_octave(s: &str) -> Result<FirstOctave, String> {
 }
 
 /// Parses a `--camera MODEL:p1,p2,...` value.
+/// `--camera`: a calibration file (see `parallax_io::camera_file`: OpenCV or ROS
+/// YAML, OpenCV XML, a Kalibr camchain, a COLMAP `cameras.txt`, a 3x3 matrix) or a
+/// spec `MODEL:p1,p2,...`.
 pub fn parse_camera(s: &str) -> Result<parallax_geometry::Camera, String> {
-    parallax_geometry::Camera::parse_spec(s).map_err(|e| e.to_string())
+    let path = std::path::Path::new(s);
+    if path.is_file() {
+        return parallax_io::camera_file::read_camera_file(path)
+            .map(|f| f.camera)
+            .map_err(|e| e.to_string());
+    }
+    parallax_geometry::Camera::parse_spec(s).map_err(|e| match e {
+        parallax_geometry::CameraError::MalformedSpec(_) if !s.contains(':') => format!(
+            "'{s}' is neither a calibration file (no such file) nor a spec MODEL:p1,p2,... (e.g. PINHOLE:800,800,320,240)"
+        ),
+        e => e.to_string(),
+    })
+}
+
+/// `camera` for each of `images` (name, width, height), scaled where the images are
+/// a resized copy of those it was calibrated on; an error names the first image of
+/// another aspect ratio.
+pub fn given_camera_for<'a>(
+    camera: &parallax_geometry::Camera,
+    images: impl IntoIterator<Item = (&'a str, usize, usize)>,
+) -> anyhow::Result<()> {
+    for (name, w, h) in images {
+        let c = camera
+            .for_image_size(w as u32, h as u32)
+            .map_err(|e| anyhow::anyhow!("--camera does not fit {name}: {e}"))?;
+        // A camera of unknown size for larger photos puts its axis off the image.
+        let pp = c.principal_point();
+        if !(0.0..=w as f64).contains(&pp.x) || !(0.0..=h as f64).contains(&pp.y) {
+            anyhow::bail!(
+                "--camera does not fit {name}: its principal point ({:.1}, {:.1}) lies outside the {w}x{h} image (is it for photos of another size? give a calibration file with the image size, which is then scaled)",
+                pp.x,
+                pp.y
+            );
+        }
+    }
+    Ok(())
 }
 
 /// mimalloc's `mi_option_purge_delay` (the same index in its v2 and v3 headers; the

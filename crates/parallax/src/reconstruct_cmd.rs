@@ -24,7 +24,12 @@ pub struct ReconstructArgs {
     /// Output folder: database, sparse/N models, points.ply, summary.json.
     #[arg(short = 'o', long = "output")]
     pub output: PathBuf,
-    /// Known intrinsics of all images (held fixed), e.g. PINHOLE:fx,fy,cx,cy.
+    /// Known intrinsics of all images (held fixed): `MODEL:p1,p2,...` in COLMAP's
+    /// parameter order (e.g. PINHOLE:fx,fy,cx,cy), or a calibration file: OpenCV's
+    /// YAML or XML (`camera_matrix`, `distortion_coefficients`), ROS `camera_info`,
+    /// a Kalibr camchain with one camera, a COLMAP `cameras.txt` with one camera, or a
+    /// 3x3 matrix. OpenCV's pixel convention is converted; a file's camera is scaled
+    /// for a resized copy of the photos it was calibrated on.
     #[arg(long, value_parser = crate::parse_camera)]
     pub camera: Option<Camera>,
     /// Which images share a camera (one set of intrinsics): `auto` (the default: one
@@ -70,9 +75,9 @@ pub struct ReconstructArgs {
     /// Without --camera: the camera model to estimate, or `auto` to fit SIMPLE_PINHOLE,
     /// PINHOLE, SIMPLE_RADIAL, RADIAL, OPENCV, SIMPLE_RADIAL_FISHEYE and RADIAL_FISHEYE
     /// and keep the simplest that explains the data (Bayesian information criterion).
-    /// PINHOLE, OPENCV, OPENCV_FISHEYE and FOV are grown with one focal (as
-    /// SIMPLE_PINHOLE, RADIAL, RADIAL_FISHEYE and RADIAL_FISHEYE) and fitted once the
-    /// model is finished.
+    /// PINHOLE, OPENCV, FULL_OPENCV, OPENCV_FISHEYE and FOV are grown with one focal
+    /// (as SIMPLE_PINHOLE, RADIAL, RADIAL, RADIAL_FISHEYE and RADIAL_FISHEYE) and
+    /// fitted once the model is finished.
     #[arg(long, default_value = "auto", value_parser = parse_camera_model)]
     pub camera_model: CameraModelChoice,
     /// Without --camera: reconstruct projectively first (canonical cameras from F,
@@ -310,14 +315,16 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
         );
     }
     let known = a.camera.clone();
+    if let Some(k) = &known {
+        crate::given_camera_for(k, images_db.iter().map(|i| (i.1.as_str(), i.2, i.3)))?;
+    }
     let cam_of = |w: usize, h: usize| -> Option<Camera> {
         Some(
             known
-                .clone()
-                .map(|mut c| {
-                    c.width = w as u32;
-                    c.height = h as u32;
-                    c
+                .as_ref()
+                .map(|c| {
+                    c.for_image_size(w as u32, h as u32)
+                        .expect("sizes checked above")
                 })
                 .unwrap_or_else(|| match a.camera_model.0 {
                     Some(m) => parallax_sfm::convert_camera(
@@ -865,6 +872,7 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
         "mean_reprojection_error_px": primary.map_or(0.0, |m| m.mean_reprojection_error(&images)),
         "primary_model": if primary.is_some() { json!("sparse/0") } else { json!(null) },
         "models": models,
+        "given_camera": known.as_ref().map(|c| json!({"model": c.model.name(), "params": c.params(), "size": (c.width > 0).then_some([c.width, c.height]), "scaled_to_the_photos": images_db.iter().any(|i| c.width > 0 && (i.2, i.3) != (c.width as usize, c.height as usize))})),
         "intrinsics": if known.is_some() { "given (held fixed)".to_string() } else { format!("estimated: focal from the prior below, refined; principal point {}", if a.principal_point == PrincipalPoint::Refined { "refined with a prior at the image centre, for each camera with at least three registered images (held there for the others)" } else { "fixed at the image centre" }) },
         "focal_priors": camera_priors,
         "camera_model": if known.is_some() { json!("given") } else { match a.camera_model.0 { Some(m) => json!({"requested": m.name()}), None => json!({"requested": "auto", "selection": model_selection, "fisheye_growth": fisheye_growth}) } },

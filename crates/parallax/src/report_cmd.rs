@@ -259,6 +259,14 @@ pub fn write_exports(out: &Path, model: &ColmapModel, image_dir: &Path) -> Resul
         },
     )
     .with_context(|| format!("cannot write {}", glb.display()))?;
+    for (id, cam) in &model.cameras {
+        if parallax_io::nerfstudio::lacks_equivalent(cam) {
+            eprintln!(
+                "warning: camera {id} ({}) has distortion terms that nerfstudio's transforms.json cannot hold; it holds the others (run `parallax undistort` for a pinhole copy)",
+                cam.model
+            );
+        }
+    }
     let rel = relative_path(out, image_dir);
     let t = parallax_io::nerfstudio::transforms_json(model, |name| {
         rel.join(name).to_string_lossy().replace('\\', "/")

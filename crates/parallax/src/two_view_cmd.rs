@@ -16,7 +16,8 @@ use std::time::Instant;
 pub struct TwoViewArgs {
     pub image1: PathBuf,
     pub image2: PathBuf,
-    /// Camera of image 1 (and of image 2 unless --camera2), e.g. PINHOLE:fx,fy,cx,cy.
+    /// Camera of image 1 (and of image 2 unless --camera2), e.g. PINHOLE:fx,fy,cx,cy,
+    /// or a calibration file (as `reconstruct --camera`).
     #[arg(long, value_parser = crate::parse_camera)]
     pub camera: Option<Camera>,
     #[arg(long, value_parser = crate::parse_camera)]
@@ -63,10 +64,17 @@ pub fn run(a: TwoViewArgs) -> Result<()> {
     let t_match = Instant::now();
     let (putative, cands) = match_descriptors(&e1.features, &e2.features, &MatchOptions::default());
     let match_ms = t_match.elapsed().as_secs_f64() * 1e3;
-    let cameras = a.camera.as_ref().map(|c1| {
-        let c2 = a.camera2.clone().unwrap_or_else(|| c1.clone());
-        (c1.clone(), c2)
-    });
+    let cameras = match a.camera.as_ref() {
+        Some(c1) => {
+            let c2 = a.camera2.as_ref().unwrap_or(c1);
+            let fit = |c: &Camera, e: &crate::extract::Extracted, path: &std::path::Path| {
+                c.for_image_size(e.width as u32, e.height as u32)
+                    .with_context(|| format!("the camera does not fit {}", path.display()))
+            };
+            Some((fit(c1, &e1, &a.image1)?, fit(c2, &e2, &a.image2)?))
+        }
+        None => None,
+    };
     let t_geom = Instant::now();
     let (p1, p2) = (positions(&e1.features), positions(&e2.features));
     let topt = TwoViewOptions {

@@ -770,6 +770,75 @@ fn distorted_photos_without_intrinsics_find_the_distortion() {
     assert!(mean < 0.0065, "mean centre error {mean} m");
 }
 
+/// Herz-Jesus-P8 at quarter resolution seen through the lens of OpenCV's chessboard
+/// samples (its five-term distortion: k1 -0.266, k2 -0.0386, p1 0.00178, p2
+/// -0.00028, k3 0.238, 11 % at the corners), with the lens given as OpenCV's
+/// calibration file of the *full-size* photos (`calibrateCamera`'s YAML): the file
+/// is read as FULL_OPENCV, scaled to the quarter-size copies, held fixed, and the
+/// cameras come out as from the photos before the warp with K given (3.5 mm; measured
+/// here 3.44 mm). A calibration of another aspect ratio is refused, naming the photo.
+#[test]
+fn calibration_file_of_the_full_size_photos_is_scaled_to_their_copies() {
+    let set = shared().join("strecha-quarter/Herz-Jesus-P8");
+    let k = common::strecha_k(&set);
+    let (k1, k2, p1, p2, k3) = (-0.266, -0.0386, 0.00178, -0.00028, 0.238);
+    let tmp = tempfile::tempdir().unwrap();
+    let images = warped_photos(&set, tmp.path(), |xd, yd| {
+        let (mut xu, mut yu) = (xd, yd);
+        for _ in 0..100 {
+            let r2 = xu * xu + yu * yu;
+            let s = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3));
+            let tx = 2.0 * p1 * xu * yu + p2 * (r2 + 2.0 * xu * xu);
+            let ty = p1 * (r2 + 2.0 * yu * yu) + 2.0 * p2 * xu * yu;
+            (xu, yu) = ((xd - tx) / s, (yd - ty) / s);
+        }
+        (xu, yu)
+    });
+    // The full-size photos' calibration, pixel centres at integers as OpenCV's.
+    let full = common::strecha_k(&shared().join("strecha/Herz-Jesus-P8"));
+    let calib = tmp.path().join("calib.yml");
+    std::fs::write(
+        &calib,
+        format!(
+            "%YAML:1.0\n---\nimage_width: 3072\nimage_height: 2048\ncamera_matrix: !!opencv-matrix\n   rows: 3\n   cols: 3\n   dt: d\n   data: [ {}, 0., {}, 0., {}, {}, 0., 0., 1. ]\ndistortion_coefficients: !!opencv-matrix\n   rows: 5\n   cols: 1\n   dt: d\n   data: [ {k1}, {k2}, {p1}, {p2}, {k3} ]\n",
+            full[0], full[2], full[4], full[5]
+        ),
+    )
+    .unwrap();
+    let out = tmp.path().join("out");
+    let (ok, stdout, err) = reconstruct(&images, &out, &["--camera", calib.to_str().unwrap()]);
+    assert!(ok, "{err}");
+    assert!(stdout.contains("8 of 8 images registered"), "{stdout}");
+    let (model, p) = first_camera(&out);
+    assert_eq!(model, "FULL_OPENCV");
+    // The quarter-size K (its published entries are rounded to 3 decimals).
+    let quarter = [k[0], k[4], k[2] + 0.5, k[5] + 0.5];
+    for (a, b) in p[..4].iter().zip(quarter) {
+        assert!((a - b).abs() < 2e-3, "{p:?} vs {quarter:?}");
+    }
+    assert_eq!(&p[4..], &[k1, k2, p1, p2, k3, 0.0, 0.0, 0.0]);
+    let mean = mean_centre_error_of_copies(&out.join("sparse/0"), &set);
+    eprintln!(
+        "Herz-Jesus through the chessboard lens, calibration file given: {:.2} mm",
+        mean * 1e3
+    );
+    assert!(mean < 0.005, "mean centre error {mean} m");
+    // The 640x480 chessboard calibration does not fit 768x512 photos.
+    let chess = shared().join("opencv-chessboard/left_intrinsics.yml");
+    let (ok, _, err) = reconstruct(
+        &images,
+        &tmp.path().join("out2"),
+        &["--camera", chess.to_str().unwrap()],
+    );
+    assert!(!ok);
+    assert!(
+        err.contains(
+            "--camera does not fit 0000.png: the camera is for 640x480 images, not 768x512"
+        ),
+        "{err}"
+    );
+}
+
 /// fountain-P11 at quarter resolution seen through an equidistant fisheye lens
 /// (`r_d = atan r`, 12 % at the corners): without intrinsics `auto` gives it a
 /// fisheye model with its focal and no further terms, and the cameras come out as

@@ -70,8 +70,8 @@ pub const MAX_ASPECT_SIGMA: f64 = 0.01;
 pub const MIN_RMSE_GAIN: f64 = 0.01;
 
 /// The model a reconstruction is grown with when `model` is asked for: one focal
-/// length for the models with two (PINHOLE → SIMPLE_PINHOLE, OPENCV → RADIAL,
-/// OPENCV_FISHEYE and FOV → RADIAL_FISHEYE), which are fitted once the model is
+/// length for the models with two (PINHOLE → SIMPLE_PINHOLE, OPENCV and FULL_OPENCV
+/// → RADIAL, OPENCV_FISHEYE and FOV → RADIAL_FISHEYE), which are fitted once the model is
 /// finished ([`refit_camera`]). Freed from the first pair on, a second focal trades
 /// against the poses while few images fix it: two cameras whose first pair starts
 /// one focal 33 % off ended mirrored (rotations 178° off) with PINHOLE, and with
@@ -81,7 +81,7 @@ pub const MIN_RMSE_GAIN: f64 = 0.01;
 pub fn growth_model(model: CameraModel) -> CameraModel {
     match model {
         CameraModel::Pinhole => CameraModel::SimplePinhole,
-        CameraModel::OpenCv => CameraModel::Radial,
+        CameraModel::OpenCv | CameraModel::FullOpenCv => CameraModel::Radial,
         CameraModel::OpenCvFisheye | CameraModel::Fov => CameraModel::RadialFisheye,
         other => other,
     }
@@ -115,20 +115,26 @@ fn family(model: CameraModel) -> DistortionFamily {
 pub fn convert_camera(cam: &Camera, model: CameraModel) -> Camera {
     let (fx, fy) = (cam.fx(), cam.fy());
     let pp = cam.principal_point();
-    let mut k = [0.0; 4];
+    // The family's terms: the angle polynomial's k1..k4, or the perspective radius's
+    // k1, k2, k3 with FULL_OPENCV's rational k4, k5, k6; OPENCV's tangential p1, p2.
+    let mut k = [0.0; 6];
+    let mut tangential = [0.0; 2];
     if family(cam.model) == family(model) {
         let e = cam.extra_params();
         match cam.model {
-            // OPENCV's tangential terms follow its radial ones.
-            CameraModel::OpenCv => k[..2].copy_from_slice(&e[..2]),
+            CameraModel::OpenCv => {
+                k[..2].copy_from_slice(&e[..2]);
+                tangential.copy_from_slice(&e[2..4]);
+            }
+            CameraModel::FullOpenCv => {
+                k[..2].copy_from_slice(&e[..2]);
+                tangential.copy_from_slice(&e[2..4]);
+                k[2..6].copy_from_slice(&e[4..8]);
+            }
             _ => k[..e.len()].copy_from_slice(e),
         }
     }
-    let (p1, p2) = if cam.model == CameraModel::OpenCv {
-        (cam.extra_params()[2], cam.extra_params()[3])
-    } else {
-        (0.0, 0.0)
-    };
+    let [p1, p2] = tangential;
     let f = 0.5 * (fx + fy);
     let params: Vec<f64> = match model {
         CameraModel::SimplePinhole => vec![f, pp.x, pp.y],
@@ -138,6 +144,9 @@ pub fn convert_camera(cam: &Camera, model: CameraModel) -> Camera {
         }
         CameraModel::Radial | CameraModel::RadialFisheye => vec![f, pp.x, pp.y, k[0], k[1]],
         CameraModel::OpenCv => vec![fx, fy, pp.x, pp.y, k[0], k[1], p1, p2],
+        CameraModel::FullOpenCv => vec![
+            fx, fy, pp.x, pp.y, k[0], k[1], p1, p2, k[2], k[3], k[4], k[5],
+        ],
         CameraModel::OpenCvFisheye => vec![fx, fy, pp.x, pp.y, k[0], k[1], k[2], k[3]],
         CameraModel::Fov => {
             let w = if cam.model == CameraModel::Fov {
