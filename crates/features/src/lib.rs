@@ -9,6 +9,7 @@
 //! that was passed in.
 
 pub mod align;
+pub mod chessboard;
 pub mod harris;
 pub mod image;
 pub mod sift;

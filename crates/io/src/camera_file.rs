@@ -439,6 +439,72 @@ fn opencv_xml(xml: &str) -> Result<CameraFile, String> {
     })
 }
 
+/// `camera` as OpenCV's `FileStorage` YAML (what `calibrateCamera`'s samples write,
+/// and [`read_camera_file`] and OpenCV read back): `image_width`, `image_height`,
+/// `camera_matrix` (pixel centres at integers), `distortion_coefficients` (5:
+/// `k1, k2, p1, p2, k3`; 8 where FULL_OPENCV's rational terms are not zero; 4 with
+/// `distortion_model: equidistant` for the fisheye models), then `extra` lines as
+/// given (`key: value`). FOV has no OpenCV equivalent: an error.
+pub fn opencv_yaml(camera: &Camera, extra: &[(String, String)]) -> Result<String, String> {
+    let p = camera.params();
+    let pp = camera.principal_point();
+    let num = |v: f64| format!("{v:?}");
+    let list = |v: &[f64]| v.iter().map(|&x| num(x)).collect::<Vec<_>>().join(", ");
+    let e = camera.extra_params();
+    let (dist, fisheye): (Vec<f64>, bool) = match camera.model {
+        CameraModel::SimplePinhole | CameraModel::Pinhole => (vec![0.0; 5], false),
+        CameraModel::SimpleRadial => (vec![e[0], 0.0, 0.0, 0.0, 0.0], false),
+        CameraModel::Radial => (vec![e[0], e[1], 0.0, 0.0, 0.0], false),
+        CameraModel::OpenCv => (vec![e[0], e[1], e[2], e[3], 0.0], false),
+        CameraModel::FullOpenCv if p[9..].iter().all(|&k| k == 0.0) => (e[..5].to_vec(), false),
+        CameraModel::FullOpenCv => (e.to_vec(), false),
+        CameraModel::OpenCvFisheye
+        | CameraModel::SimpleRadialFisheye
+        | CameraModel::RadialFisheye => {
+            let mut d = e.to_vec();
+            d.resize(4, 0.0);
+            (d, true)
+        }
+        CameraModel::Fov => {
+            return Err(
+                "the FOV model has no OpenCV equivalent (undistort the photos first)".into(),
+            )
+        }
+    };
+    let k = [
+        camera.fx(),
+        0.0,
+        pp.x - 0.5,
+        0.0,
+        camera.fy(),
+        pp.y - 0.5,
+        0.0,
+        0.0,
+        1.0,
+    ];
+    let mut t = String::from("%YAML:1.0\n---\n");
+    t += &format!(
+        "image_width: {}\nimage_height: {}\n",
+        camera.width, camera.height
+    );
+    t += &format!(
+        "camera_matrix: !!opencv-matrix\n   rows: 3\n   cols: 3\n   dt: d\n   data: [ {} ]\n",
+        list(&k)
+    );
+    if fisheye {
+        t += "distortion_model: equidistant\n";
+    }
+    t += &format!(
+        "distortion_coefficients: !!opencv-matrix\n   rows: {}\n   cols: 1\n   dt: d\n   data: [ {} ]\n",
+        dist.len(),
+        list(&dist)
+    );
+    for (key, value) in extra {
+        t += &format!("{key}: {value}\n");
+    }
+    Ok(t)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -524,6 +590,69 @@ mod tests {
         assert_eq!(&rational.params()[8..], &[0.01, 0.6, 0.1, 0.02]);
         let pinhole = read("camera_matrix: [300, 0, 319.5, 0, 300, 239.5, 0, 0, 1]\ndistortion_coefficients: [0, 0, 0, 0, 0]\n");
         assert_eq!(pinhole.model, CameraModel::Pinhole);
+    }
+
+    /// What [`opencv_yaml`] writes reads back as the same camera (the fisheye models
+    /// as OPENCV_FISHEYE, the perspective ones as the OpenCV model holding them).
+    #[test]
+    fn written_yaml_reads_back() {
+        let cams = [
+            Camera::new(
+                CameraModel::FullOpenCv,
+                640,
+                480,
+                &[
+                    536.1, 535.9, 342.8, 236.1, -0.266, -0.0386, 0.0018, -0.0003, 0.238, 0.0, 0.0,
+                    0.0,
+                ],
+            )
+            .unwrap(),
+            Camera::new(
+                CameraModel::FullOpenCv,
+                640,
+                480,
+                &[
+                    536.1, 535.9, 342.8, 236.1, 0.4, -0.0386, 0.0018, -0.0003, 0.238, 0.5, 0.01,
+                    0.002,
+                ],
+            )
+            .unwrap(),
+            Camera::new(
+                CameraModel::OpenCv,
+                800,
+                600,
+                &[700.0, 701.0, 400.5, 300.5, -0.1, 0.01, 0.001, 0.0],
+            )
+            .unwrap(),
+            Camera::new(
+                CameraModel::OpenCvFisheye,
+                800,
+                600,
+                &[300.0, 301.0, 400.5, 300.5, 0.01, -0.002, 0.0003, 0.0],
+            )
+            .unwrap(),
+            Camera::new(
+                CameraModel::Pinhole,
+                800,
+                600,
+                &[700.0, 701.0, 400.5, 300.5],
+            )
+            .unwrap(),
+        ];
+        for cam in cams {
+            let text =
+                opencv_yaml(&cam, &[("avg_reprojection_error".into(), "0.25".into())]).unwrap();
+            let back = read(&text);
+            assert_eq!(back, cam, "{text}");
+        }
+        let fov = Camera::new(
+            CameraModel::Fov,
+            800,
+            600,
+            &[300.0, 301.0, 400.5, 300.5, 0.9],
+        )
+        .unwrap();
+        assert!(opencv_yaml(&fov, &[]).is_err());
     }
 
     #[test]

@@ -1,6 +1,7 @@
 //! `parallax`: structure from motion from the command line.
 
 mod bundle_cmd;
+mod calibrate_cmd;
 mod db_cmds;
 mod demo_cmd;
 mod extract;
@@ -55,6 +56,8 @@ enum Command {
     Undistort(undistort_cmd::UndistortArgs),
     /// Render a synthetic scene, reconstruct it and check the errors against the truth.
     Demo(demo_cmd::DemoArgs),
+    /// Intrinsics and lens distortion from chessboard photos, as an OpenCV calibration file.
+    Calibrate(calibrate_cmd::CalibrateArgs),
 }
 
 /// `--first-octave`: `auto` (`None`, SIFT's own rule) or an octave index.
@@ -156,6 +159,7 @@ fn main() -> ExitCode {
         Command::Report(args) => report_cmd::run(args),
         Command::Undistort(args) => undistort_cmd::run(args),
         Command::Demo(args) => demo_cmd::run(args),
+        Command::Calibrate(args) => calibrate_cmd::run(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -6,6 +6,7 @@ pub mod camera_models;
 pub mod mapper;
 pub mod projective;
 pub mod refine;
+pub mod target_calibration;
 pub mod tracks;
 pub mod two_view;
 

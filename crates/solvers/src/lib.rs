@@ -16,6 +16,7 @@ pub mod fitting;
 pub mod fundamental;
 pub mod homography;
 pub mod linalg;
+pub mod plane_calibration;
 pub mod pnp;
 pub mod polynomial;
 pub mod triangulation;
@@ -31,5 +32,6 @@ pub use homography::{
     decompose_homography, homography_dlt, pose_from_homography, rotation_from_homography,
     symmetric_transfer_error_sq, HomographyPose,
 };
+pub use plane_calibration::{focals_from_plane_homographies, plane_pose_from_homography};
 pub use pnp::{dlt_resection, p3p, pnp_dlt, pose_from_projection};
 pub use triangulation::{triangulate_dlt, triangulate_midpoint, triangulation_angle};
