@@ -179,15 +179,17 @@ pub fn calibrate_from_targets(
     let dof = (2.0 * corners - n as f64).max(1.0);
     let sigma2 = cost / dof;
     let mut std_dev = vec![0.0; free.len()];
-    if let Some(inv) = normal.0.clone().try_inverse() {
-        for (s, &i) in intr.iter().enumerate() {
-            std_dev[i] = (sigma2 * inv[(s, s)]).max(0.0).sqrt();
-        }
+    let inv = normal.0.clone().try_inverse();
+    for (s, &i) in intr.iter().enumerate() {
+        // A singular system leaves the parameters undetermined.
+        std_dev[i] = inv
+            .as_ref()
+            .map_or(f64::INFINITY, |m| (sigma2 * m[(s, s)]).max(0.0).sqrt());
     }
     // Views that leave the focal undetermined can still reach a low error (at a
     // focal anywhere): the formal deviation says so.
     let focal_sd = std_dev[0] / camera.params()[0];
-    if !(focal_sd < MAX_FOCAL_RELATIVE_SD) {
+    if focal_sd.is_nan() || focal_sd >= MAX_FOCAL_RELATIVE_SD {
         return Err(TargetCalibrationError::Degenerate);
     }
     Ok(TargetCalibration {
