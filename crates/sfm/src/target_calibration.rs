@@ -314,7 +314,7 @@ mod tests {
         // part of the image), tilted each its own way.
         (0..12)
             .map(|k| {
-                let a = k as f64 * 0.5236;
+                let a = k as f64 * std::f64::consts::FRAC_PI_6;
                 let w = Vector3::new(a.cos(), a.sin(), 0.0) * tilt
                     + Vector3::new(0.0, 0.0, 0.3 * a.sin());
                 let r = exp_so3(&w);
