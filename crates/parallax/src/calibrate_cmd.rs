@@ -151,6 +151,18 @@ pub fn run(a: CalibrateArgs) -> Result<()> {
                 views.len()
             )
         })?;
+    // Views left out as outliers are named; the rest carry on in the fit's order.
+    let left_out: Vec<String> = (0..views.len())
+        .filter(|v| !c.views_used.contains(v))
+        .map(|v| names[v].clone())
+        .collect();
+    for n in &left_out {
+        eprintln!(
+            "warning: {n}: left out of the calibration: it fits far worse than the other views (a misdetected board, or motion blur?)"
+        );
+    }
+    let views: Vec<_> = c.views_used.iter().map(|&v| views[v].clone()).collect();
+    let names: Vec<String> = c.views_used.iter().map(|&v| names[v].clone()).collect();
     let cam = &c.camera;
     let per_view: Vec<String> = c.per_view_rms_px.iter().map(|e| format!("{e:?}")).collect();
     let extra = vec![
@@ -206,7 +218,7 @@ pub fn run(a: CalibrateArgs) -> Result<()> {
                 })
             })
             .collect();
-        let missing: Vec<serde_json::Value> = found
+        let mut missing: Vec<serde_json::Value> = found
             .iter()
             .filter_map(|(n, _, r)| {
                 r.as_ref()
@@ -214,6 +226,9 @@ pub fn run(a: CalibrateArgs) -> Result<()> {
                     .map(|why| serde_json::json!({"name": n, "reason": why}))
             })
             .collect();
+        missing.extend(left_out.iter().map(|n| {
+            serde_json::json!({"name": n, "reason": "left out: fits far worse than the other views"})
+        }));
         let j = serde_json::json!({
             "camera": {"model": cam.model.name(), "width": cam.width, "height": cam.height, "params": cam.params(), "std_devs": c.std_dev, "free": c.free},
             "board": {"cols": cols, "rows": rows, "square": a.square},
@@ -247,9 +262,14 @@ pub fn run(a: CalibrateArgs) -> Result<()> {
         .map(|(e, n)| format!("{n} {e:.3} px"))
         .unwrap_or_default();
     println!(
-        "calibrate: {} of {} images with the {cols}x{rows} board; {} {w}x{h}: {}; RMS reprojection error {:.3} px (worst view {worst}); {} in {:.1} s",
+        "calibrate: {} of {} images with the {cols}x{rows} board{}; {} {w}x{h}: {}; RMS reprojection error {:.3} px (worst view {worst}); {} in {:.1} s",
         views.len(),
         found.len(),
+        if left_out.is_empty() {
+            String::new()
+        } else {
+            format!(" ({} more left out as outliers)", left_out.len())
+        },
         cam.model,
         params.join(", "),
         c.rms_px,

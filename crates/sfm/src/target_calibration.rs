@@ -48,7 +48,9 @@ pub struct TargetCalibration {
     pub free: Vec<bool>,
     /// Formal standard deviation of each parameter (0 for those held).
     pub std_dev: Vec<f64>,
-    /// Each view's `cam_from_target` (target coordinates in its plane `z = 0`).
+    /// The views fitted (indices into the input; outlying views left out).
+    pub views_used: Vec<usize>,
+    /// Each fitted view's `cam_from_target` (target coordinates in its plane `z = 0`).
     pub poses: Vec<Rigid3>,
     /// RMS over all corners of the reprojection error's length, in pixels (as
     /// OpenCV's `calibrateCamera` reports it).
@@ -73,7 +75,44 @@ pub enum TargetCalibrationError {
 
 /// Calibrates a camera of `width` x `height` pixels from `views`, each the pixels
 /// (Parallax convention) of the target's `target` points (in its plane, any unit).
+///
+/// A view that fits far worse than the others (RMS above [`OUTLIER_VIEW_RMS_PX`] and
+/// [`OUTLIER_VIEW_RATIO`] times the median view's: a board misdetected, or a photo
+/// blurred by motion) is left out and the rest fitted again; `views_used` says which.
 pub fn calibrate_from_targets(
+    target: &[Vector2<f64>],
+    views: &[Vec<Vector2<f64>>],
+    width: u32,
+    height: u32,
+    opt: &TargetCalibrationOptions,
+) -> Result<TargetCalibration, TargetCalibrationError> {
+    let first = fit_views(target, views, width, height, opt)?;
+    let mut sorted = first.per_view_rms_px.clone();
+    sorted.sort_by(f64::total_cmp);
+    let median = sorted[sorted.len() / 2];
+    let keep: Vec<usize> = (0..views.len())
+        .filter(|&v| {
+            let e = first.per_view_rms_px[v];
+            e <= OUTLIER_VIEW_RMS_PX || e <= OUTLIER_VIEW_RATIO * median
+        })
+        .collect();
+    if keep.len() == views.len() || keep.len() < 3 {
+        return Ok(first);
+    }
+    let subset: Vec<Vec<Vector2<f64>>> = keep.iter().map(|&v| views[v].clone()).collect();
+    let mut refit = fit_views(target, &subset, width, height, opt)?;
+    refit.views_used = keep;
+    Ok(refit)
+}
+
+/// A view's RMS error above which it may be an outlier (see
+/// [`calibrate_from_targets`]), in pixels.
+pub const OUTLIER_VIEW_RMS_PX: f64 = 1.0;
+/// How many times the median view's RMS error an outlying view's must exceed.
+pub const OUTLIER_VIEW_RATIO: f64 = 5.0;
+
+/// [`calibrate_from_targets`] with every view.
+fn fit_views(
     target: &[Vector2<f64>],
     views: &[Vec<Vector2<f64>>],
     width: u32,
@@ -194,6 +233,7 @@ pub fn calibrate_from_targets(
     }
     Ok(TargetCalibration {
         camera,
+        views_used: (0..views.len()).collect(),
         free,
         std_dev,
         poses,
@@ -390,6 +430,31 @@ mod tests {
         // The principal point's formal deviation is 0.5–0.7 px here: the mapping is
         // as close as the views fix it.
         assert!(gap < 1.0, "RMS mapping gap {gap} px");
+    }
+
+    /// A board detected with its corners in the wrong order (one row swapped with
+    /// the next: a grid grown astray) is left out, and the rest fitted as before.
+    #[test]
+    fn an_outlying_view_is_left_out() {
+        let truth = Camera::new(
+            CameraModel::OpenCv,
+            640,
+            480,
+            &[536.0, 536.0, 342.8, 236.1, -0.266, -0.0386, 0.0018, -0.0003],
+        )
+        .unwrap();
+        let mut v = views(&truth, 0.1, 0.5, 5);
+        v[4].swap(0, 9);
+        v[4].swap(1, 10);
+        let opt = TargetCalibrationOptions {
+            model: CameraModel::OpenCv,
+            ..Default::default()
+        };
+        let c = calibrate_from_targets(&board(), &v, 640, 480, &opt).unwrap();
+        assert_eq!(c.views_used, vec![0, 1, 2, 3, 5, 6, 7, 8, 9, 10, 11]);
+        assert_eq!(c.poses.len(), 11);
+        assert!(c.rms_px < 0.16, "{}", c.rms_px);
+        assert!((c.camera.params()[0] - 536.0).abs() < 4.0 * c.std_dev[0]);
     }
 
     #[test]
