@@ -19,7 +19,8 @@ use nalgebra::{Matrix2, Vector2};
 #[derive(Clone, Debug)]
 pub struct ChessboardOptions {
     /// Gaussian blur before the saddle response, in pixels; 0 for
-    /// `max(1.5, long side / 500)`.
+    /// `max(1.5, long side / 500)`, and then twice and four times that where the
+    /// board is not found (blurred photos).
     pub blur_sigma: f32,
     /// Strongest saddle candidates kept.
     pub max_candidates: usize,
@@ -82,6 +83,31 @@ pub fn find_chessboard(
     } else {
         (image.width.max(image.height) as f32 / 500.0).max(1.5)
     };
+    // A photo blurred by defocus or motion has its corners at a coarser scale: the
+    // detection is tried again at twice and four times the blur.
+    let mut first_error = None;
+    for scale in [1.0, 2.0, 4.0] {
+        match detect_at(image, cols, rows, sigma * scale, opt) {
+            Ok(corners) => return Ok(corners),
+            Err(e) => {
+                first_error.get_or_insert(e);
+            }
+        }
+        if opt.blur_sigma > 0.0 {
+            break;
+        }
+    }
+    Err(first_error.expect("tried at least once"))
+}
+
+/// [`find_chessboard`] at one blur.
+fn detect_at(
+    image: &GrayImage,
+    cols: usize,
+    rows: usize,
+    sigma: f32,
+    opt: &ChessboardOptions,
+) -> Result<Vec<Vector2<f64>>, ChessboardError> {
     let blurred = image.gaussian_blur(sigma);
     let cands = saddle_candidates(&blurred, sigma, opt.max_candidates);
     if cands.is_empty() {
@@ -206,7 +232,10 @@ fn saddle_candidates(img: &GrayImage, sigma: f32, max_count: usize) -> Vec<(Vect
 /// weighted; `None` where it leaves the window or the image.
 fn refine_corner(img: &GrayImage, start: Vector2<f64>, half: i32) -> Option<Vector2<f64>> {
     let (w, h) = (img.width as i64, img.height as i64);
-    let s2 = (0.5 * half as f64).powi(2);
+    // Gaussian weights of sigma half/sqrt(2), as cornerSubPix weighs its window:
+    // measured on rendered boards blurred by 3.5 px, a narrower sigma of half/2
+    // leaves the corners 0.116 px RMS from the truth against 0.089.
+    let s2 = 0.5 * (half as f64).powi(2);
     let side = (2 * half + 1) as usize;
     let weights: Vec<f64> = (-half..=half)
         .flat_map(|dy| (-half..=half).map(move |dx| (dx, dy)))
