@@ -382,6 +382,15 @@ impl Camera {
         nalgebra::Matrix3::new(self.fx(), 0.0, c.x, 0.0, self.fy(), c.y, 0.0, 0.0, 1.0)
     }
 
+    /// `K` in the convention where pixel centres sit at integers (OpenCV's and
+    /// Strecha's): the principal point half a pixel less than here.
+    pub fn calibration_matrix_integer_centres(&self) -> nalgebra::Matrix3<f64> {
+        let mut k = self.calibration_matrix();
+        k[(0, 2)] -= 0.5;
+        k[(1, 2)] -= 0.5;
+        k
+    }
+
     /// True when the model has no distortion.
     pub fn is_pinhole(&self) -> bool {
         matches!(

@@ -447,7 +447,6 @@ fn opencv_xml(xml: &str) -> Result<CameraFile, String> {
 /// given (`key: value`). FOV has no OpenCV equivalent: an error.
 pub fn opencv_yaml(camera: &Camera, extra: &[(String, String)]) -> Result<String, String> {
     let p = camera.params();
-    let pp = camera.principal_point();
     let num = |v: f64| format!("{v:?}");
     let list = |v: &[f64]| v.iter().map(|&x| num(x)).collect::<Vec<_>>().join(", ");
     let e = camera.extra_params();
@@ -471,17 +470,8 @@ pub fn opencv_yaml(camera: &Camera, extra: &[(String, String)]) -> Result<String
             )
         }
     };
-    let k = [
-        camera.fx(),
-        0.0,
-        pp.x - 0.5,
-        0.0,
-        camera.fy(),
-        pp.y - 0.5,
-        0.0,
-        0.0,
-        1.0,
-    ];
+    let km = camera.calibration_matrix_integer_centres();
+    let k: Vec<f64> = (0..9).map(|i| km[(i / 3, i % 3)]).collect();
     let mut t = String::from("%YAML:1.0\n---\n");
     t += &format!(
         "image_width: {}\nimage_height: {}\n",

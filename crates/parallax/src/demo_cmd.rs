@@ -93,18 +93,7 @@ pub fn run(a: DemoArgs) -> Result<()> {
     // and the bench scripts score the demo as they score the Strecha sets. Its K puts
     // pixel centres at integer coordinates, half a pixel from ours (the bench scripts
     // add 0.5 to cx and cy).
-    let pp = camera.principal_point();
-    let k = nalgebra::Matrix3::new(
-        camera.fx(),
-        0.0,
-        pp.x - 0.5,
-        0.0,
-        camera.fy(),
-        pp.y - 0.5,
-        0.0,
-        0.0,
-        1.0,
-    );
+    let k = camera.calibration_matrix_integer_centres();
     let gt: Vec<GroundTruthCamera> = (truth.iter().enumerate())
         .map(|(i, pose)| GroundTruthCamera {
             name: name(i),
