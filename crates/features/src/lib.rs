@@ -1,8 +1,9 @@
 //! Image features: a Gaussian scale space with separable convolution, SIFT
 //! keypoints and descriptors (Lowe, "Distinctive image features from
 //! scale-invariant keypoints", IJCV 2004), and sub-pixel Harris corners
-//! (Harris & Stephens 1988) for small-motion video, and affine Lucas–Kanade patch
-//! alignment (Baker & Matthews 2004) that refines corresponding keypoints.
+//! (Harris & Stephens 1988) for small-motion video, affine Lucas–Kanade patch
+//! alignment (Baker & Matthews 2004) that refines corresponding keypoints, and the
+//! inner corners of chessboard calibration targets (`chessboard`).
 //!
 //! Coordinates: keypoints are reported in Parallax's pixel convention (the
 //! centre of the top-left pixel is (0.5, 0.5)) and in the pixels of the image

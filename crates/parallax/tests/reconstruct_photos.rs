@@ -817,6 +817,12 @@ fn calibration_file_of_the_full_size_photos_is_scaled_to_their_copies() {
         assert!((a - b).abs() < 2e-3, "{p:?} vs {quarter:?}");
     }
     assert_eq!(&p[4..], &[k1, k2, p1, p2, k3, 0.0, 0.0, 0.0]);
+    // summary.json gives the camera as read, and that it was scaled.
+    let given = &summary(&out)["given_camera"];
+    assert_eq!(given["model"], "FULL_OPENCV");
+    assert_eq!(given["size"], serde_json::json!([3072, 2048]));
+    assert_eq!(given["scaled_to_the_photos"], true);
+    assert_eq!(given["params"][0].as_f64(), Some(full[0]));
     let mean = mean_centre_error_of_copies(&out.join("sparse/0"), &set);
     eprintln!(
         "Herz-Jesus through the chessboard lens, calibration file given: {:.2} mm",
