@@ -43,6 +43,23 @@ pub struct CalibrateArgs {
     pub threads: Option<usize>,
 }
 
+/// The least share of the image the corners should reach ([`image_coverage`]) before
+/// a warning: the distortion is fitted where the board was, and extrapolated
+/// elsewhere. OpenCV's 13 samples reach 0.59, three of them 0.47.
+const MIN_COVERAGE: f64 = 0.5;
+
+/// The share of the cells of a 10x10 grid over the image that hold a corner of some
+/// view.
+fn image_coverage(views: &[Vec<nalgebra::Vector2<f64>>], w: usize, h: usize) -> f64 {
+    let mut cells = [[false; 10]; 10];
+    for p in views.iter().flatten() {
+        let i = ((p.x / w as f64 * 10.0) as usize).min(9);
+        let j = ((p.y / h as f64 * 10.0) as usize).min(9);
+        cells[j][i] = true;
+    }
+    cells.iter().flatten().filter(|&&c| c).count() as f64 / 100.0
+}
+
 /// A photo's name, size, and its board's corners or why none were found.
 type Detection = (
     String,
@@ -164,8 +181,16 @@ pub fn run(a: CalibrateArgs) -> Result<()> {
     let views: Vec<_> = c.views_used.iter().map(|&v| views[v].clone()).collect();
     let names: Vec<String> = c.views_used.iter().map(|&v| names[v].clone()).collect();
     let cam = &c.camera;
+    let coverage = image_coverage(&views, w, h);
+    if coverage < MIN_COVERAGE {
+        eprintln!(
+            "warning: the board's corners reach only {:.0} % of the image (cells of a 10x10 grid): the lens distortion is extrapolated elsewhere; photograph the board near the edges and corners too",
+            100.0 * coverage
+        );
+    }
     let per_view: Vec<String> = c.per_view_rms_px.iter().map(|e| format!("{e:?}")).collect();
     let extra = vec![
+        ("image_coverage".to_string(), format!("{coverage:?}")),
         ("camera_model".to_string(), cam.model.name().to_string()),
         ("nframes".into(), views.len().to_string()),
         ("board_width".into(), cols.to_string()),
@@ -233,6 +258,7 @@ pub fn run(a: CalibrateArgs) -> Result<()> {
             "camera": {"model": cam.model.name(), "width": cam.width, "height": cam.height, "params": cam.params(), "std_devs": c.std_dev, "free": c.free},
             "board": {"cols": cols, "rows": rows, "square": a.square},
             "rms_px": c.rms_px,
+            "image_coverage": coverage,
             "iterations": c.iterations,
             "views": views_json,
             "not_found": missing,
@@ -262,7 +288,7 @@ pub fn run(a: CalibrateArgs) -> Result<()> {
         .map(|(e, n)| format!("{n} {e:.3} px"))
         .unwrap_or_default();
     println!(
-        "calibrate: {} of {} images with the {cols}x{rows} board{}; {} {w}x{h}: {}; RMS reprojection error {:.3} px (worst view {worst}); {} in {:.1} s",
+        "calibrate: {} of {} images with the {cols}x{rows} board{}, covering {:.0} % of the image; {} {w}x{h}: {}; RMS reprojection error {:.3} px (worst view {worst}); {} in {:.1} s",
         views.len(),
         found.len(),
         if left_out.is_empty() {
@@ -270,6 +296,7 @@ pub fn run(a: CalibrateArgs) -> Result<()> {
         } else {
             format!(" ({} more left out as outliers)", left_out.len())
         },
+        100.0 * coverage,
         cam.model,
         params.join(", "),
         c.rms_px,

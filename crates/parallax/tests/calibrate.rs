@@ -75,6 +75,10 @@ fn opencv_chessboard_samples_are_calibrated() {
     let rms = j["rms_px"].as_f64().unwrap();
     assert!(rms < 0.25, "RMS {rms} px (OpenCV's: 0.393)");
     assert_eq!(j["views"].as_array().unwrap().len(), 13);
+    // The share of the image the corners reach (10x10 cells), with no warning.
+    let coverage = j["image_coverage"].as_f64().unwrap();
+    assert!((coverage - 0.59).abs() < 0.005, "{coverage}");
+    assert!(!err.contains("warning"), "{err}");
     assert_eq!(j["views"][0]["corners"].as_array().unwrap().len(), 54);
     // The pose's distances: 25 mm squares seen from about 30 cm.
     let t = &j["views"][0]["cam_from_target"]["tvec"];
@@ -100,6 +104,19 @@ fn a_wrong_board_size_or_no_board_is_a_clear_error() {
     assert!(!yml.exists());
     let (ok, _, err) = calibrate(&set, &["--board", "9", "-o", yml.to_str().unwrap()]);
     assert!(!ok && err.contains("expected COLSxROWS"), "{err}");
+    // Three photos cover too little of the image: calibrated, with a warning.
+    let three = tmp.path().join("three");
+    std::fs::create_dir(&three).unwrap();
+    for n in ["left01.jpg", "left02.jpg", "left03.jpg"] {
+        std::fs::copy(set.join(n), three.join(n)).unwrap();
+    }
+    let (ok, _, err) = calibrate(&three, &["--board", "9x6", "-o", yml.to_str().unwrap()]);
+    assert!(ok, "{err}");
+    assert!(
+        err.contains("warning: the board's corners reach only 47 % of the image"),
+        "{err}"
+    );
+    std::fs::remove_file(&yml).unwrap();
     // Two photos are too few.
     let two = tmp.path().join("two");
     std::fs::create_dir(&two).unwrap();
