@@ -8,14 +8,16 @@
 //! edge directions that cross at each, and joined into a grid by growing from a
 //! seed along those directions, each step predicted from the corners already found
 //! (Geiger et al., "Automatic camera and range sensor calibration using a single
-//! shot", ICRA 2012). A grid counts only when it has exactly the board's corners and
-//! its squares alternate dark and light. Positions are in Parallax's pixel
-//! convention (the top-left pixel's centre at (0.5, 0.5)).
+//! shot", ICRA 2012). The board is the one full `cols x rows` window of the grid,
+//! and its squares must alternate dark and light. A blurred photo is tried again at
+//! twice and four times the blur. Positions are in Parallax's pixel convention (the
+//! top-left pixel's centre at (0.5, 0.5)).
 
 use crate::GrayImage;
 use nalgebra::{Matrix2, Vector2};
 
-/// Detection settings; the defaults suit boards whose squares are 8 px or more.
+/// Detection settings. The defaults were measured on squares of 13 px and more, on
+/// photos up to 3000 px wide and blurred by up to 3.5 px.
 #[derive(Clone, Debug)]
 pub struct ChessboardOptions {
     /// Gaussian blur before the saddle response, in pixels; 0 for

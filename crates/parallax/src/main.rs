@@ -75,7 +75,6 @@ pub fn parse_first_octave(s: &str) -> Result<FirstOctave, String> {
     }
 }
 
-/// Parses a `--camera MODEL:p1,p2,...` value.
 /// `--camera`: a calibration file (see `parallax_io::camera_file`: OpenCV or ROS
 /// YAML, OpenCV XML, a Kalibr camchain, a COLMAP `cameras.txt`, a 3x3 matrix) or a
 /// spec `MODEL:p1,p2,...`.
@@ -86,9 +85,14 @@ pub fn parse_camera(s: &str) -> Result<parallax_geometry::Camera, String> {
             .map(|f| f.camera)
             .map_err(|e| e.to_string());
     }
+    let what = if path.is_dir() {
+        "a folder, not a file"
+    } else {
+        "no such file"
+    };
     parallax_geometry::Camera::parse_spec(s).map_err(|e| match e {
         parallax_geometry::CameraError::MalformedSpec(_) if !s.contains(':') => format!(
-            "'{s}' is neither a calibration file (no such file) nor a spec MODEL:p1,p2,... (e.g. PINHOLE:800,800,320,240)"
+            "'{s}' is neither a calibration file ({what}) nor a spec MODEL:p1,p2,... (e.g. PINHOLE:800,800,320,240)"
         ),
         e => e.to_string(),
     })
