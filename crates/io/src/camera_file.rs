@@ -36,6 +36,16 @@ pub struct CameraFileError {
 
 /// Reads the one camera of a calibration file (see the module docs for formats).
 pub fn read_camera_file(path: &Path) -> Result<CameraFile, CameraFileError> {
+    read_camera_file_entry(path, None)
+}
+
+/// [`read_camera_file`], or with `entry` one camera of a file that holds several: a
+/// Kalibr camchain's camera by name (`cam1`) or a COLMAP `cameras.txt` line by its
+/// camera id (`2`).
+pub fn read_camera_file_entry(
+    path: &Path,
+    entry: Option<&str>,
+) -> Result<CameraFile, CameraFileError> {
     let fail = |why: String| CameraFileError {
         path: path.display().to_string(),
         why,
@@ -43,29 +53,42 @@ pub fn read_camera_file(path: &Path) -> Result<CameraFile, CameraFileError> {
     let bytes = std::fs::read(path).map_err(|e| fail(e.to_string()))?;
     let text = String::from_utf8(bytes)
         .map_err(|_| fail("not a text file (expected a calibration file: OpenCV or ROS YAML, OpenCV XML, a Kalibr camchain, a COLMAP cameras.txt or a 3x3 matrix)".into()))?;
-    parse_camera_text(&text).map_err(fail)
+    parse_camera_text_entry(&text, entry).map_err(fail)
 }
 
 /// [`read_camera_file`] on a file's text; the error says what is wrong.
 pub fn parse_camera_text(text: &str) -> Result<CameraFile, String> {
+    parse_camera_text_entry(text, None)
+}
+
+/// [`read_camera_file_entry`] on a file's text.
+pub fn parse_camera_text_entry(text: &str, entry: Option<&str>) -> Result<CameraFile, String> {
     let trimmed = text.trim_start_matches('\u{feff}').trim_start();
+    let one_camera = |f: Result<CameraFile, String>| {
+        match entry {
+        Some(e) => Err(format!(
+            "holds one camera, so no entry '{e}' to choose (entries are for Kalibr camchains and COLMAP cameras.txt)"
+        )),
+        None => f,
+    }
+    };
     if trimmed.starts_with('<') {
-        return opencv_xml(trimmed);
+        return one_camera(opencv_xml(trimmed));
     }
     if let Some(matrix) = bare_matrix(trimmed) {
         let camera = from_opencv(&matrix?, &[], Perspective, None)?;
-        return Ok(CameraFile {
+        return one_camera(Ok(CameraFile {
             camera,
             format: "3x3 calibration matrix",
-        });
+        }));
     }
-    if let Some(cam) = colmap_cameras(trimmed) {
+    if let Some(cam) = colmap_cameras(trimmed, entry) {
         return Ok(CameraFile {
             camera: cam?,
             format: "COLMAP cameras.txt",
         });
     }
-    yaml(trimmed)
+    yaml(trimmed, entry)
 }
 
 #[derive(Clone, Copy, PartialEq)]
@@ -172,7 +195,7 @@ fn bare_matrix(text: &str) -> Option<Result<Vec<f64>, String>> {
 
 /// A COLMAP `cameras.txt`: lines `CAMERA_ID MODEL WIDTH HEIGHT PARAMS[]` with a model
 /// name COLMAP knows in the second place (`None` when the text is not one).
-fn colmap_cameras(text: &str) -> Option<Result<Camera, String>> {
+fn colmap_cameras(text: &str, entry: Option<&str>) -> Option<Result<Camera, String>> {
     let lines: Vec<(usize, Vec<&str>)> = text
         .lines()
         .enumerate()
@@ -188,15 +211,27 @@ fn colmap_cameras(text: &str) -> Option<Result<Camera, String>> {
     if lines.is_empty() || !lines.iter().all(|(_, w)| colmap_model(w)) {
         return None;
     }
-    if lines.len() > 1 {
-        let ids: Vec<&str> = lines.iter().map(|(_, w)| w[0]).collect();
-        return Some(Err(format!(
-            "holds {} cameras (ids {}); --camera takes one: keep its line alone in a file",
-            lines.len(),
-            ids.join(", ")
-        )));
-    }
-    let (ln, w) = &lines[0];
+    let ids: Vec<&str> = lines.iter().map(|(_, w)| w[0]).collect();
+    let chosen = match entry {
+        Some(e) => match lines.iter().find(|(_, w)| w[0] == e) {
+            Some(l) => l,
+            None => {
+                return Some(Err(format!(
+                    "has no camera id {e} (ids {})",
+                    ids.join(", ")
+                )))
+            }
+        },
+        None if lines.len() > 1 => {
+            return Some(Err(format!(
+                "holds {} cameras (ids {}); --camera takes one: name it as FILE#ID",
+                lines.len(),
+                ids.join(", ")
+            )))
+        }
+        None => &lines[0],
+    };
+    let (ln, w) = chosen;
     Some((|| {
         let model: CameraModel = w[1].parse().map_err(|e| format!("line {ln}: {e}"))?;
         let num = |s: &str| -> Result<f64, String> {
@@ -272,7 +307,7 @@ fn family_of(model: Option<&str>) -> Result<Family, String> {
 }
 
 /// OpenCV / ROS / Kalibr YAML.
-fn yaml(text: &str) -> Result<CameraFile, String> {
+fn yaml(text: &str, entry: Option<&str>) -> Result<CameraFile, String> {
     // OpenCV starts its files with `%YAML:1.0`, a directive no YAML parser takes.
     let body: String = text
         .lines()
@@ -288,6 +323,11 @@ fn yaml(text: &str) -> Result<CameraFile, String> {
     }
     let matrix_keys = ["camera_matrix", "cameraMatrix", "K", "k"];
     if first(top, &matrix_keys).is_some() {
+        if let Some(e) = entry {
+            return Err(format!(
+                "holds one camera, so no entry '{e}' to choose (entries are for Kalibr camchains and COLMAP cameras.txt)"
+            ));
+        }
         let (mk, m) = first(top, &matrix_keys).unwrap();
         let k = yaml_numbers(m, mk)?;
         let dist = match first(
@@ -330,7 +370,20 @@ fn yaml(text: &str) -> Result<CameraFile, String> {
         .filter(|(_, v)| !v["intrinsics"].is_badvalue())
         .map(|(k, v)| (k.as_str().unwrap_or("?").to_string(), v))
         .collect();
+    let names: Vec<&str> = cams.iter().map(|(k, _)| k.as_str()).collect();
     let cam = match (cams.len(), top["intrinsics"].is_badvalue()) {
+        _ if entry.is_some() => {
+            let e = entry.unwrap();
+            match cams.iter().find(|(k, _)| k == e) {
+                Some((_, c)) => *c,
+                None => {
+                    return Err(format!(
+                        "has no camera '{e}' (its cameras: {})",
+                        names.join(", ")
+                    ))
+                }
+            }
+        }
         (_, false) => top,
         (1, true) => cams[0].1,
         (0, true) => return Err(
@@ -338,9 +391,8 @@ fn yaml(text: &str) -> Result<CameraFile, String> {
                 .into(),
         ),
         (n, true) => {
-            let names: Vec<&str> = cams.iter().map(|(k, _)| k.as_str()).collect();
             return Err(format!(
-                "holds {n} cameras ({}); --camera takes one: keep its entry alone in a file",
+                "holds {n} cameras ({}); --camera takes one: name it as FILE#NAME",
                 names.join(", ")
             ));
         }
@@ -661,9 +713,9 @@ mod tests {
             ("camera_matrix: [500, 0, 320, 0, 500, 240, 0, 0, 1]\ndistortion_model: mei\n", "'mei' is not supported"),
             ("camera_matrix: [-500, 0, 320, 0, 500, 240, 0, 0, 1]\n", "focal length must be positive"),
             ("camera_matrix: [500, 0, 320, 0, 500, x, 0, 0, 1]\n", "not a number"),
-            ("cam0:\n  intrinsics: [1, 1, 1, 1]\ncam1:\n  intrinsics: [1, 1, 1, 1]\n", "holds 2 cameras (cam0, cam1)"),
+            ("cam0:\n  intrinsics: [1, 1, 1, 1]\ncam1:\n  intrinsics: [1, 1, 1, 1]\n", "holds 2 cameras (cam0, cam1); --camera takes one: name it as FILE#NAME"),
             ("cam0:\n  camera_model: omni\n  intrinsics: [1, 1, 1, 1, 1]\n", "'omni' is not supported"),
-            ("1 PINHOLE 640 480 500 500 320 240\n2 PINHOLE 640 480 500 500 320 240\n", "holds 2 cameras (ids 1, 2)"),
+            ("1 PINHOLE 640 480 500 500 320 240\n2 PINHOLE 640 480 500 500 320 240\n", "holds 2 cameras (ids 1, 2); --camera takes one: name it as FILE#ID"),
             ("1 PINHOLE 640 480 500 500 320\n", "takes 4 parameters"),
             ("1 THIN_PRISM_FISHEYE 640 480 1 2 3\n", "unknown camera model"),
             ("<?xml version=\"1.0\"?>\n<root/>\n", "without <opencv_storage>"),
@@ -673,6 +725,29 @@ mod tests {
             let e = err(text);
             assert!(e.contains(says), "'{e}' does not say '{says}'");
         }
+        // One camera of several, by name or id.
+        let rig = "cam0:\n  camera_model: pinhole\n  intrinsics: [500.0, 501.0, 320.0, 240.0]\n  distortion_model: radtan\n  distortion_coeffs: [-0.1, 0.01, 0.0, 0.0]\n  resolution: [640, 480]\ncam1:\n  camera_model: pinhole\n  intrinsics: [600.0, 601.0, 330.0, 250.0]\n  distortion_model: equidistant\n  distortion_coeffs: [0.01, 0.0, 0.0, 0.0]\n  resolution: [640, 480]\n";
+        let c1 = parse_camera_text_entry(rig, Some("cam1")).unwrap().camera;
+        assert_eq!(c1.model, CameraModel::OpenCvFisheye);
+        assert_eq!(c1.params()[0], 600.0);
+        let e = parse_camera_text_entry(rig, Some("cam2")).unwrap_err();
+        assert!(
+            e.contains("has no camera 'cam2' (its cameras: cam0, cam1)"),
+            "{e}"
+        );
+        let colmap =
+            "1 PINHOLE 640 480 500 500 320 240\n2 SIMPLE_RADIAL 800 600 700 400 300 -0.1\n";
+        let c2 = parse_camera_text_entry(colmap, Some("2")).unwrap().camera;
+        assert_eq!((c2.model, c2.width), (CameraModel::SimpleRadial, 800));
+        assert!(parse_camera_text_entry(colmap, Some("3"))
+            .unwrap_err()
+            .contains("has no camera id 3 (ids 1, 2)"));
+        let e = parse_camera_text_entry(
+            "2759.48 0 1520.69\n0 2764.16 1006.81\n0 0 1\n",
+            Some("cam0"),
+        )
+        .unwrap_err();
+        assert!(e.contains("holds one camera"), "{e}");
         let missing = read_camera_file(Path::new("/nonexistent/calib.yaml")).unwrap_err();
         assert!(
             missing.to_string().starts_with("/nonexistent/calib.yaml: "),

@@ -76,14 +76,24 @@ pub fn parse_first_octave(s: &str) -> Result<FirstOctave, String> {
 }
 
 /// `--camera`: a calibration file (see `parallax_io::camera_file`: OpenCV or ROS
-/// YAML, OpenCV XML, a Kalibr camchain, a COLMAP `cameras.txt`, a 3x3 matrix) or a
-/// spec `MODEL:p1,p2,...`.
+/// YAML, OpenCV XML, a Kalibr camchain, a COLMAP `cameras.txt`, a 3x3 matrix), one
+/// camera of a file holding several as `FILE#NAME` (Kalibr) or `FILE#ID` (COLMAP),
+/// or a spec `MODEL:p1,p2,...`.
 pub fn parse_camera(s: &str) -> Result<parallax_geometry::Camera, String> {
     let path = std::path::Path::new(s);
     if path.is_file() {
         return parallax_io::camera_file::read_camera_file(path)
             .map(|f| f.camera)
             .map_err(|e| e.to_string());
+    }
+    // FILE#ENTRY: one camera of a Kalibr camchain or a COLMAP cameras.txt.
+    if let Some((file, entry)) = s.rsplit_once('#') {
+        let path = std::path::Path::new(file);
+        if path.is_file() {
+            return parallax_io::camera_file::read_camera_file_entry(path, Some(entry))
+                .map(|f| f.camera)
+                .map_err(|e| e.to_string());
+        }
     }
     let what = if path.is_dir() {
         "a folder, not a file"
