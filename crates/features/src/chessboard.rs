@@ -134,11 +134,10 @@ fn detect_at(
             })
         })
         .collect();
+    // Strongest first, as `dedupe` leaves them: the seeds are tried in that order.
     let refined = dedupe(refined, sigma as f64);
     let mut largest = (0, 0, 0);
-    let mut order: Vec<usize> = (0..refined.len()).collect();
-    order.sort_by(|&a, &b| refined[b].response.total_cmp(&refined[a].response));
-    for &seed in order.iter().take(opt.max_seeds) {
+    for seed in 0..refined.len().min(opt.max_seeds) {
         let Some(cells) = grow_grid(&refined, seed) else {
             continue;
         };
@@ -397,12 +396,11 @@ fn edge_directions(img: &GrayImage, c: Vector2<f64>, radius: f32) -> Option<[Vec
     let smooth: Vec<f64> = (0..BINS)
         .map(|k| 0.25 * hist[(k + BINS - 1) % BINS] + 0.5 * hist[k] + 0.25 * hist[(k + 1) % BINS])
         .collect();
-    let peaks: Vec<usize> = (0..BINS)
+    let mut peaks: Vec<usize> = (0..BINS)
         .filter(|&k| {
             smooth[k] >= smooth[(k + BINS - 1) % BINS] && smooth[k] > smooth[(k + 1) % BINS]
         })
         .collect();
-    let mut peaks = peaks;
     peaks.sort_by(|&a, &b| smooth[b].total_cmp(&smooth[a]));
     let first = *peaks.first()?;
     let sep = |a: usize, b: usize| {
@@ -446,7 +444,7 @@ fn dedupe(mut c: Vec<Candidate>, sigma: f64) -> Vec<Candidate> {
     out
 }
 
-/// A grown grid: the candidate at each cell (`None` where missing), `cols x rows`.
+/// The board's grid: the candidate at each of its `cols x rows` cells, row by row.
 struct Grid {
     cols: usize,
     rows: usize,
@@ -469,8 +467,8 @@ impl Grid {
                     + c[self.at(i, j + 1)].p
                     + c[self.at(i + 1, j + 1)].p)
                     / 4.0;
-                // Against the mean of its corners' surroundings: the two diagonal
-                // neighbours' centres are sampled through the corners themselves.
+                // The square's centre against its four corners, whose intensity
+                // lies midway between dark and light.
                 let v = img.sample(centre.x as f32, centre.y as f32);
                 let corners_mean = [(i, j), (i + 1, j), (i, j + 1), (i + 1, j + 1)]
                     .iter()
@@ -696,7 +694,7 @@ mod tests {
 
     /// A board rendered through a homography-like warp with 8x8 supersampling:
     /// `to_board` maps a pixel (array coordinates) to board coordinates in squares.
-    pub(crate) fn render(
+    fn render(
         w: usize,
         h: usize,
         squares: (i32, i32),

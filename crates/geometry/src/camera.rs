@@ -439,9 +439,9 @@ impl Camera {
             CameraModel::OpenCv | CameraModel::FullOpenCv => {
                 let (k1, k2, p1, p2) = (e[0], e[1], e[2], e[3]);
                 let r4 = r2 * r2;
-                // Radial factor s = n / d and g = 2 ds/d(r²).
-                let (s, g) = if self.model == CameraModel::OpenCv {
-                    (1.0 + k1 * r2 + k2 * r4, 2.0 * k1 + 4.0 * k2 * r2)
+                // Radial factor s = n / d, g = 2 ds/d(r²), and 1 / d (1 for OPENCV).
+                let (s, g, inv_d) = if self.model == CameraModel::OpenCv {
+                    (1.0 + k1 * r2 + k2 * r4, 2.0 * k1 + 4.0 * k2 * r2, 1.0)
                 } else {
                     let (k3, k4, k5, k6) = (e[4], e[5], e[6], e[7]);
                     let r6 = r4 * r2;
@@ -454,7 +454,7 @@ impl Camera {
                     d_extra.set_column(5, &(uv * (-s * r2 / d)));
                     d_extra.set_column(6, &(uv * (-s * r4 / d)));
                     d_extra.set_column(7, &(uv * (-s * r6 / d)));
-                    (s, 2.0 * (dn - s * dd) / d)
+                    (s, 2.0 * (dn - s * dd) / d, 1.0 / d)
                 };
                 let p = Vector2::new(
                     u * s + 2.0 * p1 * u * v + p2 * (r2 + 2.0 * u * u),
@@ -467,12 +467,7 @@ impl Camera {
                     cross,
                     s + g * v * v + 6.0 * p1 * v + 2.0 * p2 * u,
                 );
-                // d s / d k1, d k2 (divided by the denominator in FULL_OPENCV).
-                let inv_d = if self.model == CameraModel::OpenCv {
-                    1.0
-                } else {
-                    1.0 / (1.0 + r2 * (e[5] + r2 * (e[6] + r2 * e[7])))
-                };
+                // d s / d k1, d k2: divided by FULL_OPENCV's denominator.
                 d_extra.set_column(0, &(uv * (r2 * inv_d)));
                 d_extra.set_column(1, &(uv * (r4 * inv_d)));
                 d_extra.set_column(2, &Vector2::new(2.0 * u * v, r2 + 2.0 * v * v));

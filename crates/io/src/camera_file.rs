@@ -34,6 +34,15 @@ pub struct CameraFileError {
     pub why: String,
 }
 
+/// The formats read, for error messages.
+const FORMATS: &str =
+    "OpenCV or ROS YAML, OpenCV XML, a Kalibr camchain, a COLMAP cameras.txt or a 3x3 matrix";
+
+/// Why an entry cannot be chosen from a file of one camera.
+fn no_entry(entry: &str) -> String {
+    format!("holds one camera, so no entry '{entry}' to choose (entries are for Kalibr camchains and COLMAP cameras.txt)")
+}
+
 /// Reads the one camera of a calibration file (see the module docs for formats).
 pub fn read_camera_file(path: &Path) -> Result<CameraFile, CameraFileError> {
     read_camera_file_entry(path, None)
@@ -51,8 +60,11 @@ pub fn read_camera_file_entry(
         why,
     };
     let bytes = std::fs::read(path).map_err(|e| fail(e.to_string()))?;
-    let text = String::from_utf8(bytes)
-        .map_err(|_| fail("not a text file (expected a calibration file: OpenCV or ROS YAML, OpenCV XML, a Kalibr camchain, a COLMAP cameras.txt or a 3x3 matrix)".into()))?;
+    let text = String::from_utf8(bytes).map_err(|_| {
+        fail(format!(
+            "not a text file (expected a calibration file: {FORMATS})"
+        ))
+    })?;
     parse_camera_text_entry(&text, entry).map_err(fail)
 }
 
@@ -64,13 +76,9 @@ pub fn parse_camera_text(text: &str) -> Result<CameraFile, String> {
 /// [`read_camera_file_entry`] on a file's text.
 pub fn parse_camera_text_entry(text: &str, entry: Option<&str>) -> Result<CameraFile, String> {
     let trimmed = text.trim_start_matches('\u{feff}').trim_start();
-    let one_camera = |f: Result<CameraFile, String>| {
-        match entry {
-        Some(e) => Err(format!(
-            "holds one camera, so no entry '{e}' to choose (entries are for Kalibr camchains and COLMAP cameras.txt)"
-        )),
+    let one_camera = |f: Result<CameraFile, String>| match entry {
+        Some(e) => Err(no_entry(e)),
         None => f,
-    }
     };
     if trimmed.starts_with('<') {
         return one_camera(opencv_xml(trimmed));
@@ -314,9 +322,8 @@ fn yaml(text: &str, entry: Option<&str>) -> Result<CameraFile, String> {
         .skip_while(|l| l.starts_with("%YAML"))
         .collect::<Vec<_>>()
         .join("\n");
-    let docs = YamlLoader::load_from_str(&body).map_err(|e| {
-        format!("not a calibration file this program reads (OpenCV or ROS YAML, OpenCV XML, a Kalibr camchain, a COLMAP cameras.txt or a 3x3 matrix): {e}")
-    })?;
+    let docs = YamlLoader::load_from_str(&body)
+        .map_err(|e| format!("not a calibration file this program reads ({FORMATS}): {e}"))?;
     let top = docs.first().ok_or("empty file")?;
     if !matches!(top, Yaml::Hash(_)) {
         return Err("not a calibration file: no keys".into());
@@ -324,9 +331,7 @@ fn yaml(text: &str, entry: Option<&str>) -> Result<CameraFile, String> {
     let matrix_keys = ["camera_matrix", "cameraMatrix", "K", "k"];
     if first(top, &matrix_keys).is_some() {
         if let Some(e) = entry {
-            return Err(format!(
-                "holds one camera, so no entry '{e}' to choose (entries are for Kalibr camchains and COLMAP cameras.txt)"
-            ));
+            return Err(no_entry(e));
         }
         let (mk, m) = first(top, &matrix_keys).unwrap();
         let k = yaml_numbers(m, mk)?;

@@ -30,7 +30,7 @@ pub struct CalibrateArgs {
     /// k3), or OPENCV, RADIAL, SIMPLE_RADIAL, PINHOLE, SIMPLE_PINHOLE, OPENCV_FISHEYE,
     /// RADIAL_FISHEYE, SIMPLE_RADIAL_FISHEYE.
     #[arg(long, default_value = "FULL_OPENCV")]
-    pub camera_model: String,
+    pub camera_model: CameraModel,
     /// With FULL_OPENCV, also fit the rational terms k4, k5, k6.
     #[arg(long)]
     pub rational: bool,
@@ -80,16 +80,14 @@ fn parse_board(s: &str) -> Result<(usize, usize), String> {
 }
 
 pub fn run(a: CalibrateArgs) -> Result<()> {
-    if let Some(n) = a.threads {
-        rayon::ThreadPoolBuilder::new()
-            .num_threads(n)
-            .build_global()
-            .ok();
-    }
-    let model: CameraModel = a
-        .camera_model
-        .parse()
-        .map_err(|e| anyhow::anyhow!("--camera-model: {e}"))?;
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(a.threads.unwrap_or(0))
+        .build()?;
+    pool.install(|| calibrate(&a))
+}
+
+fn calibrate(a: &CalibrateArgs) -> Result<()> {
+    let model = a.camera_model;
     if model == CameraModel::Fov {
         bail!("--camera-model FOV cannot be written as an OpenCV calibration file; choose another model");
     }

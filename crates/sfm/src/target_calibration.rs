@@ -145,7 +145,9 @@ fn fit_views(
             Ok(Rigid3::from_rt(&r, &t))
         })
         .collect::<Result<Vec<_>, TargetCalibrationError>>()?;
-    let start = pinhole_start(opt.model, width, height, fx, fy, pp);
+    let pinhole = Camera::new(CameraModel::Pinhole, width, height, &[fx, fy, pp.x, pp.y])
+        .map_err(|_| TargetCalibrationError::Degenerate)?;
+    let start = crate::convert_camera(&pinhole, opt.model);
     let free: Vec<bool> = (0..opt.model.num_params())
         .map(|i| opt.rational || opt.model != CameraModel::FullOpenCv || i < 9)
         .collect();
@@ -156,11 +158,9 @@ fn fit_views(
     let mut iterations = 0;
     let intr: Vec<usize> = (0..free.len()).filter(|&i| free[i]).collect();
     let n = intr.len() + 6 * views.len();
-    let mut normal = (DMatrix::<f64>::zeros(n, n), DVector::<f64>::zeros(n));
     while iterations < opt.max_iterations {
         iterations += 1;
-        normal = normal_equations(&camera, &poses, &points, views, &intr);
-        let (jtj, jtr) = &normal;
+        let (jtj, jtr) = &normal_equations(&camera, &poses, &points, views, &intr);
         let mut improved = false;
         while lambda < 1e10 {
             let mut a = jtj.clone();
@@ -213,12 +213,14 @@ fn fit_views(
         .iter()
         .map(|&c| (c / target.len() as f64).sqrt())
         .collect();
-    // Formal standard deviations: sigma² (JᵀJ)⁻¹, sigma² the residual variance per
-    // coordinate.
+    // Formal standard deviations at the solution: sigma² (JᵀJ)⁻¹, sigma² the
+    // residual variance per coordinate.
     let dof = (2.0 * corners - n as f64).max(1.0);
     let sigma2 = cost / dof;
     let mut std_dev = vec![0.0; free.len()];
-    let inv = normal.0.clone().try_inverse();
+    let inv = normal_equations(&camera, &poses, &points, views, &intr)
+        .0
+        .try_inverse();
     for (s, &i) in intr.iter().enumerate() {
         // A singular system leaves the parameters undetermined.
         std_dev[i] = inv
@@ -241,22 +243,6 @@ fn fit_views(
         per_view_rms_px,
         iterations,
     })
-}
-
-/// `model` with the given focal(s) and principal point and no distortion (FOV's
-/// omega near zero).
-fn pinhole_start(model: CameraModel, w: u32, h: u32, fx: f64, fy: f64, pp: Vector2<f64>) -> Camera {
-    let f = 0.5 * (fx + fy);
-    let mut p: Vec<f64> = if model.single_focal() {
-        vec![f, pp.x, pp.y]
-    } else {
-        vec![fx, fy, pp.x, pp.y]
-    };
-    p.resize(model.num_params(), 0.0);
-    if model == CameraModel::Fov {
-        p[4] = 1e-3;
-    }
-    Camera::new(model, w, h, &p).expect("a valid start")
 }
 
 /// Total squared reprojection error, and per view.
