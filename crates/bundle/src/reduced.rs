@@ -429,6 +429,113 @@ impl TiledMatrix {
     }
 }
 
+/// One parameter block's column of a [`TiledMatrix`]: its tile columns, every tile
+/// on and below the diagonal, borrowed apart from the other blocks' so that the
+/// columns are assembled side by side, each summed in its own fixed order.
+pub(crate) struct TileColumn<'a> {
+    /// The block's first tile column.
+    first: usize,
+    /// Tiles per side of the whole matrix.
+    tiles: usize,
+    tile_of: &'a [u32],
+    values: &'a mut [f64],
+}
+
+impl TiledMatrix {
+    /// The columns of `blocks`, the parameter blocks the matrix was made for, in
+    /// their order.
+    pub(crate) fn block_columns(&mut self, blocks: &[(usize, usize)]) -> Vec<TileColumn<'_>> {
+        let Self {
+            tiles,
+            tile_of,
+            values,
+            ..
+        } = self;
+        let tiles = *tiles;
+        let mut rest: &mut [f64] = values;
+        let mut columns = Vec::with_capacity(blocks.len());
+        for &(off, w) in blocks {
+            let first = tile_of[off] as usize;
+            let len: usize = (first..first + w.div_ceil(TILE))
+                .map(|tj| (tiles - tj) * TILE * TILE)
+                .sum();
+            let (mine, later) = std::mem::take(&mut rest).split_at_mut(len);
+            rest = later;
+            columns.push(TileColumn {
+                first,
+                tiles,
+                tile_of,
+                values: mine,
+            });
+        }
+        debug_assert!(rest.is_empty(), "the blocks cover the matrix");
+        columns
+    }
+}
+
+impl TileColumn<'_> {
+    /// Tile `(ti, tj)` of the column, `ti >= tj`.
+    #[inline(always)]
+    fn tile(&mut self, ti: usize, tj: usize) -> &mut [f64; TILE * TILE] {
+        let c = tj - self.first;
+        // Earlier tile columns of the block hold tiles - first - c' tiles each.
+        let k =
+            (c * (self.tiles - self.first) - c * c.saturating_sub(1) / 2 + (ti - tj)) * TILE * TILE;
+        (&mut self.values[k..k + TILE * TILE])
+            .try_into()
+            .expect("a whole tile")
+    }
+
+    /// `S[block (oa, ob)] -= a[..wa] b[..wb]^T`, where `ob` (width `wb`) is this
+    /// column's block and `oa >= ob`; rows of `a` and `b` beyond their widths are
+    /// zero. Each entry is `s - (a0 b0 + a1 b1 + a2 b2)`, as in
+    /// [`ReducedMatrix::sub_outer`].
+    #[inline(always)]
+    pub(crate) fn sub_outer<const K: usize>(
+        &mut self,
+        oa: usize,
+        wa: usize,
+        a: &SMatrix<f64, K, 3>,
+        wb: usize,
+        b: &SMatrix<f64, K, 3>,
+    ) {
+        let (ta, tb) = (self.tile_of[oa] as usize, self.first);
+        let (a, b) = (a.as_slice(), b.as_slice());
+        // Both blocks within one tile: their first six rows, read in place.
+        if wa <= TILE && wb <= TILE {
+            sub_outer_tile_strided::<K, K>(self.tile(ta, tb), a, b);
+            return;
+        }
+        for rb in 0..wb.div_ceil(TILE) {
+            // Within the diagonal block only the tiles on and below its diagonal.
+            let first_ra = if ta == tb { rb } else { 0 };
+            for ra in first_ra..wa.div_ceil(TILE) {
+                let (fa, fb) = (ra * TILE, rb * TILE);
+                let tile = self.tile(ta + ra, tb + rb);
+                if fa + TILE <= K && fb + TILE <= K {
+                    sub_outer_tile_strided::<K, K>(tile, &a[fa..], &b[fb..]);
+                } else {
+                    // A last tile row past K (OPENCV's eight): padded copies.
+                    let (a6, b6) = (tile_rows::<K>(a, fa), tile_rows::<K>(b, fb));
+                    sub_outer_tile(tile, &a6, &b6);
+                }
+            }
+        }
+    }
+}
+
+/// Rows `from..from + TILE` of a column-major `K x 3` matrix, zero past `K`.
+#[inline(always)]
+fn tile_rows<const K: usize>(m: &[f64], from: usize) -> [f64; TILE * 3] {
+    let mut out = [0.0; TILE * 3];
+    for k in 0..3 {
+        for r in 0..TILE.min(K - from) {
+            out[k * TILE + r] = m[k * K + from + r];
+        }
+    }
+    out
+}
+
 /// The reduced camera system's matrix (lower triangle).
 pub(crate) enum ReducedMatrix {
     Dense(TiledMatrix),
@@ -489,39 +596,95 @@ fn sub_outer_column<const R: usize>(
 /// last bit.
 #[inline(always)]
 fn sub_outer_tile(tile: &mut [f64; TILE * TILE], a: &[f64; TILE * 3], b: &[f64; TILE * 3]) {
+    sub_outer_tile_strided::<TILE, TILE>(tile, a, b);
+}
+
+/// [`sub_outer_tile`] for `a` and `b` whose three columns start `SA` and `SB`
+/// entries apart: six rows of column-major `SA x 3` and `SB x 3` matrices, read in
+/// place.
+#[inline(always)]
+fn sub_outer_tile_strided<const SA: usize, const SB: usize>(
+    tile: &mut [f64; TILE * TILE],
+    a: &[f64],
+    b: &[f64],
+) {
+    assert!(a.len() >= 2 * SA + TILE && b.len() >= 2 * SB + TILE);
     #[cfg(target_arch = "x86_64")]
     if std::arch::is_x86_feature_detected!("avx") {
-        // SAFETY: the CPU has AVX, checked just above.
-        unsafe { sub_outer_tile_avx(tile, a, b) };
+        // SAFETY: the CPU has AVX, checked just above; the lengths just above.
+        unsafe { sub_outer_tile_avx::<SA, SB>(tile, a, b) };
         return;
     }
-    sub_outer_tile_portable(tile, a, b);
+    sub_outer_tile_portable::<SA, SB>(tile, a, b);
 }
 
 #[inline(always)]
-fn sub_outer_tile_portable(
+fn sub_outer_tile_portable<const SA: usize, const SB: usize>(
     tile: &mut [f64; TILE * TILE],
-    a: &[f64; TILE * 3],
-    b: &[f64; TILE * 3],
+    a: &[f64],
+    b: &[f64],
 ) {
     for c in 0..TILE {
-        let (b0, b1, b2) = (b[c], b[TILE + c], b[2 * TILE + c]);
+        let (b0, b1, b2) = (b[c], b[SB + c], b[2 * SB + c]);
         for r in 0..TILE {
-            tile[c * TILE + r] -= a[r] * b0 + a[TILE + r] * b1 + a[2 * TILE + r] * b2;
+            tile[c * TILE + r] -= a[r] * b0 + a[SA + r] * b1 + a[2 * SA + r] * b2;
         }
     }
 }
 
-/// [`sub_outer_tile_portable`] compiled for AVX: LLVM runs its rows four (and two)
-/// at a time.
+/// [`sub_outer_tile_portable`] in AVX registers: a column's first four rows in one
+/// register, its last two in a half one, each entry `t - ((a0 b0 + a1 b1) + a2 b2)`
+/// by separate multiplies and adds in that order, so the sums are the portable
+/// code's to the last bit.
+///
+/// # Safety
+/// The CPU has AVX, `a` holds at least `2 SA + 6` entries and `b` `2 SB + 6`.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx")]
-unsafe fn sub_outer_tile_avx(
+#[inline]
+unsafe fn sub_outer_tile_avx<const SA: usize, const SB: usize>(
     tile: &mut [f64; TILE * TILE],
-    a: &[f64; TILE * 3],
-    b: &[f64; TILE * 3],
+    a: &[f64],
+    b: &[f64],
 ) {
-    sub_outer_tile_portable(tile, a, b);
+    use std::arch::x86_64::*;
+    let (ap, bp, tp) = (a.as_ptr(), b.as_ptr(), tile.as_mut_ptr());
+    // SAFETY: the loads of `a` and `b` lie within the lengths the caller
+    // guarantees, those of `tile` within its 36 entries.
+    unsafe {
+        let lo = [
+            _mm256_loadu_pd(ap),
+            _mm256_loadu_pd(ap.add(SA)),
+            _mm256_loadu_pd(ap.add(2 * SA)),
+        ];
+        let hi = [
+            _mm_loadu_pd(ap.add(4)),
+            _mm_loadu_pd(ap.add(SA + 4)),
+            _mm_loadu_pd(ap.add(2 * SA + 4)),
+        ];
+        for c in 0..TILE {
+            let b0 = _mm256_broadcast_sd(&*bp.add(c));
+            let b1 = _mm256_broadcast_sd(&*bp.add(SB + c));
+            let b2 = _mm256_broadcast_sd(&*bp.add(2 * SB + c));
+            let sum = _mm256_add_pd(
+                _mm256_add_pd(_mm256_mul_pd(lo[0], b0), _mm256_mul_pd(lo[1], b1)),
+                _mm256_mul_pd(lo[2], b2),
+            );
+            let t = tp.add(c * TILE);
+            _mm256_storeu_pd(t, _mm256_sub_pd(_mm256_loadu_pd(t), sum));
+            let (h0, h1, h2) = (
+                _mm256_castpd256_pd128(b0),
+                _mm256_castpd256_pd128(b1),
+                _mm256_castpd256_pd128(b2),
+            );
+            let sum = _mm_add_pd(
+                _mm_add_pd(_mm_mul_pd(hi[0], h0), _mm_mul_pd(hi[1], h1)),
+                _mm_mul_pd(hi[2], h2),
+            );
+            let t = t.add(4);
+            _mm_storeu_pd(t, _mm_sub_pd(_mm_loadu_pd(t), sum));
+        }
+    }
 }
 
 /// Why a reduced system could not be solved.
@@ -540,6 +703,14 @@ impl ReducedMatrix {
     }
 
     /// Makes `self` a copy of `other` (same storage kind and size), reusing its memory.
+    /// The dense storage, if that is how it is stored.
+    pub(crate) fn as_dense_mut(&mut self) -> Option<&mut TiledMatrix> {
+        match self {
+            Self::Dense(m) => Some(m),
+            Self::Sparse { .. } => None,
+        }
+    }
+
     pub(crate) fn copy_from(&mut self, other: &Self) {
         match (self, other) {
             (Self::Dense(a), Self::Dense(b)) => a.values.copy_from_slice(&b.values),
@@ -976,7 +1147,7 @@ mod tests {
         let mut t1: [f64; 36] = std::array::from_fn(|_| rnd());
         let mut t2 = t1;
         sub_outer_tile(&mut t1, &a, &c);
-        sub_outer_tile_portable(&mut t2, &a, &c);
+        sub_outer_tile_portable::<TILE, TILE>(&mut t2, &a, &c);
         assert_eq!(t1.map(f64::to_bits), t2.map(f64::to_bits));
         let (ReducedMatrix::Dense(d), ReducedMatrix::Sparse { pattern, values }) =
             (&dense, &sparse)

@@ -1,7 +1,10 @@
 //! Levenberg–Marquardt with the Schur complement on the points.
 
 use crate::problem::{BundleProblem, Observation};
-use crate::reduced::{BlockPattern, CgOptions, LinearSolver, ReducedMatrix, ReducedSolver, MAXK};
+use crate::reduced::{
+    BlockPattern, CgOptions, LinearSolver, ReducedMatrix, ReducedSolver, TileColumn, TiledMatrix,
+    MAXK,
+};
 use nalgebra::{Matrix2x3, Matrix3, SMatrix, SVector, Vector2, Vector3};
 use parallax_geometry::{exp_so3, skew, Rigid3};
 use rayon::prelude::*;
@@ -341,8 +344,13 @@ fn solve_blocks<const K: usize>(p: &mut BundleProblem, opt: &BundleOptions) -> B
             k * (k + 1) / 2 * 3 * K * K
         })
         .sum();
-    // Per-chunk sums of the parallel assembly, reused across iterations.
+    // Per-chunk sums of the parallel assembly (block-sparse storage), reused across
+    // iterations.
     let mut scratch: Vec<(ReducedMatrix, Vec<f64>)> = Vec::new();
+    // The dense assembly's points of each block column, and its per-point terms.
+    let blocks = layout.blocks();
+    let mut columns: Option<BlockColumns> = None;
+    let mut terms: Vec<PointBlockTerms<K>> = Vec::new();
     let mut gc = vec![0.0; n];
     let mut v: Vec<Matrix3<f64>> = vec![Matrix3::zeros(); np];
     let mut gp: Vec<Vector3<f64>> = vec![Vector3::zeros(); np];
@@ -496,77 +504,73 @@ fn solve_blocks<const K: usize>(p: &mut BundleProblem, opt: &BundleOptions) -> B
                 d.try_inverse()
             })
             .collect_into_vec(&mut vinv);
-        let chunks = chunk_count(np, schur_work, s.bytes());
-        accumulate(
-            &mut s,
-            &mut rhs,
-            np,
-            &mut scratch,
-            chunks,
-            |range, s, rhs| {
-                // W blocks of a point, one per parameter block it touches, by offset:
-                // (offset, width, W (width x 3)).
-                let mut wblocks: Vec<(usize, usize, SMatrix<f64, K, 3>)> = Vec::new();
-                for jpt in range {
-                    let Some(vi) = vinv[jpt] else { continue };
-                    let mine = point_blocks.blocks(jpt);
-                    wblocks.clear();
-                    wblocks.extend(mine.iter().map(|&(off, w)| (off, w, SMatrix::zeros())));
-                    for &k in &obs_of_point[jpt] {
-                        let (jk, o) = (&jac[k], &p.observations[k]);
-                        if !jk.valid {
+        let schur = SchurInputs {
+            p,
+            layout: &layout,
+            jac: &jac,
+            obs_of_point: &obs_of_point,
+            point_blocks: &point_blocks,
+            vinv: &vinv,
+            gp: &gp,
+        };
+        if let Some(m) = s.as_dense_mut() {
+            let columns = columns.get_or_insert_with(|| BlockColumns::new(&point_blocks, &blocks));
+            dense_schur(m, &mut rhs, &blocks, columns, &schur, &mut terms);
+        } else {
+            let chunks = chunk_count(np, schur_work, s.bytes());
+            accumulate(
+                &mut s,
+                &mut rhs,
+                np,
+                &mut scratch,
+                chunks,
+                |range, s, rhs| {
+                    // W blocks of a point, one per parameter block it touches, by
+                    // offset.
+                    let mut wblocks: Vec<PointBlockTerms<K>> = Vec::new();
+                    for jpt in range {
+                        let mine = point_blocks.blocks(jpt);
+                        wblocks.clear();
+                        wblocks.resize(mine.len(), PointBlockTerms::default());
+                        if !schur.point_terms(jpt, &mut wblocks) {
                             continue;
                         }
-                        let at = |off: usize| {
-                            mine.binary_search_by_key(&off, |b| b.0)
-                                .expect("the point's blocks")
-                        };
-                        // W = J_camera^T J_point of the pose and the intrinsics blocks.
-                        if let Some(po) = layout.pose_offset[o.image] {
-                            let mut wp = wblocks[at(po)].2.fixed_view_mut::<6, 3>(0, 0);
-                            wp += jk.pose.tr_mul(&jk.point);
-                        }
-                        let c = p.image_camera[o.image];
-                        if !layout.intr_free[c].is_empty() {
-                            let io = layout.intr_offset[c];
-                            wblocks[at(io)].2 += jk.intr.tr_mul(&jk.point);
-                        }
-                    }
-                    let vg = vi * gp[jpt];
-                    for (ia, (oa, wa, wma)) in wblocks.iter().enumerate() {
-                        // W_a V^-1 (K x 3); the reduced right-hand side is
-                        // -(g_c - W V^-1 g_p).
-                        let wv = wma * vi;
-                        let t = wma * vg;
-                        for a in 0..*wa {
-                            rhs[oa + a] += t[a];
-                        }
-                        for (ib, (ob, wb, wmb)) in wblocks[..=ia].iter().enumerate() {
-                            let prefix = point_blocks.pair_prefix(jpt, ia, ib);
-                            if *wa == K && *wb == K {
-                                s.sub_outer(prefix, *oa, *ob, &wv, wmb);
-                                continue;
+                        for (ia, ((oa, wa), ta)) in mine.iter().zip(&wblocks).enumerate() {
+                            for a in 0..*wa {
+                                rhs[oa + a] += ta.t[a];
                             }
-                            if *wa == 6 && *wb == 6 {
-                                // Two poses where blocks are wider (a camera refines
-                                // more than six intrinsics): their six rows.
-                                let (a6, b6) = (
-                                    wv.fixed_rows::<6>(0).into_owned(),
-                                    wmb.fixed_rows::<6>(0).into_owned(),
-                                );
-                                s.sub_outer(prefix, *oa, *ob, &a6, &b6);
-                                continue;
-                            }
-                            let prod: SMatrix<f64, K, K> = wv * wmb.transpose();
-                            match prefix {
-                                Some(prefix) => s.add_block_at(prefix, *ob, *wa, *wb, &prod, -1.0),
-                                None => s.add_block(*oa, *ob, *wa, *wb, &prod, -1.0),
+                            for (ib, ((ob, wb), tb)) in mine[..=ia].iter().zip(&wblocks).enumerate()
+                            {
+                                let prefix = point_blocks.pair_prefix(jpt, ia, ib);
+                                let (wv, wmb) = (&ta.wv, &tb.w);
+                                if *wa == K && *wb == K {
+                                    s.sub_outer(prefix, *oa, *ob, wv, wmb);
+                                    continue;
+                                }
+                                if *wa == 6 && *wb == 6 {
+                                    // Two poses where blocks are wider (a camera
+                                    // refines more than six intrinsics): their six
+                                    // rows.
+                                    let (a6, b6) = (
+                                        wv.fixed_rows::<6>(0).into_owned(),
+                                        wmb.fixed_rows::<6>(0).into_owned(),
+                                    );
+                                    s.sub_outer(prefix, *oa, *ob, &a6, &b6);
+                                    continue;
+                                }
+                                let prod: SMatrix<f64, K, K> = wv * wmb.transpose();
+                                match prefix {
+                                    Some(prefix) => {
+                                        s.add_block_at(prefix, *ob, *wa, *wb, &prod, -1.0)
+                                    }
+                                    None => s.add_block(*oa, *ob, *wa, *wb, &prod, -1.0),
+                                }
                             }
                         }
                     }
-                }
-            },
-        );
+                },
+            );
+        }
         let dc = match reduced_solver.solve(&s, &rhs, linear_solver, cg) {
             Ok(dc) => dc,
             Err(_) => {
@@ -708,6 +712,257 @@ fn increase_damping(lambda: &mut f64, nu: &mut f64) -> bool {
     *lambda *= *nu;
     *nu *= 2.0;
     *lambda <= 1e16
+}
+
+/// What the Schur complement's assembly reads: the problem, its Jacobians and the
+/// points' damped inverse blocks and gradients.
+struct SchurInputs<'a, const K: usize> {
+    p: &'a BundleProblem,
+    layout: &'a Layout,
+    jac: &'a [ObsJacobian<K>],
+    obs_of_point: &'a [Vec<usize>],
+    point_blocks: &'a PointBlocks,
+    vinv: &'a [Option<Matrix3<f64>>],
+    gp: &'a [Vector3<f64>],
+}
+
+/// A point's terms in one of its parameter blocks: `W = J_block^T J_point`,
+/// `W V^-1`, and `W V^-1 g_point` (its share of the reduced right-hand side).
+#[derive(Clone, Copy)]
+struct PointBlockTerms<const K: usize> {
+    w: SMatrix<f64, K, 3>,
+    wv: SMatrix<f64, K, 3>,
+    t: SVector<f64, K>,
+}
+
+impl<const K: usize> Default for PointBlockTerms<K> {
+    fn default() -> Self {
+        Self {
+            w: SMatrix::zeros(),
+            wv: SMatrix::zeros(),
+            t: SVector::zeros(),
+        }
+    }
+}
+
+impl<const K: usize> SchurInputs<'_, K> {
+    /// Fills `out` (zeroed, one entry per block of the point, by offset) with the
+    /// point's terms; false where its block is singular (the point is left out).
+    #[inline]
+    fn point_terms(&self, jpt: usize, out: &mut [PointBlockTerms<K>]) -> bool {
+        let Some(vi) = self.vinv[jpt] else {
+            return false;
+        };
+        let (p, layout) = (self.p, self.layout);
+        let mine = self.point_blocks.blocks(jpt);
+        let at = |off: usize| {
+            mine.binary_search_by_key(&off, |b| b.0)
+                .expect("the point's blocks")
+        };
+        for &k in &self.obs_of_point[jpt] {
+            let (jk, o) = (&self.jac[k], &p.observations[k]);
+            if !jk.valid {
+                continue;
+            }
+            // W = J_camera^T J_point of the pose and the intrinsics blocks.
+            if let Some(po) = layout.pose_offset[o.image] {
+                let mut wp = out[at(po)].w.fixed_view_mut::<6, 3>(0, 0);
+                wp += jk.pose.tr_mul(&jk.point);
+            }
+            let c = p.image_camera[o.image];
+            if !layout.intr_free[c].is_empty() {
+                out[at(layout.intr_offset[c])].w += jk.intr.tr_mul(&jk.point);
+            }
+        }
+        // The reduced right-hand side is -(g_c - W V^-1 g_p).
+        let vg = vi * self.gp[jpt];
+        for t in out.iter_mut() {
+            t.wv = t.w * vi;
+            t.t = t.w * vg;
+        }
+        true
+    }
+}
+
+/// For each parameter block (in offset order), the points that touch it with the
+/// block's place among each point's blocks, by point: the order in which a block
+/// column of the dense Schur complement sums its points.
+struct BlockColumns {
+    start: Vec<usize>,
+    entries: Vec<(u32, u32)>,
+}
+
+impl BlockColumns {
+    fn new(point_blocks: &PointBlocks, blocks: &[(usize, usize)]) -> Self {
+        let index = |off: usize| {
+            blocks
+                .binary_search_by_key(&off, |b| b.0)
+                .expect("a parameter block")
+        };
+        let np = point_blocks.start.len() - 1;
+        let mut count = vec![0usize; blocks.len() + 1];
+        for &(off, _) in &point_blocks.blocks {
+            count[index(off) + 1] += 1;
+        }
+        for b in 0..blocks.len() {
+            count[b + 1] += count[b];
+        }
+        let start = count.clone();
+        let mut entries = vec![(0u32, 0u32); point_blocks.blocks.len()];
+        for j in 0..np {
+            for (ia, &(off, _)) in point_blocks.blocks(j).iter().enumerate() {
+                let b = index(off);
+                entries[count[b]] = (j as u32, ia as u32);
+                count[b] += 1;
+            }
+        }
+        Self { start, entries }
+    }
+}
+
+/// Blocks of point terms held at once by [`dense_schur`] (about 5 MiB at six
+/// intrinsics): the points are taken in ranges of about this many blocks.
+const TERMS_PER_PASS: usize = 16384;
+
+/// `S -= sum_j W_j V_j^-1 W_j^T` and `rhs += sum_j W_j V_j^-1 g_j` into dense
+/// storage (Triggs et al. 2000, §6.1). The points' terms are formed side by side
+/// over a range of points; then every block column sums, side by side, the pairs of
+/// blocks below it over those points, in point order, into its own tiles. Each
+/// entry's sum runs over the points in order whatever the thread count, and a
+/// column's tiles stay in cache while it is summed.
+fn dense_schur<const K: usize>(
+    m: &mut TiledMatrix,
+    rhs: &mut [f64],
+    blocks: &[(usize, usize)],
+    columns: &BlockColumns,
+    inputs: &SchurInputs<'_, K>,
+    terms: &mut Vec<PointBlockTerms<K>>,
+) {
+    let pb = inputs.point_blocks;
+    let np = pb.start.len() - 1;
+    // Each column's place in its entries, carried from one range to the next.
+    let mut cursor: Vec<usize> = columns.start[..blocks.len()].to_vec();
+    let mut valid = vec![false; np];
+    let mut first = 0;
+    while first < np {
+        // Points first..last, about TERMS_PER_PASS blocks (at least one point).
+        let base = pb.start[first];
+        let mut last = first + 1;
+        while last < np && pb.start[last + 1] - base <= TERMS_PER_PASS {
+            last += 1;
+        }
+        terms.clear();
+        terms.resize(pb.start[last] - base, PointBlockTerms::default());
+        // Points in groups of 64, each group its contiguous share of the terms.
+        let mut groups = Vec::with_capacity((last - first).div_ceil(64));
+        let (mut rest, mut valid_rest): (&mut [PointBlockTerms<K>], &mut [bool]) =
+            (terms.as_mut_slice(), &mut valid[first..last]);
+        let mut j0 = first;
+        while j0 < last {
+            let j1 = (j0 + 64).min(last);
+            let (mine, later) = std::mem::take(&mut rest).split_at_mut(pb.start[j1] - pb.start[j0]);
+            let (vmine, vlater) = std::mem::take(&mut valid_rest).split_at_mut(j1 - j0);
+            rest = later;
+            valid_rest = vlater;
+            groups.push((j0, mine, vmine));
+            j0 = j1;
+        }
+        groups.into_par_iter().for_each(|(j0, mine, vmine)| {
+            let group_base = pb.start[j0];
+            for (q, v) in vmine.iter_mut().enumerate() {
+                let j = j0 + q;
+                let range = pb.start[j] - group_base..pb.start[j + 1] - group_base;
+                *v = inputs.point_terms(j, &mut mine[range]);
+            }
+        });
+        // Each block column over the range's points, side by side.
+        let mut rhs_rest: &mut [f64] = rhs;
+        let mut rhs_parts = Vec::with_capacity(blocks.len());
+        for &(_, w) in blocks {
+            let (mine, later) = std::mem::take(&mut rhs_rest).split_at_mut(w);
+            rhs_rest = later;
+            rhs_parts.push(mine);
+        }
+        let terms = &*terms;
+        let valid = &valid;
+        m.block_columns(blocks)
+            .into_par_iter()
+            .zip(rhs_parts)
+            .zip(cursor.par_iter_mut())
+            .enumerate()
+            .for_each(|(bi, ((mut column, rhs_b), cur))| {
+                let pass = ColumnPass {
+                    block: blocks[bi],
+                    entries: &columns.entries[..columns.start[bi + 1]],
+                    last,
+                    base,
+                    valid,
+                    terms,
+                    point_blocks: pb,
+                };
+                #[cfg(target_arch = "x86_64")]
+                if std::arch::is_x86_feature_detected!("avx") {
+                    // SAFETY: the CPU has AVX, checked just above.
+                    unsafe { pass.run_avx(&mut column, rhs_b, cur) };
+                    return;
+                }
+                pass.run(&mut column, rhs_b, cur);
+            });
+        first = last;
+    }
+}
+
+/// One block column's share of [`dense_schur`] over a range of points.
+struct ColumnPass<'a, const K: usize> {
+    /// The column's block `(offset, width)`.
+    block: (usize, usize),
+    /// The column's entries of [`BlockColumns`] (from the start of all entries up
+    /// to its own end).
+    entries: &'a [(u32, u32)],
+    /// The range's end (its points are those before it still to be summed) and the
+    /// first block of its terms.
+    last: usize,
+    base: usize,
+    valid: &'a [bool],
+    terms: &'a [PointBlockTerms<K>],
+    point_blocks: &'a PointBlocks,
+}
+
+impl<const K: usize> ColumnPass<'_, K> {
+    /// Sums the column's points from `*cur` up to the range's end, in order.
+    #[inline(always)]
+    fn run(&self, column: &mut TileColumn<'_>, rhs_b: &mut [f64], cur: &mut usize) {
+        let (ob, wb) = self.block;
+        let pb = self.point_blocks;
+        while *cur < self.entries.len() {
+            let (j, ib) = self.entries[*cur];
+            let (j, ib) = (j as usize, ib as usize);
+            if j >= self.last {
+                break;
+            }
+            *cur += 1;
+            if !self.valid[j] {
+                continue;
+            }
+            let mine = pb.blocks(j);
+            let jt = &self.terms[pb.start[j] - self.base..pb.start[j + 1] - self.base];
+            let tb = &jt[ib];
+            for a in 0..wb {
+                rhs_b[a] += tb.t[a];
+            }
+            for (&(oa, wa), ta) in mine[ib..].iter().zip(&jt[ib..]) {
+                debug_assert!(oa >= ob);
+                column.sub_outer(oa, wa, &ta.wv, wb, &tb.w);
+            }
+        }
+    }
+
+    /// [`Self::run`] compiled for AVX, so that the tile kernel is inlined.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx")]
+    unsafe fn run_avx(&self, column: &mut TileColumn<'_>, rhs_b: &mut [f64], cur: &mut usize) {
+        self.run(column, rhs_b, cur);
+    }
 }
 
 /// How many chunks the Schur complement's assembly over `items` points, `work`

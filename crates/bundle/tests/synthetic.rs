@@ -241,6 +241,55 @@ fn dense_sparse_and_iterative_solvers_agree_at_any_thread_count() {
     assert!(worst < 0.02, "centre error {worst}");
 }
 
+/// Blocks wider than a pose (OPENCV's eight intrinsics, FULL_OPENCV's twelve, which
+/// span two of the dense storage's tiles): the dense assembly by block columns and
+/// the block-sparse one by points reach the same solution, the dense one bit for
+/// bit at 1 and 2 threads.
+#[test]
+fn wide_intrinsics_blocks_agree_between_dense_and_sparse() {
+    let (base, _) = sized_problem(5, 0.5, Loss::Trivial, 16, 2500, 200.0, 3);
+    let pools: Vec<rayon::ThreadPool> = [1, 2]
+        .iter()
+        .map(|&t| {
+            rayon::ThreadPoolBuilder::new()
+                .num_threads(t)
+                .build()
+                .unwrap()
+        })
+        .collect();
+    for (model, k) in [(CameraModel::OpenCv, 8), (CameraModel::FullOpenCv, 12)] {
+        let mut params = vec![0.0; k];
+        params[..4].copy_from_slice(&[570.0, 565.0, 322.0, 238.0]);
+        let mut p0 = base.clone();
+        p0.cameras = vec![Camera::new(model, 640, 480, &params).unwrap()];
+        p0.camera_free = vec![vec![true; k]];
+        let run = |solver, pool: &rayon::ThreadPool| {
+            let mut p = p0.clone();
+            let opt = BundleOptions {
+                linear_solver: solver,
+                ..Default::default()
+            };
+            let sum = pool.install(|| solve(&mut p, &opt));
+            (p, sum)
+        };
+        let (dense, dense_sum) = run(LinearSolver::DenseCholesky, &pools[0]);
+        let (dense2, dense2_sum) = run(LinearSolver::DenseCholesky, &pools[1]);
+        let (sparse, sparse_sum) = run(LinearSolver::SparseCholesky, &pools[1]);
+        assert_eq!(dense_sum.final_cost, dense2_sum.final_cost, "{model:?}");
+        assert_eq!(dense.points, dense2.points, "{model:?}");
+        assert!(dense_sum.final_rmse_px < 0.8, "{model:?} {dense_sum:?}");
+        let rel = (sparse_sum.final_cost - dense_sum.final_cost).abs() / dense_sum.final_cost;
+        assert!(rel < 1e-6, "{model:?}: {sparse_sum:?} vs {dense_sum:?}");
+        let focal = |p: &BundleProblem| p.cameras[0].params()[0];
+        assert!(
+            (focal(&dense) - focal(&sparse)).abs() < 1e-3 && (focal(&dense) - 554.0).abs() < 2.0,
+            "{model:?}: focal {} vs {}",
+            focal(&dense),
+            focal(&sparse)
+        );
+    }
+}
+
 #[test]
 fn loss_parsing() {
     assert_eq!(Loss::parse("huber:1.5"), Ok(Loss::Huber(1.5)));
