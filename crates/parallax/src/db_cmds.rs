@@ -464,7 +464,7 @@ pub fn matches(a: MatchArgs) -> Result<()> {
         ..Default::default()
     };
     let choice = parse_pairs(&a.pairs)?;
-    let camera_of = |w: usize, h: usize| {
+    let camera_of = |_: &str, w: usize, h: usize| {
         (camera.as_ref()).map(|c| {
             c.for_image_size(w as u32, h as u32)
                 .expect("sizes checked above")
@@ -479,13 +479,14 @@ pub fn matches(a: MatchArgs) -> Result<()> {
 }
 
 /// Matches and verifies the pairs of `pairs` not yet in the database;
-/// `camera_of(width, height)` gives the camera used for calibrated verification.
+/// `camera_of(name, width, height)` gives the camera used for calibrated
+/// verification.
 /// Returns (pairs verified now, pairs already stored).
 pub fn match_all(
     database: &std::path::Path,
     pairs: &[PairChoice],
     opt: &TwoViewOptions,
-    camera_of: &(dyn Fn(usize, usize) -> Option<Camera> + Sync),
+    camera_of: &(dyn Fn(&str, usize, usize) -> Option<Camera> + Sync),
 ) -> Result<(usize, usize)> {
     let db = Mutex::new(Database::open(database)?);
     // By name, not by id: ids follow the (parallel) order of extraction.
@@ -538,7 +539,7 @@ fn verify_pairs(
     images: &[(i64, String, usize, usize)],
     all: &[(usize, usize)],
     opt: &TwoViewOptions,
-    camera_of: &(dyn Fn(usize, usize) -> Option<Camera> + Sync),
+    camera_of: &(dyn Fn(&str, usize, usize) -> Option<Camera> + Sync),
 ) -> Result<(usize, usize)> {
     let todo: Vec<(usize, usize)> = {
         let db = db.lock().unwrap();
@@ -570,8 +571,8 @@ fn verify_pairs(
             };
             let (putative, cands) = match_descriptors(&f1, &f2, &mopt);
             let (c1, c2) = (
-                camera_of(images[i].2, images[i].3),
-                camera_of(images[j].2, images[j].3),
+                camera_of(&images[i].1, images[i].2, images[i].3),
+                camera_of(&images[j].1, images[j].2, images[j].3),
             );
             let cams = c1.as_ref().zip(c2.as_ref());
             let g = estimate_two_view(

@@ -114,7 +114,13 @@ pub fn run(a: DemoArgs) -> Result<()> {
     let args = ReconstructArgs {
         image_dir: images,
         output: a.output.clone(),
-        camera: (!a.uncalibrated).then(|| camera.clone()),
+        camera: (!a.uncalibrated)
+            .then(|| crate::GivenCamera {
+                folder: None,
+                camera: camera.clone(),
+            })
+            .into_iter()
+            .collect(),
         cameras: crate::reconstruct_cmd::CameraGrouping::Single,
         single_camera: false,
         max_image_size: 0,

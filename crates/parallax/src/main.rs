@@ -108,6 +108,52 @@ pub fn parse_camera(s: &str) -> Result<parallax_geometry::Camera, String> {
     })
 }
 
+/// One `--camera` of `reconstruct`: the camera of every image, or with `FOLDER=`
+/// the camera of the images in that subfolder of the image folder (the cameras of
+/// a rig, each in its own folder).
+#[derive(Clone, Debug)]
+pub struct GivenCamera {
+    /// The subfolder (relative to the image folder, `/`-separated), if any.
+    pub folder: Option<String>,
+    pub camera: parallax_geometry::Camera,
+}
+
+impl GivenCamera {
+    /// Whether the image `name` (relative to the image folder) lies in its folder
+    /// or below it.
+    pub fn covers(&self, name: &str) -> bool {
+        self.folder.as_ref().is_none_or(|f| {
+            name.strip_prefix(f.as_str())
+                .is_some_and(|rest| rest.starts_with('/'))
+        })
+    }
+}
+
+/// `--camera [FOLDER=]CAMERA` (CAMERA as for [`parse_camera`]). A value that is a
+/// file as it stands, or whose part before the first `=` holds a `:` (a spec), has
+/// no folder.
+pub fn parse_given_camera(s: &str) -> Result<GivenCamera, String> {
+    let split = s
+        .split_once('=')
+        .filter(|(folder, _)| !std::path::Path::new(s).is_file() && !folder.contains(':'));
+    match split {
+        Some((folder, camera)) => {
+            let folder = folder.trim_matches('/').replace('\\', "/");
+            if folder.is_empty() {
+                return Err(format!("'{s}': FOLDER=CAMERA needs a folder name"));
+            }
+            Ok(GivenCamera {
+                camera: parse_camera(camera).map_err(|e| format!("{folder}: {e}"))?,
+                folder: Some(folder),
+            })
+        }
+        None => Ok(GivenCamera {
+            folder: None,
+            camera: parse_camera(s)?,
+        }),
+    }
+}
+
 /// `camera` for each of `images` (name, width, height), scaled where the images are
 /// a resized copy of those it was calibrated on; an error names the first image of
 /// another aspect ratio.

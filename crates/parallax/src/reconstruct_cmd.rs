@@ -29,9 +29,12 @@ pub struct ReconstructArgs {
     /// YAML or XML (`camera_matrix`, `distortion_coefficients`), ROS `camera_info`,
     /// a Kalibr camchain with one camera, a COLMAP `cameras.txt` with one camera, or a
     /// 3x3 matrix. OpenCV's pixel convention is converted; a file's camera is scaled
-    /// for a resized copy of the photos it was calibrated on.
-    #[arg(long, value_parser = crate::parse_camera)]
-    pub camera: Option<Camera>,
+    /// for a resized copy of the photos it was calibrated on. For a rig whose
+    /// cameras each have a subfolder, repeat it as `--camera FOLDER=CAMERA`, one for
+    /// each subfolder (e.g. `--camera left=left.yml --camera right=camchain.yaml#cam1`):
+    /// every image must then lie in one of them, and each folder is its own camera.
+    #[arg(long, value_parser = crate::parse_given_camera)]
+    pub camera: Vec<crate::GivenCamera>,
     /// Which images share a camera (one set of intrinsics): `auto` (the default: one
     /// per device, image size and EXIF focal length, so a zoom's settings differ),
     /// `single` (all images, even when their sizes differ), `per-folder` (one per
@@ -229,6 +232,76 @@ fn select_camera_models(
     (model_selection, lines)
 }
 
+/// The index into `cameras` (the `--camera` values) of each image of `images`
+/// (id, name, width, height), by name, each camera checked against the sizes of
+/// its images. Folder cameras must cover every image, each in one folder only; a
+/// camera without a folder stands alone.
+fn given_cameras<'a>(
+    cameras: &[crate::GivenCamera],
+    images: &'a [(i64, String, usize, usize)],
+) -> Result<std::collections::HashMap<&'a str, usize>> {
+    let mut of = std::collections::HashMap::new();
+    if cameras.is_empty() {
+        return Ok(of);
+    }
+    if cameras.len() > 1 && cameras.iter().any(|g| g.folder.is_none()) {
+        bail!("--camera without a folder gives the camera of every image: give it once, or one --camera FOLDER=CAMERA for each subfolder");
+    }
+    for (k, g) in cameras.iter().enumerate() {
+        let mine: Vec<&(i64, String, usize, usize)> =
+            images.iter().filter(|i| g.covers(&i.1)).collect();
+        let flag = match &g.folder {
+            Some(f) => format!("--camera {f}="),
+            None => "--camera".to_string(),
+        };
+        if mine.is_empty() {
+            bail!(
+                "{flag}: no image lies in folder '{}'",
+                g.folder.as_deref().unwrap_or("")
+            );
+        }
+        for i in &mine {
+            if let Some(&other) = of.get(i.1.as_str()) {
+                bail!(
+                    "{}: in two folders of --camera ('{}' and '{}')",
+                    i.1,
+                    cameras[other].folder.as_deref().unwrap_or(""),
+                    g.folder.as_deref().unwrap_or("")
+                );
+            }
+            of.insert(i.1.as_str(), k);
+        }
+        crate::given_camera_for(&g.camera, mine.iter().map(|i| (i.1.as_str(), i.2, i.3)))
+            .map_err(|e| anyhow::anyhow!("{}", e.to_string().replacen("--camera", &flag, 1)))?;
+    }
+    let mut uncovered: Vec<&str> = images
+        .iter()
+        .filter(|i| !of.contains_key(i.1.as_str()))
+        .map(|i| i.1.rsplit_once('/').map_or(".", |(f, _)| f))
+        .collect();
+    uncovered.dedup();
+    if !uncovered.is_empty() {
+        bail!(
+            "--camera gives no camera for the images in {} (with FOLDER=CAMERA every subfolder needs one)",
+            uncovered.iter().map(|f| format!("'{f}'")).collect::<Vec<_>>().join(", ")
+        );
+    }
+    Ok(of)
+}
+
+/// A given camera in `summary.json`: as read, its folder, size, and whether it was
+/// scaled to its photos.
+fn given_camera_json(
+    g: &crate::GivenCamera,
+    images: &[(i64, String, usize, usize)],
+) -> serde_json::Value {
+    let c = &g.camera;
+    let scaled = images.iter().any(|i| {
+        g.covers(&i.1) && c.width > 0 && (i.2, i.3) != (c.width as usize, c.height as usize)
+    });
+    json!({"folder": g.folder, "model": c.model.name(), "params": c.params(), "size": (c.width > 0).then_some([c.width, c.height]), "scaled_to_the_photos": scaled})
+}
+
 /// COLMAP's default for unknown intrinsics: focal 1.2 max(w, h), principal point at
 /// the centre, no distortion yet (SIMPLE_RADIAL, refined by bundle adjustment).
 fn default_camera(w: usize, h: usize) -> Camera {
@@ -314,16 +387,16 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
             images_db.len()
         );
     }
-    let known = a.camera.clone();
-    if let Some(k) = &known {
-        crate::given_camera_for(k, images_db.iter().map(|i| (i.1.as_str(), i.2, i.3)))?;
-    }
-    let cam_of = |w: usize, h: usize| -> Option<Camera> {
+    // The given camera of each image (by name), checked against its size.
+    let given = given_cameras(&a.camera, &images_db)?;
+    let known = !a.camera.is_empty();
+    let cam_of = |name: &str, w: usize, h: usize| -> Option<Camera> {
         Some(
-            known
-                .as_ref()
-                .map(|c| {
-                    c.for_image_size(w as u32, h as u32)
+            given
+                .get(name)
+                .map(|&g| {
+                    (a.camera[g].camera)
+                        .for_image_size(w as u32, h as u32)
                         .expect("sizes checked above")
                 })
                 .unwrap_or_else(|| match a.camera_model.0 {
@@ -359,7 +432,7 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
         Option<u64>,
         Option<String>,
     );
-    let grouping = if a.single_camera || known.is_some() {
+    let grouping = if a.single_camera || known {
         CameraGrouping::Single
     } else {
         a.cameras
@@ -391,30 +464,35 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
             Vec::new()
         };
         let exif = db.exif(*id)?;
-        let key: DeviceKey = (
-            *w,
-            *h,
-            exif.make.clone(),
-            exif.model.clone(),
-            exif.focal_length_mm.map(|f| (f * 100.0).round() as u64),
-            match grouping {
-                CameraGrouping::PerFolder => Some(
-                    name.rsplit_once('/')
-                        .map_or("", |(folder, _)| folder)
-                        .to_string(),
-                ),
-                CameraGrouping::PerImage => Some(name.clone()),
-                CameraGrouping::Auto | CameraGrouping::Single => None,
-            },
-        );
+        let key: DeviceKey = if let Some(&g) = given.get(name.as_str()) {
+            // Given cameras: one per `--camera` and image size.
+            (*w, *h, None, None, None, Some(g.to_string()))
+        } else {
+            (
+                *w,
+                *h,
+                exif.make.clone(),
+                exif.model.clone(),
+                exif.focal_length_mm.map(|f| (f * 100.0).round() as u64),
+                match grouping {
+                    CameraGrouping::PerFolder => Some(
+                        name.rsplit_once('/')
+                            .map_or("", |(folder, _)| folder)
+                            .to_string(),
+                    ),
+                    CameraGrouping::PerImage => Some(name.clone()),
+                    CameraGrouping::Auto | CameraGrouping::Single => None,
+                },
+            )
+        };
         let found = camera_of_key.iter().find(|(k, _)| *k == key).map(|e| e.1);
-        let cam_index = if grouping == CameraGrouping::Single && !cameras.is_empty() {
+        let cam_index = if grouping == CameraGrouping::Single && !known && !cameras.is_empty() {
             0
         } else if let Some(c) = found {
             c
         } else {
-            let mut cam = cam_of(*w, *h).unwrap();
-            let source = if known.is_some() {
+            let mut cam = cam_of(name, *w, *h).unwrap();
+            let source = if known {
                 FocalPrior::Given
             } else if let Some((fp, src)) = parallax_io::exif::focal_prior_px(&exif, *w, *h) {
                 cam.set_focal(fp);
@@ -487,7 +565,7 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
     // such cameras at once, from the pairs within each and between them, with the
     // cameras of known focal (EXIF) held as anchors.
     let mut self_calibration = Vec::new();
-    if known.is_none() {
+    if !known {
         let calibration_cameras: Vec<parallax_sfm::CalibrationCamera> = cameras
             .iter()
             .zip(&priors)
@@ -565,7 +643,7 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
     let kps: Vec<Vec<Vector2<f64>>> = images.iter().map(|im| im.keypoints.clone()).collect();
     let tracks = build_tracks(&same_position_representatives(&kps), &track_pairs);
     let mopt = MapperOptions {
-        refine_intrinsics: known.is_none(),
+        refine_intrinsics: !known,
         refine_principal_point: a.principal_point == PrincipalPoint::Refined,
         seed: a.seed,
         ..Default::default()
@@ -577,7 +655,7 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
     let mut projective = json!(null);
     let no_prior = priors.iter().all(|p| p.1 == FocalPrior::Default);
     let mut mapped = None;
-    if known.is_none() && (a.projective || no_prior) {
+    if !known && (a.projective || no_prior) {
         // Both routes at once when they are to be compared: each is deterministic on
         // its own, so running them side by side changes nothing but the time.
         let ((mut report, from_projective), metric) = rayon::join(
@@ -641,7 +719,7 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
     if let Some(m) = a
         .camera_model
         .0
-        .filter(|&m| known.is_none() && parallax_sfm::growth_model(m) != m)
+        .filter(|&m| !known && parallax_sfm::growth_model(m) != m)
     {
         for model in mapped.models.iter_mut() {
             let mut converted = model.clone();
@@ -689,7 +767,7 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
     // Camera model selection (`--camera-model auto`, the default without --camera).
     let mut model_selection = Vec::new();
     let mut fisheye_growth = json!(null);
-    if known.is_none() && a.camera_model.0.is_none() {
+    if !known && a.camera_model.0.is_none() {
         let (mut selection, mut lines) = select_camera_models(&mut mapped, &images, &tracks, &mopt);
         // A lens far from a pinhole: grown again as a fisheye, the better model kept.
         // Not where every image is registered and every camera already got a fisheye
@@ -755,7 +833,7 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
         .models
         .iter()
         .map(|m| {
-            if known.is_none() {
+            if !known {
                 parallax_sfm::focal_uncertainty(m, &images, &mopt)
             } else {
                 vec![None; m.cameras.len()]
@@ -767,7 +845,7 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
         .models
         .iter()
         .map(|m| {
-            if a.focal_jackknife && known.is_none() {
+            if a.focal_jackknife && !known {
                 parallax_sfm::focal_jackknife(m, &images, &mopt, JACKKNIFE_GROUPS)
             } else {
                 vec![None; m.cameras.len()]
@@ -841,7 +919,7 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
     // Without a model and without intrinsics, where the projective route found the
     // focal length undetermined (forward motion, a turntable seen from its plane),
     // the parallax measured through the prior focal is what failed: say so.
-    let critical = known.is_none()
+    let critical = !known
         && projective["upgrade"]["determined"] == json!(false)
         && priors.iter().all(|p| p.1 == FocalPrior::Default);
     let hint = if critical {
@@ -872,10 +950,11 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
         "mean_reprojection_error_px": primary.map_or(0.0, |m| m.mean_reprojection_error(&images)),
         "primary_model": if primary.is_some() { json!("sparse/0") } else { json!(null) },
         "models": models,
-        "given_camera": known.as_ref().map(|c| json!({"model": c.model.name(), "params": c.params(), "size": (c.width > 0).then_some([c.width, c.height]), "scaled_to_the_photos": images_db.iter().any(|i| c.width > 0 && (i.2, i.3) != (c.width as usize, c.height as usize))})),
-        "intrinsics": if known.is_some() { "given (held fixed)".to_string() } else { format!("estimated: focal from the prior below, refined; principal point {}", if a.principal_point == PrincipalPoint::Refined { "refined with a prior at the image centre, for each camera with at least three registered images (held there for the others)" } else { "fixed at the image centre" }) },
+        "given_camera": a.camera.iter().find(|g| g.folder.is_none()).map(|g| given_camera_json(g, &images_db)),
+        "given_cameras": (a.camera.iter().any(|g| g.folder.is_some())).then(|| a.camera.iter().map(|g| given_camera_json(g, &images_db)).collect::<Vec<_>>()),
+        "intrinsics": if known { "given (held fixed)".to_string() } else { format!("estimated: focal from the prior below, refined; principal point {}", if a.principal_point == PrincipalPoint::Refined { "refined with a prior at the image centre, for each camera with at least three registered images (held there for the others)" } else { "fixed at the image centre" }) },
         "focal_priors": camera_priors,
-        "camera_model": if known.is_some() { json!("given") } else { match a.camera_model.0 { Some(m) => json!({"requested": m.name()}), None => json!({"requested": "auto", "selection": model_selection, "fisheye_growth": fisheye_growth}) } },
+        "camera_model": if known { json!("given") } else { match a.camera_model.0 { Some(m) => json!({"requested": m.name()}), None => json!({"requested": "auto", "selection": model_selection, "fisheye_growth": fisheye_growth}) } },
         "self_calibration": self_calibration,
         "projective": projective,
         "keypoint_refinement": refinement,

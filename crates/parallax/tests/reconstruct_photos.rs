@@ -1016,6 +1016,135 @@ fn cameras_per_folder_and_per_image() {
     assert!(!ok && err.contains("cannot be used with"), "{err}");
 }
 
+/// A rig of two calibrated cameras, each in its own folder: `--camera FOLDER=CAMERA`
+/// for each. Herz-Jesus-P8 at quarter resolution, the even photos in `left` as they
+/// are (their K as a spec), the odd ones in `right` at half that size (a 2x2 box
+/// filter) with OpenCV's YAML of the quarter-size photos, scaled to them. Each
+/// folder keeps its own camera, held fixed; measured 3.65 mm (K given to all the
+/// quarter-size photos: 3.5 mm). A folder left out, or a camera for every image
+/// given beside folder cameras, is refused with what to do.
+#[test]
+fn rig_cameras_given_per_folder() {
+    let set = shared().join("strecha-quarter/Herz-Jesus-P8");
+    let k = common::strecha_k(&set);
+    let tmp = tempfile::tempdir().unwrap();
+    let images = tmp.path().join("images");
+    for sub in ["left", "right"] {
+        std::fs::create_dir_all(images.join(sub)).unwrap();
+    }
+    for i in 0..8 {
+        let name = format!("{i:04}.jpg");
+        let src = set.join("images").join(&name);
+        if i % 2 == 0 {
+            std::fs::copy(&src, images.join("left").join(&name)).unwrap();
+        } else {
+            let im = image::open(&src).unwrap().to_rgb8();
+            let (w, h) = (im.width() / 2, im.height() / 2);
+            let half = image::RgbImage::from_fn(w, h, |x, y| {
+                let px = |dx, dy| im.get_pixel(2 * x + dx, 2 * y + dy).0;
+                let q = [px(0, 0), px(1, 0), px(0, 1), px(1, 1)];
+                image::Rgb(std::array::from_fn(|c| {
+                    ((q.iter().map(|p| p[c] as u32).sum::<u32>() + 2) / 4) as u8
+                }))
+            });
+            half.save(images.join("right").join(format!("{i:04}.png")))
+                .unwrap();
+        }
+    }
+    let calib = tmp.path().join("right.yml");
+    std::fs::write(
+        &calib,
+        format!(
+            "%YAML:1.0\n---\nimage_width: 768\nimage_height: 512\ncamera_matrix: !!opencv-matrix\n   rows: 3\n   cols: 3\n   dt: d\n   data: [ {}, 0., {}, 0., {}, {}, 0., 0., 1. ]\ndistortion_coefficients: !!opencv-matrix\n   rows: 4\n   cols: 1\n   dt: d\n   data: [ 0., 0., 0., 0. ]\n",
+            k[0], k[2], k[4], k[5]
+        ),
+    )
+    .unwrap();
+    let left = format!("left={}", camera_of(&set));
+    let right = format!("right={}", calib.display());
+    let out = tmp.path().join("out");
+    let (ok, stdout, err) = reconstruct(&images, &out, &["--camera", &left, "--camera", &right]);
+    assert!(ok, "{err}");
+    assert!(stdout.contains("8 of 8 images registered"), "{stdout}");
+    // Two cameras, each the one given to its folder.
+    let cameras = std::fs::read_to_string(out.join("sparse/0/cameras.txt")).unwrap();
+    let cams: Vec<Vec<&str>> = (cameras.lines())
+        .filter(|l| !l.starts_with('#'))
+        .map(|l| l.split_whitespace().collect())
+        .collect();
+    assert_eq!(cams.len(), 2, "{cameras}");
+    let params = |w: &str| -> Vec<f64> {
+        let c = cams.iter().find(|c| c[2] == w).expect(w);
+        c[4..].iter().map(|v| v.parse().unwrap()).collect()
+    };
+    let (quarter, half) = (params("768"), params("384"));
+    assert_eq!(quarter, [k[0], k[4], k[2] + 0.5, k[5] + 0.5]);
+    // OpenCV's pixel convention (+0.5), then halved.
+    let expect = [
+        k[0] / 2.0,
+        k[4] / 2.0,
+        (k[2] + 0.5) / 2.0,
+        (k[5] + 0.5) / 2.0,
+    ];
+    for (a, b) in half[..4].iter().zip(expect) {
+        assert!((a - b).abs() < 1e-9, "{half:?} vs {expect:?}");
+    }
+    let s = summary(&out);
+    assert!(s["given_camera"].is_null(), "{s}");
+    let given = s["given_cameras"].as_array().unwrap();
+    assert_eq!(given.len(), 2);
+    assert_eq!(given[0]["folder"], "left");
+    assert_eq!(given[1]["folder"], "right");
+    assert_eq!(given[1]["size"], serde_json::json!([768, 512]));
+    assert_eq!(given[1]["scaled_to_the_photos"], true);
+    assert_eq!(s["intrinsics"], "given (held fixed)");
+    let errors = centre_errors_named(&out.join("sparse/0"), &set, |n| {
+        let file = n.rsplit('/').next().unwrap();
+        file.replace(".png", ".jpg")
+    });
+    let mean = common::mean(&errors);
+    eprintln!(
+        "rig of two given cameras: mean centre error {:.2} mm",
+        mean * 1e3
+    );
+    assert!(mean < 0.005, "mean centre error {mean} m");
+    // A folder without a camera, and a camera for all beside folder cameras.
+    let (ok, _, err) = reconstruct(&images, &tmp.path().join("out2"), &["--camera", &left]);
+    assert!(!ok);
+    assert!(
+        err.contains("--camera gives no camera for the images in 'right'"),
+        "{err}"
+    );
+    let all = camera_of(&set);
+    let (ok, _, err) = reconstruct(
+        &images,
+        &tmp.path().join("out3"),
+        &["--camera", &all, "--camera", &right],
+    );
+    assert!(!ok);
+    assert!(
+        err.contains("give it once, or one --camera FOLDER=CAMERA"),
+        "{err}"
+    );
+    let (ok, _, err) = reconstruct(
+        &images,
+        &tmp.path().join("out4"),
+        &[
+            "--camera",
+            &left,
+            "--camera",
+            &right,
+            "--camera",
+            "top=PINHOLE:1,1,1,1",
+        ],
+    );
+    assert!(!ok);
+    assert!(
+        err.contains("--camera top=: no image lies in folder 'top'"),
+        "{err}"
+    );
+}
+
 /// Four photos along the arc (every third of fountain-P11 at quarter resolution),
 /// no intrinsics. The pair with the most inliers is a dead end: from 0001 and 0004,
 /// 0007 sees too few points. A later initial pair registers all four, and the
