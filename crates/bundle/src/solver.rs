@@ -513,9 +513,10 @@ fn solve_blocks<const K: usize>(p: &mut BundleProblem, opt: &BundleOptions) -> B
             vinv: &vinv,
             gp: &gp,
         };
-        // A dense matrix larger than the caches is assembled by block columns;
-        // a small one by points, in chunks with a copy of it each.
-        let by_columns = s.bytes() > DENSE_BY_COLUMNS_BYTES;
+        // A dense matrix larger than the caches, with long tracks, is assembled by
+        // block columns; otherwise by points, in chunks with a copy of it each.
+        let by_columns = s.bytes() > DENSE_BY_COLUMNS_BYTES
+            && schur_work >= DENSE_BY_COLUMNS_PAIRS * 3 * K * K * np;
         if let Some(m) = s.as_dense_mut().filter(|_| by_columns) {
             let columns = columns.get_or_insert_with(|| BlockColumns::new(&point_blocks, &blocks));
             dense_schur(m, &mut rhs, &blocks, columns, &schur, &mut terms);
@@ -823,13 +824,21 @@ impl BlockColumns {
     }
 }
 
-/// Dense reduced matrices above this size are assembled by [`dense_schur`]. Below
-/// it the per-point assembly, each chunk of points into its own copy of the
-/// matrix, stays in cache and runs as fast or faster (Herz-Jesus-P8, 66
-/// parameters: 1.5 s against 1.7 s over a whole mapping); above it the copies do
+/// Dense reduced matrices above this size, whose points pair at least
+/// [`DENSE_BY_COLUMNS_PAIRS`] blocks each on average, are assembled by
+/// [`dense_schur`]. Below it the per-point assembly, each chunk of points into its
+/// own copy of the matrix, stays in cache and runs as fast or faster (Herz-Jesus-P8,
+/// 66 parameters: 1.5 s against 1.7 s over a whole mapping); above it the copies do
 /// not, and the block columns win (60 views: 2.5 % of the mapping; 150 views, 903
 /// parameters: 27 % of the global adjustments' Schur complement).
 const DENSE_BY_COLUMNS_BYTES: usize = 256 << 10;
+
+/// Pairs of blocks per point (`k (k + 1) / 2` for `k` blocks) from which the block
+/// columns pay: a short track touches few tiles, and its scattered updates cost
+/// no more than the columns' second pass over the point terms (BAL problem-49, 8
+/// blocks a point: 0.50–0.70 s either way, run to run; the 60-view rendered set,
+/// 17 blocks: 2.5 % faster by columns).
+const DENSE_BY_COLUMNS_PAIRS: usize = 100;
 
 /// Blocks of point terms held at once by [`dense_schur`] (about 5 MiB at six
 /// intrinsics): the points are taken in ranges of about this many blocks.

@@ -241,13 +241,14 @@ fn dense_sparse_and_iterative_solvers_agree_at_any_thread_count() {
     assert!(worst < 0.02, "centre error {worst}");
 }
 
-/// Blocks wider than a pose (OPENCV's eight intrinsics, FULL_OPENCV's twelve, which
-/// span two of the dense storage's tiles): the dense assembly by block columns and
-/// the block-sparse one by points reach the same solution, the dense one bit for
-/// bit at 1 and 2 threads.
+/// The dense assembly by block columns (a reduced matrix beyond the caches, long
+/// tracks: 48 views, each point in 15) against the block-sparse one by points:
+/// the same solution, the dense one bit for bit at 1 and 2 threads. With blocks
+/// wider than a pose too: OPENCV's eight intrinsics and FULL_OPENCV's twelve, which
+/// span two of the dense storage's tiles.
 #[test]
-fn wide_intrinsics_blocks_agree_between_dense_and_sparse() {
-    let (base, _) = sized_problem(5, 0.5, Loss::Trivial, 16, 2500, 200.0, 3);
+fn dense_assembly_by_columns_agrees_with_sparse_for_every_block_width() {
+    let (base, _) = sized_problem(5, 0.5, Loss::Trivial, 48, 1500, 300.0, 7);
     let pools: Vec<rayon::ThreadPool> = [1, 2]
         .iter()
         .map(|&t| {
@@ -257,12 +258,18 @@ fn wide_intrinsics_blocks_agree_between_dense_and_sparse() {
                 .unwrap()
         })
         .collect();
-    for (model, k) in [(CameraModel::OpenCv, 8), (CameraModel::FullOpenCv, 12)] {
-        let mut params = vec![0.0; k];
-        params[..4].copy_from_slice(&[570.0, 565.0, 322.0, 238.0]);
+    for (model, k) in [
+        (CameraModel::SimpleRadial, 4),
+        (CameraModel::OpenCv, 8),
+        (CameraModel::FullOpenCv, 12),
+    ] {
         let mut p0 = base.clone();
-        p0.cameras = vec![Camera::new(model, 640, 480, &params).unwrap()];
-        p0.camera_free = vec![vec![true; k]];
+        if model != CameraModel::SimpleRadial {
+            let mut params = vec![0.0; k];
+            params[..4].copy_from_slice(&[570.0, 565.0, 322.0, 238.0]);
+            p0.cameras = vec![Camera::new(model, 640, 480, &params).unwrap()];
+            p0.camera_free = vec![vec![true; k]];
+        }
         let run = |solver, pool: &rayon::ThreadPool| {
             let mut p = p0.clone();
             let opt = BundleOptions {
