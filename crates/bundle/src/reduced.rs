@@ -702,7 +702,6 @@ impl ReducedMatrix {
         Self::Sparse { pattern, values }
     }
 
-    /// Makes `self` a copy of `other` (same storage kind and size), reusing its memory.
     /// The dense storage, if that is how it is stored.
     pub(crate) fn as_dense_mut(&mut self) -> Option<&mut TiledMatrix> {
         match self {
@@ -711,6 +710,7 @@ impl ReducedMatrix {
         }
     }
 
+    /// Makes `self` a copy of `other` (same storage kind and size), reusing its memory.
     pub(crate) fn copy_from(&mut self, other: &Self) {
         match (self, other) {
             (Self::Dense(a), Self::Dense(b)) => a.values.copy_from_slice(&b.values),
@@ -1149,6 +1149,18 @@ mod tests {
         sub_outer_tile(&mut t1, &a, &c);
         sub_outer_tile_portable::<TILE, TILE>(&mut t2, &a, &c);
         assert_eq!(t1.map(f64::to_bits), t2.map(f64::to_bits));
+        // Six rows read in place from twelve-row matrices (FULL_OPENCV's blocks).
+        let (a12, c12): (Vec<f64>, Vec<f64>) = (
+            (0..36).map(|_| rnd()).collect(),
+            (0..36).map(|_| rnd()).collect(),
+        );
+        for from in [0, 6] {
+            let (mut t3, mut t4) = (t1, t1);
+            sub_outer_tile_strided::<12, 12>(&mut t3, &a12[from..], &c12[from..]);
+            sub_outer_tile_portable::<12, 12>(&mut t4, &a12[from..], &c12[from..]);
+            assert_eq!(t3.map(f64::to_bits), t4.map(f64::to_bits));
+            assert_ne!(t3, t1);
+        }
         let (ReducedMatrix::Dense(d), ReducedMatrix::Sparse { pattern, values }) =
             (&dense, &sparse)
         else {

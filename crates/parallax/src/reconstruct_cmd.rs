@@ -432,7 +432,8 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
         Option<u64>,
         Option<String>,
     );
-    let grouping = if a.single_camera || known {
+    // (Given cameras are grouped by their `--camera` and image size instead.)
+    let grouping = if a.single_camera {
         CameraGrouping::Single
     } else {
         a.cameras

@@ -1108,6 +1108,27 @@ fn rig_cameras_given_per_folder() {
         mean * 1e3
     );
     assert!(mean < 0.005, "mean centre error {mean} m");
+    // One calibration file for photos of both sizes: scaled to each, one camera
+    // per size (before, every photo took the camera scaled to the first).
+    let out5 = tmp.path().join("out5");
+    let (ok, stdout, err) = reconstruct(&images, &out5, &["--camera", calib.to_str().unwrap()]);
+    assert!(ok, "{err}");
+    assert!(stdout.contains("8 of 8 images registered"), "{stdout}");
+    let cameras = std::fs::read_to_string(out5.join("sparse/0/cameras.txt")).unwrap();
+    assert_eq!(
+        cameras.lines().filter(|l| !l.starts_with('#')).count(),
+        2,
+        "{cameras}"
+    );
+    let errors = centre_errors_named(&out5.join("sparse/0"), &set, |n| {
+        n.rsplit('/').next().unwrap().replace(".png", ".jpg")
+    });
+    let mean = common::mean(&errors);
+    eprintln!(
+        "one calibration file, photos of two sizes: mean centre error {:.2} mm",
+        mean * 1e3
+    );
+    assert!(mean < 0.005, "mean centre error {mean} m");
     // A folder without a camera, and a camera for all beside folder cameras.
     let (ok, _, err) = reconstruct(&images, &tmp.path().join("out2"), &["--camera", &left]);
     assert!(!ok);
