@@ -88,6 +88,19 @@ fn sized_problem(
     )
 }
 
+/// Thread pools of 1 and 2 threads, for results that must not depend on the count.
+fn one_and_two_threads() -> Vec<rayon::ThreadPool> {
+    [1, 2]
+        .iter()
+        .map(|&t| {
+            rayon::ThreadPoolBuilder::new()
+                .num_threads(t)
+                .build()
+                .unwrap()
+        })
+        .collect()
+}
+
 #[test]
 fn converges_to_the_noise_level_and_recovers_intrinsics() {
     let (mut p, s) = problem(1, 0.5, Loss::Trivial);
@@ -172,15 +185,7 @@ fn dense_sparse_and_iterative_solvers_agree_at_any_thread_count() {
     // 24 views, each point seen by the 7 around its own: a banded reduced system
     // large enough for the chunked parallel assembly.
     let (p0, truth) = sized_problem(3, 0.5, Loss::Huber(2.0), 24, 3000, 300.0, 3);
-    let pools: Vec<rayon::ThreadPool> = [1, 2]
-        .iter()
-        .map(|&t| {
-            rayon::ThreadPoolBuilder::new()
-                .num_threads(t)
-                .build()
-                .unwrap()
-        })
-        .collect();
+    let pools = one_and_two_threads();
     let mut results = Vec::new();
     for solver in [
         LinearSolver::DenseCholesky,
@@ -249,15 +254,7 @@ fn dense_sparse_and_iterative_solvers_agree_at_any_thread_count() {
 #[test]
 fn dense_assembly_by_columns_agrees_with_sparse_for_every_block_width() {
     let (base, _) = sized_problem(5, 0.5, Loss::Trivial, 48, 1500, 300.0, 7);
-    let pools: Vec<rayon::ThreadPool> = [1, 2]
-        .iter()
-        .map(|&t| {
-            rayon::ThreadPoolBuilder::new()
-                .num_threads(t)
-                .build()
-                .unwrap()
-        })
-        .collect();
+    let pools = one_and_two_threads();
     for (model, k) in [
         (CameraModel::SimpleRadial, 4),
         (CameraModel::OpenCv, 8),

@@ -770,6 +770,23 @@ fn distorted_photos_without_intrinsics_find_the_distortion() {
     assert!(mean < 0.0065, "mean centre error {mean} m");
 }
 
+/// OpenCV's calibration YAML (as `calibrateCamera` writes it) of a Strecha K (its
+/// entries row by row) and distortion coefficients, for photos of `size`.
+fn opencv_yaml(size: (u32, u32), k: &[f64], distortion: &[f64]) -> String {
+    let d: Vec<String> = distortion.iter().map(|v| format!("{v:?}")).collect();
+    format!(
+        "%YAML:1.0\n---\nimage_width: {}\nimage_height: {}\ncamera_matrix: !!opencv-matrix\n   rows: 3\n   cols: 3\n   dt: d\n   data: [ {:?}, 0., {:?}, 0., {:?}, {:?}, 0., 0., 1. ]\ndistortion_coefficients: !!opencv-matrix\n   rows: {}\n   cols: 1\n   dt: d\n   data: [ {} ]\n",
+        size.0,
+        size.1,
+        k[0],
+        k[2],
+        k[4],
+        k[5],
+        d.len(),
+        d.join(", ")
+    )
+}
+
 /// Herz-Jesus-P8 at quarter resolution seen through the lens of OpenCV's chessboard
 /// samples (its five-term distortion: k1 -0.266, k2 -0.0386, p1 0.00178, p2
 /// -0.00028, k3 0.238, 11 % at the corners), with the lens given as OpenCV's
@@ -799,10 +816,7 @@ fn calibration_file_of_the_full_size_photos_is_scaled_to_their_copies() {
     let calib = tmp.path().join("calib.yml");
     std::fs::write(
         &calib,
-        format!(
-            "%YAML:1.0\n---\nimage_width: 3072\nimage_height: 2048\ncamera_matrix: !!opencv-matrix\n   rows: 3\n   cols: 3\n   dt: d\n   data: [ {}, 0., {}, 0., {}, {}, 0., 0., 1. ]\ndistortion_coefficients: !!opencv-matrix\n   rows: 5\n   cols: 1\n   dt: d\n   data: [ {k1}, {k2}, {p1}, {p2}, {k3} ]\n",
-            full[0], full[2], full[4], full[5]
-        ),
+        opencv_yaml((3072, 2048), &full, &[k1, k2, p1, p2, k3]),
     )
     .unwrap();
     let out = tmp.path().join("out");
@@ -1052,14 +1066,7 @@ fn rig_cameras_given_per_folder() {
         }
     }
     let calib = tmp.path().join("right.yml");
-    std::fs::write(
-        &calib,
-        format!(
-            "%YAML:1.0\n---\nimage_width: 768\nimage_height: 512\ncamera_matrix: !!opencv-matrix\n   rows: 3\n   cols: 3\n   dt: d\n   data: [ {}, 0., {}, 0., {}, {}, 0., 0., 1. ]\ndistortion_coefficients: !!opencv-matrix\n   rows: 4\n   cols: 1\n   dt: d\n   data: [ 0., 0., 0., 0. ]\n",
-            k[0], k[2], k[4], k[5]
-        ),
-    )
-    .unwrap();
+    std::fs::write(&calib, opencv_yaml((768, 512), &k, &[0.0; 4])).unwrap();
     let left = format!("left={}", camera_of(&set));
     let right = format!("right={}", calib.display());
     let out = tmp.path().join("out");
