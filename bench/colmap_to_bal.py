@@ -11,6 +11,8 @@ Usage: colmap_to_bal.py MODEL_DIR OUT.txt [--seed 1]
 import argparse
 import numpy as np
 
+from synthetic_bal import rotation_vector
+
 
 def rotation_of_quaternion(q):
     w, x, y, z = q
@@ -19,15 +21,6 @@ def rotation_of_quaternion(q):
         [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
         [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
     ])
-
-
-def rotation_vector(R):
-    c = np.clip((np.trace(R) - 1) / 2, -1, 1)
-    t = np.arccos(c)
-    if t < 1e-12:
-        return np.zeros(3)
-    w = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
-    return w * t / (2 * np.sin(t))
 
 
 def main():

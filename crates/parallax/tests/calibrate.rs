@@ -2,25 +2,18 @@
 //! inner corners of 25 mm squares), against OpenCV's calibration of them shipped
 //! beside them (`left_intrinsics.yml`: fx = fy = 535.9, RMS 0.393 px).
 
+mod common;
+
+use std::ffi::OsStr;
 use std::path::{Path, PathBuf};
-use std::process::Command;
 
 fn shared() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../shared/data")
 }
 
 fn calibrate(dir: &Path, args: &[&str]) -> (bool, String, String) {
-    let o = Command::new(env!("CARGO_BIN_EXE_parallax"))
-        .arg("calibrate")
-        .arg(dir)
-        .args(args)
-        .output()
-        .unwrap();
-    (
-        o.status.success(),
-        String::from_utf8_lossy(&o.stdout).to_string(),
-        String::from_utf8_lossy(&o.stderr).to_string(),
-    )
+    let head = [OsStr::new("calibrate"), dir.as_os_str()];
+    common::run_parallax(head.into_iter().chain(args.iter().map(OsStr::new)))
 }
 
 /// Every board found; the fit is tighter than OpenCV's (whose `cornerSubPix` puts

@@ -5,6 +5,7 @@ mod common;
 
 use nalgebra::Vector3;
 use serde_json::Value;
+use std::ffi::OsStr;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
@@ -13,19 +14,13 @@ fn shared() -> PathBuf {
 }
 
 fn reconstruct(images: &Path, out: &Path, extra: &[&str]) -> (bool, String, String) {
-    let o = Command::new(env!("CARGO_BIN_EXE_parallax"))
-        .arg("reconstruct")
-        .arg(images)
-        .arg("-o")
-        .arg(out)
-        .args(extra)
-        .output()
-        .unwrap();
-    (
-        o.status.success(),
-        String::from_utf8_lossy(&o.stdout).to_string(),
-        String::from_utf8_lossy(&o.stderr).to_string(),
-    )
+    let head = [
+        OsStr::new("reconstruct"),
+        images.as_os_str(),
+        OsStr::new("-o"),
+        out.as_os_str(),
+    ];
+    common::run_parallax(head.into_iter().chain(extra.iter().map(OsStr::new)))
 }
 
 /// The camera spec of a Strecha set's K (pixel centres at integers -> +0.5).

@@ -6,22 +6,13 @@ mod common;
 use nalgebra::{Matrix3, Vector2, Vector3};
 use parallax_io::colmap::{read_text, ColmapModel};
 use std::path::{Path, PathBuf};
-use std::process::Command;
 
 fn shared() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../shared/data")
 }
 
 fn parallax(args: &[&std::ffi::OsStr]) -> (bool, String, String) {
-    let o = Command::new(env!("CARGO_BIN_EXE_parallax"))
-        .args(args)
-        .output()
-        .unwrap();
-    (
-        o.status.success(),
-        String::from_utf8_lossy(&o.stdout).to_string(),
-        String::from_utf8_lossy(&o.stderr).to_string(),
-    )
+    common::run_parallax(args)
 }
 
 fn summary(out: &Path) -> serde_json::Value {

@@ -1,6 +1,8 @@
 //! `parallax two-view` on real photos (Strecha, quarter resolution) against the
 //! ground truth, and on bad input.
 
+mod common;
+
 use serde_json::Value;
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -188,15 +190,7 @@ fn bad_and_degenerate_input() {
 }
 
 fn parallax(args: &[&str]) -> (bool, String, String) {
-    let out = Command::new(env!("CARGO_BIN_EXE_parallax"))
-        .args(args)
-        .output()
-        .unwrap();
-    (
-        out.status.success(),
-        String::from_utf8_lossy(&out.stdout).to_string(),
-        String::from_utf8_lossy(&out.stderr).to_string(),
-    )
+    common::run_parallax(args)
 }
 
 #[test]

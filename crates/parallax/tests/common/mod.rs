@@ -2,7 +2,22 @@
 #![allow(dead_code)]
 
 use nalgebra::{Matrix3, Quaternion, UnitQuaternion, Vector3};
+use std::ffi::OsStr;
 use std::path::{Path, PathBuf};
+use std::process::Command;
+
+/// Runs the `parallax` binary with `args`: (success, stdout, stderr).
+pub fn run_parallax<S: AsRef<OsStr>>(args: impl IntoIterator<Item = S>) -> (bool, String, String) {
+    let o = Command::new(env!("CARGO_BIN_EXE_parallax"))
+        .args(args)
+        .output()
+        .unwrap();
+    (
+        o.status.success(),
+        String::from_utf8_lossy(&o.stdout).to_string(),
+        String::from_utf8_lossy(&o.stderr).to_string(),
+    )
+}
 
 /// One registered image of a COLMAP text model.
 pub struct ModelImage {
