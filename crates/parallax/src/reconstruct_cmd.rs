@@ -32,7 +32,9 @@ pub struct ReconstructArgs {
     /// for a resized copy of the photos it was calibrated on. For a rig whose
     /// cameras each have a subfolder, repeat it as `--camera FOLDER=CAMERA`, one for
     /// each subfolder (e.g. `--camera left=left.yml --camera right=camchain.yaml#cam1`):
-    /// every image must then lie in one of them, and each folder is its own camera.
+    /// each folder is then its own camera, held fixed, and the images in no given
+    /// folder get their cameras estimated as without `--camera` (a rig whose other
+    /// cameras are not calibrated).
     #[arg(long, value_parser = crate::parse_given_camera)]
     pub camera: Vec<crate::GivenCamera>,
     /// Which images share a camera (one set of intrinsics): `auto` (the default: one
@@ -182,7 +184,7 @@ fn select_camera_models(
             *m = parallax_sfm::readjust(images, tracks, mopt, m.clone());
         }
         let used: Vec<usize> = (0..sel.cameras.len())
-            .filter(|&c| sel.cameras[c].observations > 0)
+            .filter(|&c| sel.cameras[c].observations > 0 && !sel.cameras[c].held)
             .collect();
         let names: Vec<&str> = used.iter().map(|&c| sel.chosen(c).model.name()).collect();
         let uniform = names.windows(2).all(|w| w[0] == w[1]);
@@ -234,8 +236,8 @@ fn select_camera_models(
 
 /// The index into `cameras` (the `--camera` values) of each image of `images`
 /// (id, name, width, height), by name, each camera checked against the sizes of
-/// its images. Folder cameras must cover every image, each in one folder only; a
-/// camera without a folder stands alone.
+/// its images. A camera without a folder stands alone; with folders, each image
+/// lies in one folder at most, and those in none get their camera estimated.
 fn given_cameras<'a>(
     cameras: &[crate::GivenCamera],
     images: &'a [(i64, String, usize, usize)],
@@ -273,18 +275,6 @@ fn given_cameras<'a>(
         }
         crate::given_camera_for(&g.camera, mine.iter().map(|i| (i.1.as_str(), i.2, i.3)))
             .map_err(|e| anyhow::anyhow!("{}", e.to_string().replacen("--camera", &flag, 1)))?;
-    }
-    let mut uncovered: Vec<&str> = images
-        .iter()
-        .filter(|i| !of.contains_key(i.1.as_str()))
-        .map(|i| i.1.rsplit_once('/').map_or(".", |(f, _)| f))
-        .collect();
-    uncovered.dedup();
-    if !uncovered.is_empty() {
-        bail!(
-            "--camera gives no camera for the images in {} (with FOLDER=CAMERA every subfolder needs one)",
-            uncovered.iter().map(|f| format!("'{f}'")).collect::<Vec<_>>().join(", ")
-        );
     }
     Ok(of)
 }
@@ -389,7 +379,25 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
     }
     // The given camera of each image (by name), checked against its size.
     let given = given_cameras(&a.camera, &images_db)?;
-    let known = !a.camera.is_empty();
+    // Every camera given, or some: a rig whose other cameras are estimated.
+    let known = !a.camera.is_empty() && given.len() == images_db.len();
+    let some_given = !given.is_empty();
+    let mut estimated_folders: Vec<&str> = (images_db.iter())
+        .filter(|i| some_given && !given.contains_key(i.1.as_str()))
+        .map(|i| i.1.rsplit_once('/').map_or(".", |(f, _)| f))
+        .collect();
+    estimated_folders.dedup();
+    if !estimated_folders.is_empty() {
+        println!(
+            "cameras: given for {} folder(s); estimated for the images in {}",
+            a.camera.len(),
+            estimated_folders
+                .iter()
+                .map(|f| format!("'{f}'"))
+                .collect::<Vec<_>>()
+                .join(", ")
+        );
+    }
     let cam_of = |name: &str, w: usize, h: usize| -> Option<Camera> {
         Some(
             given
@@ -439,6 +447,8 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
         a.cameras
     };
     let mut camera_of_key: Vec<(DeviceKey, usize)> = Vec::new();
+    // With `--single-camera`: the one camera of the images whose camera is estimated.
+    let mut single_camera: Option<usize> = None;
     // Per camera: the focal prior and where it came from.
     let mut priors: Vec<(f64, FocalPrior)> = Vec::new();
     // The mapper's track extension compares descriptors: they stay in memory (128
@@ -467,7 +477,7 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
         let exif = db.exif(*id)?;
         let key: DeviceKey = if let Some(&g) = given.get(name.as_str()) {
             // Given cameras: one per `--camera` and image size.
-            (*w, *h, None, None, None, Some(g.to_string()))
+            (*w, *h, None, None, None, Some(format!("\0given {g}")))
         } else {
             (
                 *w,
@@ -487,13 +497,20 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
             )
         };
         let found = camera_of_key.iter().find(|(k, _)| *k == key).map(|e| e.1);
-        let cam_index = if grouping == CameraGrouping::Single && !known && !cameras.is_empty() {
-            0
+        let is_given = given.contains_key(name.as_str());
+        let single = (grouping == CameraGrouping::Single && !is_given)
+            .then_some(single_camera)
+            .flatten();
+        let cam_index = if let Some(c) = single {
+            c
         } else if let Some(c) = found {
             c
         } else {
             let mut cam = cam_of(name, *w, *h).unwrap();
-            let source = if known {
+            if !is_given {
+                single_camera = Some(cameras.len());
+            }
+            let source = if is_given {
                 FocalPrior::Given
             } else if let Some((fp, src)) = parallax_io::exif::focal_prior_px(&exif, *w, *h) {
                 cam.set_focal(fp);
@@ -645,6 +662,7 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
     let tracks = build_tracks(&same_position_representatives(&kps), &track_pairs);
     let mopt = MapperOptions {
         refine_intrinsics: !known,
+        held_cameras: priors.iter().map(|p| p.1 == FocalPrior::Given).collect(),
         refine_principal_point: a.principal_point == PrincipalPoint::Refined,
         seed: a.seed,
         ..Default::default()
@@ -656,7 +674,7 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
     let mut projective = json!(null);
     let no_prior = priors.iter().all(|p| p.1 == FocalPrior::Default);
     let mut mapped = None;
-    if !known && (a.projective || no_prior) {
+    if !some_given && (a.projective || no_prior) {
         // Both routes at once when they are to be compared: each is deterministic on
         // its own, so running them side by side changes nothing but the time.
         let ((mut report, from_projective), metric) = rayon::join(
@@ -711,7 +729,7 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
         );
         projective = report;
     } else if a.projective {
-        eprintln!("warning: --projective is ignored with --camera (the intrinsics are known)");
+        eprintln!("warning: --projective is ignored with --camera (intrinsics are known)");
     }
     let mut mapped =
         mapped.unwrap_or_else(|| incremental_mapping(&images, &cameras, &pairs, &tracks, &mopt));
@@ -724,8 +742,14 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
     {
         for model in mapped.models.iter_mut() {
             let mut converted = model.clone();
-            converted.cameras = (converted.cameras.iter())
-                .map(|c| parallax_sfm::refit_camera(c, m))
+            converted.cameras = (converted.cameras.iter().enumerate())
+                .map(|(k, c)| {
+                    if mopt.refines_camera(k) {
+                        parallax_sfm::refit_camera(c, m)
+                    } else {
+                        c.clone()
+                    }
+                })
                 .collect();
             *model = parallax_sfm::readjust(&images, &tracks, &mopt, converted);
         }
@@ -775,16 +799,25 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
         // model (the model was readjusted through it).
         let primary = mapped.models.first();
         let distortion = primary.map_or(0.0, |m| {
-            (m.cameras.iter())
-                .map(parallax_sfm::corner_distortion)
+            (m.cameras.iter().enumerate())
+                .filter(|(k, _)| mopt.refines_camera(*k))
+                .map(|(_, c)| parallax_sfm::corner_distortion(c))
                 .fold(0.0, f64::max)
         });
         let settled = primary.is_some_and(|m| {
-            m.num_registered() == images.len() && m.cameras.iter().all(|c| c.model.is_fisheye())
+            m.num_registered() == images.len()
+                && (m.cameras.iter().enumerate())
+                    .all(|(k, c)| c.model.is_fisheye() || !mopt.refines_camera(k))
         });
         if distortion >= parallax_sfm::FISHEYE_TRIAL_MIN_DISTORTION && !settled {
-            let fisheye: Vec<Camera> = (cameras.iter())
-                .map(|c| parallax_sfm::convert_camera(c, CameraModel::SimpleRadialFisheye))
+            let fisheye: Vec<Camera> = (cameras.iter().enumerate())
+                .map(|(k, c)| {
+                    if mopt.refines_camera(k) {
+                        parallax_sfm::convert_camera(c, CameraModel::SimpleRadialFisheye)
+                    } else {
+                        c.clone()
+                    }
+                })
                 .collect();
             let mut trial = incremental_mapping(&images, &fisheye, &pairs, &tracks, &mopt);
             let (trial_selection, trial_lines) =
@@ -920,7 +953,7 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
     // Without a model and without intrinsics, where the projective route found the
     // focal length undetermined (forward motion, a turntable seen from its plane),
     // the parallax measured through the prior focal is what failed: say so.
-    let critical = !known
+    let critical = !some_given
         && projective["upgrade"]["determined"] == json!(false)
         && priors.iter().all(|p| p.1 == FocalPrior::Default);
     let hint = if critical {
@@ -953,7 +986,8 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
         "models": models,
         "given_camera": a.camera.iter().find(|g| g.folder.is_none()).map(|g| given_camera_json(g, &images_db)),
         "given_cameras": (a.camera.iter().any(|g| g.folder.is_some())).then(|| a.camera.iter().map(|g| given_camera_json(g, &images_db)).collect::<Vec<_>>()),
-        "intrinsics": if known { "given (held fixed)".to_string() } else { format!("estimated: focal from the prior below, refined; principal point {}", if a.principal_point == PrincipalPoint::Refined { "refined with a prior at the image centre, for each camera with at least three registered images (held there for the others)" } else { "fixed at the image centre" }) },
+        "intrinsics": if known { "given (held fixed)".to_string() } else { format!("{}estimated: focal from the prior below, refined; principal point {}", if some_given { "given (held fixed) for the cameras of the folders named by --camera, the others " } else { "" }, if a.principal_point == PrincipalPoint::Refined { "refined with a prior at the image centre, for each camera with at least three registered images (held there for the others)" } else { "fixed at the image centre" }) },
+        "estimated_camera_folders": estimated_folders,
         "focal_priors": camera_priors,
         "camera_model": if known { json!("given") } else { match a.camera_model.0 { Some(m) => json!({"requested": m.name()}), None => json!({"requested": "auto", "selection": model_selection, "fisheye_growth": fisheye_growth}) } },
         "self_calibration": self_calibration,

@@ -1030,8 +1030,12 @@ fn cameras_per_folder_and_per_image() {
 /// are (their K as a spec), the odd ones in `right` at half that size (a 2x2 box
 /// filter) with OpenCV's YAML of the quarter-size photos, scaled to them. Each
 /// folder keeps its own camera, held fixed; measured 3.65 mm (K given to all the
-/// quarter-size photos: 3.5 mm). A folder left out, or a camera for every image
-/// given beside folder cameras, is refused with what to do.
+/// quarter-size photos: 3.5 mm). A folder left out gets its camera estimated, the
+/// given one held: measured 4.31 mm, focal 0.02 % off (SIMPLE_PINHOLE for it, as
+/// the camera-model rule chose before the held camera anchored the aspect ratio:
+/// 19.7 mm, focal 0.18 % off). A camera for
+/// every image given beside folder cameras, or a folder without images, is refused
+/// with what to do.
 #[test]
 fn rig_cameras_given_per_folder() {
     let set = shared().join("strecha-quarter/Herz-Jesus-P8");
@@ -1131,13 +1135,56 @@ fn rig_cameras_given_per_folder() {
         mean * 1e3
     );
     assert!(mean < 0.005, "mean centre error {mean} m");
-    // A folder without a camera, and a camera for all beside folder cameras.
-    let (ok, _, err) = reconstruct(&images, &tmp.path().join("out2"), &["--camera", &left]);
-    assert!(!ok);
+    // A folder without a camera: its camera estimated, the other held as given.
+    let out2 = tmp.path().join("out2");
+    let (ok, stdout, err) = reconstruct(&images, &out2, &["--camera", &left]);
+    assert!(ok, "{err}");
+    assert!(stdout.contains("8 of 8 images registered"), "{stdout}");
     assert!(
-        err.contains("--camera gives no camera for the images in 'right'"),
-        "{err}"
+        stdout.contains("cameras: given for 1 folder(s); estimated for the images in 'right'"),
+        "{stdout}"
     );
+    let s = summary(&out2);
+    assert_eq!(s["estimated_camera_folders"], serde_json::json!(["right"]));
+    assert!(
+        (s["intrinsics"].as_str().unwrap()).starts_with("given (held fixed) for the cameras"),
+        "{s}"
+    );
+    let cams = &s["models"][0]["cameras"];
+    let values = |c: &serde_json::Value| -> Vec<f64> {
+        (c["params"].as_array().unwrap().iter())
+            .map(|v| v.as_f64().unwrap())
+            .collect()
+    };
+    let (held, estimated) = (values(&cams[0]), values(&cams[1]));
+    assert_eq!(held, [k[0], k[4], k[2] + 0.5, k[5] + 0.5]);
+    assert!(cams[0]["focal_relative_uncertainty"].is_null(), "{s}");
+    assert_eq!(cams[1]["focal_determined"], true, "{s}");
+    // Against the truth at half size (OpenCV's convention as above).
+    let two_focals =
+        !cams[1]["model"].as_str().unwrap().starts_with("SIMPLE") && cams[1]["model"] != "RADIAL";
+    let focal = if two_focals {
+        (estimated[0] + estimated[1]) / 2.0
+    } else {
+        estimated[0]
+    };
+    let truth = (k[0] + k[4]) / 4.0;
+    eprintln!(
+        "rig with one camera estimated: {} {estimated:?}, focal {:.3} % off",
+        cams[1]["model"],
+        100.0 * (focal / truth - 1.0)
+    );
+    assert!((focal / truth - 1.0).abs() < 0.003, "{estimated:?}");
+    let errors = centre_errors_named(&out2.join("sparse/0"), &set, |n| {
+        n.rsplit('/').next().unwrap().replace(".png", ".jpg")
+    });
+    let mean = common::mean(&errors);
+    eprintln!(
+        "rig with one camera estimated: mean centre error {:.2} mm",
+        mean * 1e3
+    );
+    assert!(mean < 0.008, "mean centre error {mean} m");
+    // A camera for all beside folder cameras.
     let all = camera_of(&set);
     let (ok, _, err) = reconstruct(
         &images,

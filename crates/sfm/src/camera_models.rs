@@ -398,6 +398,9 @@ pub struct CameraSelection {
     /// Observations of the camera in the model (none: the model does not use it,
     /// and it takes the model chosen for all).
     pub observations: usize,
+    /// The camera's intrinsics are held as given ([`MapperOptions::held_cameras`]):
+    /// it keeps its model, and `fits` and `chosen` do not apply to it.
+    pub held: bool,
 }
 
 impl CameraModelSelection {
@@ -426,7 +429,8 @@ pub const PARALLEL_FITS_MAX_OBSERVATIONS: usize = 1_000_000;
 /// camera alone, the others keeping the model chosen for all, so that one lens's
 /// distortion neither earns parameters for a camera whose photos do not need them
 /// nor is diluted by the other cameras' photos. The cameras' choices are then
-/// adjusted together.
+/// adjusted together. Cameras held as given ([`MapperOptions::held_cameras`]) keep
+/// their model and take no part in the choice.
 ///
 /// A second focal length must be determined: with SIMPLE_PINHOLE and PINHOLE among
 /// the candidates, the profile of the cost along the aspect ratio `a = fy / fx`
@@ -448,7 +452,15 @@ pub fn select_camera_model(
     // adjustment alone does not keep every core busy).
     let fit = |&model: &CameraModel| {
         let mut r = rec.clone();
-        r.cameras = r.cameras.iter().map(|c| refit_camera(c, model)).collect();
+        r.cameras = (r.cameras.iter().enumerate())
+            .map(|(c, cam)| {
+                if opt.refines_camera(c) {
+                    refit_camera(cam, model)
+                } else {
+                    cam.clone()
+                }
+            })
+            .collect();
         let res = adjust(&mut r, images, opt, Some(&noise));
         (r, res)
     };
@@ -468,6 +480,9 @@ pub fn select_camera_model(
     let weight = residuals[0].weight.clone();
     let camera = residuals[0].camera.clone();
     let bound = opt.max_reproj_error * opt.max_reproj_error;
+    // A camera held as given in the model anchors the aspect ratio: see `choose`.
+    let aspect_anchored =
+        (0..rec.cameras.len()).any(|c| !opt.refines_camera(c) && camera.contains(&c));
     let judge = |fits: &[(&Reconstruction, &Residuals)], cams: &[usize]| {
         let mine: Vec<usize> = (0..camera.len())
             .filter(|&o| cams.contains(&camera[o]))
@@ -507,13 +522,13 @@ pub fn select_camera_model(
                 }
             })
             .collect();
-        choose(&evidence)
+        choose(&evidence, aspect_anchored)
     };
     let observations: Vec<usize> = (0..rec.cameras.len())
         .map(|c| camera.iter().filter(|&&k| k == c).count())
         .collect();
     let used: Vec<usize> = (0..rec.cameras.len())
-        .filter(|&c| observations[c] > 0)
+        .filter(|&c| observations[c] > 0 && opt.refines_camera(c))
         .collect();
     if used.is_empty() {
         return CameraModelSelection {
@@ -526,11 +541,16 @@ pub fn select_camera_model(
     let apart = used.len() > 1 && used.len() <= MAX_CAMERAS_JUDGED_APART;
     let mut cameras: Vec<CameraSelection> = (0..rec.cameras.len())
         .map(|c| {
-            let (fits, _) = judge(&all, &[c]);
+            let fits = if opt.refines_camera(c) {
+                judge(&all, &[c]).0
+            } else {
+                Vec::new()
+            };
             CameraSelection {
                 fits,
                 chosen: uniform,
                 observations: observations[c],
+                held: !opt.refines_camera(c),
             }
         })
         .collect();
@@ -590,7 +610,15 @@ struct Evidence {
 
 /// The rule of [`select_camera_model`] over one set of observations: returns the
 /// fits (in candidate order) and the index of the chosen one.
-fn choose(evidence: &[Evidence]) -> (Vec<CameraModelFit>, usize) {
+///
+/// `aspect_anchored`: a camera held as given takes part in the model. A common
+/// stretch of every image along y then no longer trades against the poses (the
+/// held camera's aspect ratio pins it), so a second focal need not gain
+/// [`MIN_RMSE_GAIN`] over SIMPLE_PINHOLE: a determined aspect ratio and the BIC
+/// decide. On quarter-size Herz-Jesus-P8 as a rig (K given to half the photos, the
+/// other half at half size and estimated), SIMPLE_PINHOLE lost about 0.6 % of inlier
+/// RMSE to PINHOLE and left the cameras 19.7 mm off against 4.3 mm with PINHOLE.
+fn choose(evidence: &[Evidence], aspect_anchored: bool) -> (Vec<CameraModelFit>, usize) {
     let mut fits: Vec<CameraModelFit> = evidence
         .iter()
         .map(|e| {
@@ -658,7 +686,10 @@ fn choose(evidence: &[Evidence]) -> (Vec<CameraModelFit>, usize) {
             continue;
         };
         let gain = 1.0 - fits[k].inlier_rmse_px / fits[simpler].inlier_rmse_px;
-        if gain.is_nan() || gain < MIN_RMSE_GAIN {
+        let aspect_only = aspect_anchored
+            && fits[k].model == CameraModel::Pinhole
+            && fits[simpler].model == CameraModel::SimplePinhole;
+        if gain.is_nan() || gain <= 0.0 || (gain < MIN_RMSE_GAIN && !aspect_only) {
             let name = fits[simpler].model.name();
             fits[k].excluded = Some(if gain > 0.0 {
                 format!(
@@ -780,7 +811,7 @@ pub fn focal_jackknife(
             r.points.retain(|p| p.observations.len() >= 2);
             adjust_finished(&mut r, images, opt, Some(&noise));
             for (c, cam) in r.cameras.iter().enumerate() {
-                if r.order.iter().any(|&i| images[i].camera == c) {
+                if opt.refines_camera(c) && r.order.iter().any(|&i| images[i].camera == c) {
                     focals[c].push(cam.mean_focal());
                 }
             }
@@ -1384,6 +1415,83 @@ mod tests {
                 "{c:?}"
             );
         }
+    }
+
+    /// A rig with one camera given and held (`held_cameras`), the other estimated:
+    /// the held one comes out exactly as given and takes no part in the choice; the
+    /// estimated one, whose pixels are 0.2 % taller than wide, gets a second focal
+    /// even where it gains less than `MIN_RMSE_GAIN`, since the held camera pins the
+    /// aspect ratio that the poses would otherwise absorb.
+    #[test]
+    fn a_held_camera_stays_as_given_and_anchors_the_aspect_ratio() {
+        let truths = [
+            Camera::new(
+                CameraModel::Pinhole,
+                640,
+                480,
+                &[554.0, 555.1, 320.0, 240.0],
+            )
+            .unwrap(),
+            Camera::new(
+                CameraModel::Pinhole,
+                800,
+                600,
+                &[700.0, 701.4, 400.0, 300.0],
+            )
+            .unwrap(),
+        ];
+        let (mut rec, images) = model_of(&truths, 12, 11);
+        rec.cameras[0] = truths[0].clone();
+        let opt = MapperOptions {
+            held_cameras: vec![true, false],
+            ..refining()
+        };
+        let sel = select_camera_model(&mut rec, &images, &AUTO_CANDIDATES, &opt);
+        eprintln!("held and estimated: {:?}", rec.cameras);
+        assert_eq!(rec.cameras[0], truths[0]);
+        assert!(
+            sel.cameras[0].held && sel.cameras[0].fits.is_empty(),
+            "{sel:?}"
+        );
+        assert!(!sel.cameras[1].held);
+        assert_eq!(sel.chosen(1).model, CameraModel::Pinhole, "{sel:?}");
+        let c = &rec.cameras[1];
+        assert_eq!(c.model, CameraModel::Pinhole);
+        assert!(
+            (c.mean_focal() / truths[1].mean_focal() - 1.0).abs() < 0.002,
+            "{c:?}"
+        );
+        let aspect = |c: &Camera| c.fy() / c.fx();
+        assert!((aspect(c) / aspect(&truths[1]) - 1.0).abs() < 3e-4, "{c:?}");
+        // The rule itself: a 0.5 % gain in inlier RMSE for a determined aspect
+        // ratio earns the second focal only where a held camera anchors it.
+        let evidence = |aspect_sse: f64| {
+            let n = 20_000;
+            let e = |model, parameters, sse: f64, aspect_deviation| Evidence {
+                model,
+                parameters,
+                sse,
+                n,
+                inlier_rmse_px: (sse / (n / 2) as f64).sqrt(),
+                aspect_deviation,
+            };
+            vec![
+                e(CameraModel::SimplePinhole, 3, 1600.0, 0.0),
+                e(CameraModel::Pinhole, 4, aspect_sse, 0.002),
+                e(CameraModel::SimpleRadial, 4, 1599.9, 0.0),
+            ]
+        };
+        let determined = 1600.0 * 0.995 * 0.995;
+        assert_eq!(choose(&evidence(determined), false).1, 0);
+        assert_eq!(choose(&evidence(determined), true).1, 1);
+        // Not determined (no cost gain worth a noise variance): excluded either way.
+        let (fits, chosen) = choose(&evidence(1599.99), true);
+        assert_eq!(chosen, 0);
+        assert!(fits[1]
+            .excluded
+            .as_ref()
+            .unwrap()
+            .contains("not determined"));
     }
 
     /// Each distortion model is refined from k = 0 to its truth: OPENCV (radial and

@@ -109,6 +109,10 @@ pub struct MapperOptions {
     pub min_tri_angle_deg: f64,
     /// Refine the focal length (and radial distortion) of each camera. Default false.
     pub refine_intrinsics: bool,
+    /// Cameras (by index) whose intrinsics are known and held as given even with
+    /// `refine_intrinsics`: a rig where some cameras were calibrated and the others
+    /// are estimated. Cameras beyond its length are not held. Default empty.
+    pub held_cameras: Vec<bool>,
     /// Also refine the principal point (with `refine_intrinsics`), held near the
     /// image centre by a Gaussian prior, once the model has
     /// `principal_point_min_images` images. Default false.
@@ -175,6 +179,14 @@ pub struct MapperOptions {
     pub seed: u64,
 }
 
+impl MapperOptions {
+    /// Whether camera `c`'s intrinsics are refined: with `refine_intrinsics`, unless
+    /// it is one of `held_cameras`.
+    pub fn refines_camera(&self, c: usize) -> bool {
+        self.refine_intrinsics && !self.held_cameras.get(c).copied().unwrap_or(false)
+    }
+}
+
 impl Default for MapperOptions {
     fn default() -> Self {
         Self {
@@ -186,6 +198,7 @@ impl Default for MapperOptions {
             max_reproj_error: 4.0,
             min_tri_angle_deg: 1.5,
             refine_intrinsics: false,
+            held_cameras: Vec::new(),
             refine_principal_point: false,
             principal_point_prior: 0.01,
             principal_point_prior_loss: Loss::Cauchy(2.0),
@@ -1108,8 +1121,9 @@ pub(crate) fn adjust_model<'p>(
         .iter()
         .zip(&in_use)
         .zip(&free_pp)
-        .map(|((c, &used), &pp)| {
-            if refine_intrinsics && used {
+        .enumerate()
+        .map(|(k, ((c, &used), &pp))| {
+            if refine_intrinsics && used && opt.refines_camera(k) {
                 crate::camera_models::free_intrinsics(c, pp)
             } else {
                 vec![false; c.model.num_params()]
@@ -2020,8 +2034,8 @@ pub(crate) fn free_principal_points(
     } else {
         opt.principal_point_min_images
     };
-    (images_of.iter())
-        .map(|&n| opt.refine_principal_point && n > 0 && n >= min)
+    (images_of.iter().enumerate())
+        .map(|(c, &n)| opt.refine_principal_point && opt.refines_camera(c) && n > 0 && n >= min)
         .collect()
 }
 
