@@ -472,8 +472,8 @@ fn solve_blocks<const K: usize>(p: &mut BundleProblem, opt: &BundleOptions) -> B
                     for &k in obs {
                         let jk = &jac[k];
                         if jk.valid {
-                            *vj += jk.point.transpose() * jk.point;
-                            *gj += jk.point.transpose() * jk.r;
+                            *vj += jk.point.tr_mul(&jk.point);
+                            *gj += jk.point.tr_mul(&jk.r);
                         }
                     }
                 });
@@ -607,7 +607,7 @@ fn solve_blocks<const K: usize>(p: &mut BundleProblem, opt: &BundleOptions) -> B
                             d[a] = dc[off + a];
                         }
                         // W^T dc of this block: J_point^T (J_cam d).
-                        t -= jk.point.transpose() * (jblk * d);
+                        t -= jk.point.tr_mul(&(jblk * d));
                     }
                 }
                 vi * t

@@ -75,6 +75,19 @@ pub(crate) fn bar(len: u64, what: &str) -> ProgressBar {
     pb
 }
 
+/// A spinner for work whose length is not known in advance (camera-model fits),
+/// with the time it has taken; quiet in pipes, as [`bar`] is.
+pub(crate) fn spinner(what: &str) -> ProgressBar {
+    let pb = ProgressBar::new_spinner();
+    pb.set_style(
+        ProgressStyle::with_template("{prefix:>10} {spinner} {elapsed_precise} {msg}")
+            .unwrap_or_else(|_| ProgressStyle::default_spinner()),
+    );
+    pb.set_prefix(what.to_string());
+    pb.enable_steady_tick(std::time::Duration::from_millis(250));
+    pb
+}
+
 /// What a feature extraction run did.
 pub struct FeatureRun {
     pub extracted: usize,

@@ -660,7 +660,21 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
         .collect();
     let kps: Vec<Vec<Vector2<f64>>> = images.iter().map(|im| im.keypoints.clone()).collect();
     let tracks = build_tracks(&same_position_representatives(&kps), &track_pairs);
+    // Progress: one bar per growth of a model (the metric and projective routes run
+    // side by side), images placed out of all.
+    let bars = indicatif::MultiProgress::new();
+    let num_images = images.len() as u64;
+    let growth = |what: &str| {
+        let pb = bars.add(crate::db_cmds::bar(num_images, what));
+        let observer = pb.clone();
+        (
+            pb,
+            parallax_sfm::MappingProgress::new(move |n| observer.set_position(n as u64)),
+        )
+    };
+    let (metric_bar, metric_progress) = growth("mapping");
     let mopt = MapperOptions {
+        progress: metric_progress,
         refine_intrinsics: !known,
         held_cameras: priors.iter().map(|p| p.1 == FocalPrior::Given).collect(),
         refine_principal_point: a.principal_point == PrincipalPoint::Refined,
@@ -682,7 +696,15 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
                 let (report, initial) =
                     projective_route(&images, &cameras, &pairs, &tracks, a.seed);
                 let continued = initial.map(|initial| {
-                    parallax_sfm::continue_mapping(&images, &pairs, &tracks, &mopt, initial)
+                    let (bar, progress) = growth("projective");
+                    let popt = MapperOptions {
+                        progress,
+                        ..mopt.clone()
+                    };
+                    let continued =
+                        parallax_sfm::continue_mapping(&images, &pairs, &tracks, &popt, initial);
+                    bar.finish_and_clear();
+                    continued
                 });
                 (report, continued)
             },
@@ -723,16 +745,19 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
             // The projective route failed: the metric route's model, already made.
             mapped = metric;
         }
-        println!(
-            "projective: {}",
-            report["summary"].as_str().unwrap_or_default()
-        );
+        bars.suspend(|| {
+            println!(
+                "projective: {}",
+                report["summary"].as_str().unwrap_or_default()
+            )
+        });
         projective = report;
     } else if a.projective {
         eprintln!("warning: --projective is ignored with --camera (intrinsics are known)");
     }
     let mut mapped =
         mapped.unwrap_or_else(|| incremental_mapping(&images, &cameras, &pairs, &tracks, &mopt));
+    metric_bar.finish_and_clear();
     // A requested model with two focals was grown with one: now fitted, with the
     // mapper's final adjustment.
     if let Some(m) = a
@@ -793,7 +818,10 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
     let mut model_selection = Vec::new();
     let mut fisheye_growth = json!(null);
     if !known && a.camera_model.0.is_none() {
+        let fitting = crate::db_cmds::spinner("camera");
+        fitting.set_message("fitting the candidate camera models");
         let (mut selection, mut lines) = select_camera_models(&mut mapped, &images, &tracks, &mopt);
+        fitting.finish_and_clear();
         // A lens far from a pinhole: grown again as a fisheye, the better model kept.
         // Not where every image is registered and every camera already got a fisheye
         // model (the model was readjusted through it).
@@ -819,9 +847,18 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
                     }
                 })
                 .collect();
-            let mut trial = incremental_mapping(&images, &fisheye, &pairs, &tracks, &mopt);
+            let (bar, progress) = growth("fisheye");
+            let fopt = MapperOptions {
+                progress,
+                ..mopt.clone()
+            };
+            let mut trial = incremental_mapping(&images, &fisheye, &pairs, &tracks, &fopt);
+            bar.finish_and_clear();
+            let fitting = crate::db_cmds::spinner("camera");
+            fitting.set_message("fitting the candidate camera models to the fisheye growth");
             let (trial_selection, trial_lines) =
                 select_camera_models(&mut trial, &images, &tracks, &mopt);
+            fitting.finish_and_clear();
             let score = |r: &parallax_sfm::MapperReport| {
                 r.models.first().map_or((0, f64::INFINITY), |m| {
                     (
@@ -863,6 +900,10 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
         model_selection = selection;
     }
     // How firmly each model fixes its estimated focals: adjustments too, so mapping time.
+    let profiling = (!known).then(|| crate::db_cmds::spinner("focal"));
+    if let Some(p) = &profiling {
+        p.set_message("profiling the cost along each estimated focal length");
+    }
     let focal_sigmas: Vec<Vec<Option<f64>>> = mapped
         .models
         .iter()
@@ -874,6 +915,9 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
             }
         })
         .collect();
+    if let Some(p) = profiling {
+        p.finish_and_clear();
+    }
     // The focals' spread over the images, on request.
     let focal_jackknife: Vec<Vec<Option<f64>>> = mapped
         .models

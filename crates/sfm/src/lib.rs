@@ -21,7 +21,7 @@ pub use camera_models::{
 };
 pub use mapper::{
     continue_mapping, incremental_mapping, keypoint_noise, readjust, KeypointNoise, MapperImage,
-    MapperOptions, MapperReport, Point3D, Reconstruction, VerifiedPair,
+    MapperOptions, MapperReport, MappingProgress, Point3D, Reconstruction, VerifiedPair,
 };
 pub use refine::{refine_keypoints, KeypointRefinementOptions, RefinementSummary};
 pub use tracks::{build_tracks, same_position_representatives, Track};

@@ -177,6 +177,39 @@ pub struct MapperOptions {
     /// images' descriptors). Default on.
     pub track_extension: Option<TrackExtension>,
     pub seed: u64,
+    /// Told how many images the models hold after each registration, for a
+    /// progress display. Default: none.
+    pub progress: MappingProgress,
+}
+
+/// An observer of [`incremental_mapping`]'s progress: called with the number of
+/// images placed so far (in finished models and the one growing; it falls back
+/// when a trial from another initial pair starts). It only observes, so the
+/// result does not depend on it.
+#[derive(Clone, Default)]
+pub struct MappingProgress(Option<std::sync::Arc<dyn Fn(usize) + Send + Sync>>);
+
+impl MappingProgress {
+    /// Reports to `f`.
+    pub fn new(f: impl Fn(usize) + Send + Sync + 'static) -> Self {
+        Self(Some(std::sync::Arc::new(f)))
+    }
+
+    fn report(&self, placed: usize) {
+        if let Some(f) = &self.0 {
+            f(placed);
+        }
+    }
+}
+
+impl std::fmt::Debug for MappingProgress {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(if self.0.is_some() {
+            "MappingProgress(observed)"
+        } else {
+            "MappingProgress(none)"
+        })
+    }
 }
 
 impl MapperOptions {
@@ -214,6 +247,7 @@ impl Default for MapperOptions {
             anisotropic_noise: true,
             track_extension: Some(TrackExtension::default()),
             seed: 0,
+            progress: MappingProgress::default(),
         }
     }
 }
@@ -1869,6 +1903,8 @@ fn mapping(
             st.filter();
         }
         let mut last_global = st.order.len();
+        opt.progress
+            .report(used.iter().filter(|&&u| u).count() + st.order.len());
         loop {
             // Next image: the unregistered one that sees the most triangulated points.
             let mut cands: Vec<(usize, usize)> = (0..n)
@@ -1900,6 +1936,8 @@ fn mapping(
             if !registered {
                 break;
             }
+            let placed = used.iter().filter(|&&u| u).count() + st.order.len();
+            opt.progress.report(placed);
             st.triangulate_new();
             let nreg = st.order.len();
             if nreg <= opt.global_ba_every_image_up_to
@@ -2172,6 +2210,37 @@ pub(crate) mod tests {
         // Views on an arc of radius 10: centimetre-level with 0.5 px noise.
         assert!(err < 0.05, "mean centre error {err}");
         assert!(m.mean_reprojection_error(&images) < 0.8);
+    }
+
+    /// The progress observer hears of every registration (the count of placed
+    /// images, ending at all of them) and changes nothing in the result.
+    #[test]
+    fn progress_is_reported_and_changes_nothing() {
+        let n = 12;
+        let (s, images, tracks) = windowed_sequence(3, n, 600, 0.5, 60.0, 6);
+        let near = (0..n).flat_map(|i| (i + 1..(i + 4).min(n)).map(move |k| (i, k)));
+        let pairs = pairs_from_tracks(&tracks, &s.cam_from_world, near, 0);
+        let heard = std::sync::Arc::new(std::sync::Mutex::new(Vec::new()));
+        let log = heard.clone();
+        let observed = MapperOptions {
+            progress: MappingProgress::new(move |k| log.lock().unwrap().push(k)),
+            ..Default::default()
+        };
+        assert!(format!("{observed:?}").contains("MappingProgress(observed)"));
+        let a = single_model(&images, &s.camera, &pairs, &tracks, &observed);
+        let b = single_model(
+            &images,
+            &s.camera,
+            &pairs,
+            &tracks,
+            &MapperOptions::default(),
+        );
+        let heard = heard.lock().unwrap().clone();
+        // The initial pair, then one report per registered image.
+        assert_eq!(heard, (2..=n).collect::<Vec<_>>());
+        assert_eq!(a.num_registered(), n);
+        assert_eq!(a.poses, b.poses);
+        assert_eq!(a.cameras, b.cameras);
     }
 
     /// Four views where the pair with the most inliers is a dead end: from views 0
