@@ -138,7 +138,11 @@ pub fn parse_given_camera(s: &str) -> Result<GivenCamera, String> {
         .filter(|(folder, _)| !std::path::Path::new(s).is_file() && !folder.contains(':'));
     match split {
         Some((folder, camera)) => {
-            let folder = folder.trim_matches('/').replace('\\', "/");
+            // Relative to the image folder, `/`-separated, without `.` or empty parts.
+            let folder = (folder.split(['/', '\\']))
+                .filter(|part| !part.is_empty() && *part != ".")
+                .collect::<Vec<_>>()
+                .join("/");
             if folder.is_empty() {
                 return Err(format!("'{s}': FOLDER=CAMERA needs a folder name"));
             }
@@ -250,5 +254,26 @@ mod tests {
             let e = parse_first_octave(bad).unwrap_err();
             assert!(e.contains("octave"), "{bad}: {e}");
         }
+    }
+
+    /// A folder is named relative to the image folder however it is written, and
+    /// covers the images in it and below it, not those of a folder whose name
+    /// merely starts the same.
+    #[test]
+    fn given_camera_folders() {
+        for spelled in ["left", "left/", "./left", "/left/", ".//left", "left\\"] {
+            let g = parse_given_camera(&format!("{spelled}=PINHOLE:500,500,320,240")).unwrap();
+            assert_eq!(g.folder.as_deref(), Some("left"), "{spelled}");
+            assert!(g.covers("left/0001.jpg") && g.covers("left/a/0001.jpg"));
+            assert!(!g.covers("leftover/0001.jpg") && !g.covers("0001.jpg"));
+        }
+        let nested = parse_given_camera("rig/cam0=PINHOLE:500,500,320,240").unwrap();
+        assert!(nested.covers("rig/cam0/0001.jpg") && !nested.covers("rig/cam1/0001.jpg"));
+        for empty in ["=PINHOLE:500,500,320,240", "./=PINHOLE:500,500,320,240"] {
+            let e = parse_given_camera(empty).unwrap_err();
+            assert!(e.contains("needs a folder name"), "{e}");
+        }
+        let plain = parse_given_camera("PINHOLE:500,500,320,240").unwrap();
+        assert!(plain.folder.is_none() && plain.covers("any/0001.jpg"));
     }
 }
