@@ -65,13 +65,15 @@ pub(crate) fn join_cameras(parts: Vec<String>, listed_in: &str) -> Option<String
 }
 
 /// The primary model's estimated focal lengths in a line, with how firmly its views
-/// fix them; `None` where the intrinsics were given (or older summaries).
+/// fix them (cameras numbered where there are several); `None` where the
+/// intrinsics were given (or older summaries).
 fn focal_line(model: &Value) -> Option<String> {
-    let parts: Vec<String> = model["cameras"]
-        .as_array()?
+    let cameras = model["cameras"].as_array()?;
+    let parts: Vec<String> = cameras
         .iter()
-        .filter(|c| c.get("focal_determined").is_some())
-        .map(|c| {
+        .enumerate()
+        .filter(|(_, c)| c.get("focal_determined").is_some())
+        .map(|(k, c)| {
             let f = c["params"][0].as_f64().unwrap_or(f64::NAN);
             let name = c["model"].as_str().unwrap_or("?");
             let line = match (c["focal_relative_uncertainty"].as_f64(), c["focal_determined"].as_bool()) {
@@ -79,26 +81,26 @@ fn focal_line(model: &Value) -> Option<String> {
                 (Some(u), _) => format!("{f:.1} px ({name}), NOT determined by these views (formal uncertainty {:.1} %)", 100.0 * u),
                 (None, _) => format!("{f:.1} px ({name}), NOT determined by these views (any focal fits them)"),
             };
-            match c["focal_jackknife_uncertainty"].as_f64() {
+            let line = match c["focal_jackknife_uncertainty"].as_f64() {
                 Some(j) => format!("{line}, jackknife over the images {:.3} %", 100.0 * j),
                 None => line,
+            };
+            if cameras.len() > 1 {
+                format!("camera {}: {line}", k + 1)
+            } else {
+                line
             }
         })
         .collect();
     join_cameras(parts, "summary.json")
 }
 
-/// Where each camera's focal started (`focal_priors`), with the self-calibration
-/// from F where it was tried and not used; `None` where the intrinsics were given
-/// (or older summaries).
+/// Where each estimated camera's focal started (`focal_priors`), with the
+/// self-calibration from F where it was tried and not used; `None` where the
+/// intrinsics were given (or older summaries). A rig's given cameras are left out.
 fn focal_start_line(summary: &Value) -> Option<String> {
     let priors = summary["focal_priors"].as_array()?;
-    if priors
-        .iter()
-        .any(|p| p["source"].as_str().is_some_and(|s| s.starts_with("given")))
-    {
-        return None;
-    }
+    let given = |p: &Value| p["source"].as_str().is_some_and(|s| s.starts_with("given"));
     let tried: HashMap<u64, &Value> = summary["self_calibration"]
         .as_array()
         .into_iter()
@@ -107,6 +109,7 @@ fn focal_start_line(summary: &Value) -> Option<String> {
         .collect();
     let parts: Vec<String> = priors
         .iter()
+        .filter(|p| !given(p))
         .filter_map(|p| {
             let mut line = format!(
                 "{:.1} px, {}",
@@ -148,7 +151,12 @@ fn camera_model_line(summary: &Value) -> Option<String> {
     }
     let sel = choice["selection"].get(0)?;
     let cameras = sel["cameras"].as_array()?;
-    let several = cameras.len() > 1;
+    // Numbered where the model has several cameras (a rig's given ones take no
+    // part in the choice, so one choice may still be one camera of several).
+    let several = cameras.len() > 1
+        || summary["models"][0]["cameras"]
+            .as_array()
+            .is_some_and(|c| c.len() > 1);
     let parts: Vec<String> = cameras
         .iter()
         .filter_map(|c| {

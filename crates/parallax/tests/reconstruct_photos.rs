@@ -1184,6 +1184,15 @@ fn rig_cameras_given_per_folder() {
         mean * 1e3
     );
     assert!(mean < 0.008, "mean centre error {mean} m");
+    // The report speaks of the estimated camera only, by its number.
+    let report = std::fs::read_to_string(out2.join("report.html")).unwrap();
+    for line in [
+        "focal start</th><td>camera 2: 460.8 px, default",
+        "camera model</th><td>camera 2: PINHOLE chosen",
+        "focal length</th><td>camera 2: ",
+    ] {
+        assert!(report.contains(line), "{line}");
+    }
     // A camera for all beside folder cameras.
     let all = camera_of(&set);
     let (ok, _, err) = reconstruct(
