@@ -533,9 +533,58 @@ impl Camera {
         Some(self.image_from_normalized(&Vector2::new(p.x / p.z, p.y / p.z)))
     }
 
+    /// The distorted point of [`Self::distort`] alone, without its Jacobians: the
+    /// same arithmetic, so the same bits, at a fraction of the work (projection
+    /// without derivatives is what RANSAC scoring and cost evaluation call).
+    fn distort_point(&self, u: f64, v: f64) -> Vector2<f64> {
+        let e = self.extra_params();
+        let r2 = u * u + v * v;
+        let uv = Vector2::new(u, v);
+        match self.model {
+            CameraModel::SimplePinhole | CameraModel::Pinhole => uv,
+            CameraModel::SimpleRadial | CameraModel::Radial => {
+                let (k1, k2) = (e[0], if e.len() > 1 { e[1] } else { 0.0 });
+                uv * (1.0 + k1 * r2 + k2 * r2 * r2)
+            }
+            CameraModel::OpenCv | CameraModel::FullOpenCv => {
+                let (k1, k2, p1, p2) = (e[0], e[1], e[2], e[3]);
+                let r4 = r2 * r2;
+                let s = if self.model == CameraModel::OpenCv {
+                    1.0 + k1 * r2 + k2 * r4
+                } else {
+                    let (k3, k4, k5, k6) = (e[4], e[5], e[6], e[7]);
+                    let r6 = r4 * r2;
+                    let n = 1.0 + k1 * r2 + k2 * r4 + k3 * r6;
+                    let d = 1.0 + k4 * r2 + k5 * r4 + k6 * r6;
+                    n / d
+                };
+                Vector2::new(
+                    u * s + 2.0 * p1 * u * v + p2 * (r2 + 2.0 * u * u),
+                    v * s + p1 * (r2 + 2.0 * v * v) + 2.0 * p2 * u * v,
+                )
+            }
+            CameraModel::OpenCvFisheye
+            | CameraModel::SimpleRadialFisheye
+            | CameraModel::RadialFisheye => {
+                let r = r2.sqrt();
+                let s = if r < 1e-8 {
+                    1.0
+                } else {
+                    let k = fisheye_coefficients(e);
+                    let theta = r.atan();
+                    let t2 = theta * theta;
+                    let poly = 1.0 + t2 * (k[0] + t2 * (k[1] + t2 * (k[2] + t2 * k[3])));
+                    theta * poly / r
+                };
+                uv * s
+            }
+            CameraModel::Fov => uv * fov_factor(e[0], r2).0,
+        }
+    }
+
     /// Distorts a normalised point and maps it to pixels.
     pub fn image_from_normalized(&self, uv: &Vector2<f64>) -> Vector2<f64> {
-        let d = self.distort(uv.x, uv.y).p;
+        let d = self.distort_point(uv.x, uv.y);
         let c = self.principal_point();
         Vector2::new(self.fx() * d.x + c.x, self.fy() * d.y + c.y)
     }
@@ -819,6 +868,29 @@ mod tests {
             )
             .unwrap(),
         ]
+    }
+
+    /// Projection without derivatives gives the same bits as the distortion with
+    /// its Jacobians, for every model, near the axis and far from it.
+    #[test]
+    fn distorted_point_alone_is_bit_identical() {
+        let mut rng = ChaCha8Rng::seed_from_u64(9);
+        for cam in cameras() {
+            for k in 0..2000 {
+                let scale = [1e-9, 1e-3, 0.3, 1.0, 2.5][k % 5];
+                let (u, v) = (
+                    rng.random_range(-1.0..1.0) * scale,
+                    rng.random_range(-1.0..1.0) * scale,
+                );
+                let full = cam.distort(u, v).p;
+                let alone = cam.distort_point(u, v);
+                assert!(
+                    full.x.to_bits() == alone.x.to_bits() && full.y.to_bits() == alone.y.to_bits(),
+                    "{:?} at ({u}, {v}): {full:?} vs {alone:?}",
+                    cam.model
+                );
+            }
+        }
     }
 
     #[test]
