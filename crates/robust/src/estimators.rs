@@ -514,6 +514,12 @@ fn proj_jac(p: &Vector3<f64>) -> Matrix2x3<f64> {
 
 impl LeastSquares<8> for HProblem<'_> {
     type State = HomographyModel;
+    /// The normal equations are summed over the nine entries of H and projected
+    /// onto the sphere's tangent once: with `d e1 / d H_rc = jp[:, r] a_c` and
+    /// `d e2 / d H_rc = (jq G)[:, r] q_c` (up to sign), a point's `J^T J` over the
+    /// entries is `jp^T jp ⊗ a a^T + (jq G)^T (jq G) ⊗ q q^T`, 45 products of
+    /// 3 x 3 factors, where forming its 4 x 8 tangent Jacobian first took ten times
+    /// the work.
     fn linearize(
         &self,
         st: &HomographyModel,
@@ -525,9 +531,9 @@ impl LeastSquares<8> for HProblem<'_> {
         let g = st.h_inv;
         let (s1, s2) = self.est.norm.scales();
         let (inv1, inv2) = (1.0 / s1, 1.0 / s2);
-        // The basis split into its row blocks B_r (3x8, r = row of H).
-        let br: [SMatrix<f64, 3, 8>; 3] =
-            std::array::from_fn(|r| basis.fixed_view::<3, 8>(3 * r, 0).into_owned());
+        // Lower triangle of the 9 x 9 sum over H's entries (row-major, k = 3 r + c).
+        let mut m9 = [[0.0f64; 9]; 9];
+        let mut g9 = [0.0f64; 9];
         let mut cost = 0.0;
         for &i in self.inliers {
             let (x1, x2) = (&self.est.norm.n1[i], &self.est.norm.n2[i]);
@@ -540,29 +546,47 @@ impl LeastSquares<8> for HProblem<'_> {
             }
             let e1 = Vector2::new(p.x / p.z - b.x, p.y / p.z - b.y);
             let e2 = Vector2::new(q.x / q.z - a.x, q.y / q.z - a.y);
-            // d e1 / d H_rc = jp[:, r] a_c and d e2 / d H_rc = -(jq G)[:, r] q_c, so in
-            // the tangent basis J = jp M_a over -(jq G) M_q, where row r of M_v is
-            // (B_r^T v)^T. Image-2 errors are back in pixels through 1 / s2, image-1
-            // errors through 1 / s1.
+            // Image-2 errors are back in pixels through 1 / s2, image-1 errors
+            // through 1 / s1.
             let jp = proj_jac(&p) * inv2;
             let jqg = proj_jac(&q) * g * (-inv1);
-            let mut ma = SMatrix::<f64, 3, 8>::zeros();
-            let mut mq = SMatrix::<f64, 3, 8>::zeros();
-            for (r, b_r) in br.iter().enumerate() {
-                ma.set_row(r, &(b_r.tr_mul(&a)).transpose());
-                mq.set_row(r, &(b_r.tr_mul(&q)).transpose());
-            }
-            let mut j = SMatrix::<f64, 4, 8>::zeros();
-            j.fixed_view_mut::<2, 8>(0, 0).copy_from(&(jp * ma));
-            j.fixed_view_mut::<2, 8>(2, 0).copy_from(&(jqg * mq));
             let res = nalgebra::Vector4::new(e1.x * inv2, e1.y * inv2, e2.x * inv1, e2.y * inv1);
             // The loss acts on the scored residual, half the symmetric transfer error,
             // so that its scale means the same as for the threshold.
             let (rho, w) = cauchy(0.5 * res.norm_squared(), self.loss);
-            jtj.gemm_tr(w, &j, &j, 1.0);
-            jtr.gemv_tr(w, &j, &res, 1.0);
             cost += rho;
+            // w jp^T jp, w (jq G)^T (jq G) and their gradients, per row of H.
+            let mut pa = [[0.0; 3]; 3];
+            let mut pq = [[0.0; 3]; 3];
+            let mut ua = [0.0; 3];
+            let mut uq = [0.0; 3];
+            for r in 0..3 {
+                for t in 0..=r {
+                    pa[r][t] = w * (jp[(0, r)] * jp[(0, t)] + jp[(1, r)] * jp[(1, t)]);
+                    pq[r][t] = w * (jqg[(0, r)] * jqg[(0, t)] + jqg[(1, r)] * jqg[(1, t)]);
+                }
+                ua[r] = w * (jp[(0, r)] * res[0] + jp[(1, r)] * res[1]);
+                uq[r] = w * (jqg[(0, r)] * res[2] + jqg[(1, r)] * res[3]);
+            }
+            let aa = a * a.transpose();
+            let qq = q * q.transpose();
+            for r in 0..3 {
+                for c in 0..3 {
+                    let k = 3 * r + c;
+                    g9[k] += ua[r] * a[c] + uq[r] * q[c];
+                    for t in 0..=r {
+                        let last = if t == r { c } else { 2 };
+                        for d in 0..=last {
+                            m9[k][3 * t + d] += pa[r][t] * aa[(c, d)] + pq[r][t] * qq[(c, d)];
+                        }
+                    }
+                }
+            }
         }
+        let m = SMatrix::<f64, 9, 9>::from_fn(|k, l| if l <= k { m9[k][l] } else { m9[l][k] });
+        let gv = SVector::<f64, 9>::from_column_slice(&g9);
+        *jtj += basis.tr_mul(&(m * basis));
+        *jtr += basis.tr_mul(&gv);
         cost
     }
     fn cost(&self, st: &HomographyModel) -> f64 {
@@ -799,6 +823,75 @@ mod tests {
                 "{name} param {k}: fd {fd} vs analytic {} (cost {c0}, {cp}, {cm})",
                 jtr[k]
             );
+        }
+    }
+
+    /// The homography's `J^T J`, summed over H's entries and projected once, is
+    /// that of the tangent Jacobian of its residuals (central differences).
+    #[test]
+    fn homography_normal_equations_match_finite_differences() {
+        let mut rng = synth::rng(8);
+        let p = synth::two_view(
+            &mut rng,
+            &synth::TwoViewOptions {
+                num_points: 40,
+                noise_px: 1.0,
+                layout: synth::Layout::Planar,
+                ..Default::default()
+            },
+        );
+        let est = HomographyEstimator::new(p.x1.clone(), p.x2.clone());
+        let h = HomographyModel::new(solvers::homography_dlt(&est.norm.n1, &est.norm.n2).unwrap())
+            .unwrap();
+        let idx: Vec<usize> = (0..40).collect();
+        let problem = HProblem {
+            est: &est,
+            inliers: &idx,
+            loss: f64::INFINITY,
+        };
+        let (s1, s2) = est.norm.scales();
+        let residuals = |m: &HomographyModel| -> Vec<f64> {
+            let mut r = Vec::new();
+            for &i in &idx {
+                let (a, b) = (&est.norm.n1[i], &est.norm.n2[i]);
+                let p = m.h * Vector3::new(a.x, a.y, 1.0);
+                let q = m.h_inv * Vector3::new(b.x, b.y, 1.0);
+                r.extend([
+                    (p.x / p.z - b.x) / s2,
+                    (p.y / p.z - b.y) / s2,
+                    (q.x / q.z - a.x) / s1,
+                    (q.y / q.z - a.y) / s1,
+                ]);
+            }
+            r
+        };
+        let n = 4 * idx.len();
+        let mut jac = nalgebra::DMatrix::<f64>::zeros(n, 8);
+        for k in 0..8 {
+            let step = 1e-6;
+            let mut d = SVector::<f64, 8>::zeros();
+            d[k] = step;
+            let plus = residuals(&problem.retract(&h, &d));
+            d[k] = -step;
+            let minus = residuals(&problem.retract(&h, &d));
+            for row in 0..n {
+                jac[(row, k)] = (plus[row] - minus[row]) / (2.0 * step);
+            }
+        }
+        let numeric = jac.transpose() * &jac;
+        let mut jtj = SMatrix::<f64, 8, 8>::zeros();
+        let mut jtr = SVector::<f64, 8>::zeros();
+        problem.linearize(&h, &mut jtj, &mut jtr);
+        let scale = numeric.amax();
+        for a in 0..8 {
+            for b in 0..8 {
+                assert!(
+                    (jtj[(a, b)] - numeric[(a, b)]).abs() < 1e-6 * scale,
+                    "({a}, {b}): {} vs {}",
+                    jtj[(a, b)],
+                    numeric[(a, b)]
+                );
+            }
         }
     }
 
