@@ -99,6 +99,7 @@ impl CameraModel {
         }
     }
 
+    #[inline]
     pub fn num_params(self) -> usize {
         self.param_names().len()
     }
@@ -122,6 +123,7 @@ impl CameraModel {
     }
 
     /// True when one focal length serves both axes.
+    #[inline]
     pub fn single_focal(self) -> bool {
         matches!(
             self,
@@ -146,6 +148,7 @@ impl CameraModel {
     }
 
     /// Index of the first distortion parameter.
+    #[inline]
     fn extra_start(self) -> usize {
         if self.single_focal() {
             3
@@ -345,6 +348,7 @@ impl Camera {
         Self::new(model, 0, 0, &params)
     }
 
+    #[inline]
     pub fn params(&self) -> &[f64] {
         &self.params[..self.model.num_params()]
     }
@@ -354,10 +358,12 @@ impl Camera {
         &mut self.params[..n]
     }
 
+    #[inline]
     pub fn fx(&self) -> f64 {
         self.params[0]
     }
 
+    #[inline]
     pub fn fy(&self) -> f64 {
         if self.model.single_focal() {
             self.params[0]
@@ -366,12 +372,14 @@ impl Camera {
         }
     }
 
+    #[inline]
     pub fn principal_point(&self) -> Vector2<f64> {
         let i = if self.model.single_focal() { 1 } else { 2 };
         Vector2::new(self.params[i], self.params[i + 1])
     }
 
     /// The distortion parameters (after focal lengths and principal point).
+    #[inline]
     pub fn extra_params(&self) -> &[f64] {
         &self.params[self.model.extra_start()..self.model.num_params()]
     }
@@ -516,6 +524,7 @@ impl Camera {
     }
 
     /// Projects a point in the camera frame to pixels. `None` behind the camera.
+    #[inline]
     pub fn project(&self, p: &Vector3<f64>) -> Option<Vector2<f64>> {
         if p.z <= 0.0 {
             return None;
@@ -526,6 +535,7 @@ impl Camera {
     /// As [`Camera::project`], but also for points behind the camera (as
     /// [`Camera::project_with_jacobians_any_depth`], without the Jacobians); `None`
     /// only at zero or non-finite depth.
+    #[inline]
     pub fn project_any_depth(&self, p: &Vector3<f64>) -> Option<Vector2<f64>> {
         if p.z == 0.0 || !p.z.is_finite() {
             return None;
@@ -583,6 +593,7 @@ impl Camera {
     }
 
     /// Distorts a normalised point and maps it to pixels.
+    #[inline]
     pub fn image_from_normalized(&self, uv: &Vector2<f64>) -> Vector2<f64> {
         let d = self.distort_point(uv.x, uv.y);
         let c = self.principal_point();

@@ -61,6 +61,7 @@ impl Rigid3 {
         m
     }
 
+    #[inline]
     pub fn transform_point(&self, p: &Vector3<f64>) -> Vector3<f64> {
         self.rotation * p + self.translation
     }
