@@ -546,6 +546,7 @@ impl Camera {
     /// The distorted point of [`Self::distort`] alone, without its Jacobians: the
     /// same arithmetic, so the same bits, at a fraction of the work (projection
     /// without derivatives is what RANSAC scoring and cost evaluation call).
+    #[inline]
     fn distort_point(&self, u: f64, v: f64) -> Vector2<f64> {
         let e = self.extra_params();
         let r2 = u * u + v * v;

@@ -21,6 +21,19 @@ fn cauchy(s: f64, c: f64) -> (f64, f64) {
     (c2 * (s / c2).ln_1p(), 1.0 / (1.0 + s / c2))
 }
 
+/// [`cauchy`] where only the weight is needed: `rho` is left at zero, so no
+/// logarithm is taken (the weight is the same to the bit).
+#[inline]
+fn cauchy_or_weight(s: f64, c: f64, with_rho: bool) -> (f64, f64) {
+    if with_rho {
+        cauchy(s, c)
+    } else if !c.is_finite() {
+        (0.0, 1.0)
+    } else {
+        (0.0, 1.0 / (1.0 + s / (c * c)))
+    }
+}
+
 fn lm_options(opt: &RefineOptions) -> LmOptions {
     LmOptions {
         max_iterations: opt.max_iterations,
@@ -512,19 +525,14 @@ fn proj_jac(p: &Vector3<f64>) -> Matrix2x3<f64> {
     Matrix2x3::new(iz, 0.0, -p.x * iz * iz, 0.0, iz, -p.y * iz * iz)
 }
 
-impl LeastSquares<8> for HProblem<'_> {
-    type State = HomographyModel;
-    /// The normal equations are summed over the nine entries of H and projected
-    /// onto the sphere's tangent once: with `d e1 / d H_rc = jp[:, r] a_c` and
-    /// `d e2 / d H_rc = (jq G)[:, r] q_c` (up to sign), a point's `J^T J` over the
-    /// entries is `jp^T jp ⊗ a a^T + (jq G)^T (jq G) ⊗ q q^T`, 45 products of
-    /// 3 x 3 factors, where forming its 4 x 8 tangent Jacobian first took ten times
-    /// the work.
-    fn linearize(
+impl HProblem<'_> {
+    /// `J^T J`, `J^T r` and, `with_cost`, the cost (else zero): see `linearize`.
+    fn normal_equations(
         &self,
         st: &HomographyModel,
         jtj: &mut SMatrix<f64, 8, 8>,
         jtr: &mut SVector<f64, 8>,
+        with_cost: bool,
     ) -> f64 {
         let hv = SVector::<f64, 9>::from_fn(|k, _| st.h[(k / 3, k % 3)]);
         let basis = sphere_tangent9(&hv);
@@ -553,7 +561,7 @@ impl LeastSquares<8> for HProblem<'_> {
             let res = nalgebra::Vector4::new(e1.x * inv2, e1.y * inv2, e2.x * inv1, e2.y * inv1);
             // The loss acts on the scored residual, half the symmetric transfer error,
             // so that its scale means the same as for the threshold.
-            let (rho, w) = cauchy(0.5 * res.norm_squared(), self.loss);
+            let (rho, w) = cauchy_or_weight(0.5 * res.norm_squared(), self.loss, with_cost);
             cost += rho;
             // w jp^T jp, w (jq G)^T (jq G) and their gradients, per row of H.
             let mut pa = [[0.0; 3]; 3];
@@ -589,6 +597,34 @@ impl LeastSquares<8> for HProblem<'_> {
         *jtr += basis.tr_mul(&gv);
         cost
     }
+}
+
+impl LeastSquares<8> for HProblem<'_> {
+    type State = HomographyModel;
+    /// The normal equations are summed over the nine entries of H and projected
+    /// onto the sphere's tangent once: with `d e1 / d H_rc = jp[:, r] a_c` and
+    /// `d e2 / d H_rc = (jq G)[:, r] q_c` (up to sign), a point's `J^T J` over the
+    /// entries is `jp^T jp ⊗ a a^T + (jq G)^T (jq G) ⊗ q q^T`, 45 products of
+    /// 3 x 3 factors, where forming its 4 x 8 tangent Jacobian first took ten times
+    /// the work.
+    fn linearize(
+        &self,
+        st: &HomographyModel,
+        jtj: &mut SMatrix<f64, 8, 8>,
+        jtr: &mut SVector<f64, 8>,
+    ) -> f64 {
+        self.normal_equations(st, jtj, jtr, true)
+    }
+    fn linearize_known_cost(
+        &self,
+        st: &HomographyModel,
+        jtj: &mut SMatrix<f64, 8, 8>,
+        jtr: &mut SVector<f64, 8>,
+    ) -> Option<f64> {
+        self.normal_equations(st, jtj, jtr, false);
+        None
+    }
+
     fn cost(&self, st: &HomographyModel) -> f64 {
         let (s1, s2) = self.est.norm.scales();
         let (inv1, inv2) = (1.0 / s1, 1.0 / s2);
@@ -709,13 +745,14 @@ struct PnpProblem<'a> {
     inliers: &'a [usize],
 }
 
-impl LeastSquares<6> for PnpProblem<'_> {
-    type State = Rigid3;
-    fn linearize(
+impl PnpProblem<'_> {
+    /// `J^T J`, `J^T r` and, `with_cost`, the cost (else zero).
+    fn normal_equations(
         &self,
         s: &Rigid3,
         jtj: &mut SMatrix<f64, 6, 6>,
         jtr: &mut SVector<f64, 6>,
+        with_cost: bool,
     ) -> f64 {
         let r = s.rotation_matrix();
         let mut cost = 0.0;
@@ -731,12 +768,33 @@ impl LeastSquares<6> for PnpProblem<'_> {
             dxc.fixed_view_mut::<3, 3>(0, 3)
                 .copy_from(&Matrix3::identity());
             let j = p.d_point * dxc;
-            let (rho, w) = cauchy(res.norm_squared(), self.loss);
+            let (rho, w) = cauchy_or_weight(res.norm_squared(), self.loss, with_cost);
             *jtj += j.transpose() * j * w;
             *jtr += j.transpose() * res * w;
             cost += 0.5 * rho;
         }
         cost
+    }
+}
+
+impl LeastSquares<6> for PnpProblem<'_> {
+    type State = Rigid3;
+    fn linearize(
+        &self,
+        s: &Rigid3,
+        jtj: &mut SMatrix<f64, 6, 6>,
+        jtr: &mut SVector<f64, 6>,
+    ) -> f64 {
+        self.normal_equations(s, jtj, jtr, true)
+    }
+    fn linearize_known_cost(
+        &self,
+        s: &Rigid3,
+        jtj: &mut SMatrix<f64, 6, 6>,
+        jtr: &mut SVector<f64, 6>,
+    ) -> Option<f64> {
+        self.normal_equations(s, jtj, jtr, false);
+        None
     }
     fn cost(&self, s: &Rigid3) -> f64 {
         self.inliers

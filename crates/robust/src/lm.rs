@@ -14,6 +14,18 @@ pub trait LeastSquares<const P: usize> {
         jtj: &mut SMatrix<f64, P, P>,
         jtr: &mut SVector<f64, P>,
     ) -> f64;
+    /// As [`Self::linearize`] where the caller already knows the cost at `state`
+    /// (from [`Self::cost`], after a step it accepted): an implementation may skip
+    /// the cost, which under a robust loss takes a logarithm per residual, and
+    /// return `None`. Default: `linearize`'s cost.
+    fn linearize_known_cost(
+        &self,
+        state: &Self::State,
+        jtj: &mut SMatrix<f64, P, P>,
+        jtr: &mut SVector<f64, P>,
+    ) -> Option<f64> {
+        Some(self.linearize(state, jtj, jtr))
+    }
     /// The cost `1/2 sum r^2` at `state`.
     fn cost(&self, state: &Self::State) -> f64;
     /// Moves `state` by the local step `delta`.
@@ -94,7 +106,9 @@ pub fn levenberg_marquardt<const P: usize, L: LeastSquares<P>>(
             lambda = (lambda * 0.1).max(1e-12);
             jtj.fill(0.0);
             jtr.fill(0.0);
-            cost = problem.linearize(&state, &mut jtj, &mut jtr);
+            cost = problem
+                .linearize_known_cost(&state, &mut jtj, &mut jtr)
+                .unwrap_or(next_cost);
             if decrease < opt.function_tolerance || delta.norm() < opt.step_tolerance {
                 break;
             }
