@@ -539,9 +539,11 @@ impl HProblem<'_> {
         let g = st.h_inv;
         let (s1, s2) = self.est.norm.scales();
         let (inv1, inv2) = (1.0 / s1, 1.0 / s2);
-        // Lower triangle of the 9 x 9 sum over H's entries (row-major, k = 3 r + c).
-        let mut m9 = [[0.0f64; 9]; 9];
-        let mut g9 = [0.0f64; 9];
+        // The 9 x 9 sum over H's entries (row-major, k = 3 r + c) by its 3 x 3
+        // blocks (r, t), t <= r, in the order of `BLOCKS`; the gradient by rows.
+        const BLOCKS: [(usize, usize); 6] = [(0, 0), (1, 0), (1, 1), (2, 0), (2, 1), (2, 2)];
+        let mut m9 = [Matrix3::<f64>::zeros(); 6];
+        let mut g9 = [Vector3::<f64>::zeros(); 3];
         let mut cost = 0.0;
         for &i in self.inliers {
             let (x1, x2) = (&self.est.norm.n1[i], &self.est.norm.n2[i]);
@@ -578,21 +580,23 @@ impl HProblem<'_> {
             }
             let aa = a * a.transpose();
             let qq = q * q.transpose();
+            for (block, &(r, t)) in m9.iter_mut().zip(&BLOCKS) {
+                *block += aa * pa[r][t] + qq * pq[r][t];
+            }
             for r in 0..3 {
-                for c in 0..3 {
-                    let k = 3 * r + c;
-                    g9[k] += ua[r] * a[c] + uq[r] * q[c];
-                    for t in 0..=r {
-                        let last = if t == r { c } else { 2 };
-                        for d in 0..=last {
-                            m9[k][3 * t + d] += pa[r][t] * aa[(c, d)] + pq[r][t] * qq[(c, d)];
-                        }
-                    }
-                }
+                g9[r] += a * ua[r] + q * uq[r];
             }
         }
-        let m = SMatrix::<f64, 9, 9>::from_fn(|k, l| if l <= k { m9[k][l] } else { m9[l][k] });
-        let gv = SVector::<f64, 9>::from_column_slice(&g9);
+        let block_of = |r: usize, t: usize| BLOCKS.iter().position(|&b| b == (r, t)).unwrap();
+        let m = SMatrix::<f64, 9, 9>::from_fn(|k, l| {
+            let (r, c, t, d) = (k / 3, k % 3, l / 3, l % 3);
+            if t <= r {
+                m9[block_of(r, t)][(c, d)]
+            } else {
+                m9[block_of(t, r)][(d, c)]
+            }
+        });
+        let gv = SVector::<f64, 9>::from_fn(|k, _| g9[k / 3][k % 3]);
         *jtj += basis.tr_mul(&(m * basis));
         *jtr += basis.tr_mul(&gv);
         cost
