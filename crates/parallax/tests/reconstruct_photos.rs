@@ -1104,15 +1104,16 @@ fn rig_cameras_given_per_folder() {
     assert_eq!(given[1]["size"], serde_json::json!([768, 512]));
     assert_eq!(given[1]["scaled_to_the_photos"], true);
     assert_eq!(s["intrinsics"], "given (held fixed)");
-    let errors = centre_errors_named(&out.join("sparse/0"), &set, |n| {
-        let file = n.rsplit('/').next().unwrap();
-        file.replace(".png", ".jpg")
-    });
-    let mean = common::mean(&errors);
-    eprintln!(
-        "rig of two given cameras: mean centre error {:.2} mm",
-        mean * 1e3
-    );
+    // The mean camera-centre error of a rig's model (photos named as in the set).
+    let rig_error = |out: &Path, what: &str| {
+        let errors = centre_errors_named(&out.join("sparse/0"), &set, |n| {
+            n.rsplit('/').next().unwrap().replace(".png", ".jpg")
+        });
+        let mean = common::mean(&errors);
+        eprintln!("{what}: mean centre error {:.2} mm", mean * 1e3);
+        mean
+    };
+    let mean = rig_error(&out, "rig of two given cameras");
     assert!(mean < 0.005, "mean centre error {mean} m");
     // One calibration file for photos of both sizes: scaled to each, one camera
     // per size (before, every photo took the camera scaled to the first).
@@ -1126,14 +1127,7 @@ fn rig_cameras_given_per_folder() {
         2,
         "{cameras}"
     );
-    let errors = centre_errors_named(&out5.join("sparse/0"), &set, |n| {
-        n.rsplit('/').next().unwrap().replace(".png", ".jpg")
-    });
-    let mean = common::mean(&errors);
-    eprintln!(
-        "one calibration file, photos of two sizes: mean centre error {:.2} mm",
-        mean * 1e3
-    );
+    let mean = rig_error(&out5, "one calibration file, photos of two sizes");
     assert!(mean < 0.005, "mean centre error {mean} m");
     // A folder without a camera: its camera estimated, the other held as given.
     let out2 = tmp.path().join("out2");
@@ -1175,14 +1169,7 @@ fn rig_cameras_given_per_folder() {
         100.0 * (focal / truth - 1.0)
     );
     assert!((focal / truth - 1.0).abs() < 0.003, "{estimated:?}");
-    let errors = centre_errors_named(&out2.join("sparse/0"), &set, |n| {
-        n.rsplit('/').next().unwrap().replace(".png", ".jpg")
-    });
-    let mean = common::mean(&errors);
-    eprintln!(
-        "rig with one camera estimated: mean centre error {:.2} mm",
-        mean * 1e3
-    );
+    let mean = rig_error(&out2, "rig with one camera estimated");
     assert!(mean < 0.008, "mean centre error {mean} m");
     // The report speaks of the estimated camera only, by its number.
     let report = std::fs::read_to_string(out2.join("report.html")).unwrap();
