@@ -419,11 +419,34 @@ impl Camera {
     }
 
     fn distort(&self, u: f64, v: f64) -> Distorted {
+        self.distorted::<true>(u, v)
+    }
+
+    /// The distorted point of [`Self::distort`] alone, without its Jacobians:
+    /// projection without derivatives is what RANSAC scoring and cost evaluation
+    /// call, and the Jacobians were most of the work.
+    #[inline]
+    fn distort_point(&self, u: f64, v: f64) -> Vector2<f64> {
+        self.distorted::<false>(u, v).p
+    }
+
+    /// The distortion of `(u, v)`, with its Jacobians where `JACOBIANS` (else they
+    /// are left at zero). One body for both, so the point is the same to the bit.
+    #[inline]
+    fn distorted<const JACOBIANS: bool>(&self, u: f64, v: f64) -> Distorted {
         let e = self.extra_params();
         let mut d_extra = SMatrix::<f64, 2, { MAX_PARAMS - 4 }>::zeros();
         let r2 = u * u + v * v;
         let uv = Vector2::new(u, v);
-        let outer = uv * uv.transpose();
+        let outer = || uv * uv.transpose();
+        // `I s + outer * g`: the Jacobian of a radial factor `s` with `g = ds/d(r²) * 2`.
+        let radial = |s: f64, g: f64| {
+            if JACOBIANS {
+                Matrix2::identity() * s + outer() * g
+            } else {
+                Matrix2::zeros()
+            }
+        };
         match self.model {
             CameraModel::SimplePinhole | CameraModel::Pinhole => Distorted {
                 p: uv,
@@ -433,14 +456,15 @@ impl Camera {
             CameraModel::SimpleRadial | CameraModel::Radial => {
                 let (k1, k2) = (e[0], if e.len() > 1 { e[1] } else { 0.0 });
                 let s = 1.0 + k1 * r2 + k2 * r2 * r2;
-                let g = 2.0 * k1 + 4.0 * k2 * r2;
-                d_extra.set_column(0, &(uv * r2));
-                if e.len() > 1 {
-                    d_extra.set_column(1, &(uv * r2 * r2));
+                if JACOBIANS {
+                    d_extra.set_column(0, &(uv * r2));
+                    if e.len() > 1 {
+                        d_extra.set_column(1, &(uv * r2 * r2));
+                    }
                 }
                 Distorted {
                     p: uv * s,
-                    d_uv: Matrix2::identity() * s + outer * g,
+                    d_uv: radial(s, 2.0 * k1 + 4.0 * k2 * r2),
                     d_extra,
                 }
             }
@@ -455,19 +479,30 @@ impl Camera {
                     let r6 = r4 * r2;
                     let n = 1.0 + k1 * r2 + k2 * r4 + k3 * r6;
                     let d = 1.0 + k4 * r2 + k5 * r4 + k6 * r6;
-                    let dn = k1 + 2.0 * k2 * r2 + 3.0 * k3 * r4;
-                    let dd = k4 + 2.0 * k5 * r2 + 3.0 * k6 * r4;
                     let s = n / d;
-                    d_extra.set_column(4, &(uv * (r6 / d)));
-                    d_extra.set_column(5, &(uv * (-s * r2 / d)));
-                    d_extra.set_column(6, &(uv * (-s * r4 / d)));
-                    d_extra.set_column(7, &(uv * (-s * r6 / d)));
-                    (s, 2.0 * (dn - s * dd) / d, 1.0 / d)
+                    if !JACOBIANS {
+                        (s, 0.0, 0.0)
+                    } else {
+                        let dn = k1 + 2.0 * k2 * r2 + 3.0 * k3 * r4;
+                        let dd = k4 + 2.0 * k5 * r2 + 3.0 * k6 * r4;
+                        d_extra.set_column(4, &(uv * (r6 / d)));
+                        d_extra.set_column(5, &(uv * (-s * r2 / d)));
+                        d_extra.set_column(6, &(uv * (-s * r4 / d)));
+                        d_extra.set_column(7, &(uv * (-s * r6 / d)));
+                        (s, 2.0 * (dn - s * dd) / d, 1.0 / d)
+                    }
                 };
                 let p = Vector2::new(
                     u * s + 2.0 * p1 * u * v + p2 * (r2 + 2.0 * u * u),
                     v * s + p1 * (r2 + 2.0 * v * v) + 2.0 * p2 * u * v,
                 );
+                if !JACOBIANS {
+                    return Distorted {
+                        p,
+                        d_uv: Matrix2::zeros(),
+                        d_extra,
+                    };
+                }
                 let cross = g * u * v + 2.0 * p1 * u + 2.0 * p2 * v;
                 let d_uv = Matrix2::new(
                     s + g * u * u + 2.0 * p1 * v + 6.0 * p2 * u,
@@ -498,25 +533,28 @@ impl Camera {
                     let ds_dr = (dthetad_dr * r - thetad) / r2;
                     (s, ds_dr / r, theta / r, theta)
                 };
-                let t2 = theta * theta;
-                let mut tp = theta_over_r * t2;
-                for i in 0..e.len() {
-                    d_extra.set_column(i, &(uv * tp));
-                    tp *= t2;
+                if JACOBIANS {
+                    let t2 = theta * theta;
+                    let mut tp = theta_over_r * t2;
+                    for i in 0..e.len() {
+                        d_extra.set_column(i, &(uv * tp));
+                        tp *= t2;
+                    }
                 }
                 Distorted {
                     p: uv * s,
-                    d_uv: Matrix2::identity() * s + outer * h,
+                    d_uv: radial(s, h),
                     d_extra,
                 }
             }
             CameraModel::Fov => {
-                let w = e[0];
-                let (f, h, df_dw) = fov_factor(w, r2);
-                d_extra.set_column(0, &(uv * df_dw));
+                let (f, h, df_dw) = fov_factor(e[0], r2);
+                if JACOBIANS {
+                    d_extra.set_column(0, &(uv * df_dw));
+                }
                 Distorted {
                     p: uv * f,
-                    d_uv: Matrix2::identity() * f + outer * h,
+                    d_uv: radial(f, h),
                     d_extra,
                 }
             }
@@ -543,57 +581,6 @@ impl Camera {
         Some(self.image_from_normalized(&Vector2::new(p.x / p.z, p.y / p.z)))
     }
 
-    /// The distorted point of [`Self::distort`] alone, without its Jacobians: the
-    /// same arithmetic, so the same bits, at a fraction of the work (projection
-    /// without derivatives is what RANSAC scoring and cost evaluation call).
-    #[inline]
-    fn distort_point(&self, u: f64, v: f64) -> Vector2<f64> {
-        let e = self.extra_params();
-        let r2 = u * u + v * v;
-        let uv = Vector2::new(u, v);
-        match self.model {
-            CameraModel::SimplePinhole | CameraModel::Pinhole => uv,
-            CameraModel::SimpleRadial | CameraModel::Radial => {
-                let (k1, k2) = (e[0], if e.len() > 1 { e[1] } else { 0.0 });
-                uv * (1.0 + k1 * r2 + k2 * r2 * r2)
-            }
-            CameraModel::OpenCv | CameraModel::FullOpenCv => {
-                let (k1, k2, p1, p2) = (e[0], e[1], e[2], e[3]);
-                let r4 = r2 * r2;
-                let s = if self.model == CameraModel::OpenCv {
-                    1.0 + k1 * r2 + k2 * r4
-                } else {
-                    let (k3, k4, k5, k6) = (e[4], e[5], e[6], e[7]);
-                    let r6 = r4 * r2;
-                    let n = 1.0 + k1 * r2 + k2 * r4 + k3 * r6;
-                    let d = 1.0 + k4 * r2 + k5 * r4 + k6 * r6;
-                    n / d
-                };
-                Vector2::new(
-                    u * s + 2.0 * p1 * u * v + p2 * (r2 + 2.0 * u * u),
-                    v * s + p1 * (r2 + 2.0 * v * v) + 2.0 * p2 * u * v,
-                )
-            }
-            CameraModel::OpenCvFisheye
-            | CameraModel::SimpleRadialFisheye
-            | CameraModel::RadialFisheye => {
-                let r = r2.sqrt();
-                let s = if r < 1e-8 {
-                    1.0
-                } else {
-                    let k = fisheye_coefficients(e);
-                    let theta = r.atan();
-                    let t2 = theta * theta;
-                    let poly = 1.0 + t2 * (k[0] + t2 * (k[1] + t2 * (k[2] + t2 * k[3])));
-                    theta * poly / r
-                };
-                uv * s
-            }
-            CameraModel::Fov => uv * fov_factor(e[0], r2).0,
-        }
-    }
-
-    /// Distorts a normalised point and maps it to pixels.
     #[inline]
     pub fn image_from_normalized(&self, uv: &Vector2<f64>) -> Vector2<f64> {
         let d = self.distort_point(uv.x, uv.y);

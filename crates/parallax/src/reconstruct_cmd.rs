@@ -431,7 +431,8 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
     let mut images = Vec::with_capacity(images_db.len());
     let mut cameras: Vec<Camera> = Vec::new();
     // One camera per device, image size and focal length (zooms differ), unless told:
-    // the last field is the folder or the image of `--cameras per-folder|per-image`.
+    // the sixth field is the folder or the image of `--cameras per-folder|per-image`.
+    // Given cameras are grouped by their `--camera` (the last field) and image size.
     type DeviceKey = (
         usize,
         usize,
@@ -439,8 +440,8 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
         Option<String>,
         Option<u64>,
         Option<String>,
+        Option<usize>,
     );
-    // (Given cameras are grouped by their `--camera` and image size instead.)
     let grouping = if a.single_camera {
         CameraGrouping::Single
     } else {
@@ -475,9 +476,9 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
             Vec::new()
         };
         let exif = db.exif(*id)?;
-        let key: DeviceKey = if let Some(&g) = given.get(name.as_str()) {
-            // Given cameras: one per `--camera` and image size.
-            (*w, *h, None, None, None, Some(format!("\0given {g}")))
+        let given_camera = given.get(name.as_str()).copied();
+        let key: DeviceKey = if given_camera.is_some() {
+            (*w, *h, None, None, None, None, given_camera)
         } else {
             (
                 *w,
@@ -494,10 +495,11 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
                     CameraGrouping::PerImage => Some(name.clone()),
                     CameraGrouping::Auto | CameraGrouping::Single => None,
                 },
+                None,
             )
         };
         let found = camera_of_key.iter().find(|(k, _)| *k == key).map(|e| e.1);
-        let is_given = given.contains_key(name.as_str());
+        let is_given = given_camera.is_some();
         let single = (grouping == CameraGrouping::Single && !is_given)
             .then_some(single_camera)
             .flatten();

@@ -542,6 +542,8 @@ impl HProblem<'_> {
         // The 9 x 9 sum over H's entries (row-major, k = 3 r + c) by its 3 x 3
         // blocks (r, t), t <= r, in the order of `BLOCKS`; the gradient by rows.
         const BLOCKS: [(usize, usize); 6] = [(0, 0), (1, 0), (1, 1), (2, 0), (2, 1), (2, 2)];
+        // The index into `BLOCKS` of block (r, t), and of its transpose (t, r).
+        const BLOCK_OF: [[usize; 3]; 3] = [[0, 1, 3], [1, 2, 4], [3, 4, 5]];
         let mut m9 = [Matrix3::<f64>::zeros(); 6];
         let mut g9 = [Vector3::<f64>::zeros(); 3];
         let mut cost = 0.0;
@@ -587,13 +589,13 @@ impl HProblem<'_> {
                 g9[r] += a * ua[r] + q * uq[r];
             }
         }
-        let block_of = |r: usize, t: usize| BLOCKS.iter().position(|&b| b == (r, t)).unwrap();
         let m = SMatrix::<f64, 9, 9>::from_fn(|k, l| {
             let (r, c, t, d) = (k / 3, k % 3, l / 3, l % 3);
+            let block = &m9[BLOCK_OF[r][t]];
             if t <= r {
-                m9[block_of(r, t)][(c, d)]
+                block[(c, d)]
             } else {
-                m9[block_of(t, r)][(d, c)]
+                block[(d, c)]
             }
         });
         let gv = SVector::<f64, 9>::from_fn(|k, _| g9[k / 3][k % 3]);

@@ -480,9 +480,12 @@ pub fn select_camera_model(
     let weight = residuals[0].weight.clone();
     let camera = residuals[0].camera.clone();
     let bound = opt.max_reproj_error * opt.max_reproj_error;
+    let observations: Vec<usize> = (0..rec.cameras.len())
+        .map(|c| camera.iter().filter(|&&k| k == c).count())
+        .collect();
     // A camera held as given in the model anchors the aspect ratio: see `choose`.
     let aspect_anchored =
-        (0..rec.cameras.len()).any(|c| !opt.refines_camera(c) && camera.contains(&c));
+        (0..rec.cameras.len()).any(|c| !opt.refines_camera(c) && observations[c] > 0);
     let judge = |fits: &[(&Reconstruction, &Residuals)], cams: &[usize]| {
         let mine: Vec<usize> = (0..camera.len())
             .filter(|&o| cams.contains(&camera[o]))
@@ -524,9 +527,6 @@ pub fn select_camera_model(
             .collect();
         choose(&evidence, aspect_anchored)
     };
-    let observations: Vec<usize> = (0..rec.cameras.len())
-        .map(|c| camera.iter().filter(|&&k| k == c).count())
-        .collect();
     let used: Vec<usize> = (0..rec.cameras.len())
         .filter(|&c| observations[c] > 0 && opt.refines_camera(c))
         .collect();

@@ -1903,8 +1903,9 @@ fn mapping(
             st.filter();
         }
         let mut last_global = st.order.len();
-        opt.progress
-            .report(used.iter().filter(|&&u| u).count() + st.order.len());
+        // Images of the finished models (`used` changes only between models).
+        let placed_before = used.iter().filter(|&&u| u).count();
+        opt.progress.report(placed_before + st.order.len());
         loop {
             // Next image: the unregistered one that sees the most triangulated points.
             let mut cands: Vec<(usize, usize)> = (0..n)
@@ -1936,8 +1937,7 @@ fn mapping(
             if !registered {
                 break;
             }
-            let placed = used.iter().filter(|&&u| u).count() + st.order.len();
-            opt.progress.report(placed);
+            opt.progress.report(placed_before + st.order.len());
             st.triangulate_new();
             let nreg = st.order.len();
             if nreg <= opt.global_ba_every_image_up_to
