@@ -17,6 +17,7 @@ import poselib
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 BIN = os.path.join(ROOT, "target", "release", "parallax")
+REPEAT = 1
 W, H, F = 1280, 960, 1100.0
 K = np.array([[F, 0, W / 2], [0, F, H / 2], [0, 0, 1.0]])
 CAM_SPEC = f"PINHOLE:{F},{F},{W/2},{H/2}"
@@ -83,9 +84,19 @@ def corrupt(rng, a, b, ratio=0.5, noise=1.0):
 
 def run_parallax(args, tmp):
     out = os.path.join(tmp, "out.json")
-    subprocess.run([BIN, "geometry", *args, "--json", out], check=True, capture_output=True)
+    subprocess.run([BIN, "geometry", *args, "--repeat", str(REPEAT), "--json", out], check=True, capture_output=True)
     with open(out) as f:
         return json.load(f)
+
+
+def timed(call):
+    """Runs `call` REPEAT times; its last result and the median wall time in ms."""
+    times = []
+    for _ in range(REPEAT):
+        t0 = time.perf_counter()
+        out = call()
+        times.append((time.perf_counter() - t0) * 1e3)
+    return out, float(np.median(times))
 
 
 def write(path, rows):
@@ -119,11 +130,15 @@ def mask(idx, n):
 
 
 def main():
+    global BIN, REPEAT
     ap = argparse.ArgumentParser()
     ap.add_argument("--scenes", type=int, default=20)
     ap.add_argument("--points", type=int, default=1000)
     ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--repeat", type=int, default=1, help="runs per estimate on both sides; the median time counts")
+    ap.add_argument("--bin", default=BIN, help="the parallax binary")
     args = ap.parse_args()
+    BIN, REPEAT = args.bin, max(1, args.repeat)
     rng = np.random.default_rng(args.seed)
     ropt = {"max_epipolar_error": 4.0, "max_reproj_error": 4.0, "success_prob": 0.9999, "min_iterations": 100, "max_iterations": 10000}
     res = {k: {"ours_ms": [], "pl_ms": [], "ours_acc": [], "pl_acc": [], "ours_pr": [], "pl_pr": []} for k in ["essential", "fundamental", "homography", "absolute pose"]}
@@ -139,9 +154,8 @@ def main():
             r["ours_ms"].append(j["time_ms"])
             r["ours_acc"].append((rot_angle_deg(np.array(j["R"]), R), vec_angle_deg(np.array(j["t"]), t)))
             r["ours_pr"].append(pr(mask(j["inliers"], len(a)), inl))
-            t0 = time.perf_counter()
-            pose, info = poselib.estimate_relative_pose(a, b, CAM_PL, CAM_PL, ropt, {})
-            r["pl_ms"].append((time.perf_counter() - t0) * 1e3)
+            (pose, info), ms = timed(lambda: poselib.estimate_relative_pose(a, b, CAM_PL, CAM_PL, ropt, {}))
+            r["pl_ms"].append(ms)
             r["pl_acc"].append((rot_angle_deg(pose.R, R), vec_angle_deg(pose.t, t)))
             r["pl_pr"].append(pr(info["inliers"], inl))
 
@@ -150,9 +164,8 @@ def main():
             r["ours_ms"].append(j["time_ms"])
             r["ours_acc"].append((np.mean(sampson(np.array(j["F"]), p1[inl], p2[inl])),))
             r["ours_pr"].append(pr(mask(j["inliers"], len(a)), inl))
-            t0 = time.perf_counter()
-            Fm, info = poselib.estimate_fundamental(a, b, ropt, {})
-            r["pl_ms"].append((time.perf_counter() - t0) * 1e3)
+            (Fm, info), ms = timed(lambda: poselib.estimate_fundamental(a, b, ropt, {}))
+            r["pl_ms"].append(ms)
             r["pl_acc"].append((np.mean(sampson(Fm, p1[inl], p2[inl])),))
             r["pl_pr"].append(pr(info["inliers"], inl))
 
@@ -165,9 +178,8 @@ def main():
             r["ours_ms"].append(j["time_ms"])
             r["ours_acc"].append((np.mean(transfer(np.array(j["H"]), p1[inl], p2[inl])),))
             r["ours_pr"].append(pr(mask(j["inliers"], len(a)), inl))
-            t0 = time.perf_counter()
-            Hm, info = poselib.estimate_homography(a, b, ropt, {})
-            r["pl_ms"].append((time.perf_counter() - t0) * 1e3)
+            (Hm, info), ms = timed(lambda: poselib.estimate_homography(a, b, ropt, {}))
+            r["pl_ms"].append(ms)
             r["pl_acc"].append((np.mean(transfer(Hm, p1[inl], p2[inl])),))
             r["pl_pr"].append(pr(info["inliers"], inl))
 
@@ -181,14 +193,13 @@ def main():
             r["ours_ms"].append(j["time_ms"])
             r["ours_acc"].append((rot_angle_deg(np.array(j["R"]), R), np.linalg.norm(np.array(j["center"]) - c_true)))
             r["ours_pr"].append(pr(mask(j["inliers"], len(b)), inl))
-            t0 = time.perf_counter()
-            pose, info = poselib.estimate_absolute_pose(b, X, CAM_PL, ropt, {})
-            r["pl_ms"].append((time.perf_counter() - t0) * 1e3)
+            (pose, info), ms = timed(lambda: poselib.estimate_absolute_pose(b, X, CAM_PL, ropt, {}))
+            r["pl_ms"].append(ms)
             r["pl_acc"].append((rot_angle_deg(pose.R, R), np.linalg.norm(pose.center() - c_true)))
             r["pl_pr"].append(pr(info["inliers"], inl))
 
     units = {"essential": ("rot deg", "t deg"), "fundamental": ("epi px",), "homography": ("transfer px",), "absolute pose": ("rot deg", "centre m")}
-    print(f"# Parallax vs PoseLib {poselib.__version__}: {args.scenes} scenes x {args.points} correspondences, 1 px noise, 50 % outliers, 4 px threshold")
+    print(f"# Parallax vs PoseLib {poselib.__version__}: {args.scenes} scenes x {args.points} correspondences, 1 px noise, 50 % outliers, 4 px threshold, median of {REPEAT} run(s) per estimate")
     print(f"# machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores; one thread each")
     print("| problem | Parallax ms | PoseLib ms | time ratio (ours/PoseLib) | Parallax accuracy (median) | PoseLib accuracy (median) | recall/precision ours | recall/precision PoseLib |")
     print("|---|---|---|---|---|---|---|---|")

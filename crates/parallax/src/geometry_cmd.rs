@@ -71,9 +71,33 @@ pub struct CommonArgs {
     /// Upper bound on RANSAC iterations.
     #[arg(long, default_value_t = 10_000)]
     max_iterations: usize,
+    /// Runs the estimation this many times and reports the median time (the
+    /// result is the same each time: the sampler is seeded). For benchmarks.
+    #[arg(long, default_value_t = 1)]
+    repeat: usize,
     /// Output JSON file.
     #[arg(long)]
     json: PathBuf,
+}
+
+/// Runs `estimate` `repeat` times (at least once) and returns its last result with
+/// the median time in milliseconds.
+fn timed<T>(repeat: usize, mut estimate: impl FnMut() -> Result<T>) -> Result<(T, f64)> {
+    let mut times = Vec::with_capacity(repeat.max(1));
+    let mut last = None;
+    for _ in 0..repeat.max(1) {
+        let t0 = Instant::now();
+        last = Some(estimate()?);
+        times.push(t0.elapsed().as_secs_f64() * 1e3);
+    }
+    times.sort_by(f64::total_cmp);
+    let n = times.len();
+    let median = if n % 2 == 1 {
+        times[n / 2]
+    } else {
+        0.5 * (times[n / 2 - 1] + times[n / 2])
+    };
+    Ok((last.expect("at least one run"), median))
 }
 
 impl CommonArgs {
@@ -176,10 +200,16 @@ pub fn run(cmd: GeometryCommand) -> Result<()> {
                 x1.push(na);
                 x2.push(nb);
             }
-            let t0 = Instant::now();
-            let est = EssentialEstimator::new(x1, x2, camera.mean_focal(), camera2.mean_focal());
-            let rep = ransac(&est, &opt).map_err(|e| describe(e, "the essential matrix"))?;
-            let time_ms = t0.elapsed().as_secs_f64() * 1e3;
+            let ((est, rep), time_ms) = timed(common.repeat, || {
+                let est = EssentialEstimator::new(
+                    x1.clone(),
+                    x2.clone(),
+                    camera.mean_focal(),
+                    camera2.mean_focal(),
+                );
+                let rep = ransac(&est, &opt).map_err(|e| describe(e, "the essential matrix"))?;
+                Ok((est, rep))
+            })?;
             let pose = &rep.model.pose;
             let r = pose.rotation_matrix();
             let mut warnings = Vec::new();
@@ -211,10 +241,11 @@ pub fn run(cmd: GeometryCommand) -> Result<()> {
         GeometryCommand::Fundamental { matches, common } => {
             let opt = common.options()?;
             let (x1, x2) = read_matches(&matches)?;
-            let t0 = Instant::now();
-            let est = FundamentalEstimator::new(x1, x2);
-            let rep = ransac(&est, &opt).map_err(|e| describe(e, "the fundamental matrix"))?;
-            let time_ms = t0.elapsed().as_secs_f64() * 1e3;
+            let ((est, rep), time_ms) = timed(common.repeat, || {
+                let est = FundamentalEstimator::new(x1.clone(), x2.clone());
+                let rep = ransac(&est, &opt).map_err(|e| describe(e, "the fundamental matrix"))?;
+                Ok((est, rep))
+            })?;
             let mut warnings = Vec::new();
             // Degenerate for F: the inliers are (nearly) all explained by one homography
             // (a planar scene or a rotating camera), which leaves a family of F's.
@@ -247,11 +278,11 @@ pub fn run(cmd: GeometryCommand) -> Result<()> {
         GeometryCommand::Homography { matches, common } => {
             let opt = common.options()?;
             let (x1, x2) = read_matches(&matches)?;
-            let t0 = Instant::now();
-            let est = HomographyEstimator::new(x1, x2);
-            let rep = ransac(&est, &opt)
-                .map_err(|e| describe(e, "a homography (are the points collinear?)"))?;
-            let time_ms = t0.elapsed().as_secs_f64() * 1e3;
+            let (rep, time_ms) = timed(common.repeat, || {
+                let est = HomographyEstimator::new(x1.clone(), x2.clone());
+                ransac(&est, &opt)
+                    .map_err(|e| describe(e, "a homography (are the points collinear?)"))
+            })?;
             let mut o = base_json(&rep, time_ms);
             o.insert("H".into(), mat_json(&rep.model.h));
             finish(&common.json, o, Vec::new())
@@ -268,13 +299,14 @@ pub fn run(cmd: GeometryCommand) -> Result<()> {
                 .map(|r| Vector3::new(r[0], r[1], r[2]))
                 .collect();
             let pixels: Vec<Vector2<f64>> = rows.iter().map(|r| Vector2::new(r[3], r[4])).collect();
-            let t0 = Instant::now();
-            let est = AbsolutePoseEstimator::new(points, pixels, camera).map_err(|i| {
-                anyhow::anyhow!("{}: correspondence {i} (0-based): the pixel cannot be unprojected by the camera", correspondences.display())
+            let (rep, time_ms) = timed(common.repeat, || {
+                let est = AbsolutePoseEstimator::new(points.clone(), pixels.clone(), camera.clone())
+                    .map_err(|i| {
+                        anyhow::anyhow!("{}: correspondence {i} (0-based): the pixel cannot be unprojected by the camera", correspondences.display())
+                    })?;
+                ransac(&est, &opt)
+                    .map_err(|e| describe(e, "the camera pose (are the 3D points collinear?)"))
             })?;
-            let rep = ransac(&est, &opt)
-                .map_err(|e| describe(e, "the camera pose (are the 3D points collinear?)"))?;
-            let time_ms = t0.elapsed().as_secs_f64() * 1e3;
             let mut o = base_json(&rep, time_ms);
             o.insert("R".into(), mat_json(&rep.model.rotation_matrix()));
             o.insert("t".into(), vec_json(&rep.model.translation));

@@ -10,27 +10,72 @@ use parallax_geometry::{exp_so3, skew, Camera, Rigid3};
 use parallax_solvers as solvers;
 use solvers::RelativePose;
 
-/// Cauchy loss `rho(s) = c^2 ln(1 + s / c^2)` of a squared residual `s`, and its
-/// derivative (the IRLS weight). `c = inf` is plain least squares.
+/// The IRLS weight of the Cauchy loss `rho(s) = c^2 ln(1 + s / c^2)` of a
+/// squared residual `s`, its derivative `1 / (1 + s / c^2)`; 1 for `c = inf`
+/// (plain least squares).
 #[inline]
-fn cauchy(s: f64, c: f64) -> (f64, f64) {
+fn cauchy_weight(s: f64, c: f64) -> f64 {
     if !c.is_finite() {
-        return (s, 1.0);
+        1.0
+    } else {
+        1.0 / (1.0 + s / (c * c))
     }
-    let c2 = c * c;
-    (c2 * (s / c2).ln_1p(), 1.0 / (1.0 + s / c2))
 }
 
-/// [`cauchy`] where only the weight is needed: `rho` is left at zero, so no
-/// logarithm is taken (the weight is the same to the bit).
-#[inline]
-fn cauchy_or_weight(s: f64, c: f64, with_rho: bool) -> (f64, f64) {
-    if with_rho {
-        cauchy(s, c)
-    } else if !c.is_finite() {
-        (0.0, 1.0)
-    } else {
-        (0.0, 1.0 / (1.0 + s / (c * c)))
+/// The Cauchy loss summed over squared residuals, `sum c^2 ln(1 + s_i / c^2)`
+/// (plain `sum s_i` for `c = inf`), with one logarithm per block of terms: `sum
+/// ln(1 + u_i) = ln prod (1 + u_i)`, the product moved into the sum before it can
+/// overflow. A term with `u < 2^-10` is summed by five terms of the series of
+/// `ln_1p` instead (exact to rounding there, where `1 + u` would drop digits of
+/// `u`). Refinement costs take a logarithm per residual otherwise, a tenth of a
+/// homography's time.
+#[derive(Clone, Copy)]
+struct CauchySum {
+    c2: f64,
+    plain: bool,
+    sum: f64,
+    product: f64,
+}
+
+impl CauchySum {
+    fn new(c: f64) -> Self {
+        Self {
+            c2: c * c,
+            plain: !c.is_finite(),
+            sum: 0.0,
+            product: 1.0,
+        }
+    }
+
+    #[inline]
+    fn add(&mut self, s: f64) {
+        if self.plain {
+            self.sum += s;
+            return;
+        }
+        let u = s / self.c2;
+        if u < 1.0 / 1024.0 {
+            self.sum += u * (1.0 + u * (-0.5 + u * (1.0 / 3.0 + u * (-0.25 + u * 0.2))));
+            return;
+        }
+        let f = 1.0 + u;
+        if f > 1e150 {
+            self.sum += u.ln_1p();
+            return;
+        }
+        if self.product > 1e150 {
+            self.sum += self.product.ln();
+            self.product = 1.0;
+        }
+        self.product *= f;
+    }
+
+    fn total(&self) -> f64 {
+        if self.plain {
+            self.sum
+        } else {
+            self.c2 * (self.sum + self.product.ln())
+        }
     }
 }
 
@@ -182,7 +227,7 @@ impl LeastSquares<5> for RelPoseProblem<'_> {
             skew(&b1) * r,
             skew(&b2) * r,
         ];
-        let mut cost = 0.0;
+        let mut cost = CauchySum::new(self.loss);
         for &i in self.inliers {
             let Some((res, g)) = sampson_residual_grad(
                 &e,
@@ -194,32 +239,22 @@ impl LeastSquares<5> for RelPoseProblem<'_> {
                 continue;
             };
             let j = SVector::<f64, 5>::from_fn(|k, _| frob_dot(&g, &de[k]));
-            let (rho, w) = cauchy(res * res, self.loss);
+            let w = cauchy_weight(res * res, self.loss);
             jtj.syger(w, &j, &j, 1.0);
             *jtr += j * (w * res);
-            cost += 0.5 * rho;
+            cost.add(res * res);
         }
         jtj.fill_upper_triangle_with_lower_triangle();
-        cost
+        0.5 * cost.total()
     }
     fn cost(&self, s: &RelativePose) -> f64 {
         let e = solvers::essential_from_pose(s);
-        self.inliers
-            .iter()
-            .map(|&i| {
-                0.5 * cauchy(
-                    sampson_px_sq(
-                        &e,
-                        &self.est.x1[i],
-                        &self.est.x2[i],
-                        self.est.w1,
-                        self.est.w2,
-                    ),
-                    self.loss,
-                )
-                .0
-            })
-            .sum()
+        let mut cost = CauchySum::new(self.loss);
+        for &i in self.inliers {
+            let (x1, x2) = (&self.est.x1[i], &self.est.x2[i]);
+            cost.add(sampson_px_sq(&e, x1, x2, self.est.w1, self.est.w2));
+        }
+        0.5 * cost.total()
     }
     fn retract(&self, s: &RelativePose, d: &SVector<f64, 5>) -> RelativePose {
         let r = s.rotation_matrix() * exp_so3(&Vector3::new(d[0], d[1], d[2]));
@@ -385,7 +420,7 @@ impl LeastSquares<7> for FProblem<'_> {
         ];
         let (s1, s2) = self.est.norm.scales();
         let (w1, w2) = (s1 * s1, s2 * s2);
-        let mut cost = 0.0;
+        let mut cost = CauchySum::new(self.loss);
         for &i in self.inliers {
             let Some((res, g)) =
                 sampson_residual_grad(&f, &self.est.norm.n1[i], &self.est.norm.n2[i], w1, w2)
@@ -393,28 +428,24 @@ impl LeastSquares<7> for FProblem<'_> {
                 continue;
             };
             let j = SVector::<f64, 7>::from_fn(|k, _| frob_dot(&g, &df[k]));
-            let (rho, w) = cauchy(res * res, self.loss);
+            let w = cauchy_weight(res * res, self.loss);
             jtj.syger(w, &j, &j, 1.0);
             *jtr += j * (w * res);
-            cost += 0.5 * rho;
+            cost.add(res * res);
         }
         jtj.fill_upper_triangle_with_lower_triangle();
-        cost
+        0.5 * cost.total()
     }
     fn cost(&self, st: &FactorizedF) -> f64 {
         let f = st.matrix();
         let (s1, s2) = self.est.norm.scales();
         let (w1, w2) = (s1 * s1, s2 * s2);
-        self.inliers
-            .iter()
-            .map(|&i| {
-                0.5 * cauchy(
-                    sampson_px_sq(&f, &self.est.norm.n1[i], &self.est.norm.n2[i], w1, w2),
-                    self.loss,
-                )
-                .0
-            })
-            .sum()
+        let mut cost = CauchySum::new(self.loss);
+        for &i in self.inliers {
+            let (x1, x2) = (&self.est.norm.n1[i], &self.est.norm.n2[i]);
+            cost.add(sampson_px_sq(&f, x1, x2, w1, w2));
+        }
+        0.5 * cost.total()
     }
     fn retract(&self, st: &FactorizedF, d: &SVector<f64, 7>) -> FactorizedF {
         FactorizedF {
@@ -495,12 +526,26 @@ pub struct HomographyEstimator {
     pub x1: Vec<Vector2<f64>>,
     pub x2: Vec<Vector2<f64>>,
     norm: Normalized,
+    /// The coordinates `x1.x, x1.y, x2.x, x2.y` as four arrays, for scoring
+    /// blocks of points in vectorised straight-line code.
+    columns: [Vec<f64>; 4],
 }
 
 impl HomographyEstimator {
     pub fn new(x1: Vec<Vector2<f64>>, x2: Vec<Vector2<f64>>) -> Self {
         let norm = Normalized::new(&x1, &x2);
-        Self { x1, x2, norm }
+        let columns = [
+            x1.iter().map(|p| p.x).collect(),
+            x1.iter().map(|p| p.y).collect(),
+            x2.iter().map(|p| p.x).collect(),
+            x2.iter().map(|p| p.y).collect(),
+        ];
+        Self {
+            x1,
+            x2,
+            norm,
+            columns,
+        }
     }
 }
 
@@ -540,13 +585,16 @@ impl HProblem<'_> {
         let (s1, s2) = self.est.norm.scales();
         let (inv1, inv2) = (1.0 / s1, 1.0 / s2);
         // The 9 x 9 sum over H's entries (row-major, k = 3 r + c) by its 3 x 3
-        // blocks (r, t), t <= r, in the order of `BLOCKS`; the gradient by rows.
-        const BLOCKS: [(usize, usize); 6] = [(0, 0), (1, 0), (1, 1), (2, 0), (2, 1), (2, 2)];
-        // The index into `BLOCKS` of block (r, t), and of its transpose (t, r).
-        const BLOCK_OF: [[usize; 3]; 3] = [[0, 1, 3], [1, 2, 4], [3, 4, 5]];
-        let mut m9 = [Matrix3::<f64>::zeros(); 6];
-        let mut g9 = [Vector3::<f64>::zeros(); 3];
-        let mut cost = 0.0;
+        // blocks (r, t), t <= r, in the order of `PAIRS`. Every block is a sum of
+        // multiples of the symmetric `a a^T` and `q q^T`, so it is symmetric too and
+        // is kept by its six entries (c, d), d <= c, in the same order: the sum is a
+        // 6 x 6 table, two rank-one updates per point. The gradient by rows.
+        const PAIRS: [(usize, usize); 6] = [(0, 0), (1, 0), (1, 1), (2, 0), (2, 1), (2, 2)];
+        // The index into `PAIRS` of (r, t) and of its transpose (t, r).
+        const PAIR_OF: [[usize; 3]; 3] = [[0, 1, 3], [1, 2, 4], [3, 4, 5]];
+        let mut m6 = [[0.0f64; 6]; 6];
+        let mut g9 = [[0.0f64; 3]; 3];
+        let mut cost = CauchySum::new(self.loss);
         for &i in self.inliers {
             let (x1, x2) = (&self.est.norm.n1[i], &self.est.norm.n2[i]);
             let a = Vector3::new(x1.x, x1.y, 1.0);
@@ -565,43 +613,44 @@ impl HProblem<'_> {
             let res = nalgebra::Vector4::new(e1.x * inv2, e1.y * inv2, e2.x * inv1, e2.y * inv1);
             // The loss acts on the scored residual, half the symmetric transfer error,
             // so that its scale means the same as for the threshold.
-            let (rho, w) = cauchy_or_weight(0.5 * res.norm_squared(), self.loss, with_cost);
-            cost += rho;
-            // w jp^T jp, w (jq G)^T (jq G) and their gradients, per row of H.
-            let mut pa = [[0.0; 3]; 3];
-            let mut pq = [[0.0; 3]; 3];
-            let mut ua = [0.0; 3];
-            let mut uq = [0.0; 3];
-            for r in 0..3 {
-                for t in 0..=r {
-                    pa[r][t] = w * (jp[(0, r)] * jp[(0, t)] + jp[(1, r)] * jp[(1, t)]);
-                    pq[r][t] = w * (jqg[(0, r)] * jqg[(0, t)] + jqg[(1, r)] * jqg[(1, t)]);
+            let scored = 0.5 * res.norm_squared();
+            let w = cauchy_weight(scored, self.loss);
+            if with_cost {
+                cost.add(scored);
+            }
+            // w jp^T jp and w (jq G)^T (jq G) by `PAIRS`, a a^T and q q^T by the same
+            // pairs of indices, and the gradients per row of H.
+            let mut pa = [0.0; 6];
+            let mut pq = [0.0; 6];
+            let mut aa = [0.0; 6];
+            let mut qq = [0.0; 6];
+            for (k, &(r, t)) in PAIRS.iter().enumerate() {
+                pa[k] = w * (jp[(0, r)] * jp[(0, t)] + jp[(1, r)] * jp[(1, t)]);
+                pq[k] = w * (jqg[(0, r)] * jqg[(0, t)] + jqg[(1, r)] * jqg[(1, t)]);
+                aa[k] = a[r] * a[t];
+                qq[k] = q[r] * q[t];
+            }
+            for (row, (&u, &v)) in m6.iter_mut().zip(pa.iter().zip(&pq)) {
+                for (m, (&x, &y)) in row.iter_mut().zip(aa.iter().zip(&qq)) {
+                    *m += u * x + v * y;
                 }
-                ua[r] = w * (jp[(0, r)] * res[0] + jp[(1, r)] * res[1]);
-                uq[r] = w * (jqg[(0, r)] * res[2] + jqg[(1, r)] * res[3]);
             }
-            let aa = a * a.transpose();
-            let qq = q * q.transpose();
-            for (block, &(r, t)) in m9.iter_mut().zip(&BLOCKS) {
-                *block += aa * pa[r][t] + qq * pq[r][t];
-            }
-            for r in 0..3 {
-                g9[r] += a * ua[r] + q * uq[r];
+            for (r, row) in g9.iter_mut().enumerate() {
+                let ua = w * (jp[(0, r)] * res[0] + jp[(1, r)] * res[1]);
+                let uq = w * (jqg[(0, r)] * res[2] + jqg[(1, r)] * res[3]);
+                for (gc, (&ac, &qc)) in row.iter_mut().zip(a.iter().zip(q.iter())) {
+                    *gc += ac * ua + qc * uq;
+                }
             }
         }
         let m = SMatrix::<f64, 9, 9>::from_fn(|k, l| {
             let (r, c, t, d) = (k / 3, k % 3, l / 3, l % 3);
-            let block = &m9[BLOCK_OF[r][t]];
-            if t <= r {
-                block[(c, d)]
-            } else {
-                block[(d, c)]
-            }
+            m6[PAIR_OF[r][t]][PAIR_OF[c][d]]
         });
         let gv = SVector::<f64, 9>::from_fn(|k, _| g9[k / 3][k % 3]);
         *jtj += basis.tr_mul(&(m * basis));
         *jtr += basis.tr_mul(&gv);
-        cost
+        cost.total()
     }
 }
 
@@ -634,17 +683,16 @@ impl LeastSquares<8> for HProblem<'_> {
     fn cost(&self, st: &HomographyModel) -> f64 {
         let (s1, s2) = self.est.norm.scales();
         let (inv1, inv2) = (1.0 / s1, 1.0 / s2);
-        self.inliers
-            .iter()
-            .map(|&i| {
-                let (a, b) = (&self.est.norm.n1[i], &self.est.norm.n2[i]);
-                let p = st.h * Vector3::new(a.x, a.y, 1.0);
-                let q = st.h_inv * Vector3::new(b.x, b.y, 1.0);
-                let e1 = (Vector2::new(p.x / p.z, p.y / p.z) - b) * inv2;
-                let e2 = (Vector2::new(q.x / q.z, q.y / q.z) - a) * inv1;
-                cauchy(0.5 * (e1.norm_squared() + e2.norm_squared()), self.loss).0
-            })
-            .sum()
+        let mut cost = CauchySum::new(self.loss);
+        for &i in self.inliers {
+            let (a, b) = (&self.est.norm.n1[i], &self.est.norm.n2[i]);
+            let p = st.h * Vector3::new(a.x, a.y, 1.0);
+            let q = st.h_inv * Vector3::new(b.x, b.y, 1.0);
+            let e1 = (Vector2::new(p.x / p.z, p.y / p.z) - b) * inv2;
+            let e2 = (Vector2::new(q.x / q.z, q.y / q.z) - a) * inv1;
+            cost.add(0.5 * (e1.norm_squared() + e2.norm_squared()));
+        }
+        cost.total()
     }
     fn retract(&self, st: &HomographyModel, d: &SVector<f64, 8>) -> HomographyModel {
         let hv = SVector::<f64, 9>::from_fn(|k, _| st.h[(k / 3, k % 3)]);
@@ -687,6 +735,48 @@ impl Estimator for HomographyEstimator {
     }
     fn residual_sq(&self, m: &HomographyModel, i: usize) -> f64 {
         0.5 * solvers::symmetric_transfer_error_sq(&m.h, &m.h_inv, &self.x1[i], &self.x2[i])
+    }
+    /// The forward transfer alone bounds the symmetric error from below: most
+    /// outliers are rejected by it without the backward transfer.
+    #[inline]
+    fn residual_sq_below(&self, m: &HomographyModel, i: usize, t2: f64) -> f64 {
+        let (x1, x2) = (&self.x1[i], &self.x2[i]);
+        let p = m.h * Vector3::new(x1.x, x1.y, 1.0);
+        if p.z == 0.0 {
+            return f64::INFINITY;
+        }
+        let e1 = Vector2::new(p.x / p.z - x2.x, p.y / p.z - x2.y).norm_squared();
+        if 0.5 * e1 >= t2 {
+            return 0.5 * e1;
+        }
+        let q = m.h_inv * Vector3::new(x2.x, x2.y, 1.0);
+        if q.z == 0.0 {
+            return f64::INFINITY;
+        }
+        let e2 = Vector2::new(q.x / q.z - x1.x, q.y / q.z - x1.y).norm_squared();
+        0.5 * (e1 + e2)
+    }
+    /// Both transfers of every point, without branches: below `t2` the values
+    /// are [`Self::residual_sq`]'s to the bit; an outlier gets its full symmetric
+    /// error, or NaN or infinity where a transfer has no finite image.
+    fn residuals_sq_below(&self, m: &HomographyModel, start: usize, _t2: f64, out: &mut [f64]) {
+        let n = out.len();
+        let [u1, v1, u2, v2] = &self.columns;
+        let (u1, v1) = (&u1[start..start + n], &v1[start..start + n]);
+        let (u2, v2) = (&u2[start..start + n], &v2[start..start + n]);
+        let (h, g) = (&m.h, &m.h_inv);
+        for k in 0..n {
+            let (x, y, xx, yy) = (u1[k], v1[k], u2[k], v2[k]);
+            let px = h[(0, 0)] * x + h[(0, 1)] * y + h[(0, 2)];
+            let py = h[(1, 0)] * x + h[(1, 1)] * y + h[(1, 2)];
+            let pz = h[(2, 0)] * x + h[(2, 1)] * y + h[(2, 2)];
+            let qx = g[(0, 0)] * xx + g[(0, 1)] * yy + g[(0, 2)];
+            let qy = g[(1, 0)] * xx + g[(1, 1)] * yy + g[(1, 2)];
+            let qz = g[(2, 0)] * xx + g[(2, 1)] * yy + g[(2, 2)];
+            let (ex, ey) = (px / pz - xx, py / pz - yy);
+            let (fx, fy) = (qx / qz - x, qy / qz - y);
+            out[k] = 0.5 * ((ex * ex + ey * ey) + (fx * fx + fy * fy));
+        }
     }
     fn refine(
         &self,
@@ -761,7 +851,7 @@ impl PnpProblem<'_> {
         with_cost: bool,
     ) -> f64 {
         let r = s.rotation_matrix();
-        let mut cost = 0.0;
+        let mut cost = CauchySum::new(self.loss);
         for &i in self.inliers {
             let rx = r * self.est.points[i];
             let xc = rx + s.translation;
@@ -774,12 +864,14 @@ impl PnpProblem<'_> {
             dxc.fixed_view_mut::<3, 3>(0, 3)
                 .copy_from(&Matrix3::identity());
             let j = p.d_point * dxc;
-            let (rho, w) = cauchy_or_weight(res.norm_squared(), self.loss, with_cost);
+            let w = cauchy_weight(res.norm_squared(), self.loss);
             *jtj += j.transpose() * j * w;
             *jtr += j.transpose() * res * w;
-            cost += 0.5 * rho;
+            if with_cost {
+                cost.add(res.norm_squared());
+            }
         }
-        cost
+        0.5 * cost.total()
     }
 }
 
@@ -803,10 +895,11 @@ impl LeastSquares<6> for PnpProblem<'_> {
         None
     }
     fn cost(&self, s: &Rigid3) -> f64 {
-        self.inliers
-            .iter()
-            .map(|&i| 0.5 * cauchy(self.est.residual_sq(s, i).min(1e30), self.loss).0)
-            .sum()
+        let mut cost = CauchySum::new(self.loss);
+        for &i in self.inliers {
+            cost.add(self.est.residual_sq(s, i).min(1e30));
+        }
+        0.5 * cost.total()
     }
     fn retract(&self, s: &Rigid3, d: &SVector<f64, 6>) -> Rigid3 {
         let r = exp_so3(&Vector3::new(d[0], d[1], d[2])) * s.rotation_matrix();
@@ -860,6 +953,36 @@ mod tests {
     use super::*;
     use parallax_synthetic as synth;
 
+    /// The blocked Cauchy sum agrees with one `ln_1p` per term to 1e-13, over
+    /// residuals from 1e-12 to 1e200 times the scale, in sets large enough to flush
+    /// the product; infinite and NaN residuals carry through, and `c = inf` sums.
+    #[test]
+    fn cauchy_sum_matches_the_sum_of_logarithms() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        for c in [0.5, 2.0, 100.0] {
+            for spread in [1e-12, 1e-3, 1.0, 1e4, 1e200] {
+                let s: Vec<f64> = (0..5000)
+                    .map(|_| c * c * spread * rng.random::<f64>().powi(3))
+                    .collect();
+                let mut sum = CauchySum::new(c);
+                s.iter().for_each(|&v| sum.add(v));
+                let direct: f64 = s.iter().map(|&v| c * c * (v / (c * c)).ln_1p()).sum();
+                let rel = (sum.total() - direct).abs() / direct;
+                assert!(rel < 1e-13, "c {c} spread {spread}: {rel:e}");
+            }
+        }
+        let mut sum = CauchySum::new(1.0);
+        sum.add(1.0);
+        sum.add(f64::INFINITY);
+        assert_eq!(sum.total(), f64::INFINITY);
+        sum.add(f64::NAN);
+        assert!(sum.total().is_nan());
+        let mut plain = CauchySum::new(f64::INFINITY);
+        [1.0, 2.5, 1e300].iter().for_each(|&v| plain.add(v));
+        assert_eq!(plain.total(), 1.0 + 2.5 + 1e300);
+    }
+
     /// The gradient `J^T r` of every refinement problem matches central
     /// differences of its cost along each local parameter.
     fn check_gradient<const P: usize, L: LeastSquares<P>>(
@@ -892,6 +1015,57 @@ mod tests {
 
     /// The homography's `J^T J`, summed over H's entries and projected once, is
     /// that of the tangent Jacobian of its residuals (central differences).
+    /// The homography's scoring shortcuts classify every point as its symmetric
+    /// transfer error does, with its value to the bit below the threshold: the
+    /// forward-transfer bound point by point, and the branch-free blocks.
+    #[test]
+    fn homography_scoring_shortcuts_agree_with_the_residual() {
+        let mut rng = synth::rng(9);
+        let p = synth::two_view(
+            &mut rng,
+            &synth::TwoViewOptions {
+                num_points: 203,
+                noise_px: 2.0,
+                outlier_ratio: 0.5,
+                layout: synth::Layout::Planar,
+                ..Default::default()
+            },
+        );
+        let mut x1 = p.x1.clone();
+        // A point on the line that H sends to infinity has no finite transfer.
+        let est0 = HomographyEstimator::new(p.x1.clone(), p.x2.clone());
+        let inl: Vec<usize> = (0..p.x1.len()).filter(|&i| p.is_inlier[i]).collect();
+        let pick = |x: &[Vector2<f64>]| inl.iter().map(|&i| x[i]).collect::<Vec<_>>();
+        let h = solvers::homography_dlt(&pick(&p.x1), &pick(&p.x2)).unwrap();
+        let line = h.row(2);
+        x1[7] = Vector2::new(x1[7].x, -(line[0] * x1[7].x + line[2]) / line[1]);
+        let est = HomographyEstimator::new(x1, p.x2.clone());
+        let model = HomographyModel::new(h).unwrap();
+        let mut checked = [0usize; 2];
+        for t2 in [1.0, 16.0, 1e4] {
+            let n = est.num_data();
+            let mut block = vec![0.0; n];
+            for start in (0..n).step_by(crate::SCORE_BLOCK) {
+                let len = crate::SCORE_BLOCK.min(n - start);
+                est.residuals_sq_below(&model, start, t2, &mut block[start..start + len]);
+            }
+            for i in 0..n {
+                let full = est.residual_sq(&model, i);
+                let bound = est.residual_sq_below(&model, i, t2);
+                for v in [bound, block[i]] {
+                    assert_eq!(v < t2, full < t2, "point {i}, t2 {t2}: {v} vs {full}");
+                    if full < t2 {
+                        assert_eq!(v.to_bits(), full.to_bits(), "point {i}");
+                    }
+                }
+                checked[usize::from(full < t2)] += 1;
+            }
+        }
+        assert!(checked[0] > 100 && checked[1] > 100, "{checked:?}");
+        assert!(est0.residual_sq(&model, 7).is_finite());
+        assert!(!est.residual_sq(&model, 7).is_finite() || est.residual_sq(&model, 7) > 1e20);
+    }
+
     #[test]
     fn homography_normal_equations_match_finite_differences() {
         let mut rng = synth::rng(8);

@@ -29,6 +29,23 @@ pub trait Estimator {
     fn minimal_solve(&self, sample: &[usize], models: &mut Vec<Self::Model>);
     /// Squared residual of datum `i`, in the squared units of the threshold (pixels^2).
     fn residual_sq(&self, model: &Self::Model, i: usize) -> f64;
+    /// [`Self::residual_sq`] where only its value below `t2` matters: at or above
+    /// `t2` any value at least `t2` may be returned, so that an estimator can stop
+    /// at a partial sum once it proves an outlier. Scoring and inlier sets use this.
+    #[inline]
+    fn residual_sq_below(&self, model: &Self::Model, i: usize, t2: f64) -> f64 {
+        let _ = t2;
+        self.residual_sq(model, i)
+    }
+    /// [`Self::residual_sq_below`] of the data `start..start + out.len()`, into
+    /// `out` (at most [`SCORE_BLOCK`] of them): an estimator may score a block
+    /// at once, in straight-line code the compiler can vectorise.
+    #[inline]
+    fn residuals_sq_below(&self, model: &Self::Model, start: usize, t2: f64, out: &mut [f64]) {
+        for (k, r) in out.iter_mut().enumerate() {
+            *r = self.residual_sq_below(model, start + k, t2);
+        }
+    }
     /// True when a sample cannot give a meaningful model (e.g. collinear points for H).
     fn is_degenerate(&self, _sample: &[usize]) -> bool {
         false
@@ -172,16 +189,27 @@ struct Scored {
     num_inliers: usize,
 }
 
+/// The number of data [`Estimator::residuals_sq_below`] scores at once.
+pub const SCORE_BLOCK: usize = 16;
+
+/// The MSAC score of `model`, or `None` once it exceeds `best`. The truncated
+/// residuals are summed in data order; the sum only grows, so testing it
+/// against `best` after each block decides as testing after each datum would.
 fn score<E: Estimator>(est: &E, model: &E::Model, t2: f64, best: f64) -> Option<Scored> {
     let mut s = 0.0;
     let mut n = 0;
-    for i in 0..est.num_data() {
-        let r = est.residual_sq(model, i);
-        if r < t2 {
-            s += r;
-            n += 1;
-        } else {
-            s += t2;
+    let mut block = [0.0; SCORE_BLOCK];
+    let total = est.num_data();
+    for start in (0..total).step_by(SCORE_BLOCK) {
+        let out = &mut block[..SCORE_BLOCK.min(total - start)];
+        est.residuals_sq_below(model, start, t2, out);
+        for &r in out.iter() {
+            if r < t2 {
+                s += r;
+                n += 1;
+            } else {
+                s += t2;
+            }
         }
         if s > best {
             return None; // cannot beat the best model any more
@@ -195,7 +223,13 @@ fn score<E: Estimator>(est: &E, model: &E::Model, t2: f64, best: f64) -> Option<
 
 fn inliers_of<E: Estimator>(est: &E, model: &E::Model, t2: f64, out: &mut Vec<usize>) {
     out.clear();
-    out.extend((0..est.num_data()).filter(|&i| est.residual_sq(model, i) < t2));
+    let mut block = [0.0; SCORE_BLOCK];
+    let total = est.num_data();
+    for start in (0..total).step_by(SCORE_BLOCK) {
+        let res = &mut block[..SCORE_BLOCK.min(total - start)];
+        est.residuals_sq_below(model, start, t2, res);
+        out.extend((0..res.len()).filter(|&k| res[k] < t2).map(|k| start + k));
+    }
 }
 
 /// Full local optimisation of the best model (Chum et al. 2003, Lebeda et al. 2012):
@@ -391,7 +425,9 @@ pub fn ransac<E: Estimator>(
             }
         }
     }
-    let inliers: Vec<bool> = (0..n).map(|i| est.residual_sq(&model, i) < t2).collect();
+    let inliers: Vec<bool> = (0..n)
+        .map(|i| est.residual_sq_below(&model, i, t2) < t2)
+        .collect();
     let num_inliers = inliers.iter().filter(|&&b| b).count();
     Ok(RansacReport {
         model,

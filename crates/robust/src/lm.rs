@@ -103,15 +103,20 @@ pub fn levenberg_marquardt<const P: usize, L: LeastSquares<P>>(
         if next_cost.is_finite() && next_cost < cost {
             let decrease = (cost - next_cost) / cost.max(1e-300);
             state = next;
+            cost = next_cost;
             lambda = (lambda * 0.1).max(1e-12);
+            // The last step is not linearised: nothing would use it.
+            if decrease < opt.function_tolerance
+                || delta.norm() < opt.step_tolerance
+                || iterations == opt.max_iterations
+            {
+                break;
+            }
             jtj.fill(0.0);
             jtr.fill(0.0);
             cost = problem
                 .linearize_known_cost(&state, &mut jtj, &mut jtr)
                 .unwrap_or(next_cost);
-            if decrease < opt.function_tolerance || delta.norm() < opt.step_tolerance {
-                break;
-            }
         } else {
             lambda *= 10.0;
             if lambda > 1e12 {

@@ -5,8 +5,7 @@
 
 use crate::essential::point_in_front;
 use crate::linalg::{
-    all_finite2, nearest_rotation, normalizing_transform, null_space9, sorted_symmetric_eigen,
-    transform2,
+    all_finite2, nearest_rotation, normalizing_transform, sorted_symmetric_eigen, transform2,
 };
 use nalgebra::{Matrix3, SMatrix, SVector, Vector2, Vector3};
 
@@ -27,15 +26,10 @@ pub fn homography_dlt(x1: &[Vector2<f64>], x2: &[Vector2<f64>]) -> Option<Matrix
         )
     };
     let v = if x1.len() == 4 {
-        let mut r = [SVector::<f64, 9>::zeros(); 8];
-        for i in 0..4 {
-            (r[2 * i], r[2 * i + 1]) = rows(&x1[i], &x2[i]);
-        }
-        let (q, cond) = null_space9(&r);
-        if cond < 1e-10 {
-            return None;
-        }
-        q.column(8).into_owned()
+        let p: [Vector2<f64>; 4] = std::array::from_fn(|i| transform2(&t1, &x1[i]));
+        let q: [Vector2<f64>; 4] = std::array::from_fn(|i| transform2(&t2, &x2[i]));
+        let hn = four_point_homography(&p, &q)?;
+        SVector::<f64, 9>::from_fn(|k, _| hn[(k / 3, k % 3)])
     } else {
         let mut ata = SMatrix::<f64, 9, 9>::zeros();
         for (a, b) in x1.iter().zip(x2) {
@@ -60,6 +54,57 @@ pub fn homography_dlt(x1: &[Vector2<f64>], x2: &[Vector2<f64>]) -> Option<Matrix
     let imax = h.iamax_full();
     let h = if h[imax] < 0.0 { -h } else { h };
     h.iter().all(|x| x.is_finite()).then_some(h)
+}
+
+/// The homography through four correspondences in general position, by the
+/// canonical projective basis (H&Z §2.3; Semple & Kneebone): with `M` the matrix
+/// of the first three homogeneous points, the map from the basis `e1, e2, e3,
+/// (1, 1, 1)` to an image's four points is `M diag(λ)`, `λ = M^-1 x4`, so
+/// `H ~ M2 diag(λ2 / λ1) M1^-1`. By Cramer's rule `λ_i = D_i / D`, the
+/// signed doubled areas of the four triangles; the ratio `λ2 / λ1` is taken
+/// without dividing by `D`, and `M1^-1` up to scale is its adjugate. `None` when
+/// three of the four points are (nearly) collinear in either image, relative to
+/// the points' spread. An exact interpolant, like the 8 x 9 DLT's null vector,
+/// at a tenth of its work.
+fn four_point_homography(x1: &[Vector2<f64>; 4], x2: &[Vector2<f64>; 4]) -> Option<Matrix3<f64>> {
+    // Columns: the first three points, homogeneous; and the areas with each
+    // column replaced by the fourth point.
+    let basis = |x: &[Vector2<f64>; 4]| {
+        let m = Matrix3::new(
+            x[0].x, x[1].x, x[2].x, x[0].y, x[1].y, x[2].y, 1.0, 1.0, 1.0,
+        );
+        let p4 = Vector3::new(x[3].x, x[3].y, 1.0);
+        let d: [f64; 3] = std::array::from_fn(|i| {
+            let mut mi = m;
+            mi.set_column(i, &p4);
+            mi.determinant()
+        });
+        let spread = x.iter().map(|p| p.norm_squared()).sum::<f64>().max(1e-300);
+        let det = m.determinant();
+        let tiny = 1e-10 * spread;
+        (d.iter().all(|v| v.abs() > tiny) && det.abs() > tiny).then_some((m, d))
+    };
+    let (m1, d1) = basis(x1)?;
+    let (m2, d2) = basis(x2)?;
+    let adj1 = Matrix3::new(
+        m1[(1, 1)] * m1[(2, 2)] - m1[(1, 2)] * m1[(2, 1)],
+        m1[(0, 2)] * m1[(2, 1)] - m1[(0, 1)] * m1[(2, 2)],
+        m1[(0, 1)] * m1[(1, 2)] - m1[(0, 2)] * m1[(1, 1)],
+        m1[(1, 2)] * m1[(2, 0)] - m1[(1, 0)] * m1[(2, 2)],
+        m1[(0, 0)] * m1[(2, 2)] - m1[(0, 2)] * m1[(2, 0)],
+        m1[(0, 2)] * m1[(1, 0)] - m1[(0, 0)] * m1[(1, 2)],
+        m1[(1, 0)] * m1[(2, 1)] - m1[(1, 1)] * m1[(2, 0)],
+        m1[(0, 1)] * m1[(2, 0)] - m1[(0, 0)] * m1[(2, 1)],
+        m1[(0, 0)] * m1[(1, 1)] - m1[(0, 1)] * m1[(1, 0)],
+    );
+    let mut b = m2;
+    for i in 0..3 {
+        let scale = d2[i] / d1[i];
+        b.column_mut(i).scale_mut(scale);
+    }
+    let h = b * adj1;
+    let n = h.norm();
+    (n.is_finite() && n > 0.0).then(|| h / n)
 }
 
 /// Symmetric transfer error `|x2 - H x1|^2 + |x1 - H^-1 x2|^2` (H&Z eq. 4.7).

@@ -497,6 +497,24 @@ fn degenerate_inputs_are_rejected() {
         },
     );
     assert!(homography_dlt(&s.x1, &s.x2).is_none());
+    assert!(homography_dlt(&s.x1[..4], &s.x2[..4]).is_none());
+    // Four points, three of them collinear in one image (the fourth on the line
+    // through the first two, up to 1e-13 of the spread): no homography.
+    let s = synth::two_view(
+        &mut rng,
+        &TwoViewOptions {
+            num_points: 4,
+            layout: Layout::Planar,
+            ..Default::default()
+        },
+    );
+    assert!(homography_dlt(&s.x1, &s.x2).is_some());
+    let mut three = s.x1.clone();
+    three[3] = three[0] * 0.3 + three[1] * 0.7 + Vector2::new(1e-10, 0.0);
+    assert!(homography_dlt(&three, &s.x2).is_none());
+    let mut three = s.x2.clone();
+    three[1] = three[2] * 1.5 - three[3] * 0.5;
+    assert!(homography_dlt(&s.x1, &three).is_none());
     // Too few points, NaN, infinity.
     let s = synth::two_view(
         &mut rng,
