@@ -13,6 +13,8 @@ pub enum ImageError {
     },
     #[error("cannot decode {path}: {why}")]
     Decode { path: PathBuf, why: String },
+    #[error("{path}: the JPEG data ends before the image does (a truncated or partly copied file); copy it again, or leave it out")]
+    Truncated { path: PathBuf },
     #[error("{path}: image is empty ({width}x{height})")]
     Empty {
         path: PathBuf,
@@ -124,6 +126,56 @@ fn is_jpeg(bytes: &[u8]) -> bool {
     bytes.len() > 3 && bytes[0] == 0xFF && bytes[1] == 0xD8
 }
 
+/// True when a JPEG's data stop before its end-of-image marker: the segments are
+/// walked from the start (lengths skip the headers, embedded thumbnails included;
+/// in entropy-coded data a marker is 0xFF followed by neither 0x00 nor a restart
+/// marker), and the file runs out first. A decoder fills the missing rows with
+/// grey rather than fail. Data after the marker (a motion photo's video) do not count.
+pub fn jpeg_ends_early(bytes: &[u8]) -> bool {
+    let mut i = 2; // past SOI
+    loop {
+        // The next marker: 0xFF (fill bytes allowed), then its code.
+        while i < bytes.len() && bytes[i] != 0xFF {
+            i += 1;
+        }
+        while i < bytes.len() && bytes[i] == 0xFF {
+            i += 1;
+        }
+        let Some(&code) = bytes.get(i) else {
+            return true;
+        };
+        i += 1;
+        match code {
+            0xD9 => return false,           // EOI
+            0x01 | 0xD0..=0xD7 => continue, // TEM, RSTn: no length
+            _ => {}
+        }
+        let Some(len) = bytes
+            .get(i..i + 2)
+            .map(|b| u16::from_be_bytes([b[0], b[1]]) as usize)
+        else {
+            return true;
+        };
+        if len < 2 || i + len > bytes.len() {
+            return true;
+        }
+        i += len;
+        if code == 0xDA {
+            // Entropy-coded data up to the next marker that is not stuffing or RSTn.
+            loop {
+                while i < bytes.len() && bytes[i] != 0xFF {
+                    i += 1;
+                }
+                match bytes.get(i + 1) {
+                    None => return true,
+                    Some(0x00) | Some(0xD0..=0xD7) | Some(0xFF) => i += 1,
+                    Some(_) => break,
+                }
+            }
+        }
+    }
+}
+
 /// Width and height from the file's header, without decoding it.
 pub fn image_size(path: &Path) -> Option<(usize, usize)> {
     image::image_dimensions(path)
@@ -141,6 +193,11 @@ pub fn load_gray(path: &Path) -> Result<GrayImage, ImageError> {
         path: path.to_path_buf(),
         why,
     };
+    if is_jpeg(&bytes) && jpeg_ends_early(&bytes) {
+        return Err(ImageError::Truncated {
+            path: path.to_path_buf(),
+        });
+    }
     // JPEGs decode straight to grey (zune-jpeg keeps the Y channel); those it cannot
     // give as grey (CMYK, YCCK from print workflows) go through colour below.
     let img = match is_jpeg(&bytes).then(|| decode_jpeg_luma(&bytes)) {
@@ -331,6 +388,76 @@ mod tests {
         assert!(msg.contains("broken.jpg"), "{msg}");
         assert_eq!(msg.lines().count(), 1, "{msg:?}");
         assert!(!msg.contains("as colour"), "{msg}");
+    }
+
+    /// A JPEG cut short anywhere is refused with a reason naming the file, where
+    /// the decoder would fill its missing rows with grey; whole ones pass: baseline,
+    /// progressive with restart markers, CMYK, grey, with an embedded thumbnail,
+    /// with data after the end marker (a motion photo's video), and the photos of
+    /// the shared sets.
+    #[test]
+    fn a_truncated_jpeg_is_refused_and_whole_ones_are_not() {
+        let dir = tempfile::tempdir().unwrap();
+        let main = dir.path().join("main.jpg");
+        image::DynamicImage::ImageRgb8(gradient())
+            .save(&main)
+            .unwrap();
+        let testdata = concat!(env!("CARGO_MANIFEST_DIR"), "/testdata");
+        let mut whole: Vec<Vec<u8>> = [
+            "gradient-progressive.jpg",
+            "gradient-cmyk.jpg",
+            "gradient-grey.jpg",
+        ]
+        .iter()
+        .map(|f| std::fs::read(Path::new(testdata).join(f)).unwrap())
+        .collect();
+        let baseline = std::fs::read(&main).unwrap();
+        // An EXIF segment holding a thumbnail (a whole JPEG) after SOI.
+        let thumb = whole[0].clone();
+        let mut app1 = b"Exif\0\0".to_vec();
+        app1.extend_from_slice(&thumb);
+        let mut with_thumb = vec![0xFF, 0xD8, 0xFF, 0xE1];
+        with_thumb.extend_from_slice(&((app1.len() + 2) as u16).to_be_bytes());
+        with_thumb.extend_from_slice(&app1);
+        with_thumb.extend_from_slice(&baseline[2..]);
+        let mut trailing = baseline.clone();
+        trailing.extend_from_slice(&[0xFF, 0xDA, 0x00, 0x08, 1, 2, 3, 0xFF, 0xC4, 9]);
+        whole.extend([baseline.clone(), with_thumb.clone(), trailing]);
+        for (k, bytes) in whole.iter().enumerate() {
+            assert!(!jpeg_ends_early(bytes), "whole JPEG {k} taken as truncated");
+        }
+        for bytes in [&baseline, &whole[0], &with_thumb] {
+            for cut in 4..bytes.len() {
+                assert!(
+                    jpeg_ends_early(&bytes[..cut]),
+                    "cut at {cut} of {}",
+                    bytes.len()
+                );
+            }
+        }
+        let cut = dir.path().join("cut.jpg");
+        std::fs::write(&cut, &baseline[..baseline.len() * 2 / 3]).unwrap();
+        let msg = load_gray(&cut).unwrap_err().to_string();
+        assert!(
+            msg.contains("cut.jpg") && msg.contains("truncated"),
+            "{msg}"
+        );
+        let progressive = dir.path().join("p.jpg");
+        std::fs::write(&progressive, &whole[0]).unwrap();
+        assert_eq!(load_gray(&progressive).unwrap().width, 37);
+        let shared = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../shared/data");
+        let mut photos = 0;
+        for set in [
+            "strecha/fountain-P11",
+            "strecha/Herz-Jesus-P8",
+            "strecha-quarter/fountain-P11",
+        ] {
+            for p in list_images(&shared.join(set).join("images")).unwrap() {
+                assert!(!jpeg_ends_early(&std::fs::read(&p).unwrap()), "{p:?}");
+                photos += 1;
+            }
+        }
+        assert_eq!(photos, 30);
     }
 
     /// Every extension `is_image_path` accepts decodes, to grey and to colour, at
