@@ -87,6 +87,64 @@ fn lm_options(opt: &RefineOptions) -> LmOptions {
     }
 }
 
+/// Correspondences as four coordinate arrays `x1.x, x1.y, x2.x, x2.y`, for
+/// scoring blocks of them in straight-line code the compiler vectorises.
+struct Columns([Vec<f64>; 4]);
+
+impl Columns {
+    fn new(x1: &[Vector2<f64>], x2: &[Vector2<f64>]) -> Self {
+        Self([
+            x1.iter().map(|p| p.x).collect(),
+            x1.iter().map(|p| p.y).collect(),
+            x2.iter().map(|p| p.x).collect(),
+            x2.iter().map(|p| p.y).collect(),
+        ])
+    }
+
+    /// The four arrays of the data `start..start + n`.
+    #[inline]
+    fn block(&self, start: usize, n: usize) -> [&[f64]; 4] {
+        let [a, b, c, d] = &self.0;
+        let r = start..start + n;
+        [&a[r.clone()], &b[r.clone()], &c[r.clone()], &d[r]]
+    }
+}
+
+/// The squared Sampson error of `x2^T M x1 = 0` over a block of correspondences,
+/// without branches, into `out`: the Sampson numerator `c` and the four gradient
+/// terms `g.x, g.y` (of `M x1`) and `h.x, h.y` (of `M^T x2`) go to `den`, which
+/// weighs them. Below any threshold the values are [`sampson_px_sq`]'s (and
+/// `solvers::sampson_error_sq`'s) to the bit, by the same operations in the same
+/// order; a zero denominator gives 0 with a zero numerator, else infinity.
+#[inline(always)]
+fn sampson_block(
+    m: &Matrix3<f64>,
+    cols: &Columns,
+    start: usize,
+    out: &mut [f64],
+    den: impl Fn(f64, f64, f64, f64) -> f64,
+) {
+    let [u1, v1, u2, v2] = cols.block(start, out.len());
+    for k in 0..out.len() {
+        let (x, y, xx, yy) = (u1[k], v1[k], u2[k], v2[k]);
+        let gx = m[(0, 0)] * x + m[(0, 1)] * y + m[(0, 2)];
+        let gy = m[(1, 0)] * x + m[(1, 1)] * y + m[(1, 2)];
+        let gz = m[(2, 0)] * x + m[(2, 1)] * y + m[(2, 2)];
+        let hx = m[(0, 0)] * xx + m[(1, 0)] * yy + m[(2, 0)];
+        let hy = m[(0, 1)] * xx + m[(1, 1)] * yy + m[(2, 1)];
+        let c = xx * gx + yy * gy + gz;
+        let d = den(gx, gy, hx, hy);
+        let r = c * c / d;
+        out[k] = if d > 0.0 {
+            r
+        } else if c == 0.0 {
+            0.0
+        } else {
+            f64::INFINITY
+        };
+    }
+}
+
 /// Squared Sampson error in pixels of `x2^T E x1 = 0` for normalised points,
 /// with `w1 = 1/f1^2` and `w2 = 1/f2^2` converting the gradients to pixels.
 #[inline]
@@ -187,17 +245,20 @@ pub struct EssentialEstimator {
     pub x2: Vec<Vector2<f64>>,
     w1: f64,
     w2: f64,
+    columns: Columns,
 }
 
 impl EssentialEstimator {
     /// `x1`, `x2`: normalised image points; `f1`, `f2`: focal lengths (pixels)
     /// converting the threshold and residuals to pixels.
     pub fn new(x1: Vec<Vector2<f64>>, x2: Vec<Vector2<f64>>, f1: f64, f2: f64) -> Self {
+        let columns = Columns::new(&x1, &x2);
         Self {
             x1,
             x2,
             w1: 1.0 / (f1 * f1),
             w2: 1.0 / (f2 * f2),
+            columns,
         }
     }
 }
@@ -287,6 +348,12 @@ impl Estimator for EssentialEstimator {
     fn residual_sq(&self, m: &EssentialModel, i: usize) -> f64 {
         sampson_px_sq(&m.e, &self.x1[i], &self.x2[i], self.w1, self.w2)
     }
+    fn residuals_sq_below(&self, m: &EssentialModel, start: usize, _t2: f64, out: &mut [f64]) {
+        let (w1, w2) = (self.w1, self.w2);
+        sampson_block(&m.e, &self.columns, start, out, |gx, gy, hx, hy| {
+            (gx * gx + gy * gy) * w2 + (hx * hx + hy * hy) * w1
+        });
+    }
     fn refine(
         &self,
         m: &EssentialModel,
@@ -347,12 +414,19 @@ pub struct FundamentalEstimator {
     pub x1: Vec<Vector2<f64>>,
     pub x2: Vec<Vector2<f64>>,
     norm: Normalized,
+    columns: Columns,
 }
 
 impl FundamentalEstimator {
     pub fn new(x1: Vec<Vector2<f64>>, x2: Vec<Vector2<f64>>) -> Self {
         let norm = Normalized::new(&x1, &x2);
-        Self { x1, x2, norm }
+        let columns = Columns::new(&x1, &x2);
+        Self {
+            x1,
+            x2,
+            norm,
+            columns,
+        }
     }
 }
 
@@ -472,6 +546,11 @@ impl Estimator for FundamentalEstimator {
     fn residual_sq(&self, f: &Matrix3<f64>, i: usize) -> f64 {
         solvers::sampson_error_sq(f, &self.x1[i], &self.x2[i])
     }
+    fn residuals_sq_below(&self, f: &Matrix3<f64>, start: usize, _t2: f64, out: &mut [f64]) {
+        sampson_block(f, &self.columns, start, out, |gx, gy, hx, hy| {
+            gx * gx + gy * gy + hx * hx + hy * hy
+        });
+    }
     fn refine(
         &self,
         f: &Matrix3<f64>,
@@ -526,20 +605,13 @@ pub struct HomographyEstimator {
     pub x1: Vec<Vector2<f64>>,
     pub x2: Vec<Vector2<f64>>,
     norm: Normalized,
-    /// The coordinates `x1.x, x1.y, x2.x, x2.y` as four arrays, for scoring
-    /// blocks of points in vectorised straight-line code.
-    columns: [Vec<f64>; 4],
+    columns: Columns,
 }
 
 impl HomographyEstimator {
     pub fn new(x1: Vec<Vector2<f64>>, x2: Vec<Vector2<f64>>) -> Self {
         let norm = Normalized::new(&x1, &x2);
-        let columns = [
-            x1.iter().map(|p| p.x).collect(),
-            x1.iter().map(|p| p.y).collect(),
-            x2.iter().map(|p| p.x).collect(),
-            x2.iter().map(|p| p.y).collect(),
-        ];
+        let columns = Columns::new(&x1, &x2);
         Self {
             x1,
             x2,
@@ -760,12 +832,9 @@ impl Estimator for HomographyEstimator {
     /// are [`Self::residual_sq`]'s to the bit; an outlier gets its full symmetric
     /// error, or NaN or infinity where a transfer has no finite image.
     fn residuals_sq_below(&self, m: &HomographyModel, start: usize, _t2: f64, out: &mut [f64]) {
-        let n = out.len();
-        let [u1, v1, u2, v2] = &self.columns;
-        let (u1, v1) = (&u1[start..start + n], &v1[start..start + n]);
-        let (u2, v2) = (&u2[start..start + n], &v2[start..start + n]);
+        let [u1, v1, u2, v2] = self.columns.block(start, out.len());
         let (h, g) = (&m.h, &m.h_inv);
-        for k in 0..n {
+        for k in 0..out.len() {
             let (x, y, xx, yy) = (u1[k], v1[k], u2[k], v2[k]);
             let px = h[(0, 0)] * x + h[(0, 1)] * y + h[(0, 2)];
             let py = h[(1, 0)] * x + h[(1, 1)] * y + h[(1, 2)];
@@ -812,6 +881,9 @@ pub struct AbsolutePoseEstimator {
     pub pixels: Vec<Vector2<f64>>,
     bearings: Vec<Vector3<f64>>,
     pub camera: Camera,
+    /// The points' coordinates as three arrays, for rotating blocks of them in
+    /// vectorised straight-line code.
+    point_columns: [Vec<f64>; 3],
 }
 
 impl AbsolutePoseEstimator {
@@ -826,11 +898,17 @@ impl AbsolutePoseEstimator {
             .enumerate()
             .map(|(i, p)| camera.unproject_bearing(p).map_err(|_| i))
             .collect::<Result<Vec<_>, _>>()?;
+        let point_columns = [
+            points.iter().map(|p| p.x).collect(),
+            points.iter().map(|p| p.y).collect(),
+            points.iter().map(|p| p.z).collect(),
+        ];
         Ok(Self {
             points,
             pixels,
             bearings,
             camera,
+            point_columns,
         })
     }
 }
@@ -931,6 +1009,45 @@ impl Estimator for AbsolutePoseEstimator {
             None => f64::INFINITY,
         }
     }
+    /// The points of a block are moved into the camera together, by the same
+    /// operations as `Rigid3::transform_point` (the quaternion's `2 v x p`
+    /// formula), then projected one by one: the values are `residual_sq`'s to
+    /// the bit.
+    fn residuals_sq_below(&self, m: &Rigid3, start: usize, _t2: f64, out: &mut [f64]) {
+        let n = out.len();
+        let [px, py, pz] = &self.point_columns;
+        let (px, py, pz) = (
+            &px[start..start + n],
+            &py[start..start + n],
+            &pz[start..start + n],
+        );
+        let q = m.rotation.as_ref();
+        let (w, v) = (q.scalar(), q.vector());
+        let (vx, vy, vz) = (v.x, v.y, v.z);
+        let t = &m.translation;
+        let mut cam = [[0.0; 3]; crate::SCORE_BLOCK];
+        for k in 0..n {
+            let (x, y, z) = (px[k], py[k], pz[k]);
+            // t = (v x p) * 2; c = v x t; v * w + c + p, + translation.
+            let (tx, ty, tz) = (
+                (vy * z - vz * y) * 2.0,
+                (vz * x - vx * z) * 2.0,
+                (vx * y - vy * x) * 2.0,
+            );
+            let (cx, cy, cz) = (vy * tz - vz * ty, vz * tx - vx * tz, vx * ty - vy * tx);
+            cam[k] = [
+                tx * w + cx + x + t.x,
+                ty * w + cy + y + t.y,
+                tz * w + cz + z + t.z,
+            ];
+        }
+        for (k, (r, c)) in out.iter_mut().zip(&cam).enumerate() {
+            *r = match self.camera.project(&Vector3::new(c[0], c[1], c[2])) {
+                Some(p) => (p - self.pixels[start + k]).norm_squared(),
+                None => f64::INFINITY,
+            };
+        }
+    }
     fn refine(&self, m: &Rigid3, inliers: &[usize], opt: &RefineOptions) -> Option<Rigid3> {
         if inliers.len() < 3 {
             return None;
@@ -1015,9 +1132,37 @@ mod tests {
 
     /// The homography's `J^T J`, summed over H's entries and projected once, is
     /// that of the tangent Jacobian of its residuals (central differences).
-    /// The homography's scoring shortcuts classify every point as its symmetric
-    /// transfer error does, with its value to the bit below the threshold: the
-    /// forward-transfer bound point by point, and the branch-free blocks.
+    /// Scores `model` point by point and in blocks, at thresholds from tight to
+    /// loose, and asserts that both shortcuts classify every point as
+    /// `residual_sq` does, with its bits below the threshold. Returns the number
+    /// of (outlier, inlier) verdicts checked.
+    fn assert_scoring_shortcuts_agree<E: Estimator>(est: &E, model: &E::Model) -> [usize; 2] {
+        let mut checked = [0usize; 2];
+        for t2 in [1.0, 16.0, 1e4] {
+            let n = est.num_data();
+            let mut block = vec![0.0; n];
+            for start in (0..n).step_by(crate::SCORE_BLOCK) {
+                let len = crate::SCORE_BLOCK.min(n - start);
+                est.residuals_sq_below(model, start, t2, &mut block[start..start + len]);
+            }
+            for i in 0..n {
+                let full = est.residual_sq(model, i);
+                let bound = est.residual_sq_below(model, i, t2);
+                for v in [bound, block[i]] {
+                    assert_eq!(v < t2, full < t2, "point {i}, t2 {t2}: {v} vs {full}");
+                    if full < t2 {
+                        assert_eq!(v.to_bits(), full.to_bits(), "point {i}");
+                    }
+                }
+                checked[usize::from(full < t2)] += 1;
+            }
+        }
+        checked
+    }
+
+    /// The homography's scoring shortcuts (the forward-transfer bound and the
+    /// branch-free blocks) agree with its symmetric transfer error, also for a
+    /// point on the line H sends to infinity.
     #[test]
     fn homography_scoring_shortcuts_agree_with_the_residual() {
         let mut rng = synth::rng(9);
@@ -1032,7 +1177,6 @@ mod tests {
             },
         );
         let mut x1 = p.x1.clone();
-        // A point on the line that H sends to infinity has no finite transfer.
         let est0 = HomographyEstimator::new(p.x1.clone(), p.x2.clone());
         let inl: Vec<usize> = (0..p.x1.len()).filter(|&i| p.is_inlier[i]).collect();
         let pick = |x: &[Vector2<f64>]| inl.iter().map(|&i| x[i]).collect::<Vec<_>>();
@@ -1041,29 +1185,97 @@ mod tests {
         x1[7] = Vector2::new(x1[7].x, -(line[0] * x1[7].x + line[2]) / line[1]);
         let est = HomographyEstimator::new(x1, p.x2.clone());
         let model = HomographyModel::new(h).unwrap();
-        let mut checked = [0usize; 2];
-        for t2 in [1.0, 16.0, 1e4] {
-            let n = est.num_data();
-            let mut block = vec![0.0; n];
-            for start in (0..n).step_by(crate::SCORE_BLOCK) {
-                let len = crate::SCORE_BLOCK.min(n - start);
-                est.residuals_sq_below(&model, start, t2, &mut block[start..start + len]);
-            }
-            for i in 0..n {
-                let full = est.residual_sq(&model, i);
-                let bound = est.residual_sq_below(&model, i, t2);
-                for v in [bound, block[i]] {
-                    assert_eq!(v < t2, full < t2, "point {i}, t2 {t2}: {v} vs {full}");
-                    if full < t2 {
-                        assert_eq!(v.to_bits(), full.to_bits(), "point {i}");
-                    }
-                }
-                checked[usize::from(full < t2)] += 1;
-            }
-        }
+        let checked = assert_scoring_shortcuts_agree(&est, &model);
         assert!(checked[0] > 100 && checked[1] > 100, "{checked:?}");
         assert!(est0.residual_sq(&model, 7).is_finite());
         assert!(!est.residual_sq(&model, 7).is_finite() || est.residual_sq(&model, 7) > 1e20);
+    }
+
+    /// The essential and fundamental matrices' block scoring agrees with their
+    /// Sampson errors, also at the epipoles (where the gradient vanishes).
+    #[test]
+    fn epipolar_scoring_blocks_agree_with_the_residual() {
+        let mut rng = synth::rng(10);
+        let mut s = synth::two_view(
+            &mut rng,
+            &synth::TwoViewOptions {
+                num_points: 205,
+                noise_px: 2.0,
+                outlier_ratio: 0.5,
+                ..Default::default()
+            },
+        );
+        let pose = Rigid3::from_rt(
+            &s.cam2_from_cam1.rotation_matrix(),
+            &s.cam2_from_cam1.translation.normalize(),
+        );
+        let e = EssentialModel::new(pose);
+        let (k1, k2) = (
+            s.camera1.calibration_matrix(),
+            s.camera2.calibration_matrix(),
+        );
+        let f = k2.try_inverse().unwrap().transpose() * e.e * k1.try_inverse().unwrap();
+        // Point 5 at both epipoles: F x1 = 0 and F^T x2 = 0.
+        let svd = f.svd(true, true);
+        let (e1, e2) = (
+            svd.v_t.unwrap().row(2).transpose(),
+            svd.u.unwrap().column(2).into_owned(),
+        );
+        s.x1[5] = Vector2::new(e1.x / e1.z, e1.y / e1.z);
+        s.x2[5] = Vector2::new(e2.x / e2.z, e2.y / e2.z);
+        let fe = FundamentalEstimator::new(s.x1.clone(), s.x2.clone());
+        let checked = assert_scoring_shortcuts_agree(&fe, &f);
+        assert!(checked[0] > 100 && checked[1] > 100, "F: {checked:?}");
+        let unproject = |c: &Camera, x: &[Vector2<f64>]| -> Vec<Vector2<f64>> {
+            x.iter().map(|p| c.unproject(p).unwrap()).collect()
+        };
+        let ee = EssentialEstimator::new(
+            unproject(&s.camera1, &s.x1),
+            unproject(&s.camera2, &s.x2),
+            s.camera1.mean_focal(),
+            s.camera2.mean_focal(),
+        );
+        let checked = assert_scoring_shortcuts_agree(&ee, &e);
+        assert!(checked[0] > 100 && checked[1] > 100, "E: {checked:?}");
+        assert!(fe.residual_sq(&f, 5) < 1e-6, "{}", fe.residual_sq(&f, 5));
+    }
+
+    /// The absolute pose's block scoring agrees with its reprojection error,
+    /// through a distorting camera too, also for points behind the camera.
+    #[test]
+    fn absolute_pose_scoring_blocks_agree_with_the_residual() {
+        let mut rng = synth::rng(11);
+        let radial = Camera::new(
+            parallax_geometry::CameraModel::OpenCv,
+            640,
+            480,
+            &[554.0, 550.0, 321.0, 239.0, -0.12, 0.03, 1e-3, -5e-4],
+        )
+        .unwrap();
+        for camera in [synth::default_camera(), radial] {
+            let mut sc = synth::absolute_pose(
+                &mut rng,
+                &synth::AbsolutePoseOptions {
+                    num_points: 203,
+                    noise_px: 2.0,
+                    outlier_ratio: 0.5,
+                    camera: camera.clone(),
+                    ..Default::default()
+                },
+            );
+            // Point 3 behind the camera.
+            let back = sc.cam_from_world.inverse();
+            let behind = sc
+                .cam_from_world
+                .transform_point(&sc.points[3])
+                .component_mul(&Vector3::new(1.0, 1.0, -1.0));
+            sc.points[3] = back.transform_point(&behind);
+            let est =
+                AbsolutePoseEstimator::new(sc.points.clone(), sc.pixels.clone(), camera).unwrap();
+            let checked = assert_scoring_shortcuts_agree(&est, &sc.cam_from_world);
+            assert!(checked[0] > 100 && checked[1] > 100, "{checked:?}");
+            assert_eq!(est.residual_sq(&sc.cam_from_world, 3), f64::INFINITY);
+        }
     }
 
     #[test]
