@@ -808,26 +808,6 @@ impl Estimator for HomographyEstimator {
     fn residual_sq(&self, m: &HomographyModel, i: usize) -> f64 {
         0.5 * solvers::symmetric_transfer_error_sq(&m.h, &m.h_inv, &self.x1[i], &self.x2[i])
     }
-    /// The forward transfer alone bounds the symmetric error from below: most
-    /// outliers are rejected by it without the backward transfer.
-    #[inline]
-    fn residual_sq_below(&self, m: &HomographyModel, i: usize, t2: f64) -> f64 {
-        let (x1, x2) = (&self.x1[i], &self.x2[i]);
-        let p = m.h * Vector3::new(x1.x, x1.y, 1.0);
-        if p.z == 0.0 {
-            return f64::INFINITY;
-        }
-        let e1 = Vector2::new(p.x / p.z - x2.x, p.y / p.z - x2.y).norm_squared();
-        if 0.5 * e1 >= t2 {
-            return 0.5 * e1;
-        }
-        let q = m.h_inv * Vector3::new(x2.x, x2.y, 1.0);
-        if q.z == 0.0 {
-            return f64::INFINITY;
-        }
-        let e2 = Vector2::new(q.x / q.z - x1.x, q.y / q.z - x1.y).norm_squared();
-        0.5 * (e1 + e2)
-    }
     /// Both transfers of every point, without branches: below `t2` the values
     /// are [`Self::residual_sq`]'s to the bit; an outlier gets its full symmetric
     /// error, or NaN or infinity where a transfer has no finite image.
@@ -1132,10 +1112,10 @@ mod tests {
 
     /// The homography's `J^T J`, summed over H's entries and projected once, is
     /// that of the tangent Jacobian of its residuals (central differences).
-    /// Scores `model` point by point and in blocks, at thresholds from tight to
-    /// loose, and asserts that both shortcuts classify every point as
-    /// `residual_sq` does, with its bits below the threshold. Returns the number
-    /// of (outlier, inlier) verdicts checked.
+    /// Scores `model` in blocks, at thresholds from tight to loose, and asserts
+    /// that every point is classified as `residual_sq` classifies it, with its
+    /// bits below the threshold. Returns the number of (outlier, inlier) verdicts
+    /// checked.
     fn assert_scoring_shortcuts_agree<E: Estimator>(est: &E, model: &E::Model) -> [usize; 2] {
         let mut checked = [0usize; 2];
         for t2 in [1.0, 16.0, 1e4] {
@@ -1145,14 +1125,11 @@ mod tests {
                 let len = crate::SCORE_BLOCK.min(n - start);
                 est.residuals_sq_below(model, start, t2, &mut block[start..start + len]);
             }
-            for i in 0..n {
+            for (i, &v) in block.iter().enumerate() {
                 let full = est.residual_sq(model, i);
-                let bound = est.residual_sq_below(model, i, t2);
-                for v in [bound, block[i]] {
-                    assert_eq!(v < t2, full < t2, "point {i}, t2 {t2}: {v} vs {full}");
-                    if full < t2 {
-                        assert_eq!(v.to_bits(), full.to_bits(), "point {i}");
-                    }
+                assert_eq!(v < t2, full < t2, "point {i}, t2 {t2}: {v} vs {full}");
+                if full < t2 {
+                    assert_eq!(v.to_bits(), full.to_bits(), "point {i}");
                 }
                 checked[usize::from(full < t2)] += 1;
             }
@@ -1160,9 +1137,8 @@ mod tests {
         checked
     }
 
-    /// The homography's scoring shortcuts (the forward-transfer bound and the
-    /// branch-free blocks) agree with its symmetric transfer error, also for a
-    /// point on the line H sends to infinity.
+    /// The homography's branch-free block scoring agrees with its symmetric
+    /// transfer error, also for a point on the line H sends to infinity.
     #[test]
     fn homography_scoring_shortcuts_agree_with_the_residual() {
         let mut rng = synth::rng(9);

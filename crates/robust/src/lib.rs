@@ -29,21 +29,16 @@ pub trait Estimator {
     fn minimal_solve(&self, sample: &[usize], models: &mut Vec<Self::Model>);
     /// Squared residual of datum `i`, in the squared units of the threshold (pixels^2).
     fn residual_sq(&self, model: &Self::Model, i: usize) -> f64;
-    /// [`Self::residual_sq`] where only its value below `t2` matters: at or above
-    /// `t2` any value at least `t2` may be returned, so that an estimator can stop
-    /// at a partial sum once it proves an outlier. Scoring and inlier sets use this.
-    #[inline]
-    fn residual_sq_below(&self, model: &Self::Model, i: usize, t2: f64) -> f64 {
-        let _ = t2;
-        self.residual_sq(model, i)
-    }
-    /// [`Self::residual_sq_below`] of the data `start..start + out.len()`, into
-    /// `out` (at most [`SCORE_BLOCK`] of them): an estimator may score a block
-    /// at once, in straight-line code the compiler can vectorise.
+    /// [`Self::residual_sq`] of the data `start..start + out.len()` (at most
+    /// [`SCORE_BLOCK`] of them) into `out`, where only values below `t2` matter:
+    /// at or above it any value at least `t2` may be written. Scoring and inlier
+    /// sets use this, so that an estimator can score a block at once in
+    /// straight-line code the compiler vectorises.
     #[inline]
     fn residuals_sq_below(&self, model: &Self::Model, start: usize, t2: f64, out: &mut [f64]) {
+        let _ = t2;
         for (k, r) in out.iter_mut().enumerate() {
-            *r = self.residual_sq_below(model, start + k, t2);
+            *r = self.residual_sq(model, start + k);
         }
     }
     /// True when a sample cannot give a meaningful model (e.g. collinear points for H).
@@ -425,10 +420,12 @@ pub fn ransac<E: Estimator>(
             }
         }
     }
-    let inliers: Vec<bool> = (0..n)
-        .map(|i| est.residual_sq_below(&model, i, t2) < t2)
-        .collect();
-    let num_inliers = inliers.iter().filter(|&&b| b).count();
+    inliers_of(est, &model, t2, &mut inl);
+    let mut inliers = vec![false; n];
+    for &i in &inl {
+        inliers[i] = true;
+    }
+    let num_inliers = inl.len();
     Ok(RansacReport {
         model,
         inliers,
