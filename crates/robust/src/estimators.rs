@@ -1116,7 +1116,7 @@ mod tests {
     /// that every point is classified as `residual_sq` classifies it, with its
     /// bits below the threshold. Returns the number of (outlier, inlier) verdicts
     /// checked.
-    fn assert_scoring_shortcuts_agree<E: Estimator>(est: &E, model: &E::Model) -> [usize; 2] {
+    fn assert_scoring_blocks_agree<E: Estimator>(est: &E, model: &E::Model) -> [usize; 2] {
         let mut checked = [0usize; 2];
         for t2 in [1.0, 16.0, 1e4] {
             let n = est.num_data();
@@ -1140,7 +1140,7 @@ mod tests {
     /// The homography's branch-free block scoring agrees with its symmetric
     /// transfer error, also for a point on the line H sends to infinity.
     #[test]
-    fn homography_scoring_shortcuts_agree_with_the_residual() {
+    fn homography_scoring_blocks_agree_with_the_residual() {
         let mut rng = synth::rng(9);
         let p = synth::two_view(
             &mut rng,
@@ -1161,7 +1161,7 @@ mod tests {
         x1[7] = Vector2::new(x1[7].x, -(line[0] * x1[7].x + line[2]) / line[1]);
         let est = HomographyEstimator::new(x1, p.x2.clone());
         let model = HomographyModel::new(h).unwrap();
-        let checked = assert_scoring_shortcuts_agree(&est, &model);
+        let checked = assert_scoring_blocks_agree(&est, &model);
         assert!(checked[0] > 100 && checked[1] > 100, "{checked:?}");
         assert!(est0.residual_sq(&model, 7).is_finite());
         assert!(!est.residual_sq(&model, 7).is_finite() || est.residual_sq(&model, 7) > 1e20);
@@ -1200,7 +1200,7 @@ mod tests {
         s.x1[5] = Vector2::new(e1.x / e1.z, e1.y / e1.z);
         s.x2[5] = Vector2::new(e2.x / e2.z, e2.y / e2.z);
         let fe = FundamentalEstimator::new(s.x1.clone(), s.x2.clone());
-        let checked = assert_scoring_shortcuts_agree(&fe, &f);
+        let checked = assert_scoring_blocks_agree(&fe, &f);
         assert!(checked[0] > 100 && checked[1] > 100, "F: {checked:?}");
         let unproject = |c: &Camera, x: &[Vector2<f64>]| -> Vec<Vector2<f64>> {
             x.iter().map(|p| c.unproject(p).unwrap()).collect()
@@ -1211,7 +1211,7 @@ mod tests {
             s.camera1.mean_focal(),
             s.camera2.mean_focal(),
         );
-        let checked = assert_scoring_shortcuts_agree(&ee, &e);
+        let checked = assert_scoring_blocks_agree(&ee, &e);
         assert!(checked[0] > 100 && checked[1] > 100, "E: {checked:?}");
         assert!(fe.residual_sq(&f, 5) < 1e-6, "{}", fe.residual_sq(&f, 5));
     }
@@ -1248,7 +1248,7 @@ mod tests {
             sc.points[3] = back.transform_point(&behind);
             let est =
                 AbsolutePoseEstimator::new(sc.points.clone(), sc.pixels.clone(), camera).unwrap();
-            let checked = assert_scoring_shortcuts_agree(&est, &sc.cam_from_world);
+            let checked = assert_scoring_blocks_agree(&est, &sc.cam_from_world);
             assert!(checked[0] > 100 && checked[1] > 100, "{checked:?}");
             assert_eq!(est.residual_sq(&sc.cam_from_world, 3), f64::INFINITY);
         }
