@@ -126,56 +126,6 @@ fn is_jpeg(bytes: &[u8]) -> bool {
     bytes.len() > 3 && bytes[0] == 0xFF && bytes[1] == 0xD8
 }
 
-/// True when a JPEG's data stop before its end-of-image marker: the segments are
-/// walked from the start (lengths skip the headers, embedded thumbnails included;
-/// in entropy-coded data a marker is 0xFF followed by neither 0x00 nor a restart
-/// marker), and the file runs out first. A decoder fills the missing rows with
-/// grey rather than fail. Data after the marker (a motion photo's video) do not count.
-pub fn jpeg_ends_early(bytes: &[u8]) -> bool {
-    let mut i = 2; // past SOI
-    loop {
-        // The next marker: 0xFF (fill bytes allowed), then its code.
-        while i < bytes.len() && bytes[i] != 0xFF {
-            i += 1;
-        }
-        while i < bytes.len() && bytes[i] == 0xFF {
-            i += 1;
-        }
-        let Some(&code) = bytes.get(i) else {
-            return true;
-        };
-        i += 1;
-        match code {
-            0xD9 => return false,           // EOI
-            0x01 | 0xD0..=0xD7 => continue, // TEM, RSTn: no length
-            _ => {}
-        }
-        let Some(len) = bytes
-            .get(i..i + 2)
-            .map(|b| u16::from_be_bytes([b[0], b[1]]) as usize)
-        else {
-            return true;
-        };
-        if len < 2 || i + len > bytes.len() {
-            return true;
-        }
-        i += len;
-        if code == 0xDA {
-            // Entropy-coded data up to the next marker that is not stuffing or RSTn.
-            loop {
-                while i < bytes.len() && bytes[i] != 0xFF {
-                    i += 1;
-                }
-                match bytes.get(i + 1) {
-                    None => return true,
-                    Some(0x00) | Some(0xD0..=0xD7) | Some(0xFF) => i += 1,
-                    Some(_) => break,
-                }
-            }
-        }
-    }
-}
-
 /// Width and height from the file's header, without decoding it.
 pub fn image_size(path: &Path) -> Option<(usize, usize)> {
     image::image_dimensions(path)
@@ -193,7 +143,7 @@ pub fn load_gray(path: &Path) -> Result<GrayImage, ImageError> {
         path: path.to_path_buf(),
         why,
     };
-    if is_jpeg(&bytes) && jpeg_ends_early(&bytes) {
+    if is_jpeg(&bytes) && crate::jpeg::ends_early(&bytes) {
         return Err(ImageError::Truncated {
             path: path.to_path_buf(),
         });
@@ -424,12 +374,15 @@ mod tests {
         trailing.extend_from_slice(&[0xFF, 0xDA, 0x00, 0x08, 1, 2, 3, 0xFF, 0xC4, 9]);
         whole.extend([baseline.clone(), with_thumb.clone(), trailing]);
         for (k, bytes) in whole.iter().enumerate() {
-            assert!(!jpeg_ends_early(bytes), "whole JPEG {k} taken as truncated");
+            assert!(
+                !crate::jpeg::ends_early(bytes),
+                "whole JPEG {k} taken as truncated"
+            );
         }
         for bytes in [&baseline, &whole[0], &with_thumb] {
             for cut in 4..bytes.len() {
                 assert!(
-                    jpeg_ends_early(&bytes[..cut]),
+                    crate::jpeg::ends_early(&bytes[..cut]),
                     "cut at {cut} of {}",
                     bytes.len()
                 );
@@ -453,7 +406,10 @@ mod tests {
             "strecha-quarter/fountain-P11",
         ] {
             for p in list_images(&shared.join(set).join("images")).unwrap() {
-                assert!(!jpeg_ends_early(&std::fs::read(&p).unwrap()), "{p:?}");
+                assert!(
+                    !crate::jpeg::ends_early(&std::fs::read(&p).unwrap()),
+                    "{p:?}"
+                );
                 photos += 1;
             }
         }

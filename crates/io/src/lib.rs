@@ -8,6 +8,7 @@ pub mod colmap;
 pub mod exif;
 pub mod gltf;
 pub mod images;
+pub mod jpeg;
 pub mod nerfstudio;
 pub mod ply;
 pub mod store;
@@ -41,7 +42,7 @@ pub fn file_fingerprint(path: &std::path::Path) -> std::io::Result<String> {
         // A JPEG is read whole, to find its segments.
         let mut bytes = head;
         file.read_to_end(&mut bytes)?;
-        match jpeg_without_metadata(&bytes) {
+        match jpeg::without_metadata(&bytes) {
             Some(parts) => parts.into_iter().for_each(&mut add),
             None => add(&bytes),
         }
@@ -58,42 +59,6 @@ pub fn file_fingerprint(path: &std::path::Path) -> std::io::Result<String> {
         }
     }
     Ok(format!("{size}:{:08x}", hasher.finalize()))
-}
-
-/// The byte ranges of a JPEG without its metadata segments (APP1, APP13, COM), up
-/// to and with the first start-of-scan and all that follows; `None` where the file
-/// is not a JPEG whose markers up to the scan parse.
-fn jpeg_without_metadata(b: &[u8]) -> Option<Vec<&[u8]>> {
-    if b.len() < 4 || b[0] != 0xFF || b[1] != 0xD8 {
-        return None;
-    }
-    let mut parts = vec![&b[..2]];
-    let mut i = 2;
-    loop {
-        if i + 4 > b.len() || b[i] != 0xFF {
-            return None;
-        }
-        let marker = b[i + 1];
-        if marker == 0xFF {
-            // Fill byte before a marker.
-            i += 1;
-            continue;
-        }
-        if marker == 0xDA {
-            // Start of scan: the header and the entropy-coded data to the end.
-            parts.push(&b[i..]);
-            return Some(parts);
-        }
-        let len = u16::from_be_bytes([b[i + 2], b[i + 3]]) as usize;
-        let end = i + 2 + len;
-        if len < 2 || end > b.len() {
-            return None;
-        }
-        if !matches!(marker, 0xE1 | 0xED | 0xFE) {
-            parts.push(&b[i..end]);
-        }
-        i = end;
-    }
 }
 
 /// Writes `contents` to `path` through a temporary file and a rename, so that a

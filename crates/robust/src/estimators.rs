@@ -731,9 +731,9 @@ impl LeastSquares<8> for HProblem<'_> {
     /// The normal equations are summed over the nine entries of H and projected
     /// onto the sphere's tangent once: with `d e1 / d H_rc = jp[:, r] a_c` and
     /// `d e2 / d H_rc = (jq G)[:, r] q_c` (up to sign), a point's `J^T J` over the
-    /// entries is `jp^T jp ⊗ a a^T + (jq G)^T (jq G) ⊗ q q^T`, 45 products of
-    /// 3 x 3 factors, where forming its 4 x 8 tangent Jacobian first took ten times
-    /// the work.
+    /// entries is `jp^T jp ⊗ a a^T + (jq G)^T (jq G) ⊗ q q^T`: two rank-one
+    /// updates of a 6 x 6 table of symmetric 3 x 3 blocks (`normal_equations`),
+    /// where forming its 4 x 8 tangent Jacobian first took ten times the work.
     fn linearize(
         &self,
         st: &HomographyModel,
