@@ -1,5 +1,6 @@
-//! glTF 2.0 binary (`.glb`) export of a sparse model: coloured points and camera
-//! frusta as line segments, unlit (`KHR_materials_unlit`), so that any glTF viewer
+//! glTF 2.0 binary (`.glb`) export of a sparse model: coloured points, camera
+//! frusta as line segments and textured meshes (a planar model's planes, their
+//! JPEG textures embedded), unlit (`KHR_materials_unlit`), so that any glTF viewer
 //! shows the model as the reconstruction sees it.
 
 use std::path::Path;
@@ -12,6 +13,19 @@ pub struct GltfScene<'a> {
     /// Camera frusta (or any wire geometry) as segments.
     pub lines: &'a [[[f32; 3]; 2]],
     pub line_color: [f32; 3],
+    /// Textured triangle meshes, each with its own texture.
+    pub textured: &'a [TexturedMesh<'a>],
+}
+
+/// A triangle mesh with one JPEG texture. Texture coordinates in glTF's
+/// convention: `(0, 0)` at the texture's top-left corner.
+pub struct TexturedMesh<'a> {
+    pub name: &'a str,
+    pub positions: &'a [[f32; 3]],
+    pub texcoords: &'a [[f32; 2]],
+    pub triangles: &'a [[u32; 3]],
+    /// The texture, JPEG-encoded.
+    pub jpeg: &'a [u8],
 }
 
 fn min_max(v: impl Iterator<Item = [f32; 3]>) -> ([f32; 3], [f32; 3]) {
@@ -35,6 +49,11 @@ fn position_accessor(view: usize, points: &[[f32; 3]]) -> String {
         json_f32s(&lo),
         json_f32s(&hi)
     )
+}
+
+/// A JSON string literal.
+fn json_string(s: &str) -> String {
+    serde_json::Value::String(s.to_string()).to_string()
 }
 
 fn json_f32s(v: &[f32]) -> String {
@@ -115,7 +134,75 @@ pub fn glb_bytes(scene: &GltfScene) -> Vec<u8> {
         ));
         children.push(nodes.len());
     }
-    let lc = scene.line_color;
+    let mut materials = vec![
+        r#"{"name":"points","pbrMetallicRoughness":{"baseColorFactor":[1.0,1.0,1.0,1.0],"metallicFactor":0.0},"extensions":{"KHR_materials_unlit":{}}}"#.to_string(),
+        format!(
+            r#"{{"name":"cameras","pbrMetallicRoughness":{{"baseColorFactor":[{:?},{:?},{:?},1.0],"metallicFactor":0.0}},"extensions":{{"KHR_materials_unlit":{{}}}}}}"#,
+            scene.line_color[0], scene.line_color[1], scene.line_color[2]
+        ),
+    ];
+    let mut images = Vec::new();
+    let mut textures = Vec::new();
+    for m in scene.textured {
+        let n = m.positions.len();
+        let ok = n >= 3
+            && m.texcoords.len() == n
+            && !m.triangles.is_empty()
+            && m.triangles.iter().flatten().all(|&i| (i as usize) < n)
+            && m.positions.iter().all(|p| p.iter().all(|v| v.is_finite()))
+            && m.texcoords.iter().all(|t| t.iter().all(|v| v.is_finite()))
+            && !m.jpeg.is_empty();
+        if !ok {
+            continue;
+        }
+        let mut push_view = |bytes: &mut dyn Iterator<Item = u8>, bin: &mut Vec<u8>| {
+            while !bin.len().is_multiple_of(4) {
+                bin.push(0);
+            }
+            let off = bin.len();
+            bin.extend(bytes);
+            views.push((off, bin.len() - off));
+            views.len() - 1
+        };
+        let pos = push_view(
+            &mut m.positions.iter().flatten().flat_map(|v| v.to_le_bytes()),
+            &mut bin,
+        );
+        let tex = push_view(
+            &mut m.texcoords.iter().flatten().flat_map(|v| v.to_le_bytes()),
+            &mut bin,
+        );
+        let idx = push_view(
+            &mut m.triangles.iter().flatten().flat_map(|v| v.to_le_bytes()),
+            &mut bin,
+        );
+        let img = push_view(&mut m.jpeg.iter().copied(), &mut bin);
+        accessors.push(position_accessor(pos, m.positions));
+        accessors.push(format!(
+            r#"{{"bufferView":{tex},"componentType":5126,"count":{n},"type":"VEC2"}}"#
+        ));
+        accessors.push(format!(
+            r#"{{"bufferView":{idx},"componentType":5125,"count":{},"type":"SCALAR"}}"#,
+            3 * m.triangles.len()
+        ));
+        images.push(format!(r#"{{"bufferView":{img},"mimeType":"image/jpeg"}}"#));
+        textures.push(format!(r#"{{"sampler":0,"source":{}}}"#, images.len() - 1));
+        let name = json_string(m.name);
+        materials.push(format!(
+            r#"{{"name":{name},"pbrMetallicRoughness":{{"baseColorTexture":{{"index":{}}},"metallicFactor":0.0}},"doubleSided":true,"extensions":{{"KHR_materials_unlit":{{}}}}}}"#,
+            textures.len() - 1
+        ));
+        let a = accessors.len();
+        meshes.push(format!(
+            r#"{{"name":{name},"primitives":[{{"attributes":{{"POSITION":{},"TEXCOORD_0":{}}},"indices":{},"mode":4,"material":{}}}]}}"#,
+            a - 3,
+            a - 2,
+            a - 1,
+            materials.len() - 1
+        ));
+        nodes.push(format!(r#"{{"name":{name},"mesh":{}}}"#, meshes.len() - 1));
+        children.push(nodes.len());
+    }
     let mut json = String::from(r#"{"asset":{"version":"2.0","generator":"parallax"},"#);
     json.push_str(r#""extensionsUsed":["KHR_materials_unlit"],"#);
     json.push_str(r#""scene":0,"scenes":[{"name":"parallax model","nodes":[0]}],"#);
@@ -133,10 +220,14 @@ pub fn glb_bytes(scene: &GltfScene) -> Vec<u8> {
     json.push_str(&format!(r#""nodes":[{}],"#, all_nodes.join(",")));
     if !meshes.is_empty() {
         json.push_str(&format!(r#""meshes":[{}],"#, meshes.join(",")));
-        json.push_str(&format!(
-            r#""materials":[{{"name":"points","pbrMetallicRoughness":{{"baseColorFactor":[1.0,1.0,1.0,1.0],"metallicFactor":0.0}},"extensions":{{"KHR_materials_unlit":{{}}}}}},{{"name":"cameras","pbrMetallicRoughness":{{"baseColorFactor":[{:?},{:?},{:?},1.0],"metallicFactor":0.0}},"extensions":{{"KHR_materials_unlit":{{}}}}}}],"#,
-            lc[0], lc[1], lc[2]
-        ));
+        json.push_str(&format!(r#""materials":[{}],"#, materials.join(",")));
+        if !textures.is_empty() {
+            json.push_str(
+                r#""samplers":[{"magFilter":9729,"minFilter":9729,"wrapS":33071,"wrapT":33071}],"#,
+            );
+            json.push_str(&format!(r#""images":[{}],"#, images.join(",")));
+            json.push_str(&format!(r#""textures":[{}],"#, textures.join(",")));
+        }
         json.push_str(&format!(r#""accessors":[{}],"#, accessors.join(",")));
         let vs: Vec<String> = views
             .iter()
@@ -202,6 +293,7 @@ mod tests {
             colors: &cols,
             lines: &lines,
             line_color: [1.0, 0.0, 0.0],
+            textured: &[],
         });
         assert_eq!(b.len() % 4, 0);
         let (json, rest) = chunks(&b);
@@ -211,12 +303,70 @@ mod tests {
         assert_eq!(rest, 8 + 56);
         assert_eq!(v["accessors"][0]["count"], 2);
         assert_eq!(v["accessors"][0]["min"][1], -4.0);
+        // A textured triangle (a JPEG of 2 x 2 pixels) after the points, and one
+        // with an index out of range, which is left out.
+        let jpeg = crate::RgbImage {
+            width: 2,
+            height: 2,
+            data: vec![[200, 10, 10]; 4],
+        }
+        .to_jpeg(90);
+        let pos = [[0.0f32, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]];
+        let uv = [[0.0f32, 1.0], [1.0, 1.0], [0.0, 0.0]];
+        let meshes = [
+            TexturedMesh {
+                name: "plane \"0\"",
+                positions: &pos,
+                texcoords: &uv,
+                triangles: &[[0, 1, 2]],
+                jpeg: &jpeg,
+            },
+            TexturedMesh {
+                name: "broken",
+                positions: &pos,
+                texcoords: &uv,
+                triangles: &[[0, 1, 3]],
+                jpeg: &jpeg,
+            },
+        ];
+        let b = glb_bytes(&GltfScene {
+            points: &pts,
+            colors: &cols,
+            lines: &[],
+            line_color: [1.0, 0.0, 0.0],
+            textured: &meshes,
+        });
+        let (json, _) = chunks(&b);
+        let v: serde_json::Value = serde_json::from_str(&json).unwrap();
+        assert_eq!(v["images"].as_array().unwrap().len(), 1);
+        assert_eq!(v["textures"][0]["source"], 0);
+        assert_eq!(v["materials"].as_array().unwrap().len(), 3);
+        assert_eq!(v["materials"][2]["name"], "plane \"0\"");
+        let prim = &v["meshes"][1]["primitives"][0];
+        assert_eq!(prim["mode"], 4);
+        assert_eq!(prim["material"], 2);
+        assert_eq!(
+            v["accessors"][prim["indices"].as_u64().unwrap() as usize]["count"],
+            3
+        );
+        assert_eq!(v["meshes"].as_array().unwrap().len(), 2);
+        for view in v["bufferViews"].as_array().unwrap() {
+            assert_eq!(view["byteOffset"].as_u64().unwrap() % 4, 0);
+        }
+        // The embedded image is the JPEG, byte for byte.
+        let iv = &v["bufferViews"][v["images"][0]["bufferView"].as_u64().unwrap() as usize];
+        let start = 20 + json.len() + 8 + iv["byteOffset"].as_u64().unwrap() as usize;
+        let len = iv["byteLength"].as_u64().unwrap() as usize;
+        let json_padded = u32::from_le_bytes(b[12..16].try_into().unwrap()) as usize;
+        assert_eq!(json_padded, json.len());
+        assert_eq!(&b[start..start + len], &jpeg[..]);
         // Empty scene: still a valid file with just the root node.
         let b = glb_bytes(&GltfScene {
             points: &[],
             colors: &[],
             lines: &[],
             line_color: [1.0, 0.0, 0.0],
+            textured: &[],
         });
         let (json, rest) = chunks(&b);
         let v: serde_json::Value = serde_json::from_str(&json).unwrap();

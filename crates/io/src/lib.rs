@@ -13,6 +13,7 @@ pub mod nerfstudio;
 pub mod ply;
 pub mod store;
 pub mod strecha;
+pub mod vrml;
 
 pub use exif::ExifInfo;
 pub use images::{

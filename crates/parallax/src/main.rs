@@ -6,6 +6,7 @@ mod db_cmds;
 mod demo_cmd;
 mod extract;
 mod geometry_cmd;
+mod planes_cmd;
 mod reconstruct_cmd;
 mod report_cmd;
 mod textio;
@@ -54,6 +55,8 @@ enum Command {
     Report(report_cmd::ReportArgs),
     /// Undistorted photos and a PINHOLE COLMAP model, for tools that take only pinhole cameras.
     Undistort(undistort_cmd::UndistortArgs),
+    /// The planes of a reconstruction as a textured model (VRML, glTF), rectified from its photos.
+    Planes(planes_cmd::PlanesArgs),
     /// Render a synthetic scene, reconstruct it and check the errors against the truth.
     Demo(demo_cmd::DemoArgs),
     /// Intrinsics and lens distortion from chessboard photos, as an OpenCV calibration file.
@@ -222,6 +225,7 @@ fn main() -> ExitCode {
         Command::Reconstruct(args) => reconstruct_cmd::run(args),
         Command::Report(args) => report_cmd::run(args),
         Command::Undistort(args) => undistort_cmd::run(args),
+        Command::Planes(args) => planes_cmd::run(args),
         Command::Demo(args) => demo_cmd::run(args),
         Command::Calibrate(args) => calibrate_cmd::run(args),
     };

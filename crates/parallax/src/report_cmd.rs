@@ -264,6 +264,7 @@ pub fn write_exports(out: &Path, model: &ColmapModel, image_dir: &Path) -> Resul
             colors: &colors,
             lines: &lines,
             line_color: [1.0, 0.55, 0.0],
+            textured: &[],
         },
     )
     .with_context(|| format!("cannot write {}", glb.display()))?;

@@ -31,42 +31,8 @@ pub struct UndistortArgs {
 }
 
 pub fn run(a: UndistortArgs) -> Result<()> {
-    let model_dir = a.reconstruction.join("sparse").join(a.model.to_string());
-    if !model_dir.join("images.txt").is_file() {
-        bail!(
-            "{}: no model here (no images.txt); run `parallax reconstruct IMAGES -o {}` first",
-            model_dir.display(),
-            a.reconstruction.display()
-        );
-    }
-    let model = colmap::read_text(&model_dir)?;
-    let image_dir = match &a.image_dir {
-        Some(d) => d.clone(),
-        None => {
-            let summary = a.reconstruction.join("summary.json");
-            let text = std::fs::read_to_string(&summary).with_context(|| {
-                format!(
-                    "cannot read {} to find the photos; pass --image-dir",
-                    summary.display()
-                )
-            })?;
-            let v: serde_json::Value = serde_json::from_str(&text)
-                .with_context(|| format!("{}: not valid JSON", summary.display()))?;
-            match v["image_dir"].as_str() {
-                Some(d) => PathBuf::from(d),
-                None => bail!(
-                    "{}: no image_dir field; pass --image-dir",
-                    summary.display()
-                ),
-            }
-        }
-    };
-    if !image_dir.is_dir() {
-        bail!(
-            "{}: the photos' folder does not exist; pass --image-dir",
-            image_dir.display()
-        );
-    }
+    let (model_dir, model, image_dir) =
+        read_reconstruction(&a.reconstruction, a.model, a.image_dir.as_deref())?;
     let t = std::time::Instant::now();
     // One pinhole camera and one resampling map per camera.
     let mut pinholes: HashMap<u32, (Camera, Camera, UndistortionMap)> = HashMap::new();
@@ -91,17 +57,7 @@ pub fn run(a: UndistortArgs) -> Result<()> {
         .map(|im| {
             let (_, pin, map) = &pinholes[&im.camera_id];
             let src_path = image_dir.join(&im.name);
-            let src = parallax_io::load_rgb(&src_path)?;
-            if (src.width, src.height) != (pin.width as usize, pin.height as usize) {
-                bail!(
-                    "{}: {}x{} pixels, but its camera is {}x{}",
-                    src_path.display(),
-                    src.width,
-                    src.height,
-                    pin.width,
-                    pin.height
-                );
-            }
+            let src = load_photo(&src_path, pin)?;
             let data = map.remap(src.width, src.height, &src.data);
             let out = parallax_io::RgbImage {
                 width: map.width,
@@ -146,6 +102,69 @@ pub fn run(a: UndistortArgs) -> Result<()> {
         t.elapsed().as_secs_f64()
     );
     Ok(())
+}
+
+/// The model `sparse/N` of a reconstruction's output folder and its photos'
+/// folder (`image_dir`, or the one its summary.json names), each checked with a
+/// clear error: `(model folder, model, photo folder)`.
+pub fn read_reconstruction(
+    reconstruction: &Path,
+    model: usize,
+    image_dir: Option<&Path>,
+) -> Result<(PathBuf, ColmapModel, PathBuf)> {
+    let model_dir = reconstruction.join("sparse").join(model.to_string());
+    if !model_dir.join("images.txt").is_file() {
+        bail!(
+            "{}: no model here (no images.txt); run `parallax reconstruct IMAGES -o {}` first",
+            model_dir.display(),
+            reconstruction.display()
+        );
+    }
+    let m = colmap::read_text(&model_dir)?;
+    let image_dir = match image_dir {
+        Some(d) => d.to_path_buf(),
+        None => {
+            let summary = reconstruction.join("summary.json");
+            let text = std::fs::read_to_string(&summary).with_context(|| {
+                format!(
+                    "cannot read {} to find the photos; pass --image-dir",
+                    summary.display()
+                )
+            })?;
+            let v: serde_json::Value = serde_json::from_str(&text)
+                .with_context(|| format!("{}: not valid JSON", summary.display()))?;
+            match v["image_dir"].as_str() {
+                Some(d) => PathBuf::from(d),
+                None => bail!(
+                    "{}: no image_dir field; pass --image-dir",
+                    summary.display()
+                ),
+            }
+        }
+    };
+    if !image_dir.is_dir() {
+        bail!(
+            "{}: the photos' folder does not exist; pass --image-dir",
+            image_dir.display()
+        );
+    }
+    Ok((model_dir, m, image_dir))
+}
+
+/// A photo of the model, decoded, which must have its camera's size.
+pub fn load_photo(path: &Path, camera: &Camera) -> Result<parallax_io::RgbImage> {
+    let src = parallax_io::load_rgb(path)?;
+    if (src.width, src.height) != (camera.width as usize, camera.height as usize) {
+        bail!(
+            "{}: {}x{} pixels, but its camera is {}x{}",
+            path.display(),
+            src.width,
+            src.height,
+            camera.width,
+            camera.height
+        );
+    }
+    Ok(src)
 }
 
 /// The model with every camera replaced by its pinhole camera and every keypoint

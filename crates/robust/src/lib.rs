@@ -4,16 +4,19 @@
 //! & Kittler, DAGM 2003; Lebeda et al., BMVC 2012), rejection of degenerate
 //! samples and a seeded generator, followed by a final refinement on all
 //! inliers. Estimators for the essential matrix (relative pose), the
-//! fundamental matrix, homographies and absolute pose live in [`estimators`].
+//! fundamental matrix, homographies and absolute pose live in [`estimators`],
+//! planes in 3D point sets in [`plane`].
 
 pub mod estimators;
 pub mod lm;
+pub mod plane;
 
 pub use estimators::{
     sampson_px_sq, AbsolutePoseEstimator, EssentialEstimator, EssentialModel, FundamentalEstimator,
     HomographyEstimator, HomographyModel,
 };
 pub use lm::{levenberg_marquardt, LeastSquares, LmOptions, LmSummary};
+pub use plane::PlaneEstimator;
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;

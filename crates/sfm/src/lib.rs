@@ -4,6 +4,7 @@
 pub mod calibration;
 pub mod camera_models;
 pub mod mapper;
+pub mod planes;
 pub mod projective;
 pub mod refine;
 pub mod target_calibration;

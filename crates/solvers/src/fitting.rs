@@ -105,6 +105,50 @@ pub fn fit_plane(points: &[Vector3<f64>]) -> Option<Plane> {
     })
 }
 
+/// Weighted TLS plane: the plane minimising `Σ w_i d_i²` (weights `>= 0`, at least
+/// three non-collinear points of positive weight); `rms` is the weighted RMS
+/// distance. The step of iteratively reweighted robust plane fits.
+pub fn fit_plane_weighted(points: &[Vector3<f64>], weights: &[f64]) -> Option<Plane> {
+    if points.len() != weights.len()
+        || points.len() < 3
+        || weights.iter().any(|w| !(w.is_finite() && *w >= 0.0))
+        || points.iter().any(|p| !p.iter().all(|v| v.is_finite()))
+    {
+        return None;
+    }
+    let sw: f64 = weights.iter().sum();
+    if sw <= 0.0 {
+        return None;
+    }
+    let c = points
+        .iter()
+        .zip(weights)
+        .fold(Vector3::zeros(), |a, (p, w)| a + p * *w)
+        / sw;
+    let mut s = Matrix3::zeros();
+    for (p, w) in points.iter().zip(weights) {
+        let d = p - c;
+        s += d * d.transpose() * *w;
+    }
+    let (v, l) = sorted_symmetric_eigen(&s)?;
+    if l[1] <= 1e-12 * l[2] {
+        return None; // the weighted points are collinear
+    }
+    let normal: Vector3<f64> = v.column(0).into_owned();
+    let rms = (points
+        .iter()
+        .zip(weights)
+        .map(|(p, w)| w * (p - c).dot(&normal).powi(2))
+        .sum::<f64>()
+        / sw)
+        .sqrt();
+    Some(Plane {
+        normal,
+        offset: normal.dot(&c),
+        rms,
+    })
+}
+
 type Scatter = (Vector3<f64>, Matrix3<f64>, Vector3<f64>, f64);
 
 fn scatter(points: &[Vector3<f64>], min: usize) -> Option<Scatter> {

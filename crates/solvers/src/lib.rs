@@ -26,7 +26,7 @@ pub use essential::{
     decompose_essential, essential_five_point, essential_from_pose, point_in_front,
     pose_from_essential, RelativePose,
 };
-pub use fitting::{fit_line_2d, fit_line_3d, fit_plane, Line2, Line3, Plane};
+pub use fitting::{fit_line_2d, fit_line_3d, fit_plane, fit_plane_weighted, Line2, Line3, Plane};
 pub use fundamental::{fundamental_eight_point, fundamental_seven_point, sampson_error_sq};
 pub use homography::{
     decompose_homography, homography_dlt, pose_from_homography, rotation_from_homography,

@@ -453,6 +453,17 @@ fn tls_line_and_plane_fits() {
         assert!((p.normal * sign - n).norm() < TOL);
         assert!((p.offset * sign - d).abs() < TOL * 5.0);
         assert!(p.rms < 1e-9);
+        // Weighted: an off-plane point of weight zero changes nothing; unit
+        // weights give the unweighted fit.
+        let mut with_outlier = pts.clone();
+        with_outlier.push(n * (d + 5.0));
+        let mut w = vec![1.0; pts.len()];
+        let q = fit_plane_weighted(&pts, &w).unwrap();
+        assert!((q.normal - p.normal).norm() < TOL && (q.offset - p.offset).abs() < TOL);
+        w.push(0.0);
+        let q = fit_plane_weighted(&with_outlier, &w).unwrap();
+        assert!((q.normal * q.normal.dot(&n).signum() - n).norm() < TOL);
+        assert!(q.rms < 1e-9);
         let l = fit_line_3d(
             &pts.iter()
                 .map(|q| n * d + u * q.dot(&u))
@@ -472,6 +483,11 @@ fn tls_line_and_plane_fits() {
     }
     let line: Vec<_> = (0..5).map(|i| Vector3::new(i as f64, 0.0, 0.0)).collect();
     assert!(fit_plane(&line).is_none());
+    assert!(fit_plane_weighted(&line, &[1.0; 5]).is_none());
+    let tri = [Vector3::x(), Vector3::y(), Vector3::z()];
+    assert!(fit_plane_weighted(&tri, &[1.0, 1.0, -1.0]).is_none());
+    assert!(fit_plane_weighted(&tri, &[0.0; 3]).is_none());
+    assert!(fit_plane_weighted(&tri, &[1.0; 2]).is_none());
 }
 
 #[test]

@@ -1,0 +1,470 @@
+//! `parallax planes OUT [-o DIR]`: the planes of a reconstruction as a textured
+//! model — VRML97 (`planes.wrl`, textures beside it), glTF (`planes.glb`, textures
+//! embedded) and `planes.json` — as the seeds' system builds its VRML models
+//! (Fitzgibbon & Zisserman 1998, §7): planes by sequential RANSAC over the 3D
+//! points, each bounded by the outline of its connected patch and textured from
+//! the photos that see it best, rectified onto the plane. Each plane's texture is
+//! checked against the other photos that see it (photo-consistency, NCC).
+
+use anyhow::{bail, Context, Result};
+use clap::Args;
+use nalgebra::{Matrix3, Vector3};
+use parallax_geometry::Camera;
+use parallax_io::gltf::{GltfScene, TexturedMesh};
+use parallax_io::vrml::{VrmlFace, VrmlScene, VrmlViewpoint};
+use parallax_sfm::planes::{
+    default_plane_distance, extract_planes, photo_consistency, rank_texture_views, rectify_texture,
+    views_of_region, Photo, PlaneExtractionOptions, PlaneView, SourceVisibility,
+};
+use rayon::prelude::*;
+use serde_json::json;
+use std::collections::{BTreeSet, HashMap};
+use std::path::PathBuf;
+
+#[derive(Args)]
+pub struct PlanesArgs {
+    /// Output folder of `parallax reconstruct` (its sparse/N model and summary.json).
+    pub reconstruction: PathBuf,
+    /// Folder to write planes.wrl, planes.glb, planes.json and textures/ into
+    /// (default: RECONSTRUCTION/planes).
+    #[arg(short, long)]
+    pub output: Option<PathBuf>,
+    /// Which model of the reconstruction (sparse/N).
+    #[arg(long, default_value_t = 0)]
+    pub model: usize,
+    /// Folder of the original photos (default: the one summary.json names).
+    #[arg(long)]
+    pub image_dir: Option<PathBuf>,
+    /// Largest distance of a point from its plane, in the model's units (default:
+    /// 0.5 % of the median distance from a point to its nearest camera).
+    #[arg(long)]
+    pub distance: Option<f64>,
+    /// Most planes.
+    #[arg(long, default_value_t = 16)]
+    pub max_planes: usize,
+    /// Fewest points of a plane (default: 2 % of the model's points, at least 30).
+    #[arg(long)]
+    pub min_points: Option<usize>,
+    /// Longest side of a plane's texture, in texels.
+    #[arg(long, default_value_t = 2048)]
+    pub max_texture_size: usize,
+    /// JPEG quality of the textures.
+    #[arg(long, default_value_t = 90)]
+    pub jpeg_quality: u8,
+    /// Seed of the RANSAC plane searches.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+}
+
+/// A textured plane's mesh, as both model files take it.
+struct PlaneMesh {
+    name: String,
+    vertices: Vec<[f64; 3]>,
+    /// Texture coordinates in glTF's convention (`t` down from the top row).
+    texcoords: Vec<[f64; 2]>,
+    triangles: Vec<[u32; 3]>,
+    jpeg: Vec<u8>,
+    /// The texture's file, relative to the model files.
+    texture_file: String,
+}
+
+/// At most this many photos texture one plane (the best first, the others fill in).
+const MAX_TEXTURE_VIEWS: usize = 8;
+/// At most this many photos check one plane's texture.
+const MAX_CHECK_VIEWS: usize = 4;
+
+pub fn run(a: PlanesArgs) -> Result<()> {
+    if let Some(d) = a.distance {
+        if !(d > 0.0 && d.is_finite()) {
+            bail!("--distance {d}: must be a positive distance in the model's units");
+        }
+    }
+    if !(16..=16384).contains(&a.max_texture_size) {
+        bail!(
+            "--max-texture-size {}: must be 16 to 16384 texels",
+            a.max_texture_size
+        );
+    }
+    if !(1..=100).contains(&a.jpeg_quality) {
+        bail!("--jpeg-quality {}: must be 1 to 100", a.jpeg_quality);
+    }
+    let t0 = std::time::Instant::now();
+    let (model_dir, model, image_dir) = crate::undistort_cmd::read_reconstruction(
+        &a.reconstruction,
+        a.model,
+        a.image_dir.as_deref(),
+    )?;
+    let out = a
+        .output
+        .clone()
+        .unwrap_or_else(|| a.reconstruction.join("planes"));
+    let points: Vec<Vector3<f64>> = model.points.iter().map(|p| p.xyz).collect();
+    if points.len() < 3 {
+        bail!(
+            "{}: {} points; planes need a model with points",
+            model_dir.display(),
+            points.len()
+        );
+    }
+    let centres: Vec<Vector3<f64>> = model
+        .images
+        .iter()
+        .map(|im| im.cam_from_world.center())
+        .collect();
+    let (distance, distance_source) = match a.distance {
+        Some(d) => (d, "given (--distance)"),
+        None => (
+            default_plane_distance(&points, &centres)
+                .context("no camera or point to scale the inlier distance by")?,
+            "0.5 % of the median distance from a point to its nearest camera",
+        ),
+    };
+    let mut opt = PlaneExtractionOptions::new(distance, points.len());
+    opt.max_planes = a.max_planes;
+    opt.seed = a.seed;
+    if let Some(m) = a.min_points {
+        opt.min_points = m;
+    }
+    let ex = extract_planes(&points, &centres, &opt);
+
+    // The views and, per plane, how many of its points each one observed.
+    let cameras: HashMap<u32, &Camera> = model.cameras.iter().map(|(id, c)| (*id, c)).collect();
+    let mut views = Vec::with_capacity(model.images.len());
+    for im in &model.images {
+        let camera = cameras.get(&im.camera_id).with_context(|| {
+            format!(
+                "{}: image {} names camera {}, which cameras.txt lacks",
+                model_dir.display(),
+                im.name,
+                im.camera_id
+            )
+        })?;
+        views.push(PlaneView {
+            camera,
+            cam_from_world: &im.cam_from_world,
+        });
+    }
+    let index_of: HashMap<u32, usize> = model
+        .images
+        .iter()
+        .enumerate()
+        .map(|(k, im)| (im.id, k))
+        .collect();
+    struct Plan {
+        sources: Vec<(usize, f64)>,
+        checks: Vec<usize>,
+    }
+    let plans: Vec<Plan> = ex
+        .regions
+        .iter()
+        .map(|r| {
+            let mut observed = vec![0usize; views.len()];
+            for &i in &r.points {
+                let seen: BTreeSet<usize> = model.points[i]
+                    .track
+                    .iter()
+                    .filter_map(|(img, _)| index_of.get(img).copied())
+                    .collect();
+                for k in seen {
+                    observed[k] += 1;
+                }
+            }
+            let seen = views_of_region(r, &views, &observed);
+            let ranked = rank_texture_views(&seen, MAX_TEXTURE_VIEWS);
+            let mut checks: Vec<_> = seen.iter().filter(|s| s.coverage >= 0.5).collect();
+            checks.sort_by(|x, y| y.observed.total_cmp(&x.observed).then(x.view.cmp(&y.view)));
+            Plan {
+                sources: ranked.iter().map(|s| (s.view, s.pixels_per_unit)).collect(),
+                checks: checks
+                    .iter()
+                    .take(MAX_CHECK_VIEWS)
+                    .map(|s| s.view)
+                    .collect(),
+            }
+        })
+        .collect();
+    // Every photo needed, decoded once.
+    let needed: BTreeSet<usize> = plans
+        .iter()
+        .flat_map(|p| {
+            p.sources
+                .iter()
+                .map(|s| s.0)
+                .chain(p.checks.iter().copied())
+        })
+        .collect();
+    let photos: HashMap<usize, parallax_io::RgbImage> = needed
+        .par_iter()
+        .map(|&k| {
+            let path = image_dir.join(&model.images[k].name);
+            crate::undistort_cmd::load_photo(&path, views[k].camera).map(|p| (k, p))
+        })
+        .collect::<Result<_>>()?;
+    let photo = |k: usize| {
+        let p = &photos[&k];
+        Photo {
+            width: p.width,
+            height: p.height,
+            data: &p.data,
+        }
+    };
+
+    std::fs::create_dir_all(out.join("textures"))
+        .with_context(|| format!("cannot create {}", out.join("textures").display()))?;
+    let mut faces_json = Vec::new();
+    let mut meshes: Vec<PlaneMesh> = Vec::new();
+    let mut consistency_all = Vec::new();
+    for (i, (r, plan)) in ex.regions.iter().zip(&plans).enumerate() {
+        let name = format!("plane_{i:03}");
+        let corners = r.outline_3d();
+        let mut entry = json!({
+            "id": i,
+            "normal": [r.plane.normal.x, r.plane.normal.y, r.plane.normal.z],
+            "offset": r.plane.offset,
+            "num_points": r.points.len(),
+            "rms_distance": r.plane.rms,
+            "area": r.area,
+            "convex_outline": corners.iter().map(|c| [c.x, c.y, c.z]).collect::<Vec<_>>(),
+            "cell_size": r.cell_size,
+            "num_cells": r.cells.len(),
+            "texture": null,
+        });
+        let sources: Vec<(PlaneView, Photo)> = plan
+            .sources
+            .iter()
+            .map(|&(k, _)| (views[k], photo(k)))
+            .collect();
+        // Which of the sources, then of the checking views, saw each of the
+        // plane's points (numbered in that order).
+        let mut numbered: Vec<usize> = plan.sources.iter().map(|s| s.0).collect();
+        for &k in &plan.checks {
+            if !numbered.contains(&k) {
+                numbered.push(k);
+            }
+        }
+        let observers: Vec<Vec<usize>> = r
+            .points
+            .iter()
+            .map(|&i| {
+                numbered
+                    .iter()
+                    .enumerate()
+                    .filter(|(_, &v)| {
+                        let id = model.images[v].id;
+                        model.points[i].track.iter().any(|(img, _)| *img == id)
+                    })
+                    .map(|(n, _)| n)
+                    .collect()
+            })
+            .collect();
+        let region_points: Vec<Vector3<f64>> = r.points.iter().map(|&i| points[i]).collect();
+        let visibility = SourceVisibility::new(r, &region_points, &observers);
+        let texture = plan.sources.first().and_then(|&(_, ppu)| {
+            rectify_texture(r, &sources, Some(&visibility), ppu, a.max_texture_size)
+        });
+        if let Some(tex) = texture {
+            let file = format!("textures/{name}.jpg");
+            let jpeg = parallax_io::RgbImage {
+                width: tex.width,
+                height: tex.height,
+                data: tex.data.clone(),
+            }
+            .to_jpeg(a.jpeg_quality);
+            let path = out.join(&file);
+            parallax_io::write_atomic(&path, &jpeg)
+                .with_context(|| format!("cannot write {}", path.display()))?;
+            let checks: Vec<serde_json::Value> = plan
+                .checks
+                .iter()
+                .filter_map(|&k| {
+                    let own = plan.sources.iter().position(|s| s.0 == k).map(|p| p as u16);
+                    let number = numbered.iter().position(|&v| v == k)?;
+                    let ncc = photo_consistency(
+                        r,
+                        &tex,
+                        &views[k],
+                        &photo(k),
+                        own,
+                        Some((&visibility, number)),
+                    )?;
+                    Some(json!({"image": model.images[k].name, "ncc": ncc}))
+                })
+                .collect();
+            let nccs: Vec<f64> = checks.iter().filter_map(|c| c["ncc"].as_f64()).collect();
+            let mean = (!nccs.is_empty()).then(|| nccs.iter().sum::<f64>() / nccs.len() as f64);
+            consistency_all.extend(mean);
+            entry["texture"] = json!(file);
+            entry["texture_size"] = json!([tex.width, tex.height]);
+            entry["texels_per_unit"] = json!(tex.width as f64 / (tex.u_range[1] - tex.u_range[0]));
+            entry["texture_images"] = json!(plan
+                .sources
+                .iter()
+                .map(|s| model.images[s.0].name.clone())
+                .collect::<Vec<_>>());
+            entry["photo_consistency"] = json!({"mean_ncc": mean, "views": checks});
+            // The plane's cells as a mesh, textured in place.
+            let (uv, triangles) = r.mesh();
+            let vertices: Vec<Vector3<f64>> = uv.iter().map(|p| r.point_at(p)).collect();
+            meshes.push(PlaneMesh {
+                name,
+                vertices: vertices.iter().map(|c| [c.x, c.y, c.z]).collect(),
+                texcoords: uv.iter().map(|p| tex.texcoord(p)).collect(),
+                triangles,
+                jpeg,
+                texture_file: file,
+            });
+        }
+        faces_json.push(entry);
+    }
+
+    // The model files.
+    let pts32: Vec<[f32; 3]> = points
+        .iter()
+        .map(|p| [p.x as f32, p.y as f32, p.z as f32])
+        .collect();
+    let colors: Vec<[u8; 3]> = model.points.iter().map(|p| p.rgb).collect();
+    let positions: Vec<Vec<[f32; 3]>> = meshes
+        .iter()
+        .map(|m| {
+            m.vertices
+                .iter()
+                .map(|c| [c[0] as f32, c[1] as f32, c[2] as f32])
+                .collect()
+        })
+        .collect();
+    let uvs: Vec<Vec<[f32; 2]>> = meshes
+        .iter()
+        .map(|m| {
+            m.texcoords
+                .iter()
+                .map(|t| [t[0] as f32, t[1] as f32])
+                .collect()
+        })
+        .collect();
+    let textured: Vec<TexturedMesh> = meshes
+        .iter()
+        .zip(positions.iter().zip(&uvs))
+        .map(|(m, (p, t))| TexturedMesh {
+            name: &m.name,
+            positions: p,
+            texcoords: t,
+            triangles: &m.triangles,
+            jpeg: &m.jpeg,
+        })
+        .collect();
+    let lines = parallax_report::frustum_segments(&model);
+    let glb = out.join("planes.glb");
+    parallax_io::gltf::write_glb(
+        &glb,
+        &GltfScene {
+            points: &pts32,
+            colors: &colors,
+            lines: &lines,
+            line_color: [1.0, 0.55, 0.0],
+            textured: &textured,
+        },
+    )
+    .with_context(|| format!("cannot write {}", glb.display()))?;
+    // VRML's texture coordinates count `t` up from the bottom row.
+    let vrml_uv: Vec<Vec<[f64; 2]>> = meshes
+        .iter()
+        .map(|m| m.texcoords.iter().map(|t| [t[0], 1.0 - t[1]]).collect())
+        .collect();
+    let faces: Vec<VrmlFace> = meshes
+        .iter()
+        .zip(&vrml_uv)
+        .map(|(m, uv)| VrmlFace {
+            name: &m.name,
+            vertices: &m.vertices,
+            texcoords: uv,
+            triangles: &m.triangles,
+            texture_url: &m.texture_file,
+        })
+        .collect();
+    let viewpoints: Vec<VrmlViewpoint> = model
+        .images
+        .iter()
+        .zip(&views)
+        .map(|(im, v)| viewpoint(&im.name, v))
+        .collect();
+    let wrl = out.join("planes.wrl");
+    parallax_io::vrml::write_vrml(
+        &wrl,
+        &VrmlScene {
+            faces: &faces,
+            points: &pts32,
+            colors: &colors,
+            viewpoints: &viewpoints,
+        },
+    )
+    .with_context(|| format!("cannot write {}", wrl.display()))?;
+    let on_planes: usize = ex.regions.iter().map(|r| r.points.len()).sum();
+    let mean_consistency = (!consistency_all.is_empty())
+        .then(|| consistency_all.iter().sum::<f64>() / consistency_all.len() as f64);
+    let summary = json!({
+        "model": model_dir.display().to_string(),
+        "image_dir": image_dir.display().to_string(),
+        "num_points": points.len(),
+        "points_on_planes": on_planes,
+        "distance": distance,
+        "distance_source": distance_source,
+        "min_points": opt.min_points,
+        "max_planes": opt.max_planes,
+        "min_contrast": opt.min_contrast,
+        "seed": opt.seed,
+        "stop_reason": ex.stop_reason,
+        "refused_patches": ex.refused,
+        "mean_photo_consistency_ncc": mean_consistency,
+        "planes": faces_json,
+    });
+    let js = out.join("planes.json");
+    parallax_io::write_atomic(&js, serde_json::to_string_pretty(&summary)?.as_bytes())
+        .with_context(|| format!("cannot write {}", js.display()))?;
+    if ex.regions.is_empty() {
+        println!(
+            "planes: no plane found among {} points ({}; inlier distance {distance:.4}); {} holds the points and cameras only",
+            points.len(),
+            ex.stop_reason,
+            wrl.display()
+        );
+    } else {
+        println!(
+            "planes: {} planes hold {:.0} % of the {} points (inlier distance {distance:.4}; stopped: {}), {} textured, photo-consistency {}; {}, {}, {} ({:.1} s)",
+            ex.regions.len(),
+            100.0 * on_planes as f64 / points.len() as f64,
+            points.len(),
+            ex.stop_reason,
+            meshes.len(),
+            mean_consistency.map_or("not measured (no second view)".into(), |c| format!(
+                "{c:.2} (NCC against photos not used for the texel)"
+            )),
+            wrl.display(),
+            glb.display(),
+            js.display(),
+            t0.elapsed().as_secs_f64()
+        );
+    }
+    Ok(())
+}
+
+/// A VRML viewpoint of a view: VRML looks down its `-z` with `y` up, the camera
+/// down its `+z` with `y` down, so the viewpoint's frame is the camera's turned
+/// 180° about its `x` axis.
+fn viewpoint(name: &str, v: &PlaneView) -> VrmlViewpoint {
+    let world_from_cam = v.cam_from_world.inverse();
+    let o: Matrix3<f64> =
+        world_from_cam.rotation_matrix() * Matrix3::from_diagonal(&Vector3::new(1.0, -1.0, -1.0));
+    let r = nalgebra::Rotation3::from_matrix(&o);
+    let orientation = match r.axis_angle() {
+        Some((axis, angle)) => [axis.x, axis.y, axis.z, angle],
+        None => [0.0, 0.0, 1.0, 0.0],
+    };
+    let c = world_from_cam.translation;
+    let short = v.camera.width.min(v.camera.height).max(1) as f64;
+    VrmlViewpoint {
+        position: [c.x, c.y, c.z],
+        orientation,
+        field_of_view: 2.0 * (short / 2.0 / v.camera.mean_focal()).atan(),
+        description: name.to_string(),
+    }
+}
