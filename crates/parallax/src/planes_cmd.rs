@@ -122,6 +122,19 @@ pub fn run(a: PlanesArgs) -> Result<()> {
     let mut opt = PlaneExtractionOptions::new(distance, points.len());
     opt.max_planes = a.max_planes;
     opt.seed = a.seed;
+    // Up is the cameras' mean up axis (their -y) in the model's frame.
+    let up: Vector3<f64> = model
+        .images
+        .iter()
+        .map(|im| {
+            -(im.cam_from_world
+                .inverse()
+                .rotation_matrix()
+                .column(1)
+                .into_owned())
+        })
+        .sum();
+    opt.up = (up.norm() > 0.0).then_some(up);
     if let Some(m) = a.min_points {
         opt.min_points = m;
     }

@@ -1010,8 +1010,11 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
     } else {
         String::new()
     };
+    // The photos' folder as an absolute path, so that `undistort` and `planes`
+    // find it from any working directory.
+    let image_dir = std::fs::canonicalize(&a.image_dir).unwrap_or_else(|_| a.image_dir.clone());
     let summary = json!({
-        "image_dir": a.image_dir.display().to_string(),
+        "image_dir": image_dir.display().to_string(),
         "num_images": images.len(),
         "num_registered": primary.map_or(0, |m| m.num_registered()),
         "registered": primary.map(|m| m.order.iter().map(|&i| images[i].name.clone()).collect::<Vec<_>>()).unwrap_or_default(),

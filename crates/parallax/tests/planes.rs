@@ -154,6 +154,8 @@ fn herz_jesus_quarter_gives_textured_planes_that_predict_the_photos() {
     // The facade holds most of the points.
     let facade = planes[0]["num_points"].as_f64().unwrap();
     assert!(facade > 0.4 * j["num_points"].as_f64().unwrap(), "{j}");
+    let ncc = planes[0]["photo_consistency"]["mean_ncc"].as_f64().unwrap();
+    assert!(ncc > 0.95, "facade: photo-consistency {ncc}");
     for p in planes {
         let ncc = p["photo_consistency"]["mean_ncc"].as_f64().unwrap();
         assert!(ncc > 0.8, "plane {}: photo-consistency {ncc}", p["id"]);

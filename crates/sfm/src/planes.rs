@@ -31,6 +31,11 @@ pub struct PlaneExtractionOptions {
     pub min_contrast: f64,
     /// Seed of the RANSAC searches (default 0).
     pub seed: u64,
+    /// The scene's up direction (default none). Where given, the plane
+    /// coordinates' `v` axis (and so a texture's columns) follows it on planes
+    /// more than about 17° from horizontal, so that walls come out upright; else
+    /// the axes follow the patch's extent.
+    pub up: Option<Vector3<f64>>,
 }
 
 impl PlaneExtractionOptions {
@@ -42,6 +47,7 @@ impl PlaneExtractionOptions {
             max_planes: 16,
             min_contrast: 4.0,
             seed: 0,
+            up: None,
         }
     }
 }
@@ -87,8 +93,9 @@ pub struct PlanarRegion {
     pub points: Vec<usize>,
     /// The patch's centroid on the plane: the origin of its plane coordinates.
     pub origin: Vector3<f64>,
-    /// In-plane unit axes `u` (along the patch's longer extent) and `v`, with
-    /// `u x v = normal`.
+    /// In-plane unit axes `u` and `v` (`v` up where the options give an up
+    /// direction, else `u` along the patch's longer extent), with `u x v =
+    /// normal`.
     pub axes: [Vector3<f64>; 2],
     /// The convex outline in plane coordinates, counter-clockwise seen from the
     /// normal's side.
@@ -251,7 +258,7 @@ pub fn extract_planes(
         }
         let patch_pts: Vec<Vector3<f64>> = patch.iter().map(|&k| pts[k]).collect();
         let region = fit_plane(&patch_pts)
-            .and_then(|plane| region_of(plane, &patch_pts, centres, t))
+            .and_then(|plane| region_of(plane, &patch_pts, centres, t, opt.up.as_ref()))
             .filter(|r| contrast(&pts, r, t) >= opt.min_contrast);
         let mut taken: std::collections::HashSet<usize> = patch.iter().copied().collect();
         match region {
@@ -299,6 +306,7 @@ fn region_of(
     pts: &[Vector3<f64>],
     centres: &[Vector3<f64>],
     t: f64,
+    up: Option<&Vector3<f64>>,
 ) -> Option<PlanarRegion> {
     let in_front = centres
         .iter()
@@ -344,8 +352,16 @@ fn region_of(
         return None;
     }
     let dir = eig.eigenvectors.column(big);
-    let u = (e1 * dir[0] + e2 * dir[1]).normalize();
-    let v = n.cross(&u);
+    let mut u = (e1 * dir[0] + e2 * dir[1]).normalize();
+    let mut v = n.cross(&u);
+    // Upright where the plane is not near horizontal: `v` along the scene's up.
+    if let Some(up) = up {
+        let along = up - n * n.dot(up);
+        if along.norm() > 0.3 * up.norm() {
+            v = along.normalize();
+            u = v.cross(&n);
+        }
+    }
     let uv: Vec<Vector2<f64>> = pts
         .iter()
         .map(|p| Vector2::new((p - origin).dot(&u), (p - origin).dot(&v)))
@@ -1119,6 +1135,27 @@ mod tests {
             })
             .sum();
         assert!((mesh_area - fl.area).abs() < 1e-9, "{mesh_area}");
+        // With the scene's up given (-y, COLMAP's world), the walls' v axis is
+        // up and the floor keeps its principal axes; the planes are the same.
+        let upright = extract_planes(
+            &pts,
+            &centres,
+            &PlaneExtractionOptions {
+                up: Some(Vector3::new(0.0, -1.0, 0.0)),
+                ..opt.clone()
+            },
+        );
+        assert_eq!(upright.regions.len(), 3);
+        for (k, r) in upright.regions.iter().enumerate() {
+            assert_eq!(r.points, ex.regions[k].points);
+            let (u, v) = (r.axes[0], r.axes[1]);
+            assert!((u.cross(&v) - r.plane.normal).norm() < 1e-12);
+            if k > 0 {
+                assert!((v - Vector3::new(0.0, -1.0, 0.0)).norm() < 0.02, "{v:?}");
+            } else {
+                assert_eq!(r.axes, ex.regions[0].axes);
+            }
+        }
         // Nothing is taken from the scattered points alone.
         let scattered = ex
             .regions
