@@ -9,8 +9,12 @@ centres.
 No peer builds planar models from a sparse reconstruction (COLMAP meshes dense
 depth maps), so there is no ratio here; the numbers are Parallax's alone.
 
+With `--lines` the 3D lines too: their number, the image segments, views per
+line, the median RMS distance of their segments' end points (pixels), and the
+share lying in the largest plane (within three inlier distances at both ends).
+
 Usage:
-  bench/.venv/bin/python bench/planes.py ../shared/data/strecha/fountain-P11 [SET ...] [--with-k] [--threads 2]
+  bench/.venv/bin/python bench/planes.py ../shared/data/strecha/fountain-P11 [SET ...] [--with-k] [--lines] [--threads 2]
   bench/.venv/bin/python bench/planes.py --demo 12
 """
 import argparse, json, os, subprocess, sys, tempfile, time
@@ -76,6 +80,66 @@ def gt_centres(gt_dir):
     return out
 
 
+def report_lines(out_dir, j):
+    path = os.path.join(out_dir, "planes", "lines.json")
+    if not os.path.exists(path):
+        return
+    l = json.load(open(path))
+    lines = l["lines"]
+    segs = sum(s["segments"] for s in l["segments_per_image"])
+    if not lines:
+        print(f"    lines: none from {segs} segments")
+        return
+    views = np.mean([len(x["images"]) for x in lines])
+    rms = np.median([x["rms_px"] for x in lines])
+    on = 0
+    if j["planes"]:
+        p = j["planes"][0]
+        n, off, t = np.array(p["normal"]), p["offset"], j["distance"]
+        on = sum(abs(n @ np.array(x["start"]) - off) < 3 * t and abs(n @ np.array(x["end"]) - off) < 3 * t
+                 for x in lines)
+    print(f"    lines: {len(lines)} from {segs} segments, {views:.1f} views a line, "
+          f"median RMS {rms:.3f} px, {100.0 * on / len(lines):.0f} % in the largest plane")
+
+
+def demo_edges():
+    """The demo scene's straight edges (crates/synthetic/src/render.rs): the
+    boxes' twelve edges each and the wall's foot on the ground."""
+    boxes = [((-2.2, 0.0, -0.5), (-0.7, 1.5, 1.0)), ((0.6, 0.4, 0.2), (1.8, 1.5, 1.4))]
+    edges = [(np.array([0.0, 1.5, 4.0]), np.array([1.0, 0.0, 0.0]))]
+    for lo, hi in boxes:
+        lo, hi = np.array(lo), np.array(hi)
+        for axis in range(3):
+            others = [k for k in range(3) if k != axis]
+            for a in (lo[others[0]], hi[others[0]]):
+                for b in (lo[others[1]], hi[others[1]]):
+                    p = np.zeros(3)
+                    p[others[0]], p[others[1]] = a, b
+                    d = np.zeros(3)
+                    d[axis] = 1.0
+                    edges.append((p, d))
+    return edges
+
+
+def lines_against_edges(out_dir, truth):
+    path = os.path.join(out_dir, "planes", "lines.json")
+    if not os.path.exists(path):
+        return
+    s, r, t = truth
+    lines = json.load(open(path))["lines"]
+    edges = demo_edges()
+    good = 0
+    for x in lines:
+        a = s * r @ np.array(x["start"]) + t
+        b = s * r @ np.array(x["end"]) + t
+        for p, e in edges:
+            off = max(np.linalg.norm(np.cross(q - p, e)) for q in (a, b))
+            if off < 0.02:
+                good += 1
+                break
+    print(f"    lines on the scene's true edges (both ends within 0.02): {good} of {len(lines)}")
+
+
 def report(name, out_dir, wall, rss, truth=None):
     j = json.load(open(os.path.join(out_dir, "planes", "planes.json")))
     planes = j["planes"]
@@ -90,7 +154,9 @@ def report(name, out_dir, wall, rss, truth=None):
         pc = p.get("photo_consistency") or {}
         print(f"    plane {p['id']}: {p['num_points']} points, {p['num_cells']} cells, "
               f"texture {p.get('texture_size')}, NCC {pc.get('mean_ncc')}")
+    report_lines(out_dir, j)
     if truth is not None:
+        lines_against_edges(out_dir, truth)
         s, r, t = truth
         for k, (normal, offset, what) in enumerate([((0, 0, -1), 4.0, "wall"), ((0, -1, 0), 1.5, "ground")]):
             if k >= len(planes):
@@ -108,6 +174,7 @@ def main():
     ap.add_argument("sets", nargs="*")
     ap.add_argument("--with-k", action="store_true", help="reconstruct with the set's K.txt")
     ap.add_argument("--demo", type=int, help="a rendered demo set of this many views")
+    ap.add_argument("--lines", action="store_true", help="3D lines too (parallax planes --lines)")
     ap.add_argument("--threads", type=int, default=2)
     a = ap.parse_args()
     print("| set | planes | points | on planes | mean NCC | least NCC | planes s | peak MB |")
@@ -116,7 +183,7 @@ def main():
         if a.demo:
             out = os.path.join(tmp, "demo")
             run_measured([BIN, "demo", "--views", str(a.demo), "-o", out], a.threads)
-            wall, rss, _ = run_measured([BIN, "planes", out], a.threads)
+            wall, rss, _ = run_measured([BIN, "planes", out] + (["--lines"] if a.lines else []), a.threads)
             est = model_centres(os.path.join(out, "sparse", "0"))
             gt = gt_centres(os.path.join(out, "gt"))
             names = sorted(set(est) & set(gt))
@@ -130,7 +197,7 @@ def main():
             if a.with_k:
                 cmd += ["--camera", os.path.join(s, "K.txt")]
             run_measured(cmd, a.threads)
-            wall, rss, _ = run_measured([BIN, "planes", out], a.threads)
+            wall, rss, _ = run_measured([BIN, "planes", out] + (["--lines"] if a.lines else []), a.threads)
             report(name, out, wall, rss)
 
 

@@ -3,7 +3,8 @@
 //! scale-invariant keypoints", IJCV 2004), and sub-pixel Harris corners
 //! (Harris & Stephens 1988) for small-motion video, affine Lucas–Kanade patch
 //! alignment (Baker & Matthews 2004) that refines corresponding keypoints, and the
-//! inner corners of chessboard calibration targets (`chessboard`).
+//! inner corners of chessboard calibration targets (`chessboard`), and straight
+//! line segments (`lines`: LSD, Grompone von Gioi et al., PAMI 2010).
 //!
 //! Coordinates: keypoints are reported in Parallax's pixel convention (the
 //! centre of the top-left pixel is (0.5, 0.5)) and in the pixels of the image
@@ -13,6 +14,7 @@ pub mod align;
 pub mod chessboard;
 pub mod harris;
 pub mod image;
+pub mod lines;
 pub mod sift;
 
 pub use align::{align, AlignOptions, Alignment, Pyramid, ReferencePatch};

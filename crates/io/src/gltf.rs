@@ -15,6 +15,10 @@ pub struct GltfScene<'a> {
     pub line_color: [f32; 3],
     /// Textured triangle meshes, each with its own texture.
     pub textured: &'a [TexturedMesh<'a>],
+    /// Segments of the model itself (3D lines), apart from the cameras', in their
+    /// own colour.
+    pub edges: &'a [[[f32; 3]; 2]],
+    pub edge_color: [f32; 3],
 }
 
 /// A triangle mesh with one JPEG texture. Texture coordinates in glTF's
@@ -203,6 +207,37 @@ pub fn glb_bytes(scene: &GltfScene) -> Vec<u8> {
         nodes.push(format!(r#"{{"name":{name},"mesh":{}}}"#, meshes.len() - 1));
         children.push(nodes.len());
     }
+    let edges: Vec<[f32; 3]> = scene
+        .edges
+        .iter()
+        .filter(|s| finite(&s[0]) && finite(&s[1]))
+        .flat_map(|s| [s[0], s[1]])
+        .collect();
+    if !edges.is_empty() {
+        while !bin.len().is_multiple_of(4) {
+            bin.push(0);
+        }
+        let off = bin.len();
+        for p in &edges {
+            for v in p {
+                bin.extend(v.to_le_bytes());
+            }
+        }
+        views.push((off, bin.len() - off));
+        accessors.push(position_accessor(views.len() - 1, &edges));
+        let c = scene.edge_color;
+        materials.push(format!(
+            r#"{{"name":"lines","pbrMetallicRoughness":{{"baseColorFactor":[{:?},{:?},{:?},1.0],"metallicFactor":0.0}},"extensions":{{"KHR_materials_unlit":{{}}}}}}"#,
+            c[0], c[1], c[2]
+        ));
+        meshes.push(format!(
+            r#"{{"name":"lines","primitives":[{{"attributes":{{"POSITION":{}}},"mode":1,"material":{}}}]}}"#,
+            accessors.len() - 1,
+            materials.len() - 1
+        ));
+        nodes.push(format!(r#"{{"name":"lines","mesh":{}}}"#, meshes.len() - 1));
+        children.push(nodes.len());
+    }
     let mut json = String::from(r#"{"asset":{"version":"2.0","generator":"parallax"},"#);
     json.push_str(r#""extensionsUsed":["KHR_materials_unlit"],"#);
     json.push_str(r#""scene":0,"scenes":[{"name":"parallax model","nodes":[0]}],"#);
@@ -294,6 +329,8 @@ mod tests {
             lines: &lines,
             line_color: [1.0, 0.0, 0.0],
             textured: &[],
+            edges: &[],
+            edge_color: [0.0, 0.0, 0.0],
         });
         assert_eq!(b.len() % 4, 0);
         let (json, rest) = chunks(&b);
@@ -335,12 +372,14 @@ mod tests {
             lines: &[],
             line_color: [1.0, 0.0, 0.0],
             textured: &meshes,
+            edges: &[[[0.0, 0.0, 0.0], [1.0, 2.0, 3.0]]],
+            edge_color: [0.0, 0.0, 1.0],
         });
         let (json, _) = chunks(&b);
         let v: serde_json::Value = serde_json::from_str(&json).unwrap();
         assert_eq!(v["images"].as_array().unwrap().len(), 1);
         assert_eq!(v["textures"][0]["source"], 0);
-        assert_eq!(v["materials"].as_array().unwrap().len(), 3);
+        assert_eq!(v["materials"].as_array().unwrap().len(), 4);
         assert_eq!(v["materials"][2]["name"], "plane \"0\"");
         let prim = &v["meshes"][1]["primitives"][0];
         assert_eq!(prim["mode"], 4);
@@ -349,7 +388,10 @@ mod tests {
             v["accessors"][prim["indices"].as_u64().unwrap() as usize]["count"],
             3
         );
-        assert_eq!(v["meshes"].as_array().unwrap().len(), 2);
+        // Points, the textured plane and the edges.
+        assert_eq!(v["meshes"].as_array().unwrap().len(), 3);
+        assert_eq!(v["meshes"][2]["primitives"][0]["mode"], 1);
+        assert_eq!(v["materials"][3]["name"], "lines");
         for view in v["bufferViews"].as_array().unwrap() {
             assert_eq!(view["byteOffset"].as_u64().unwrap() % 4, 0);
         }
@@ -367,6 +409,8 @@ mod tests {
             lines: &[],
             line_color: [1.0, 0.0, 0.0],
             textured: &[],
+            edges: &[],
+            edge_color: [0.0, 0.0, 0.0],
         });
         let (json, rest) = chunks(&b);
         let v: serde_json::Value = serde_json::from_str(&json).unwrap();

@@ -1,5 +1,6 @@
 //! VRML97 (`.wrl`) export of a textured planar model: each plane a textured
-//! `IndexedFaceSet`, the points a coloured `PointSet`, each camera a `Viewpoint`,
+//! `IndexedFaceSet`, 3D lines an `IndexedLineSet`, the points a coloured
+//! `PointSet`, each camera a `Viewpoint`,
 //! as the seeds' "VHS to VRML" system writes its models (Fitzgibbon & Zisserman
 //! 1998, §7). VRML viewers, Blender, MeshLab and FreeCAD read it.
 
@@ -36,6 +37,9 @@ pub struct VrmlScene<'a> {
     pub points: &'a [[f32; 3]],
     pub colors: &'a [[u8; 3]],
     pub viewpoints: &'a [VrmlViewpoint],
+    /// 3D line segments, drawn as an `IndexedLineSet` in `line_color`.
+    pub lines: &'a [[[f64; 3]; 2]],
+    pub line_color: [f64; 3],
 }
 
 /// A name safe inside a VRML string (no quotes, backslashes or line breaks).
@@ -136,6 +140,36 @@ pub fn vrml_text(scene: &VrmlScene) -> String {
         let _ = writeln!(o, "      }}");
         let _ = writeln!(o, "    }}");
     }
+    let lines: Vec<&[[f64; 3]; 2]> = scene
+        .lines
+        .iter()
+        .filter(|l| l.iter().flatten().all(|v| v.is_finite()))
+        .collect();
+    if !lines.is_empty() {
+        let [r, g, b] = scene.line_color;
+        let _ = writeln!(o, "    DEF lines Shape {{");
+        let _ = writeln!(
+            o,
+            "      appearance Appearance {{ material Material {{ emissiveColor {r} {g} {b} diffuseColor 0 0 0 }} }}"
+        );
+        let _ = writeln!(o, "      geometry IndexedLineSet {{");
+        let _ = write!(o, "        coord Coordinate {{ point [");
+        for (k, l) in lines.iter().enumerate() {
+            let sep = if k == 0 { " " } else { ", " };
+            let _ = write!(
+                o,
+                "{sep}{} {} {}, {} {} {}",
+                l[0][0], l[0][1], l[0][2], l[1][0], l[1][1], l[1][2]
+            );
+        }
+        let _ = writeln!(o, " ] }}");
+        let idx: Vec<String> = (0..lines.len())
+            .map(|k| format!("{} {} -1", 2 * k, 2 * k + 1))
+            .collect();
+        let _ = writeln!(o, "        coordIndex [ {} ]", idx.join(" "));
+        let _ = writeln!(o, "      }}");
+        let _ = writeln!(o, "    }}");
+    }
     let _ = writeln!(o, "  ]");
     let _ = writeln!(o, "}}");
     o
@@ -194,6 +228,11 @@ mod tests {
             points: &[[1.0, 2.0, 3.0], [f32::NAN, 0.0, 0.0]],
             colors: &[[255, 0, 0], [0, 0, 0]],
             viewpoints: &vp,
+            lines: &[
+                [[0.0, 0.0, 0.0], [1.0, 1.0, 1.0]],
+                [[f64::NAN, 0.0, 0.0], [0.0; 3]],
+            ],
+            line_color: [0.0, 0.0, 1.0],
         });
         assert!(text.starts_with("#VRML V2.0 utf8\n"));
         assert_eq!(text.matches("IndexedFaceSet").count(), 1);
@@ -204,6 +243,9 @@ mod tests {
         // One finite point, its colour in [0, 1].
         assert!(text.contains("point [ 1 2 3 ]"));
         assert!(text.contains("color [ 1 0 0 ]"));
+        // One finite line.
+        assert!(text.contains("IndexedLineSet"));
+        assert!(text.contains("coordIndex [ 0 1 -1 ]"));
         // Braces and brackets balance.
         let count = |c: char| text.chars().filter(|&x| x == c).count();
         assert_eq!(count('{'), count('}'));

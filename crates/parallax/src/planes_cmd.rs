@@ -9,9 +9,11 @@
 use anyhow::{bail, Context, Result};
 use clap::Args;
 use nalgebra::{Matrix3, Vector3};
+use parallax_features::lines::{detect_line_segments, LineOptions, LineSegment};
 use parallax_geometry::Camera;
 use parallax_io::gltf::{GltfScene, TexturedMesh};
 use parallax_io::vrml::{VrmlFace, VrmlScene, VrmlViewpoint};
+use parallax_sfm::lines::{reconstruct_lines, Line3D, LineMatchingOptions, LineView};
 use parallax_sfm::planes::{
     default_plane_distance, extract_planes, photo_consistency, rank_texture_views, rectify_texture,
     views_of_region, Photo, PlaneExtractionOptions, PlaneView, SourceVisibility,
@@ -54,7 +56,19 @@ pub struct PlanesArgs {
     /// Seed of the RANSAC plane searches.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
+    /// Also 3D lines: line segments detected in the photos (LSD), matched across
+    /// views through the cameras and confirmed in a third, triangulated; into the
+    /// model files and lines.json.
+    #[arg(long)]
+    pub lines: bool,
+    /// Most line segments per photo, the longest kept (with --lines).
+    #[arg(long, default_value_t = 2000)]
+    pub max_line_segments: usize,
 }
+
+/// Views each photo's segments are matched with and confirmed in (those sharing
+/// the most points with it).
+const LINE_NEIGHBOURS: usize = 6;
 
 /// A textured plane's mesh, as both model files take it.
 struct PlaneMesh {
@@ -330,6 +344,12 @@ pub fn run(a: PlanesArgs) -> Result<()> {
         faces_json.push(entry);
     }
 
+    let lines = if a.lines {
+        Some(lines_of(&model, &views, &image_dir, a.max_line_segments)?)
+    } else {
+        None
+    };
+
     // The model files.
     let pts32: Vec<[f32; 3]> = points
         .iter()
@@ -365,16 +385,36 @@ pub fn run(a: PlanesArgs) -> Result<()> {
             jpeg: &m.jpeg,
         })
         .collect();
-    let lines = parallax_report::frustum_segments(&model);
+    let frusta = parallax_report::frustum_segments(&model);
+    let edges: Vec<[[f64; 3]; 2]> = lines
+        .as_ref()
+        .map(|l| {
+            l.lines
+                .iter()
+                .map(|x| {
+                    [
+                        [x.start.x, x.start.y, x.start.z],
+                        [x.end.x, x.end.y, x.end.z],
+                    ]
+                })
+                .collect()
+        })
+        .unwrap_or_default();
+    let edges32: Vec<[[f32; 3]; 2]> = edges
+        .iter()
+        .map(|e| e.map(|p| p.map(|v| v as f32)))
+        .collect();
     let glb = out.join("planes.glb");
     parallax_io::gltf::write_glb(
         &glb,
         &GltfScene {
             points: &pts32,
             colors: &colors,
-            lines: &lines,
+            lines: &frusta,
             line_color: [1.0, 0.55, 0.0],
             textured: &textured,
+            edges: &edges32,
+            edge_color: LINE_COLOR,
         },
     )
     .with_context(|| format!("cannot write {}", glb.display()))?;
@@ -408,6 +448,8 @@ pub fn run(a: PlanesArgs) -> Result<()> {
             points: &pts32,
             colors: &colors,
             viewpoints: &viewpoints,
+            lines: &edges,
+            line_color: LINE_COLOR.map(|c| c as f64),
         },
     )
     .with_context(|| format!("cannot write {}", wrl.display()))?;
@@ -433,6 +475,32 @@ pub fn run(a: PlanesArgs) -> Result<()> {
     let js = out.join("planes.json");
     parallax_io::write_atomic(&js, serde_json::to_string_pretty(&summary)?.as_bytes())
         .with_context(|| format!("cannot write {}", js.display()))?;
+    if let Some(l) = &lines {
+        let lj = out.join("lines.json");
+        let body = json!({
+            "model": model_dir.display().to_string(),
+            "num_lines": l.lines.len(),
+            "segments_per_image": model.images.iter().zip(&l.segments).map(|(im, s)| json!({"image": im.name, "segments": s.len()})).collect::<Vec<_>>(),
+            "lines": l.lines.iter().map(|x| json!({
+                "start": [x.start.x, x.start.y, x.start.z],
+                "end": [x.end.x, x.end.y, x.end.z],
+                "images": x.observations.iter().map(|(v, _)| model.images[*v].name.clone()).collect::<Vec<_>>(),
+                "rms_px": x.rms_px,
+            })).collect::<Vec<_>>(),
+        });
+        parallax_io::write_atomic(&lj, serde_json::to_string_pretty(&body)?.as_bytes())
+            .with_context(|| format!("cannot write {}", lj.display()))?;
+        let segments: usize = l.segments.iter().map(|s| s.len()).sum();
+        let views: usize = l.lines.iter().map(|x| x.observations.len()).sum();
+        println!(
+            "lines: {} 3D lines from {} segments in {} photos ({:.1} views a line); {}",
+            l.lines.len(),
+            segments,
+            l.segments.len(),
+            views as f64 / l.lines.len().max(1) as f64,
+            lj.display()
+        );
+    }
     if ex.regions.is_empty() {
         println!(
             "planes: no plane found among {} points ({}; inlier distance {distance:.4}); {} holds the points and cameras only",
@@ -458,6 +526,107 @@ pub fn run(a: PlanesArgs) -> Result<()> {
         );
     }
     Ok(())
+}
+
+/// The colour of 3D lines in the model files.
+const LINE_COLOR: [f32; 3] = [0.1, 0.85, 0.25];
+
+/// The 3D lines of a model and the segments they came from.
+struct ModelLines {
+    segments: Vec<Vec<LineSegment>>,
+    lines: Vec<Line3D>,
+}
+
+/// Segments detected in every registered photo, matched through the cameras and
+/// triangulated (`parallax_sfm::lines`).
+fn lines_of(
+    model: &parallax_io::colmap::ColmapModel,
+    views: &[PlaneView],
+    image_dir: &std::path::Path,
+    max_segments: usize,
+) -> Result<ModelLines> {
+    let segments: Vec<Vec<LineSegment>> = model
+        .images
+        .par_iter()
+        .zip(views)
+        .map(|(im, v)| {
+            let path = image_dir.join(&im.name);
+            let grey = parallax_io::load_gray(&path)?;
+            if (grey.width, grey.height) != (v.camera.width as usize, v.camera.height as usize) {
+                bail!(
+                    "{}: {}x{} pixels, but its camera is {}x{}",
+                    path.display(),
+                    grey.width,
+                    grey.height,
+                    v.camera.width,
+                    v.camera.height
+                );
+            }
+            let opt = LineOptions {
+                min_length: min_segment_length(v.camera),
+                max_segments,
+                ..Default::default()
+            };
+            Ok(detect_line_segments(&grey, &opt))
+        })
+        .collect::<Result<_>>()?;
+    // Each photo's neighbours: the photos sharing the most points with it.
+    let index_of: HashMap<u32, usize> = model
+        .images
+        .iter()
+        .enumerate()
+        .map(|(k, im)| (im.id, k))
+        .collect();
+    let n = model.images.len();
+    let mut shared = vec![0usize; n * n];
+    for p in &model.points {
+        let seen: BTreeSet<usize> = p
+            .track
+            .iter()
+            .filter_map(|(img, _)| index_of.get(img).copied())
+            .collect();
+        let seen: Vec<usize> = seen.into_iter().collect();
+        for (x, &i) in seen.iter().enumerate() {
+            for &j in &seen[x + 1..] {
+                shared[i * n + j] += 1;
+                shared[j * n + i] += 1;
+            }
+        }
+    }
+    let neighbours: Vec<Vec<usize>> = (0..n)
+        .map(|i| {
+            let mut others: Vec<usize> = (0..n)
+                .filter(|&j| j != i && shared[i * n + j] > 0)
+                .collect();
+            others.sort_by(|&a, &b| shared[i * n + b].cmp(&shared[i * n + a]).then(a.cmp(&b)));
+            others.truncate(LINE_NEIGHBOURS);
+            others
+        })
+        .collect();
+    let line_views: Vec<LineView> = views
+        .iter()
+        .zip(&segments)
+        .map(|(v, s)| LineView {
+            camera: v.camera,
+            cam_from_world: v.cam_from_world,
+            segments: s,
+        })
+        .collect();
+    let min_length = views
+        .iter()
+        .map(|v| min_segment_length(v.camera))
+        .fold(f64::INFINITY, f64::min);
+    let opt = LineMatchingOptions {
+        min_length_px: min_length,
+        ..Default::default()
+    };
+    let lines = reconstruct_lines(&line_views, &neighbours, &opt);
+    Ok(ModelLines { segments, lines })
+}
+
+/// The shortest segment used: 1 % of the photo's longer side, at least 15 pixels.
+fn min_segment_length(camera: &Camera) -> f64 {
+    (0.01 * camera.width.max(camera.height) as f64).max(15.0)
 }
 
 /// A VRML viewpoint of a view: VRML looks down its `-z` with `y` up, the camera

@@ -265,6 +265,8 @@ pub fn write_exports(out: &Path, model: &ColmapModel, image_dir: &Path) -> Resul
             lines: &lines,
             line_color: [1.0, 0.55, 0.0],
             textured: &[],
+            edges: &[],
+            edge_color: [0.0, 0.0, 0.0],
         },
     )
     .with_context(|| format!("cannot write {}", glb.display()))?;

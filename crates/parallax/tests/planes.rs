@@ -120,7 +120,7 @@ fn the_demo_scene_gives_its_wall_and_ground_textured() {
 }
 
 /// Real photos: the Herz-Jesus facade and its neighbours, each plane's texture
-/// checked against photos that did not give its texels.
+/// checked against photos that did not give its texels, and the 3D lines.
 #[test]
 fn herz_jesus_quarter_gives_textured_planes_that_predict_the_photos() {
     let set = shared().join("data/strecha-quarter/Herz-Jesus-P8");
@@ -144,6 +144,7 @@ fn herz_jesus_quarter_gives_textured_planes_that_predict_the_photos() {
         planes_out.to_str().unwrap(),
         "--max-texture-size",
         "512",
+        "--lines",
     ]);
     assert!(ok, "{err}");
     let j: Value =
@@ -162,6 +163,47 @@ fn herz_jesus_quarter_gives_textured_planes_that_predict_the_photos() {
         let size = &p["texture_size"];
         assert!(size[0].as_u64().unwrap().max(size[1].as_u64().unwrap()) <= 512);
     }
+    // 3D lines, confirmed in a third view, fitting their segments; many lie in
+    // the facade found from the points, along it.
+    let l: Value =
+        serde_json::from_str(&std::fs::read_to_string(planes_out.join("lines.json")).unwrap())
+            .unwrap();
+    let lines = l["lines"].as_array().unwrap();
+    assert!(lines.len() >= 100, "{} lines", lines.len());
+    let mut rms: Vec<f64> = lines
+        .iter()
+        .map(|x| x["rms_px"].as_f64().unwrap())
+        .collect();
+    rms.sort_by(f64::total_cmp);
+    assert!(rms[rms.len() / 2] < 0.3, "median {} px", rms[rms.len() / 2]);
+    assert!(lines
+        .iter()
+        .all(|x| x["images"].as_array().unwrap().len() >= 3));
+    let n = vec3(&planes[0]["normal"]);
+    let offset = planes[0]["offset"].as_f64().unwrap();
+    let t = j["distance"].as_f64().unwrap();
+    let on_facade: Vec<(Vector3<f64>, Vector3<f64>)> = lines
+        .iter()
+        .map(|x| (vec3(&x["start"]), vec3(&x["end"])))
+        .filter(|(a, b)| (n.dot(a) - offset).abs() < 3.0 * t && (n.dot(b) - offset).abs() < 3.0 * t)
+        .collect();
+    let along = on_facade
+        .iter()
+        .filter(|(a, b)| (b - a).normalize().dot(&n).abs() < 3f64.to_radians().sin())
+        .count();
+    assert!(
+        on_facade.len() * 10 >= lines.len() * 3,
+        "{} of {} on the facade",
+        on_facade.len(),
+        lines.len()
+    );
+    assert!(
+        along * 2 >= on_facade.len(),
+        "{along} of {} along it",
+        on_facade.len()
+    );
+    let wrl = std::fs::read_to_string(planes_out.join("planes.wrl")).unwrap();
+    assert!(wrl.contains("IndexedLineSet"));
     // Written where -o says, not into the reconstruction.
     assert!(!out.join("planes").exists());
     check_files(&planes_out, &j, 8);

@@ -3,6 +3,7 @@
 
 pub mod calibration;
 pub mod camera_models;
+pub mod lines;
 pub mod mapper;
 pub mod planes;
 pub mod projective;

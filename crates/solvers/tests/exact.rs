@@ -380,6 +380,49 @@ fn triangulation_exact() {
     assert!(triangulate_midpoint(&c1, &Vector3::z(), &c2, &Vector3::z()).is_none());
 }
 
+/// Lines through pairs of the scene's points: the planes their images
+/// back-project to meet in them, from two to five views.
+#[test]
+fn line_triangulation_exact() {
+    let mut rng = synth::rng(21);
+    for views in 2..=5 {
+        let s = synth::multi_view(&mut rng, views, 200, 0.0, 60.0);
+        let k = s.camera.calibration_matrix();
+        let ps: Vec<Matrix3x4<f64>> = s.cam_from_world.iter().map(|p| k * p.matrix3x4()).collect();
+        for j in (0..s.points.len() - 1).step_by(2) {
+            let (a, b) = (s.points[j], s.points[j + 1]);
+            let planes: Vec<nalgebra::Vector4<f64>> = ps
+                .iter()
+                .enumerate()
+                .map(|(v, p)| {
+                    let (x, y) = (s.observations[j][v], s.observations[j + 1][v]);
+                    let l = Vector3::new(x.x, x.y, 1.0).cross(&Vector3::new(y.x, y.y, 1.0));
+                    p.transpose() * (l / l.xy().norm())
+                })
+                .collect();
+            let Some(line) = triangulate_line(&planes) else {
+                // Two views whose planes nearly coincide (the line through both
+                // centres' plane): none is right.
+                assert_eq!(views, 2);
+                continue;
+            };
+            let d = (b - a).normalize();
+            assert!(
+                line.direction.cross(&d).norm() < 1e-7,
+                "{views}: {:?}",
+                line.direction
+            );
+            for x in [a, b] {
+                let off = (x - line.point).cross(&line.direction).norm();
+                assert!(off < 1e-7 * x.norm().max(1.0), "{views}: {off}");
+            }
+        }
+    }
+    // One plane twice: no line.
+    let p = nalgebra::Vector4::new(0.0, 0.0, 1.0, -2.0);
+    assert!(triangulate_line(&[p, p * 2.0]).is_none());
+}
+
 #[test]
 fn umeyama_kabsch_icp() {
     let mut rng = synth::rng(21);
