@@ -241,7 +241,9 @@ pub fn run(a: PlanesArgs) -> Result<()> {
     let mut faces_json = Vec::new();
     let mut meshes: Vec<PlaneMesh> = Vec::new();
     let mut consistency_all = Vec::new();
+    let pb = crate::db_cmds::bar(ex.regions.len() as u64, "textures");
     for (i, (r, plan)) in ex.regions.iter().zip(&plans).enumerate() {
+        pb.inc(1);
         let name = format!("plane_{i:03}");
         let corners = r.outline_3d();
         let mut entry = json!({
@@ -343,6 +345,7 @@ pub fn run(a: PlanesArgs) -> Result<()> {
         }
         faces_json.push(entry);
     }
+    pb.finish_and_clear();
 
     let lines = if a.lines {
         Some(lines_of(&model, &views, &image_dir, a.max_line_segments)?)
@@ -545,6 +548,7 @@ fn lines_of(
     image_dir: &std::path::Path,
     max_segments: usize,
 ) -> Result<ModelLines> {
+    let pb = crate::db_cmds::bar(model.images.len() as u64, "segments");
     let segments: Vec<Vec<LineSegment>> = model
         .images
         .par_iter()
@@ -567,9 +571,12 @@ fn lines_of(
                 max_segments,
                 ..Default::default()
             };
-            Ok(detect_line_segments(&grey, &opt))
+            let found = detect_line_segments(&grey, &opt);
+            pb.inc(1);
+            Ok(found)
         })
         .collect::<Result<_>>()?;
+    pb.finish_and_clear();
     // Each photo's neighbours: the photos sharing the most points with it.
     let index_of: HashMap<u32, usize> = model
         .images

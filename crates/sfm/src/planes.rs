@@ -193,7 +193,8 @@ impl PlanarRegion {
 #[derive(Clone, Debug)]
 pub struct PlaneExtraction {
     pub regions: Vec<PlanarRegion>,
-    /// Candidate patches refused for too little contrast or a degenerate shape.
+    /// Candidate planes refused: their largest connected patch too small, a line
+    /// rather than an area, or too little contrast with the points around it.
     pub refused: usize,
     pub stop_reason: &'static str,
 }
@@ -201,9 +202,9 @@ pub struct PlaneExtraction {
 /// Sequential RANSAC plane extraction (Fitzgibbon & Zisserman 1998 §7): the
 /// plane with the most points within `distance`, refined by robust TLS, cut to
 /// its largest connected patch; its points, and those of its relief (up to three
-/// distances from it over its cells), are removed and the search repeats
-/// until the best patch has fewer than `min_points` points or `max_planes` are
-/// found. `centres` (the cameras) orient each normal towards the side most of
+/// distances from it over its cells), are removed and the search repeats until
+/// the best plane has fewer than `min_points` points, three planes in a row are
+/// refused (their patches then leave the search), or `max_planes` are found. `centres` (the cameras) orient each normal towards the side most of
 /// them are on. Deterministic for a seed.
 pub fn extract_planes(
     points: &[Vector3<f64>],
@@ -233,7 +234,7 @@ pub fn extract_planes(
             break "fewer points left than a plane needs";
         }
         if consecutive_refusals >= 3 {
-            break "three patches in a row did not stand out of the points around them";
+            break "three planes in a row were refused (no connected patch of enough points, or none standing out of the points around it)";
         }
         let pts: Vec<Vector3<f64>> = remaining.iter().map(|&i| points[i]).collect();
         let ropt = RansacOptions {
@@ -253,13 +254,16 @@ pub fn extract_planes(
         }
         let inliers: Vec<usize> = found.inlier_indices();
         let patch = largest_patch(&pts, &found.model, &inliers, t);
-        if patch.len() < min_points {
-            break "the best plane's largest connected patch has fewer points than a plane needs";
-        }
         let patch_pts: Vec<Vector3<f64>> = patch.iter().map(|&k| pts[k]).collect();
-        let region = fit_plane(&patch_pts)
+        let region = (patch.len() >= min_points)
+            .then(|| fit_plane(&patch_pts))
+            .flatten()
             .and_then(|plane| region_of(plane, &patch_pts, centres, t, opt.up.as_ref()))
             .filter(|r| contrast(&pts, r, t) >= opt.min_contrast);
+        // A refused plane (its largest patch too small, a line rather than an
+        // area, or a slice through a cloud) gives up its patch, so that the next
+        // search (with another seed) looks elsewhere; its other points may still
+        // belong to planes crossing it.
         let mut taken: std::collections::HashSet<usize> = patch.iter().copied().collect();
         match region {
             Some(mut r) => {
