@@ -1,5 +1,6 @@
 // Opens OUT_DIR/report.html in headless Chromium and checks it, then validates
-// OUT_DIR/model.glb with the Khronos glTF validator.
+// OUT_DIR/model.glb (and OUT_DIR/planes/planes.glb where present) with the
+// Khronos glTF validator.
 //   node check_report.mjs OUT_DIR EXPECTED_IMAGES SCREENSHOT.png
 import { chromium } from "playwright-core";
 import validator from "gltf-validator";
@@ -89,11 +90,16 @@ try {
   await browser.close();
 }
 
-const glb = path.join(outDir, "model.glb");
-const report = await validator.validateBytes(new Uint8Array(fs.readFileSync(glb)));
-const msgs = (report.issues.messages || []).filter((m) => m.severity === 0).map((m) => `${m.code} ${m.pointer || ""} ${m.message}`);
-check(report.issues.numErrors === 0,
-  `glTF validator: ${report.issues.numErrors} errors, ${report.issues.numWarnings} warnings${msgs.length ? ": " + msgs.slice(0, 5).join(" | ") : ""}`);
+// model.glb, and the planar model's planes.glb (textured planes, lines) where
+// `parallax planes` made one.
+for (const name of ["model.glb", path.join("planes", "planes.glb")]) {
+  const glb = path.join(outDir, name);
+  if (name !== "model.glb" && !fs.existsSync(glb)) continue;
+  const report = await validator.validateBytes(new Uint8Array(fs.readFileSync(glb)));
+  const msgs = (report.issues.messages || []).filter((m) => m.severity <= 1).map((m) => `${m.code} ${m.pointer || ""} ${m.message}`);
+  check(report.issues.numErrors === 0 && report.issues.numWarnings === 0,
+    `glTF validator on ${name}: ${report.issues.numErrors} errors, ${report.issues.numWarnings} warnings${msgs.length ? ": " + msgs.slice(0, 5).join(" | ") : ""}`);
+}
 
 if (failures.length) {
   console.error(`${failures.length} check(s) failed`);

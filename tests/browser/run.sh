@@ -2,7 +2,8 @@
 # Browser test of the report: reconstructs strecha-quarter/fountain-P11, opens
 # report.html in headless Chromium (Debian's chromium, driven by playwright-core),
 # checks the 3D canvas, the image table and the console, saves a screenshot, and
-# validates model.glb with the Khronos glTF validator. Installs what it needs.
+# validates model.glb and the planar model's planes.glb (`parallax planes
+# --lines`) with the Khronos glTF validator. Installs what it needs.
 set -euo pipefail
 here="$(cd "$(dirname "$0")" && pwd)"
 root="$(cd "$here/../.." && pwd)"
@@ -25,5 +26,6 @@ mkdir -p "$out"
 "$root/target/release/parallax" reconstruct "$data/images" -o "$out/run" --seed 0 \
   --camera "PINHOLE:$(awk 'NR==1{fx=$1; cx=$3} NR==2{fy=$2; cy=$3} END{printf "%s,%s,%s,%s", fx, fy, cx+0.5, cy+0.5}' "$data/K.txt")"
 "$root/target/release/parallax" report "$out/run" --gt "$data/gt"
+"$root/target/release/parallax" planes "$out/run" --lines
 n="$(ls "$data/images" | wc -l)"
 node "$here/check_report.mjs" "$out/run" "$n" "$out/report-screenshot.png"

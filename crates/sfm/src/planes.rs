@@ -11,6 +11,7 @@
 use nalgebra::{Matrix2, Vector2, Vector3};
 use parallax_geometry::{Camera, Rigid3};
 use parallax_robust::{ransac, PlaneEstimator, RansacOptions};
+use parallax_solvers::linalg::tangent_basis;
 use parallax_solvers::{fit_plane, Plane};
 use rayon::prelude::*;
 use std::collections::{HashMap, VecDeque};
@@ -329,13 +330,7 @@ fn region_of(
     let c = pts.iter().fold(Vector3::zeros(), |a, p| a + p) / pts.len() as f64;
     let origin = c - n * plane.signed_distance(&c);
     // Principal in-plane axes of the patch.
-    let a = if n.x.abs() < 0.9 {
-        Vector3::x()
-    } else {
-        Vector3::y()
-    };
-    let e1 = n.cross(&a).normalize();
-    let e2 = n.cross(&e1);
+    let (e1, e2) = tangent_basis(&n);
     let uv: Vec<Vector2<f64>> = pts
         .iter()
         .map(|p| Vector2::new((p - origin).dot(&e1), (p - origin).dot(&e2)))
@@ -467,14 +462,7 @@ fn largest_patch(pts: &[Vector3<f64>], plane: &Plane, inliers: &[usize], t: f64)
     if inliers.is_empty() {
         return Vec::new();
     }
-    let n = plane.normal;
-    let a = if n.x.abs() < 0.9 {
-        Vector3::x()
-    } else {
-        Vector3::y()
-    };
-    let e1 = n.cross(&a).normalize();
-    let e2 = n.cross(&e1);
+    let (e1, e2) = tangent_basis(&plane.normal);
     let uv: Vec<Vector2<f64>> = inliers
         .iter()
         .map(|&i| Vector2::new(pts[i].dot(&e1), pts[i].dot(&e2)))
@@ -1021,13 +1009,7 @@ mod tests {
         count: usize,
         noise: f64,
     ) -> Vec<Vector3<f64>> {
-        let a = if n.x.abs() < 0.9 {
-            Vector3::x()
-        } else {
-            Vector3::y()
-        };
-        let u = n.cross(&a).normalize();
-        let v = n.cross(&u);
+        let (u, v) = tangent_basis(&n);
         (0..count)
             .map(|_| {
                 n * (d + rng.random_range(-noise..noise))

@@ -172,13 +172,7 @@ fn refine_line(
     start: &crate::Line3,
 ) -> crate::Line3 {
     let d = start.direction;
-    let a = if d.x.abs() < 0.9 {
-        Vector3::x()
-    } else {
-        Vector3::y()
-    };
-    let u = d.cross(&a).normalize();
-    let v = d.cross(&u);
+    let (u, v) = crate::linalg::tangent_basis(&d);
     // Two points a unit of the line's own scale apart: its distance from the
     // first camera's centre.
     let scale = {
