@@ -210,32 +210,9 @@ pub fn run(a: PlanesArgs) -> Result<()> {
             }
         })
         .collect();
-    // Every photo needed, decoded once.
-    let needed: BTreeSet<usize> = plans
-        .iter()
-        .flat_map(|p| {
-            p.sources
-                .iter()
-                .map(|s| s.0)
-                .chain(p.checks.iter().copied())
-        })
-        .collect();
-    let photos: HashMap<usize, parallax_io::RgbImage> = needed
-        .par_iter()
-        .map(|&k| {
-            let path = image_dir.join(&model.images[k].name);
-            crate::undistort_cmd::load_photo(&path, views[k].camera).map(|p| (k, p))
-        })
-        .collect::<Result<_>>()?;
-    let photo = |k: usize| {
-        let p = &photos[&k];
-        Photo {
-            width: p.width,
-            height: p.height,
-            data: &p.data,
-        }
-    };
-
+    // The photos, decoded as the planes need them and kept while they fit in
+    // PHOTO_CACHE_BYTES (a plane's own photos always stay while it is made).
+    let mut cache: HashMap<usize, parallax_io::RgbImage> = HashMap::new();
     std::fs::create_dir_all(out.join("textures"))
         .with_context(|| format!("cannot create {}", out.join("textures").display()))?;
     let mut faces_json = Vec::new();
@@ -244,6 +221,21 @@ pub fn run(a: PlanesArgs) -> Result<()> {
     let pb = crate::db_cmds::bar(ex.regions.len() as u64, "textures");
     for (i, (r, plan)) in ex.regions.iter().zip(&plans).enumerate() {
         pb.inc(1);
+        let need: BTreeSet<usize> = plan
+            .sources
+            .iter()
+            .map(|s| s.0)
+            .chain(plan.checks.iter().copied())
+            .collect();
+        load_photos(&mut cache, &need, &model, &views, &image_dir)?;
+        let photo = |k: usize| {
+            let p = &cache[&k];
+            Photo {
+                width: p.width,
+                height: p.height,
+                data: &p.data,
+            }
+        };
         let name = format!("plane_{i:03}");
         let corners = r.outline_3d();
         let mut entry = json!({
@@ -528,6 +520,50 @@ pub fn run(a: PlanesArgs) -> Result<()> {
             t0.elapsed().as_secs_f64()
         );
     }
+    Ok(())
+}
+
+/// The most bytes of decoded photos `planes` keeps at once (beyond one plane's).
+const PHOTO_CACHE_BYTES: usize = 2 << 30;
+
+/// Decodes the photos `need` into `cache`, first dropping photos it does not
+/// need (lowest index first) while the cache would pass PHOTO_CACHE_BYTES.
+fn load_photos(
+    cache: &mut HashMap<usize, parallax_io::RgbImage>,
+    need: &BTreeSet<usize>,
+    model: &parallax_io::colmap::ColmapModel,
+    views: &[PlaneView],
+    image_dir: &std::path::Path,
+) -> Result<()> {
+    let size = |k: usize| 3 * views[k].camera.width as usize * views[k].camera.height as usize;
+    let missing: Vec<usize> = need
+        .iter()
+        .copied()
+        .filter(|k| !cache.contains_key(k))
+        .collect();
+    let incoming: usize = missing.iter().map(|&k| size(k)).sum();
+    let mut held: usize = cache.keys().map(|&k| size(k)).sum();
+    let mut spare: Vec<usize> = cache
+        .keys()
+        .copied()
+        .filter(|k| !need.contains(k))
+        .collect();
+    spare.sort_unstable();
+    for k in spare {
+        if held + incoming <= PHOTO_CACHE_BYTES {
+            break;
+        }
+        cache.remove(&k);
+        held -= size(k);
+    }
+    let decoded: Vec<(usize, parallax_io::RgbImage)> = missing
+        .par_iter()
+        .map(|&k| {
+            let path = image_dir.join(&model.images[k].name);
+            crate::undistort_cmd::load_photo(&path, views[k].camera).map(|p| (k, p))
+        })
+        .collect::<Result<_>>()?;
+    cache.extend(decoded);
     Ok(())
 }
 
