@@ -26,16 +26,21 @@ BIN = os.path.join(ROOT, "target", "release", "parallax")
 
 
 def run_measured(cmd, threads):
-    """Runs a command to its end; returns (wall s, peak RSS MB, stdout)."""
+    """Runs a command to its end; returns (wall s, peak RSS MB, stdout). Its output
+    goes to temporary files, so a talkative command cannot block on a full pipe
+    while we wait for its resource usage."""
     env = dict(os.environ, RAYON_NUM_THREADS=str(threads))
-    t = time.time()
-    p = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
-    _, status, usage = os.wait4(p.pid, 0)
-    wall = time.time() - t
-    out, err = p.stdout.read().decode(), p.stderr.read().decode()
+    with tempfile.TemporaryFile() as out, tempfile.TemporaryFile() as err:
+        t = time.time()
+        p = subprocess.Popen(cmd, env=env, stdout=out, stderr=err)
+        _, status, usage = os.wait4(p.pid, 0)
+        wall = time.time() - t
+        out.seek(0)
+        err.seek(0)
+        stdout, stderr = out.read().decode(), err.read().decode()
     if status != 0:
-        sys.exit(f"{' '.join(cmd)} failed:\n{err}")
-    return wall, usage.ru_maxrss / 1024, out
+        sys.exit(f"{' '.join(cmd)} failed:\n{stderr}")
+    return wall, usage.ru_maxrss / 1024, stdout
 
 
 def model_centres(model):

@@ -171,11 +171,24 @@ pub fn run(a: PlanesArgs) -> Result<()> {
             cam_from_world: &im.cam_from_world,
         });
     }
+    // Each point's views (indices into the model's images), sorted.
     let index_of: HashMap<u32, usize> = model
         .images
         .iter()
         .enumerate()
         .map(|(k, im)| (im.id, k))
+        .collect();
+    let point_views: Vec<Vec<usize>> = model
+        .points
+        .iter()
+        .map(|p| {
+            let seen: BTreeSet<usize> = p
+                .track
+                .iter()
+                .filter_map(|(img, _)| index_of.get(img).copied())
+                .collect();
+            seen.into_iter().collect()
+        })
         .collect();
     struct Plan {
         sources: Vec<(usize, f64)>,
@@ -187,12 +200,7 @@ pub fn run(a: PlanesArgs) -> Result<()> {
         .map(|r| {
             let mut observed = vec![0usize; views.len()];
             for &i in &r.points {
-                let seen: BTreeSet<usize> = model.points[i]
-                    .track
-                    .iter()
-                    .filter_map(|(img, _)| index_of.get(img).copied())
-                    .collect();
-                for k in seen {
+                for &k in &point_views[i] {
                     observed[k] += 1;
                 }
             }
@@ -270,10 +278,7 @@ pub fn run(a: PlanesArgs) -> Result<()> {
                 numbered
                     .iter()
                     .enumerate()
-                    .filter(|(_, &v)| {
-                        let id = model.images[v].id;
-                        model.points[i].track.iter().any(|(img, _)| *img == id)
-                    })
+                    .filter(|(_, v)| point_views[i].binary_search(v).is_ok())
                     .map(|(n, _)| n)
                     .collect()
             })
@@ -283,17 +288,8 @@ pub fn run(a: PlanesArgs) -> Result<()> {
         let texture = plan.sources.first().and_then(|&(_, ppu)| {
             rectify_texture(r, &sources, Some(&visibility), ppu, a.max_texture_size)
         });
-        if let Some(tex) = texture {
+        if let Some(mut tex) = texture {
             let file = format!("textures/{name}.jpg");
-            let jpeg = parallax_io::RgbImage {
-                width: tex.width,
-                height: tex.height,
-                data: tex.data.clone(),
-            }
-            .to_jpeg(a.jpeg_quality);
-            let path = out.join(&file);
-            parallax_io::write_atomic(&path, &jpeg)
-                .with_context(|| format!("cannot write {}", path.display()))?;
             let checks: Vec<serde_json::Value> = plan
                 .checks
                 .iter()
@@ -323,6 +319,16 @@ pub fn run(a: PlanesArgs) -> Result<()> {
                 .map(|s| model.images[s.0].name.clone())
                 .collect::<Vec<_>>());
             entry["photo_consistency"] = json!({"mean_ncc": mean, "views": checks});
+            // The texture is done with: encoded, it leaves its texels.
+            let jpeg = parallax_io::RgbImage {
+                width: tex.width,
+                height: tex.height,
+                data: std::mem::take(&mut tex.data),
+            }
+            .to_jpeg(a.jpeg_quality);
+            let path = out.join(&file);
+            parallax_io::write_atomic(&path, &jpeg)
+                .with_context(|| format!("cannot write {}", path.display()))?;
             // The plane's cells as a mesh, textured in place.
             let (uv, triangles) = r.mesh();
             let vertices: Vec<Vector3<f64>> = uv.iter().map(|p| r.point_at(p)).collect();
@@ -340,7 +346,13 @@ pub fn run(a: PlanesArgs) -> Result<()> {
     pb.finish_and_clear();
 
     let lines = if a.lines {
-        Some(lines_of(&model, &views, &image_dir, a.max_line_segments)?)
+        Some(lines_of(
+            &model,
+            &views,
+            &point_views,
+            &image_dir,
+            a.max_line_segments,
+        )?)
     } else {
         None
     };
@@ -581,6 +593,7 @@ struct ModelLines {
 fn lines_of(
     model: &parallax_io::colmap::ColmapModel,
     views: &[PlaneView],
+    point_views: &[Vec<usize>],
     image_dir: &std::path::Path,
     max_segments: usize,
 ) -> Result<ModelLines> {
@@ -592,16 +605,7 @@ fn lines_of(
         .map(|(im, v)| {
             let path = image_dir.join(&im.name);
             let grey = parallax_io::load_gray(&path)?;
-            if (grey.width, grey.height) != (v.camera.width as usize, v.camera.height as usize) {
-                bail!(
-                    "{}: {}x{} pixels, but its camera is {}x{}",
-                    path.display(),
-                    grey.width,
-                    grey.height,
-                    v.camera.width,
-                    v.camera.height
-                );
-            }
+            crate::undistort_cmd::check_photo_size(&path, grey.width, grey.height, v.camera)?;
             let opt = LineOptions {
                 min_length: min_segment_length(v.camera),
                 max_segments,
@@ -614,21 +618,9 @@ fn lines_of(
         .collect::<Result<_>>()?;
     pb.finish_and_clear();
     // Each photo's neighbours: the photos sharing the most points with it.
-    let index_of: HashMap<u32, usize> = model
-        .images
-        .iter()
-        .enumerate()
-        .map(|(k, im)| (im.id, k))
-        .collect();
     let n = model.images.len();
     let mut shared = vec![0usize; n * n];
-    for p in &model.points {
-        let seen: BTreeSet<usize> = p
-            .track
-            .iter()
-            .filter_map(|(img, _)| index_of.get(img).copied())
-            .collect();
-        let seen: Vec<usize> = seen.into_iter().collect();
+    for seen in point_views {
         for (x, &i) in seen.iter().enumerate() {
             for &j in &seen[x + 1..] {
                 shared[i * n + j] += 1;

@@ -154,17 +154,23 @@ pub fn read_reconstruction(
 /// A photo of the model, decoded, which must have its camera's size.
 pub fn load_photo(path: &Path, camera: &Camera) -> Result<parallax_io::RgbImage> {
     let src = parallax_io::load_rgb(path)?;
-    if (src.width, src.height) != (camera.width as usize, camera.height as usize) {
+    check_photo_size(path, src.width, src.height, camera)?;
+    Ok(src)
+}
+
+/// An error naming the photo where its size is not its camera's.
+pub fn check_photo_size(path: &Path, width: usize, height: usize, camera: &Camera) -> Result<()> {
+    if (width, height) != (camera.width as usize, camera.height as usize) {
         bail!(
             "{}: {}x{} pixels, but its camera is {}x{}",
             path.display(),
-            src.width,
-            src.height,
+            width,
+            height,
             camera.width,
             camera.height
         );
     }
-    Ok(src)
+    Ok(())
 }
 
 /// The model with every camera replaced by its pinhole camera and every keypoint

@@ -5,9 +5,11 @@
 //! samples and a seeded generator, followed by a final refinement on all
 //! inliers. Estimators for the essential matrix (relative pose), the
 //! fundamental matrix, homographies and absolute pose live in [`estimators`],
-//! planes in 3D point sets in [`plane`].
+//! planes in 3D point sets in [`plane`]; the maximum-likelihood 3D line of image
+//! segments in [`line`].
 
 pub mod estimators;
+pub mod line;
 pub mod lm;
 pub mod plane;
 

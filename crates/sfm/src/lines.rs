@@ -6,14 +6,16 @@
 //! candidate 3D line (the meeting of the two back-projected planes); a candidate
 //! stands when its projection into further views lands on their segments. Lines
 //! are taken greedily by their number of views, each image segment used once, and
-//! triangulated from all their views (H&Z §8.2.1, weighted to image distances).
+//! triangulated from all their views by maximum likelihood (a linear start from
+//! the back-projected planes, H&Z §8.2.1, then the end points' image distances).
 //!
 //! Pure geometry over segments already detected (`parallax_features::lines`).
 
 use nalgebra::{Matrix3, Matrix3x4, Vector2, Vector3, Vector4};
 use parallax_features::lines::LineSegment;
 use parallax_geometry::{skew, Camera, Rigid3};
-use parallax_solvers::{triangulate_line, triangulate_line_from_segments};
+use parallax_robust::line::refine_line_to_segments;
+use parallax_solvers::{closest_points, triangulate_line, triangulate_line_from_segments};
 use rayon::prelude::*;
 
 /// A registered view and its detected segments (pixels).
@@ -136,24 +138,6 @@ fn prepare(v: &LineView, min_length_px: f64) -> Prepared {
 fn back_projected(p: &Prepared, line: &Vector3<f64>) -> Vector4<f64> {
     let n = p.rotation.transpose() * line;
     Vector4::new(n.x, n.y, n.z, p.translation.dot(line))
-}
-
-/// The point of the 3D line `(o, d)` nearest the ray from `centre` through
-/// `dir` (world frame), as its parameter along `d`; `None` for parallel ones.
-fn nearest_on_line(
-    o: &Vector3<f64>,
-    d: &Vector3<f64>,
-    centre: &Vector3<f64>,
-    dir: &Vector3<f64>,
-) -> Option<f64> {
-    let w = o - centre;
-    let (a, b, c) = (d.dot(d), d.dot(dir), dir.dot(dir));
-    let (dd, e) = (d.dot(&w), dir.dot(&w));
-    let den = a * c - b * b;
-    if den.abs() <= 1e-12 * a * c {
-        return None;
-    }
-    Some((b * e - c * dd) / den)
 }
 
 /// The interval of `[p, q]` projected on the segment `s` (as parameters along
@@ -302,11 +286,16 @@ fn propose(
                 continue;
             };
             // The 3D segment: s's end points back-projected onto the line.
-            let ray = |p: &Prepared, x: &Vector3<f64>| p.rotation.transpose() * x;
-            let (Some(ua), Some(ub)) = (
-                nearest_on_line(&l.point, &l.direction, &pi.centre, &ray(pi, &seg.a)),
-                nearest_on_line(&l.point, &l.direction, &pi.centre, &ray(pi, &seg.b)),
-            ) else {
+            let along = |x: &Vector3<f64>| {
+                closest_points(
+                    &l.point,
+                    &l.direction,
+                    &pi.centre,
+                    &(pi.rotation.transpose() * x),
+                )
+                .map(|st| st.0)
+            };
+            let (Some(ua), Some(ub)) = (along(&seg.a), along(&seg.b)) else {
                 continue;
             };
             let (xa, xb) = (l.point + l.direction * ua, l.point + l.direction * ub);
@@ -389,14 +378,16 @@ fn confirm(
 }
 
 /// The maximum-likelihood line of the observations (end points' image distances,
-/// `triangulate_line_from_segments`, in pixel units through each camera's
-/// focal), its extent the medians of where the views' segments end.
+/// in pixel units through each camera's focal: the linear start of
+/// `triangulate_line_from_segments`, refined by `refine_line_to_segments`), its
+/// extent the medians of where the views' segments end; `None` for a segment
+/// behind one of its views.
 fn triangulate(
     prepared: &[Prepared],
     obs: &[(usize, usize)],
     opt: &LineMatchingOptions,
 ) -> Option<Line3D> {
-    let planes: Vec<(usize, Seg)> = obs
+    let segs: Vec<(usize, Seg)> = obs
         .iter()
         .map(|&(v, s)| {
             (
@@ -405,7 +396,7 @@ fn triangulate(
             )
         })
         .collect();
-    let projections: Vec<Matrix3x4<f64>> = planes
+    let projections: Vec<Matrix3x4<f64>> = segs
         .iter()
         .map(|(v, _)| {
             let p = &prepared[*v];
@@ -415,37 +406,34 @@ fn triangulate(
             Matrix3::from_diagonal(&Vector3::new(p.focal, p.focal, 1.0)) * m
         })
         .collect();
-    let segments: Vec<[Vector2<f64>; 2]> = planes
+    let segments: Vec<[Vector2<f64>; 2]> = segs
         .iter()
         .map(|(v, seg)| {
             let f = prepared[*v].focal;
             [seg.a.xy() * f, seg.b.xy() * f]
         })
         .collect();
-    let line = triangulate_line_from_segments(&projections, &segments)?;
+    let start = triangulate_line_from_segments(&projections, &segments)?;
+    let line = refine_line_to_segments(&projections, &segments, &start)?;
+    if line.rms > opt.max_distance_px {
+        return None;
+    }
     // Extent: per view, where its segment's end points' rays pass the line.
     let (mut starts, mut ends) = (Vec::new(), Vec::new());
-    let mut sq = 0.0;
-    for &(v, seg) in &planes {
+    for &(v, seg) in &segs {
         let p = &prepared[v];
-        let ray = |x: &Vector3<f64>| p.rotation.transpose() * x;
-        let ua = nearest_on_line(&line.point, &line.direction, &p.centre, &ray(&seg.a))?;
-        let ub = nearest_on_line(&line.point, &line.direction, &p.centre, &ray(&seg.b))?;
+        let along = |x: &Vector3<f64>| {
+            closest_points(
+                &line.point,
+                &line.direction,
+                &p.centre,
+                &(p.rotation.transpose() * x),
+            )
+            .map(|st| st.0)
+        };
+        let (ua, ub) = (along(&seg.a)?, along(&seg.b)?);
         starts.push(ua.min(ub));
         ends.push(ua.max(ub));
-        // Distances of the end points from the line's projection.
-        let xa = p.rotation * line.point + p.translation;
-        let xb = p.rotation * (line.point + line.direction) + p.translation;
-        if xa.z <= 0.0 || xb.z <= 0.0 {
-            return None;
-        }
-        let l = (xa / xa.z).cross(&(xb / xb.z));
-        let l = l / l.xy().norm();
-        sq += (l.dot(&seg.a) * p.focal).powi(2) + (l.dot(&seg.b) * p.focal).powi(2);
-    }
-    let rms_px = (sq / (2 * planes.len()) as f64).sqrt();
-    if rms_px > opt.max_distance_px {
-        return None;
     }
     let median = |v: &mut Vec<f64>| {
         v.sort_by(f64::total_cmp);
@@ -460,13 +448,25 @@ fn triangulate(
     if b <= a {
         return None;
     }
+    let (start, end) = (
+        line.point + line.direction * a,
+        line.point + line.direction * b,
+    );
+    // The segment in front of every view it was made from.
+    let in_front = |p: &Prepared, x: &Vector3<f64>| (p.rotation * x + p.translation).z > 0.0;
+    if !segs
+        .iter()
+        .all(|(v, _)| in_front(&prepared[*v], &start) && in_front(&prepared[*v], &end))
+    {
+        return None;
+    }
     let mut observations = obs.to_vec();
     observations.sort_unstable();
     Some(Line3D {
-        start: line.point + line.direction * a,
-        end: line.point + line.direction * b,
+        start,
+        end,
         observations,
-        rms_px,
+        rms_px: line.rms,
     })
 }
 

@@ -2,9 +2,10 @@
 //! 3D model acquisition and generation of new images from video sequences",
 //! EUSIPCO 1998, §7). Planes are extracted from the 3D points by sequential RANSAC:
 //! the best-supported plane is taken, cut down to its largest connected patch,
-//! and its points are removed before the next search. Each patch is bounded by its
-//! convex outline and textured from the photo that sees it best, warped onto the
-//! plane so that the projective distortion of the view is removed.
+//! and its points (and its relief) are removed before the next search. Each patch
+//! is shaped by the grid cells its points fill and textured from the photos that
+//! see it best, warped onto the plane so that the projective distortion of each
+//! view is removed, each photo only where it observed the plane's points.
 //!
 //! Pure geometry: the photos come in as pixel buffers, files are the caller's.
 
@@ -434,7 +435,7 @@ fn grid_cell(uv: &[Vector2<f64>], t: f64) -> f64 {
 }
 
 /// The density of points within `t` of the region's plane over that of the slabs
-/// from `t` to `4 t` on either side, among the points over its outline's box.
+/// from `t` to `4 t` on either side, among the points over its cells' box.
 fn contrast(pts: &[Vector3<f64>], r: &PlanarRegion, t: f64) -> f64 {
     let (lo, hi) = r.bounds();
     let (mut inside, mut beside) = (0usize, 0usize);
@@ -468,9 +469,6 @@ fn largest_patch(pts: &[Vector3<f64>], plane: &Plane, inliers: &[usize], t: f64)
         .map(|&i| Vector2::new(pts[i].dot(&e1), pts[i].dot(&e2)))
         .collect();
     let cell = grid_cell(&uv, t);
-    if cell.is_nan() || cell <= 0.0 {
-        return inliers.to_vec();
-    }
     let key = |p: &Vector2<f64>| ((p.x / cell).floor() as i64, (p.y / cell).floor() as i64);
     let mut cells: HashMap<(i64, i64), Vec<usize>> = HashMap::new();
     for (k, p) in uv.iter().enumerate() {
@@ -680,7 +678,8 @@ fn resolution(r: &PlanarRegion, v: &PlaneView) -> Option<f64> {
         v.camera
             .project(&v.cam_from_world.transform_point(&r.point_at(&uv)))
     };
-    let c = r.coordinates(&r.origin);
+    // The origin of the plane coordinates is the patch's centroid.
+    let c = Vector2::zeros();
     let p0 = proj(c)?;
     let pu = proj(c + Vector2::new(scale, 0.0))?;
     let pv = proj(c + Vector2::new(0.0, scale))?;
@@ -865,26 +864,33 @@ pub fn rectify_texture(
                     lo.x + (col as f64 + 0.5) * du,
                     hi.y - (row as f64 + 0.5) * dv,
                 );
-                let x = r.point_at(&uv);
                 // Texels the mesh does not show (beyond a cell's margin, for the
                 // filtering at its edges) are left to the mean colour.
                 if !r.near_cells(r.cell_of(&uv)) {
                     return None;
                 }
-                let seen = |k: usize, (view, photo): &(PlaneView, Photo)| {
-                    let p = view
-                        .camera
-                        .project(&view.cam_from_world.transform_point(&x))?;
-                    Some((photo.sample(p.x, p.y)?, k as u16))
-                };
+                let x = r.point_at(&uv);
                 // The first source that saw the plane here; where none did, the
                 // first whose photo the texel lands in.
-                sources
-                    .iter()
-                    .enumerate()
-                    .filter(|(k, _)| visibility.is_none_or(|v| v.allows(&uv, *k)))
-                    .find_map(|(k, s)| seen(k, s))
-                    .or_else(|| sources.iter().enumerate().find_map(|(k, s)| seen(k, s)))
+                let mut fallback = None;
+                for (k, (view, photo)) in sources.iter().enumerate() {
+                    let allowed = visibility.is_none_or(|v| v.allows(&uv, k));
+                    if !allowed && fallback.is_some() {
+                        continue;
+                    }
+                    let Some(colour) = view
+                        .camera
+                        .project(&view.cam_from_world.transform_point(&x))
+                        .and_then(|p| photo.sample(p.x, p.y))
+                    else {
+                        continue;
+                    };
+                    if allowed {
+                        return Some((colour, k as u16));
+                    }
+                    fallback = Some((colour, k as u16));
+                }
+                fallback
             })
         })
         .collect();

@@ -35,6 +35,6 @@ pub use homography::{
 pub use plane_calibration::{focals_from_plane_homographies, plane_pose_from_homography};
 pub use pnp::{dlt_resection, p3p, pnp_dlt, pose_from_projection};
 pub use triangulation::{
-    triangulate_dlt, triangulate_line, triangulate_line_from_segments, triangulate_midpoint,
-    triangulation_angle,
+    closest_points, triangulate_dlt, triangulate_line, triangulate_line_from_segments,
+    triangulate_midpoint, triangulation_angle,
 };

@@ -79,12 +79,12 @@ pub fn triangulate_line(planes: &[Vector4<f64>]) -> Option<crate::Line3> {
 }
 
 /// The 3D line seen as image segments `[a, b]` through cameras `P_i` (two or
-/// more views), by maximum likelihood under isotropic noise of the end points:
-/// [`triangulate_line`] on the back-projected planes, each scaled so that its
-/// residual is an image distance at the segment's middle (two rounds, the depths
-/// from the previous line), then Levenberg–Marquardt on the end points' distances
-/// from the line's images. `rms` is the RMS of those distances. Units of the
-/// `P_i` (pixels with `P = K [R | t]`).
+/// more views), linearly: [`triangulate_line`] on the back-projected planes, each
+/// scaled so that its residual is an image distance at the segment's middle (two
+/// rounds, the depths from the previous line), where the plain planes weigh views
+/// by depth. The start of the maximum-likelihood line
+/// (`parallax_robust::line::refine_line_to_segments`). `rms` is the planes'
+/// algebraic residual. Units of the `P_i` (pixels with `P = K [R | t]`).
 pub fn triangulate_line_from_segments(
     projections: &[Matrix3x4<f64>],
     segments: &[[Vector2<f64>; 2]],
@@ -119,15 +119,7 @@ pub fn triangulate_line_from_segments(
             .zip(&rays)
             .map(|(pl, (c, d, row3))| {
                 // The line's point nearest the ray, and its depth in the view.
-                let w = line.point - c;
-                let (aa, bb, cc) = (1.0, line.direction.dot(d), d.dot(d));
-                let (dd, e) = (line.direction.dot(&w), d.dot(&w));
-                let den = aa * cc - bb * bb;
-                let s = if den.abs() > 1e-12 * cc {
-                    (bb * e - cc * dd) / den
-                } else {
-                    0.0
-                };
+                let s = closest_points(&line.point, &line.direction, c, d).map_or(0.0, |st| st.0);
                 let x = line.point + line.direction * s;
                 let depth = row3.dot(&x.push(1.0).transpose()).abs().max(1e-300);
                 pl / depth
@@ -135,122 +127,25 @@ pub fn triangulate_line_from_segments(
             .collect();
         line = triangulate_line(&weighted)?;
     }
-    Some(refine_line(projections, segments, &line))
+    Some(line)
 }
 
-/// The distances of segments' end points from a 3D line's images (two per
-/// view), the line given by two of its points; `None` where a point is at the
-/// camera's centre depth.
-fn endpoint_residuals(
-    projections: &[Matrix3x4<f64>],
-    segments: &[[Vector2<f64>; 2]],
-    x1: &Vector3<f64>,
-    x2: &Vector3<f64>,
-    out: &mut Vec<f64>,
-) -> Option<()> {
-    out.clear();
-    for (p, [a, b]) in projections.iter().zip(segments) {
-        let l = (p * x1.push(1.0)).cross(&(p * x2.push(1.0)));
-        let n = l.xy().norm();
-        if n <= 0.0 || !n.is_finite() {
-            return None;
-        }
-        let l = l / n;
-        out.push(l.dot(&Vector3::new(a.x, a.y, 1.0)));
-        out.push(l.dot(&Vector3::new(b.x, b.y, 1.0)));
+/// The parameters `(s, u)` of the closest points `c1 + s d1` and `c2 + u d2` of
+/// two lines (or rays). `None` for parallel ones.
+pub fn closest_points(
+    c1: &Vector3<f64>,
+    d1: &Vector3<f64>,
+    c2: &Vector3<f64>,
+    d2: &Vector3<f64>,
+) -> Option<(f64, f64)> {
+    let w = c1 - c2;
+    let (a, b, c) = (d1.dot(d1), d1.dot(d2), d2.dot(d2));
+    let (d, e) = (d1.dot(&w), d2.dot(&w));
+    let den = a * c - b * b;
+    if den <= 1e-15 * a * c {
+        return None;
     }
-    Some(())
-}
-
-/// Levenberg–Marquardt on the end points' image distances (the maximum-likelihood
-/// line under isotropic noise of the segments' end points): two points of the
-/// line moved across it (four parameters), forward-difference Jacobians. Keeps
-/// the start where no step lowers the cost.
-fn refine_line(
-    projections: &[Matrix3x4<f64>],
-    segments: &[[Vector2<f64>; 2]],
-    start: &crate::Line3,
-) -> crate::Line3 {
-    let d = start.direction;
-    let (u, v) = crate::linalg::tangent_basis(&d);
-    // Two points a unit of the line's own scale apart: its distance from the
-    // first camera's centre.
-    let scale = {
-        let m = projections[0].fixed_view::<3, 3>(0, 0).into_owned();
-        m.try_inverse()
-            .map(|inv| (start.point + inv * projections[0].column(3)).norm())
-            .unwrap_or(1.0)
-            .max(1e-9)
-    };
-    let (mut x1, mut x2) = (start.point, start.point + d * scale);
-    let step_of = |x1: &Vector3<f64>, x2: &Vector3<f64>, t: &nalgebra::Vector4<f64>| {
-        (
-            x1 + (u * t[0] + v * t[1]) * scale,
-            x2 + (u * t[2] + v * t[3]) * scale,
-        )
-    };
-    let (mut r, mut r2) = (Vec::new(), Vec::new());
-    if endpoint_residuals(projections, segments, &x1, &x2, &mut r).is_none() {
-        return *start;
-    }
-    let mut cost: f64 = r.iter().map(|e| e * e).sum();
-    let mut lambda = 1e-3;
-    let h = 1e-7;
-    for _ in 0..20 {
-        // Forward-difference Jacobian, 2n x 4.
-        let mut jac = vec![[0.0; 4]; r.len()];
-        for k in 0..4 {
-            let mut t = nalgebra::Vector4::zeros();
-            t[k] = h;
-            let (y1, y2) = step_of(&x1, &x2, &t);
-            if endpoint_residuals(projections, segments, &y1, &y2, &mut r2).is_none() {
-                return *start;
-            }
-            for (row, (e2, e)) in jac.iter_mut().zip(r2.iter().zip(&r)) {
-                row[k] = (e2 - e) / h;
-            }
-        }
-        let mut jtj = nalgebra::Matrix4::<f64>::zeros();
-        let mut jtr = nalgebra::Vector4::<f64>::zeros();
-        for (row, e) in jac.iter().zip(&r) {
-            let g = nalgebra::Vector4::from(*row);
-            jtj += g * g.transpose();
-            jtr += g * *e;
-        }
-        let mut improved = false;
-        for _ in 0..8 {
-            let mut damped = jtj;
-            for k in 0..4 {
-                damped[(k, k)] *= 1.0 + lambda;
-                damped[(k, k)] += 1e-15;
-            }
-            let Some(t) = damped.cholesky().map(|c| -c.solve(&jtr)) else {
-                lambda *= 10.0;
-                continue;
-            };
-            let (y1, y2) = step_of(&x1, &x2, &t);
-            if endpoint_residuals(projections, segments, &y1, &y2, &mut r2).is_some() {
-                let c2: f64 = r2.iter().map(|e| e * e).sum();
-                if c2 < cost {
-                    (x1, x2, cost) = (y1, y2, c2);
-                    std::mem::swap(&mut r, &mut r2);
-                    lambda = (lambda * 0.1).max(1e-9);
-                    improved = true;
-                    break;
-                }
-            }
-            lambda *= 10.0;
-        }
-        if !improved || jtr.norm() < 1e-12 {
-            break;
-        }
-    }
-    let direction = (x2 - x1).normalize();
-    crate::Line3 {
-        point: x1,
-        direction,
-        rms: (cost / r.len().max(1) as f64).sqrt(),
-    }
+    Some(((b * e - c * d) / den, (a * e - b * d) / den))
 }
 
 /// Midpoint triangulation: the midpoint of the shortest segment between the rays
@@ -261,15 +156,7 @@ pub fn triangulate_midpoint(
     c2: &Vector3<f64>,
     d2: &Vector3<f64>,
 ) -> Option<Vector3<f64>> {
-    let w = c1 - c2;
-    let (a, b, c) = (d1.dot(d1), d1.dot(d2), d2.dot(d2));
-    let (d, e) = (d1.dot(&w), d2.dot(&w));
-    let den = a * c - b * b;
-    if den <= 1e-15 * a * c {
-        return None;
-    }
-    let s = (b * e - c * d) / den;
-    let u = (a * e - b * d) / den;
+    let (s, u) = closest_points(c1, d1, c2, d2)?;
     Some(((c1 + d1 * s) + (c2 + d2 * u)) * 0.5)
 }
 

@@ -3,6 +3,7 @@
 //! across views, with the cameras and 3D lines of its reference reconstruction.
 
 use nalgebra::{Matrix3x4, Vector2, Vector3, Vector4};
+use parallax_robust::line::refine_line_to_segments;
 use parallax_solvers::{triangulate_line, triangulate_line_from_segments};
 use std::path::PathBuf;
 
@@ -74,7 +75,9 @@ fn model_house_lines_are_triangulated_where_the_reference_has_them() {
             .iter()
             .map(|(_, [x0, y0, x1, y1])| [Vector2::new(*x0, *y0), Vector2::new(*x1, *y1)])
             .collect();
-        let line = triangulate_line_from_segments(&ps, &segs).unwrap();
+        let start = triangulate_line_from_segments(&ps, &segs).unwrap();
+        let line = refine_line_to_segments(&ps, &segs, &start).unwrap();
+        assert!((line.rms - rms(&obs, &line.point, &(line.point + line.direction))).abs() < 1e-9);
         let v: Vec<f64> = r.iter().map(|x| x.parse().unwrap()).collect();
         let (a, b) = (
             Vector3::new(v[0], v[1], v[2]),
