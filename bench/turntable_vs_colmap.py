@@ -5,7 +5,8 @@ a circle. Prints per system: registered frames, whether the loop is closed (poin
 seen in frames 35 and 0), RMS distance of the centres from their best-fit plane and
 from their best-fit circle (% of the radius), the mean reprojection error of the
 given tracks (tracks/rotdino.M_inliers.txt) triangulated through the system's
-cameras, and wall time.
+cameras, and wall time. Parallax runs twice: as photos (SIFT, every pair) and as a
+video (`--video`: corners tracked from frame to frame).
 
 Usage: bench/.venv/bin/python bench/turntable_vs_colmap.py [../shared/data/oxford-dinosaur] [--threads 2]
 """
@@ -118,6 +119,12 @@ def main():
         t0 = time.perf_counter()
         subprocess.run([BIN, "reconstruct", images, "-o", out, "--threads", str(a.threads)], check=True, capture_output=True)
         assess("Parallax", os.path.join(out, "sparse", "0"), ds, time.perf_counter() - t0)
+        # The frames as a video: corners tracked from frame to frame (no loop closing).
+        out = os.path.join(tmp, "parallax-video")
+        t0 = time.perf_counter()
+        subprocess.run([BIN, "reconstruct", images, "-o", out, "--threads", str(a.threads), "--video"], check=True,
+                       capture_output=True)
+        assess("Parallax --video", os.path.join(out, "sparse", "0"), ds, time.perf_counter() - t0)
 
         db = os.path.join(tmp, "colmap.db")
         ext = pycolmap.FeatureExtractionOptions(); ext.num_threads = a.threads; ext.use_gpu = False

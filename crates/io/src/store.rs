@@ -94,7 +94,9 @@ impl Database {
                 cols INTEGER NOT NULL, data BLOB);
              CREATE TABLE IF NOT EXISTS two_view_geometries (pair_id INTEGER PRIMARY KEY,
                 rows INTEGER NOT NULL, cols INTEGER NOT NULL, data BLOB, config TEXT NOT NULL,
-                F BLOB, E BLOB, H BLOB, R BLOB, t BLOB);",
+                F BLOB, E BLOB, H BLOB, R BLOB, t BLOB);
+             CREATE TABLE IF NOT EXISTS frame_tracks (image_id INTEGER PRIMARY KEY,
+                rows INTEGER NOT NULL, data BLOB);",
         )
         .map_err(sql)?;
         // Columns added since the first schema, added to older databases.
@@ -190,6 +192,8 @@ impl Database {
                     params![id],
                 )
                 .map_err(sql)?;
+                tx.execute("DELETE FROM frame_tracks WHERE image_id = ?1", params![id])
+                    .map_err(sql)?;
                 id
             }
             None => {
@@ -349,7 +353,8 @@ impl Database {
                 )))
             }
         };
-        if kp.len() != n * cols * 4 || desc.len() != n * DESCRIPTOR_SIZE {
+        // Corners tracked through a video have no descriptors.
+        if kp.len() != n * cols * 4 || (desc.len() != n * DESCRIPTOR_SIZE && !desc.is_empty()) {
             return Err(corrupt(format!(
                 "image {image_id}: {n} features but blobs of {} and {} bytes",
                 kp.len(),
@@ -378,6 +383,41 @@ impl Database {
             keypoints,
             descriptors: desc,
         })
+    }
+
+    /// Stores the track of each keypoint of a video frame (`parallax reconstruct
+    /// --video`), replacing older ones.
+    pub fn put_frame_tracks(&mut self, image_id: i64, tracks: &[u32]) -> Result<(), StoreError> {
+        let data: Vec<u8> = tracks.iter().flat_map(|t| t.to_le_bytes()).collect();
+        self.conn
+            .execute(
+                "INSERT OR REPLACE INTO frame_tracks (image_id, rows, data) VALUES (?1, ?2, ?3)",
+                params![image_id, tracks.len() as i64, data],
+            )
+            .map(|_| ())
+            .map_err(|e| self.sql(e))
+    }
+
+    /// The track of each keypoint of a video frame, if stored, and only while there
+    /// is one per keypoint.
+    pub fn frame_tracks(&self, image_id: i64) -> Result<Option<Vec<u32>>, StoreError> {
+        let row: Option<(i64, Vec<u8>)> = self
+            .conn
+            .query_row(
+                "SELECT t.rows, t.data FROM frame_tracks t JOIN keypoints k ON k.image_id = t.image_id
+                 WHERE t.image_id = ?1 AND k.rows = t.rows",
+                params![image_id],
+                |r| Ok((r.get(0)?, r.get(1)?)),
+            )
+            .optional()
+            .map_err(|e| self.sql(e))?;
+        Ok(row.and_then(|(n, data)| {
+            (data.len() == 4 * n as usize).then(|| {
+                data.chunks_exact(4)
+                    .map(|c| u32::from_le_bytes(c.try_into().unwrap()))
+                    .collect()
+            })
+        }))
     }
 
     /// True when the pair has been matched and verified already.

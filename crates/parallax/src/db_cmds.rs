@@ -89,6 +89,7 @@ pub(crate) fn spinner(what: &str) -> ProgressBar {
 }
 
 /// What a feature extraction run did.
+#[derive(Clone, Debug)]
 pub struct FeatureRun {
     pub extracted: usize,
     pub reused: usize,
@@ -513,7 +514,7 @@ pub fn match_all(
         );
     }
     let mut all = select_pairs(&db, &images, pairs)?;
-    let (mut verified_now, mut reused) = verify_pairs(&db, &images, &all, opt, camera_of)?;
+    let (mut verified_now, mut reused) = verify_pairs(&db, &images, &all, opt, camera_of, None)?;
     for &c in pairs {
         let PairChoice::Transitive(per_image) = c else {
             continue;
@@ -537,7 +538,7 @@ pub fn match_all(
             "pairs: {} more that close triangles of verified pairs (at most {per_image} per image)",
             more.len()
         );
-        let (v, r) = verify_pairs(&db, &images, &more, opt, camera_of)?;
+        let (v, r) = verify_pairs(&db, &images, &more, opt, camera_of, None)?;
         verified_now += v;
         reused += r;
         all.extend(more);
@@ -545,14 +546,19 @@ pub fn match_all(
     Ok((verified_now, reused))
 }
 
-/// Matches and verifies the pairs of `all` not yet in the database; returns
-/// (pairs verified now, pairs already stored).
-fn verify_pairs(
+/// The putative matches of a pair `(i, j)` of the image list, where they are not
+/// found from descriptors (corners tracked through a video).
+pub(crate) type GivenMatches<'a> = &'a (dyn Fn(usize, usize) -> Vec<[u32; 2]> + Sync);
+
+/// Matches (by descriptors, or as `given`) and verifies the pairs of `all` not yet
+/// in the database; returns (pairs verified now, pairs already stored).
+pub(crate) fn verify_pairs(
     db: &Mutex<Database>,
     images: &[(i64, String, usize, usize)],
     all: &[(usize, usize)],
     opt: &TwoViewOptions,
     camera_of: &(dyn Fn(&str, usize, usize) -> Option<Camera> + Sync),
+    given: Option<GivenMatches>,
 ) -> Result<(usize, usize)> {
     let todo: Vec<(usize, usize)> = {
         let db = db.lock().unwrap();
@@ -564,7 +570,14 @@ fn verify_pairs(
         }
         v
     };
-    let pb = bar(todo.len() as u64, "matching");
+    let pb = bar(
+        todo.len() as u64,
+        if given.is_some() {
+            "verifying"
+        } else {
+            "matching"
+        },
+    );
     let results: Vec<Result<String>> = todo
         .par_iter()
         .map(|&(i, j)| {
@@ -582,7 +595,13 @@ fn verify_pairs(
                 },
                 ..Default::default()
             };
-            let (putative, cands) = match_descriptors(&f1, &f2, &mopt);
+            let (putative, cands) = match given {
+                Some(g) => (g(i, j), None),
+                None => {
+                    let (p, c) = match_descriptors(&f1, &f2, &mopt);
+                    (p, Some(c))
+                }
+            };
             let (c1, c2) = (
                 camera_of(&images[i].1, images[i].2, images[i].3),
                 camera_of(&images[j].1, images[j].2, images[j].3),
@@ -592,7 +611,7 @@ fn verify_pairs(
                 &positions(&f1),
                 &positions(&f2),
                 &putative,
-                Some(&cands),
+                cands.as_ref(),
                 cams,
                 opt,
             );

@@ -31,6 +31,11 @@ pub struct DemoArgs {
     /// 300 sees 122°.
     #[arg(long, value_name = "FOCAL_PX", num_args = 0..=1, default_missing_value = "240")]
     pub fisheye: Option<f64>,
+    /// Take the views as the frames of a video (`reconstruct --video`: corners
+    /// tracked from view to view); with `--views 60` or more, they are close
+    /// enough to track.
+    #[arg(long)]
+    pub video: bool,
 }
 
 pub fn run(a: DemoArgs) -> Result<()> {
@@ -135,6 +140,9 @@ pub fn run(a: DemoArgs) -> Result<()> {
         projective: false,
         focal_jackknife: false,
         refine_keypoints: false,
+        video: a.video,
+        max_tracks: 4000,
+        video_max_gap: 64,
     };
     let Some(model) = reconstruct(&args)? else {
         bail!("demo: no model was reconstructed — the installation does not work as expected")

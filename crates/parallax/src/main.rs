@@ -12,6 +12,7 @@ mod report_cmd;
 mod textio;
 mod two_view_cmd;
 mod undistort_cmd;
+mod video;
 
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;

@@ -107,6 +107,21 @@ pub struct ReconstructArgs {
     /// 1 s more per 8 full-resolution images).
     #[arg(long, default_value_t = false, action = clap::ArgAction::Set)]
     pub refine_keypoints: bool,
+    /// The images are the frames of a video, in name order: corners are tracked
+    /// from frame to frame (Harris corners followed by pyramidal Lucas–Kanade, each
+    /// step checked against the fundamental matrices of nearby frames) instead of
+    /// SIFT features matched between pairs, and the pairs of frames up to
+    /// --video-max-gap apart that share tracks are verified. Much faster on video,
+    /// with longer tracks; the frames must share one size. Not for photos taken
+    /// apart (wide baselines), and no loop is closed.
+    #[arg(long, conflicts_with = "pairs")]
+    pub video: bool,
+    /// With --video: the most corners tracked at once.
+    #[arg(long, default_value_t = 4000)]
+    pub max_tracks: usize,
+    /// With --video: frames up to this many apart are paired.
+    #[arg(long, default_value_t = 64)]
+    pub video_max_gap: usize,
 }
 
 /// `--camera-model`: chosen from the data, or a COLMAP model name.
@@ -349,9 +364,30 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
             ..Default::default()
         },
     };
-    // 1. Features.
+    let video_opt = crate::video::VideoOptions {
+        max_image_size: a.max_image_size,
+        tracker: parallax_sfm::video::VideoTrackerOptions {
+            max_tracks: a.max_tracks.max(1),
+            seed: a.seed,
+            ..Default::default()
+        },
+        max_gap: a.video_max_gap.max(1),
+    };
+    // 1. Features: SIFT, or corners tracked through the frames of a video.
     let t = Instant::now();
-    let fr = extract_all(&a.image_dir, &db_path, &opt)?;
+    let tracking = if a.video {
+        Some(crate::video::track_frames(
+            &a.image_dir,
+            &db_path,
+            &video_opt,
+        )?)
+    } else {
+        None
+    };
+    let fr = match &tracking {
+        Some(run) => run.features.clone(),
+        None => extract_all(&a.image_dir, &db_path, &opt)?,
+    };
     for (_, why) in &fr.failures {
         eprintln!("warning: skipped: {why}");
     }
@@ -423,7 +459,19 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
         guided_rounds: a.guided_rounds,
         ..Default::default()
     };
-    let (verified_now, _) = match_all(&db_path, &pair_choice, &verify, &cam_of)?;
+    let (verified_now, video_pairs) = match &tracking {
+        Some(run) => {
+            let (pairs, now) = crate::video::verify_frame_pairs(
+                &db_path,
+                run,
+                video_opt.max_gap,
+                &verify,
+                &cam_of,
+            )?;
+            (now, Some(pairs))
+        }
+        None => (match_all(&db_path, &pair_choice, &verify, &cam_of)?.0, None),
+    };
     let t_matching = t.elapsed().as_secs_f64();
     // 3. Mapping.
     let t = Instant::now();
@@ -1045,7 +1093,11 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
         "seed": a.seed,
         "time_s": {"features": t_features, "matching": t_matching, "mapping": t_mapping, "export": t_export, "total": total},
         "pairs_verified_this_run": verified_now,
-        "pair_selection": {"requested": a.pairs, "used": crate::db_cmds::pairs_spec(&pair_choice), "pairs_matched": pairs.len()},
+        "pair_selection": match video_pairs {
+            Some(n) => json!({"requested": "video", "used": format!("frames sharing tracks, up to {} apart", video_opt.max_gap), "pairs_matched": n}),
+            None => json!({"requested": a.pairs, "used": crate::db_cmds::pairs_spec(&pair_choice), "pairs_matched": pairs.len()}),
+        },
+        "video_tracking": tracking.as_ref().map(|run| run.summary_json(video_pairs.unwrap_or(0), video_opt.max_gap)),
     });
     parallax_io::write_atomic(
         &a.output.join("summary.json"),

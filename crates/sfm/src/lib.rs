@@ -11,6 +11,7 @@ pub mod refine;
 pub mod target_calibration;
 pub mod tracks;
 pub mod two_view;
+pub mod video;
 
 pub use calibration::{
     focal_from_fundamentals, focals_from_view_graph, CalibrationCamera, CameraPairFundamental,

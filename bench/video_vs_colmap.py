@@ -1,0 +1,120 @@
+#!/usr/bin/env python3
+"""Video frames, three ways, on the same folder, intrinsics and thread count, scored by
+../shared/tools/eval_sfm.py:
+
+- Parallax with SIFT (`parallax reconstruct`, its default pairs);
+- Parallax with tracked corners (`parallax reconstruct --video`);
+- COLMAP (pycolmap, CPU) with its video matcher: extract_features + match_sequential
+  (COLMAP's defaults: overlap 10, quadratic overlap) + incremental_mapping.
+
+The dataset is a folder with images/, gt/ (Strecha .camera files) and K.txt, as
+`parallax demo --views N` writes (views close enough to be frames from 60 on), or the
+KITTI folder of ../shared/data (kitti-00-first5), laid out that way in a temporary
+folder. Prints wall times per stage, registration, the mean camera-centre and
+rotation errors, the mean reprojection error and the number of points.
+
+Usage: bench/.venv/bin/python bench/video_vs_colmap.py DATASET [--threads 2] [--uncalibrated]
+"""
+import argparse, json, os, subprocess, sys, tempfile, time
+import numpy as np
+import pycolmap
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from reconstruct_vs_colmap import BIN, evaluate  # noqa: E402
+
+
+def kitti_layout(src, dst):
+    """KITTI odometry frames as a Strecha-style set: images/ (links), K.txt, gt/."""
+    w, h, fx, fy, cx, cy = [float(v) for v in open(os.path.join(src, "calib_00_P0.txt")).read().split("\n")[2].split()]
+    os.makedirs(os.path.join(dst, "gt"))
+    os.symlink(os.path.join(src, "image_0"), os.path.join(dst, "images"))
+    # Strecha's K has pixel centres at integers, as KITTI's does.
+    with open(os.path.join(dst, "K.txt"), "w") as f:
+        f.write(f"{fx} 0 {cx}\n0 {fy} {cy}\n0 0 1\n")
+    names = sorted(os.listdir(os.path.join(src, "image_0")))
+    for name, line in zip(names, open(os.path.join(src, "poses_00_first5.txt"))):
+        P = np.array([float(v) for v in line.split()]).reshape(3, 4)
+        with open(os.path.join(dst, "gt", name + ".camera"), "w") as f:
+            f.write(f"{fx} 0 {cx}\n0 {fy} {cy}\n0 0 1\n0 0 0\n")
+            for r in P[:, :3]:
+                f.write(" ".join(f"{v:.12g}" for v in r) + "\n")
+            f.write(" ".join(f"{v:.12g}" for v in P[:, 3]) + "\n")
+            f.write(f"{int(w)} {int(h)}\n")
+
+
+def parallax(ds, tmp, a, cam, video):
+    out = os.path.join(tmp, "parallax-video" if video else "parallax")
+    t0 = time.perf_counter()
+    subprocess.run([BIN, "reconstruct", os.path.join(ds, "images"), "-o", out, *cam, "--threads", str(a.threads),
+                    *(["--video"] if video else [])], check=True, capture_output=True)
+    total = time.perf_counter() - t0
+    s = json.load(open(os.path.join(out, "summary.json")))
+    st = s["time_s"]
+    r = evaluate(os.path.join(out, "sparse", "0"), os.path.join(ds, "gt"))
+    return r, (total, st["features"], st["matching"], st["mapping"]), s["num_points"], s.get("mean_track_length")
+
+
+def colmap(ds, tmp, a, fx, fy, cx, cy):
+    db = os.path.join(tmp, "colmap.db")
+    reader = pycolmap.ImageReaderOptions()
+    if not a.uncalibrated:
+        reader.camera_model = "PINHOLE"
+        reader.camera_params = f"{fx},{fy},{cx},{cy}"
+    ext = pycolmap.FeatureExtractionOptions(); ext.num_threads = a.threads; ext.use_gpu = False
+    mopt = pycolmap.FeatureMatchingOptions(); mopt.num_threads = a.threads; mopt.use_gpu = False
+    t0 = time.perf_counter()
+    pycolmap.extract_features(db, os.path.join(ds, "images"), camera_mode=pycolmap.CameraMode.SINGLE,
+                              reader_options=reader, extraction_options=ext, device=pycolmap.Device.cpu)
+    t1 = time.perf_counter()
+    pycolmap.match_sequential(db, matching_options=mopt, device=pycolmap.Device.cpu)
+    t2 = time.perf_counter()
+    popt = pycolmap.IncrementalPipelineOptions(); popt.num_threads = a.threads
+    if not a.uncalibrated:
+        popt.ba_refine_focal_length = False
+        popt.ba_refine_principal_point = False
+        popt.ba_refine_extra_params = False
+    cout = os.path.join(tmp, "colmap"); os.makedirs(cout)
+    recs = pycolmap.incremental_mapping(db, os.path.join(ds, "images"), cout, options=popt)
+    t3 = time.perf_counter()
+    times = (t3 - t0, t1 - t0, t2 - t1, t3 - t2)
+    if not recs:
+        n = len([f for f in os.listdir(os.path.join(ds, "gt")) if f.endswith(".camera")])
+        nan = float("nan")
+        return (0, n, nan, nan, nan, nan, nan), times, 0, None
+    best = max(recs.values(), key=lambda r: r.num_reg_images())
+    txt = os.path.join(tmp, "colmap_txt"); os.makedirs(txt); best.write_text(txt)
+    return evaluate(txt, os.path.join(ds, "gt")), times, best.num_points3D(), best.compute_mean_track_length()
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("dataset")
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--uncalibrated", action="store_true", help="no intrinsics given to any system")
+    a = ap.parse_args()
+    with tempfile.TemporaryDirectory() as tmp:
+        ds = os.path.abspath(a.dataset)
+        if os.path.exists(os.path.join(ds, "poses_00_first5.txt")):
+            kitti_layout(ds, os.path.join(tmp, "set"))
+            ds = os.path.join(tmp, "set")
+        k = [float(v) for v in open(os.path.join(ds, "K.txt")).read().split()]
+        fx, fy, cx, cy = k[0], k[4], k[2] + 0.5, k[5] + 0.5
+        cam = [] if a.uncalibrated else ["--camera", f"PINHOLE:{fx},{fy},{cx},{cy}"]
+        rows = [("Parallax, SIFT", parallax(ds, tmp, a, cam, False)),
+                ("Parallax, --video", parallax(ds, tmp, a, cam, True)),
+                ("COLMAP, sequential", colmap(ds, tmp, a, fx, fy, cx, cy))]
+    setting = "no intrinsics given" if a.uncalibrated else "known intrinsics"
+    print(f"# {a.dataset}, {a.threads} threads, {setting}; COLMAP {pycolmap.__version__} CPU")
+    print("| system | total s | features s | matching s | mapping s | registered | mean centre error mm "
+          "| mean rotation error deg | mean reprojection px | points | mean track length |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
+    for name, (r, st, points, tl) in rows:
+        num = lambda v, fmt: "-" if v is None else format(v, fmt)
+        print(f"| {name} | {st[0]:.1f} | {st[1]:.1f} | {st[2]:.1f} | {st[3]:.1f} | {r[0]}/{r[1]} | {r[2] * 1e3:.2f} "
+              f"| {r[4]:.3f} | {num(r[3], '.3f')} | {points} | {num(tl, '.1f')} |")
+    base = rows[2][1][1][0]
+    print("time ratios to COLMAP: " + ", ".join(f"{name} {st[0] / base:.3f}" for name, (_, st, _, _) in rows[:2]))
+
+
+if __name__ == "__main__":
+    main()

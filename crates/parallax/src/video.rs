@@ -1,0 +1,288 @@
+//! `parallax reconstruct --video`: the frames of a video, in name order, with
+//! their corners tracked from frame to frame (`parallax_sfm::video`) instead of
+//! SIFT features matched between pairs. The corners are stored as each frame's
+//! keypoints (without descriptors) with their tracks, so an interrupted run
+//! resumes without tracking again; the pairs of frames that share tracks are then
+//! verified like matched pairs.
+
+use crate::db_cmds::{bar, verify_pairs, FeatureRun};
+use anyhow::{bail, Context, Result};
+use parallax_features::{Features, GrayImage, Keypoint, ISOTROPIC};
+use parallax_geometry::Camera;
+use parallax_io::Database;
+use parallax_sfm::video::{frame_pairs, TrackId, VideoTracker, VideoTrackerOptions};
+use parallax_sfm::TwoViewOptions;
+use rayon::prelude::*;
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+use std::sync::Mutex;
+
+/// Options of the video route. Defaults: frames at their size, the tracker's
+/// defaults, pairs up to 64 frames apart.
+#[derive(Clone, Debug)]
+pub struct VideoOptions {
+    /// Frames larger than this on their long side are tracked downscaled (0: never).
+    pub max_image_size: usize,
+    pub tracker: VideoTrackerOptions,
+    pub max_gap: usize,
+}
+
+impl Default for VideoOptions {
+    fn default() -> Self {
+        Self {
+            max_image_size: 0,
+            tracker: VideoTrackerOptions::default(),
+            max_gap: 64,
+        }
+    }
+}
+
+/// What tracking did, for `summary.json`.
+pub struct TrackingRun {
+    pub features: FeatureRun,
+    /// Frame names in order, with each one's tracks (increasing).
+    pub frames: Vec<(String, Vec<TrackId>)>,
+    /// Tracked in this run (false: every frame's corners reused from the database).
+    pub tracked_now: bool,
+    /// Over the frames: tracks lost by Lucas–Kanade, and dropped by the epipolar check.
+    pub lost: usize,
+    pub rejected: usize,
+}
+
+impl TrackingRun {
+    pub fn num_tracks(&self) -> usize {
+        let mut ids: Vec<TrackId> = self
+            .frames
+            .iter()
+            .flat_map(|f| f.1.iter().copied())
+            .collect();
+        ids.sort_unstable();
+        ids.dedup();
+        ids.len()
+    }
+
+    /// Mean number of frames a track spans.
+    pub fn mean_track_length(&self) -> f64 {
+        let obs: usize = self.frames.iter().map(|f| f.1.len()).sum();
+        obs as f64 / self.num_tracks().max(1) as f64
+    }
+
+    pub fn summary_json(&self, pairs: usize, max_gap: usize) -> serde_json::Value {
+        serde_json::json!({
+            "frames": self.frames.len(),
+            "tracks": self.num_tracks(),
+            "mean_track_length": self.mean_track_length(),
+            "corners_per_frame": self.frames.iter().map(|f| f.1.len()).sum::<usize>() as f64 / self.frames.len().max(1) as f64,
+            "lost_by_lucas_kanade": self.lost,
+            "rejected_by_epipolar_check": self.rejected,
+            "tracked_this_run": self.tracked_now,
+            "pairs": pairs,
+            "max_gap": max_gap,
+        })
+    }
+}
+
+/// The settings stored with each frame's corners: the tracker's options, and every
+/// frame's name and content, since a frame's corners depend on all frames before it.
+fn fingerprint(opt: &VideoOptions, frames: &[(String, String)]) -> String {
+    // FNV-1a over the frames.
+    let mut h: u64 = 0xcbf29ce484222325;
+    for (name, source) in frames {
+        for b in name.bytes().chain([0]).chain(source.bytes()).chain([0]) {
+            h ^= b as u64;
+            h = h.wrapping_mul(0x100000001b3);
+        }
+    }
+    let t = &opt.tracker;
+    format!(
+        "klt-v1 max_image_size={} max_tracks={} min_distance={} levels={} replenish={} epipolar={}:{} window={} fb={} min_eig={} harris={}:{}:{} seed={} frames={} video={h:016x}",
+        opt.max_image_size,
+        t.max_tracks,
+        t.min_distance,
+        t.max_levels,
+        t.replenish_below,
+        t.epipolar_threshold,
+        t.epipolar_gap,
+        t.klt.window_radius,
+        t.klt.max_forward_backward_error,
+        t.klt.min_eigenvalue,
+        t.harris.derivative_sigma,
+        t.harris.integration_sigma,
+        t.harris.k,
+        t.seed,
+        frames.len(),
+    )
+}
+
+/// Decodes a frame, downscaled to `max_size` on its long side (0: as it is); the
+/// factors from its pixels to the file's.
+fn load_frame(path: &Path, max_size: usize) -> Result<(GrayImage, usize, usize, f64, f64)> {
+    let img = parallax_io::load_gray(path)?;
+    let (w, h) = (img.width, img.height);
+    let (small, sx, sy) = img.downscale_to(max_size);
+    Ok((small, w, h, sx, sy))
+}
+
+/// Tracks the corners of every frame of `image_dir` (in name order) into the
+/// database, or reuses what it holds for these frames and options.
+pub fn track_frames(image_dir: &Path, database: &Path, opt: &VideoOptions) -> Result<TrackingRun> {
+    let folder = parallax_io::scan_image_folder(image_dir)
+        .with_context(|| format!("cannot list {}", image_dir.display()))?;
+    let mut paths: Vec<(String, PathBuf)> = (folder.images.iter())
+        .map(|p| (parallax_io::image_name(image_dir, p), p.clone()))
+        .collect();
+    paths.sort();
+    let not_images: Vec<String> = (folder.others.iter())
+        .map(|p| parallax_io::image_name(image_dir, p))
+        .collect();
+    if paths.len() < 2 {
+        bail!(
+            "{}: {} frame(s) (JPEG, PNG, TIFF, BMP, PGM/PPM, WebP); a video needs at least 2",
+            image_dir.display(),
+            paths.len()
+        );
+    }
+    let sources: Vec<(String, String)> = paths
+        .par_iter()
+        .map(|(n, p)| {
+            (
+                n.clone(),
+                parallax_io::file_fingerprint(p).unwrap_or_default(),
+            )
+        })
+        .collect();
+    let settings = fingerprint(opt, &sources);
+    let mut db = Database::open(database)?;
+    // Every frame stored with these settings: nothing to track.
+    let mut stored = Vec::new();
+    for (name, source) in &sources {
+        let Some(id) = db.image_with_features(name, &settings, source)? else {
+            break;
+        };
+        let Some(tracks) = db.frame_tracks(id)? else {
+            break;
+        };
+        stored.push((name.clone(), tracks));
+    }
+    if stored.len() == paths.len() {
+        return Ok(TrackingRun {
+            features: FeatureRun {
+                extracted: 0,
+                reused: paths.len(),
+                failures: Vec::new(),
+                not_images,
+            },
+            frames: stored,
+            tracked_now: false,
+            lost: 0,
+            rejected: 0,
+        });
+    }
+    let mut tracker = VideoTracker::new(opt.tracker.clone());
+    let mut run = TrackingRun {
+        features: FeatureRun {
+            extracted: 0,
+            reused: 0,
+            failures: Vec::new(),
+            not_images,
+        },
+        frames: Vec::new(),
+        tracked_now: true,
+        lost: 0,
+        rejected: 0,
+    };
+    let pb = bar(paths.len() as u64, "tracking");
+    // Frames are decoded a batch at a time, in parallel, and tracked in order.
+    let batch = 2 * rayon::current_num_threads().max(1);
+    for chunk in paths.chunks(batch).zip(sources.chunks(batch)) {
+        let decoded: Vec<Result<_>> = chunk
+            .0
+            .par_iter()
+            .map(|(_, p)| load_frame(p, opt.max_image_size))
+            .collect();
+        for (((name, path), (_, source)), frame) in chunk.0.iter().zip(chunk.1).zip(decoded) {
+            pb.inc(1);
+            let (img, w, h, sx, sy) = match frame {
+                Ok(f) => f,
+                Err(e) => {
+                    // A frame that cannot be read is a gap: tracking goes on from
+                    // the frame before it.
+                    run.features.failures.push((name.clone(), format!("{e:#}")));
+                    continue;
+                }
+            };
+            let corners = tracker
+                .push(img)
+                .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+            run.lost += corners.lost;
+            run.rejected += corners.rejected;
+            let keypoints = (corners.positions.iter())
+                .map(|&(x, y)| Keypoint {
+                    x: (x as f64 * sx) as f32,
+                    y: (y as f64 * sy) as f32,
+                    // Harris's integration scale, in the file's pixels.
+                    scale: (opt.tracker.harris.integration_sigma as f64 * sx.max(sy)) as f32,
+                    orientation: 0.0,
+                    response: 0.0,
+                    shape: ISOTROPIC,
+                })
+                .collect();
+            let features = Features {
+                keypoints,
+                descriptors: Vec::new(),
+            };
+            let exif = parallax_io::exif::read_exif(path);
+            let id =
+                db.put_image_features(name, w, h, exif.as_ref(), &settings, source, &features)?;
+            db.put_frame_tracks(id, &corners.tracks)?;
+            run.features.extracted += 1;
+            run.frames.push((name.clone(), corners.tracks));
+        }
+    }
+    pb.finish_and_clear();
+    if run.frames.len() < 2 {
+        bail!(
+            "{}: {} frame(s) could be read; a video needs at least 2 ({})",
+            image_dir.display(),
+            run.frames.len(),
+            run.features
+                .failures
+                .first()
+                .map(|f| f.1.clone())
+                .unwrap_or_default()
+        );
+    }
+    Ok(run)
+}
+
+/// Verifies the pairs of frames up to `max_gap` apart that share enough tracks
+/// (`parallax_sfm::video::frame_pairs`), with the shared tracks as their putative
+/// matches; pairs already verified are kept. Returns (pairs, verified now).
+pub fn verify_frame_pairs(
+    database: &Path,
+    run: &TrackingRun,
+    max_gap: usize,
+    verify: &TwoViewOptions,
+    camera_of: &(dyn Fn(&str, usize, usize) -> Option<Camera> + Sync),
+) -> Result<(usize, usize)> {
+    let db = Database::open(database)?;
+    let by_name: HashMap<String, (i64, usize, usize)> = (db.images()?.into_iter())
+        .map(|(id, n, w, h)| (n, (id, w, h)))
+        .collect();
+    let mut images = Vec::with_capacity(run.frames.len());
+    for (name, _) in &run.frames {
+        let &(id, w, h) = by_name
+            .get(name)
+            .with_context(|| format!("{}: frame {name} is not stored", database.display()))?;
+        images.push((id, name.clone(), w, h));
+    }
+    let tracks: Vec<Vec<TrackId>> = run.frames.iter().map(|f| f.1.clone()).collect();
+    let pairs = frame_pairs(&tracks, max_gap, verify.min_inliers);
+    let list: Vec<(usize, usize)> = pairs.iter().map(|p| (p.0, p.1)).collect();
+    let matches: HashMap<(usize, usize), &Vec<[u32; 2]>> =
+        pairs.iter().map(|p| ((p.0, p.1), &p.2)).collect();
+    let given = |i: usize, j: usize| matches.get(&(i, j)).map_or_else(Vec::new, |m| m.to_vec());
+    let db = Mutex::new(db);
+    let (now, _) = verify_pairs(&db, &images, &list, verify, camera_of, Some(&given))?;
+    Ok((list.len(), now))
+}

@@ -1,0 +1,193 @@
+//! `parallax reconstruct --video`: corners tracked from frame to frame instead of
+//! SIFT matched between pairs, on a rendered video with its truth, on the Oxford
+//! dinosaur and on five KITTI frames; resuming, determinism over thread counts, and
+//! frames that cannot be one video.
+
+mod common;
+
+use std::path::{Path, PathBuf};
+
+fn data(rel: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../../../shared/data")
+        .join(rel)
+}
+
+fn summary(out: &Path) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap()
+}
+
+/// The rendered scene as a 40-frame video (2° between frames): every frame
+/// registered, the cameras within a few ten-thousandths of the path, the tracks
+/// long; a second run resumes from the database without tracking or verifying
+/// again, and gives the same model.
+#[test]
+fn a_rendered_video_is_tracked_and_reconstructed() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("demo");
+    let (ok, stdout, stderr) = common::run_parallax([
+        "demo",
+        "--views",
+        "40",
+        "--video",
+        "-o",
+        out.to_str().unwrap(),
+    ]);
+    assert!(ok, "{stdout}\n{stderr}");
+    let demo: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("demo.json")).unwrap()).unwrap();
+    let f = |k: &str| demo[k].as_f64().unwrap();
+    eprintln!(
+        "video demo: centres {:.5} of {:.2}, rotations {:.4} deg, {:.3} px",
+        f("mean_center_error"),
+        f("camera_extent"),
+        f("mean_rotation_error_deg"),
+        f("mean_reprojection_error_px")
+    );
+    assert_eq!(demo["registered"], 40);
+    // Measured: 0.0002 of a 10.3 path, 0.023°, 0.033 px (SIFT on the same frames:
+    // 0.0006, 0.048°, 0.26 px).
+    assert!(f("mean_center_error") < 1e-4 * f("camera_extent"));
+    assert!(f("mean_rotation_error_deg") < 0.05);
+    assert!(f("mean_reprojection_error_px") < 0.1);
+    let s = summary(&out);
+    let v = &s["video_tracking"];
+    assert_eq!(v["frames"], 40, "{v}");
+    assert_eq!(v["tracked_this_run"], true, "{v}");
+    assert!(v["mean_track_length"].as_f64().unwrap() > 8.0, "{v}");
+    assert!(s["mean_track_length"].as_f64().unwrap() > 12.0, "{s}");
+    let model = std::fs::read_to_string(out.join("sparse/0/images.txt")).unwrap();
+
+    // Resumed: the same frames and options reuse the stored corners and pairs.
+    let (ok, stdout, stderr) = common::run_parallax([
+        "reconstruct",
+        out.join("images").to_str().unwrap(),
+        "-o",
+        out.to_str().unwrap(),
+        "--video",
+        "--camera",
+        "PINHOLE:554,554,326,236.5",
+        "--cameras",
+        "single",
+    ]);
+    assert!(ok, "{stdout}\n{stderr}");
+    let s = summary(&out);
+    assert_eq!(s["video_tracking"]["tracked_this_run"], false);
+    assert_eq!(s["pairs_verified_this_run"], 0);
+    assert_eq!(
+        std::fs::read_to_string(out.join("sparse/0/images.txt")).unwrap(),
+        model
+    );
+}
+
+/// Five KITTI frames driving forward, tracked with the camera given: all
+/// registered, the centres as close to the reference as with SIFT, and the same
+/// model with one thread as with two.
+#[test]
+fn kitti_frames_are_tracked_the_same_on_any_thread_count() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut models = Vec::new();
+    for threads in ["1", "2"] {
+        let out = dir.path().join(threads);
+        let (ok, stdout, stderr) = common::run_parallax([
+            "reconstruct",
+            data("kitti-00-first5/image_0").to_str().unwrap(),
+            "-o",
+            out.to_str().unwrap(),
+            "--video",
+            "--camera",
+            "PINHOLE:718.856,718.856,607.6928,185.7157",
+            "--threads",
+            threads,
+        ]);
+        assert!(ok, "{stdout}\n{stderr}");
+        assert!(stdout.contains("5 of 5 images registered"), "{stdout}");
+        models.push(std::fs::read_to_string(out.join("sparse/0/images.txt")).unwrap());
+    }
+    assert_eq!(models[0], models[1]);
+    // Centres against the reference, after a similarity alignment.
+    let gt: Vec<nalgebra::Vector3<f64>> =
+        std::fs::read_to_string(data("kitti-00-first5/poses_00_first5.txt"))
+            .unwrap()
+            .lines()
+            .filter(|l| !l.trim().is_empty())
+            .map(|l| {
+                let v: Vec<f64> = l.split_whitespace().map(|x| x.parse().unwrap()).collect();
+                nalgebra::Vector3::new(v[3], v[7], v[11])
+            })
+            .collect();
+    let mut est = common::model_images(&dir.path().join("2/sparse/0"));
+    est.sort_by(|a, b| a.name.cmp(&b.name));
+    let c: Vec<_> = est.iter().map(|m| m.centre).collect();
+    let mean = common::mean(&common::aligned_centre_errors(&c, &gt));
+    eprintln!("kitti --video: mean centre error {:.1} mm", mean * 1e3);
+    // Measured 18.1 mm (SIFT 17.8 mm): the reference and the photos disagree by
+    // about that much (tests/forward_motion.rs).
+    assert!(mean < 0.05, "{mean} m");
+}
+
+/// The dinosaur turntable as a video, without intrinsics: all 36 frames, though 10°
+/// apart, are tracked and registered.
+#[test]
+fn the_dinosaur_is_tracked_without_intrinsics() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("dino");
+    let (ok, stdout, stderr) = common::run_parallax([
+        "reconstruct",
+        data("oxford-dinosaur/images").to_str().unwrap(),
+        "-o",
+        out.to_str().unwrap(),
+        "--video",
+    ]);
+    assert!(ok, "{stdout}\n{stderr}");
+    assert!(stdout.contains("36 of 36 images registered"), "{stdout}");
+    let s = summary(&out);
+    assert!(
+        s["mean_reprojection_error_px"].as_f64().unwrap() < 0.3,
+        "{s}"
+    );
+    assert_eq!(s["pair_selection"]["requested"], "video");
+}
+
+/// Frames of two sizes are not one video: the error names the frame and both
+/// sizes, and no summary is written.
+#[test]
+fn frames_of_another_size_are_an_error() {
+    let dir = tempfile::tempdir().unwrap();
+    let frames = dir.path().join("frames");
+    std::fs::create_dir(&frames).unwrap();
+    for (name, w, h) in [
+        ("f0.png", 64u32, 48u32),
+        ("f1.png", 64, 48),
+        ("f2.png", 48, 64),
+    ] {
+        let img =
+            image::GrayImage::from_fn(w, h, |x, y| image::Luma([((x * 7 + y * 13) % 251) as u8]));
+        img.save(frames.join(name)).unwrap();
+    }
+    let out = dir.path().join("out");
+    let (ok, stdout, stderr) = common::run_parallax([
+        "reconstruct",
+        frames.to_str().unwrap(),
+        "-o",
+        out.to_str().unwrap(),
+        "--video",
+    ]);
+    assert!(!ok, "{stdout}");
+    assert!(
+        stderr.contains("f2.png") && stderr.contains("48x64") && stderr.contains("64x48"),
+        "{stderr}"
+    );
+    assert!(!out.join("summary.json").exists());
+    // `--pairs` does not apply to a video.
+    let (ok, _, stderr) = common::run_parallax([
+        "reconstruct",
+        frames.to_str().unwrap(),
+        "-o",
+        out.to_str().unwrap(),
+        "--video",
+        "--pairs",
+        "exhaustive",
+    ]);
+    assert!(!ok && stderr.contains("--pairs"), "{stderr}");
+}
