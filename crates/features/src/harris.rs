@@ -6,7 +6,8 @@ use crate::image::GrayImage;
 use rayon::prelude::*;
 
 /// Options of [`harris_corners`]. Defaults: derivative scale 1.0, integration scale 2.0,
-/// k = 0.04, at most 4000 corners at least 5 px apart, relative threshold 1e-3 of the strongest.
+/// k = 0.04, at most 4000 corners at least 5 px apart, relative threshold 1e-3 of the
+/// strongest, Harris's measure.
 #[derive(Clone, Debug)]
 pub struct HarrisOptions {
     pub derivative_sigma: f32,
@@ -15,6 +16,12 @@ pub struct HarrisOptions {
     pub max_corners: usize,
     pub min_distance: f32,
     pub relative_threshold: f32,
+    /// Rank by the least eigenvalue of the structure tensor instead (Shi & Tomasi,
+    /// "Good features to track", CVPR 1994): what Lucas–Kanade's conditioning
+    /// depends on, and quadratic in the contrast where Harris's measure is quartic,
+    /// so a relative threshold keeps the moderate corners of an image that also has
+    /// a few very strong ones.
+    pub min_eigenvalue: bool,
 }
 
 impl Default for HarrisOptions {
@@ -26,6 +33,7 @@ impl Default for HarrisOptions {
             max_corners: 4000,
             min_distance: 5.0,
             relative_threshold: 1e-3,
+            min_eigenvalue: false,
         }
     }
 }
@@ -66,7 +74,11 @@ pub fn harris_corners(image: &GrayImage, opt: &HarrisOptions) -> Vec<(f32, f32, 
         .into_par_iter()
         .map(|i| {
             let (a, b, c) = (sxx.data[i], syy.data[i], sxy.data[i]);
-            a * b - c * c - opt.k * (a + b) * (a + b)
+            if opt.min_eigenvalue {
+                0.5 * (a + b) - (0.25 * (a - b) * (a - b) + c * c).sqrt()
+            } else {
+                a * b - c * c - opt.k * (a + b) * (a + b)
+            }
         })
         .collect();
     let rmax = resp.iter().cloned().fold(0.0f32, f32::max);

@@ -28,7 +28,8 @@ pub struct KltOptions {
     /// Step length (pixels of the level) below which the iterations stop.
     pub epsilon: f32,
     /// Largest distance (full-resolution pixels) between a point and where tracking
-    /// it back from the new frame puts it.
+    /// it back from the new frame puts it; infinite: no backward tracking (half
+    /// the work, for callers that check the tracks otherwise).
     pub max_forward_backward_error: f32,
     /// Smallest least eigenvalue of the gradient matrix, divided by the window's
     /// number of pixels, at full resolution.
@@ -37,6 +38,16 @@ pub struct KltOptions {
 
 /// The largest [`KltOptions::window_radius`].
 pub const MAX_WINDOW_RADIUS: usize = 15;
+
+/// The widest window row with its rim, padded to a multiple of 8.
+const PADDED_SIDE: usize = (2 * MAX_WINDOW_RADIUS + 3).next_multiple_of(8);
+
+/// A window's row length in the buffers: `2 r + 1` padded to a multiple of 8, so
+/// that the per-iteration products have no scalar remainder (the padding's
+/// gradients are zero).
+fn padded(inner: usize) -> usize {
+    inner.next_multiple_of(8)
+}
 
 impl Default for KltOptions {
     fn default() -> Self {
@@ -63,6 +74,8 @@ pub struct TrackedPoint {
 /// its centred gradients, and the other frame's window.
 struct Window {
     template: Vec<f32>,
+    /// The template without its rim, contiguous.
+    inner: Vec<f32>,
     gx: Vec<f32>,
     gy: Vec<f32>,
     target: Vec<f32>,
@@ -71,9 +84,10 @@ struct Window {
 impl Window {
     fn new(radius: usize) -> Self {
         let side = 2 * radius + 3;
-        let inner = (2 * radius + 1) * (2 * radius + 1);
+        let inner = (2 * radius + 1) * padded(2 * radius + 1);
         Self {
             template: vec![0.0; side * side],
+            inner: vec![0.0; inner],
             gx: vec![0.0; inner],
             gy: vec![0.0; inner],
             target: vec![0.0; inner],
@@ -86,31 +100,96 @@ impl Window {
 /// interpolated. Every sample shares the same fractional offset, so the four
 /// weights are computed once; windows that reach past the border are clamped to
 /// it, sample by sample.
-fn sample_grid(img: &GrayImage, x: f32, y: f32, side: usize, out: &mut [f32]) {
+#[inline(always)]
+fn sample_grid(img: &GrayImage, x: f32, y: f32, cols: usize, rows: usize, out: &mut [f32]) {
     let (ux, uy) = (x - 0.5, y - 0.5);
     // Truncation is the floor of the non-negative (and cheaper than `floor`
     // without SSE4.1).
     let (ix, iy) = (ux as isize, uy as isize);
     let (fx0, fy0) = (ix as f32, iy as f32);
     let (w, h) = (img.width as isize, img.height as isize);
-    if ux >= 0.0 && uy >= 0.0 && ix + (side as isize) < w && iy + (side as isize) < h {
+    if ux >= 0.0 && uy >= 0.0 && ix + (cols as isize) < w && iy + (rows as isize) < h {
         let (fx, fy) = (ux - fx0, uy - fy0);
         let (w00, w01) = ((1.0 - fx) * (1.0 - fy), fx * (1.0 - fy));
         let (w10, w11) = ((1.0 - fx) * fy, fx * fy);
         let (ix, iy, stride) = (ix as usize, iy as usize, img.width);
-        for (j, row) in out.chunks_exact_mut(side).take(side).enumerate() {
-            let a = &img.data[(iy + j) * stride + ix..(iy + j) * stride + ix + side + 1];
-            let b = &img.data[(iy + j + 1) * stride + ix..(iy + j + 1) * stride + ix + side + 1];
-            for i in 0..side {
+        for (j, row) in out.chunks_exact_mut(cols).take(rows).enumerate() {
+            let a = &img.data[(iy + j) * stride + ix..(iy + j) * stride + ix + cols + 1];
+            let b = &img.data[(iy + j + 1) * stride + ix..(iy + j + 1) * stride + ix + cols + 1];
+            for i in 0..cols {
                 row[i] = w00 * a[i] + w01 * a[i + 1] + w10 * b[i] + w11 * b[i + 1];
             }
         }
     } else {
-        for j in 0..side {
-            for i in 0..side {
-                out[j * side + i] = img.sample(ux + i as f32, uy + j as f32);
+        // Near the border: the same weights, the indices clamped to the frame (as
+        // `GrayImage::sample` clamps its coordinates).
+        let (ix, iy) = (ux.floor() as isize, uy.floor() as isize);
+        let (fx, fy) = (ux - ix as f32, uy - iy as f32);
+        let mut col_of = [0usize; PADDED_SIDE + 4];
+        let mut row_of = [0usize; PADDED_SIDE + 4];
+        for k in 0..=cols {
+            col_of[k] = (ix + k as isize).clamp(0, w - 1) as usize;
+        }
+        for k in 0..=rows {
+            row_of[k] = (iy + k as isize).clamp(0, h - 1) as usize * img.width;
+        }
+        let d = &img.data;
+        for j in 0..rows {
+            let (r0, r1) = (row_of[j], row_of[j + 1]);
+            for i in 0..cols {
+                let (c0, c1) = (col_of[i], col_of[i + 1]);
+                let top = d[r0 + c0] * (1.0 - fx) + d[r0 + c1] * fx;
+                let bottom = d[r1 + c0] * (1.0 - fx) + d[r1 + c1] * fx;
+                out[j * cols + i] = top * (1.0 - fy) + bottom * fy;
             }
         }
+    }
+}
+
+/// `Σ a[k] b[k]` in eight interleaved partial sums, added in a fixed order: the
+/// compiler vectorises it, and the result is the same with or without SIMD.
+#[inline(always)]
+fn dot8(a: &[f32], b: &[f32]) -> f32 {
+    let n = a.len().min(b.len());
+    let (a, b) = (&a[..n], &b[..n]);
+    let mut acc = [0.0f32; 8];
+    let (ca, cb) = (a.chunks_exact(8), b.chunks_exact(8));
+    let tail: f32 = (ca.remainder().iter().zip(cb.remainder()))
+        .map(|(x, y)| x * y)
+        .sum();
+    for (x, y) in ca.zip(cb) {
+        for l in 0..8 {
+            acc[l] += x[l] * y[l];
+        }
+    }
+    ((acc[0] + acc[4]) + (acc[1] + acc[5])) + ((acc[2] + acc[6]) + (acc[3] + acc[7])) + tail
+}
+
+/// `Σ a[k]` as [`dot8`] adds.
+#[inline(always)]
+fn sum8(a: &[f32]) -> f32 {
+    let mut acc = [0.0f32; 8];
+    let c = a.chunks_exact(8);
+    let tail: f32 = c.remainder().iter().sum();
+    for x in c {
+        for l in 0..8 {
+            acc[l] += x[l];
+        }
+    }
+    ((acc[0] + acc[4]) + (acc[1] + acc[5])) + ((acc[2] + acc[6]) + (acc[3] + acc[7])) + tail
+}
+
+/// Whether the AVX2 builds of the tracking kernels can run here (the same results:
+/// no fused multiply–add, and the sums in [`dot8`]'s order).
+fn has_avx2() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        static AVX2: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+        *AVX2.get_or_init(|| std::arch::is_x86_feature_detected!("avx2"))
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
     }
 }
 
@@ -129,6 +208,7 @@ enum Step {
 /// between the windows is eliminated from the normal equations (their bias block's
 /// Schur complement: centred gradients and residuals).
 #[allow(clippy::too_many_arguments)]
+#[inline(always)]
 fn track_level(
     from: &GrayImage,
     to: &GrayImage,
@@ -143,31 +223,31 @@ fn track_level(
     let side = 2 * radius + 3;
     // Template with a rim for central differences.
     let rim = (radius + 1) as f32;
-    sample_grid(from, px - rim, py - rim, side, &mut w.template);
+    sample_grid(from, px - rim, py - rim, side, side, &mut w.template);
     let inner = 2 * radius + 1;
+    let stride = padded(inner);
     let n = (inner * inner) as f32;
-    let (mut mgx, mut mgy) = (0.0f32, 0.0f32);
     for j in 0..inner {
-        for i in 0..inner {
-            let c = (j + 1) * side + i + 1;
-            let gx = 0.5 * (w.template[c + 1] - w.template[c - 1]);
-            let gy = 0.5 * (w.template[c + side] - w.template[c - side]);
-            w.gx[j * inner + i] = gx;
-            w.gy[j * inner + i] = gy;
-            mgx += gx;
-            mgy += gy;
+        let row = (j + 1) * side + 1;
+        let (up, mid, down) = (
+            &w.template[row - side..row - side + inner],
+            &w.template[row - 1..row + inner + 1],
+            &w.template[row + side..row + side + inner],
+        );
+        let out = j * stride..j * stride + inner;
+        w.inner[out.clone()].copy_from_slice(&mid[1..inner + 1]);
+        for (i, (gx, gy)) in (w.gx[out.clone()].iter_mut().zip(&mut w.gy[out])).enumerate() {
+            *gx = 0.5 * (mid[i + 2] - mid[i]);
+            *gy = 0.5 * (down[i] - up[i]);
         }
     }
-    let (mgx, mgy) = (mgx / n, mgy / n);
-    let (mut gxx, mut gxy, mut gyy) = (0.0f32, 0.0f32, 0.0f32);
-    for k in 0..inner * inner {
-        let (a, b) = (w.gx[k] - mgx, w.gy[k] - mgy);
-        w.gx[k] = a;
-        w.gy[k] = b;
-        gxx += a * a;
-        gxy += a * b;
-        gyy += b * b;
+    // The padding stays zero (its gradients weigh nothing).
+    let (mgx, mgy) = (sum8(&w.gx) / n, sum8(&w.gy) / n);
+    for j in 0..inner {
+        w.gx[j * stride..j * stride + inner].iter_mut().for_each(|g| *g -= mgx);
+        w.gy[j * stride..j * stride + inner].iter_mut().for_each(|g| *g -= mgy);
     }
+    let (gxx, gxy, gyy) = (dot8(&w.gx, &w.gx), dot8(&w.gx, &w.gy), dot8(&w.gy, &w.gy));
     let det = gxx * gyy - gxy * gxy;
     let tr = gxx + gyy;
     let least = 0.5 * (tr - ((gxx - gyy) * (gxx - gyy) + 4.0 * gxy * gxy).sqrt());
@@ -175,27 +255,19 @@ fn track_level(
         return Step::Flat;
     }
     let (ixx, ixy, iyy) = (gyy / det, -gxy / det, gxx / det);
+    // b = Σ g (T - J): the template's part once. Centred gradients sum to zero, so
+    // the residual's mean (the intensity offset) drops out.
+    let (tx, ty) = (dot8(&w.gx, &w.inner), dot8(&w.gy, &w.inner));
     let (wl, hl) = (to.width as f32, to.height as f32);
     let (mut dx, mut dy) = d0;
+    let rf = radius as f32;
     for _ in 0..opt.max_iterations {
         let (cx, cy) = (px + dx, py + dy);
         if !(cx >= 0.0 && cy >= 0.0 && cx <= wl && cy <= hl) {
             return Step::Lost;
         }
-        let rf = radius as f32;
-        sample_grid(to, cx - rf, cy - rf, inner, &mut w.target);
-        let (mut bx, mut by) = (0.0f32, 0.0f32);
-        for j in 0..inner {
-            let t = &w.template[(j + 1) * side + 1..(j + 1) * side + 1 + inner];
-            let row = j * inner..(j + 1) * inner;
-            let (jt, gx, gy) = (&w.target[row.clone()], &w.gx[row.clone()], &w.gy[row]);
-            for i in 0..inner {
-                // Centred gradients sum to zero, so the residual's mean drops out.
-                let e = t[i] - jt[i];
-                bx += gx[i] * e;
-                by += gy[i] * e;
-            }
-        }
+        sample_grid(to, cx - rf, cy - rf, stride, inner, &mut w.target);
+        let (bx, by) = (tx - dot8(&w.gx, &w.target), ty - dot8(&w.gy, &w.target));
         let (sx, sy) = (ixx * bx + ixy * by, ixy * bx + iyy * by);
         dx += sx;
         dy += sy;
@@ -206,8 +278,40 @@ fn track_level(
     Step::Moved(dx, dy)
 }
 
+/// [`track_one`] built for AVX2.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn track_one_avx2(
+    from: &Pyramid,
+    to: &Pyramid,
+    p: (f32, f32),
+    guess: (f32, f32),
+    opt: &KltOptions,
+    w: &mut Window,
+) -> Option<(f32, f32)> {
+    track_one(from, to, p, guess, opt, w)
+}
+
+/// [`track_one`], on AVX2 where the CPU has it.
+fn track_one_fast(
+    from: &Pyramid,
+    to: &Pyramid,
+    p: (f32, f32),
+    guess: (f32, f32),
+    opt: &KltOptions,
+    w: &mut Window,
+) -> Option<(f32, f32)> {
+    #[cfg(target_arch = "x86_64")]
+    if has_avx2() {
+        // SAFETY: the CPU has AVX2 (checked at run time).
+        return unsafe { track_one_avx2(from, to, p, guess, opt, w) };
+    }
+    track_one(from, to, p, guess, opt, w)
+}
+
 /// Coarse to fine over the pyramids: where `(x, y)` of `from` is in `to`, starting
 /// from `guess` (full-resolution pixels).
+#[inline(always)]
 fn track_one(
     from: &Pyramid,
     to: &Pyramid,
@@ -271,8 +375,15 @@ pub fn track_points(
         .map_init(
             || Window::new(radius),
             |w, &p| {
-                let q = track_one(from, to, p, (0.0, 0.0), opt, w)?;
-                let back = track_one(to, from, q, (p.0 - q.0, p.1 - q.1), opt, w)?;
+                let q = track_one_fast(from, to, p, (0.0, 0.0), opt, w)?;
+                if opt.max_forward_backward_error == f32::INFINITY {
+                    return Some(TrackedPoint {
+                        x: q.0,
+                        y: q.1,
+                        forward_backward_error: f32::NAN,
+                    });
+                }
+                let back = track_one_fast(to, from, q, (p.0 - q.0, p.1 - q.1), opt, w)?;
                 let fb = ((back.0 - p.0).powi(2) + (back.1 - p.1).powi(2)).sqrt();
                 (fb <= opt.max_forward_backward_error).then_some(TrackedPoint {
                     x: q.0,
@@ -295,8 +406,8 @@ pub fn track_points(
 pub struct AnchorPatch {
     radius: usize,
     template: Vec<f32>,
-    /// Per window pixel: `∇T · ∂W/∂p` for `p = (a11, a12, a21, a22, tx, ty)`.
-    steepest: Vec<[f32; 6]>,
+    /// `∇T · ∂W/∂p_q` over the window, for `p = (a11, a12, a21, a22, tx, ty)`.
+    steepest: [Vec<f32>; 6],
     hessian_inv: nalgebra::Matrix6<f32>,
 }
 
@@ -309,19 +420,6 @@ pub struct AnchorAlignment {
     pub y: f32,
     pub affine: [f32; 4],
     pub correlation: f32,
-}
-
-/// Zero mean, unit variance in place; false for a flat window.
-fn normalise(v: &mut [f32]) -> bool {
-    let n = v.len() as f32;
-    let mean = v.iter().sum::<f32>() / n;
-    let var = v.iter().map(|a| (a - mean) * (a - mean)).sum::<f32>() / n;
-    if var <= 1e-12 {
-        return false;
-    }
-    let inv = var.sqrt().recip();
-    v.iter_mut().for_each(|a| *a = (*a - mean) * inv);
-    true
 }
 
 impl AnchorPatch {
@@ -338,7 +436,7 @@ impl AnchorPatch {
             return None;
         }
         let mut full = vec![0.0; side * side];
-        sample_grid(frame, x - rim, y - rim, side, &mut full);
+        sample_grid(frame, x - rim, y - rim, side, side, &mut full);
         let inner = 2 * radius + 1;
         // Normalised by the window's own statistics (not its rim's), so that the
         // template and its gradients share one scale.
@@ -363,7 +461,7 @@ impl AnchorPatch {
         full.iter_mut().for_each(|a| *a = (*a - mean) * inv);
         let r = radius as f32;
         let mut template = Vec::with_capacity(inner * inner);
-        let mut steepest = Vec::with_capacity(inner * inner);
+        let mut steepest: [Vec<f32>; 6] = Default::default();
         for j in 0..inner {
             for i in 0..inner {
                 let c = (j + 1) * side + i + 1;
@@ -371,29 +469,27 @@ impl AnchorPatch {
                 let gy = 0.5 * (full[c + side] - full[c - side]);
                 let (u, v) = (i as f32 - r, j as f32 - r);
                 template.push(full[c]);
-                steepest.push([gx * u, gx * v, gy * u, gy * v, gx, gy]);
+                for (q, sd) in [gx * u, gx * v, gy * u, gy * v, gx, gy].into_iter().enumerate() {
+                    steepest[q].push(sd);
+                }
             }
         }
         // The normalisation of the aligned window takes out its mean and its
         // component along the template: the steepest-descent images lose theirs
         // too ("project out", Baker & Matthews §3.3 for linear appearance), or
         // Gauss–Newton converges only linearly.
-        for q in 0..6 {
-            let mean = steepest.iter().map(|sd| sd[q]).sum::<f32>() / n;
-            let along = steepest
-                .iter()
-                .zip(&template)
-                .map(|(sd, t)| sd[q] * t)
-                .sum::<f32>()
-                / n;
-            for (sd, t) in steepest.iter_mut().zip(&template) {
-                sd[q] -= mean + along * t;
+        for sd in steepest.iter_mut() {
+            let mean = sum8(sd) / n;
+            let along = dot8(sd, &template) / n;
+            for (v, t) in sd.iter_mut().zip(&template) {
+                *v -= mean + along * t;
             }
         }
         let mut h = nalgebra::Matrix6::<f32>::zeros();
-        for sd in &steepest {
-            let s = nalgebra::Vector6::from_column_slice(sd);
-            h += s * s.transpose();
+        for a in 0..6 {
+            for b in 0..6 {
+                h[(a, b)] = dot8(&steepest[a], &steepest[b]);
+            }
         }
         let hessian_inv = h.try_inverse()?;
         Some(Self {
@@ -415,11 +511,43 @@ impl AnchorPatch {
         max_iterations: usize,
         epsilon: f32,
     ) -> Option<AnchorAlignment> {
+        #[cfg(target_arch = "x86_64")]
+        if has_avx2() {
+            // SAFETY: the CPU has AVX2 (checked at run time).
+            return unsafe { self.align_avx2(frame, guess, affine, max_iterations, epsilon) };
+        }
+        self.align_impl(frame, guess, affine, max_iterations, epsilon)
+    }
+
+    /// [`AnchorPatch::align`] built for AVX2 (the same results).
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    fn align_avx2(
+        &self,
+        frame: &GrayImage,
+        guess: (f32, f32),
+        affine: [f32; 4],
+        max_iterations: usize,
+        epsilon: f32,
+    ) -> Option<AnchorAlignment> {
+        self.align_impl(frame, guess, affine, max_iterations, epsilon)
+    }
+
+    #[inline(always)]
+    fn align_impl(
+        &self,
+        frame: &GrayImage,
+        guess: (f32, f32),
+        affine: [f32; 4],
+        max_iterations: usize,
+        epsilon: f32,
+    ) -> Option<AnchorAlignment> {
         let inner = 2 * self.radius + 1;
         let r = self.radius as f32;
         let (mut cx, mut cy) = guess;
         let [mut a11, mut a12, mut a21, mut a22] = affine;
-        let mut warped = vec![0.0f32; inner * inner];
+        let mut buffer = [0.0f32; (2 * MAX_WINDOW_RADIUS + 1) * (2 * MAX_WINDOW_RADIUS + 1)];
+        let warped = &mut buffer[..inner * inner];
         let (w, h) = (frame.width as f32, frame.height as f32);
         let mut correlation = 0.0;
         let mut converged = false;
@@ -449,20 +577,19 @@ impl AnchorPatch {
                     y += a21;
                 }
             }
-            if !normalise(&mut warped) {
+            // The warped window normalised, `(J - mean) / sd`, enters only through
+            // dot products with zero-mean images (the steepest-descent images and
+            // the template): `Σ s (J - mean) / sd = Σ s J / sd`.
+            let nf = (inner * inner) as f32;
+            let mean = sum8(warped) / nf;
+            let var = dot8(warped, warped) / nf - mean * mean;
+            if var <= 1e-12 {
                 return None;
             }
-            let mut b = nalgebra::Vector6::<f32>::zeros();
-            let mut dot = 0.0f32;
-            for k in 0..inner * inner {
-                let e = warped[k] - self.template[k];
-                dot += warped[k] * self.template[k];
-                let sd = &self.steepest[k];
-                for (q, s) in sd.iter().enumerate() {
-                    b[q] += s * e;
-                }
-            }
-            correlation = dot / (inner * inner) as f32;
+            let inv = var.sqrt().recip();
+            // e = J_normalised - T; Σ s T = 0 for the projected-out images.
+            let b = nalgebra::Vector6::from_fn(|q, _| dot8(&self.steepest[q], warped) * inv);
+            correlation = dot8(&self.template, warped) * inv / nf;
             if converged || it == max_iterations {
                 break;
             }
@@ -658,5 +785,41 @@ mod tests {
         let b = Pyramid::new(texture(w, h, -20.0, 0.0, 1.0, 0.0), 3, 16);
         let out = track_points(&a, &b, &[(15.0, 60.0)], &KltOptions::default());
         assert!(out[0].is_none());
+    }
+
+    /// The AVX2 builds give the portable ones' results bit for bit (the tracks do
+    /// not depend on the CPU).
+    #[test]
+    #[cfg(target_arch = "x86_64")]
+    fn avx2_builds_match_the_portable_ones() {
+        if !has_avx2() {
+            return;
+        }
+        let (w, h) = (160, 120);
+        let a = Pyramid::new(texture(w, h, 0.0, 0.0, 1.0, 0.0), 4, 16);
+        let b = Pyramid::new(texture(w, h, 4.3, -2.2, 0.9, 0.05), 4, 16);
+        let opt = KltOptions::default();
+        let mut w1 = Window::new(opt.window_radius);
+        let mut w2 = Window::new(opt.window_radius);
+        let mut compared = 0;
+        for j in 0..6 {
+            for i in 0..8 {
+                let p = (25.0 + 15.0 * i as f32 + 0.3, 25.0 + 14.0 * j as f32 + 0.7);
+                let x = track_one(&a, &b, p, (0.0, 0.0), &opt, &mut w1);
+                // SAFETY: AVX2 checked above.
+                let y = unsafe { track_one_avx2(&a, &b, p, (0.0, 0.0), &opt, &mut w2) };
+                assert_eq!(x.map(|q| (q.0.to_bits(), q.1.to_bits())), y.map(|q| (q.0.to_bits(), q.1.to_bits())));
+                let Some(anchor) = AnchorPatch::new(a.level(0), p.0, p.1, 7) else {
+                    continue;
+                };
+                let start = (p.0 + 4.0, p.1 - 2.0);
+                let u = anchor.align_impl(b.level(0), start, [1.0, 0.0, 0.0, 1.0], 10, 1e-3);
+                // SAFETY: AVX2 checked above.
+                let v = unsafe { anchor.align_avx2(b.level(0), start, [1.0, 0.0, 0.0, 1.0], 10, 1e-3) };
+                assert_eq!(format!("{u:?}"), format!("{v:?}"));
+                compared += 1;
+            }
+        }
+        assert!(compared > 30, "{compared}");
     }
 }

@@ -62,10 +62,9 @@ pub fn file_fingerprint(path: &std::path::Path) -> std::io::Result<String> {
     Ok(format!("{size}:{:08x}", hasher.finalize()))
 }
 
-/// Writes `contents` to `path` through a temporary file and a rename, so that a
-/// reader never sees a half-written file.
-pub fn write_atomic(path: &std::path::Path, contents: &[u8]) -> std::io::Result<()> {
-    use std::io::Write;
+/// The hidden temporary file beside `path` that [`write_atomic`] writes before
+/// renaming it (for outputs written as a stream, then renamed the same way).
+pub fn temporary_path(path: &std::path::Path) -> std::io::Result<std::path::PathBuf> {
     let dir = path
         .parent()
         .filter(|p| !p.as_os_str().is_empty())
@@ -73,11 +72,18 @@ pub fn write_atomic(path: &std::path::Path, contents: &[u8]) -> std::io::Result<
     let name = path
         .file_name()
         .ok_or_else(|| std::io::Error::other(format!("{} is not a file path", path.display())))?;
-    let tmp = dir.join(format!(
+    Ok(dir.join(format!(
         ".{}.{}.tmp",
         name.to_string_lossy(),
         std::process::id()
-    ));
+    )))
+}
+
+/// Writes `contents` to `path` through a temporary file and a rename, so that a
+/// reader never sees a half-written file.
+pub fn write_atomic(path: &std::path::Path, contents: &[u8]) -> std::io::Result<()> {
+    use std::io::Write;
+    let tmp = temporary_path(path)?;
     let result = (|| {
         let mut f = std::fs::File::create(&tmp)?;
         f.write_all(contents)?;

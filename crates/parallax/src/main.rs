@@ -62,6 +62,8 @@ enum Command {
     Demo(demo_cmd::DemoArgs),
     /// Intrinsics and lens distortion from chessboard photos, as an OpenCV calibration file.
     Calibrate(calibrate_cmd::CalibrateArgs),
+    /// Corners tracked through the frames of a video, written as 2D tracks (CSV).
+    Track(video::TrackArgs),
 }
 
 /// `--first-octave`: `auto` (`None`, SIFT's own rule) or an octave index.
@@ -229,6 +231,7 @@ fn main() -> ExitCode {
         Command::Planes(args) => planes_cmd::run(args),
         Command::Demo(args) => demo_cmd::run(args),
         Command::Calibrate(args) => calibrate_cmd::run(args),
+        Command::Track(args) => video::run_track(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

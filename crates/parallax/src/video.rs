@@ -10,7 +10,7 @@ use anyhow::{bail, Context, Result};
 use parallax_features::{Features, GrayImage, Keypoint, ISOTROPIC};
 use parallax_geometry::Camera;
 use parallax_io::Database;
-use parallax_sfm::video::{frame_pairs, TrackId, VideoTracker, VideoTrackerOptions};
+use parallax_sfm::video::{frame_pairs, FrameCorners, TrackId, VideoTracker, VideoTrackerOptions};
 use parallax_sfm::TwoViewOptions;
 use rayon::prelude::*;
 use std::collections::HashMap;
@@ -95,7 +95,7 @@ fn fingerprint(opt: &VideoOptions, frames: &[(String, String)]) -> String {
     }
     let t = &opt.tracker;
     format!(
-        "klt-v1 max_image_size={} max_tracks={} min_distance={} levels={} replenish={} epipolar={}:{} window={} fb={} min_eig={} harris={}:{}:{} seed={} frames={} video={h:016x}",
+        "klt-v1 max_image_size={} max_tracks={} min_distance={} levels={} replenish={} epipolar={}:{} window={} fb={} min_eig={} harris={}:{}:{}:{}:{} anchored={}:{}:{} seed={} frames={} video={h:016x}",
         opt.max_image_size,
         t.max_tracks,
         t.min_distance,
@@ -109,6 +109,11 @@ fn fingerprint(opt: &VideoOptions, frames: &[(String, String)]) -> String {
         t.harris.derivative_sigma,
         t.harris.integration_sigma,
         t.harris.k,
+        t.harris.relative_threshold,
+        t.harris.min_eigenvalue,
+        t.anchored,
+        t.min_anchor_correlation,
+        t.max_anchor_shift,
         t.seed,
         frames.len(),
     )
@@ -123,9 +128,9 @@ fn load_frame(path: &Path, max_size: usize) -> Result<(GrayImage, usize, usize, 
     Ok((small, w, h, sx, sy))
 }
 
-/// Tracks the corners of every frame of `image_dir` (in name order) into the
-/// database, or reuses what it holds for these frames and options.
-pub fn track_frames(image_dir: &Path, database: &Path, opt: &VideoOptions) -> Result<TrackingRun> {
+/// The frames of `image_dir` (name, path) in name order, and the files that are
+/// not images; fewer than two frames is an error.
+fn list_frames(image_dir: &Path) -> Result<(Vec<(String, PathBuf)>, Vec<String>)> {
     let folder = parallax_io::scan_image_folder(image_dir)
         .with_context(|| format!("cannot list {}", image_dir.display()))?;
     let mut paths: Vec<(String, PathBuf)> = (folder.images.iter())
@@ -142,6 +147,69 @@ pub fn track_frames(image_dir: &Path, database: &Path, opt: &VideoOptions) -> Re
             paths.len()
         );
     }
+    Ok((paths, not_images))
+}
+
+/// One tracked frame, as [`track_sequence`] hands it on.
+pub struct TrackedFrame<'a> {
+    pub name: &'a str,
+    pub path: &'a Path,
+    /// The file's size.
+    pub size: (usize, usize),
+    /// From the tracked (possibly downscaled) frame's pixels to the file's.
+    pub scale: (f64, f64),
+    pub corners: FrameCorners,
+}
+
+/// The frames `paths` (in this order) decoded a batch at a time in parallel and
+/// tracked in order, each handed to `visit`; returns the frames that could not be
+/// read (a gap: tracking goes on from the frame before) with why, and the tracks
+/// lost by Lucas–Kanade and by the epipolar check. A frame of another size is an
+/// error naming it.
+pub fn track_sequence(
+    paths: &[(String, PathBuf)],
+    opt: &VideoOptions,
+    mut visit: impl FnMut(TrackedFrame) -> Result<()>,
+) -> Result<(Vec<(String, String)>, usize, usize)> {
+    let mut tracker = VideoTracker::new(opt.tracker.clone());
+    let (mut failures, mut lost, mut rejected) = (Vec::new(), 0, 0);
+    let pb = bar(paths.len() as u64, "tracking");
+    let batch = 2 * rayon::current_num_threads().max(1);
+    for chunk in paths.chunks(batch) {
+        let decoded: Vec<Result<_>> = (chunk.par_iter())
+            .map(|(_, p)| load_frame(p, opt.max_image_size))
+            .collect();
+        for ((name, path), frame) in chunk.iter().zip(decoded) {
+            pb.inc(1);
+            let (img, w, h, sx, sy) = match frame {
+                Ok(f) => f,
+                Err(e) => {
+                    failures.push((name.clone(), format!("{e:#}")));
+                    continue;
+                }
+            };
+            let corners = tracker
+                .push(img)
+                .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+            lost += corners.lost;
+            rejected += corners.rejected;
+            visit(TrackedFrame {
+                name,
+                path,
+                size: (w, h),
+                scale: (sx, sy),
+                corners,
+            })?;
+        }
+    }
+    pb.finish_and_clear();
+    Ok((failures, lost, rejected))
+}
+
+/// Tracks corners of every frame of `image_dir` (in name order) into the
+/// database, or reuses what it holds for these frames and options.
+pub fn track_frames(image_dir: &Path, database: &Path, opt: &VideoOptions) -> Result<TrackingRun> {
+    let (paths, not_images) = list_frames(image_dir)?;
     let sources: Vec<(String, String)> = paths
         .par_iter()
         .map(|(n, p)| {
@@ -178,7 +246,6 @@ pub fn track_frames(image_dir: &Path, database: &Path, opt: &VideoOptions) -> Re
             rejected: 0,
         });
     }
-    let mut tracker = VideoTracker::new(opt.tracker.clone());
     let mut run = TrackingRun {
         features: FeatureRun {
             extracted: 0,
@@ -191,55 +258,37 @@ pub fn track_frames(image_dir: &Path, database: &Path, opt: &VideoOptions) -> Re
         lost: 0,
         rejected: 0,
     };
-    let pb = bar(paths.len() as u64, "tracking");
-    // Frames are decoded a batch at a time, in parallel, and tracked in order.
-    let batch = 2 * rayon::current_num_threads().max(1);
-    for chunk in paths.chunks(batch).zip(sources.chunks(batch)) {
-        let decoded: Vec<Result<_>> = chunk
-            .0
-            .par_iter()
-            .map(|(_, p)| load_frame(p, opt.max_image_size))
+    let source_of: HashMap<&str, &str> = sources.iter().map(|(n, s)| (n.as_str(), s.as_str())).collect();
+    let (failures, lost, rejected) = track_sequence(&paths, opt, |frame| {
+        let keypoints = (frame.corners.positions.iter())
+            .map(|&(x, y)| Keypoint {
+                x: (x as f64 * frame.scale.0) as f32,
+                y: (y as f64 * frame.scale.1) as f32,
+                // Harris's integration scale, in the file's pixels.
+                scale: (opt.tracker.harris.integration_sigma as f64
+                    * frame.scale.0.max(frame.scale.1)) as f32,
+                orientation: 0.0,
+                response: 0.0,
+                shape: ISOTROPIC,
+            })
             .collect();
-        for (((name, path), (_, source)), frame) in chunk.0.iter().zip(chunk.1).zip(decoded) {
-            pb.inc(1);
-            let (img, w, h, sx, sy) = match frame {
-                Ok(f) => f,
-                Err(e) => {
-                    // A frame that cannot be read is a gap: tracking goes on from
-                    // the frame before it.
-                    run.features.failures.push((name.clone(), format!("{e:#}")));
-                    continue;
-                }
-            };
-            let corners = tracker
-                .push(img)
-                .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
-            run.lost += corners.lost;
-            run.rejected += corners.rejected;
-            let keypoints = (corners.positions.iter())
-                .map(|&(x, y)| Keypoint {
-                    x: (x as f64 * sx) as f32,
-                    y: (y as f64 * sy) as f32,
-                    // Harris's integration scale, in the file's pixels.
-                    scale: (opt.tracker.harris.integration_sigma as f64 * sx.max(sy)) as f32,
-                    orientation: 0.0,
-                    response: 0.0,
-                    shape: ISOTROPIC,
-                })
-                .collect();
-            let features = Features {
-                keypoints,
-                descriptors: Vec::new(),
-            };
-            let exif = parallax_io::exif::read_exif(path);
-            let id =
-                db.put_image_features(name, w, h, exif.as_ref(), &settings, source, &features)?;
-            db.put_frame_tracks(id, &corners.tracks)?;
-            run.features.extracted += 1;
-            run.frames.push((name.clone(), corners.tracks));
-        }
-    }
-    pb.finish_and_clear();
+        let features = Features {
+            keypoints,
+            descriptors: Vec::new(),
+        };
+        let exif = parallax_io::exif::read_exif(frame.path);
+        let (w, h) = frame.size;
+        let source = source_of[frame.name];
+        let id =
+            db.put_image_features(frame.name, w, h, exif.as_ref(), &settings, source, &features)?;
+        db.put_frame_tracks(id, &frame.corners.tracks)?;
+        run.features.extracted += 1;
+        run.frames.push((frame.name.to_string(), frame.corners.tracks));
+        Ok(())
+    })?;
+    run.features.failures = failures;
+    run.lost = lost;
+    run.rejected = rejected;
     if run.frames.len() < 2 {
         bail!(
             "{}: {} frame(s) could be read; a video needs at least 2 ({})",
@@ -285,4 +334,98 @@ pub fn verify_frame_pairs(
     let db = Mutex::new(db);
     let (now, _) = verify_pairs(&db, &images, &list, verify, camera_of, Some(&given))?;
     Ok((list.len(), now))
+}
+
+/// `parallax track FRAMES -o TRACKS.csv`: the 2D tracks alone, for tools that take
+/// them (match-moving, optical-flow checks).
+#[derive(clap::Args)]
+pub struct TrackArgs {
+    /// Folder of frames, tracked in name order.
+    pub image_dir: PathBuf,
+    /// The tracks: a CSV file with one line per corner per frame,
+    /// `frame,track,x,y`, in the file's pixels (centre of the top-left pixel at
+    /// (0.5, 0.5); subtract 0.5 for OpenCV's convention).
+    #[arg(short = 'o', long = "output")]
+    pub output: PathBuf,
+    /// The most corners tracked at once.
+    #[arg(long, default_value_t = 4000)]
+    pub max_tracks: usize,
+    /// Frames larger than this on their long side are tracked downscaled (0: never).
+    #[arg(long, default_value_t = 0)]
+    pub max_image_size: usize,
+    /// Follow the tracks from frame to frame only, without aligning them again to
+    /// their first window (faster; the tracks drift).
+    #[arg(long)]
+    pub no_anchor: bool,
+    /// Worker threads (default: all cores).
+    #[arg(long)]
+    pub threads: Option<usize>,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+}
+
+pub fn run_track(a: TrackArgs) -> Result<()> {
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(a.threads.unwrap_or(0))
+        .build()?;
+    pool.install(|| track(&a))
+}
+
+fn track(a: &TrackArgs) -> Result<()> {
+    use std::io::Write;
+    let t = std::time::Instant::now();
+    let (paths, _) = list_frames(&a.image_dir)?;
+    let opt = VideoOptions {
+        max_image_size: a.max_image_size,
+        tracker: VideoTrackerOptions {
+            max_tracks: a.max_tracks.max(1),
+            anchored: !a.no_anchor,
+            seed: a.seed,
+            ..Default::default()
+        },
+        ..Default::default()
+    };
+    // Written beside the output and renamed once complete.
+    let tmp = parallax_io::temporary_path(&a.output)?;
+    let file = std::fs::File::create(&tmp)
+        .with_context(|| format!("cannot write {}", tmp.display()))?;
+    let mut w = std::io::BufWriter::new(file);
+    writeln!(w, "frame,track,x,y")?;
+    let (mut frames, mut observations) = (0usize, 0usize);
+    let mut tracks = std::collections::HashSet::new();
+    let result = track_sequence(&paths, &opt, |frame| {
+        for (&(x, y), &id) in frame.corners.positions.iter().zip(&frame.corners.tracks) {
+            let (x, y) = (x as f64 * frame.scale.0, y as f64 * frame.scale.1);
+            writeln!(w, "{},{id},{x:.4},{y:.4}", frame.name)?;
+            tracks.insert(id);
+        }
+        frames += 1;
+        observations += frame.corners.positions.len();
+        Ok(())
+    })
+    .and_then(|r| {
+        w.flush()?;
+        Ok(r)
+    });
+    let (failures, lost, rejected) = match result {
+        Ok(r) => r,
+        Err(e) => {
+            let _ = std::fs::remove_file(&tmp);
+            return Err(e);
+        }
+    };
+    drop(w);
+    std::fs::rename(&tmp, &a.output)
+        .with_context(|| format!("cannot write {}", a.output.display()))?;
+    for (name, why) in &failures {
+        eprintln!("warning: skipped {name}: {why}");
+    }
+    println!(
+        "track: {frames} frames, {} tracks, {observations} observations ({:.1} frames per track); lost {lost} in tracking (flat, out of the frame, forward–backward or first-window mismatch), {rejected} by the epipolar check; {:.1} s; {}",
+        tracks.len(),
+        observations as f64 / tracks.len().max(1) as f64,
+        t.elapsed().as_secs_f64(),
+        a.output.display()
+    );
+    Ok(())
 }

@@ -22,7 +22,8 @@ pub type TrackId = u32;
 /// / max_tracks)` pixels apart (`min_distance` 0), a pyramid down to 32 pixels on the
 /// short side (at most 8 levels), corners taken again when fewer than 95 % of the
 /// tracks remain, and 1 px of Sampson error against the fundamental matrices of
-/// consecutive frames and of frames 4 apart; tracks anchored to their first
+/// consecutive frames and of frames 4 apart; corners ranked by the least
+/// eigenvalue of the structure tensor (Shi & Tomasi); tracks anchored to their first
 /// window, ended below a correlation of 0.8 or beyond a shift of 1 px. The Harris options' `max_corners` and `min_distance` are
 /// these ones.
 #[derive(Clone, Debug)]
@@ -57,7 +58,10 @@ impl Default for VideoTrackerOptions {
     fn default() -> Self {
         Self {
             klt: KltOptions::default(),
-            harris: HarrisOptions::default(),
+            harris: HarrisOptions {
+                min_eigenvalue: true,
+                ..Default::default()
+            },
             max_tracks: 4000,
             min_distance: 0.0,
             max_levels: 8,
@@ -243,9 +247,13 @@ impl VideoTracker {
             return vec![true; n];
         }
         let est = FundamentalEstimator::new(x1, x2);
+        // A check, not an estimate: the model is not refined on all its inliers
+        // (local optimisation still polishes each new best sample's).
         let opt = RansacOptions {
             threshold: self.opt.epipolar_threshold,
             seed: self.opt.seed,
+            final_refinement: false,
+            local_optimization: false,
             ..Default::default()
         };
         match ransac(&est, &opt) {
