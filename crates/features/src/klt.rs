@@ -244,8 +244,12 @@ fn track_level(
     // The padding stays zero (its gradients weigh nothing).
     let (mgx, mgy) = (sum8(&w.gx) / n, sum8(&w.gy) / n);
     for j in 0..inner {
-        w.gx[j * stride..j * stride + inner].iter_mut().for_each(|g| *g -= mgx);
-        w.gy[j * stride..j * stride + inner].iter_mut().for_each(|g| *g -= mgy);
+        w.gx[j * stride..j * stride + inner]
+            .iter_mut()
+            .for_each(|g| *g -= mgx);
+        w.gy[j * stride..j * stride + inner]
+            .iter_mut()
+            .for_each(|g| *g -= mgy);
     }
     let (gxx, gxy, gyy) = (dot8(&w.gx, &w.gx), dot8(&w.gx, &w.gy), dot8(&w.gy, &w.gy));
     let det = gxx * gyy - gxy * gxy;
@@ -469,7 +473,10 @@ impl AnchorPatch {
                 let gy = 0.5 * (full[c + side] - full[c - side]);
                 let (u, v) = (i as f32 - r, j as f32 - r);
                 template.push(full[c]);
-                for (q, sd) in [gx * u, gx * v, gy * u, gy * v, gx, gy].into_iter().enumerate() {
+                for (q, sd) in [gx * u, gx * v, gy * u, gy * v, gx, gy]
+                    .into_iter()
+                    .enumerate()
+                {
                     steepest[q].push(sd);
                 }
             }
@@ -808,14 +815,18 @@ mod tests {
                 let x = track_one(&a, &b, p, (0.0, 0.0), &opt, &mut w1);
                 // SAFETY: AVX2 checked above.
                 let y = unsafe { track_one_avx2(&a, &b, p, (0.0, 0.0), &opt, &mut w2) };
-                assert_eq!(x.map(|q| (q.0.to_bits(), q.1.to_bits())), y.map(|q| (q.0.to_bits(), q.1.to_bits())));
+                assert_eq!(
+                    x.map(|q| (q.0.to_bits(), q.1.to_bits())),
+                    y.map(|q| (q.0.to_bits(), q.1.to_bits()))
+                );
                 let Some(anchor) = AnchorPatch::new(a.level(0), p.0, p.1, 7) else {
                     continue;
                 };
                 let start = (p.0 + 4.0, p.1 - 2.0);
                 let u = anchor.align_impl(b.level(0), start, [1.0, 0.0, 0.0, 1.0], 10, 1e-3);
                 // SAFETY: AVX2 checked above.
-                let v = unsafe { anchor.align_avx2(b.level(0), start, [1.0, 0.0, 0.0, 1.0], 10, 1e-3) };
+                let v =
+                    unsafe { anchor.align_avx2(b.level(0), start, [1.0, 0.0, 0.0, 1.0], 10, 1e-3) };
                 assert_eq!(format!("{u:?}"), format!("{v:?}"));
                 compared += 1;
             }

@@ -258,7 +258,10 @@ pub fn track_frames(image_dir: &Path, database: &Path, opt: &VideoOptions) -> Re
         lost: 0,
         rejected: 0,
     };
-    let source_of: HashMap<&str, &str> = sources.iter().map(|(n, s)| (n.as_str(), s.as_str())).collect();
+    let source_of: HashMap<&str, &str> = sources
+        .iter()
+        .map(|(n, s)| (n.as_str(), s.as_str()))
+        .collect();
     let (failures, lost, rejected) = track_sequence(&paths, opt, |frame| {
         let keypoints = (frame.corners.positions.iter())
             .map(|&(x, y)| Keypoint {
@@ -279,11 +282,19 @@ pub fn track_frames(image_dir: &Path, database: &Path, opt: &VideoOptions) -> Re
         let exif = parallax_io::exif::read_exif(frame.path);
         let (w, h) = frame.size;
         let source = source_of[frame.name];
-        let id =
-            db.put_image_features(frame.name, w, h, exif.as_ref(), &settings, source, &features)?;
+        let id = db.put_image_features(
+            frame.name,
+            w,
+            h,
+            exif.as_ref(),
+            &settings,
+            source,
+            &features,
+        )?;
         db.put_frame_tracks(id, &frame.corners.tracks)?;
         run.features.extracted += 1;
-        run.frames.push((frame.name.to_string(), frame.corners.tracks));
+        run.frames
+            .push((frame.name.to_string(), frame.corners.tracks));
         Ok(())
     })?;
     run.features.failures = failures;
@@ -387,8 +398,8 @@ fn track(a: &TrackArgs) -> Result<()> {
     };
     // Written beside the output and renamed once complete.
     let tmp = parallax_io::temporary_path(&a.output)?;
-    let file = std::fs::File::create(&tmp)
-        .with_context(|| format!("cannot write {}", tmp.display()))?;
+    let file =
+        std::fs::File::create(&tmp).with_context(|| format!("cannot write {}", tmp.display()))?;
     let mut w = std::io::BufWriter::new(file);
     writeln!(w, "frame,track,x,y")?;
     let (mut frames, mut observations) = (0usize, 0usize);
