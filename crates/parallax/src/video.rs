@@ -128,9 +128,20 @@ fn load_frame(path: &Path, max_size: usize) -> Result<(GrayImage, usize, usize, 
     Ok((small, w, h, sx, sy))
 }
 
+/// Frames by (name, path).
+type Frames = Vec<(String, PathBuf)>;
+
+/// What [`track_sequence`] saw beside the frames: the frames that could not be
+/// read (name, why), and the tracks lost in tracking and by the epipolar check.
+pub struct SequenceRun {
+    pub failures: Vec<(String, String)>,
+    pub lost: usize,
+    pub rejected: usize,
+}
+
 /// The frames of `image_dir` (name, path) in name order, and the files that are
 /// not images; fewer than two frames is an error.
-fn list_frames(image_dir: &Path) -> Result<(Vec<(String, PathBuf)>, Vec<String>)> {
+fn list_frames(image_dir: &Path) -> Result<(Frames, Vec<String>)> {
     let folder = parallax_io::scan_image_folder(image_dir)
         .with_context(|| format!("cannot list {}", image_dir.display()))?;
     let mut paths: Vec<(String, PathBuf)> = (folder.images.iter())
@@ -162,15 +173,14 @@ pub struct TrackedFrame<'a> {
 }
 
 /// The frames `paths` (in this order) decoded a batch at a time in parallel and
-/// tracked in order, each handed to `visit`; returns the frames that could not be
-/// read (a gap: tracking goes on from the frame before) with why, and the tracks
-/// lost by Lucas–Kanade and by the epipolar check. A frame of another size is an
-/// error naming it.
+/// tracked in order, each handed to `visit`. A frame that cannot be read is a gap
+/// (tracking goes on from the frame before); a frame of another size is an error
+/// naming it.
 pub fn track_sequence(
     paths: &[(String, PathBuf)],
     opt: &VideoOptions,
     mut visit: impl FnMut(TrackedFrame) -> Result<()>,
-) -> Result<(Vec<(String, String)>, usize, usize)> {
+) -> Result<SequenceRun> {
     let mut tracker = VideoTracker::new(opt.tracker.clone());
     let (mut failures, mut lost, mut rejected) = (Vec::new(), 0, 0);
     let pb = bar(paths.len() as u64, "tracking");
@@ -203,7 +213,11 @@ pub fn track_sequence(
         }
     }
     pb.finish_and_clear();
-    Ok((failures, lost, rejected))
+    Ok(SequenceRun {
+        failures,
+        lost,
+        rejected,
+    })
 }
 
 /// Tracks corners of every frame of `image_dir` (in name order) into the
@@ -262,7 +276,7 @@ pub fn track_frames(image_dir: &Path, database: &Path, opt: &VideoOptions) -> Re
         .iter()
         .map(|(n, s)| (n.as_str(), s.as_str()))
         .collect();
-    let (failures, lost, rejected) = track_sequence(&paths, opt, |frame| {
+    let seq = track_sequence(&paths, opt, |frame| {
         let keypoints = (frame.corners.positions.iter())
             .map(|&(x, y)| Keypoint {
                 x: (x as f64 * frame.scale.0) as f32,
@@ -297,9 +311,9 @@ pub fn track_frames(image_dir: &Path, database: &Path, opt: &VideoOptions) -> Re
             .push((frame.name.to_string(), frame.corners.tracks));
         Ok(())
     })?;
-    run.features.failures = failures;
-    run.lost = lost;
-    run.rejected = rejected;
+    run.features.failures = seq.failures;
+    run.lost = seq.lost;
+    run.rejected = seq.rejected;
     if run.frames.len() < 2 {
         bail!(
             "{}: {} frame(s) could be read; a video needs at least 2 ({})",
@@ -418,7 +432,11 @@ fn track(a: &TrackArgs) -> Result<()> {
         w.flush()?;
         Ok(r)
     });
-    let (failures, lost, rejected) = match result {
+    let SequenceRun {
+        failures,
+        lost,
+        rejected,
+    } = match result {
         Ok(r) => r,
         Err(e) => {
             let _ = std::fs::remove_file(&tmp);
