@@ -385,6 +385,24 @@ impl Database {
         })
     }
 
+    /// The images whose keypoints have no descriptors (corners tracked through a
+    /// video), by name.
+    pub fn images_without_descriptors(&self) -> Result<Vec<String>, StoreError> {
+        let mut st = self
+            .conn
+            .prepare(
+                "SELECT i.name FROM images i JOIN descriptors d ON d.image_id = i.image_id
+                 WHERE d.rows > 0 AND length(d.data) = 0 ORDER BY i.name",
+            )
+            .map_err(|e| self.sql(e))?;
+        let rows = st
+            .query_map([], |r| r.get::<_, String>(0))
+            .map_err(|e| self.sql(e))?
+            .collect::<Result<Vec<_>, _>>()
+            .map_err(|e| self.sql(e))?;
+        Ok(rows)
+    }
+
     /// Stores the track of each keypoint of a video frame (`parallax reconstruct
     /// --video`), replacing older ones.
     pub fn put_frame_tracks(&mut self, image_id: i64, tracks: &[u32]) -> Result<(), StoreError> {

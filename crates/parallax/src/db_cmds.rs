@@ -513,6 +513,15 @@ pub fn match_all(
             images.len()
         );
     }
+    // Corners tracked through a video have no descriptors to match.
+    let tracked = db.lock().unwrap().images_without_descriptors()?;
+    if let Some(first) = tracked.first() {
+        bail!(
+            "{}: {first} and {} more image(s) hold corners tracked through a video (`reconstruct --video`), without descriptors to match: run `parallax features` on them first, or `reconstruct --video`",
+            database.display(),
+            tracked.len() - 1
+        );
+    }
     let mut all = select_pairs(&db, &images, pairs)?;
     let (mut verified_now, mut reused) = verify_pairs(&db, &images, &all, opt, camera_of, None)?;
     for &c in pairs {

@@ -10,7 +10,9 @@ use anyhow::{bail, Context, Result};
 use parallax_features::{Features, GrayImage, Keypoint, ISOTROPIC};
 use parallax_geometry::Camera;
 use parallax_io::Database;
-use parallax_sfm::video::{frame_pairs, FrameCorners, TrackId, VideoTracker, VideoTrackerOptions};
+use parallax_sfm::video::{
+    frame_pairs, shared_tracks, FrameCorners, TrackId, VideoTracker, VideoTrackerOptions,
+};
 use parallax_sfm::TwoViewOptions;
 use rayon::prelude::*;
 use std::collections::HashMap;
@@ -351,11 +353,9 @@ pub fn verify_frame_pairs(
         images.push((id, name.clone(), w, h));
     }
     let tracks: Vec<Vec<TrackId>> = run.frames.iter().map(|f| f.1.clone()).collect();
-    let pairs = frame_pairs(&tracks, max_gap, verify.min_inliers);
-    let list: Vec<(usize, usize)> = pairs.iter().map(|p| (p.0, p.1)).collect();
-    let matches: HashMap<(usize, usize), &Vec<[u32; 2]>> =
-        pairs.iter().map(|p| ((p.0, p.1), &p.2)).collect();
-    let given = |i: usize, j: usize| matches.get(&(i, j)).map_or_else(Vec::new, |m| m.to_vec());
+    let list = frame_pairs(&tracks, max_gap, verify.min_inliers);
+    // Each pair's matches are made as it is verified, not held for all pairs.
+    let given = |i: usize, j: usize| shared_tracks(&tracks[i], &tracks[j]);
     let db = Mutex::new(db);
     let (now, _) = verify_pairs(&db, &images, &list, verify, camera_of, Some(&given))?;
     Ok((list.len(), now))

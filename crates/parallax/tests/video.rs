@@ -105,6 +105,10 @@ fn kitti_frames_are_tracked_the_same_on_any_thread_count() {
         models.push(std::fs::read_to_string(out.join("sparse/0/images.txt")).unwrap());
     }
     assert_eq!(models[0], models[1]);
+    // Tracked corners have no descriptors: `match` says so instead of failing later.
+    let db = dir.path().join("1/database.db");
+    let (ok, _, stderr) = common::run_parallax(["match", "--database", db.to_str().unwrap()]);
+    assert!(!ok && stderr.contains("reconstruct --video"), "{stderr}");
     // Centres against the reference, after a similarity alignment.
     let gt: Vec<nalgebra::Vector3<f64>> =
         std::fs::read_to_string(data("kitti-00-first5/poses_00_first5.txt"))

@@ -339,14 +339,14 @@ pub fn shared_tracks(a: &[TrackId], b: &[TrackId]) -> Vec<[u32; 2]> {
 
 /// The frame pairs to verify: each frame with the frames 1, 2, 3, 4, 6, 8, 12, 16,
 /// … (about √2 apart) after it, up to `max_gap`, while they share at least
-/// `min_shared` tracks. Consecutive frames chain the tracks; the longer gaps give
-/// the baselines that starting and extending the model need. About `2 log2(max_gap)`
-/// pairs per frame.
+/// `min_shared` tracks ([`shared_tracks`] gives their matches). Consecutive frames
+/// chain the tracks; the longer gaps give the baselines that starting and extending
+/// the model need. About `2 log2(max_gap)` pairs per frame.
 pub fn frame_pairs(
     tracks: &[Vec<TrackId>],
     max_gap: usize,
     min_shared: usize,
-) -> Vec<(usize, usize, Vec<[u32; 2]>)> {
+) -> Vec<(usize, usize)> {
     let mut gaps = vec![1usize];
     let mut g = 2usize;
     while g <= max_gap {
@@ -363,14 +363,10 @@ pub fn frame_pairs(
     for i in 0..tracks.len() {
         for &d in &gaps {
             let j = i + d;
-            if j >= tracks.len() {
+            if j >= tracks.len() || shared_tracks(&tracks[i], &tracks[j]).len() < min_shared {
                 break;
             }
-            let m = shared_tracks(&tracks[i], &tracks[j]);
-            if m.len() < min_shared {
-                break;
-            }
-            out.push((i, j, m));
+            out.push((i, j));
         }
     }
     out
@@ -524,7 +520,7 @@ mod tests {
         // Pairs: consecutive frames, and longer gaps while they share tracks.
         let tracks: Vec<Vec<TrackId>> = frames.iter().map(|f| f.tracks.clone()).collect();
         let pairs = frame_pairs(&tracks, 4, 15);
-        let gaps: Vec<(usize, usize)> = pairs.iter().map(|p| (p.0, p.1)).collect();
+        let gaps = pairs;
         assert!(gaps.contains(&(0, 1)) && gaps.contains(&(0, 4)) && gaps.contains(&(3, 6)));
         assert!(!gaps.contains(&(0, 5)));
     }
