@@ -43,7 +43,10 @@ def run_parallax(ds, tmp, a, cam):
     return ours, (tp, stages["features"], stages["matching"], stages["mapping"])
 
 
-def run_colmap(ds, tmp, a, fx, fy, cx, cy):
+def run_colmap(ds, tmp, a, fx, fy, cx, cy, matcher="exhaustive", stats=None):
+    """COLMAP on the set: `matcher` is "exhaustive" or "sequential" (its video
+    matcher, with its defaults); `stats`, if given, gets the best model's number of
+    points and mean track length."""
     db = os.path.join(tmp, "colmap.db")
     reader = pycolmap.ImageReaderOptions()
     if not a.uncalibrated:
@@ -60,7 +63,8 @@ def run_colmap(ds, tmp, a, fx, fy, cx, cy):
     pycolmap.extract_features(db, os.path.join(ds, "images"), camera_mode=camera_mode, reader_options=reader,
                               extraction_options=ext, device=pycolmap.Device.cpu)
     t1 = time.perf_counter()
-    pycolmap.match_exhaustive(db, matching_options=mopt, device=pycolmap.Device.cpu)
+    match = pycolmap.match_sequential if matcher == "sequential" else pycolmap.match_exhaustive
+    match(db, matching_options=mopt, device=pycolmap.Device.cpu)
     t2 = time.perf_counter()
     popt = pycolmap.IncrementalPipelineOptions()
     popt.num_threads = a.threads
@@ -78,6 +82,8 @@ def run_colmap(ds, tmp, a, fx, fy, cx, cy):
         nan = float("nan")
         return (0, n_gt, nan, nan, nan, nan, nan), (t3 - t0, t1 - t0, t2 - t1, t3 - t2)
     best = max(recs.values(), key=lambda r: r.num_reg_images())
+    if stats is not None:
+        stats.update(points=best.num_points3D(), mean_track_length=best.compute_mean_track_length())
     txt = os.path.join(tmp, "colmap_txt")
     os.makedirs(txt)
     best.write_text(txt)

@@ -20,7 +20,7 @@ import numpy as np
 import pycolmap
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from reconstruct_vs_colmap import BIN, evaluate  # noqa: E402
+from reconstruct_vs_colmap import BIN, evaluate, run_colmap  # noqa: E402
 
 
 def kitti_layout(src, dst):
@@ -55,35 +55,9 @@ def parallax(ds, tmp, a, cam, video):
 
 
 def colmap(ds, tmp, a, fx, fy, cx, cy):
-    db = os.path.join(tmp, "colmap.db")
-    reader = pycolmap.ImageReaderOptions()
-    if not a.uncalibrated:
-        reader.camera_model = "PINHOLE"
-        reader.camera_params = f"{fx},{fy},{cx},{cy}"
-    ext = pycolmap.FeatureExtractionOptions(); ext.num_threads = a.threads; ext.use_gpu = False
-    mopt = pycolmap.FeatureMatchingOptions(); mopt.num_threads = a.threads; mopt.use_gpu = False
-    t0 = time.perf_counter()
-    pycolmap.extract_features(db, os.path.join(ds, "images"), camera_mode=pycolmap.CameraMode.SINGLE,
-                              reader_options=reader, extraction_options=ext, device=pycolmap.Device.cpu)
-    t1 = time.perf_counter()
-    pycolmap.match_sequential(db, matching_options=mopt, device=pycolmap.Device.cpu)
-    t2 = time.perf_counter()
-    popt = pycolmap.IncrementalPipelineOptions(); popt.num_threads = a.threads
-    if not a.uncalibrated:
-        popt.ba_refine_focal_length = False
-        popt.ba_refine_principal_point = False
-        popt.ba_refine_extra_params = False
-    cout = os.path.join(tmp, "colmap"); os.makedirs(cout)
-    recs = pycolmap.incremental_mapping(db, os.path.join(ds, "images"), cout, options=popt)
-    t3 = time.perf_counter()
-    times = (t3 - t0, t1 - t0, t2 - t1, t3 - t2)
-    if not recs:
-        n = len([f for f in os.listdir(os.path.join(ds, "gt")) if f.endswith(".camera")])
-        nan = float("nan")
-        return (0, n, nan, nan, nan, nan, nan), times, 0, None
-    best = max(recs.values(), key=lambda r: r.num_reg_images())
-    txt = os.path.join(tmp, "colmap_txt"); os.makedirs(txt); best.write_text(txt)
-    return evaluate(txt, os.path.join(ds, "gt")), times, best.num_points3D(), best.compute_mean_track_length()
+    stats = {}
+    r, times = run_colmap(ds, tmp, a, fx, fy, cx, cy, matcher="sequential", stats=stats)
+    return r, times, stats.get("points", 0), stats.get("mean_track_length")
 
 
 def main():
@@ -92,6 +66,7 @@ def main():
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--uncalibrated", action="store_true", help="no intrinsics given to any system")
     a = ap.parse_args()
+    a.cameras = "single"  # run_colmap's camera mode
     with tempfile.TemporaryDirectory() as tmp:
         ds = os.path.abspath(a.dataset)
         if os.path.exists(os.path.join(ds, "poses_00_first5.txt")):

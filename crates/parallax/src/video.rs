@@ -186,7 +186,11 @@ pub fn track_sequence(
     let mut tracker = VideoTracker::new(opt.tracker.clone());
     let (mut failures, mut lost, mut rejected) = (Vec::new(), 0, 0);
     let pb = bar(paths.len() as u64, "tracking");
-    let batch = 2 * rayon::current_num_threads().max(1);
+    // Two frames per thread, within 512 MiB of decoded frames (4K frames on many
+    // cores would take gigabytes).
+    let frame_bytes = parallax_io::image_size(&paths[0].1).map_or(0, |(w, h)| 8 * w * h);
+    let batch =
+        ((512usize << 20) / frame_bytes.max(1)).clamp(1, 2 * rayon::current_num_threads().max(1));
     for chunk in paths.chunks(batch) {
         let decoded: Vec<Result<_>> = (chunk.par_iter())
             .map(|(_, p)| load_frame(p, opt.max_image_size))
