@@ -46,7 +46,9 @@ pub struct TrackingRun {
     pub frames: Vec<(String, Vec<TrackId>)>,
     /// Tracked in this run (false: every frame's corners reused from the database).
     pub tracked_now: bool,
-    /// Over the frames: tracks lost by Lucas–Kanade, and dropped by the epipolar check.
+    /// Over the frames: tracks lost in tracking (flat window, out of the frame,
+    /// forward–backward error, not found again from the first window), and dropped
+    /// by the epipolar check.
     pub lost: usize,
     pub rejected: usize,
 }
@@ -75,7 +77,7 @@ impl TrackingRun {
             "tracks": self.num_tracks(),
             "mean_track_length": self.mean_track_length(),
             "corners_per_frame": self.frames.iter().map(|f| f.1.len()).sum::<usize>() as f64 / self.frames.len().max(1) as f64,
-            "lost_by_lucas_kanade": self.lost,
+            "lost_in_tracking": self.lost,
             "rejected_by_epipolar_check": self.rejected,
             "tracked_this_run": self.tracked_now,
             "pairs": pairs,

@@ -1,12 +1,14 @@
 //! Corners tracked through a video, as in the seeds' system (Fitzgibbon &
 //! Zisserman, "Automatic 3D model acquisition and generation of new images from
-//! video sequences", 1998, §3 and §5): Harris corners of each frame, followed
-//! into the next by pyramidal Lucas–Kanade ([`parallax_features::klt`]), each
-//! step checked against the fundamental matrix of the two frames by RANSAC, so
-//! that a point on a moving object, or one that slid along an edge, ends its
-//! track instead of corrupting it. New corners are taken where the frame has too
-//! few tracks. Every frame's corners are its keypoints; a track is one scene
-//! point, seen in consecutive frames.
+//! video sequences", 1998, §3 and §5): corners of each frame (ranked by the least
+//! eigenvalue of the structure tensor, Shi & Tomasi 1994), followed into the next
+//! by pyramidal Lucas–Kanade ([`parallax_features::klt`]) and aligned again to
+//! their first window so that they do not drift, each step checked against the
+//! fundamental matrices of the two frames and of frames a few apart by RANSAC, so
+//! that a point on a moving object, or one that slid along an edge, ends its track
+//! instead of corrupting it. New corners are taken where the frame has too few
+//! tracks. Every frame's corners are its keypoints; a track is one scene point,
+//! seen in consecutive frames.
 
 use parallax_features::{
     harris_corners, track_points, AnchorAlignment, AnchorPatch, GrayImage, HarrisOptions,
@@ -23,9 +25,9 @@ pub type TrackId = u32;
 /// short side (at most 8 levels), corners taken again when fewer than 95 % of the
 /// tracks remain, and 1 px of Sampson error against the fundamental matrices of
 /// consecutive frames and of frames 4 apart; corners ranked by the least
-/// eigenvalue of the structure tensor (Shi & Tomasi); tracks anchored to their first
-/// window, ended below a correlation of 0.8 or beyond a shift of 1 px. The Harris options' `max_corners` and `min_distance` are
-/// these ones.
+/// eigenvalue of the structure tensor (Shi & Tomasi); tracks anchored to their
+/// first window, ended below a correlation of 0.8 or beyond a shift of 1 px. The
+/// corner options' `max_corners` and `min_distance` are set from these.
 #[derive(Clone, Debug)]
 pub struct VideoTrackerOptions {
     pub klt: KltOptions,
@@ -82,8 +84,9 @@ impl Default for VideoTrackerOptions {
 pub struct FrameCorners {
     pub positions: Vec<(f32, f32)>,
     pub tracks: Vec<TrackId>,
-    /// Of the previous frame's tracks: lost by Lucas–Kanade (flat window, out of the
-    /// frame, forward–backward error), and dropped by the epipolar check.
+    /// Of the previous frame's tracks: lost in tracking (flat window, out of the
+    /// frame, forward–backward error, or not found again from the first window),
+    /// and dropped by the epipolar check.
     pub lost: usize,
     pub rejected: usize,
 }
@@ -109,7 +112,7 @@ pub struct VideoTracker {
     previous: Option<(Pyramid, FrameCorners)>,
     /// With `anchored`: each of the previous frame's tracks' first window and its
     /// affine map to that frame.
-    anchors: Vec<(std::sync::Arc<AnchorPatch>, [f32; 4])>,
+    anchors: Vec<(AnchorPatch, [f32; 4])>,
     /// The corners of the last `epipolar_gap` frames, oldest first.
     history: std::collections::VecDeque<FrameCorners>,
     size: Option<(usize, usize)>,
@@ -204,19 +207,22 @@ impl VideoTracker {
                     ok[m[1] as usize] &= good;
                 }
             }
-            let mut anchors = Vec::with_capacity(kept.len());
+            let mut survives = vec![false; moved.len()];
             for (&k, good) in kept.iter().zip(ok) {
                 if good {
                     out.positions.push(now(k));
                     out.tracks.push(prev.tracks[k]);
-                    if self.opt.anchored {
-                        anchors.push(self.anchors[k].clone());
-                    }
+                    survives[k] = true;
                 } else {
                     out.rejected += 1;
                 }
             }
-            self.anchors = anchors;
+            if self.opt.anchored {
+                let all = std::mem::take(&mut self.anchors);
+                self.anchors = (all.into_iter().zip(survives))
+                    .filter_map(|(a, s)| s.then_some(a))
+                    .collect();
+            }
         }
         let target = self.opt.max_tracks;
         if (out.positions.len() as f32) < self.opt.replenish_below * target as f32 {
@@ -247,8 +253,8 @@ impl VideoTracker {
             return vec![true; n];
         }
         let est = FundamentalEstimator::new(x1, x2);
-        // A check, not an estimate: the model is not refined on all its inliers
-        // (local optimisation still polishes each new best sample's).
+        // A check, not an estimate: plain RANSAC, without local optimisation or a
+        // final refinement (3x less time, the same tracks but a handful).
         let opt = RansacOptions {
             threshold: self.opt.epipolar_threshold,
             seed: self.opt.seed,
@@ -267,8 +273,9 @@ impl VideoTracker {
     fn replenish(&mut self, frame: &GrayImage, out: &mut FrameCorners) {
         let (w, h) = (frame.width, frame.height);
         let d = self.min_distance(w, h);
+        // Twice the budget: the strongest corners are often those tracked already.
         let harris = HarrisOptions {
-            max_corners: self.opt.max_tracks,
+            max_corners: 2 * self.opt.max_tracks,
             min_distance: d,
             ..self.opt.harris.clone()
         };
@@ -307,8 +314,7 @@ impl VideoTracker {
                 let Some(anchor) = AnchorPatch::new(frame, x, y, self.opt.klt.window_radius) else {
                     continue;
                 };
-                self.anchors
-                    .push((std::sync::Arc::new(anchor), [1.0, 0.0, 0.0, 1.0]));
+                self.anchors.push((anchor, [1.0, 0.0, 0.0, 1.0]));
             }
             grid[at((x, y))].push((x, y));
             out.positions.push((x, y));
