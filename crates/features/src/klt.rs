@@ -4,7 +4,9 @@
 //! Tomasi's KLT tracker, CVPR 1994), with the intensity offset between the frames
 //! estimated with the motion, and a forward–backward check (Kalal, Mikolajczyk &
 //! Matas, ICPR 2010): a point is kept only where tracking it back from the new
-//! frame returns it to where it started.
+//! frame returns it to where it started. [`AnchorPatch`] aligns a track again to
+//! its first window (affine, inverse compositional), so that a track followed
+//! over many frames does not drift.
 //!
 //! Coordinates are in Parallax's pixel convention (centre of the top-left pixel at
 //! (0.5, 0.5)) of the full-resolution frame; level `l` of the [`Pyramid`] has its
@@ -28,8 +30,7 @@ pub struct KltOptions {
     /// Step length (pixels of the level) below which the iterations stop.
     pub epsilon: f32,
     /// Largest distance (full-resolution pixels) between a point and where tracking
-    /// it back from the new frame puts it; infinite: no backward tracking (half
-    /// the work, for callers that check the tracks otherwise).
+    /// it back from the new frame puts it.
     pub max_forward_backward_error: f32,
     /// Smallest least eigenvalue of the gradient matrix, divided by the window's
     /// number of pixels, at full resolution.
@@ -380,13 +381,6 @@ pub fn track_points(
             || Window::new(radius),
             |w, &p| {
                 let q = track_one_fast(from, to, p, (0.0, 0.0), opt, w)?;
-                if opt.max_forward_backward_error == f32::INFINITY {
-                    return Some(TrackedPoint {
-                        x: q.0,
-                        y: q.1,
-                        forward_backward_error: f32::NAN,
-                    });
-                }
                 let back = track_one_fast(to, from, q, (p.0 - q.0, p.1 - q.1), opt, w)?;
                 let fb = ((back.0 - p.0).powi(2) + (back.1 - p.1).powi(2)).sqrt();
                 (fb <= opt.max_forward_backward_error).then_some(TrackedPoint {
