@@ -96,11 +96,11 @@ impl Window {
     }
 }
 
-/// The `side` x `side` samples of `img` on the unit grid whose first sample is at
-/// `(x, y)` (Parallax's convention: pixel `k` covers `[k, k+1)`), bilinearly
-/// interpolated. Every sample shares the same fractional offset, so the four
-/// weights are computed once; windows that reach past the border are clamped to
-/// it, sample by sample.
+/// The `rows` x `cols` samples of `img` (row-major, `cols` per row) on the unit
+/// grid whose first sample is at `(x, y)` (Parallax's convention: pixel `k` covers
+/// `[k, k+1)`), bilinearly interpolated. Every sample shares the same fractional
+/// offset, so the four weights are computed once; windows that reach past the
+/// border read through index tables clamped to it.
 #[inline(always)]
 fn sample_grid(img: &GrayImage, x: f32, y: f32, cols: usize, rows: usize, out: &mut [f32]) {
     let (ux, uy) = (x - 0.5, y - 0.5);

@@ -65,18 +65,15 @@ impl TrackingRun {
         ids.len()
     }
 
-    /// Mean number of frames a track spans.
-    pub fn mean_track_length(&self) -> f64 {
-        let obs: usize = self.frames.iter().map(|f| f.1.len()).sum();
-        obs as f64 / self.num_tracks().max(1) as f64
-    }
-
     pub fn summary_json(&self, pairs: usize, max_gap: usize) -> serde_json::Value {
+        let tracks = self.num_tracks();
+        let observations: usize = self.frames.iter().map(|f| f.1.len()).sum();
         serde_json::json!({
             "frames": self.frames.len(),
-            "tracks": self.num_tracks(),
-            "mean_track_length": self.mean_track_length(),
-            "corners_per_frame": self.frames.iter().map(|f| f.1.len()).sum::<usize>() as f64 / self.frames.len().max(1) as f64,
+            "tracks": tracks,
+            // Frames per track.
+            "mean_track_length": observations as f64 / tracks.max(1) as f64,
+            "corners_per_frame": observations as f64 / self.frames.len().max(1) as f64,
             "lost_in_tracking": self.lost,
             "rejected_by_epipolar_check": self.rejected,
             "tracked_this_run": self.tracked_now,
