@@ -3,7 +3,8 @@
 ../shared/tools/eval_sfm.py:
 
 - Parallax with SIFT (`parallax reconstruct`, its default pairs);
-- Parallax with tracked corners (`parallax reconstruct --video`);
+- Parallax with tracked corners (`parallax reconstruct --video`), and the same
+  without keyframes (`--video-keyframe-overlap 0`: tracks alone, no SIFT);
 - COLMAP (pycolmap, CPU) with its video matcher: extract_features + match_sequential
   (COLMAP's defaults: overlap 10, quadratic overlap) + incremental_mapping.
 
@@ -42,11 +43,11 @@ def kitti_layout(src, dst):
             f.write(f"{int(w)} {int(h)}\n")
 
 
-def parallax(ds, tmp, a, cam, video):
-    out = os.path.join(tmp, "parallax-video" if video else "parallax")
+def parallax(ds, tmp, a, cam, name, extra):
+    out = os.path.join(tmp, name)
     t0 = time.perf_counter()
     subprocess.run([BIN, "reconstruct", os.path.join(ds, "images"), "-o", out, *cam, "--threads", str(a.threads),
-                    *(["--video"] if video else [])], check=True, capture_output=True)
+                    *extra], check=True, capture_output=True)
     total = time.perf_counter() - t0
     s = json.load(open(os.path.join(out, "summary.json")))
     st = s["time_s"]
@@ -75,8 +76,10 @@ def main():
         k = [float(v) for v in open(os.path.join(ds, "K.txt")).read().split()]
         fx, fy, cx, cy = k[0], k[4], k[2] + 0.5, k[5] + 0.5
         cam = [] if a.uncalibrated else ["--camera", f"PINHOLE:{fx},{fy},{cx},{cy}"]
-        rows = [("Parallax, SIFT", parallax(ds, tmp, a, cam, False)),
-                ("Parallax, --video", parallax(ds, tmp, a, cam, True)),
+        rows = [("Parallax, SIFT", parallax(ds, tmp, a, cam, "sift", [])),
+                ("Parallax, --video", parallax(ds, tmp, a, cam, "video", ["--video"])),
+                ("Parallax, --video, no keyframes",
+                 parallax(ds, tmp, a, cam, "tracks", ["--video", "--video-keyframe-overlap", "0"])),
                 ("COLMAP, sequential", colmap(ds, tmp, a, fx, fy, cx, cy))]
     setting = "no intrinsics given" if a.uncalibrated else "known intrinsics"
     print(f"# {a.dataset}, {a.threads} threads, {setting}; COLMAP {pycolmap.__version__} CPU")
@@ -87,8 +90,8 @@ def main():
         num = lambda v, fmt: "-" if v is None else format(v, fmt)
         print(f"| {name} | {st[0]:.1f} | {st[1]:.1f} | {st[2]:.1f} | {st[3]:.1f} | {r[0]}/{r[1]} | {r[2] * 1e3:.2f} "
               f"| {r[4]:.3f} | {num(r[3], '.3f')} | {points} | {num(tl, '.1f')} |")
-    base = rows[2][1][1][0]
-    print("time ratios to COLMAP: " + ", ".join(f"{name} {st[0] / base:.3f}" for name, (_, st, _, _) in rows[:2]))
+    base = rows[-1][1][1][0]
+    print("time ratios to COLMAP: " + ", ".join(f"{name} {st[0] / base:.3f}" for name, (_, st, _, _) in rows[:-1]))
 
 
 if __name__ == "__main__":

@@ -73,6 +73,10 @@ pub const ISOTROPIC: [f32; 3] = [1.0, 0.0, 1.0];
 
 /// Keypoints with their descriptors, stored as one contiguous array
 /// (`descriptors[i * 128 .. (i + 1) * 128]`, unit L2 norm scaled by 512 and clamped to u8).
+///
+/// The descriptors may cover only the last keypoints: a video keyframe holds its
+/// tracked corners (no descriptors) first, then its SIFT features
+/// ([`Features::described_from`]).
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct Features {
     pub keypoints: Vec<Keypoint>,
@@ -90,6 +94,32 @@ impl Features {
 
     pub fn descriptor(&self, i: usize) -> &[u8] {
         &self.descriptors[i * DESCRIPTOR_SIZE..(i + 1) * DESCRIPTOR_SIZE]
+    }
+
+    /// The index of the first keypoint with a descriptor: the descriptors belong
+    /// to the keypoints from here on (0 for SIFT features, `len()` for corners
+    /// tracked through a video without any).
+    pub fn described_from(&self) -> usize {
+        self.len()
+            .saturating_sub(self.descriptors.len() / DESCRIPTOR_SIZE)
+    }
+
+    /// Whether every keypoint has its descriptor.
+    pub fn fully_described(&self) -> bool {
+        self.descriptors.len() == self.len() * DESCRIPTOR_SIZE
+    }
+
+    /// The keypoints that have descriptors, with them (borrowed where that is
+    /// all of them); keypoint `k` of the result is `described_from() + k` here.
+    pub fn described(&self) -> std::borrow::Cow<'_, Features> {
+        if self.fully_described() {
+            std::borrow::Cow::Borrowed(self)
+        } else {
+            std::borrow::Cow::Owned(Features {
+                keypoints: self.keypoints[self.described_from()..].to_vec(),
+                descriptors: self.descriptors.clone(),
+            })
+        }
     }
 
     /// Descriptors without image positions (rows of [`DESCRIPTOR_SIZE`] bytes; the

@@ -229,7 +229,11 @@ impl Database {
         .map_err(sql)?;
         tx.execute(
             "INSERT OR REPLACE INTO descriptors (image_id, rows, cols, data) VALUES (?1, ?2, 128, ?3)",
-            params![id, features.len() as i64, features.descriptors],
+            params![
+                id,
+                (features.descriptors.len() / DESCRIPTOR_SIZE) as i64,
+                features.descriptors
+            ],
         )
         .map_err(sql)?;
         tx.commit().map_err(sql)?;
@@ -353,8 +357,12 @@ impl Database {
                 )))
             }
         };
-        // Corners tracked through a video have no descriptors.
-        if kp.len() != n * cols * 4 || (desc.len() != n * DESCRIPTOR_SIZE && !desc.is_empty()) {
+        // Corners tracked through a video have no descriptors; a keyframe's come
+        // after its corners, with its SIFT features.
+        if kp.len() != n * cols * 4
+            || desc.len() > n * DESCRIPTOR_SIZE
+            || !desc.len().is_multiple_of(DESCRIPTOR_SIZE)
+        {
             return Err(corrupt(format!(
                 "image {image_id}: {n} features but blobs of {} and {} bytes",
                 kp.len(),
@@ -385,14 +393,15 @@ impl Database {
         })
     }
 
-    /// The images whose keypoints have no descriptors (corners tracked through a
-    /// video), by name.
+    /// The images whose keypoints have no descriptors at all (corners tracked
+    /// through a video, between keyframes), by name.
     pub fn images_without_descriptors(&self) -> Result<Vec<String>, StoreError> {
         let mut st = self
             .conn
             .prepare(
                 "SELECT i.name FROM images i JOIN descriptors d ON d.image_id = i.image_id
-                 WHERE d.rows > 0 AND length(d.data) = 0 ORDER BY i.name",
+                 JOIN keypoints k ON k.image_id = i.image_id
+                 WHERE k.rows > 0 AND length(d.data) = 0 ORDER BY i.name",
             )
             .map_err(|e| self.sql(e))?;
         let rows = st
@@ -401,6 +410,20 @@ impl Database {
             .collect::<Result<Vec<_>, _>>()
             .map_err(|e| self.sql(e))?;
         Ok(rows)
+    }
+
+    /// How many of an image's keypoints have descriptors (0 if it is not stored).
+    pub fn descriptor_count(&self, image_id: i64) -> Result<usize, StoreError> {
+        let n: Option<i64> = self
+            .conn
+            .query_row(
+                "SELECT length(data) FROM descriptors WHERE image_id = ?1",
+                params![image_id],
+                |r| r.get(0),
+            )
+            .optional()
+            .map_err(|e| self.sql(e))?;
+        Ok(n.unwrap_or(0) as usize / DESCRIPTOR_SIZE)
     }
 
     /// Stores the track of each keypoint of a video frame (`parallax reconstruct
@@ -416,14 +439,14 @@ impl Database {
             .map_err(|e| self.sql(e))
     }
 
-    /// The track of each keypoint of a video frame, if stored, and only while there
-    /// is one per keypoint.
+    /// The track of each tracked corner of a video frame (its first keypoints), if
+    /// stored, and only while the frame has at least that many keypoints.
     pub fn frame_tracks(&self, image_id: i64) -> Result<Option<Vec<u32>>, StoreError> {
         let row: Option<(i64, Vec<u8>)> = self
             .conn
             .query_row(
                 "SELECT t.rows, t.data FROM frame_tracks t JOIN keypoints k ON k.image_id = t.image_id
-                 WHERE t.image_id = ?1 AND k.rows = t.rows",
+                 WHERE t.image_id = ?1 AND k.rows >= t.rows",
                 params![image_id],
                 |r| Ok((r.get(0)?, r.get(1)?)),
             )
@@ -620,6 +643,39 @@ mod tests {
         assert_eq!(r2.inlier_matches, vec![[2, 0], [1, 1]]);
         assert_eq!(r.t, Some([0.0, 0.0, 1.0]));
         assert_eq!(db.images().unwrap().len(), 2);
+    }
+
+    /// Video frames: corners without descriptors, and a keyframe's corners followed
+    /// by SIFT features with descriptors. Both round-trip with their tracks, and
+    /// only the frame without any descriptor is listed as such.
+    #[test]
+    fn video_frames_and_keyframes_round_trip() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut db = Database::open(&dir.path().join("db.sqlite")).unwrap();
+        let corners = Features {
+            keypoints: keypoints(4, ISOTROPIC),
+            descriptors: Vec::new(),
+        };
+        let keyframe = Features {
+            keypoints: keypoints(6, ISOTROPIC),
+            descriptors: (0..2 * 128).map(|i| (i % 7) as u8).collect(),
+        };
+        let a = (db.put_image_features("f0.png", 64, 48, None, "v", "x", &corners)).unwrap();
+        let k = (db.put_image_features("f1.png", 64, 48, None, "v", "y", &keyframe)).unwrap();
+        db.put_frame_tracks(a, &[0, 1, 2, 3]).unwrap();
+        db.put_frame_tracks(k, &[1, 2, 3, 5]).unwrap();
+        assert_eq!(db.features(a).unwrap(), corners);
+        let back = db.features(k).unwrap();
+        assert_eq!(back, keyframe);
+        assert_eq!(back.described_from(), 4);
+        assert_eq!(back.described().len(), 2);
+        assert_eq!(db.descriptor_count(k).unwrap(), 2);
+        assert_eq!(db.descriptor_count(a).unwrap(), 0);
+        assert_eq!(db.frame_tracks(k).unwrap(), Some(vec![1, 2, 3, 5]));
+        assert_eq!(db.images_without_descriptors().unwrap(), ["f0.png"]);
+        // More tracks than keypoints: not this frame's tracks.
+        db.put_frame_tracks(a, &[0, 1, 2, 3, 4]).unwrap();
+        assert_eq!(db.frame_tracks(a).unwrap(), None);
     }
 
     /// A database of the first schema (no `focal_plane_width_mm`) gains the column

@@ -345,7 +345,7 @@ pub(crate) fn parse_pairs(spec: &str) -> Result<Vec<PairChoice>> {
 
 /// The pairs `(i, j)`, `i < j`, of images `images` (sorted by name) that `choice`
 /// selects, sorted and without repeats; retrieval reads the features from `db`.
-fn select_pairs(
+pub(crate) fn select_pairs(
     db: &Mutex<Database>,
     images: &[(i64, String, usize, usize)],
     choice: &[PairChoice],
@@ -396,7 +396,7 @@ fn retrieval_pairs(
         .map(|im| {
             let f = db.lock().unwrap().features(im.0)?;
             pb.inc(1);
-            Ok(sample_descriptors(&f, per))
+            Ok(sample_descriptors(&f.described(), per))
         })
         .collect::<Result<Vec<_>>>()?;
     let vocab = Vocabulary::train(samples.concat(), &opt);
@@ -405,7 +405,7 @@ fn retrieval_pairs(
         .map(|im| {
             let f = db.lock().unwrap().features(im.0)?;
             pb.inc(1);
-            Ok(vocab.histogram(&f))
+            Ok(vocab.histogram(&f.described()))
         })
         .collect::<Result<Vec<_>>>()?;
     pb.finish_and_clear();
@@ -555,12 +555,13 @@ pub fn match_all(
     Ok((verified_now, reused))
 }
 
-/// The putative matches of a pair `(i, j)` of the image list, where they are not
-/// found from descriptors (corners tracked through a video).
+/// The putative matches of a pair `(i, j)` of the image list that are not found
+/// from descriptors (corners tracked through a video).
 pub(crate) type GivenMatches<'a> = &'a (dyn Fn(usize, usize) -> Vec<[u32; 2]> + Sync);
 
-/// Matches (by descriptors, or as `given`) and verifies the pairs of `all` not yet
-/// in the database; returns (pairs verified now, pairs already stored).
+/// Matches (by descriptors where both images have them, and as `given`) and
+/// verifies the pairs of `all` not yet in the database; returns (pairs verified
+/// now, pairs already stored).
 pub(crate) fn verify_pairs(
     db: &Mutex<Database>,
     images: &[(i64, String, usize, usize)],
@@ -604,13 +605,18 @@ pub(crate) fn verify_pairs(
                 },
                 ..Default::default()
             };
-            let (putative, cands) = match given {
-                Some(g) => (g(i, j), None),
-                None => {
-                    let (p, c) = match_descriptors(&f1, &f2, &mopt);
-                    (p, Some(c))
+            let mut putative = given.map_or_else(Vec::new, |g| g(i, j));
+            let mut cands = None;
+            // A keyframe's descriptors are those of its last keypoints (after its
+            // tracked corners): matched, then numbered as its keypoints.
+            let (o1, o2) = (f1.described_from(), f2.described_from());
+            if o1 < f1.len() && o2 < f2.len() {
+                let (m, c) = match_descriptors(&f1.described(), &f2.described(), &mopt);
+                if given.is_none() && o1 == 0 && o2 == 0 {
+                    cands = Some(c);
                 }
-            };
+                putative.extend(m.iter().map(|&[a, b]| [a + o1 as u32, b + o2 as u32]));
+            }
             let (c1, c2) = (
                 camera_of(&images[i].1, images[i].2, images[i].3),
                 camera_of(&images[j].1, images[j].2, images[j].3),

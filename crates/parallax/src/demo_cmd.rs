@@ -7,7 +7,7 @@ use anyhow::{bail, Result};
 use clap::Args;
 use parallax_geometry::{angle_between_deg, Camera, CameraModel};
 use parallax_io::strecha::GroundTruthCamera;
-use parallax_synthetic::render::{demo_cameras, Scene};
+use parallax_synthetic::render::{demo_cameras, orbit_cameras, Scene};
 use rayon::prelude::*;
 use serde_json::json;
 use std::path::PathBuf;
@@ -36,6 +36,11 @@ pub struct DemoArgs {
     /// enough to track.
     #[arg(long)]
     pub video: bool,
+    /// Views on a full circle around the scene's boxes (the back wall removed)
+    /// instead of an 80° arc: a path that comes back to its start, whose loop the
+    /// reconstruction must close.
+    #[arg(long)]
+    pub orbit: bool,
 }
 
 pub fn run(a: DemoArgs) -> Result<()> {
@@ -62,8 +67,11 @@ pub fn run(a: DemoArgs) -> Result<()> {
             &[554.0, 554.0, 326.0, 236.5],
         )?
     };
-    let scene = Scene::default();
-    let truth = demo_cameras(a.views, 80.0);
+    let (scene, truth) = if a.orbit {
+        (Scene::without_wall(), orbit_cameras(a.views, 7.0))
+    } else {
+        (Scene::default(), demo_cameras(a.views, 80.0))
+    };
     let images = a.output.join("images");
     std::fs::create_dir_all(&images)?;
     let t = std::time::Instant::now();
@@ -143,6 +151,7 @@ pub fn run(a: DemoArgs) -> Result<()> {
         video: a.video,
         max_tracks: 4000,
         video_max_gap: 64,
+        video_keyframe_overlap: 0.5,
     };
     let Some(model) = reconstruct(&args)? else {
         bail!("demo: no model was reconstructed — the installation does not work as expected")
@@ -220,6 +229,7 @@ pub fn run(a: DemoArgs) -> Result<()> {
         "mean_reprojection_error_px": model.mean_reprojection_error_px,
         "intrinsics": if a.uncalibrated { "estimated" } else { "given" },
         "lens": if a.fisheye.is_some() { "fisheye" } else { "pinhole" },
+        "path": if a.orbit { "orbit" } else { "arc" },
         "camera_model": model.cameras.first().map(|(_, c)| c.model.to_string()),
         "max_focal_rel_error": focal_err,
         "max_principal_point_error_px": pp_err,

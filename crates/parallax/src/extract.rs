@@ -12,6 +12,16 @@ pub struct ExtractOptions {
     pub sift: SiftOptions,
 }
 
+impl Default for ExtractOptions {
+    /// Images at their size, SIFT's defaults.
+    fn default() -> Self {
+        Self {
+            max_image_size: 0,
+            sift: SiftOptions::default(),
+        }
+    }
+}
+
 impl ExtractOptions {
     /// A fingerprint stored with the features, so that a rerun with other
     /// settings re-extracts instead of reusing stale features.

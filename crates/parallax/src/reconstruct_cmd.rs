@@ -108,12 +108,13 @@ pub struct ReconstructArgs {
     #[arg(long, default_value_t = false, action = clap::ArgAction::Set)]
     pub refine_keypoints: bool,
     /// The images are the frames of a video, in name order: corners are tracked
-    /// from frame to frame (Harris corners followed by pyramidal Lucas–Kanade, each
-    /// step checked against the fundamental matrices of nearby frames) instead of
-    /// SIFT features matched between pairs, and the pairs of frames up to
-    /// --video-max-gap apart that share tracks are verified. Much faster on video,
-    /// with longer tracks; the frames must share one size. Not for photos taken
-    /// apart (wide baselines), and no loop is closed.
+    /// from frame to frame (Shi–Tomasi corners followed by pyramidal Lucas–Kanade,
+    /// each step checked against the fundamental matrices of nearby frames) instead
+    /// of SIFT features matched between pairs, and the pairs of frames up to
+    /// --video-max-gap apart that share tracks are verified. Keyframes get SIFT
+    /// features too, matched between keyframes: they link frames that no track
+    /// joins and close loops. Much faster on video, with longer tracks; the frames
+    /// must share one size. Not for photos taken far apart (wide baselines).
     #[arg(long, conflicts_with = "pairs")]
     pub video: bool,
     /// With --video: the most corners tracked at once.
@@ -122,6 +123,19 @@ pub struct ReconstructArgs {
     /// With --video: frames up to this many apart are paired.
     #[arg(long, default_value_t = 64)]
     pub video_max_gap: usize,
+    /// With --video: a frame that keeps fewer than this fraction of the last
+    /// keyframe's tracks is a keyframe (the first and last frames are too); 0: no
+    /// keyframes, tracks alone (no loop closed).
+    #[arg(long, default_value_t = 0.5, value_parser = parse_fraction)]
+    pub video_keyframe_overlap: f64,
+}
+
+/// A fraction from 0 to 1.
+fn parse_fraction(s: &str) -> Result<f64, String> {
+    match s.parse::<f64>() {
+        Ok(v) if (0.0..=1.0).contains(&v) => Ok(v),
+        _ => Err(format!("'{s}': expected a fraction from 0 to 1")),
+    }
 }
 
 /// `--camera-model`: chosen from the data, or a COLMAP model name.
@@ -372,6 +386,8 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
             ..Default::default()
         },
         max_gap: a.video_max_gap.max(1),
+        keyframe_overlap: a.video_keyframe_overlap,
+        keyframe_features: opt.clone(),
     };
     // 1. Features: SIFT, or corners tracked through the frames of a video.
     let t = Instant::now();
@@ -461,14 +477,14 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
     };
     let (verified_now, video_pairs) = match &tracking {
         Some(run) => {
-            let (pairs, now) = crate::video::verify_frame_pairs(
+            let pairs = crate::video::verify_frame_pairs(
                 &db_path,
                 run,
                 video_opt.max_gap,
                 &verify,
                 &cam_of,
             )?;
-            (now, Some(pairs))
+            (pairs.verified_now, Some(pairs))
         }
         None => (match_all(&db_path, &pair_choice, &verify, &cam_of)?.0, None),
     };
@@ -508,7 +524,11 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
     for (id, name, w, h) in &images_db {
         let f = db.features(*id)?;
         descriptor_bytes += f.descriptors.len();
-        let descriptors = if descriptor_bytes <= descriptor_budget {
+        // A video keyframe's descriptors cover its SIFT features alone: the
+        // track extension needs one per keypoint.
+        let descriptors = if !f.fully_described() {
+            Vec::new()
+        } else if descriptor_bytes <= descriptor_budget {
             f.descriptors
         } else {
             if !descriptors_dropped {
@@ -1093,11 +1113,11 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
         "seed": a.seed,
         "time_s": {"features": t_features, "matching": t_matching, "mapping": t_mapping, "export": t_export, "total": total},
         "pairs_verified_this_run": verified_now,
-        "pair_selection": match video_pairs {
-            Some(n) => json!({"requested": "video", "used": format!("frames sharing tracks, up to {} apart", video_opt.max_gap), "pairs_matched": n}),
+        "pair_selection": match &video_pairs {
+            Some(p) => json!({"requested": "video", "used": format!("frames sharing tracks, up to {} apart, and keyframes", video_opt.max_gap), "pairs_matched": p.pairs}),
             None => json!({"requested": a.pairs, "used": crate::db_cmds::pairs_spec(&pair_choice), "pairs_matched": pairs.len()}),
         },
-        "video_tracking": tracking.as_ref().map(|run| run.summary_json(video_pairs.unwrap_or(0), video_opt.max_gap)),
+        "video_tracking": tracking.as_ref().zip(video_pairs.as_ref()).map(|(run, p)| run.summary_json(p, video_opt.max_gap)),
     });
     parallax_io::write_atomic(
         &a.output.join("summary.json"),

@@ -3,15 +3,20 @@
 //! SIFT features matched between pairs. The corners are stored as each frame's
 //! keypoints (without descriptors) with their tracks, so an interrupted run
 //! resumes without tracking again; the pairs of frames that share tracks are then
-//! verified like matched pairs.
+//! verified like matched pairs. Keyframes (`parallax_sfm::video::keyframes`) get
+//! SIFT features too, after their corners, matched between keyframes: they link
+//! frames that no track joins and close the loop of a video that comes back.
 
 use crate::db_cmds::{bar, verify_pairs, FeatureRun};
+use crate::extract::{
+    available_memory, extract_file, extraction_peak_bytes, ExtractOptions, MemoryGate,
+};
 use anyhow::{bail, Context, Result};
 use parallax_features::{Features, GrayImage, Keypoint, ISOTROPIC};
 use parallax_geometry::Camera;
 use parallax_io::Database;
 use parallax_sfm::video::{
-    frame_pairs, shared_tracks, FrameCorners, TrackId, VideoTracker, VideoTrackerOptions,
+    frame_pairs, keyframes, shared_tracks, FrameCorners, TrackId, VideoTracker, VideoTrackerOptions,
 };
 use parallax_sfm::TwoViewOptions;
 use rayon::prelude::*;
@@ -20,13 +25,19 @@ use std::path::{Path, PathBuf};
 use std::sync::Mutex;
 
 /// Options of the video route. Defaults: frames at their size, the tracker's
-/// defaults, pairs up to 64 frames apart.
+/// defaults, pairs up to 64 frames apart, a keyframe where half of the last one's
+/// tracks are gone, SIFT's defaults on keyframes.
 #[derive(Clone, Debug)]
 pub struct VideoOptions {
     /// Frames larger than this on their long side are tracked downscaled (0: never).
     pub max_image_size: usize,
     pub tracker: VideoTrackerOptions,
     pub max_gap: usize,
+    /// A frame that keeps fewer than this fraction of the last keyframe's tracks is
+    /// a keyframe (`parallax_sfm::video::keyframes`); 0: no keyframes, no SIFT.
+    pub keyframe_overlap: f64,
+    /// SIFT on the keyframes.
+    pub keyframe_features: ExtractOptions,
 }
 
 impl Default for VideoOptions {
@@ -35,6 +46,8 @@ impl Default for VideoOptions {
             max_image_size: 0,
             tracker: VideoTrackerOptions::default(),
             max_gap: 64,
+            keyframe_overlap: 0.5,
+            keyframe_features: ExtractOptions::default(),
         }
     }
 }
@@ -51,6 +64,22 @@ pub struct TrackingRun {
     /// by the epipolar check.
     pub lost: usize,
     pub rejected: usize,
+    /// The keyframes, as indices into `frames`, and how many got their SIFT
+    /// features in this run.
+    pub keyframes: Vec<usize>,
+    pub keyframes_described_now: usize,
+}
+
+/// What [`verify_frame_pairs`] did.
+pub struct FramePairs {
+    /// Pairs verified in all (stored before or now), and now.
+    pub pairs: usize,
+    pub verified_now: usize,
+    /// Pairs of keyframes matched by their SIFT features.
+    pub keyframe_pairs: usize,
+    /// Of these, the pairs no track joins that were verified (at least the
+    /// verification's inliers): the links that close loops.
+    pub links_beyond_tracks: usize,
 }
 
 impl TrackingRun {
@@ -65,7 +94,7 @@ impl TrackingRun {
         ids.len()
     }
 
-    pub fn summary_json(&self, pairs: usize, max_gap: usize) -> serde_json::Value {
+    pub fn summary_json(&self, pairs: &FramePairs, max_gap: usize) -> serde_json::Value {
         let tracks = self.num_tracks();
         let observations: usize = self.frames.iter().map(|f| f.1.len()).sum();
         serde_json::json!({
@@ -77,8 +106,12 @@ impl TrackingRun {
             "lost_in_tracking": self.lost,
             "rejected_by_epipolar_check": self.rejected,
             "tracked_this_run": self.tracked_now,
-            "pairs": pairs,
+            "pairs": pairs.pairs,
             "max_gap": max_gap,
+            "keyframes": self.keyframes.len(),
+            "keyframes_described_this_run": self.keyframes_described_now,
+            "keyframe_pairs": pairs.keyframe_pairs,
+            "keyframe_links_beyond_tracks": pairs.links_beyond_tracks,
         })
     }
 }
@@ -96,7 +129,7 @@ fn fingerprint(opt: &VideoOptions, frames: &[(String, String)]) -> String {
     }
     let t = &opt.tracker;
     format!(
-        "klt-v1 max_image_size={} max_tracks={} min_distance={} levels={} replenish={} epipolar={}:{} window={} fb={} min_eig={} harris={}:{}:{}:{}:{} anchored={}:{}:{} seed={} frames={} video={h:016x}",
+        "klt-v2 max_image_size={} max_tracks={} min_distance={} levels={} replenish={} epipolar={}:{} window={} fb={} min_eig={} harris={}:{}:{}:{}:{} anchored={}:{}:{} seed={} frames={} keyframes={} {} video={h:016x}",
         opt.max_image_size,
         t.max_tracks,
         t.min_distance,
@@ -117,6 +150,8 @@ fn fingerprint(opt: &VideoOptions, frames: &[(String, String)]) -> String {
         t.max_anchor_shift,
         t.seed,
         frames.len(),
+        opt.keyframe_overlap,
+        opt.keyframe_features.fingerprint(),
     )
 }
 
@@ -226,7 +261,8 @@ pub fn track_sequence(
 }
 
 /// Tracks corners of every frame of `image_dir` (in name order) into the
-/// database, or reuses what it holds for these frames and options.
+/// database, or reuses what it holds for these frames and options; then gives the
+/// keyframes that lack them their SIFT features.
 pub fn track_frames(image_dir: &Path, database: &Path, opt: &VideoOptions) -> Result<TrackingRun> {
     let (paths, not_images) = list_frames(image_dir)?;
     let sources: Vec<(String, String)> = paths
@@ -251,20 +287,6 @@ pub fn track_frames(image_dir: &Path, database: &Path, opt: &VideoOptions) -> Re
         };
         stored.push((name.clone(), tracks));
     }
-    if stored.len() == paths.len() {
-        return Ok(TrackingRun {
-            features: FeatureRun {
-                extracted: 0,
-                reused: paths.len(),
-                failures: Vec::new(),
-                not_images,
-            },
-            frames: stored,
-            tracked_now: false,
-            lost: 0,
-            rejected: 0,
-        });
-    }
     let mut run = TrackingRun {
         features: FeatureRun {
             extracted: 0,
@@ -273,77 +295,174 @@ pub fn track_frames(image_dir: &Path, database: &Path, opt: &VideoOptions) -> Re
             not_images,
         },
         frames: Vec::new(),
-        tracked_now: true,
+        tracked_now: stored.len() != paths.len(),
         lost: 0,
         rejected: 0,
+        keyframes: Vec::new(),
+        keyframes_described_now: 0,
     };
     let source_of: HashMap<&str, &str> = sources
         .iter()
         .map(|(n, s)| (n.as_str(), s.as_str()))
         .collect();
-    let seq = track_sequence(&paths, opt, |frame| {
-        let keypoints = (frame.corners.positions.iter())
-            .map(|&(x, y)| Keypoint {
-                x: (x as f64 * frame.scale.0) as f32,
-                y: (y as f64 * frame.scale.1) as f32,
-                // Harris's integration scale, in the file's pixels.
-                scale: (opt.tracker.harris.integration_sigma as f64
-                    * frame.scale.0.max(frame.scale.1)) as f32,
-                orientation: 0.0,
-                response: 0.0,
-                shape: ISOTROPIC,
+    if !run.tracked_now {
+        run.features.reused = paths.len();
+        run.frames = stored;
+    } else {
+        let seq = track_sequence(&paths, opt, |frame| {
+            let keypoints = (frame.corners.positions.iter())
+                .map(|&(x, y)| Keypoint {
+                    x: (x as f64 * frame.scale.0) as f32,
+                    y: (y as f64 * frame.scale.1) as f32,
+                    // Harris's integration scale, in the file's pixels.
+                    scale: (opt.tracker.harris.integration_sigma as f64
+                        * frame.scale.0.max(frame.scale.1)) as f32,
+                    orientation: 0.0,
+                    response: 0.0,
+                    shape: ISOTROPIC,
+                })
+                .collect();
+            let features = Features {
+                keypoints,
+                descriptors: Vec::new(),
+            };
+            let exif = parallax_io::exif::read_exif(frame.path);
+            let (w, h) = frame.size;
+            let source = source_of[frame.name];
+            let id = db.put_image_features(
+                frame.name,
+                w,
+                h,
+                exif.as_ref(),
+                &settings,
+                source,
+                &features,
+            )?;
+            db.put_frame_tracks(id, &frame.corners.tracks)?;
+            run.features.extracted += 1;
+            run.frames
+                .push((frame.name.to_string(), frame.corners.tracks));
+            Ok(())
+        })?;
+        run.features.failures = seq.failures;
+        run.lost = seq.lost;
+        run.rejected = seq.rejected;
+        if run.frames.len() < 2 {
+            bail!(
+                "{}: {} frame(s) could be read; a video needs at least 2 ({})",
+                image_dir.display(),
+                run.frames.len(),
+                run.features
+                    .failures
+                    .first()
+                    .map(|f| f.1.clone())
+                    .unwrap_or_default()
+            );
+        }
+    }
+    drop(db);
+    if opt.keyframe_overlap > 0.0 {
+        let tracks: Vec<Vec<TrackId>> = run.frames.iter().map(|f| f.1.clone()).collect();
+        run.keyframes = keyframes(&tracks, opt.keyframe_overlap);
+        let path_of: HashMap<&str, &Path> = paths
+            .iter()
+            .map(|(n, p)| (n.as_str(), p.as_path()))
+            .collect();
+        let todo: Vec<(&str, &Path, &str, &[TrackId])> = (run.keyframes.iter())
+            .map(|&k| {
+                let (name, tracks) = &run.frames[k];
+                (
+                    name.as_str(),
+                    path_of[name.as_str()],
+                    source_of[name.as_str()],
+                    tracks.as_slice(),
+                )
             })
             .collect();
-        let features = Features {
-            keypoints,
-            descriptors: Vec::new(),
-        };
-        let exif = parallax_io::exif::read_exif(frame.path);
-        let (w, h) = frame.size;
-        let source = source_of[frame.name];
-        let id = db.put_image_features(
-            frame.name,
-            w,
-            h,
-            exif.as_ref(),
-            &settings,
-            source,
-            &features,
-        )?;
-        db.put_frame_tracks(id, &frame.corners.tracks)?;
-        run.features.extracted += 1;
-        run.frames
-            .push((frame.name.to_string(), frame.corners.tracks));
-        Ok(())
-    })?;
-    run.features.failures = seq.failures;
-    run.lost = seq.lost;
-    run.rejected = seq.rejected;
-    if run.frames.len() < 2 {
-        bail!(
-            "{}: {} frame(s) could be read; a video needs at least 2 ({})",
-            image_dir.display(),
-            run.frames.len(),
-            run.features
-                .failures
-                .first()
-                .map(|f| f.1.clone())
-                .unwrap_or_default()
-        );
+        run.keyframes_described_now = describe_keyframes(database, &todo, &settings, opt)?;
     }
     Ok(run)
 }
 
+/// Gives each keyframe (name, path, source, tracks) whose stored keypoints have no
+/// descriptors yet its SIFT features, after its corners; returns how many got
+/// them. A keyframe whose extraction fails keeps its corners alone, with a warning.
+fn describe_keyframes(
+    database: &Path,
+    keyframes: &[(&str, &Path, &str, &[TrackId])],
+    settings: &str,
+    opt: &VideoOptions,
+) -> Result<usize> {
+    let db = Mutex::new(Database::open(database)?);
+    let ids: HashMap<String, i64> = (db.lock().unwrap().images()?.into_iter())
+        .map(|(id, n, _, _)| (n, id))
+        .collect();
+    let mut todo = Vec::new();
+    {
+        let db = db.lock().unwrap();
+        for &k in keyframes {
+            let id = *ids
+                .get(k.0)
+                .with_context(|| format!("{}: frame {} is not stored", database.display(), k.0))?;
+            if db.descriptor_count(id)? == 0 {
+                todo.push((id, k));
+            }
+        }
+    }
+    let sift = &opt.keyframe_features;
+    let pb = bar(todo.len() as u64, "keyframes");
+    // As `features`: one extraction per thread, within 60 % of the memory.
+    let gate = MemoryGate::new(available_memory().map_or(usize::MAX, |m| m / 10 * 6));
+    let done: Vec<Result<()>> = todo
+        .par_iter()
+        .map(|&(id, (name, path, source, tracks))| {
+            let need =
+                parallax_io::image_size(path).map_or(0, |(w, h)| extraction_peak_bytes(w, h, sift));
+            let ticket = gate.acquire(need);
+            let e = extract_file(path, sift);
+            drop(ticket);
+            pb.inc(1);
+            let e = e?;
+            let mut db = db.lock().unwrap();
+            let mut f = db.features(id)?;
+            if f.len() != tracks.len() || !f.descriptors.is_empty() {
+                bail!(
+                    "{}: frame {name} changed while it was described",
+                    database.display()
+                );
+            }
+            f.keypoints.extend_from_slice(&e.features.keypoints);
+            f.descriptors = e.features.descriptors;
+            let exif = parallax_io::exif::read_exif(path);
+            db.put_image_features(name, e.width, e.height, exif.as_ref(), settings, source, &f)?;
+            // Storing the features dropped the frame's tracks: they are the same.
+            db.put_frame_tracks(id, tracks)?;
+            Ok(())
+        })
+        .collect();
+    pb.finish_and_clear();
+    let mut ok = 0;
+    for (r, (_, k)) in done.into_iter().zip(&todo) {
+        match r {
+            Ok(()) => ok += 1,
+            Err(e) => eprintln!("warning: keyframe {} keeps its corners alone: {e:#}", k.0),
+        }
+    }
+    Ok(ok)
+}
+
 /// Verifies the pairs of frames up to `max_gap` apart that share enough tracks
 /// (`parallax_sfm::video::frame_pairs`), with the shared tracks as their putative
-/// matches; pairs already verified are kept. Returns (pairs, verified now).
+/// matches, and the pairs of keyframes (all of them up to
+/// [`crate::db_cmds::EXHAUSTIVE_UP_TO`] keyframes, else by image retrieval), with
+/// their SIFT matches added; pairs already verified are kept.
 pub fn verify_frame_pairs(
     database: &Path,
     run: &TrackingRun,
     max_gap: usize,
     verify: &TwoViewOptions,
     camera_of: &(dyn Fn(&str, usize, usize) -> Option<Camera> + Sync),
-) -> Result<(usize, usize)> {
+) -> Result<FramePairs> {
     let db = Database::open(database)?;
     let by_name: HashMap<String, (i64, usize, usize)> = (db.images()?.into_iter())
         .map(|(id, n, w, h)| (n, (id, w, h)))
@@ -356,12 +475,47 @@ pub fn verify_frame_pairs(
         images.push((id, name.clone(), w, h));
     }
     let tracks: Vec<Vec<TrackId>> = run.frames.iter().map(|f| f.1.clone()).collect();
-    let list = frame_pairs(&tracks, max_gap, verify.min_inliers);
+    let mut list = frame_pairs(&tracks, max_gap, verify.min_inliers);
+    let along: std::collections::HashSet<(usize, usize)> = list.iter().copied().collect();
+    // The keyframes with SIFT features, and their pairs.
+    let mut described = Vec::new();
+    for &k in &run.keyframes {
+        if db.descriptor_count(images[k].0)? > 0 {
+            described.push(k);
+        }
+    }
+    let key_images: Vec<_> = described.iter().map(|&k| images[k].clone()).collect();
+    let db = Mutex::new(db);
+    let key_pairs: Vec<(usize, usize)> = crate::db_cmds::select_pairs(
+        &db,
+        &key_images,
+        &crate::db_cmds::auto_pairs(key_images.len()),
+    )?
+    .into_iter()
+    .map(|(a, b)| (described[a], described[b]))
+    .collect();
+    list.extend(&key_pairs);
+    list.sort_unstable();
+    list.dedup();
     // Each pair's matches are made as it is verified, not held for all pairs.
     let given = |i: usize, j: usize| shared_tracks(&tracks[i], &tracks[j]);
-    let db = Mutex::new(db);
     let (now, _) = verify_pairs(&db, &images, &list, verify, camera_of, Some(&given))?;
-    Ok((list.len(), now))
+    let db = db.into_inner().unwrap();
+    let mut beyond = 0;
+    for &(i, j) in key_pairs.iter().filter(|p| !along.contains(p)) {
+        if let Some(r) = db.two_view(images[i].0, images[j].0)? {
+            let useful = matches!(r.config.as_str(), "calibrated" | "uncalibrated" | "planar");
+            if useful && r.inlier_matches.len() >= verify.min_inliers {
+                beyond += 1;
+            }
+        }
+    }
+    Ok(FramePairs {
+        pairs: list.len(),
+        verified_now: now,
+        keyframe_pairs: key_pairs.len(),
+        links_beyond_tracks: beyond,
+    })
 }
 
 /// `parallax track FRAMES -o TRACKS.csv`: the 2D tracks alone, for tools that take

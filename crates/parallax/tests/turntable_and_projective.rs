@@ -3,7 +3,7 @@
 //! projective route on strecha-quarter, and the undistorted export.
 
 mod common;
-use nalgebra::{Matrix3, Vector2, Vector3};
+use nalgebra::{Vector2, Vector3};
 use parallax_io::colmap::{read_text, ColmapModel};
 use std::path::{Path, PathBuf};
 
@@ -17,48 +17,6 @@ fn parallax(args: &[&std::ffi::OsStr]) -> (bool, String, String) {
 
 fn summary(out: &Path) -> serde_json::Value {
     serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap()
-}
-
-/// RMS distances of points from their best-fit plane and, within it, from their
-/// best-fit circle (algebraic fit), both relative to the circle's radius.
-fn circle_fit(c: &[Vector3<f64>]) -> (f64, f64) {
-    let n = c.len() as f64;
-    let m = c.iter().sum::<Vector3<f64>>() / n;
-    let mut cov = Matrix3::zeros();
-    for p in c {
-        cov += (p - m) * (p - m).transpose();
-    }
-    let e = cov.symmetric_eigen();
-    let mut idx = [0usize, 1, 2];
-    idx.sort_by(|&a, &b| e.eigenvalues[a].total_cmp(&e.eigenvalues[b]));
-    let normal = e.eigenvectors.column(idx[0]).into_owned();
-    let (u, v) = (
-        e.eigenvectors.column(idx[2]).into_owned(),
-        e.eigenvectors.column(idx[1]).into_owned(),
-    );
-    let planar: Vec<Vector2<f64>> = c
-        .iter()
-        .map(|p| Vector2::new((p - m).dot(&u), (p - m).dot(&v)))
-        .collect();
-    // Kasa fit: x² + y² = 2 a x + 2 b y + k.
-    let mut ata = Matrix3::zeros();
-    let mut atb = Vector3::zeros();
-    for q in &planar {
-        let row = Vector3::new(2.0 * q.x, 2.0 * q.y, 1.0);
-        ata += row * row.transpose();
-        atb += row * q.norm_squared();
-    }
-    let s = ata.lu().solve(&atb).unwrap();
-    let centre = Vector2::new(s.x, s.y);
-    let r = (s.z + centre.norm_squared()).sqrt();
-    let plane_rms = (c.iter().map(|p| (p - m).dot(&normal).powi(2)).sum::<f64>() / n).sqrt();
-    let circle_rms = (planar
-        .iter()
-        .map(|q| ((q - centre).norm() - r).powi(2))
-        .sum::<f64>()
-        / n)
-        .sqrt();
-    (plane_rms / r, circle_rms / r)
 }
 
 /// The dinosaur's given 2D tracks (72 x 319 measurement matrix, 0 = missing).
@@ -153,7 +111,7 @@ fn dinosaur_turntable_closes_the_loop_on_a_circle() {
         .iter()
         .map(|im| im.cam_from_world.center())
         .collect();
-    let (plane, circle) = circle_fit(&centres);
+    let (plane, circle) = common::circle_fit(&centres);
     // The given tracks through our cameras (P.txt's cameras give 0.53 px).
     let tracks = given_tracks(&set.join("tracks/rotdino.M_inliers.txt"));
     let e0 = track_reprojection(&model, &tracks, 0.0);

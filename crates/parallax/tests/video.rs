@@ -73,6 +73,7 @@ fn a_rendered_video_is_tracked_and_reconstructed() {
     assert!(ok, "{stdout}\n{stderr}");
     let s = summary(&out);
     assert_eq!(s["video_tracking"]["tracked_this_run"], false);
+    assert_eq!(s["video_tracking"]["keyframes_described_this_run"], 0);
     assert_eq!(s["pairs_verified_this_run"], 0);
     assert_eq!(
         std::fs::read_to_string(out.join("sparse/0/images.txt")).unwrap(),
@@ -105,8 +106,59 @@ fn kitti_frames_are_tracked_the_same_on_any_thread_count() {
         models.push(std::fs::read_to_string(out.join("sparse/0/images.txt")).unwrap());
     }
     assert_eq!(models[0], models[1]);
-    // Tracked corners have no descriptors: `match` says so instead of failing later.
+    let s = summary(&dir.path().join("1"));
+    let keyframes = s["video_tracking"]["keyframes"].as_u64().unwrap();
+    assert!(keyframes >= 2, "{s}");
+    assert_eq!(
+        s["video_tracking"]["keyframes_described_this_run"],
+        keyframes
+    );
+
+    // Interrupted after tracking, before the last keyframe got its SIFT features:
+    // the rerun tracks nothing, describes that keyframe alone, verifies its pairs
+    // again and gives the same model.
     let db = dir.path().join("1/database.db");
+    {
+        let c = rusqlite::Connection::open(&db).unwrap();
+        let changed = c
+            .execute(
+                "UPDATE keypoints SET rows = (SELECT rows FROM frame_tracks t WHERE t.image_id = keypoints.image_id),
+                    data = substr(data, 1, 28 * (SELECT rows FROM frame_tracks t WHERE t.image_id = keypoints.image_id))
+                 WHERE image_id = (SELECT image_id FROM images WHERE name = '000004.png')",
+                [],
+            )
+            .unwrap();
+        assert_eq!(changed, 1);
+        c.execute(
+            "UPDATE descriptors SET rows = 0, data = x'' WHERE image_id = (SELECT image_id FROM images WHERE name = '000004.png')",
+            [],
+        )
+        .unwrap();
+    }
+    let (ok, stdout, stderr) = common::run_parallax([
+        "reconstruct",
+        data("kitti-00-first5/image_0").to_str().unwrap(),
+        "-o",
+        dir.path().join("1").to_str().unwrap(),
+        "--video",
+        "--camera",
+        "PINHOLE:718.856,718.856,607.6928,185.7157",
+        "--threads",
+        "1",
+    ]);
+    assert!(ok, "{stdout}\n{stderr}");
+    let s = summary(&dir.path().join("1"));
+    assert_eq!(s["video_tracking"]["tracked_this_run"], false, "{s}");
+    assert_eq!(
+        s["video_tracking"]["keyframes_described_this_run"], 1,
+        "{s}"
+    );
+    assert!(s["pairs_verified_this_run"].as_u64().unwrap() > 0, "{s}");
+    assert_eq!(
+        std::fs::read_to_string(dir.path().join("1/sparse/0/images.txt")).unwrap(),
+        models[0]
+    );
+    // Tracked corners have no descriptors: `match` says so instead of failing later.
     let (ok, _, stderr) = common::run_parallax(["match", "--database", db.to_str().unwrap()]);
     assert!(!ok && stderr.contains("reconstruct --video"), "{stderr}");
     // Centres against the reference, after a similarity alignment.
@@ -131,7 +183,9 @@ fn kitti_frames_are_tracked_the_same_on_any_thread_count() {
 }
 
 /// The dinosaur turntable as a video, without intrinsics: all 36 frames, though 10°
-/// apart, are tracked and registered.
+/// apart, are tracked and registered. Its tracks last two frames, so nearly every
+/// frame is a keyframe, and their SIFT features close the loop: the centres lie on
+/// a circle within 0.1 % of its radius (tracks alone, no keyframes: 0.122 %).
 #[test]
 fn the_dinosaur_is_tracked_without_intrinsics() {
     let dir = tempfile::tempdir().unwrap();
@@ -151,6 +205,33 @@ fn the_dinosaur_is_tracked_without_intrinsics() {
         "{s}"
     );
     assert_eq!(s["pair_selection"]["requested"], "video");
+    let v = &s["video_tracking"];
+    assert!(v["keyframes"].as_u64().unwrap() >= 18, "{v}");
+    assert!(
+        v["keyframe_links_beyond_tracks"].as_u64().unwrap() > 0,
+        "{v}"
+    );
+    let model = parallax_io::colmap::read_text(&out.join("sparse/0")).unwrap();
+    let id_of = |name: &str| model.images.iter().find(|im| im.name == name).unwrap().id;
+    let (first, last) = (id_of("viff.000.png"), id_of("viff.035.png"));
+    let closing = (model.points.iter())
+        .filter(|p| p.track.iter().any(|o| o.0 == first) && p.track.iter().any(|o| o.0 == last))
+        .count();
+    let centres: Vec<nalgebra::Vector3<f64>> = (model.images.iter())
+        .map(|im| im.cam_from_world.center())
+        .collect();
+    let (plane, circle) = common::circle_fit(&centres);
+    eprintln!(
+        "dinosaur --video: {closing} points in frames 35 and 0; plane {:.4} %, circle {:.4} %",
+        plane * 100.0,
+        circle * 100.0
+    );
+    // Measured: 563 points, 0.059 % and 0.087 %.
+    assert!(closing >= 50, "{closing} points seen in frames 35 and 0");
+    assert!(
+        plane < 0.001 && circle < 0.001,
+        "plane {plane}, circle {circle}"
+    );
 }
 
 /// Frames of two sizes are not one video: the error names the frame and both

@@ -378,6 +378,31 @@ pub fn frame_pairs(
     out
 }
 
+/// The keyframes of a video: the first frame, each frame that keeps fewer than
+/// `min_overlap` of the last keyframe's tracks, and the last frame. Where the
+/// tracks are long the keyframes are far apart; where they are short (a
+/// turntable's large steps) every other frame is one. Their features matched to
+/// each other link frames that no track joins, closing loops (as ORB-SLAM's
+/// keyframes do, Mur-Artal, Montiel & Tardós 2015).
+pub fn keyframes(tracks: &[Vec<TrackId>], min_overlap: f64) -> Vec<usize> {
+    let mut out = Vec::new();
+    for (k, t) in tracks.iter().enumerate() {
+        let key = match out.last() {
+            None => true,
+            Some(&last) => {
+                let before: &Vec<TrackId> = &tracks[last];
+                before.is_empty()
+                    || (shared_tracks(before, t).len() as f64) < min_overlap * before.len() as f64
+                    || k + 1 == tracks.len()
+            }
+        };
+        if key {
+            out.push(k);
+        }
+    }
+    out
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -529,6 +554,20 @@ mod tests {
         let gaps = pairs;
         assert!(gaps.contains(&(0, 1)) && gaps.contains(&(0, 4)) && gaps.contains(&(3, 6)));
         assert!(!gaps.contains(&(0, 5)));
+    }
+
+    #[test]
+    fn keyframes_follow_the_tracks_overlap() {
+        // Each frame keeps the last 3 of the previous frame's 4 tracks.
+        let tracks: Vec<Vec<TrackId>> = (0..10).map(|k| (k..k + 4).collect()).collect();
+        // Half of a keyframe's 4 tracks are gone two frames on.
+        assert_eq!(keyframes(&tracks, 0.6), [0, 2, 4, 6, 8, 9]);
+        assert_eq!(keyframes(&tracks, 0.3), [0, 3, 6, 9]);
+        assert_eq!(keyframes(&tracks, 0.0), [0, 9]);
+        assert_eq!(keyframes(&tracks[..1], 0.5), [0]);
+        // A frame without corners does not hold the keyframes back.
+        let gap = vec![vec![], vec![1, 2], vec![1, 2], vec![1, 2]];
+        assert_eq!(keyframes(&gap, 0.5), [0, 1, 3]);
     }
 
     #[test]

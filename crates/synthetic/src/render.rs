@@ -51,6 +51,7 @@ pub struct SceneBox {
 #[derive(Clone, Debug)]
 pub struct Scene {
     pub ground_y: f64,
+    /// The back wall's plane `z = wall_z` (infinite: no wall).
     pub wall_z: f64,
     pub boxes: Vec<SceneBox>,
 }
@@ -75,6 +76,14 @@ impl Default for Scene {
 }
 
 impl Scene {
+    /// The ground and the boxes alone, to be seen from every side ([`orbit_cameras`]).
+    pub fn without_wall() -> Self {
+        Self {
+            wall_z: f64::INFINITY,
+            ..Self::default()
+        }
+    }
+
     /// The first surface point on the ray `o + t d`, `t > 0`.
     pub fn surface_point(&self, o: &Vector3<f64>, d: &Vector3<f64>) -> Option<Vector3<f64>> {
         self.intersect(o, d).map(|(t, ..)| o + d * t)
@@ -97,7 +106,7 @@ impl Scene {
             let p = o + d * t;
             consider(t, Vector2::new(p.x, p.z), Vector3::new(0.0, -1.0, 0.0), 1);
         }
-        if d.z.abs() > 1e-12 {
+        if self.wall_z.is_finite() && d.z.abs() > 1e-12 {
             let t = (self.wall_z - o.z) / d.z;
             let p = o + d * t;
             if p.y <= self.ground_y {
@@ -193,4 +202,62 @@ pub fn demo_cameras(n: usize, arc_deg: f64) -> Vec<Rigid3> {
             Rigid3::from_rt(&r, &(-(r * c)))
         })
         .collect()
+}
+
+/// `n` cameras on a full circle of radius `radius` around the boxes of
+/// [`Scene::without_wall`], 2.7 above the ground, looking at their centre: a
+/// video that comes back to its start (a loop to close).
+pub fn orbit_cameras(n: usize, radius: f64) -> Vec<Rigid3> {
+    let target = Vector3::new(-0.2, 0.9, 0.45);
+    (0..n)
+        .map(|i| {
+            let a = i as f64 / n.max(1) as f64 * std::f64::consts::TAU;
+            let c = Vector3::new(
+                target.x + radius * a.sin(),
+                -1.2,
+                target.z - radius * a.cos(),
+            );
+            let z = (target - c).normalize();
+            let x = Vector3::new(0.0, 1.0, 0.0).cross(&z).normalize();
+            let y = z.cross(&x);
+            let r = nalgebra::Matrix3::from_rows(&[x.transpose(), y.transpose(), z.transpose()]);
+            Rigid3::from_rt(&r, &(-(r * c)))
+        })
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The orbit closes: every camera on the circle, looking at the boxes' centre,
+    /// the last one a step short of the first; and the scene has no wall to hit.
+    #[test]
+    fn orbit_cameras_circle_the_boxes() {
+        let target = Vector3::new(-0.2, 0.9, 0.45);
+        let cams = orbit_cameras(36, 7.0);
+        for (i, c) in cams.iter().enumerate() {
+            let centre = c.center();
+            let flat = Vector2::new(centre.x - target.x, centre.z - target.z);
+            assert!((flat.norm() - 7.0).abs() < 1e-12 && (centre.y + 1.2).abs() < 1e-12);
+            // The target on the optical axis.
+            let p = c.transform_point(&target);
+            assert!(
+                p.z > 0.0 && p.x.abs() < 1e-9 && p.y.abs() < 1e-9,
+                "{i}: {p}"
+            );
+        }
+        let step = |a: &Rigid3, b: &Rigid3| (a.center() - b.center()).norm();
+        let chord = 2.0 * 7.0 * (std::f64::consts::PI / 36.0).sin();
+        assert!((step(&cams[0], &cams[35]) - chord).abs() < 1e-12);
+        assert!((step(&cams[0], &cams[1]) - chord).abs() < 1e-12);
+        // Looking along the ground from the far side: the ground far off, not the
+        // wall that the default scene has behind the boxes.
+        let scene = Scene::without_wall();
+        let back = Vector3::new(-0.2, -1.2, 10.0);
+        let p = scene.surface_point(&back, &Vector3::new(0.0, 0.01, -1.0).normalize());
+        assert!(p.is_some_and(|p| (p.y - scene.ground_y).abs() < 1e-9 && p.z < -200.0));
+        let with_wall = Scene::default().surface_point(&back, &Vector3::new(0.0, 0.01, -1.0));
+        assert!(with_wall.is_some_and(|p| (p.z - 4.0).abs() < 1e-9));
+    }
 }

@@ -1,7 +1,7 @@
 //! Helpers shared by the integration tests (each test file uses a part of them).
 #![allow(dead_code)]
 
-use nalgebra::{Matrix3, Quaternion, UnitQuaternion, Vector3};
+use nalgebra::{Matrix3, Quaternion, UnitQuaternion, Vector2, Vector3};
 use std::ffi::OsStr;
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -79,4 +79,46 @@ pub fn copy_images(from: &Path, names: &[&str], dir: &Path) -> PathBuf {
         std::fs::copy(from.join(name), images.join(name)).unwrap();
     }
     images
+}
+
+/// RMS distances of points from their best-fit plane and, within it, from their
+/// best-fit circle (algebraic fit), both relative to the circle's radius.
+pub fn circle_fit(c: &[Vector3<f64>]) -> (f64, f64) {
+    let n = c.len() as f64;
+    let m = c.iter().sum::<Vector3<f64>>() / n;
+    let mut cov = Matrix3::zeros();
+    for p in c {
+        cov += (p - m) * (p - m).transpose();
+    }
+    let e = cov.symmetric_eigen();
+    let mut idx = [0usize, 1, 2];
+    idx.sort_by(|&a, &b| e.eigenvalues[a].total_cmp(&e.eigenvalues[b]));
+    let normal = e.eigenvectors.column(idx[0]).into_owned();
+    let (u, v) = (
+        e.eigenvectors.column(idx[2]).into_owned(),
+        e.eigenvectors.column(idx[1]).into_owned(),
+    );
+    let planar: Vec<Vector2<f64>> = c
+        .iter()
+        .map(|p| Vector2::new((p - m).dot(&u), (p - m).dot(&v)))
+        .collect();
+    // Kasa fit: x² + y² = 2 a x + 2 b y + k.
+    let mut ata = Matrix3::zeros();
+    let mut atb = Vector3::zeros();
+    for q in &planar {
+        let row = Vector3::new(2.0 * q.x, 2.0 * q.y, 1.0);
+        ata += row * row.transpose();
+        atb += row * q.norm_squared();
+    }
+    let s = ata.lu().solve(&atb).unwrap();
+    let centre = Vector2::new(s.x, s.y);
+    let r = (s.z + centre.norm_squared()).sqrt();
+    let plane_rms = (c.iter().map(|p| (p - m).dot(&normal).powi(2)).sum::<f64>() / n).sqrt();
+    let circle_rms = (planar
+        .iter()
+        .map(|q| ((q - centre).norm() - r).powi(2))
+        .sum::<f64>()
+        / n)
+        .sqrt();
+    (plane_rms / r, circle_rms / r)
 }
