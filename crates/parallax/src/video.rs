@@ -278,15 +278,31 @@ pub fn track_frames(image_dir: &Path, database: &Path, opt: &VideoOptions) -> Re
     let mut db = Database::open(database)?;
     // Every frame stored with these settings: nothing to track.
     let mut stored = Vec::new();
-    for (name, source) in &sources {
-        let Some(id) = db.image_with_features(name, &settings, source)? else {
-            break;
+    let mut missing = Vec::new();
+    for ((name, source), (_, path)) in sources.iter().zip(&paths) {
+        let tracks = match db.image_with_features(name, &settings, source)? {
+            Some(id) => db.frame_tracks(id)?,
+            None => None,
         };
-        let Some(tracks) = db.frame_tracks(id)? else {
-            break;
-        };
-        stored.push((name.clone(), tracks));
+        match tracks {
+            Some(t) => stored.push((name.clone(), t)),
+            None => missing.push((name.clone(), path.clone())),
+        }
     }
+    // A frame that is not stored because it cannot be read was a gap when the
+    // frames were tracked, and is one again: the rest resume.
+    // (The first frame that reads means tracking again: the search stops there.)
+    let resumable =
+        stored.len() >= 2 && !(missing.par_iter()).any(|(_, p)| parallax_io::load_gray(p).is_ok());
+    let gaps: Vec<(String, String)> = if resumable {
+        (missing.iter())
+            .filter_map(|(n, p)| {
+                (parallax_io::load_gray(p).err()).map(|e| (n.clone(), format!("{e:#}")))
+            })
+            .collect()
+    } else {
+        Vec::new()
+    };
     let mut run = TrackingRun {
         features: FeatureRun {
             extracted: 0,
@@ -295,7 +311,7 @@ pub fn track_frames(image_dir: &Path, database: &Path, opt: &VideoOptions) -> Re
             not_images,
         },
         frames: Vec::new(),
-        tracked_now: stored.len() != paths.len(),
+        tracked_now: !resumable,
         lost: 0,
         rejected: 0,
         keyframes: Vec::new(),
@@ -306,7 +322,8 @@ pub fn track_frames(image_dir: &Path, database: &Path, opt: &VideoOptions) -> Re
         .map(|(n, s)| (n.as_str(), s.as_str()))
         .collect();
     if !run.tracked_now {
-        run.features.reused = paths.len();
+        run.features.reused = stored.len();
+        run.features.failures = gaps;
         run.frames = stored;
     } else {
         let seq = track_sequence(&paths, opt, |frame| {

@@ -234,6 +234,50 @@ fn the_dinosaur_is_tracked_without_intrinsics() {
     );
 }
 
+/// A frame that cannot be read is a gap that tracking bridges: the other frames are
+/// registered, and a rerun resumes without tracking again (the frame is still
+/// unreadable, as it was when the frames were tracked).
+#[test]
+fn an_unreadable_frame_is_bridged_and_the_rerun_resumes() {
+    let dir = tempfile::tempdir().unwrap();
+    let names = [
+        "000000.png",
+        "000001.png",
+        "000002.png",
+        "000003.png",
+        "000004.png",
+    ];
+    let frames = common::copy_images(&data("kitti-00-first5/image_0"), &names, dir.path());
+    std::fs::write(frames.join("000002b.png"), b"not a PNG").unwrap();
+    let out = dir.path().join("out");
+    let run = || {
+        common::run_parallax([
+            "reconstruct",
+            frames.to_str().unwrap(),
+            "-o",
+            out.to_str().unwrap(),
+            "--video",
+            "--camera",
+            "PINHOLE:718.856,718.856,607.6928,185.7157",
+        ])
+    };
+    let (ok, stdout, stderr) = run();
+    assert!(ok, "{stdout}\n{stderr}");
+    assert!(stdout.contains("5 of 5 images registered"), "{stdout}");
+    assert!(stderr.contains("000002b.png"), "{stderr}");
+    let model = std::fs::read_to_string(out.join("sparse/0/images.txt")).unwrap();
+    let (ok, stdout, stderr) = run();
+    assert!(ok, "{stdout}\n{stderr}");
+    assert!(stderr.contains("000002b.png"), "{stderr}");
+    let s = summary(&out);
+    assert_eq!(s["video_tracking"]["tracked_this_run"], false, "{s}");
+    assert_eq!(s["pairs_verified_this_run"], 0, "{s}");
+    assert_eq!(
+        std::fs::read_to_string(out.join("sparse/0/images.txt")).unwrap(),
+        model
+    );
+}
+
 /// Frames of two sizes are not one video: the error names the frame and both
 /// sizes, and no summary is written.
 #[test]
