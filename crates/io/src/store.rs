@@ -205,23 +205,7 @@ impl Database {
                 tx.last_insert_rowid()
             }
         };
-        let kp: Vec<u8> = features
-            .keypoints
-            .iter()
-            .flat_map(|k| {
-                [
-                    k.x,
-                    k.y,
-                    k.scale,
-                    k.orientation,
-                    k.shape[0],
-                    k.shape[1],
-                    k.shape[2],
-                ]
-                .into_iter()
-                .flat_map(|v| v.to_le_bytes())
-            })
-            .collect();
+        let kp = keypoint_blob(&features.keypoints);
         tx.execute(
             "INSERT OR REPLACE INTO keypoints (image_id, rows, cols, data) VALUES (?1, ?2, ?3, ?4)",
             params![id, features.len() as i64, KEYPOINT_COLS as i64, kp],
@@ -238,6 +222,59 @@ impl Database {
         .map_err(sql)?;
         tx.commit().map_err(sql)?;
         Ok(id)
+    }
+
+    /// Appends keypoints with descriptors (a video keyframe's SIFT features) to the
+    /// stored keypoints of an image that has no descriptors yet (its tracked
+    /// corners), in one transaction; the frame's tracks stay, and its pairs go
+    /// (they were verified without these keypoints).
+    pub fn add_described_keypoints(
+        &mut self,
+        image_id: i64,
+        added: &Features,
+    ) -> Result<(), StoreError> {
+        let mut f = self.features(image_id)?;
+        if !f.descriptors.is_empty() || added.descriptors.len() != added.len() * DESCRIPTOR_SIZE {
+            return Err(StoreError::Corrupt {
+                path: self.path.clone(),
+                why: format!(
+                    "image {image_id}: {} descriptor bytes stored, {} added for {} keypoints; only keypoints without descriptors take described ones",
+                    f.descriptors.len(),
+                    added.descriptors.len(),
+                    added.len()
+                ),
+            });
+        }
+        f.keypoints.extend_from_slice(&added.keypoints);
+        let path = self.path.clone();
+        let sql = |source| StoreError::Sql {
+            path: path.clone(),
+            source,
+        };
+        let tx = self.conn.transaction().map_err(sql)?;
+        tx.execute(
+            "UPDATE keypoints SET rows = ?2, cols = ?3, data = ?4 WHERE image_id = ?1",
+            params![
+                image_id,
+                f.len() as i64,
+                KEYPOINT_COLS as i64,
+                keypoint_blob(&f.keypoints)
+            ],
+        )
+        .map_err(sql)?;
+        tx.execute(
+            "UPDATE descriptors SET rows = ?2, data = ?3 WHERE image_id = ?1",
+            params![image_id, added.len() as i64, added.descriptors],
+        )
+        .map_err(sql)?;
+        for table in ["matches", "two_view_geometries"] {
+            tx.execute(
+                &format!("DELETE FROM {table} WHERE pair_id / 2147483647 = ?1 OR pair_id % 2147483647 = ?1"),
+                params![image_id],
+            )
+            .map_err(sql)?;
+        }
+        tx.commit().map_err(sql)
     }
 
     /// All images: (id, name, width, height), by id.
@@ -574,6 +611,26 @@ impl Database {
     }
 }
 
+/// Keypoints as stored: [`KEYPOINT_COLS`] little-endian `f32` per keypoint.
+fn keypoint_blob(keypoints: &[Keypoint]) -> Vec<u8> {
+    keypoints
+        .iter()
+        .flat_map(|k| {
+            [
+                k.x,
+                k.y,
+                k.scale,
+                k.orientation,
+                k.shape[0],
+                k.shape[1],
+                k.shape[2],
+            ]
+            .into_iter()
+            .flat_map(|v| v.to_le_bytes())
+        })
+        .collect()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -661,9 +718,30 @@ mod tests {
             descriptors: (0..2 * 128).map(|i| (i % 7) as u8).collect(),
         };
         let a = (db.put_image_features("f0.png", 64, 48, None, "v", "x", &corners)).unwrap();
-        let k = (db.put_image_features("f1.png", 64, 48, None, "v", "y", &keyframe)).unwrap();
+        let k = (db.put_image_features("f1.png", 64, 48, None, "v", "y", &corners)).unwrap();
         db.put_frame_tracks(a, &[0, 1, 2, 3]).unwrap();
         db.put_frame_tracks(k, &[1, 2, 3, 5]).unwrap();
+        let rec = TwoViewRecord {
+            config: "uncalibrated".into(),
+            inlier_matches: vec![[0, 0]],
+            f: None,
+            e: None,
+            h: None,
+            r: None,
+            t: None,
+        };
+        db.put_pair(a, k, &[[0, 0]], &rec).unwrap();
+        // The keyframe's SIFT features after its corners; its pair goes, its
+        // tracks and settings stay.
+        let sift = Features {
+            keypoints: keyframe.keypoints[4..].to_vec(),
+            descriptors: keyframe.descriptors.clone(),
+        };
+        db.add_described_keypoints(k, &sift).unwrap();
+        assert!(!db.has_two_view(a, k).unwrap());
+        assert_eq!(db.image_with_features("f1.png", "v", "y").unwrap(), Some(k));
+        // Only once: the keyframe has descriptors now.
+        assert!(db.add_described_keypoints(k, &sift).is_err());
         assert_eq!(db.features(a).unwrap(), corners);
         let back = db.features(k).unwrap();
         assert_eq!(back, keyframe);

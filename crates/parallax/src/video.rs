@@ -385,29 +385,23 @@ pub fn track_frames(image_dir: &Path, database: &Path, opt: &VideoOptions) -> Re
             .iter()
             .map(|(n, p)| (n.as_str(), p.as_path()))
             .collect();
-        let todo: Vec<(&str, &Path, &str, &[TrackId])> = (run.keyframes.iter())
+        let todo: Vec<(&str, &Path)> = (run.keyframes.iter())
             .map(|&k| {
-                let (name, tracks) = &run.frames[k];
-                (
-                    name.as_str(),
-                    path_of[name.as_str()],
-                    source_of[name.as_str()],
-                    tracks.as_slice(),
-                )
+                let name = run.frames[k].0.as_str();
+                (name, path_of[name])
             })
             .collect();
-        run.keyframes_described_now = describe_keyframes(database, &todo, &settings, opt)?;
+        run.keyframes_described_now = describe_keyframes(database, &todo, opt)?;
     }
     Ok(run)
 }
 
-/// Gives each keyframe (name, path, source, tracks) whose stored keypoints have no
-/// descriptors yet its SIFT features, after its corners; returns how many got
-/// them. A keyframe whose extraction fails keeps its corners alone, with a warning.
+/// Gives each keyframe (name, path) whose stored keypoints have no descriptors yet
+/// its SIFT features, after its corners; returns how many got them. A keyframe
+/// whose extraction fails keeps its corners alone, with a warning.
 fn describe_keyframes(
     database: &Path,
-    keyframes: &[(&str, &Path, &str, &[TrackId])],
-    settings: &str,
+    keyframes: &[(&str, &Path)],
     opt: &VideoOptions,
 ) -> Result<usize> {
     let db = Mutex::new(Database::open(database)?);
@@ -432,7 +426,7 @@ fn describe_keyframes(
     let gate = MemoryGate::new(available_memory().map_or(usize::MAX, |m| m / 10 * 6));
     let done: Vec<Result<()>> = todo
         .par_iter()
-        .map(|&(id, (name, path, source, tracks))| {
+        .map(|&(id, (_, path))| {
             let need =
                 parallax_io::image_size(path).map_or(0, |(w, h)| extraction_peak_bytes(w, h, sift));
             let ticket = gate.acquire(need);
@@ -441,19 +435,7 @@ fn describe_keyframes(
             pb.inc(1);
             let e = e?;
             let mut db = db.lock().unwrap();
-            let mut f = db.features(id)?;
-            if f.len() != tracks.len() || !f.descriptors.is_empty() {
-                bail!(
-                    "{}: frame {name} changed while it was described",
-                    database.display()
-                );
-            }
-            f.keypoints.extend_from_slice(&e.features.keypoints);
-            f.descriptors = e.features.descriptors;
-            let exif = parallax_io::exif::read_exif(path);
-            db.put_image_features(name, e.width, e.height, exif.as_ref(), settings, source, &f)?;
-            // Storing the features dropped the frame's tracks: they are the same.
-            db.put_frame_tracks(id, tracks)?;
+            db.add_described_keypoints(id, &e.features)?;
             Ok(())
         })
         .collect();
