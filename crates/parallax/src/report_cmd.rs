@@ -52,6 +52,25 @@ fn keypoint_noise_line(n: &Value) -> Option<String> {
     Some(line)
 }
 
+/// `reconstruct --video`'s tracking in a line: frames, tracks and their length,
+/// keyframes and the links they found beyond the tracks.
+fn video_line(v: &Value) -> Option<String> {
+    let frames = v["frames"].as_u64()?;
+    let mut line = format!(
+        "{frames} frames, {} tracks over {:.1} frames on average, {} pairs of frames matched",
+        v["tracks"].as_u64()?,
+        v["mean_track_length"].as_f64()?,
+        v["pairs"].as_u64()?
+    );
+    if let Some(k) = v["keyframes"].as_u64().filter(|&k| k > 0) {
+        line += &format!(
+            "; {k} keyframes with SIFT features, {} keyframe pairs linked beyond the tracks (where loops close)",
+            v["keyframe_links_beyond_tracks"].as_u64().unwrap_or(0)
+        );
+    }
+    Some(line)
+}
+
 /// Per-camera parts of a line, joined: the first four, then how many more and
 /// where they are listed (one camera per photo would make a paragraph per photo).
 pub(crate) fn join_cameras(parts: Vec<String>, listed_in: &str) -> Option<String> {
@@ -543,6 +562,9 @@ pub fn write_report_with(
         if let Some(v) = s(key) {
             run.push((label.to_string(), v));
         }
+    }
+    if let Some(line) = video_line(&summary["video_tracking"]) {
+        run.push(("video tracking".to_string(), line));
     }
     if let Some(line) = keypoint_noise_line(&summary["models"][0]["keypoint_noise"]) {
         run.push(("keypoint noise".to_string(), line));

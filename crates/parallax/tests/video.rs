@@ -232,6 +232,13 @@ fn the_dinosaur_is_tracked_without_intrinsics() {
         plane < 0.001 && circle < 0.001,
         "plane {plane}, circle {circle}"
     );
+    // The report says how the frames were tracked and linked.
+    let report = std::fs::read_to_string(out.join("report.html")).unwrap();
+    assert!(
+        report.contains("video tracking</th><td>36 frames")
+            && report.contains("keyframe pairs linked beyond the tracks"),
+        "{report}"
+    );
 }
 
 /// A frame that cannot be read is a gap that tracking bridges: the other frames are
