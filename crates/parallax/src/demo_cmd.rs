@@ -149,7 +149,7 @@ pub fn run(a: DemoArgs) -> Result<()> {
         focal_jackknife: false,
         refine_keypoints: false,
         video: a.video,
-        max_tracks: 4000,
+        max_tracks: 2000,
         video_max_gap: 64,
         video_keyframe_overlap: 0.5,
     };

@@ -117,8 +117,10 @@ pub struct ReconstructArgs {
     /// must share one size. Not for photos taken far apart (wide baselines).
     #[arg(long, conflicts_with = "pairs")]
     pub video: bool,
-    /// With --video: the most corners tracked at once.
-    #[arg(long, default_value_t = 4000)]
+    /// With --video: the most corners tracked at once. Mapping time grows faster
+    /// than the corners: 4000 on a rendered 120-frame orbit took 2.3x the time of
+    /// 2000 (mapping 2.9x) for centres 8 % closer to the truth.
+    #[arg(long, default_value_t = 2000)]
     pub max_tracks: usize,
     /// With --video: frames up to this many apart are paired.
     #[arg(long, default_value_t = 64)]

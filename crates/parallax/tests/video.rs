@@ -226,7 +226,7 @@ fn the_dinosaur_is_tracked_without_intrinsics() {
         plane * 100.0,
         circle * 100.0
     );
-    // Measured: 563 points, 0.059 % and 0.087 %.
+    // Measured: 561 points, 0.062 % and 0.086 %.
     assert!(closing >= 50, "{closing} points seen in frames 35 and 0");
     assert!(
         plane < 0.001 && circle < 0.001,

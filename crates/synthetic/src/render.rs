@@ -180,6 +180,16 @@ impl Scene {
     }
 }
 
+/// The pose (world to camera) of a camera at `c` looking at `target`, its x axis
+/// level (y down).
+fn look_at(c: &Vector3<f64>, target: &Vector3<f64>) -> Rigid3 {
+    let z = (target - c).normalize();
+    let x = Vector3::new(0.0, 1.0, 0.0).cross(&z).normalize();
+    let y = z.cross(&x);
+    let r = nalgebra::Matrix3::from_rows(&[x.transpose(), y.transpose(), z.transpose()]);
+    Rigid3::from_rt(&r, &(-(r * c)))
+}
+
 /// `n` cameras on an arc of `arc_deg` degrees around the scene, radius 8, looking at its centre.
 pub fn demo_cameras(n: usize, arc_deg: f64) -> Vec<Rigid3> {
     let target = Vector3::new(0.0, 0.7, 1.0);
@@ -195,11 +205,7 @@ pub fn demo_cameras(n: usize, arc_deg: f64) -> Vec<Rigid3> {
                 -1.2 + 0.1 * (i % 3) as f64,
                 1.0 - 8.0 * a.cos(),
             );
-            let z = (target - c).normalize();
-            let x = Vector3::new(0.0, 1.0, 0.0).cross(&z).normalize();
-            let y = z.cross(&x);
-            let r = nalgebra::Matrix3::from_rows(&[x.transpose(), y.transpose(), z.transpose()]);
-            Rigid3::from_rt(&r, &(-(r * c)))
+            look_at(&c, &target)
         })
         .collect()
 }
@@ -217,11 +223,7 @@ pub fn orbit_cameras(n: usize, radius: f64) -> Vec<Rigid3> {
                 -1.2,
                 target.z - radius * a.cos(),
             );
-            let z = (target - c).normalize();
-            let x = Vector3::new(0.0, 1.0, 0.0).cross(&z).normalize();
-            let y = z.cross(&x);
-            let r = nalgebra::Matrix3::from_rows(&[x.transpose(), y.transpose(), z.transpose()]);
-            Rigid3::from_rt(&r, &(-(r * c)))
+            look_at(&c, &target)
         })
         .collect()
 }
