@@ -1,7 +1,8 @@
 //! `parallax reconstruct --video`: corners tracked from frame to frame instead of
-//! SIFT matched between pairs, on a rendered video with its truth, on the Oxford
-//! dinosaur and on five KITTI frames; resuming, determinism over thread counts, and
-//! frames that cannot be one video.
+//! SIFT matched between pairs, on a rendered video with its truth, on a rendered
+//! orbit whose loop the keyframes close, on the Oxford dinosaur and on five KITTI
+//! frames; resuming, determinism over thread counts, unreadable frames, and frames
+//! that cannot be one video.
 
 mod common;
 
@@ -79,6 +80,66 @@ fn a_rendered_video_is_tracked_and_reconstructed() {
         std::fs::read_to_string(out.join("sparse/0/images.txt")).unwrap(),
         model
     );
+}
+
+/// Camera centres of a model against the truth the demo wrote (`gt/`), after a
+/// similarity alignment: the mean error.
+fn mean_centre_error(model: &Path, gt: &Path) -> f64 {
+    let truth: std::collections::HashMap<String, nalgebra::Vector3<f64>> =
+        (parallax_io::strecha::read_dir(gt).unwrap().into_iter())
+            .map(|c| (c.name, c.centre))
+            .collect();
+    let est = common::model_images(model);
+    let c: Vec<_> = est.iter().map(|m| m.centre).collect();
+    let g: Vec<_> = est.iter().map(|m| truth[&m.name]).collect();
+    common::mean(&common::aligned_centre_errors(&c, &g))
+}
+
+/// A rendered orbit as a 72-frame video (5° steps) comes back to its start: its
+/// keyframes link the last frames to the first, and the centres come out well
+/// closer to the truth than with tracks alone.
+#[test]
+fn an_orbit_video_is_closed_by_its_keyframes() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("orbit");
+    let (ok, stdout, stderr) = common::run_parallax([
+        "demo",
+        "--views",
+        "72",
+        "--orbit",
+        "--video",
+        "-o",
+        out.to_str().unwrap(),
+    ]);
+    assert!(ok, "{stdout}\n{stderr}");
+    let v = summary(&out)["video_tracking"].clone();
+    assert!(
+        v["keyframe_links_beyond_tracks"].as_u64().unwrap() > 0,
+        "{v}"
+    );
+    let keyframes = mean_centre_error(&out.join("sparse/0"), &out.join("gt"));
+    let tracks = dir.path().join("tracks");
+    let (ok, stdout, stderr) = common::run_parallax([
+        "reconstruct",
+        out.join("images").to_str().unwrap(),
+        "-o",
+        tracks.to_str().unwrap(),
+        "--video",
+        "--video-keyframe-overlap",
+        "0",
+        "--camera",
+        "PINHOLE:554,554,326,236.5",
+    ]);
+    assert!(ok, "{stdout}\n{stderr}");
+    assert!(stdout.contains("72 of 72 images registered"), "{stdout}");
+    let alone = mean_centre_error(&tracks.join("sparse/0"), &out.join("gt"));
+    eprintln!(
+        "orbit --video: centres {:.5} with keyframes, {:.5} with tracks alone (diameter 14)",
+        keyframes, alone
+    );
+    // Measured: 0.00095 and 0.00247.
+    assert!(keyframes < 1.5e-3, "{keyframes}");
+    assert!(alone > 1.5 * keyframes, "{alone} against {keyframes}");
 }
 
 /// Five KITTI frames driving forward, tracked with the camera given: all
