@@ -525,10 +525,13 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
     let mut descriptors_dropped = false;
     for (id, name, w, h) in &images_db {
         let f = db.features(*id)?;
-        descriptor_bytes += f.descriptors.len();
         // A video keyframe's descriptors cover its SIFT features alone: the
-        // track extension needs one per keypoint.
-        let descriptors = if !f.fully_described() {
+        // track extension needs one per keypoint, so they are not kept.
+        let kept = f.fully_described();
+        if kept {
+            descriptor_bytes += f.descriptors.len();
+        }
+        let descriptors = if !kept {
             Vec::new()
         } else if descriptor_bytes <= descriptor_budget {
             f.descriptors
