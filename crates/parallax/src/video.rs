@@ -77,8 +77,9 @@ pub struct FramePairs {
     pub verified_now: usize,
     /// Pairs of keyframes matched by their SIFT features.
     pub keyframe_pairs: usize,
-    /// Of these, the pairs no track joins that were verified (at least the
-    /// verification's inliers): the links that close loops.
+    /// Of these, the pairs that are not frame pairs (farther apart than
+    /// `max_gap`, or sharing fewer tracks than verification needs) and were
+    /// verified (at least the verification's inliers): the links that close loops.
     pub links_beyond_tracks: usize,
 }
 

@@ -180,6 +180,7 @@ fn kitti_frames_are_tracked_the_same_on_any_thread_count() {
     // again and gives the same model.
     let db = dir.path().join("1/database.db");
     {
+        // Keypoints are stored as 7 f32 (28 bytes) each; the corners come first.
         let c = rusqlite::Connection::open(&db).unwrap();
         let changed = c
             .execute(
