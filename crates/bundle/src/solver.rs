@@ -5,7 +5,7 @@ use crate::reduced::{
     BlockPattern, CgOptions, LinearSolver, ReducedMatrix, ReducedSolver, TileColumn, TiledMatrix,
     MAXK,
 };
-use nalgebra::{Matrix2x3, Matrix3, SMatrix, SVector, Vector2, Vector3};
+use nalgebra::{DMatrix, Matrix2x3, Matrix3, SMatrix, SVector, Vector2, Vector3};
 use parallax_geometry::{exp_so3, skew, Rigid3};
 use rayon::prelude::*;
 use std::sync::Arc;
@@ -265,6 +265,38 @@ fn gram<const R: usize, const C: usize>(
 
 /// Solves a bundle adjustment problem in place.
 pub fn solve(p: &mut BundleProblem, opt: &BundleOptions) -> BundleSummary {
+    solve_padded(p, opt, None)
+}
+
+/// The Gauss–Newton covariance of each camera's free intrinsics at the problem's
+/// current parameters (H&Z §5.2.3 / A6.4: the inverse of the reduced camera
+/// system, the points eliminated and the poses marginalised), in units where the
+/// whitened residuals have unit variance: scale it by their variance. Rows and
+/// columns follow the camera's free parameters in order. The priors on intrinsics
+/// count as observations. Undamped: with one pose fixed, the scale gauge is held
+/// by holding one coordinate of another pose's translation, which the intrinsics,
+/// invariant to the gauge, do not see; with none fixed the system is singular.
+/// `None` for a camera without free intrinsics, and for all where the system is
+/// not positive definite.
+pub fn intrinsics_covariance(p: &BundleProblem) -> Vec<Option<DMatrix<f64>>> {
+    let mut q = p.clone();
+    let mut out = vec![None; p.cameras.len()];
+    let opt = BundleOptions {
+        max_iterations: 1,
+        initial_lambda: 0.0,
+        ..Default::default()
+    };
+    solve_padded(&mut q, &opt, Some(&mut out));
+    out
+}
+
+/// [`solve`], or with `covariance` the intrinsics' covariance at the start (no
+/// step taken).
+fn solve_padded(
+    p: &mut BundleProblem,
+    opt: &BundleOptions,
+    covariance: Option<&mut Vec<Option<DMatrix<f64>>>>,
+) -> BundleSummary {
     // Parameter blocks are padded to a fixed width in the inner products: 6 (a pose)
     // unless some camera refines more intrinsics than that.
     let widest = (0..p.cameras.len())
@@ -278,16 +310,20 @@ pub fn solve(p: &mut BundleProblem, opt: &BundleOptions) -> BundleSummary {
     // OPENCV's eight intrinsics get a width of their own, so that only FULL_OPENCV's
     // twelve pay for the widest padding.
     if widest <= 6 {
-        solve_blocks::<6>(p, opt)
+        solve_blocks::<6>(p, opt, covariance)
     } else if widest <= 8 {
-        solve_blocks::<8>(p, opt)
+        solve_blocks::<8>(p, opt, covariance)
     } else {
-        solve_blocks::<MAXK>(p, opt)
+        solve_blocks::<MAXK>(p, opt, covariance)
     }
 }
 
 /// [`solve`] with parameter blocks padded to `K` columns (`6 <= K <= MAXK`).
-fn solve_blocks<const K: usize>(p: &mut BundleProblem, opt: &BundleOptions) -> BundleSummary {
+fn solve_blocks<const K: usize>(
+    p: &mut BundleProblem,
+    opt: &BundleOptions,
+    mut covariance: Option<&mut Vec<Option<DMatrix<f64>>>>,
+) -> BundleSummary {
     let layout = Layout::new(p);
     let n = layout.size;
     let np = p.points.len();
@@ -482,7 +518,7 @@ fn solve_blocks<const K: usize>(p: &mut BundleProblem, opt: &BundleOptions) -> B
                 .map(|x| x.abs())
                 .chain(gp.iter().map(|g| g.amax()))
                 .fold(0.0, f64::max);
-            if gmax < opt.gradient_tolerance {
+            if gmax < opt.gradient_tolerance && covariance.is_none() {
                 termination = "gradient tolerance";
                 break;
             }
@@ -574,6 +610,59 @@ fn solve_blocks<const K: usize>(p: &mut BundleProblem, opt: &BundleOptions) -> B
                     }
                 },
             );
+        }
+        if let Some(out) = covariance.as_mut() {
+            // With one pose fixed, the scale is the gauge left: every other pose's
+            // translation moves by `t_i + R_i C_0` (C_0 the fixed camera's centre).
+            // Holding that motion's largest coordinate fixes it, exactly.
+            let fixed: Vec<usize> = (0..p.poses.len())
+                .filter(|&i| layout.pose_offset[i].is_none())
+                .collect();
+            if fixed.len() == 1 {
+                let c0 = p.poses[fixed[0]].inverse().translation;
+                let hold = (0..p.poses.len())
+                    .filter_map(|i| {
+                        let po = layout.pose_offset[i]?;
+                        let v = p.poses[i].translation + p.poses[i].rotation_matrix() * c0;
+                        let k = v.iamax();
+                        Some((po + 3 + k, v[k].abs()))
+                    })
+                    .max_by(|a, b| a.1.total_cmp(&b.1));
+                if let Some((j, _)) = hold {
+                    s.add_diagonal(j, 1e8 * diag_u[j]);
+                }
+            }
+            // Columns of S^-1 at each free intrinsic; conjugate gradients would not
+            // reach the accuracy a nearly singular system needs, so they factorise.
+            let columns: Vec<(usize, usize)> = (0..p.cameras.len())
+                .flat_map(|c| (0..layout.intr_free[c].len()).map(move |a| (c, a)))
+                .collect();
+            let unit = |&(c, a): &(usize, usize)| {
+                let mut e = vec![0.0; n];
+                e[layout.intr_offset[c] + a] = 1.0;
+                e
+            };
+            let solver = match linear_solver {
+                LinearSolver::ConjugateGradients => LinearSolver::SparseCholesky,
+                other => other,
+            };
+            let solved: Result<Vec<Vec<f64>>, _> = columns
+                .iter()
+                .map(|col| reduced_solver.solve(&s, &unit(col), solver, cg))
+                .collect();
+            if let Ok(solved) = solved {
+                for (c, slot) in out.iter_mut().enumerate() {
+                    let k = layout.intr_free[c].len();
+                    if k == 0 {
+                        continue;
+                    }
+                    let first = columns.iter().position(|&(cc, _)| cc == c).unwrap();
+                    let io = layout.intr_offset[c];
+                    *slot = Some(DMatrix::from_fn(k, k, |i, j| solved[first + j][io + i]));
+                }
+            }
+            termination = "covariance";
+            break;
         }
         let dc = match reduced_solver.solve(&s, &rhs, linear_solver, cg) {
             Ok(dc) => dc,

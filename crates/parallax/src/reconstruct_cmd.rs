@@ -347,6 +347,13 @@ pub fn run(a: ReconstructArgs) -> Result<()> {
 /// relative standard deviation ([`parallax_sfm::focal_uncertainty`]) is at most this.
 const MAX_FOCAL_UNCERTAINTY: f64 = 0.01;
 
+/// An estimated principal point counts as determined by the model's observations
+/// when both its coordinates' standard deviations
+/// ([`parallax_sfm::intrinsics_uncertainty`], the prior counted) are at most this
+/// fraction of its prior's: the views then carry at least three quarters of the
+/// information that fixes it, the prior the rest.
+const PRINCIPAL_POINT_DETERMINED: f64 = 0.5;
+
 /// Groups of images `--focal-jackknife` leaves out in turn (images dealt round
 /// robin): one adjustment each.
 const JACKKNIFE_GROUPS: usize = 12;
@@ -979,12 +986,12 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
     if let Some(p) = &profiling {
         p.set_message("profiling the cost along each estimated focal length");
     }
-    let focal_sigmas: Vec<Vec<Option<f64>>> = mapped
+    let focal_sigmas: Vec<Vec<Option<parallax_sfm::IntrinsicsUncertainty>>> = mapped
         .models
         .iter()
         .map(|m| {
             if !known {
-                parallax_sfm::focal_uncertainty(m, &images, &mopt)
+                parallax_sfm::intrinsics_uncertainty(m, &images, &mopt)
             } else {
                 vec![None; m.cameras.len()]
             }
@@ -1045,9 +1052,18 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
                 .zip(&focal_jackknife[k])
                 .map(|((c, sigma), jack)| {
                     let mut j = json!({"model": c.model.name(), "params": c.params()});
-                    if let Some(sigma) = sigma {
-                        j["focal_relative_uncertainty"] = json!(sigma.is_finite().then_some(*sigma));
-                        j["focal_determined"] = json!(*sigma <= MAX_FOCAL_UNCERTAINTY);
+                    if let Some(u) = sigma {
+                        j["focal_relative_uncertainty"] = json!(u.focal.is_finite().then_some(u.focal));
+                        j["focal_determined"] = json!(u.focal <= MAX_FOCAL_UNCERTAINTY);
+                        if let Some(pp) = u.principal_point {
+                            let prior = mopt.principal_point_prior * c.width.max(c.height) as f64;
+                            let at = c.principal_point();
+                            j["principal_point_px"] = json!([at.x, at.y]);
+                            j["principal_point_uncertainty_px"] =
+                                json!(pp.map(|s| s.is_finite().then_some(s)));
+                            j["principal_point_determined"] =
+                                json!(pp.iter().all(|&s| s <= PRINCIPAL_POINT_DETERMINED * prior));
+                        }
                     }
                     if let Some(jack) = jack {
                         j["focal_jackknife_uncertainty"] = json!(jack.is_finite().then_some(*jack));
@@ -1154,8 +1170,33 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
         ),
     }
     if let (Some(m), Some(sigmas)) = (primary, focal_sigmas.first()) {
-        for (c, (cam, sigma)) in m.cameras.iter().zip(sigmas).enumerate() {
-            let Some(sigma) = *sigma else { continue };
+        for (c, (cam, u)) in m.cameras.iter().zip(sigmas).enumerate() {
+            let Some(u) = *u else { continue };
+            let prior = mopt.principal_point_prior * cam.width.max(cam.height) as f64;
+            if let Some(pp) = u.principal_point {
+                if pp.iter().any(|&s| s > PRINCIPAL_POINT_DETERMINED * prior) {
+                    let px = |s: f64| {
+                        if s.is_finite() {
+                            format!("±{s:.1} px")
+                        } else {
+                            "unbounded".to_string()
+                        }
+                    };
+                    let worst = pp[0].max(pp[1]);
+                    eprintln!(
+                        "warning: the principal point of camera {} is held by its prior more than by these views (standard deviations cx {}, cy {}, against the prior's {prior:.1} px), so the rotations may share a common tilt (about {} for one standard deviation); give the intrinsics with --camera if they are known",
+                        c + 1,
+                        px(pp[0]),
+                        px(pp[1]),
+                        if worst.is_finite() {
+                            format!("{:.2}°", (worst.min(prior) / cam.mean_focal()).atan().to_degrees())
+                        } else {
+                            "what the prior allows".to_string()
+                        }
+                    );
+                }
+            }
+            let sigma = u.focal;
             if sigma <= MAX_FOCAL_UNCERTAINTY {
                 continue;
             }

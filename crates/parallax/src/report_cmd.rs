@@ -84,7 +84,8 @@ pub(crate) fn join_cameras(parts: Vec<String>, listed_in: &str) -> Option<String
 }
 
 /// The primary model's estimated focal lengths in a line, with how firmly its views
-/// fix them (cameras numbered where there are several); `None` where the
+/// fix them and the principal point (cameras numbered where there are several);
+/// `None` where the
 /// intrinsics were given (or older summaries).
 fn focal_line(model: &Value) -> Option<String> {
     let cameras = model["cameras"].as_array()?;
@@ -102,6 +103,26 @@ fn focal_line(model: &Value) -> Option<String> {
             };
             let line = match c["focal_jackknife_uncertainty"].as_f64() {
                 Some(j) => format!("{line}, jackknife over the images {:.3} %", 100.0 * j),
+                None => line,
+            };
+            let sd = |k: usize| {
+                c["principal_point_uncertainty_px"][k]
+                    .as_f64()
+                    .map_or("any".to_string(), |s| format!("±{s:.2} px"))
+            };
+            let line = match c["principal_point_determined"].as_bool() {
+                Some(determined) => format!(
+                    "{line}; principal point ({:.1}, {:.1}), cx {}, cy {}{}",
+                    c["principal_point_px"][0].as_f64().unwrap_or(f64::NAN),
+                    c["principal_point_px"][1].as_f64().unwrap_or(f64::NAN),
+                    sd(0),
+                    sd(1),
+                    if determined {
+                        ""
+                    } else {
+                        ", held by its prior more than by these views (the rotations may share a tilt)"
+                    }
+                ),
                 None => line,
             };
             if cameras.len() > 1 {

@@ -126,6 +126,17 @@ fn dinosaur_turntable_closes_the_loop_on_a_circle() {
         "plane {plane}, circle {circle}"
     );
     assert!(e0.min(e5) < 1.0, "tracks reproject at {e0} / {e5} px");
+    // One axis of rotation leaves the principal point's offset along it to trade
+    // with a common tilt: the model says its prior holds it, and warns (measured:
+    // cx ±3.9 px, cy ±6.5 px against the prior's 7.2 px).
+    let cam = &summary(&out)["models"][0]["cameras"][0];
+    assert_eq!(cam["principal_point_determined"], false, "{cam}");
+    let cy_sd = cam["principal_point_uncertainty_px"][1].as_f64().unwrap();
+    assert!(cy_sd > 0.5 * 0.01 * 720.0, "{cam}");
+    assert!(
+        err.contains("the principal point of camera 1 is held by its prior"),
+        "{err}"
+    );
     // The projective route on a turntable: the projective reconstruction holds all
     // frames, but single-axis rotation is critical for the upgrade, which says so
     // and leaves the model to the metric route (rerun: features and matches reused).

@@ -10,7 +10,7 @@ use crate::mapper::{
     adjust_model, median_in_place, Adjustment, MapperImage, MapperOptions, NoiseModel,
     Reconstruction,
 };
-use parallax_bundle::{solve, BundleOptions, Loss, ParameterPrior};
+use parallax_bundle::{Loss, ParameterPrior};
 use parallax_geometry::{Camera, CameraModel};
 use rayon::prelude::*;
 
@@ -709,23 +709,43 @@ fn choose(evidence: &[Evidence], aspect_anchored: bool) -> (Vec<CameraModelFit>,
     (fits, chosen)
 }
 
-/// How firmly a finished model's own observations fix each camera's focal length:
-/// its relative standard deviation from the profile of the adjustment's cost along
-/// the focal. Everything else is re-adjusted, the principal point under its prior
-/// included. Held `δ` away (relatively), the focal costs `ΔJ` more, and
-/// `σ_f / f = δ σ / sqrt(2 ΔJ)`, with `σ²` the variance of the whitened residuals
-/// per coordinate (a robust estimate). `δ` starts at 0.5 % and grows tenfold while
-/// the rise stays below two noise variances, up to 50 %. Beyond that it is
-/// `f64::INFINITY`: the views do not determine the focal (two views with coplanar
-/// optical axes, forward motion). `None` where the focal is held (given
-/// intrinsics). A formal uncertainty under independent errors: systematic ones
-/// (the reference's disagreement on the Strecha photos, BENCHMARKS.md) come on top.
-pub fn focal_uncertainty(
+/// How firmly a finished model's own observations fix one camera's intrinsics:
+/// formal standard deviations from [`intrinsics_uncertainty`].
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct IntrinsicsUncertainty {
+    /// Of the focal length, relative to it; `f64::INFINITY` where the views do not
+    /// determine it (two views with coplanar optical axes, forward motion).
+    pub focal: f64,
+    /// Of the principal point `(cx, cy)`, in pixels, its prior counted; `None` where
+    /// the adjustment holds it. Near the prior's own where the views do not fix a
+    /// coordinate: cameras that all turn about one axis (an orbit at one height)
+    /// leave the principal point's offset along it to trade with a common tilt.
+    pub principal_point: Option<[f64; 2]>,
+}
+
+/// How firmly a finished model's observations fix each camera's intrinsics: the
+/// Gauss–Newton covariance of the adjusted model (H&Z §5.2.3, A6.4;
+/// [`parallax_bundle::intrinsics_covariance`]) scaled by `σ²`, the variance of the
+/// whitened residuals per coordinate (a robust estimate), with the principal
+/// point's prior taken at its stated strength: a Gaussian of
+/// `opt.principal_point_prior` of the longer side, against residuals of variance
+/// `σ²`. (The adjustment weighs the prior against residuals of unit variance, which
+/// holds it harder where keypoints are more precise than a pixel: on an orbit at
+/// one height it held the principal point at the image centre, and a covariance
+/// under that prior reported the focal determined to 0.015 % when it was 0.21 %
+/// off.) A principal point whose standard deviation comes near its prior's is held
+/// by the prior, not by the views: cameras that all turn about one axis leave its
+/// offset along it to trade with a common tilt. A focal whose relative standard
+/// deviation exceeds 50 % is not determined (`f64::INFINITY`: two views with
+/// coplanar optical axes, forward motion). `None` where the focal is held (given
+/// intrinsics). Formal uncertainties under independent errors: systematic ones (the
+/// reference's disagreement on the Strecha photos, BENCHMARKS.md) come on top.
+pub fn intrinsics_uncertainty(
     rec: &Reconstruction,
     images: &[MapperImage],
     opt: &MapperOptions,
-) -> Vec<Option<f64>> {
-    let base = adjust_finished(&mut rec.clone(), images, opt, None);
+) -> Vec<Option<IntrinsicsUncertainty>> {
+    let mut base = adjust_finished(&mut rec.clone(), images, opt, None);
     let mut s2: Vec<f64> = base
         .observations
         .iter()
@@ -733,46 +753,59 @@ pub fn focal_uncertainty(
         .collect();
     // The median of a chi-square with 2 degrees of freedom is 1.386 variances.
     let sigma2 = median_in_place(&mut s2) / 1.386;
-    let j0 = base.cost().0;
+    if !(sigma2.is_finite() && sigma2 > 0.0) {
+        return vec![None; base.cameras.len()];
+    }
+    for pr in &mut base.camera_priors {
+        pr.sigma /= sigma2.sqrt();
+        pr.loss = Loss::Trivial;
+    }
+    let covariance = parallax_bundle::intrinsics_covariance(&base);
     (0..base.cameras.len())
         .map(|c| {
-            let names = base.cameras[c].model.param_names();
-            let focal: Vec<usize> = (0..names.len())
-                .filter(|&k| matches!(names[k], "f" | "fx" | "fy") && base.camera_free[c][k])
+            let cam = &base.cameras[c];
+            let names = cam.model.param_names();
+            // Free parameters in the covariance's order.
+            let free: Vec<usize> = (0..names.len())
+                .filter(|&k| base.camera_free[c][k])
                 .collect();
-            if focal.is_empty()
-                || !base.image_camera.contains(&c)
-                || sigma2.is_nan()
-                || sigma2 <= 0.0
-            {
+            let focal: Vec<usize> = (0..free.len())
+                .filter(|&i| matches!(names[free[i]], "f" | "fx" | "fy"))
+                .collect();
+            if focal.is_empty() || !base.image_camera.contains(&c) {
                 return None;
             }
-            let mut delta = 0.005;
-            while delta <= 0.5 {
-                let mut p = base.clone();
-                let added = p.camera_priors.len();
-                for &k in &focal {
-                    let value = base.cameras[c].params()[k];
-                    p.camera_priors.push(ParameterPrior {
-                        camera: c,
-                        parameter: k,
-                        mean: value * (1.0 + delta),
-                        sigma: 1e-4 * delta * value,
-                        loss: Loss::Trivial,
-                    });
-                }
-                solve(&mut p, &BundleOptions::default());
-                let held: f64 = p.camera_priors[added..]
-                    .iter()
-                    .map(|pr| pr.cost(&p.cameras))
-                    .sum();
-                let rise = p.cost().0 - held - j0;
-                if rise >= 2.0 * sigma2 {
-                    return Some(delta * (sigma2 / (2.0 * rise)).sqrt());
-                }
-                delta *= 10.0;
-            }
-            Some(f64::INFINITY)
+            let pp_free = free.iter().any(|&k| matches!(names[k], "cx" | "cy"));
+            let Some(cov) = &covariance[c] else {
+                return Some(IntrinsicsUncertainty {
+                    focal: f64::INFINITY,
+                    principal_point: pp_free.then_some([f64::INFINITY; 2]),
+                });
+            };
+            // The mean focal's variance: the mean of the focal block.
+            let n = focal.len() as f64;
+            let var: f64 = focal
+                .iter()
+                .flat_map(|&i| focal.iter().map(move |&j| cov[(i, j)]))
+                .sum::<f64>()
+                / (n * n);
+            let rel = (sigma2 * var).sqrt() / cam.mean_focal();
+            let sd = |name: &str| {
+                (0..free.len())
+                    .find(|&i| names[free[i]] == name)
+                    .map_or(f64::INFINITY, |i| {
+                        let s = (sigma2 * cov[(i, i)]).sqrt();
+                        if s.is_finite() {
+                            s
+                        } else {
+                            f64::INFINITY
+                        }
+                    })
+            };
+            Some(IntrinsicsUncertainty {
+                focal: if rel <= 0.5 { rel } else { f64::INFINITY },
+                principal_point: pp_free.then(|| [sd("cx"), sd("cy")]),
+            })
         })
         .collect()
 }
@@ -781,7 +814,7 @@ pub fn focal_uncertainty(
 /// registered images (Quenouille 1956, Tukey 1958): the model re-adjusted without
 /// each group of images in turn (at most `max_groups` groups, images dealt round
 /// robin in registration order), `sqrt((g - 1) / g * sum (f_i - f_mean)^2)`,
-/// relative to the focal. Unlike [`focal_uncertainty`], it does not assume the
+/// relative to the focal. Unlike [`intrinsics_uncertainty`], it does not assume the
 /// images' errors independent: structure one image's photo carries and the others do
 /// not shows as spread. `None` where the focal is held, or a camera has fewer than
 /// three groups.
@@ -929,7 +962,7 @@ mod tests {
         let pinhole =
             Camera::new(CameraModel::SimplePinhole, 640, 480, &[554.0, 320.0, 240.0]).unwrap();
         let (spread, sigmas) = spread_over_draws(&pinhole, 100, &opt, |rec, images| {
-            focal_uncertainty(rec, images, &opt)[0].unwrap()
+            intrinsics_uncertainty(rec, images, &opt)[0].unwrap().focal
         });
         let sigma = sigmas.iter().sum::<f64>() / 8.0;
         eprintln!("focal: spread over draws {spread:.2e}, formal uncertainty {sigma:.2e}");
@@ -989,9 +1022,127 @@ mod tests {
             points,
             order: vec![0, 1],
         };
-        let two = focal_uncertainty(&rec, &images, &refining())[0].unwrap();
+        let two = intrinsics_uncertainty(&rec, &images, &refining())[0]
+            .unwrap()
+            .focal;
         eprintln!("two views with meeting axes: formal uncertainty {two:.3}");
         assert!(two > 0.05, "two views with meeting axes: {two}");
+    }
+
+    /// A finished model of `views` cameras on a circle of radius 9 around 400 points
+    /// near the origin, all looking at the origin, at heights spread uniformly over
+    /// `±height` (0: an orbit at one height), seen through `truth` with 0.3 px noise.
+    fn ring_model(
+        truth: &Camera,
+        views: usize,
+        height: f64,
+        seed: u64,
+    ) -> (Reconstruction, Vec<MapperImage>) {
+        let mut rng = synth::rng(seed);
+        let look = |c: Vector3<f64>| {
+            let z = -c.normalize();
+            let x = Vector3::new(0.0, 1.0, 0.0).cross(&z).normalize();
+            let y = z.cross(&x);
+            let r = nalgebra::Matrix3::from_rows(&[x.transpose(), y.transpose(), z.transpose()]);
+            parallax_geometry::Rigid3::from_rt(&r, &(-(r * c)))
+        };
+        let poses: Vec<_> = (0..views)
+            .map(|i| {
+                let a = std::f64::consts::TAU * i as f64 / views as f64;
+                let h = if views > 1 {
+                    height * (2.0 * i as f64 / (views - 1) as f64 - 1.0)
+                } else {
+                    0.0
+                };
+                look(Vector3::new(9.0 * a.sin(), h, -9.0 * a.cos()))
+            })
+            .collect();
+        let mut images: Vec<MapperImage> = (0..views)
+            .map(|i| MapperImage::new(format!("{i}"), 0))
+            .collect();
+        let mut points = Vec::new();
+        while points.len() < 400 {
+            let x = Vector3::new(
+                synth::gaussian(&mut rng),
+                synth::gaussian(&mut rng),
+                synth::gaussian(&mut rng),
+            ) * 1.5;
+            let mut obs = Vec::new();
+            for (i, p) in poses.iter().enumerate() {
+                if let Some(u) = truth.project(&p.transform_point(&x)) {
+                    let n = Vector2::new(synth::gaussian(&mut rng), synth::gaussian(&mut rng));
+                    obs.push((i as u32, images[i].keypoints.len() as u32));
+                    images[i].keypoints.push(u + 0.3 * n);
+                }
+            }
+            if obs.len() >= 2 {
+                points.push(Point3D {
+                    xyz: x,
+                    observations: obs,
+                    error: 0.0,
+                });
+            }
+        }
+        let rec = Reconstruction {
+            cameras: vec![truth.clone()],
+            poses: poses.iter().map(|p| Some(*p)).collect(),
+            points,
+            order: (0..views).collect(),
+        };
+        (rec, images)
+    }
+
+    /// The principal point's formal uncertainty matches its spread over noise draws
+    /// where the views fix it (a ring of 12 views at heights ±3 around the points),
+    /// and is the prior's where they do not (the same ring at one height: the height
+    /// of the principal point trades with a common tilt); `cx` stays determined.
+    #[test]
+    fn principal_point_uncertainty_flags_an_orbit_at_one_height() {
+        let opt = MapperOptions {
+            refine_principal_point: true,
+            ..refining()
+        };
+        let truth =
+            Camera::new(CameraModel::SimplePinhole, 640, 480, &[554.0, 326.0, 236.5]).unwrap();
+        let prior = opt.principal_point_prior * 640.0;
+        let run = |height: f64, seed: u64| {
+            let (mut rec, images) = ring_model(&truth, 12, height, seed);
+            // Start from the image centre, as the mapper does.
+            rec.cameras[0].params_mut()[1] = 320.0;
+            rec.cameras[0].params_mut()[2] = 240.0;
+            adjust(&mut rec, &images, &opt, None);
+            let u = intrinsics_uncertainty(&rec, &images, &opt)[0].unwrap();
+            (rec.cameras[0].params().to_vec(), u)
+        };
+        // 24 draws estimate a spread to about ±15 %.
+        const DRAWS: usize = 24;
+        let (mut sq, mut sigmas) = ([0.0; 2], Vec::new());
+        for k in 0..DRAWS {
+            let (p, u) = run(3.0, 400 + k as u64);
+            sq[0] += (p[1] - 326.0).powi(2) / DRAWS as f64;
+            sq[1] += (p[2] - 236.5).powi(2) / DRAWS as f64;
+            sigmas.push(u.principal_point.unwrap());
+        }
+        for axis in 0..2 {
+            let spread = sq[axis].sqrt();
+            let sigma = sigmas.iter().map(|s| s[axis]).sum::<f64>() / DRAWS as f64;
+            eprintln!("heights ±3, axis {axis}: spread {spread:.3} px, formal {sigma:.3} px");
+            assert!(
+                spread > 0.65 * sigma && spread < 1.5 * sigma,
+                "axis {axis}: spread {spread} vs formal {sigma} ({sigmas:?})"
+            );
+            assert!(sigma < 0.25 * prior, "axis {axis}: {sigma} px");
+        }
+        let (p, level) = run(0.0, 500);
+        let pp = level.principal_point.unwrap();
+        eprintln!(
+            "one height: cx ±{:.3} px, cy ±{:.3} px (prior {prior:.1} px), cy {:.2} (truth 236.5)",
+            pp[0], pp[1], p[2]
+        );
+        assert!(pp[1] > 0.9 * prior && pp[1] <= prior, "{pp:?}");
+        assert!(pp[0] < 0.25 * prior, "{pp:?}");
+        // What holds it there is the prior: the truth is within its reach.
+        assert!((p[2] - 236.5).abs() < pp[1], "{p:?}");
     }
 
     /// Under independent noise the jackknife over images agrees with the spread of

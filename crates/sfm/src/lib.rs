@@ -18,9 +18,9 @@ pub use calibration::{
     FocalEstimate, FocalSearchOptions,
 };
 pub use camera_models::{
-    convert_camera, corner_distortion, focal_jackknife, focal_uncertainty, growth_model,
+    convert_camera, corner_distortion, focal_jackknife, growth_model, intrinsics_uncertainty,
     refit_camera, select_camera_model, CameraModelFit, CameraModelSelection, CameraSelection,
-    AUTO_CANDIDATES, FISHEYE_TRIAL_MIN_DISTORTION,
+    IntrinsicsUncertainty, AUTO_CANDIDATES, FISHEYE_TRIAL_MIN_DISTORTION,
 };
 pub use mapper::{
     continue_mapping, incremental_mapping, keypoint_noise, readjust, KeypointNoise, MapperImage,
