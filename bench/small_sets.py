@@ -6,7 +6,8 @@ and optionally by COLMAP without intrinsics (`--colmap`), scored by
 gt/, K.txt) laid out like the sets themselves.
 
 Prints per subset: registered images, mean centre error (mm), focal and principal
-point errors, and the model's own focal uncertainty (summary.json), then the same
+point errors, and the model's own focal and principal-point uncertainties
+(summary.json; "(prior)" where the prior holds the principal point), then the same
 with K, then COLMAP's.
 
 Usage: bench/.venv/bin/python bench/small_sets.py [--threads 2] [--colmap]
@@ -58,9 +59,13 @@ def parallax(d, out, threads, known):
                                   check=True, capture_output=True, text=True).stdout)
     s = json.load(open(os.path.join(out, "summary.json")))
     mean = lambda key: (j.get(key) or {}).get("mean", float("nan"))
-    sigma = s["models"][0]["cameras"][0].get("focal_relative_uncertainty") if s["models"] else None
+    cam = s["models"][0]["cameras"][0] if s["models"] else {}
+    sigma = cam.get("focal_relative_uncertainty")
+    pp_sd = [v if v is not None else float("inf") for v in cam.get("principal_point_uncertainty_px") or [float("nan")] * 2]
+    held = {True: "", False: " (prior)", None: ""}[cam.get("principal_point_determined")]
     return (f"{j['num_registered']}/{j['num_gt_images']}", 1e3 * mean("center_error_m"), 100 * mean("focal_rel_error"),
-            mean("principal_point_error_px"), float("nan") if sigma is None else 100 * sigma)
+            mean("principal_point_error_px"), float("nan") if sigma is None else 100 * sigma,
+            f"{pp_sd[0]:.1f} / {pp_sd[1]:.1f}{held}")
 
 
 def colmap_row(d, threads):
@@ -83,8 +88,8 @@ def main():
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--colmap", action="store_true", help="also COLMAP without intrinsics (pycolmap)")
     a = ap.parse_args()
-    head = "| set | no K: registered | centre mm | focal % | pp px | focal uncertainty % | with K: centre mm |"
-    rule = "|---|---|---|---|---|---|---|"
+    head = "| set | no K: registered | centre mm | focal % | pp px | focal uncertainty % | pp uncertainty cx / cy px | with K: centre mm |"
+    rule = "|---|---|---|---|---|---|---|---|"
     if a.colmap:
         head += " COLMAP no K: registered | centre mm | focal % | pp px |"
         rule += "---|---|---|---|"
@@ -96,7 +101,7 @@ def main():
             d = layout(tmp, name, rel, frames)
             u = parallax(d, os.path.join(tmp, name + "-u"), a.threads, False)
             k = parallax(d, os.path.join(tmp, name + "-k"), a.threads, True)
-            row = f"| {name} | {u[0]} | {u[1]:.2f} | {u[2]:.3f} | {u[3]:.2f} | {u[4]:.3f} | {k[1]:.2f} |"
+            row = f"| {name} | {u[0]} | {u[1]:.2f} | {u[2]:.3f} | {u[3]:.2f} | {u[4]:.3f} | {u[5]} | {k[1]:.2f} |"
             if a.colmap:
                 c = colmap(d, a.threads)
                 row += f" {c[0]} | {c[1]:.2f} | {c[2]:.3f} | {c[3]:.2f} |"

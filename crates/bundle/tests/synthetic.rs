@@ -2,7 +2,8 @@
 
 use nalgebra::Vector3;
 use parallax_bundle::{
-    solve, BundleOptions, BundleProblem, BundleSummary, LinearSolver, Loss, Observation,
+    intrinsics_covariance, solve, BundleOptions, BundleProblem, BundleSummary, LinearSolver, Loss,
+    Observation,
 };
 use parallax_geometry::{exp_so3, Camera, CameraModel, Rigid3};
 use parallax_synthetic as synth;
@@ -485,4 +486,50 @@ fn full_opencv_intrinsics_are_refined_with_every_term() {
     );
     assert!(before.0 > 20.0, "{before:?}");
     assert!(after.0 < 0.05, "{after:?}");
+}
+
+/// The Gauss–Newton covariance of the intrinsics matches their spread over noise
+/// draws, whichever pose holds the gauge, and is `None` where none is free.
+#[test]
+fn intrinsics_covariance_matches_the_spread_and_ignores_the_gauge() {
+    const DRAWS: u64 = 24;
+    let noise = 0.5;
+    let (mut sq, mut formal) = ([0.0; 2], [0.0; 2]);
+    for k in 0..DRAWS {
+        let (mut p, _) = problem(100 + k, noise, Loss::Trivial);
+        solve(
+            &mut p,
+            &BundleOptions {
+                function_tolerance: 1e-12,
+                ..Default::default()
+            },
+        );
+        let cov = intrinsics_covariance(&p)[0].clone().unwrap();
+        assert_eq!(cov.shape(), (2, 2));
+        let params = p.cameras[0].params();
+        // A pose held as another gauge: the same covariance.
+        let mut other = p.clone();
+        other.fixed_poses = (0..other.poses.len()).map(|i| i == 5).collect();
+        let cov5 = intrinsics_covariance(&other)[0].clone().unwrap();
+        assert!((&cov5 - &cov).norm() < 1e-6 * cov.norm(), "{cov} vs {cov5}");
+        for (a, truth) in [(0, 554.0), (1, 0.0)] {
+            sq[a] += (params[[0, 3][a]] - truth).powi(2) / DRAWS as f64;
+            formal[a] += (noise * noise * cov[(a, a)]).sqrt() / DRAWS as f64;
+        }
+    }
+    for a in 0..2 {
+        let spread = sq[a].sqrt();
+        eprintln!(
+            "parameter {a}: spread {spread:.3e}, formal {:.3e}",
+            formal[a]
+        );
+        assert!(
+            spread > 0.65 * formal[a] && spread < 1.5 * formal[a],
+            "parameter {a}: spread {spread} vs formal {}",
+            formal[a]
+        );
+    }
+    let (mut held, _) = problem(1, noise, Loss::Trivial);
+    held.camera_free = vec![vec![false; 4]];
+    assert_eq!(intrinsics_covariance(&held), vec![None]);
 }
