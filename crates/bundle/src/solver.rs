@@ -275,9 +275,9 @@ pub fn solve(p: &mut BundleProblem, opt: &BundleOptions) -> BundleSummary {
 /// columns follow the camera's free parameters in order. The priors on intrinsics
 /// count as observations. Undamped: with one pose fixed, the scale gauge is held
 /// by holding one coordinate of another pose's translation, which the intrinsics,
-/// invariant to the gauge, do not see; with none fixed the system is singular.
-/// `None` for a camera without free intrinsics, and for all where the system is
-/// not positive definite.
+/// invariant to the gauge, do not see. A system singular beyond that (a pose its
+/// points do not fix) is damped by `1e-9` of its diagonal. `None` for a camera
+/// without free intrinsics, and for all where even that is not positive definite.
 pub fn intrinsics_covariance(p: &BundleProblem) -> Vec<Option<DMatrix<f64>>> {
     let mut q = p.clone();
     let mut out = vec![None; p.cameras.len()];
@@ -289,6 +289,10 @@ pub fn intrinsics_covariance(p: &BundleProblem) -> Vec<Option<DMatrix<f64>>> {
     solve_padded(&mut q, &opt, Some(&mut out));
     out
 }
+
+/// The damping, relative to the diagonal, of a reduced camera system that is
+/// singular beyond its gauge when [`intrinsics_covariance`] inverts it.
+const SINGULAR_DAMPING: f64 = 1e-9;
 
 /// [`solve`], or with `covariance` the intrinsics' covariance at the start (no
 /// step taken).
@@ -646,10 +650,21 @@ fn solve_blocks<const K: usize>(
                 LinearSolver::ConjugateGradients => LinearSolver::SparseCholesky,
                 other => other,
             };
-            let solved: Result<Vec<Vec<f64>>, _> = columns
-                .iter()
-                .map(|col| reduced_solver.solve(&s, &unit(col), solver, cg))
-                .collect();
+            let mut solve_all = |s: &ReducedMatrix| -> Result<Vec<Vec<f64>>, _> {
+                columns
+                    .iter()
+                    .map(|col| reduced_solver.solve(s, &unit(col), solver, cg))
+                    .collect()
+            };
+            let mut solved = solve_all(&s);
+            if solved.is_err() {
+                // A direction other than the gauge left free (a pose its points do
+                // not fix): damped, it no longer hides the intrinsics' covariance.
+                for (i, d) in diag_u.iter().enumerate() {
+                    s.add_diagonal(i, SINGULAR_DAMPING * d);
+                }
+                solved = solve_all(&s);
+            }
             if let Ok(solved) = solved {
                 for (c, slot) in out.iter_mut().enumerate() {
                     let k = layout.intr_free[c].len();

@@ -489,7 +489,8 @@ fn full_opencv_intrinsics_are_refined_with_every_term() {
 }
 
 /// The Gauss–Newton covariance of the intrinsics matches their spread over noise
-/// draws, whichever pose holds the gauge, and is `None` where none is free.
+/// draws, whichever pose holds the gauge and with a pose that nothing fixes, and is
+/// `None` where none is free.
 #[test]
 fn intrinsics_covariance_matches_the_spread_and_ignores_the_gauge() {
     const DRAWS: u64 = 24;
@@ -507,6 +508,16 @@ fn intrinsics_covariance_matches_the_spread_and_ignores_the_gauge() {
         let cov = intrinsics_covariance(&p)[0].clone().unwrap();
         assert_eq!(cov.shape(), (2, 2));
         let params = p.cameras[0].params();
+        if k == 0 {
+            // A pose that no point fixes leaves the system singular beyond the gauge:
+            // damped, it leaves the intrinsics' covariance as it was.
+            let mut loose = p.clone();
+            loose.poses.push(loose.poses[1]);
+            loose.image_camera.push(0);
+            loose.fixed_poses.push(false);
+            let c = intrinsics_covariance(&loose)[0].clone().unwrap();
+            assert!((&c - &cov).norm() < 1e-3 * cov.norm(), "{cov} vs {c}");
+        }
         // A pose held as another gauge: the same covariance.
         let mut other = p.clone();
         other.fixed_poses = (0..other.poses.len()).map(|i| i == 5).collect();

@@ -344,7 +344,8 @@ pub fn run(a: ReconstructArgs) -> Result<()> {
 }
 
 /// An estimated focal counts as determined by the model's observations when its
-/// relative standard deviation ([`parallax_sfm::focal_uncertainty`]) is at most this.
+/// relative standard deviation ([`parallax_sfm::intrinsics_uncertainty`]) is at most
+/// this.
 const MAX_FOCAL_UNCERTAINTY: f64 = 0.01;
 
 /// An estimated principal point counts as determined by the model's observations
@@ -353,6 +354,18 @@ const MAX_FOCAL_UNCERTAINTY: f64 = 0.01;
 /// fraction of its prior's: the views then carry at least three quarters of the
 /// information that fixes it, the prior the rest.
 const PRINCIPAL_POINT_DETERMINED: f64 = 0.5;
+
+/// The standard deviation (pixels) of the prior that holds `cam`'s principal point.
+fn principal_point_prior_px(cam: &Camera, mopt: &MapperOptions) -> f64 {
+    mopt.principal_point_prior * cam.width.max(cam.height) as f64
+}
+
+/// Whether principal-point standard deviations `pp` say the views fix it
+/// ([`PRINCIPAL_POINT_DETERMINED`]).
+fn principal_point_determined(pp: &[f64; 2], cam: &Camera, mopt: &MapperOptions) -> bool {
+    let prior = principal_point_prior_px(cam, mopt);
+    pp.iter().all(|&s| s <= PRINCIPAL_POINT_DETERMINED * prior)
+}
 
 /// Groups of images `--focal-jackknife` leaves out in turn (images dealt round
 /// robin): one adjustment each.
@@ -982,9 +995,9 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
         model_selection = selection;
     }
     // How firmly each model fixes its estimated focals: adjustments too, so mapping time.
-    let profiling = (!known).then(|| crate::db_cmds::spinner("focal"));
+    let profiling = (!known).then(|| crate::db_cmds::spinner("intrinsics"));
     if let Some(p) = &profiling {
-        p.set_message("profiling the cost along each estimated focal length");
+        p.set_message("the covariance of each model's estimated intrinsics");
     }
     let focal_sigmas: Vec<Vec<Option<parallax_sfm::IntrinsicsUncertainty>>> = mapped
         .models
@@ -1056,13 +1069,12 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
                         j["focal_relative_uncertainty"] = json!(u.focal.is_finite().then_some(u.focal));
                         j["focal_determined"] = json!(u.focal <= MAX_FOCAL_UNCERTAINTY);
                         if let Some(pp) = u.principal_point {
-                            let prior = mopt.principal_point_prior * c.width.max(c.height) as f64;
                             let at = c.principal_point();
                             j["principal_point_px"] = json!([at.x, at.y]);
                             j["principal_point_uncertainty_px"] =
                                 json!(pp.map(|s| s.is_finite().then_some(s)));
                             j["principal_point_determined"] =
-                                json!(pp.iter().all(|&s| s <= PRINCIPAL_POINT_DETERMINED * prior));
+                                json!(principal_point_determined(&pp, c, &mopt));
                         }
                     }
                     if let Some(jack) = jack {
@@ -1172,9 +1184,9 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
     if let (Some(m), Some(sigmas)) = (primary, focal_sigmas.first()) {
         for (c, (cam, u)) in m.cameras.iter().zip(sigmas).enumerate() {
             let Some(u) = *u else { continue };
-            let prior = mopt.principal_point_prior * cam.width.max(cam.height) as f64;
             if let Some(pp) = u.principal_point {
-                if pp.iter().any(|&s| s > PRINCIPAL_POINT_DETERMINED * prior) {
+                if !principal_point_determined(&pp, cam, &mopt) {
+                    let prior = principal_point_prior_px(cam, &mopt);
                     let px = |s: f64| {
                         if s.is_finite() {
                             format!("±{s:.1} px")

@@ -85,8 +85,7 @@ pub(crate) fn join_cameras(parts: Vec<String>, listed_in: &str) -> Option<String
 
 /// The primary model's estimated focal lengths in a line, with how firmly its views
 /// fix them and the principal point (cameras numbered where there are several);
-/// `None` where the
-/// intrinsics were given (or older summaries).
+/// `None` where the intrinsics were given (or older summaries).
 fn focal_line(model: &Value) -> Option<String> {
     let cameras = model["cameras"].as_array()?;
     let parts: Vec<String> = cameras

@@ -137,6 +137,11 @@ fn dinosaur_turntable_closes_the_loop_on_a_circle() {
         err.contains("the principal point of camera 1 is held by its prior"),
         "{err}"
     );
+    let report = std::fs::read_to_string(out.join("report.html")).unwrap();
+    assert!(
+        report.contains("held by its prior more than by these views"),
+        "the report does not say the principal point is held by its prior"
+    );
     // The projective route on a turntable: the projective reconstruction holds all
     // frames, but single-axis rotation is critical for the upgrade, which says so
     // and leaves the model to the metric route (rerun: features and matches reused).

@@ -731,9 +731,9 @@ pub struct IntrinsicsUncertainty {
 /// `opt.principal_point_prior` of the longer side, against residuals of variance
 /// `σ²`. (The adjustment weighs the prior against residuals of unit variance, which
 /// holds it harder where keypoints are more precise than a pixel: on an orbit at
-/// one height it held the principal point at the image centre, and a covariance
-/// under that prior reported the focal determined to 0.015 % when it was 0.21 %
-/// off.) A principal point whose standard deviation comes near its prior's is held
+/// one height it held the principal point at the image centre, and a profile of
+/// the cost under that prior reported the focal determined to 0.015 % when it was
+/// 0.21 % off.) A principal point whose standard deviation comes near its prior's is held
 /// by the prior, not by the views: cameras that all turn about one axis leave its
 /// offset along it to trade with a common tilt. A focal whose relative standard
 /// deviation exceeds 50 % is not determined (`f64::INFINITY`: two views with
