@@ -217,7 +217,7 @@ pub fn run(a: DemoArgs) -> Result<()> {
         focal_err = focal_err.max((f / camera.fx() - 1.0).abs());
         pp_err = pp_err.max((c.principal_point() - camera.principal_point()).norm());
     }
-    let report = json!({
+    let mut report = json!({
         "views": a.views,
         "registered": model.poses.len(),
         "mean_center_error": mean,
@@ -234,6 +234,21 @@ pub fn run(a: DemoArgs) -> Result<()> {
         "max_focal_rel_error": focal_err,
         "max_principal_point_error_px": pp_err,
     });
+    if a.uncalibrated {
+        // The model's own formal uncertainties (summary.json), to set the errors against.
+        let summary: serde_json::Value = std::fs::read_to_string(a.output.join("summary.json"))
+            .ok()
+            .and_then(|s| serde_json::from_str(&s).ok())
+            .unwrap_or_default();
+        let cam = &summary["models"][0]["cameras"][0];
+        for key in [
+            "focal_relative_uncertainty",
+            "principal_point_uncertainty_px",
+            "principal_point_determined",
+        ] {
+            report[key] = cam[key].clone();
+        }
+    }
     parallax_io::write_atomic(
         &a.output.join("demo.json"),
         serde_json::to_string_pretty(&report)?.as_bytes(),
@@ -259,8 +274,25 @@ pub fn run(a: DemoArgs) -> Result<()> {
         model.mean_reprojection_error_px
     );
     if a.uncalibrated {
+        let cam = &report;
+        let formal = match (
+            cam["focal_relative_uncertainty"].as_f64(),
+            cam["principal_point_uncertainty_px"][0].as_f64(),
+            cam["principal_point_uncertainty_px"][1].as_f64(),
+        ) {
+            (Some(f), Some(x), Some(y)) => format!(
+                " (the model's own standard deviations: focal {:.3} %, principal point cx {x:.2} px, cy {y:.2} px{})",
+                100.0 * f,
+                if cam["principal_point_determined"] == false {
+                    ", held by its prior"
+                } else {
+                    ""
+                }
+            ),
+            _ => String::new(),
+        };
         println!(
-            "demo: intrinsics estimated ({}): focal within {:.3} % of the truth, principal point within {:.2} px.",
+            "demo: intrinsics estimated ({}): focal within {:.3} % of the truth, principal point within {:.2} px{formal}.",
             model.cameras.first().map_or("-".to_string(), |(_, c)| c.model.to_string()),
             100.0 * focal_err,
             pp_err
