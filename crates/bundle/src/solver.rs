@@ -276,14 +276,20 @@ pub fn solve(p: &mut BundleProblem, opt: &BundleOptions) -> BundleSummary {
 /// count as observations. Undamped: with one pose fixed, the scale gauge is held
 /// by holding one coordinate of another pose's translation, which the intrinsics,
 /// invariant to the gauge, do not see. A system singular beyond that (a pose its
-/// points do not fix) is damped by `1e-9` of its diagonal. `None` for a camera
-/// without free intrinsics, and for all where even that is not positive definite.
-pub fn intrinsics_covariance(p: &BundleProblem) -> Vec<Option<DMatrix<f64>>> {
+/// points do not fix) is damped by `1e-9` of its diagonal. `linear_solver` as in
+/// [`BundleOptions`] (`Auto` by the problem's size; conjugate gradients run to a
+/// relative residual of `1e-10`). `None` for a camera without free intrinsics, and
+/// for all where even the damped system is not positive definite.
+pub fn intrinsics_covariance(
+    p: &BundleProblem,
+    linear_solver: LinearSolver,
+) -> Vec<Option<DMatrix<f64>>> {
     let mut q = p.clone();
     let mut out = vec![None; p.cameras.len()];
     let opt = BundleOptions {
         max_iterations: 1,
         initial_lambda: 0.0,
+        linear_solver,
         ..Default::default()
     };
     solve_padded(&mut q, &opt, Some(&mut out));
@@ -636,8 +642,9 @@ fn solve_blocks<const K: usize>(
                     s.add_diagonal(j, 1e8 * diag_u[j]);
                 }
             }
-            // Columns of S^-1 at each free intrinsic; conjugate gradients would not
-            // reach the accuracy a nearly singular system needs, so they factorise.
+            // Columns of S^-1 at each free intrinsic. Where the system is too large
+            // to factorise, conjugate gradients solve them to a tighter tolerance
+            // than a step needs: the flat directions are what the covariance is for.
             let columns: Vec<(usize, usize)> = (0..p.cameras.len())
                 .flat_map(|c| (0..layout.intr_free[c].len()).map(move |a| (c, a)))
                 .collect();
@@ -646,9 +653,15 @@ fn solve_blocks<const K: usize>(
                 e[layout.intr_offset[c] + a] = 1.0;
                 e
             };
-            let solver = match linear_solver {
-                LinearSolver::ConjugateGradients => LinearSolver::SparseCholesky,
-                other => other,
+            let (solver, cg) = match linear_solver {
+                LinearSolver::ConjugateGradients => (
+                    linear_solver,
+                    CgOptions {
+                        max_iterations: 10 * cg.max_iterations,
+                        tolerance: 1e-10,
+                    },
+                ),
+                other => (other, cg),
             };
             let mut solve_all = |s: &ReducedMatrix| -> Result<Vec<Vec<f64>>, _> {
                 columns

@@ -489,8 +489,8 @@ fn full_opencv_intrinsics_are_refined_with_every_term() {
 }
 
 /// The Gauss–Newton covariance of the intrinsics matches their spread over noise
-/// draws, whichever pose holds the gauge and with a pose that nothing fixes, and is
-/// `None` where none is free.
+/// draws, whichever pose holds the gauge, whichever linear solver, and with a pose
+/// that nothing fixes, and is `None` where none is free.
 #[test]
 fn intrinsics_covariance_matches_the_spread_and_ignores_the_gauge() {
     const DRAWS: u64 = 24;
@@ -505,23 +505,41 @@ fn intrinsics_covariance_matches_the_spread_and_ignores_the_gauge() {
                 ..Default::default()
             },
         );
-        let cov = intrinsics_covariance(&p)[0].clone().unwrap();
+        let cov = intrinsics_covariance(&p, LinearSolver::Auto)[0]
+            .clone()
+            .unwrap();
         assert_eq!(cov.shape(), (2, 2));
         let params = p.cameras[0].params();
         if k == 0 {
+            // Every linear solver gives the same covariance.
+            for solver in [
+                LinearSolver::DenseCholesky,
+                LinearSolver::SparseCholesky,
+                LinearSolver::ConjugateGradients,
+            ] {
+                let c = intrinsics_covariance(&p, solver)[0].clone().unwrap();
+                assert!(
+                    (&c - &cov).norm() < 1e-6 * cov.norm(),
+                    "{solver:?}: {cov} vs {c}"
+                );
+            }
             // A pose that no point fixes leaves the system singular beyond the gauge:
             // damped, it leaves the intrinsics' covariance as it was.
             let mut loose = p.clone();
             loose.poses.push(loose.poses[1]);
             loose.image_camera.push(0);
             loose.fixed_poses.push(false);
-            let c = intrinsics_covariance(&loose)[0].clone().unwrap();
+            let c = intrinsics_covariance(&loose, LinearSolver::Auto)[0]
+                .clone()
+                .unwrap();
             assert!((&c - &cov).norm() < 1e-3 * cov.norm(), "{cov} vs {c}");
         }
         // A pose held as another gauge: the same covariance.
         let mut other = p.clone();
         other.fixed_poses = (0..other.poses.len()).map(|i| i == 5).collect();
-        let cov5 = intrinsics_covariance(&other)[0].clone().unwrap();
+        let cov5 = intrinsics_covariance(&other, LinearSolver::Auto)[0]
+            .clone()
+            .unwrap();
         assert!((&cov5 - &cov).norm() < 1e-6 * cov.norm(), "{cov} vs {cov5}");
         for (a, truth) in [(0, 554.0), (1, 0.0)] {
             sq[a] += (params[[0, 3][a]] - truth).powi(2) / DRAWS as f64;
@@ -542,5 +560,5 @@ fn intrinsics_covariance_matches_the_spread_and_ignores_the_gauge() {
     }
     let (mut held, _) = problem(1, noise, Loss::Trivial);
     held.camera_free = vec![vec![false; 4]];
-    assert_eq!(intrinsics_covariance(&held), vec![None]);
+    assert_eq!(intrinsics_covariance(&held, LinearSolver::Auto), vec![None]);
 }

@@ -10,7 +10,7 @@ use crate::mapper::{
     adjust_model, median_in_place, Adjustment, MapperImage, MapperOptions, NoiseModel,
     Reconstruction,
 };
-use parallax_bundle::{Loss, ParameterPrior};
+use parallax_bundle::{LinearSolver, Loss, ParameterPrior};
 use parallax_geometry::{Camera, CameraModel};
 use rayon::prelude::*;
 
@@ -760,7 +760,7 @@ pub fn intrinsics_uncertainty(
         pr.sigma /= sigma2.sqrt();
         pr.loss = Loss::Trivial;
     }
-    let covariance = parallax_bundle::intrinsics_covariance(&base);
+    let covariance = parallax_bundle::intrinsics_covariance(&base, LinearSolver::Auto);
     (0..base.cameras.len())
         .map(|c| {
             let cam = &base.cameras[c];
