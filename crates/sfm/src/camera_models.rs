@@ -974,19 +974,36 @@ mod tests {
         assert!(sigma < 0.01, "{sigma}");
 
         // Two views at one height, both looking at the scene's centre.
-        let mut rng = synth::rng(9);
-        let look = |c: Vector3<f64>| {
+        let (rec, images) = looking_model(
+            &pinhole,
+            &[Vector3::new(-4.0, 0.0, -9.0), Vector3::new(4.0, 0.0, -9.0)],
+            9,
+        );
+        let two = intrinsics_uncertainty(&rec, &images, &refining())[0]
+            .unwrap()
+            .focal;
+        eprintln!("two views with meeting axes: formal uncertainty {two:.3}");
+        assert!(two > 0.05, "two views with meeting axes: {two}");
+    }
+
+    /// A finished model of cameras at `centres`, all looking at the origin (upright:
+    /// their x axes horizontal), around 400 points near it, each seen by at least two,
+    /// through `truth` with 0.3 px noise.
+    fn looking_model(
+        truth: &Camera,
+        centres: &[Vector3<f64>],
+        seed: u64,
+    ) -> (Reconstruction, Vec<MapperImage>) {
+        let mut rng = synth::rng(seed);
+        let look = |c: &Vector3<f64>| {
             let z = -c.normalize();
             let x = Vector3::new(0.0, 1.0, 0.0).cross(&z).normalize();
             let y = z.cross(&x);
             let r = nalgebra::Matrix3::from_rows(&[x.transpose(), y.transpose(), z.transpose()]);
             parallax_geometry::Rigid3::from_rt(&r, &(-(r * c)))
         };
-        let poses = [
-            look(Vector3::new(-4.0, 0.0, -9.0)),
-            look(Vector3::new(4.0, 0.0, -9.0)),
-        ];
-        let mut images: Vec<MapperImage> = (0..2)
+        let poses: Vec<_> = centres.iter().map(look).collect();
+        let mut images: Vec<MapperImage> = (0..poses.len())
             .map(|i| MapperImage::new(format!("{i}"), 0))
             .collect();
         let mut points = Vec::new();
@@ -996,17 +1013,15 @@ mod tests {
                 synth::gaussian(&mut rng),
                 synth::gaussian(&mut rng),
             ) * 1.5;
-            let px: Vec<_> = poses
-                .iter()
-                .filter_map(|p| pinhole.project(&p.transform_point(&x)))
+            let px: Vec<(usize, Vector2<f64>)> = (poses.iter().enumerate())
+                .filter_map(|(i, p)| Some((i, truth.project(&p.transform_point(&x))?)))
                 .collect();
             if px.len() < 2 {
                 continue;
             }
             let mut obs = Vec::new();
-            for (i, u) in px.iter().enumerate() {
-                let n =
-                    nalgebra::Vector2::new(synth::gaussian(&mut rng), synth::gaussian(&mut rng));
+            for (i, u) in px {
+                let n = Vector2::new(synth::gaussian(&mut rng), synth::gaussian(&mut rng));
                 obs.push((i as u32, images[i].keypoints.len() as u32));
                 images[i].keypoints.push(u + 0.3 * n);
             }
@@ -1017,36 +1032,23 @@ mod tests {
             });
         }
         let rec = Reconstruction {
-            cameras: vec![pinhole.clone()],
+            cameras: vec![truth.clone()],
             poses: poses.iter().map(|p| Some(*p)).collect(),
             points,
-            order: vec![0, 1],
+            order: (0..poses.len()).collect(),
         };
-        let two = intrinsics_uncertainty(&rec, &images, &refining())[0]
-            .unwrap()
-            .focal;
-        eprintln!("two views with meeting axes: formal uncertainty {two:.3}");
-        assert!(two > 0.05, "two views with meeting axes: {two}");
+        (rec, images)
     }
 
-    /// A finished model of `views` cameras on a circle of radius 9 around 400 points
-    /// near the origin, all looking at the origin, at heights spread uniformly over
-    /// `±height` (0: an orbit at one height), seen through `truth` with 0.3 px noise.
+    /// [`looking_model`] of `views` cameras on a circle of radius 9, at heights spread
+    /// uniformly over `±height` (0: an orbit at one height).
     fn ring_model(
         truth: &Camera,
         views: usize,
         height: f64,
         seed: u64,
     ) -> (Reconstruction, Vec<MapperImage>) {
-        let mut rng = synth::rng(seed);
-        let look = |c: Vector3<f64>| {
-            let z = -c.normalize();
-            let x = Vector3::new(0.0, 1.0, 0.0).cross(&z).normalize();
-            let y = z.cross(&x);
-            let r = nalgebra::Matrix3::from_rows(&[x.transpose(), y.transpose(), z.transpose()]);
-            parallax_geometry::Rigid3::from_rt(&r, &(-(r * c)))
-        };
-        let poses: Vec<_> = (0..views)
+        let centres: Vec<_> = (0..views)
             .map(|i| {
                 let a = std::f64::consts::TAU * i as f64 / views as f64;
                 let h = if views > 1 {
@@ -1054,42 +1056,10 @@ mod tests {
                 } else {
                     0.0
                 };
-                look(Vector3::new(9.0 * a.sin(), h, -9.0 * a.cos()))
+                Vector3::new(9.0 * a.sin(), h, -9.0 * a.cos())
             })
             .collect();
-        let mut images: Vec<MapperImage> = (0..views)
-            .map(|i| MapperImage::new(format!("{i}"), 0))
-            .collect();
-        let mut points = Vec::new();
-        while points.len() < 400 {
-            let x = Vector3::new(
-                synth::gaussian(&mut rng),
-                synth::gaussian(&mut rng),
-                synth::gaussian(&mut rng),
-            ) * 1.5;
-            let mut obs = Vec::new();
-            for (i, p) in poses.iter().enumerate() {
-                if let Some(u) = truth.project(&p.transform_point(&x)) {
-                    let n = Vector2::new(synth::gaussian(&mut rng), synth::gaussian(&mut rng));
-                    obs.push((i as u32, images[i].keypoints.len() as u32));
-                    images[i].keypoints.push(u + 0.3 * n);
-                }
-            }
-            if obs.len() >= 2 {
-                points.push(Point3D {
-                    xyz: x,
-                    observations: obs,
-                    error: 0.0,
-                });
-            }
-        }
-        let rec = Reconstruction {
-            cameras: vec![truth.clone()],
-            poses: poses.iter().map(|p| Some(*p)).collect(),
-            points,
-            order: (0..views).collect(),
-        };
-        (rec, images)
+        looking_model(truth, &centres, seed)
     }
 
     /// The principal point's formal uncertainty matches its spread over noise draws
