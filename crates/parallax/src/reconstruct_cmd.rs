@@ -93,11 +93,12 @@ pub struct ReconstructArgs {
     /// no self-calibration), and kept only where it does better.
     #[arg(long)]
     pub projective: bool,
-    /// Without --camera: also measure each focal's spread by a jackknife over the
-    /// registered images (the model re-adjusted without each of up to 12 groups of
-    /// images), an uncertainty that does not take the images' errors as
-    /// independent (`focal_jackknife_uncertainty` in summary.json; one adjustment
-    /// per group, so mapping takes longer).
+    /// Without --camera: also measure each focal's and principal point's spread by
+    /// a jackknife over the registered images (the model re-adjusted without each
+    /// of up to 12 groups of images), an uncertainty that does not take the images'
+    /// errors as independent (`focal_jackknife_uncertainty` and
+    /// `principal_point_jackknife_px` in summary.json; one adjustment per group, so
+    /// mapping takes longer).
     #[arg(long)]
     pub focal_jackknife: bool,
     /// Refine the keypoints of every 3D point by aligning their image patches to
@@ -1013,13 +1014,13 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
     if let Some(p) = profiling {
         p.finish_and_clear();
     }
-    // The focals' spread over the images, on request.
-    let focal_jackknife: Vec<Vec<Option<f64>>> = mapped
+    // The intrinsics' spread over the images, on request.
+    let focal_jackknife: Vec<Vec<Option<parallax_sfm::IntrinsicsUncertainty>>> = mapped
         .models
         .iter()
         .map(|m| {
             if a.focal_jackknife && !known {
-                parallax_sfm::focal_jackknife(m, &images, &mopt, JACKKNIFE_GROUPS)
+                parallax_sfm::intrinsics_jackknife(m, &images, &mopt, JACKKNIFE_GROUPS)
             } else {
                 vec![None; m.cameras.len()]
             }
@@ -1078,7 +1079,12 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
                         }
                     }
                     if let Some(jack) = jack {
-                        j["focal_jackknife_uncertainty"] = json!(jack.is_finite().then_some(*jack));
+                        j["focal_jackknife_uncertainty"] =
+                            json!(jack.focal.is_finite().then_some(jack.focal));
+                        if let Some(pp) = jack.principal_point {
+                            j["principal_point_jackknife_px"] =
+                                json!(pp.map(|s| s.is_finite().then_some(s)));
+                        }
                     }
                     j
                 })
@@ -1227,11 +1233,18 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
     if let (Some(m), Some(jacks)) = (primary, focal_jackknife.first()) {
         for (c, (cam, jack)) in m.cameras.iter().zip(jacks).enumerate() {
             if let Some(jack) = jack {
+                let pp = jack.principal_point.map_or(String::new(), |s| {
+                    let at = cam.principal_point();
+                    format!(
+                        "; principal point ({:.1}, {:.1}), jackknife cx {:.2} px, cy {:.2} px",
+                        at.x, at.y, s[0], s[1]
+                    )
+                });
                 println!(
-                    "focal: camera {} {:.1} px, jackknife over the images {:.3} %",
+                    "focal: camera {} {:.1} px, jackknife over the images {:.3} %{pp}",
                     c + 1,
                     cam.mean_focal(),
-                    100.0 * jack
+                    100.0 * jack.focal
                 );
             }
         }

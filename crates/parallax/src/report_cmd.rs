@@ -105,9 +105,13 @@ fn focal_line(model: &Value) -> Option<String> {
                 None => line,
             };
             let sd = |k: usize| {
-                c["principal_point_uncertainty_px"][k]
+                let formal = c["principal_point_uncertainty_px"][k]
                     .as_f64()
-                    .map_or("any".to_string(), |s| format!("±{s:.2} px"))
+                    .map_or("any".to_string(), |s| format!("±{s:.2} px"));
+                match c["principal_point_jackknife_px"][k].as_f64() {
+                    Some(j) => format!("{formal} (jackknife {j:.2} px)"),
+                    None => formal,
+                }
             };
             let line = match c["principal_point_determined"].as_bool() {
                 Some(determined) => format!(

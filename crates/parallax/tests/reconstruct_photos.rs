@@ -549,6 +549,19 @@ fn fountain_quarter_without_intrinsics_self_calibrates() {
     // Refined from the image centre (6 px away) towards the truth.
     let pp_err = ((cx - k[2] - 0.5).powi(2) + (cy - k[5] - 0.5).powi(2)).sqrt();
     assert!(pp_err < 2.5, "principal point error {pp_err} px");
+    // The principal point's jackknife too: the views fix it, and the truth lies
+    // within four of its deviations per coordinate, where it lies up to nine formal
+    // ones away (measured: 0.77 / 0.62 px off, jackknife 0.29 / 0.83 px, formal
+    // 0.09 / 0.27 px).
+    assert_eq!(cam["principal_point_determined"], true, "{cam}");
+    for (a, (at, truth)) in [(cx, k[2] + 0.5), (cy, k[5] + 0.5)].into_iter().enumerate() {
+        let jack = cam["principal_point_jackknife_px"][a].as_f64().unwrap();
+        let formal = cam["principal_point_uncertainty_px"][a].as_f64().unwrap();
+        assert!(
+            (at - truth).abs() < 4.0 * jack && jack > formal,
+            "axis {a}: {at} vs {truth}, {cam}"
+        );
+    }
     let mean = mean_centre_error(&out.join("sparse/0"), &set);
     eprintln!(
         "fountain quarter without K: mean centre error {:.2} mm",

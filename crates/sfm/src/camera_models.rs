@@ -810,23 +810,25 @@ pub fn intrinsics_uncertainty(
         .collect()
 }
 
-/// The jackknife standard deviation of each camera's mean focal length over the
-/// registered images (Quenouille 1956, Tukey 1958): the model re-adjusted without
-/// each group of images in turn (at most `max_groups` groups, images dealt round
-/// robin in registration order), `sqrt((g - 1) / g * sum (f_i - f_mean)^2)`,
-/// relative to the focal. Unlike [`intrinsics_uncertainty`], it does not assume the
-/// images' errors independent: structure one image's photo carries and the others do
-/// not shows as spread. `None` where the focal is held, or a camera has fewer than
-/// three groups.
-pub fn focal_jackknife(
+/// The jackknife standard deviations of each camera's mean focal length (relative
+/// to it) and principal point (pixels) over the registered images (Quenouille 1956,
+/// Tukey 1958): the model re-adjusted without each group of images in turn (at most
+/// `max_groups` groups, images dealt round robin in registration order),
+/// `sqrt((g - 1) / g * sum (x_i - x_mean)^2)`. Unlike [`intrinsics_uncertainty`], it
+/// does not assume the images' errors independent: structure one image's photo
+/// carries and the others do not shows as spread. `None` where the focal is held,
+/// or a camera has fewer than three groups; the principal point `None` where the
+/// adjustments hold it.
+pub fn intrinsics_jackknife(
     rec: &Reconstruction,
     images: &[MapperImage],
     opt: &MapperOptions,
     max_groups: usize,
-) -> Vec<Option<f64>> {
+) -> Vec<Option<IntrinsicsUncertainty>> {
     let noise = NoiseModel::of(rec, images, opt);
     let g = rec.order.len().min(max_groups);
-    let mut focals: Vec<Vec<f64>> = vec![Vec::new(); rec.cameras.len()];
+    // Per camera and group: the mean focal and, where it is free, the principal point.
+    let mut samples: Vec<Vec<(f64, Option<[f64; 2]>)>> = vec![Vec::new(); rec.cameras.len()];
     if g >= 3 && opt.refine_intrinsics {
         for k in 0..g {
             let mut left_out = vec![false; images.len()];
@@ -842,25 +844,39 @@ pub fn focal_jackknife(
                 p.observations.retain(|&(i, _)| !left_out[i as usize]);
             }
             r.points.retain(|p| p.observations.len() >= 2);
-            adjust_finished(&mut r, images, opt, Some(&noise));
+            let solved = adjust_finished(&mut r, images, opt, Some(&noise));
             for (c, cam) in r.cameras.iter().enumerate() {
                 if opt.refines_camera(c) && r.order.iter().any(|&i| images[i].camera == c) {
-                    focals[c].push(cam.mean_focal());
+                    let names = cam.model.param_names();
+                    let pp_free = (0..names.len())
+                        .any(|q| matches!(names[q], "cx" | "cy") && solved.camera_free[c][q]);
+                    let pp = cam.principal_point();
+                    samples[c].push((cam.mean_focal(), pp_free.then_some([pp.x, pp.y])));
                 }
             }
         }
     }
-    focals
+    // The jackknife standard deviation of values `x`.
+    let spread = |x: &[f64]| {
+        let n = x.len() as f64;
+        let mean = x.iter().sum::<f64>() / n;
+        let ss: f64 = x.iter().map(|v| (v - mean) * (v - mean)).sum();
+        ((n - 1.0) / n * ss).sqrt()
+    };
+    samples
         .iter()
         .zip(&rec.cameras)
-        .map(|(f, cam)| {
-            if f.len() < 3 {
+        .map(|(v, cam)| {
+            if v.len() < 3 {
                 return None;
             }
-            let n = f.len() as f64;
-            let mean = f.iter().sum::<f64>() / n;
-            let ss: f64 = f.iter().map(|x| (x - mean) * (x - mean)).sum();
-            Some(((n - 1.0) / n * ss).sqrt() / cam.mean_focal())
+            let focals: Vec<f64> = v.iter().map(|s| s.0).collect();
+            let pps: Option<Vec<[f64; 2]>> = v.iter().map(|s| s.1).collect();
+            Some(IntrinsicsUncertainty {
+                focal: spread(&focals) / cam.mean_focal(),
+                principal_point: pps
+                    .map(|p| [0, 1].map(|a| spread(&p.iter().map(|q| q[a]).collect::<Vec<_>>()))),
+            })
         })
         .collect()
 }
@@ -1063,9 +1079,10 @@ mod tests {
     }
 
     /// The principal point's formal uncertainty matches its spread over noise draws
-    /// where the views fix it (a ring of 12 views at heights ±3 around the points),
-    /// and is the prior's where they do not (the same ring at one height: the height
-    /// of the principal point trades with a common tilt); `cx` stays determined.
+    /// where the views fix it (a ring of 12 views at heights ±3 around the points), as
+    /// its jackknife over the views does, and is the prior's where they do not (the
+    /// same ring at one height: the height of the principal point trades with a
+    /// common tilt); `cx` stays determined.
     #[test]
     fn principal_point_uncertainty_flags_an_orbit_at_one_height() {
         let opt = MapperOptions {
@@ -1082,28 +1099,42 @@ mod tests {
             rec.cameras[0].params_mut()[2] = 240.0;
             adjust(&mut rec, &images, &opt, None);
             let u = intrinsics_uncertainty(&rec, &images, &opt)[0].unwrap();
-            (rec.cameras[0].params().to_vec(), u)
+            (rec, images, u)
         };
-        // 24 draws estimate a spread to about ±15 %.
+        // 24 draws estimate a spread to about ±15 %; the jackknife over the 12 views
+        // of 8 of them, to about ±25 %.
         const DRAWS: usize = 24;
-        let (mut sq, mut sigmas) = ([0.0; 2], Vec::new());
+        let (mut sq, mut sigmas, mut jacks) = ([0.0; 2], Vec::new(), Vec::new());
         for k in 0..DRAWS {
-            let (p, u) = run(3.0, 400 + k as u64);
+            let (rec, images, u) = run(3.0, 400 + k as u64);
+            let p = rec.cameras[0].params();
             sq[0] += (p[1] - 326.0).powi(2) / DRAWS as f64;
             sq[1] += (p[2] - 236.5).powi(2) / DRAWS as f64;
             sigmas.push(u.principal_point.unwrap());
+            if k < 8 {
+                let jack = intrinsics_jackknife(&rec, &images, &opt, 12)[0].unwrap();
+                jacks.push(jack.principal_point.unwrap());
+            }
         }
         for axis in 0..2 {
             let spread = sq[axis].sqrt();
             let sigma = sigmas.iter().map(|s| s[axis]).sum::<f64>() / DRAWS as f64;
-            eprintln!("heights ±3, axis {axis}: spread {spread:.3} px, formal {sigma:.3} px");
+            let jack = jacks.iter().map(|s| s[axis]).sum::<f64>() / jacks.len() as f64;
+            eprintln!(
+                "heights ±3, axis {axis}: spread {spread:.3} px, formal {sigma:.3} px, jackknife {jack:.3} px"
+            );
             assert!(
                 spread > 0.65 * sigma && spread < 1.5 * sigma,
                 "axis {axis}: spread {spread} vs formal {sigma} ({sigmas:?})"
             );
+            assert!(
+                spread > 0.5 * jack && spread < 2.0 * jack,
+                "axis {axis}: spread {spread} vs jackknife {jack} ({jacks:?})"
+            );
             assert!(sigma < 0.25 * prior, "axis {axis}: {sigma} px");
         }
-        let (p, level) = run(0.0, 500);
+        let (rec, _, level) = run(0.0, 500);
+        let p = rec.cameras[0].params();
         let pp = level.principal_point.unwrap();
         eprintln!(
             "one height: cx ±{:.3} px, cy ±{:.3} px (prior {prior:.1} px), cy {:.2} (truth 236.5)",
@@ -1127,7 +1158,9 @@ mod tests {
         let pinhole =
             Camera::new(CameraModel::SimplePinhole, 640, 480, &[554.0, 320.0, 240.0]).unwrap();
         let (spread, jacks) = spread_over_draws(&pinhole, 200, &opt, |rec, images| {
-            focal_jackknife(rec, images, &opt, 12)[0].unwrap()
+            intrinsics_jackknife(rec, images, &opt, 12)[0]
+                .unwrap()
+                .focal
         });
         let jack = jacks.iter().sum::<f64>() / 8.0;
         eprintln!("focal: spread over draws {spread:.2e}, jackknife {jack:.2e}");
@@ -1138,7 +1171,7 @@ mod tests {
         // Given intrinsics: nothing to measure.
         let (rec, images) = model(&pinhole, 300);
         assert_eq!(
-            focal_jackknife(&rec, &images, &MapperOptions::default(), 12),
+            intrinsics_jackknife(&rec, &images, &MapperOptions::default(), 12),
             vec![None]
         );
     }

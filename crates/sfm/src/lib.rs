@@ -18,7 +18,7 @@ pub use calibration::{
     FocalEstimate, FocalSearchOptions,
 };
 pub use camera_models::{
-    convert_camera, corner_distortion, focal_jackknife, growth_model, intrinsics_uncertainty,
+    convert_camera, corner_distortion, growth_model, intrinsics_jackknife, intrinsics_uncertainty,
     refit_camera, select_camera_model, CameraModelFit, CameraModelSelection, CameraSelection,
     IntrinsicsUncertainty, AUTO_CANDIDATES, FISHEYE_TRIAL_MIN_DISTORTION,
 };
