@@ -274,16 +274,15 @@ pub fn run(a: DemoArgs) -> Result<()> {
         model.mean_reprojection_error_px
     );
     if a.uncalibrated {
-        let cam = &report;
         let formal = match (
-            cam["focal_relative_uncertainty"].as_f64(),
-            cam["principal_point_uncertainty_px"][0].as_f64(),
-            cam["principal_point_uncertainty_px"][1].as_f64(),
+            report["focal_relative_uncertainty"].as_f64(),
+            report["principal_point_uncertainty_px"][0].as_f64(),
+            report["principal_point_uncertainty_px"][1].as_f64(),
         ) {
             (Some(f), Some(x), Some(y)) => format!(
                 " (the model's own standard deviations: focal {:.3} %, principal point cx {x:.2} px, cy {y:.2} px{})",
                 100.0 * f,
-                if cam["principal_point_determined"] == false {
+                if report["principal_point_determined"] == false {
                     ", held by its prior"
                 } else {
                     ""

@@ -1000,7 +1000,7 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
     if let Some(p) = &profiling {
         p.set_message("the covariance of each model's estimated intrinsics");
     }
-    let focal_sigmas: Vec<Vec<Option<parallax_sfm::IntrinsicsUncertainty>>> = mapped
+    let intrinsics_sigmas: Vec<Vec<Option<parallax_sfm::IntrinsicsUncertainty>>> = mapped
         .models
         .iter()
         .map(|m| {
@@ -1015,7 +1015,7 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
         p.finish_and_clear();
     }
     // The intrinsics' spread over the images, on request.
-    let focal_jackknife: Vec<Vec<Option<parallax_sfm::IntrinsicsUncertainty>>> = mapped
+    let intrinsics_spread: Vec<Vec<Option<parallax_sfm::IntrinsicsUncertainty>>> = mapped
         .models
         .iter()
         .map(|m| {
@@ -1062,8 +1062,8 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
             let cameras: Vec<serde_json::Value> = m
                 .cameras
                 .iter()
-                .zip(&focal_sigmas[k])
-                .zip(&focal_jackknife[k])
+                .zip(&intrinsics_sigmas[k])
+                .zip(&intrinsics_spread[k])
                 .map(|((c, sigma), jack)| {
                     let mut j = json!({"model": c.model.name(), "params": c.params()});
                     if let Some(u) = sigma {
@@ -1187,7 +1187,7 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
             a.output.join("summary.json").display()
         ),
     }
-    if let (Some(m), Some(sigmas)) = (primary, focal_sigmas.first()) {
+    if let (Some(m), Some(sigmas)) = (primary, intrinsics_sigmas.first()) {
         for (c, (cam, u)) in m.cameras.iter().zip(sigmas).enumerate() {
             let Some(u) = *u else { continue };
             if let Some(pp) = u.principal_point {
@@ -1230,7 +1230,7 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
             );
         }
     }
-    if let (Some(m), Some(jacks)) = (primary, focal_jackknife.first()) {
+    if let (Some(m), Some(jacks)) = (primary, intrinsics_spread.first()) {
         for (c, (cam, jack)) in m.cameras.iter().zip(jacks).enumerate() {
             if let Some(jack) = jack {
                 let pp = jack.principal_point.map_or(String::new(), |s| {

@@ -709,17 +709,18 @@ fn choose(evidence: &[Evidence], aspect_anchored: bool) -> (Vec<CameraModelFit>,
     (fits, chosen)
 }
 
-/// How firmly a finished model's own observations fix one camera's intrinsics:
-/// formal standard deviations from [`intrinsics_uncertainty`].
+/// Standard deviations of one camera's intrinsics: formal
+/// ([`intrinsics_uncertainty`]) or over the images ([`intrinsics_jackknife`]).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct IntrinsicsUncertainty {
     /// Of the focal length, relative to it; `f64::INFINITY` where the views do not
     /// determine it (two views with coplanar optical axes, forward motion).
     pub focal: f64,
-    /// Of the principal point `(cx, cy)`, in pixels, its prior counted; `None` where
-    /// the adjustment holds it. Near the prior's own where the views do not fix a
-    /// coordinate: cameras that all turn about one axis (an orbit at one height)
-    /// leave the principal point's offset along it to trade with a common tilt.
+    /// Of the principal point `(cx, cy)`, in pixels; `None` where the adjustment
+    /// holds it. The formal one counts the prior, and comes near the prior's own
+    /// where the views do not fix a coordinate: cameras that all turn about one axis
+    /// (an orbit at one height) leave the principal point's offset along it to trade
+    /// with a common tilt.
     pub principal_point: Option<[f64; 2]>,
 }
 
