@@ -7,7 +7,7 @@ use anyhow::{bail, Result};
 use clap::Args;
 use parallax_geometry::{angle_between_deg, Camera, CameraModel};
 use parallax_io::strecha::GroundTruthCamera;
-use parallax_synthetic::render::{demo_cameras, orbit_cameras, Scene};
+use parallax_synthetic::render::{demo_cameras, orbit_cameras, survey_cameras, Scene};
 use rayon::prelude::*;
 use serde_json::json;
 use std::path::PathBuf;
@@ -39,8 +39,14 @@ pub struct DemoArgs {
     /// Views on a full circle around the scene's boxes (the back wall removed)
     /// instead of an 80° arc: a path that comes back to its start, whose loop the
     /// reconstruction must close.
-    #[arg(long)]
+    #[arg(long, conflicts_with = "survey")]
     pub orbit: bool,
+    /// Views straight down on flat ground from one height, in rows flown back and
+    /// forth, as a drone surveys: parallel optical axes over a plane, which fix
+    /// neither the focal length nor the principal point, so that with
+    /// `--uncalibrated` the run must report them as undetermined.
+    #[arg(long)]
+    pub survey: bool,
 }
 
 pub fn run(a: DemoArgs) -> Result<()> {
@@ -69,6 +75,8 @@ pub fn run(a: DemoArgs) -> Result<()> {
     };
     let (scene, truth) = if a.orbit {
         (Scene::without_wall(), orbit_cameras(a.views, 7.0))
+    } else if a.survey {
+        (Scene::ground_only(), survey_cameras(a.views, 12.0))
     } else {
         (Scene::default(), demo_cameras(a.views, 80.0))
     };
@@ -229,7 +237,7 @@ pub fn run(a: DemoArgs) -> Result<()> {
         "mean_reprojection_error_px": model.mean_reprojection_error_px,
         "intrinsics": if a.uncalibrated { "estimated" } else { "given" },
         "lens": if a.fisheye.is_some() { "fisheye" } else { "pinhole" },
-        "path": if a.orbit { "orbit" } else { "arc" },
+        "path": if a.orbit { "orbit" } else if a.survey { "survey" } else { "arc" },
         "camera_model": model.cameras.first().map(|(_, c)| c.model.to_string()),
         "max_focal_rel_error": focal_err,
         "max_principal_point_error_px": pp_err,
@@ -243,6 +251,7 @@ pub fn run(a: DemoArgs) -> Result<()> {
         let cam = &summary["models"][0]["cameras"][0];
         for key in [
             "focal_relative_uncertainty",
+            "focal_determined",
             "principal_point_uncertainty_px",
             "principal_point_determined",
         ] {
@@ -297,8 +306,31 @@ pub fn run(a: DemoArgs) -> Result<()> {
             pp_err
         );
     }
+    // The survey does not calibrate the camera: without it, the run must say so
+    // rather than meet the truth.
+    let undetermined = a.survey && a.uncalibrated;
+    if undetermined {
+        let told =
+            report["focal_determined"] == false && report["principal_point_determined"] == false;
+        println!(
+            "demo: the survey's views leave the focal length and the principal point free (parallel optical axes over flat ground): {}",
+            if told {
+                "the run reports both as not determined, as it should"
+            } else {
+                "the run reports them as determined, which they are not"
+            }
+        );
+        if !told {
+            bail!(
+                "demo: the intrinsics of a survey looking straight down were reported as determined (see {})",
+                a.output.join("demo.json").display()
+            );
+        }
+    }
     // Gross failures only: 1 % of the camera path, 1 % of the focal, 10 px.
-    if model.poses.len() < a.views || mean > 0.01 * extent || focal_err > 0.01 || pp_err > 10.0 {
+    if model.poses.len() < a.views
+        || (!undetermined && (mean > 0.01 * extent || focal_err > 0.01 || pp_err > 10.0))
+    {
         bail!(
             "demo: the reconstruction is worse than expected (see {})",
             a.output.join("demo.json").display()

@@ -368,6 +368,33 @@ fn principal_point_determined(pp: &[f64; 2], cam: &Camera, mopt: &MapperOptions)
     pp.iter().all(|&s| s <= PRINCIPAL_POINT_DETERMINED * prior)
 }
 
+/// Whether the views fix a camera's intrinsics as [`parallax_sfm::intrinsics_uncertainty`]
+/// measured them: the focal, and the principal point where it is estimated.
+///
+/// A principal point counts as fixed only where the focal is. Views that leave the
+/// focal free lie in a configuration critical for self-calibration (parallel optical
+/// axes, as in a survey looking straight down; Sturm 1997), and over flat ground they
+/// leave the principal point free as well: it trades with the positions. What the
+/// formal covariance still finds there comes from the points' own depth noise, which
+/// it counts as relief (the rendered survey of `parallax demo --survey`: ±0.9 / ±1.5 px
+/// for a principal point 6 px off).
+struct IntrinsicsDetermined {
+    focal: bool,
+    principal_point: Option<bool>,
+}
+
+impl IntrinsicsDetermined {
+    fn of(u: &parallax_sfm::IntrinsicsUncertainty, cam: &Camera, mopt: &MapperOptions) -> Self {
+        let focal = u.focal <= MAX_FOCAL_UNCERTAINTY;
+        Self {
+            focal,
+            principal_point: u
+                .principal_point
+                .map(|pp| focal && principal_point_determined(&pp, cam, mopt)),
+        }
+    }
+}
+
 /// Groups of images `--focal-jackknife` leaves out in turn (images dealt round
 /// robin): one adjustment each.
 const JACKKNIFE_GROUPS: usize = 12;
@@ -1067,15 +1094,17 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
                 .map(|((c, sigma), jack)| {
                     let mut j = json!({"model": c.model.name(), "params": c.params()});
                     if let Some(u) = sigma {
+                        let determined = IntrinsicsDetermined::of(u, c, &mopt);
                         j["focal_relative_uncertainty"] = json!(u.focal.is_finite().then_some(u.focal));
-                        j["focal_determined"] = json!(u.focal <= MAX_FOCAL_UNCERTAINTY);
-                        if let Some(pp) = u.principal_point {
+                        j["focal_determined"] = json!(determined.focal);
+                        if let (Some(pp), Some(pp_determined)) =
+                            (u.principal_point, determined.principal_point)
+                        {
                             let at = c.principal_point();
                             j["principal_point_px"] = json!([at.x, at.y]);
                             j["principal_point_uncertainty_px"] =
                                 json!(pp.map(|s| s.is_finite().then_some(s)));
-                            j["principal_point_determined"] =
-                                json!(principal_point_determined(&pp, c, &mopt));
+                            j["principal_point_determined"] = json!(pp_determined);
                         }
                     }
                     if let Some(jack) = jack {
@@ -1190,8 +1219,10 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
     if let (Some(m), Some(sigmas)) = (primary, intrinsics_sigmas.first()) {
         for (c, (cam, u)) in m.cameras.iter().zip(sigmas).enumerate() {
             let Some(u) = *u else { continue };
+            let determined = IntrinsicsDetermined::of(&u, cam, &mopt);
             if let Some(pp) = u.principal_point {
-                if !principal_point_determined(&pp, cam, &mopt) {
+                // With the focal free the warning below covers the principal point.
+                if determined.focal && !principal_point_determined(&pp, cam, &mopt) {
                     let prior = principal_point_prior_px(cam, &mopt);
                     let px = |s: f64| {
                         if s.is_finite() {
@@ -1214,17 +1245,25 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
                     );
                 }
             }
-            let sigma = u.focal;
-            if sigma <= MAX_FOCAL_UNCERTAINTY {
+            if determined.focal {
                 continue;
             }
-            let how = if sigma.is_finite() {
-                format!("formal uncertainty {:.1} %", 100.0 * sigma)
+            let how = if u.focal.is_finite() {
+                format!("formal uncertainty {:.1} %", 100.0 * u.focal)
             } else {
                 "any focal fits them".to_string()
             };
+            let pp = if u.principal_point.is_some() {
+                let at = cam.principal_point();
+                format!(
+                    ", and so may the principal point ({:.1}, {:.1})",
+                    at.x, at.y
+                )
+            } else {
+                String::new()
+            };
             eprintln!(
-                "warning: the focal length of camera {} ({:.1} px) is not determined by these views ({how}) and may be far off; give the intrinsics with --camera if they are known",
+                "warning: the focal length of camera {} ({:.1} px) is not determined by these views ({how}) and may be far off{pp}: views that leave the focal free (a configuration critical for self-calibration: parallel optical axes, as in a survey looking straight down, two views whose axes meet, forward motion) do not calibrate the camera; give the intrinsics with --camera if they are known",
                 c + 1,
                 cam.params()[0]
             );

@@ -122,6 +122,8 @@ fn focal_line(model: &Value) -> Option<String> {
                     sd(1),
                     if determined {
                         ""
+                    } else if c["focal_determined"] == false {
+                        ", NOT determined either: views that leave the focal free do not calibrate the camera"
                     } else {
                         ", held by its prior more than by these views (the rotations may share a tilt)"
                     }

@@ -380,6 +380,40 @@ fn demo_without_intrinsics_finds_them() {
     assert!(rel < 0.0005, "{j}");
 }
 
+/// A survey looking straight down on flat ground (`demo --survey`): parallel
+/// optical axes over a plane fix neither the focal (it trades with the height) nor
+/// the principal point (it trades with the positions). With the camera given the
+/// survey reconstructs as any other set; without it the run must report both
+/// intrinsics as undetermined rather than hand out a confident principal point.
+/// Measured: the focal stays at its prior (768 px against the true 554); the
+/// principal point 7.1 px off with formal deviations of ±0.9 / ±1.5 px, which
+/// alone would have counted as determined (the prior's is 6.4 px).
+#[test]
+fn demo_survey_looking_straight_down_does_not_calibrate_the_camera() {
+    let tmp = tempfile::tempdir().unwrap();
+    let j = run_demo(&tmp.path().join("given"), &["--survey"]);
+    assert_eq!(j["registered"], 12, "{j}");
+    assert_eq!(j["path"], "survey", "{j}");
+    let rel = j["mean_center_error"].as_f64().unwrap() / j["camera_extent"].as_f64().unwrap();
+    assert!(rel < 5e-4, "{j}");
+    let out = tmp.path().join("uncalibrated");
+    let j = run_demo(&out, &["--survey", "--uncalibrated"]);
+    eprintln!("{j}");
+    assert_eq!(j["registered"], 12, "{j}");
+    assert_eq!(j["focal_determined"], false, "{j}");
+    assert_eq!(j["principal_point_determined"], false, "{j}");
+    // The formal deviations alone would have said determined: what the rule
+    // of the focal adds is what makes it say otherwise.
+    let prior = 0.01 * 640.0;
+    let sd = &j["principal_point_uncertainty_px"];
+    assert!(
+        (0..2).all(|k| sd[k].as_f64().unwrap() <= 0.5 * prior),
+        "{j}"
+    );
+    let html = std::fs::read_to_string(out.join("report.html")).unwrap();
+    assert!(html.contains("NOT determined either"), "no report line");
+}
+
 /// Runs the demo through a fisheye lens of focal `focal` px without intrinsics and
 /// checks what every such run must show; returns `demo.json` and `summary.json`.
 fn fisheye_demo(out: &Path, focal: &str) -> (Value, Value) {

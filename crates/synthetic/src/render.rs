@@ -84,6 +84,15 @@ impl Scene {
         }
     }
 
+    /// The ground alone, flat and level, for views from above ([`survey_cameras`]).
+    pub fn ground_only() -> Self {
+        Self {
+            wall_z: f64::INFINITY,
+            boxes: Vec::new(),
+            ..Self::default()
+        }
+    }
+
     /// The first surface point on the ray `o + t d`, `t > 0`.
     pub fn surface_point(&self, o: &Vector3<f64>, d: &Vector3<f64>) -> Option<Vector3<f64>> {
         self.intersect(o, d).map(|(t, ..)| o + d * t)
@@ -228,6 +237,44 @@ pub fn orbit_cameras(n: usize, radius: f64) -> Vec<Rigid3> {
         .collect()
 }
 
+/// `n` cameras looking straight down on the ground of [`Scene::ground_only`] from
+/// `height` above it, as a drone flies a survey: rows of four along x, `0.36 *
+/// height` apart, rows `0.28 * height` apart (about two-thirds overlap both ways
+/// with a 554 px focal on 640 x 480 px), flown in alternate directions (heading 0°
+/// and 180°, each a degree or two off).
+/// Parallel optical axes over a plane: a configuration that fixes neither the focal
+/// length nor the principal point (Sturm 1997; the focal trades with the height,
+/// the principal point with the positions).
+pub fn survey_cameras(n: usize, height: f64) -> Vec<Rigid3> {
+    let ground_y = Scene::ground_only().ground_y;
+    (0..n)
+        .map(|i| {
+            let (row, col) = (i / 4, i % 4);
+            // Back and forth: odd rows run the other way.
+            let along = if row % 2 == 0 { col } else { 3 - col };
+            let c = Vector3::new(
+                0.36 * height * (along as f64 - 1.5),
+                ground_y - height,
+                0.28 * height * (row as f64 - 1.0),
+            );
+            // Heading jitter of a degree or two, fixed per view.
+            let jitter = (1.7 * ((i * 7 + 3) % 5) as f64 - 3.4).to_radians();
+            let heading = if row % 2 == 0 {
+                0.0
+            } else {
+                std::f64::consts::PI
+            } + jitter;
+            // Looking down (+y, the world's y pointing down): the camera's z axis is
+            // +y; its x axis turns in the ground plane with the heading.
+            let z = Vector3::new(0.0, 1.0, 0.0);
+            let x = Vector3::new(heading.cos(), 0.0, heading.sin());
+            let y = z.cross(&x);
+            let r = nalgebra::Matrix3::from_rows(&[x.transpose(), y.transpose(), z.transpose()]);
+            Rigid3::from_rt(&r, &(-(r * c)))
+        })
+        .collect()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -261,5 +308,30 @@ mod tests {
         assert!(p.is_some_and(|p| (p.y - scene.ground_y).abs() < 1e-9 && p.z < -200.0));
         let with_wall = Scene::default().surface_point(&back, &Vector3::new(0.0, 0.01, -1.0));
         assert!(with_wall.is_some_and(|p| (p.z - 4.0).abs() < 1e-9));
+    }
+
+    /// The survey looks straight down from one height, rows flown back and forth,
+    /// and every view sees the ground.
+    #[test]
+    fn survey_cameras_look_straight_down_on_the_ground() {
+        let scene = Scene::ground_only();
+        let cams = survey_cameras(12, 2.5);
+        for (i, c) in cams.iter().enumerate() {
+            let r = c.rotation_matrix();
+            let axis = r.transpose() * Vector3::new(0.0, 0.0, 1.0);
+            assert!((axis - Vector3::new(0.0, 1.0, 0.0)).norm() < 1e-12, "{i}");
+            assert!((scene.ground_y - c.center().y - 2.5).abs() < 1e-12);
+            // The heading: the camera's x axis in the ground plane, along +x on
+            // even rows and -x on odd ones, within 4 degrees.
+            let x = r.transpose() * Vector3::new(1.0, 0.0, 0.0);
+            let sign = if (i / 4) % 2 == 0 { 1.0 } else { -1.0 };
+            assert!(sign * x.x > 4f64.to_radians().cos(), "{i}: {x:?}");
+            let p = scene.surface_point(&c.center(), &axis);
+            assert!(p.is_some_and(|p| (p.y - scene.ground_y).abs() < 1e-9));
+        }
+        // Neighbours in a row 0.9 apart; the next row, 0.7 on, starts where the
+        // last ended.
+        assert!(((cams[1].center() - cams[0].center()).norm() - 0.9).abs() < 1e-12);
+        assert!(((cams[4].center() - cams[3].center()).norm() - 0.7).abs() < 1e-12);
     }
 }
