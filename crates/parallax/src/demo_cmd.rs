@@ -252,6 +252,7 @@ pub fn run(a: DemoArgs) -> Result<()> {
         for key in [
             "focal_relative_uncertainty",
             "focal_determined",
+            "held_at_prior",
             "principal_point_uncertainty_px",
             "principal_point_determined",
         ] {

@@ -395,6 +395,63 @@ impl IntrinsicsDetermined {
     }
 }
 
+/// Holds at its prior each camera of `model` whose focal its views leave free
+/// (`sigmas`, [`IntrinsicsDetermined`]): the focal at the prior's value, the
+/// principal point at the image centre, other intrinsics as fitted; then adjusts
+/// the model again with those cameras held. Returns which cameras were held.
+///
+/// Such views lie in a configuration critical for self-calibration, where the
+/// estimate drifts along the valley the views leave flat, pulled by whatever
+/// their small systematic errors favour, while the formal uncertainty, taken at
+/// the drifted estimate, stays a lower bound (two temple photos whose axes meet:
+/// 63 % off for ±5.4 %; the survey of `bench/plane_survey.py`: 94 % off for
+/// ±11 %). The prior is at least as good a guess and, held, leaves the poses and
+/// points consistent with it: on that survey the centres come 21.8 → 9.1 mm
+/// from the truth with the default prior, 5.9 → 2.8 mm with an EXIF one.
+fn hold_uncalibrated_cameras(
+    model: &mut Reconstruction,
+    sigmas: &[Option<parallax_sfm::IntrinsicsUncertainty>],
+    priors: &[(f64, FocalPrior)],
+    images: &[MapperImage],
+    tracks: &[parallax_sfm::Track],
+    mopt: &MapperOptions,
+) -> Vec<bool> {
+    let held: Vec<bool> = (model.cameras.iter().zip(sigmas).enumerate())
+        .map(|(c, (cam, u))| {
+            mopt.refines_camera(c)
+                && u.as_ref()
+                    .is_some_and(|u| !IntrinsicsDetermined::of(u, cam, mopt).focal)
+        })
+        .collect();
+    if !held.contains(&true) {
+        return held;
+    }
+    let mut start = model.clone();
+    for (c, cam) in start.cameras.iter_mut().enumerate() {
+        if !held[c] {
+            continue;
+        }
+        cam.set_focal(priors[c].0);
+        let (w, h) = (cam.width as f64, cam.height as f64);
+        let names = cam.model.param_names();
+        for (k, n) in names.iter().enumerate() {
+            match *n {
+                "cx" => cam.params_mut()[k] = w / 2.0,
+                "cy" => cam.params_mut()[k] = h / 2.0,
+                _ => {}
+            }
+        }
+    }
+    let hopt = MapperOptions {
+        held_cameras: (0..start.cameras.len())
+            .map(|c| held[c] || !mopt.refines_camera(c))
+            .collect(),
+        ..mopt.clone()
+    };
+    *model = parallax_sfm::readjust(images, tracks, &hopt, start);
+    held
+}
+
 /// Groups of images `--focal-jackknife` leaves out in turn (images dealt round
 /// robin): one adjustment each.
 const JACKKNIFE_GROUPS: usize = 12;
@@ -1041,13 +1098,31 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
     if let Some(p) = profiling {
         p.finish_and_clear();
     }
-    // The intrinsics' spread over the images, on request.
+    // Cameras whose focal the views leave free: held at their prior, the principal
+    // point at the image centre, and the model adjusted again around them.
+    let held_at_prior: Vec<Vec<bool>> = mapped
+        .models
+        .iter_mut()
+        .zip(&intrinsics_sigmas)
+        .map(|(m, sigmas)| hold_uncalibrated_cameras(m, sigmas, &priors, &images, &tracks, &mopt))
+        .collect();
+    // The intrinsics' spread over the images, on request; not of a camera held at
+    // its prior, whose focal every group would leave where it starts, in a valley
+    // its views leave flat.
     let intrinsics_spread: Vec<Vec<Option<parallax_sfm::IntrinsicsUncertainty>>> = mapped
         .models
         .iter()
-        .map(|m| {
+        .zip(&held_at_prior)
+        .map(|(m, held)| {
             if a.focal_jackknife && !known {
-                parallax_sfm::intrinsics_jackknife(m, &images, &mopt, JACKKNIFE_GROUPS)
+                let mut spread =
+                    parallax_sfm::intrinsics_jackknife(m, &images, &mopt, JACKKNIFE_GROUPS);
+                for (s, &h) in spread.iter_mut().zip(held) {
+                    if h {
+                        *s = None;
+                    }
+                }
+                spread
             } else {
                 vec![None; m.cameras.len()]
             }
@@ -1091,8 +1166,14 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
                 .iter()
                 .zip(&intrinsics_sigmas[k])
                 .zip(&intrinsics_spread[k])
-                .map(|((c, sigma), jack)| {
+                .zip(&held_at_prior[k])
+                .map(|(((c, sigma), jack), &held)| {
                     let mut j = json!({"model": c.model.name(), "params": c.params()});
+                    if held {
+                        // The uncertainties below are those of the views, before
+                        // the camera was held.
+                        j["held_at_prior"] = json!(true);
+                    }
                     if let Some(u) = sigma {
                         let determined = IntrinsicsDetermined::of(u, c, &mopt);
                         j["focal_relative_uncertainty"] = json!(u.focal.is_finite().then_some(u.focal));
@@ -1253,19 +1334,24 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
             } else {
                 "any focal fits them".to_string()
             };
-            let pp = if u.principal_point.is_some() {
-                let at = cam.principal_point();
+            let held = held_at_prior.first().is_some_and(|h| h[c]);
+            let what = if held {
                 format!(
-                    ", and so may the principal point ({:.1}, {:.1})",
-                    at.x, at.y
+                    "; it is held at its prior ({:.1} px, {}){}",
+                    cam.params()[0],
+                    priors[c].1,
+                    if u.principal_point.is_some() {
+                        " and the principal point at the image centre"
+                    } else {
+                        ""
+                    }
                 )
             } else {
                 String::new()
             };
             eprintln!(
-                "warning: the focal length of camera {} ({:.1} px) is not determined by these views ({how}) and may be far off{pp}: views that leave the focal free (a configuration critical for self-calibration: parallel optical axes, as in a survey looking straight down, two views whose axes meet, forward motion) do not calibrate the camera; give the intrinsics with --camera if they are known",
+                "warning: the focal length of camera {} is not determined by these views ({how}){what}: views that leave the focal free (a configuration critical for self-calibration: parallel optical axes, as in a survey looking straight down, two views whose axes meet, forward motion) do not calibrate the camera, and the poses and points follow the focal; give the intrinsics with --camera if they are known",
                 c + 1,
-                cam.params()[0]
             );
         }
     }

@@ -100,6 +100,11 @@ fn focal_line(model: &Value) -> Option<String> {
                 (Some(u), _) => format!("{f:.1} px ({name}), NOT determined by these views (formal uncertainty {:.1} %)", 100.0 * u),
                 (None, _) => format!("{f:.1} px ({name}), NOT determined by these views (any focal fits them)"),
             };
+            let line = if c["held_at_prior"] == true {
+                format!("{line}, so held at its prior with the principal point at the image centre")
+            } else {
+                line
+            };
             let line = match c["focal_jackknife_uncertainty"].as_f64() {
                 Some(j) => format!("{line}, jackknife over the images {:.3} %", 100.0 * j),
                 None => line,

@@ -385,9 +385,11 @@ fn demo_without_intrinsics_finds_them() {
 /// the principal point (it trades with the positions). With the camera given the
 /// survey reconstructs as any other set; without it the run must report both
 /// intrinsics as undetermined rather than hand out a confident principal point.
-/// Measured: the focal stays at its prior (768 px against the true 554); the
-/// principal point 7.1 px off with formal deviations of ±0.9 / ±1.5 px, which
-/// alone would have counted as determined (the prior's is 6.4 px).
+/// The camera is then held at its prior (the focal 1.2 x 640 = 768 px against the
+/// true 554, the principal point at the centre, 6.9 px from the truth) rather than
+/// left to drift where the views do not hold it. Measured before the hold: the
+/// principal point 7.1 px off with formal deviations of ±0.9 / ±1.5 px, which alone
+/// would have counted as determined (the prior's is 6.4 px).
 #[test]
 fn demo_survey_looking_straight_down_does_not_calibrate_the_camera() {
     let tmp = tempfile::tempdir().unwrap();
@@ -410,8 +412,14 @@ fn demo_survey_looking_straight_down_does_not_calibrate_the_camera() {
         (0..2).all(|k| sd[k].as_f64().unwrap() <= 0.5 * prior),
         "{j}"
     );
+    assert_eq!(j["held_at_prior"], true, "{j}");
+    let focal_err = j["max_focal_rel_error"].as_f64().unwrap();
+    assert!((focal_err - (768.0 / 554.0 - 1.0)).abs() < 1e-9, "{j}");
+    let pp_err = j["max_principal_point_error_px"].as_f64().unwrap();
+    assert!((pp_err - 6.0f64.hypot(3.5)).abs() < 1e-9, "{j}");
     let html = std::fs::read_to_string(out.join("report.html")).unwrap();
     assert!(html.contains("NOT determined either"), "no report line");
+    assert!(html.contains("held at its prior"), "no report line");
 }
 
 /// Runs the demo through a fisheye lens of focal `focal` px without intrinsics and

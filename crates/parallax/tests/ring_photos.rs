@@ -143,7 +143,9 @@ fn temple_ring_without_intrinsics_keeps_one_focal_and_is_accurate() {
 
 /// Two neighbouring photos of the ring, at one height and both looking at the
 /// temple: their optical axes meet, which leaves the focal undetermined (Sturm
-/// 1997). The run must say so rather than hand out a confident wrong focal.
+/// 1997). The run must say so rather than hand out a confident wrong focal, and
+/// holds the camera at its prior (1.2 x 640 px) instead of where the flat valley
+/// let it drift (557.8 px against the true 1523, formally ±5.4 %).
 #[test]
 fn two_ring_photos_say_their_focal_is_undetermined() {
     let tmp = tempfile::tempdir().unwrap();
@@ -171,8 +173,11 @@ fn two_ring_photos_say_their_focal_is_undetermined() {
     let focal = cam["params"][0].as_f64().unwrap();
     eprintln!("two temple photos: focal {focal:.1} (truth {f_true:.1}), {cam}");
     assert_eq!(cam["focal_determined"], false, "{cam}");
+    assert_eq!(cam["held_at_prior"], true, "{cam}");
+    assert_eq!(focal, 1.2 * 640.0, "{cam}");
     assert!(
         stderr.contains("is not determined by these views"),
         "{stderr}"
     );
+    assert!(stderr.contains("it is held at its prior"), "{stderr}");
 }
