@@ -377,7 +377,7 @@ fn principal_point_determined(pp: &[f64; 2], cam: &Camera, mopt: &MapperOptions)
 /// leave the principal point free as well: it trades with the positions. What the
 /// formal covariance still finds there comes from the points' own depth noise, which
 /// it counts as relief (the rendered survey of `parallax demo --survey`: ±0.9 / ±1.5 px
-/// for a principal point 6 px off).
+/// for a principal point 7.1 px off).
 struct IntrinsicsDetermined {
     focal: bool,
     principal_point: Option<bool>,
