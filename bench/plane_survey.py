@@ -14,11 +14,13 @@ the vertical by a random heading (0.3 rad standard deviation):
 - `oblique`: each view tilted up to 20 degrees about both horizontal axes, which
   fixes both (Triggs 1998, autocalibration from planar scenes).
 
-`--exif MM` writes JPEGs with an EXIF block (make "Acme", model "Drone 1",
-`FocalLengthIn35mmFilm` MM) instead of PNGs. Writes `OUT/images`, `OUT/gt/*.camera`
+`--focal PX` renders through another focal (default 900), the heights scaled with it
+so that the views cover the same ground (a telephoto from further up); `--tilt DEG`
+sets the oblique views' largest tilt (default 20). `--exif MM` writes JPEGs with an
+EXIF block (make "Acme", model "Drone 1", `FocalLengthIn35mmFilm` MM) instead of PNGs. Writes `OUT/images`, `OUT/gt/*.camera`
 (Strecha format, for `../shared/tools/eval_sfm.py`) and `OUT/K.txt`.
 
-Usage: bench/.venv/bin/python bench/plane_survey.py OUT --mode nadir|oblique [--exif MM]
+Usage: bench/.venv/bin/python bench/plane_survey.py OUT --mode nadir|oblique [--focal PX] [--tilt DEG] [--exif MM]
 """
 import argparse
 import os
@@ -44,13 +46,15 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("out")
     ap.add_argument("--mode", choices=["nadir", "oblique"], required=True)
+    ap.add_argument("--focal", type=float, default=900.0, help="focal length in pixels")
+    ap.add_argument("--tilt", type=float, default=20.0, help="largest tilt of the oblique views, degrees")
     ap.add_argument("--exif", type=int, default=None, help="FocalLengthIn35mmFilm to write (JPEG)")
     a = ap.parse_args()
     tex = np.concatenate([
         cv2.imread(os.path.join(SHARED, "fountain-P11", "images", "0005.jpg")),
         cv2.imread(os.path.join(SHARED, "Herz-Jesus-P8", "images", "0003.jpg")),
     ], axis=0)
-    w, h, f = 1024, 768, 900.0
+    w, h, f = 1024, 768, a.focal
     # Pixel centres at integer coordinates, as the Strecha files have them.
     k = np.array([[f, 0, w / 2 - 0.5 + 7], [0, f, h / 2 - 0.5 - 5], [0, 0, 1]])
     os.makedirs(os.path.join(a.out, "images"), exist_ok=True)
@@ -60,13 +64,14 @@ def main():
     texel_from_world = np.diag([1000.0, 1000.0, 1.0])
     for i in range(12):
         row, col = divmod(i, 4)
-        centre = np.array([0.9 + 0.75 * col, 0.9 + 0.6 * row, 1.6 + 0.05 * rng.standard_normal()])
+        height = (1.6 + 0.05 * rng.standard_normal()) * f / 900.0
+        centre = np.array([0.9 + 0.75 * col, 0.9 + 0.6 * row, height])
         # Looking down: camera x = world x, camera y = -world y, camera z = -world z.
         down = np.diag([1.0, -1.0, -1.0])
         heading = rotation((0, 0, 1), 0.3 * rng.standard_normal())
         if a.mode == "oblique":
-            tilt = rotation((1, 0, 0), np.deg2rad(20) * rng.uniform(-1, 1)) @ rotation(
-                (0, 1, 0), np.deg2rad(20) * rng.uniform(-1, 1))
+            tilt = rotation((1, 0, 0), np.deg2rad(a.tilt) * rng.uniform(-1, 1)) @ rotation(
+                (0, 1, 0), np.deg2rad(a.tilt) * rng.uniform(-1, 1))
         else:
             tilt = np.eye(3)
         cam_from_world = down @ heading.T @ tilt.T

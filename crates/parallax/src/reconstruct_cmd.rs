@@ -395,8 +395,20 @@ impl IntrinsicsDetermined {
     }
 }
 
+/// A camera whose focal prior is the default (1.2 max(w, h)) is held at it only
+/// where its views' formal focal uncertainty exceeds this: that prior is often tens
+/// of percent off (a phone's 26 mm equivalent is 0.72 max(w, h), a telephoto's
+/// several times it), and a formal uncertainty, a lower bound by up to ten times
+/// on photos, of a few percent still beats it (`bench/plane_survey.py`'s survey
+/// through a 3000 px telephoto, the views tilted by up to 0.3°: ±1.3 %, the focal
+/// left free 35.5 % off and the centres 36.6 mm from the truth; held at the prior,
+/// 59 % and 59.2 mm). An EXIF or self-calibrated prior, good to a few percent, is
+/// held wherever the focal is not determined.
+const DEFAULT_PRIOR_HELD_UNCERTAINTY: f64 = 0.05;
+
 /// Holds at its prior each camera of `model` whose focal its views leave free
-/// (`sigmas`, [`IntrinsicsDetermined`]): the focal at the prior's value, the
+/// (`sigmas`, [`IntrinsicsDetermined`]; for the default prior, beyond
+/// [`DEFAULT_PRIOR_HELD_UNCERTAINTY`]): the focal at the prior's value, the
 /// principal point at the image centre, other intrinsics as fitted; then adjusts
 /// the model again with those cameras held. Returns which cameras were held.
 ///
@@ -419,8 +431,12 @@ fn hold_uncalibrated_cameras(
     let held: Vec<bool> = (model.cameras.iter().zip(sigmas).enumerate())
         .map(|(c, (cam, u))| {
             mopt.refines_camera(c)
-                && u.as_ref()
-                    .is_some_and(|u| !IntrinsicsDetermined::of(u, cam, mopt).focal)
+                && u.as_ref().is_some_and(|u| {
+                    !IntrinsicsDetermined::of(u, cam, mopt).focal
+                        && (priors[c].1 != FocalPrior::Default
+                            || u.focal.is_nan()
+                            || u.focal > DEFAULT_PRIOR_HELD_UNCERTAINTY)
+                })
         })
         .collect();
     if !held.contains(&true) {

@@ -145,7 +145,8 @@ fn temple_ring_without_intrinsics_keeps_one_focal_and_is_accurate() {
 /// temple: their optical axes meet, which leaves the focal undetermined (Sturm
 /// 1997). The run must say so rather than hand out a confident wrong focal, and
 /// holds the camera at its prior (1.2 x 640 px) instead of where the flat valley
-/// let it drift (557.8 px against the true 1523, formally ±5.4 %).
+/// let it drift (557.8 px against the true 1523, formally ±5.4 %, beyond the 5 %
+/// that a default prior is held at).
 #[test]
 fn two_ring_photos_say_their_focal_is_undetermined() {
     let tmp = tempfile::tempdir().unwrap();
