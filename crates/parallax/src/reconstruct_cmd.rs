@@ -1235,7 +1235,21 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
     let critical = !some_given
         && projective["upgrade"]["determined"] == json!(false)
         && priors.iter().all(|p| p.1 == FocalPrior::Default);
-    let hint = if critical {
+    // Without a model where every verified pair is a pure rotation: a panorama.
+    let verified = pairs.iter().filter(|p| {
+        !matches!(
+            p.configuration,
+            Configuration::Unrelated | Configuration::Degenerate
+        )
+    });
+    let rotation_only = primary.is_none()
+        && verified.clone().count() > 0
+        && verified
+            .clone()
+            .all(|p| p.configuration == Configuration::Panoramic);
+    let hint = if rotation_only {
+        "; every verified pair is a pure rotation, as when photos are taken from one point (a panorama): there is no parallax to triangulate, and structure from motion needs the camera to move between photos".to_string()
+    } else if critical {
         format!(
             "; these views do not determine the focal length (forward motion or another critical motion), so their parallax is measured through the prior focal ({:.0} px), which may be far off: give the intrinsics with --camera",
             priors[0].0

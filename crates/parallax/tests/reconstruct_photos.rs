@@ -735,6 +735,41 @@ fn cropped_photos_without_intrinsics_find_the_principal_point() {
     assert!(mean < 0.007, "mean centre error {mean} m");
 }
 
+/// Windows cut from one photo, as if it were turned about its centre between
+/// shots (each window an exact homography of the others, without parallax): the
+/// run makes no model, and says that the photos were taken from one point.
+#[test]
+fn photos_from_one_point_are_reported_as_a_panorama() {
+    let set = shared().join("strecha-quarter/fountain-P11");
+    let photo = image::open(set.join("images/0005.jpg")).unwrap();
+    let tmp = tempfile::tempdir().unwrap();
+    let images = tmp.path().join("images");
+    std::fs::create_dir_all(&images).unwrap();
+    for (k, (x, y)) in [(0, 0), (96, 48), (192, 96), (256, 128)]
+        .into_iter()
+        .enumerate()
+    {
+        photo
+            .crop_imm(x, y, 512, 384)
+            .save(images.join(format!("window_{k}.png")))
+            .unwrap();
+    }
+    let out = tmp.path().join("out");
+    let (ok, stdout, err) = reconstruct(&images, &out, &[]);
+    assert!(ok, "{err}");
+    assert!(stdout.contains("no model"), "{stdout}");
+    assert!(stdout.contains("pure rotation"), "{stdout}");
+    let s: Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+    assert!(
+        s["no_model_reason"]
+            .as_str()
+            .unwrap()
+            .contains("a panorama"),
+        "{s}"
+    );
+}
+
 /// Writes every photo of `set` as seen through a lens that puts the point at
 /// normalised image position `(xu, yu)` (through the set's K) at `(xd, yd)`:
 /// each output pixel samples the photo (bilinear) at `undistort(xd, yd)`.
