@@ -16,11 +16,13 @@ the vertical by a random heading (0.3 rad standard deviation):
 
 `--focal PX` renders through another focal (default 900), the heights scaled with it
 so that the views cover the same ground (a telephoto from further up); `--tilt DEG`
-sets the oblique views' largest tilt (default 20). `--exif MM` writes JPEGs with an
+sets the oblique views' largest tilt (default 20). `--k1 K` renders through radial
+distortion (SIMPLE_RADIAL: a point at normalised radius r is drawn at r (1 + K r²)).
+`--exif MM` writes JPEGs with an
 EXIF block (make "Acme", model "Drone 1", `FocalLengthIn35mmFilm` MM) instead of PNGs. Writes `OUT/images`, `OUT/gt/*.camera`
 (Strecha format, for `../shared/tools/eval_sfm.py`) and `OUT/K.txt`.
 
-Usage: bench/.venv/bin/python bench/plane_survey.py OUT --mode nadir|oblique [--focal PX] [--tilt DEG] [--exif MM]
+Usage: bench/.venv/bin/python bench/plane_survey.py OUT --mode nadir|oblique [--focal PX] [--tilt DEG] [--k1 K] [--exif MM]
 """
 import argparse
 import os
@@ -42,12 +44,28 @@ def rotation(axis, angle):
     ])
 
 
+def distort(img, k, k1):
+    """`img` as seen through SIMPLE_RADIAL distortion `k1`: each output pixel samples
+    the undistorted render where its normalised position, undistorted by fixed-point
+    iteration, falls (pixel centres at integers, as `k` has them)."""
+    h, w = img.shape[:2]
+    xd, yd = np.meshgrid((np.arange(w) - k[0, 2]) / k[0, 0], (np.arange(h) - k[1, 2]) / k[1, 1])
+    xu, yu = xd.copy(), yd.copy()
+    for _ in range(50):
+        s = 1.0 + k1 * (xu * xu + yu * yu)
+        xu, yu = xd / s, yd / s
+    mx = (xu * k[0, 0] + k[0, 2]).astype(np.float32)
+    my = (yu * k[1, 1] + k[1, 2]).astype(np.float32)
+    return cv2.remap(img, mx, my, cv2.INTER_LINEAR, borderValue=(0, 0, 0))
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("out")
     ap.add_argument("--mode", choices=["nadir", "oblique"], required=True)
     ap.add_argument("--focal", type=float, default=900.0, help="focal length in pixels")
     ap.add_argument("--tilt", type=float, default=20.0, help="largest tilt of the oblique views, degrees")
+    ap.add_argument("--k1", type=float, default=0.0, help="radial distortion of the renders (SIMPLE_RADIAL)")
     ap.add_argument("--exif", type=int, default=None, help="FocalLengthIn35mmFilm to write (JPEG)")
     a = ap.parse_args()
     tex = np.concatenate([
@@ -79,6 +97,8 @@ def main():
         image_from_world = k @ np.column_stack([cam_from_world[:, 0], cam_from_world[:, 1], t])
         image_from_texel = image_from_world @ np.linalg.inv(texel_from_world)
         img = cv2.warpPerspective(tex, image_from_texel, (w, h), flags=cv2.INTER_LINEAR, borderValue=(0, 0, 0))
+        if a.k1:
+            img = distort(img, k, a.k1)
         name = f"{i:04d}." + ("jpg" if a.exif else "png")
         path = os.path.join(a.out, "images", name)
         if a.exif:
@@ -97,7 +117,7 @@ def main():
         with open(os.path.join(a.out, "gt", name + ".camera"), "w") as fh:
             for r in k:
                 fh.write(" ".join(f"{v:.17g}" for v in r) + "\n")
-            fh.write("0 0 0\n")
+            fh.write(f"{a.k1:.17g} 0 0\n")
             for r in cam_from_world.T:
                 fh.write(" ".join(f"{v:.17g}" for v in r) + "\n")
             fh.write(" ".join(f"{v:.17g}" for v in centre) + "\n")

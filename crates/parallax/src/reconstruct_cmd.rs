@@ -409,8 +409,9 @@ const DEFAULT_PRIOR_HELD_UNCERTAINTY: f64 = 0.05;
 /// Holds at its prior each camera of `model` whose focal its views leave free
 /// (`sigmas`, [`IntrinsicsDetermined`]; for the default prior, beyond
 /// [`DEFAULT_PRIOR_HELD_UNCERTAINTY`]): the focal at the prior's value, the
-/// principal point at the image centre, other intrinsics as fitted; then adjusts
-/// the model again with those cameras held. Returns which cameras were held.
+/// principal point at the image centre; then adjusts the model again with those
+/// held ([`MapperOptions::focal_held`]) and the distortion refined. Returns which
+/// cameras were held.
 ///
 /// Such views lie in a configuration critical for self-calibration, where the
 /// estimate drifts along the valley the views leave flat, pulled by whatever
@@ -459,9 +460,7 @@ fn hold_uncalibrated_cameras(
         }
     }
     let hopt = MapperOptions {
-        held_cameras: (0..start.cameras.len())
-            .map(|c| held[c] || !mopt.refines_camera(c))
-            .collect(),
+        focal_held: held.clone(),
         ..mopt.clone()
     };
     *model = parallax_sfm::readjust(images, tracks, &hopt, start);

@@ -113,6 +113,11 @@ pub struct MapperOptions {
     /// `refine_intrinsics`: a rig where some cameras were calibrated and the others
     /// are estimated. Cameras beyond its length are not held. Default empty.
     pub held_cameras: Vec<bool>,
+    /// Cameras (by index) whose focal and principal point are held where they are
+    /// while their other intrinsics (the distortion) are refined: cameras whose
+    /// views leave the focal free, held at its prior. Cameras beyond its length are
+    /// not held. Default empty.
+    pub focal_held: Vec<bool>,
     /// Also refine the principal point (with `refine_intrinsics`), held near the
     /// image centre by a Gaussian prior, once the model has
     /// `principal_point_min_images` images. Default false.
@@ -218,6 +223,11 @@ impl MapperOptions {
     pub fn refines_camera(&self, c: usize) -> bool {
         self.refine_intrinsics && !self.held_cameras.get(c).copied().unwrap_or(false)
     }
+
+    /// Whether camera `c`'s focal and principal point are held (`focal_held`).
+    pub fn holds_focal(&self, c: usize) -> bool {
+        self.focal_held.get(c).copied().unwrap_or(false)
+    }
 }
 
 impl Default for MapperOptions {
@@ -232,6 +242,7 @@ impl Default for MapperOptions {
             min_tri_angle_deg: 1.5,
             refine_intrinsics: false,
             held_cameras: Vec::new(),
+            focal_held: Vec::new(),
             refine_principal_point: false,
             principal_point_prior: 0.01,
             principal_point_prior_loss: Loss::Cauchy(2.0),
@@ -1149,7 +1160,8 @@ pub(crate) fn adjust_model<'p>(
     }
     let free_pp: Vec<bool> = free_principal_points(order, images, cameras.len(), opt, run.finished)
         .into_iter()
-        .map(|free| free && refine_intrinsics)
+        .enumerate()
+        .map(|(k, free)| free && refine_intrinsics && !opt.holds_focal(k))
         .collect();
     let camera_free = cameras
         .iter()
@@ -1158,7 +1170,15 @@ pub(crate) fn adjust_model<'p>(
         .enumerate()
         .map(|(k, ((c, &used), &pp))| {
             if refine_intrinsics && used && opt.refines_camera(k) {
-                crate::camera_models::free_intrinsics(c, pp)
+                let mut free = crate::camera_models::free_intrinsics(c, pp);
+                if opt.holds_focal(k) {
+                    for (f, n) in free.iter_mut().zip(c.model.param_names()) {
+                        if matches!(*n, "f" | "fx" | "fy") {
+                            *f = false;
+                        }
+                    }
+                }
+                free
             } else {
                 vec![false; c.model.num_params()]
             }
