@@ -967,6 +967,40 @@ mod tests {
         ((sq / 8.0).sqrt(), measured)
     }
 
+    /// A camera whose focal is held (`focal_held`, a camera held at its focal prior)
+    /// keeps its focal and principal point exactly while its distortion is refined;
+    /// without it the focal moves.
+    #[test]
+    fn a_held_focal_keeps_the_principal_point_and_refines_the_distortion() {
+        let truth = Camera::new(
+            CameraModel::SimpleRadial,
+            640,
+            480,
+            &[554.0, 326.0, 236.5, -0.1],
+        )
+        .unwrap();
+        let opt = MapperOptions {
+            refine_principal_point: true,
+            focal_held: vec![true],
+            ..refining()
+        };
+        // Started with k = 0 and the focal 2 % long; the principal point at the truth.
+        let (mut rec, images) = model(&truth, 7);
+        let start = rec.cameras[0].params().to_vec();
+        adjust(&mut rec, &images, &opt, None);
+        let p = rec.cameras[0].params();
+        assert_eq!(p[0], start[0], "{p:?}");
+        assert_eq!((p[1], p[2]), (326.0, 236.5), "{p:?}");
+        // The same pixels at the held focal: k times 1.02 squared.
+        let k = -0.1 * 1.02f64.powi(2);
+        assert!((p[3] - k).abs() < 0.01, "k {} against {k}", p[3]);
+
+        let (mut free, images) = model(&truth, 7);
+        adjust(&mut free, &images, &refining(), None);
+        let f = free.cameras[0].params()[0];
+        assert!((f / 554.0 - 1.0).abs() < 0.005, "free focal {f}");
+    }
+
     /// The focal's formal uncertainty matches the spread of the focal over noise
     /// draws (8 views on a 60° arc, 0.3 px), and two views whose optical axes meet
     /// (coplanar: the focal is not determined by them, Sturm 1997) say so.
