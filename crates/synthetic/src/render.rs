@@ -241,7 +241,7 @@ pub fn orbit_cameras(n: usize, radius: f64) -> Vec<Rigid3> {
 /// `height` above it, as a drone flies a survey: rows of four along x, `0.36 *
 /// height` apart, rows `0.28 * height` apart (about two-thirds overlap both ways
 /// with a 554 px focal on 640 x 480 px), flown in alternate directions (heading 0°
-/// and 180°, each a degree or two off).
+/// and 180°, each up to 3.4° off).
 /// Parallel optical axes over a plane: a configuration that fixes neither the focal
 /// length nor the principal point (Sturm 1997; the focal trades with the height,
 /// the principal point with the positions).
@@ -257,7 +257,7 @@ pub fn survey_cameras(n: usize, height: f64) -> Vec<Rigid3> {
                 ground_y - height,
                 0.28 * height * (row as f64 - 1.0),
             );
-            // Heading jitter of a degree or two, fixed per view.
+            // Heading jitter of 0, ±1.7 or ±3.4 degrees, fixed per view.
             let jitter = (1.7 * ((i * 7 + 3) % 5) as f64 - 3.4).to_radians();
             let heading = if row % 2 == 0 {
                 0.0
