@@ -467,6 +467,17 @@ fn hold_uncalibrated_cameras(
     held
 }
 
+/// Standard deviations of distortion parameters as a JSON object by name, null
+/// where the views do not determine one.
+fn distortion_json(sigmas: &[(&str, f64)]) -> serde_json::Value {
+    serde_json::Value::Object(
+        sigmas
+            .iter()
+            .map(|&(n, s)| (n.to_string(), json!(s.is_finite().then_some(s))))
+            .collect(),
+    )
+}
+
 /// Groups of images `--focal-jackknife` leaves out in turn (images dealt round
 /// robin): one adjustment each.
 const JACKKNIFE_GROUPS: usize = 12;
@@ -1202,6 +1213,9 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
                                 json!(pp.map(|s| s.is_finite().then_some(s)));
                             j["principal_point_determined"] = json!(pp_determined);
                         }
+                        if !u.distortion.is_empty() {
+                            j["distortion_uncertainty"] = distortion_json(&u.distortion);
+                        }
                     }
                     if let Some(jack) = jack {
                         j["focal_jackknife_uncertainty"] =
@@ -1209,6 +1223,9 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
                         if let Some(pp) = jack.principal_point {
                             j["principal_point_jackknife_px"] =
                                 json!(pp.map(|s| s.is_finite().then_some(s)));
+                        }
+                        if !jack.distortion.is_empty() {
+                            j["distortion_jackknife"] = distortion_json(&jack.distortion);
                         }
                     }
                     j
@@ -1328,8 +1345,8 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
     }
     if let (Some(m), Some(sigmas)) = (primary, intrinsics_sigmas.first()) {
         for (c, (cam, u)) in m.cameras.iter().zip(sigmas).enumerate() {
-            let Some(u) = *u else { continue };
-            let determined = IntrinsicsDetermined::of(&u, cam, &mopt);
+            let Some(u) = u else { continue };
+            let determined = IntrinsicsDetermined::of(u, cam, &mopt);
             if let Some(pp) = u.principal_point {
                 // With the focal free the warning below covers the principal point.
                 if determined.focal && !principal_point_determined(&pp, cam, &mopt) {

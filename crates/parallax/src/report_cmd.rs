@@ -5,6 +5,7 @@
 
 use anyhow::{bail, Context, Result};
 use clap::Args;
+use parallax_geometry::CameraModel;
 use parallax_io::colmap::ColmapModel;
 use parallax_io::Database;
 use parallax_report::{ImageRow, ReportInput};
@@ -135,6 +136,28 @@ fn focal_line(model: &Value) -> Option<String> {
                 ),
                 None => line,
             };
+            // The distortion's standard deviations, by parameter.
+            let line = match c["distortion_uncertainty"].as_object() {
+                Some(d) if !d.is_empty() => {
+                    let names = c["model"].as_str().and_then(|m| m.parse::<CameraModel>().ok());
+                    let value = |n: &str| {
+                        let k = names?.param_names().iter().position(|p| *p == n)?;
+                        c["params"][k].as_f64()
+                    };
+                    let parts: Vec<String> = d
+                        .iter()
+                        .map(|(n, s)| {
+                            let at = value(n).map_or(String::new(), |v| format!(" {}", significant(v, 4)));
+                            match s.as_f64() {
+                                Some(s) => format!("{n}{at} ±{}", significant(s, 2)),
+                                None => format!("{n}{at} (any value fits)"),
+                            }
+                        })
+                        .collect();
+                    format!("{line}; distortion {}", parts.join(", "))
+                }
+                _ => line,
+            };
             if cameras.len() > 1 {
                 format!("camera {}: {line}", k + 1)
             } else {
@@ -143,6 +166,15 @@ fn focal_line(model: &Value) -> Option<String> {
         })
         .collect();
     join_cameras(parts, "summary.json")
+}
+
+/// `x` in fixed notation to `digits` significant digits (0.000021, -0.08520).
+fn significant(x: f64, digits: i32) -> String {
+    if x == 0.0 || !x.is_finite() {
+        return format!("{x}");
+    }
+    let decimals = (digits - 1 - x.abs().log10().floor() as i32).max(0) as usize;
+    format!("{x:.decimals$}")
 }
 
 /// Where each estimated camera's focal started (`focal_priors`), with the

@@ -853,6 +853,21 @@ fn distorted_photos_without_intrinsics_find_the_distortion() {
         p[0]
     );
     assert!(mean < 0.0065, "mean centre error {mean} m");
+    // The coefficient's formal uncertainty: determined, far under the coefficient
+    // itself, and in the report. Measured: -0.12161 ± 0.00017, the truth 9 formal
+    // deviations away (on photos the formal numbers are lower bounds, as the
+    // focal's are).
+    let s = summary(&out);
+    let name = if model == "RADIAL" { "k1" } else { "k" };
+    let sd = s["models"][0]["cameras"][0]["distortion_uncertainty"][name]
+        .as_f64()
+        .unwrap();
+    eprintln!("{name} = {:.5} ± {sd:.5}", p[3]);
+    assert!(sd > 0.0 && sd < 0.01 * k1.abs(), "{name} ± {sd}");
+    assert!(
+        report.contains("; distortion "),
+        "no distortion in the report"
+    );
 }
 
 /// OpenCV's calibration YAML (as `calibrateCamera` writes it) of a Strecha K (its

@@ -711,7 +711,7 @@ fn choose(evidence: &[Evidence], aspect_anchored: bool) -> (Vec<CameraModelFit>,
 
 /// Standard deviations of one camera's intrinsics: formal
 /// ([`intrinsics_uncertainty`]) or over the images ([`intrinsics_jackknife`]).
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq)]
 pub struct IntrinsicsUncertainty {
     /// Of the focal length, relative to it; `f64::INFINITY` where the views do not
     /// determine it (two views with coplanar optical axes, forward motion).
@@ -722,6 +722,16 @@ pub struct IntrinsicsUncertainty {
     /// (an orbit at one height) leave the principal point's offset along it to trade
     /// with a common tilt.
     pub principal_point: Option<[f64; 2]>,
+    /// Of each free distortion parameter (the model's other intrinsics: `k`,
+    /// `k1`, `p1`, `omega`, ...), by its COLMAP name, in the model's order;
+    /// `f64::INFINITY` where the views do not determine it. Empty for a pinhole.
+    pub distortion: Vec<(&'static str, f64)>,
+}
+
+/// Whether intrinsic `name` is a distortion parameter: neither a focal length nor
+/// the principal point.
+fn is_distortion(name: &str) -> bool {
+    !matches!(name, "f" | "fx" | "fy" | "cx" | "cy")
 }
 
 /// How firmly a finished model's observations fix each camera's intrinsics: the
@@ -777,10 +787,19 @@ pub fn intrinsics_uncertainty(
                 return None;
             }
             let pp_free = free.iter().any(|&k| matches!(names[k], "cx" | "cy"));
+            let distortion_free: Vec<&'static str> = free
+                .iter()
+                .map(|&k| names[k])
+                .filter(|n| is_distortion(n))
+                .collect();
             let Some(cov) = &covariance[c] else {
                 return Some(IntrinsicsUncertainty {
                     focal: f64::INFINITY,
                     principal_point: pp_free.then_some([f64::INFINITY; 2]),
+                    distortion: distortion_free
+                        .iter()
+                        .map(|&n| (n, f64::INFINITY))
+                        .collect(),
                 });
             };
             // The mean focal's variance: the mean of the focal block.
@@ -806,6 +825,7 @@ pub fn intrinsics_uncertainty(
             Some(IntrinsicsUncertainty {
                 focal: if rel <= 0.5 { rel } else { f64::INFINITY },
                 principal_point: pp_free.then(|| [sd("cx"), sd("cy")]),
+                distortion: distortion_free.iter().map(|&n| (n, sd(n))).collect(),
             })
         })
         .collect()
@@ -828,8 +848,10 @@ pub fn intrinsics_jackknife(
 ) -> Vec<Option<IntrinsicsUncertainty>> {
     let noise = NoiseModel::of(rec, images, opt);
     let g = rec.order.len().min(max_groups);
-    // Per camera and group: the mean focal and, where it is free, the principal point.
-    let mut samples: Vec<Vec<(f64, Option<[f64; 2]>)>> = vec![Vec::new(); rec.cameras.len()];
+    // Per camera and group: the mean focal, where it is free the principal point,
+    // and the free distortion parameters.
+    type Sample = (f64, Option<[f64; 2]>, Vec<(&'static str, f64)>);
+    let mut samples: Vec<Vec<Sample>> = vec![Vec::new(); rec.cameras.len()];
     if g >= 3 && opt.refine_intrinsics {
         for k in 0..g {
             let mut left_out = vec![false; images.len()];
@@ -852,7 +874,15 @@ pub fn intrinsics_jackknife(
                     let pp_free = (0..names.len())
                         .any(|q| matches!(names[q], "cx" | "cy") && solved.camera_free[c][q]);
                     let pp = cam.principal_point();
-                    samples[c].push((cam.mean_focal(), pp_free.then_some([pp.x, pp.y])));
+                    let distortion = (0..names.len())
+                        .filter(|&q| is_distortion(names[q]) && solved.camera_free[c][q])
+                        .map(|q| (names[q], cam.params()[q]))
+                        .collect();
+                    samples[c].push((
+                        cam.mean_focal(),
+                        pp_free.then_some([pp.x, pp.y]),
+                        distortion,
+                    ));
                 }
             }
         }
@@ -873,10 +903,19 @@ pub fn intrinsics_jackknife(
             }
             let focals: Vec<f64> = v.iter().map(|s| s.0).collect();
             let pps: Option<Vec<[f64; 2]>> = v.iter().map(|s| s.1).collect();
+            // The distortion parameters every group freed.
+            let distortion = v[0]
+                .2
+                .iter()
+                .enumerate()
+                .filter(|(q, (n, _))| v.iter().all(|s| s.2.get(*q).is_some_and(|d| d.0 == *n)))
+                .map(|(q, (n, _))| (*n, spread(&v.iter().map(|s| s.2[q].1).collect::<Vec<_>>())))
+                .collect();
             Some(IntrinsicsUncertainty {
                 focal: spread(&focals) / cam.mean_focal(),
                 principal_point: pps
                     .map(|p| [0, 1].map(|a| spread(&p.iter().map(|q| q[a]).collect::<Vec<_>>()))),
+                distortion,
             })
         })
         .collect()
@@ -967,6 +1006,62 @@ mod tests {
         ((sq / 8.0).sqrt(), measured)
     }
 
+    /// The radial distortion's formal uncertainty matches its spread over noise
+    /// draws, and grows where the views leave it free: keypoints only near the
+    /// image centre, where a radial term of the third order has nothing to act on.
+    #[test]
+    fn distortion_uncertainty_matches_the_spread_and_grows_near_the_centre() {
+        let truth = Camera::new(
+            CameraModel::SimpleRadial,
+            640,
+            480,
+            &[554.0, 320.0, 240.0, -0.1],
+        )
+        .unwrap();
+        let opt = refining();
+        let k_sigma = |rec: &Reconstruction, images: &[MapperImage]| {
+            let u = intrinsics_uncertainty(rec, images, &opt)[0]
+                .clone()
+                .unwrap();
+            assert_eq!(u.distortion.len(), 1, "{u:?}");
+            assert_eq!(u.distortion[0].0, "k");
+            u.distortion[0].1
+        };
+        let (mut sq, mut sigmas) = (0.0, Vec::new());
+        for seed in 0..8 {
+            let (mut rec, images) = model(&truth, 40 + seed);
+            adjust(&mut rec, &images, &opt, None);
+            sq += (rec.cameras[0].params()[3] + 0.1).powi(2);
+            sigmas.push(k_sigma(&rec, &images));
+        }
+        let spread = (sq / 8.0).sqrt();
+        let sigma = sigmas.iter().sum::<f64>() / 8.0;
+        eprintln!("k: spread over draws {spread:.2e}, formal {sigma:.2e}");
+        assert!(
+            spread > 0.5 * sigma && spread < 2.0 * sigma,
+            "spread {spread} vs formal {sigma} ({sigmas:?})"
+        );
+        // Only the keypoints within 60 px of the centre (a tenth of the focal).
+        let (mut rec, images) = model(&truth, 40);
+        let centre = Vector2::new(320.0, 240.0);
+        for p in &mut rec.points {
+            p.observations.retain(|&(i, f)| {
+                (images[i as usize].keypoints[f as usize] - centre).norm() < 60.0
+            });
+        }
+        rec.points.retain(|p| p.observations.len() >= 2);
+        adjust(&mut rec, &images, &opt, None);
+        let near = k_sigma(&rec, &images);
+        eprintln!("k near the centre only: formal {near:.2e}");
+        // Measured: ±0.10, as large as k itself, against ±0.0056 over the whole
+        // image: the views do not tell this lens from a pinhole, and the
+        // uncertainty says so.
+        assert!(
+            near > 10.0 * sigma && near > 0.05,
+            "near the centre {near} vs {sigma}"
+        );
+    }
+
     /// A camera whose focal is held (`focal_held`, a camera held at its focal prior)
     /// keeps its focal and principal point exactly while its distortion is refined;
     /// without it the focal moves.
@@ -1013,7 +1108,10 @@ mod tests {
         let pinhole =
             Camera::new(CameraModel::SimplePinhole, 640, 480, &[554.0, 320.0, 240.0]).unwrap();
         let (spread, sigmas) = spread_over_draws(&pinhole, 100, &opt, |rec, images| {
-            intrinsics_uncertainty(rec, images, &opt)[0].unwrap().focal
+            intrinsics_uncertainty(rec, images, &opt)[0]
+                .clone()
+                .unwrap()
+                .focal
         });
         let sigma = sigmas.iter().sum::<f64>() / 8.0;
         eprintln!("focal: spread over draws {spread:.2e}, formal uncertainty {sigma:.2e}");
@@ -1031,6 +1129,7 @@ mod tests {
             9,
         );
         let two = intrinsics_uncertainty(&rec, &images, &refining())[0]
+            .clone()
             .unwrap()
             .focal;
         eprintln!("two views with meeting axes: formal uncertainty {two:.3}");
@@ -1133,7 +1232,9 @@ mod tests {
             rec.cameras[0].params_mut()[1] = 320.0;
             rec.cameras[0].params_mut()[2] = 240.0;
             adjust(&mut rec, &images, &opt, None);
-            let u = intrinsics_uncertainty(&rec, &images, &opt)[0].unwrap();
+            let u = intrinsics_uncertainty(&rec, &images, &opt)[0]
+                .clone()
+                .unwrap();
             (rec, images, u)
         };
         // 24 draws estimate a spread to about ±15 %; the jackknife over the 12 views
@@ -1147,7 +1248,9 @@ mod tests {
             sq[1] += (p[2] - 236.5).powi(2) / DRAWS as f64;
             sigmas.push(u.principal_point.unwrap());
             if k < 8 {
-                let jack = intrinsics_jackknife(&rec, &images, &opt, 12)[0].unwrap();
+                let jack = intrinsics_jackknife(&rec, &images, &opt, 12)[0]
+                    .clone()
+                    .unwrap();
                 jacks.push(jack.principal_point.unwrap());
             }
         }
@@ -1194,6 +1297,7 @@ mod tests {
             Camera::new(CameraModel::SimplePinhole, 640, 480, &[554.0, 320.0, 240.0]).unwrap();
         let (spread, jacks) = spread_over_draws(&pinhole, 200, &opt, |rec, images| {
             intrinsics_jackknife(rec, images, &opt, 12)[0]
+                .clone()
                 .unwrap()
                 .focal
         });
