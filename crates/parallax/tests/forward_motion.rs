@@ -33,7 +33,7 @@ fn poses(model: &Path) -> Vec<(usize, Matrix3<f64>, Vector3<f64>)> {
     let mut out: Vec<(usize, Matrix3<f64>, Vector3<f64>)> = common::model_images(model)
         .into_iter()
         .map(|m| {
-            let frame = m.name.trim_end_matches(".png").parse().unwrap();
+            let frame = m.name.split('.').next().unwrap().parse().unwrap();
             (frame, m.rotation.transpose(), m.centre)
         })
         .collect();
@@ -117,4 +117,64 @@ fn forward_motion_without_intrinsics_reports_the_undetermined_focal() {
         stdout.contains("give the intrinsics with --camera"),
         "{stdout}"
     );
+}
+
+/// The same frames as JPEGs with an EXIF 35 mm-equivalent focal (24 mm, which puts
+/// the focal at 719.3 px, the truth being 718.9): the views still leave the focal
+/// free, so the run says so and holds the camera at that prior (the principal
+/// point at the image centre) instead of drifting; the model is then as good as
+/// with the calibration given. Measured: centres 17.9 mm off (17.8 with K), worst
+/// relative rotation 0.46°; with the focal left free COLMAP's adjuster moves it to
+/// 828 px, and a free principal point goes 46 px off.
+#[test]
+fn forward_motion_with_an_exif_focal_is_held_at_it() {
+    let tmp = tempfile::tempdir().unwrap();
+    let images = tmp.path().join("images");
+    std::fs::create_dir_all(&images).unwrap();
+    for e in std::fs::read_dir(kitti().join("image_0")).unwrap() {
+        let path = e.unwrap().path();
+        let img = image::open(&path).unwrap().to_rgb8();
+        let mut jpeg = Vec::new();
+        image::codecs::jpeg::JpegEncoder::new_with_quality(&mut jpeg, 95)
+            .encode_image(&img)
+            .unwrap();
+        let name = path.file_stem().unwrap().to_string_lossy().to_string() + ".jpg";
+        std::fs::write(images.join(name), common::with_exif_35mm(&jpeg, 24)).unwrap();
+    }
+    let out = tmp.path().join("out");
+    let o = Command::new(env!("CARGO_BIN_EXE_parallax"))
+        .arg("reconstruct")
+        .arg(&images)
+        .arg("-o")
+        .arg(&out)
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{stderr}");
+    let s: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(s["num_registered"], 5, "{s}");
+    assert_eq!(
+        s["focal_priors"][0]["source"], "exif_35mm_equivalent",
+        "{s}"
+    );
+    let cam = &s["models"][0]["cameras"][0];
+    assert_eq!(cam["focal_determined"], false, "{cam}");
+    assert_eq!(cam["held_at_prior"], true, "{cam}");
+    assert_eq!(cam["principal_point_determined"], false, "{cam}");
+    let focal = cam["params"][0].as_f64().unwrap();
+    assert_eq!(focal, s["focal_priors"][0]["focal_px"].as_f64().unwrap());
+    assert!((focal / 718.856 - 1.0).abs() < 0.002, "{focal}");
+    assert!(stderr.contains("it is held at its prior"), "{stderr}");
+    let est = poses(&out.join("sparse/0"));
+    let gt = ground_truth();
+    let c_est: Vec<Vector3<f64>> = est.iter().map(|p| p.2).collect();
+    let c_true: Vec<Vector3<f64>> = est.iter().map(|p| gt[p.0].1).collect();
+    let mean = common::mean(&common::aligned_centre_errors(&c_est, &c_true));
+    eprintln!(
+        "kitti with an EXIF focal: mean centre error {:.1} mm",
+        mean * 1e3
+    );
+    // The bound of the calibrated run above.
+    assert!(mean < 0.05, "mean centre error {mean} m");
 }

@@ -1402,24 +1402,6 @@ fn killed_run_resumes_to_the_same_result() {
     assert!(leftovers.is_empty());
 }
 
-/// A JPEG with an EXIF block spliced in after the start-of-image marker:
-/// `FocalLengthIn35mmFilm` in an Exif IFD (a big-endian TIFF block).
-fn with_exif_35mm(jpeg: &[u8], focal_35mm: u8) -> Vec<u8> {
-    let mut tiff = b"MM\0\x2a\0\0\0\x08".to_vec();
-    tiff.extend_from_slice(&[0, 1, 0x87, 0x69, 0, 4, 0, 0, 0, 1, 0, 0, 0, 26, 0, 0, 0, 0]);
-    tiff.extend_from_slice(&[
-        0, 1, 0xa4, 0x05, 0, 3, 0, 0, 0, 1, 0, focal_35mm, 0, 0, 0, 0, 0, 0,
-    ]);
-    let mut app1 = vec![0xff, 0xe1];
-    app1.extend_from_slice(&((2 + 6 + tiff.len()) as u16).to_be_bytes());
-    app1.extend_from_slice(b"Exif\0\0");
-    app1.extend_from_slice(&tiff);
-    let mut out = jpeg[..2].to_vec();
-    out.extend_from_slice(&app1);
-    out.extend_from_slice(&jpeg[2..]);
-    out
-}
-
 /// Fountain quarter in `dir/images`: the even photos with an EXIF focal (35 mm
 /// equivalent 32, the truth being 32.4), the odd ones as `odd(from, to)` writes them.
 fn fountain_with_exif_on_even(dir: &Path, odd: impl Fn(&Path, &Path)) -> PathBuf {
@@ -1430,7 +1412,7 @@ fn fountain_with_exif_on_even(dir: &Path, odd: impl Fn(&Path, &Path)) -> PathBuf
         let name = format!("{k:04}.jpg");
         if k % 2 == 0 {
             let jpeg = std::fs::read(set.join(&name)).unwrap();
-            std::fs::write(images.join(&name), with_exif_35mm(&jpeg, 32)).unwrap();
+            std::fs::write(images.join(&name), common::with_exif_35mm(&jpeg, 32)).unwrap();
         } else {
             odd(&set.join(&name), &images.join(&name));
         }
@@ -1566,7 +1548,7 @@ fn exif_mended_after_extraction_is_read_again() {
     assert!(stdout.contains("1 images extracted"), "{stdout}");
     assert_eq!(exif, parallax_io::ExifInfo::default());
     // The same pixels with an EXIF block.
-    std::fs::write(&photo, with_exif_35mm(&jpeg, 24)).unwrap();
+    std::fs::write(&photo, common::with_exif_35mm(&jpeg, 24)).unwrap();
     let (stdout, exif) = features();
     assert!(
         stdout.contains("1 already in"),

@@ -122,3 +122,21 @@ pub fn circle_fit(c: &[Vector3<f64>]) -> (f64, f64) {
         .sqrt();
     (plane_rms / r, circle_rms / r)
 }
+
+/// A JPEG with an EXIF block spliced in after the start-of-image marker:
+/// `FocalLengthIn35mmFilm` in an Exif IFD (a big-endian TIFF block).
+pub fn with_exif_35mm(jpeg: &[u8], focal_35mm: u8) -> Vec<u8> {
+    let mut tiff = b"MM\0\x2a\0\0\0\x08".to_vec();
+    tiff.extend_from_slice(&[0, 1, 0x87, 0x69, 0, 4, 0, 0, 0, 1, 0, 0, 0, 26, 0, 0, 0, 0]);
+    tiff.extend_from_slice(&[
+        0, 1, 0xa4, 0x05, 0, 3, 0, 0, 0, 1, 0, focal_35mm, 0, 0, 0, 0, 0, 0,
+    ]);
+    let mut app1 = vec![0xff, 0xe1];
+    app1.extend_from_slice(&((2 + 6 + tiff.len()) as u16).to_be_bytes());
+    app1.extend_from_slice(b"Exif\0\0");
+    app1.extend_from_slice(&tiff);
+    let mut out = jpeg[..2].to_vec();
+    out.extend_from_slice(&app1);
+    out.extend_from_slice(&jpeg[2..]);
+    out
+}
