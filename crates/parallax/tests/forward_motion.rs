@@ -123,9 +123,10 @@ fn forward_motion_without_intrinsics_reports_the_undetermined_focal() {
 /// the focal at 719.3 px, the truth being 718.9): the views still leave the focal
 /// free, so the run says so and holds the camera at that prior (the principal
 /// point at the image centre) instead of drifting; the model is then as good as
-/// with the calibration given. Measured: centres 17.9 mm off (17.8 with K), worst
-/// relative rotation 0.46°; with the focal left free COLMAP's adjuster moves it to
-/// 828 px, and a free principal point goes 46 px off.
+/// with the calibration given. Measured: centres 17.9 mm off (17.8 with K); from
+/// JPEGs of quality 97, 17.6 mm and a worst relative rotation of 0.46°, where COLMAP's
+/// adjuster, the focal left free, moves it to 828 px, and a free principal point
+/// goes 46 px off.
 #[test]
 fn forward_motion_with_an_exif_focal_is_held_at_it() {
     let tmp = tempfile::tempdir().unwrap();
