@@ -143,17 +143,7 @@ fn forward_motion_with_an_exif_focal_is_held_at_it() {
         std::fs::write(images.join(name), common::with_exif_35mm(&jpeg, 24)).unwrap();
     }
     let out = tmp.path().join("out");
-    let o = Command::new(env!("CARGO_BIN_EXE_parallax"))
-        .arg("reconstruct")
-        .arg(&images)
-        .arg("-o")
-        .arg(&out)
-        .output()
-        .unwrap();
-    let stderr = String::from_utf8_lossy(&o.stderr);
-    assert!(o.status.success(), "{stderr}");
-    let s: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+    let (s, stderr) = common::reconstruct_summary(&images, &out);
     assert_eq!(s["num_registered"], 5, "{s}");
     assert_eq!(
         s["focal_priors"][0]["source"], "exif_35mm_equivalent",

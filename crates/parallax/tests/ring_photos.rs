@@ -156,17 +156,7 @@ fn two_ring_photos_say_their_focal_is_undetermined() {
         tmp.path(),
     );
     let out = tmp.path().join("out");
-    let o = Command::new(env!("CARGO_BIN_EXE_parallax"))
-        .arg("reconstruct")
-        .arg(&images)
-        .arg("-o")
-        .arg(&out)
-        .output()
-        .unwrap();
-    let stderr = String::from_utf8_lossy(&o.stderr);
-    assert!(o.status.success(), "{stderr}");
-    let s: Value =
-        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+    let (s, stderr) = common::reconstruct_summary(&images, &out);
     assert_eq!(s["num_registered"], 2, "{s}");
     let cam = &s["models"][0]["cameras"][0];
     let k = ground_truth()["templeSR0001.png"].0;

@@ -19,6 +19,20 @@ pub fn run_parallax<S: AsRef<OsStr>>(args: impl IntoIterator<Item = S>) -> (bool
     )
 }
 
+/// Runs `parallax reconstruct IMAGES -o OUT`, which must succeed; returns its
+/// `summary.json` and its standard error (the warnings).
+pub fn reconstruct_summary(images: &Path, out: &Path) -> (serde_json::Value, String) {
+    let (ok, _, stderr) = run_parallax([
+        OsStr::new("reconstruct"),
+        images.as_os_str(),
+        OsStr::new("-o"),
+        out.as_os_str(),
+    ]);
+    assert!(ok, "{stderr}");
+    let summary = std::fs::read_to_string(out.join("summary.json")).unwrap();
+    (serde_json::from_str(&summary).unwrap(), stderr)
+}
+
 /// One registered image of a COLMAP text model.
 pub struct ModelImage {
     pub name: String,
