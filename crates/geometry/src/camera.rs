@@ -147,9 +147,10 @@ impl CameraModel {
         )
     }
 
-    /// Index of the first distortion parameter.
+    /// Index of the first distortion parameter (after the focal lengths and the
+    /// principal point).
     #[inline]
-    fn extra_start(self) -> usize {
+    pub fn extra_start(self) -> usize {
         if self.single_focal() {
             3
         } else {
@@ -416,6 +417,13 @@ impl Camera {
     pub fn set_focal(&mut self, f: f64) {
         let n = if self.model.single_focal() { 1 } else { 2 };
         self.params_mut()[..n].iter_mut().for_each(|p| *p = f);
+    }
+
+    /// Sets the principal point `(cx, cy)`.
+    pub fn set_principal_point(&mut self, c: Vector2<f64>) {
+        let i = if self.model.single_focal() { 1 } else { 2 };
+        self.params[i] = c.x;
+        self.params[i + 1] = c.y;
     }
 
     fn distort(&self, u: f64, v: f64) -> Distorted {
@@ -794,6 +802,26 @@ mod tests {
     use super::*;
     use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha8Rng;
+
+    /// Setting the principal point moves it alone, in every model, and the
+    /// distortion parameters start where `extra_start` says.
+    #[test]
+    fn principal_point_is_set_and_distortion_follows_it() {
+        for cam in cameras() {
+            let mut moved = cam.clone();
+            moved.set_principal_point(Vector2::new(301.5, 250.25));
+            assert_eq!(moved.principal_point(), Vector2::new(301.5, 250.25));
+            assert_eq!((moved.fx(), moved.fy()), (cam.fx(), cam.fy()));
+            assert_eq!(moved.extra_params(), cam.extra_params());
+            let names = cam.model.param_names();
+            assert!(names[..cam.model.extra_start()]
+                .iter()
+                .all(|n| matches!(*n, "f" | "fx" | "fy" | "cx" | "cy")));
+            assert!(names[cam.model.extra_start()..]
+                .iter()
+                .all(|n| !matches!(*n, "f" | "fx" | "fy" | "cx" | "cy")));
+        }
+    }
 
     fn cameras() -> Vec<Camera> {
         let (w, h) = (640, 480);

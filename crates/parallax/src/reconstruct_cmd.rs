@@ -449,15 +449,7 @@ fn hold_uncalibrated_cameras(
             continue;
         }
         cam.set_focal(priors[c].0);
-        let (w, h) = (cam.width as f64, cam.height as f64);
-        let names = cam.model.param_names();
-        for (k, n) in names.iter().enumerate() {
-            match *n {
-                "cx" => cam.params_mut()[k] = w / 2.0,
-                "cy" => cam.params_mut()[k] = h / 2.0,
-                _ => {}
-            }
-        }
+        cam.set_principal_point(Vector2::new(cam.width as f64, cam.height as f64) / 2.0);
     }
     let hopt = MapperOptions {
         focal_held: held.clone(),
@@ -1139,8 +1131,11 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
         .models
         .iter()
         .zip(&held_at_prior)
-        .map(|(m, held)| {
-            if a.focal_jackknife && !known {
+        .zip(&intrinsics_sigmas)
+        .map(|((m, held), sigmas)| {
+            // Only where some estimated camera is left free.
+            let free = sigmas.iter().zip(held).any(|(s, &h)| s.is_some() && !h);
+            if a.focal_jackknife && !known && free {
                 let mut spread =
                     parallax_sfm::intrinsics_jackknife(m, &images, &mopt, JACKKNIFE_GROUPS);
                 for (s, &h) in spread.iter_mut().zip(held) {
@@ -1251,17 +1246,20 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
     let critical = !some_given
         && projective["upgrade"]["determined"] == json!(false)
         && priors.iter().all(|p| p.1 == FocalPrior::Default);
+    let verified: Vec<&VerifiedPair> = pairs
+        .iter()
+        .filter(|p| {
+            !matches!(
+                p.configuration,
+                Configuration::Unrelated | Configuration::Degenerate
+            )
+        })
+        .collect();
     // Without a model where every verified pair is a pure rotation: a panorama.
-    let verified = pairs.iter().filter(|p| {
-        !matches!(
-            p.configuration,
-            Configuration::Unrelated | Configuration::Degenerate
-        )
-    });
     let rotation_only = primary.is_none()
-        && verified.clone().count() > 0
+        && !verified.is_empty()
         && verified
-            .clone()
+            .iter()
             .all(|p| p.configuration == Configuration::Panoramic);
     let hint = if rotation_only {
         "; every verified pair is a pure rotation, as when photos are taken from one point (a panorama): there is no parallax to triangulate, and structure from motion needs the camera to move between photos".to_string()
@@ -1286,7 +1284,7 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
         "skipped": fr.failures.iter().map(|(n, why)| json!({"name": n, "reason": why})).collect::<Vec<_>>(),
         "not_images": fr.not_images,
         "images": images_db.iter().map(|(_, n, w, h)| json!({"name": n, "width": w, "height": h})).collect::<Vec<_>>(),
-        "no_model_reason": if primary.is_none() { json!(format!("no image pair had enough verified inliers and triangulation angle to start from ({} images, {} verified pairs){hint}", images.len(), pairs.iter().filter(|p| !matches!(p.configuration, Configuration::Unrelated | Configuration::Degenerate)).count())) } else { json!(null) },
+        "no_model_reason": if primary.is_none() { json!(format!("no image pair had enough verified inliers and triangulation angle to start from ({} images, {} verified pairs){hint}", images.len(), verified.len())) } else { json!(null) },
         "command_line": command_line(),
         "version": env!("CARGO_PKG_VERSION"),
         "threads": rayon::current_num_threads(),

@@ -261,7 +261,7 @@ fn camera_model_line(summary: &Value) -> Option<String> {
                 cam["params"].as_array(),
             ) {
                 let terms: Vec<String> = (model.param_names().iter().zip(params))
-                    .filter(|(n, _)| !matches!(**n, "f" | "fx" | "fy" | "cx" | "cy"))
+                    .skip(model.extra_start())
                     .map(|(n, v)| format!("{n} = {:.4}", v.as_f64().unwrap_or(f64::NAN)))
                     .collect();
                 if !terms.is_empty() {

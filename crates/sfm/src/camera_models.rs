@@ -728,12 +728,6 @@ pub struct IntrinsicsUncertainty {
     pub distortion: Vec<(&'static str, f64)>,
 }
 
-/// Whether intrinsic `name` is a distortion parameter: neither a focal length nor
-/// the principal point.
-fn is_distortion(name: &str) -> bool {
-    !matches!(name, "f" | "fx" | "fy" | "cx" | "cy")
-}
-
 /// How firmly a finished model's observations fix each camera's intrinsics: the
 /// Gauss–Newton covariance of the adjusted model (H&Z §5.2.3, A6.4;
 /// [`parallax_bundle::intrinsics_covariance`]) scaled by `σ²`, the variance of the
@@ -789,8 +783,8 @@ pub fn intrinsics_uncertainty(
             let pp_free = free.iter().any(|&k| matches!(names[k], "cx" | "cy"));
             let distortion_free: Vec<&'static str> = free
                 .iter()
+                .filter(|&&k| k >= cam.model.extra_start())
                 .map(|&k| names[k])
-                .filter(|n| is_distortion(n))
                 .collect();
             let Some(cov) = &covariance[c] else {
                 return Some(IntrinsicsUncertainty {
@@ -874,8 +868,8 @@ pub fn intrinsics_jackknife(
                     let pp_free = (0..names.len())
                         .any(|q| matches!(names[q], "cx" | "cy") && solved.camera_free[c][q]);
                     let pp = cam.principal_point();
-                    let distortion = (0..names.len())
-                        .filter(|&q| is_distortion(names[q]) && solved.camera_free[c][q])
+                    let distortion = (cam.model.extra_start()..names.len())
+                        .filter(|&q| solved.camera_free[c][q])
                         .map(|q| (names[q], cam.params()[q]))
                         .collect();
                     samples[c].push((
