@@ -5,8 +5,9 @@ intrinsics reports there.
 
 Twelve views of 1024x768 px (focal 900 px, principal point 7 px right of and 5 px
 above the centre) from 1.6 m over a 3.1 x 4.1 m texture (two Strecha photos from
-`../shared`, one millimetre per texel), three rows of four, each view turned about
-the vertical by a random heading (0.3 rad standard deviation):
+`../shared`, halved by a Gaussian pyramid step to two millimetres per texel, so that
+each view samples it at 0.9 texels per pixel and does not alias), three rows of four,
+each view turned about the vertical by a random heading (0.3 rad standard deviation):
 
 - `nadir`: every view looks straight down. Parallel optical axes over a plane fix
   neither the focal (it trades with the height) nor the principal point (it trades
@@ -18,11 +19,13 @@ the vertical by a random heading (0.3 rad standard deviation):
 so that the views cover the same ground (a telephoto from further up); `--tilt DEG`
 sets the oblique views' largest tilt (default 20). `--k1 K` renders through radial
 distortion (SIMPLE_RADIAL: a point at normalised radius r is drawn at r (1 + K r²)).
-`--exif MM` writes JPEGs with an
+`--texel-mm 1` renders from the full-size photos instead (one millimetre per texel:
+1.8 texels per pixel, sampled bilinearly without a prefilter, which aliases; the
+sets of session 26). `--exif MM` writes JPEGs with an
 EXIF block (make "Acme", model "Drone 1", `FocalLengthIn35mmFilm` MM) instead of PNGs. Writes `OUT/images`, `OUT/gt/*.camera`
 (Strecha format, for `../shared/tools/eval_sfm.py`) and `OUT/K.txt`.
 
-Usage: bench/.venv/bin/python bench/plane_survey.py OUT --mode nadir|oblique [--focal PX] [--tilt DEG] [--k1 K] [--exif MM]
+Usage: bench/.venv/bin/python bench/plane_survey.py OUT --mode nadir|oblique [--focal PX] [--tilt DEG] [--k1 K] [--exif MM] [--texel-mm 1|2]
 """
 import argparse
 import os
@@ -67,19 +70,29 @@ def main():
     ap.add_argument("--tilt", type=float, default=20.0, help="largest tilt of the oblique views, degrees")
     ap.add_argument("--k1", type=float, default=0.0, help="radial distortion of the renders (SIMPLE_RADIAL)")
     ap.add_argument("--exif", type=int, default=None, help="FocalLengthIn35mmFilm to write (JPEG)")
+    ap.add_argument("--texel-mm", type=int, choices=[1, 2], default=2,
+                    help="texture resolution: 2 (default) halves the photos by a pyramid step")
     a = ap.parse_args()
     tex = np.concatenate([
         cv2.imread(os.path.join(SHARED, "fountain-P11", "images", "0005.jpg")),
         cv2.imread(os.path.join(SHARED, "Herz-Jesus-P8", "images", "0003.jpg")),
     ], axis=0)
+    if a.texel_mm == 2:
+        # Gaussian prefilter and half sampling: the views then sample the texture at
+        # 0.9 texels per pixel. Bilinear sampling of the full-size photos at 1.8 texels
+        # per pixel aliases, and the aliasing is a systematic error that moved a
+        # near-critical survey's focal by 35 % at a formal 1.3 %.
+        tex = cv2.pyrDown(tex)
     w, h, f = 1024, 768, a.focal
     # Pixel centres at integer coordinates, as the Strecha files have them.
     k = np.array([[f, 0, w / 2 - 0.5 + 7], [0, f, h / 2 - 0.5 - 5], [0, 0, 1]])
     os.makedirs(os.path.join(a.out, "images"), exist_ok=True)
     os.makedirs(os.path.join(a.out, "gt"), exist_ok=True)
     rng = np.random.default_rng(1)
-    # World to texel: one millimetre per texel on the plane z = 0.
-    texel_from_world = np.diag([1000.0, 1000.0, 1.0])
+    # World to texel on the plane z = 0 (texel centres at integers: the pyramid step
+    # puts texel j at the full-size photo's 2 j + 0.5, a shift of the texture on the
+    # ground that moves no camera relative to it).
+    texel_from_world = np.diag([1000.0 / a.texel_mm, 1000.0 / a.texel_mm, 1.0])
     for i in range(12):
         row, col = divmod(i, 4)
         height = (1.6 + 0.05 * rng.standard_normal()) * f / 900.0

@@ -6,8 +6,8 @@ and optionally by COLMAP without intrinsics (`--colmap`), scored by
 gt/, K.txt) laid out like the sets themselves.
 
 Prints per subset: registered images, mean centre error (mm), focal and principal
-point errors, and the model's own focal and principal-point uncertainties
-(summary.json; "(prior)" where the prior holds the principal point), then the same
+point errors, and the model's own focal (formal, and under smooth per-image
+errors) and principal-point uncertainties (summary.json; "(prior)" where the prior holds the principal point), then the same
 with K, then COLMAP's.
 
 Usage: bench/.venv/bin/python bench/small_sets.py [--threads 2] [--colmap]
@@ -61,11 +61,12 @@ def parallax(d, out, threads, known):
     mean = lambda key: (j.get(key) or {}).get("mean", float("nan"))
     cam = s["models"][0]["cameras"][0] if s["models"] else {}
     sigma = cam.get("focal_relative_uncertainty")
+    sys_sigma = cam.get("focal_systematic_uncertainty", float("nan"))
     pp_sd = [v if v is not None else float("inf") for v in cam.get("principal_point_uncertainty_px") or [float("nan")] * 2]
     held = {True: "", False: " (prior)", None: ""}[cam.get("principal_point_determined")]
     return (f"{j['num_registered']}/{j['num_gt_images']}", 1e3 * mean("center_error_m"), 100 * mean("focal_rel_error"),
-            mean("principal_point_error_px"), float("nan") if sigma is None else 100 * sigma,
-            f"{pp_sd[0]:.1f} / {pp_sd[1]:.1f}{held}")
+            mean("principal_point_error_px"), float("inf") if sigma is None else 100 * sigma,
+            f"{pp_sd[0]:.1f} / {pp_sd[1]:.1f}{held}", float("inf") if sys_sigma is None else 100 * sys_sigma)
 
 
 def colmap_row(d, threads):
@@ -88,7 +89,7 @@ def main():
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--colmap", action="store_true", help="also COLMAP without intrinsics (pycolmap)")
     a = ap.parse_args()
-    head = "| set | no K: registered | centre mm | focal % | pp px | focal uncertainty % | pp uncertainty cx / cy px | with K: centre mm |"
+    head = "| set | no K: registered | centre mm | focal % | pp px | focal uncertainty %: formal / systematic | pp uncertainty cx / cy px | with K: centre mm |"
     rule = "|---|---|---|---|---|---|---|---|"
     if a.colmap:
         head += " COLMAP no K: registered | centre mm | focal % | pp px |"
@@ -101,7 +102,7 @@ def main():
             d = layout(tmp, name, rel, frames)
             u = parallax(d, os.path.join(tmp, name + "-u"), a.threads, False)
             k = parallax(d, os.path.join(tmp, name + "-k"), a.threads, True)
-            row = f"| {name} | {u[0]} | {u[1]:.2f} | {u[2]:.3f} | {u[3]:.2f} | {u[4]:.3f} | {u[5]} | {k[1]:.2f} |"
+            row = f"| {name} | {u[0]} | {u[1]:.2f} | {u[2]:.3f} | {u[3]:.2f} | {u[4]:.3f} / {u[6]:.3f} | {u[5]} | {k[1]:.2f} |"
             if a.colmap:
                 c = colmap(d, a.threads)
                 row += f" {c[0]} | {c[1]:.2f} | {c[2]:.3f} | {c[3]:.2f} |"

@@ -17,4 +17,7 @@ mod solver;
 
 pub use problem::{BundleProblem, Loss, Observation, ParameterPrior};
 pub use reduced::{LinearSolver, DENSE_LIMIT, SMALL_SYSTEM, SPARSE_LIMIT};
-pub use solver::{intrinsics_covariance, solve, BundleOptions, BundleSummary};
+pub use solver::{
+    intrinsics_covariance, intrinsics_sensitivity, solve, BundleOptions, BundleSummary,
+    IntrinsicsSensitivity,
+};

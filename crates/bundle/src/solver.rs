@@ -284,8 +284,50 @@ pub fn intrinsics_covariance(
     p: &BundleProblem,
     linear_solver: LinearSolver,
 ) -> Vec<Option<DMatrix<f64>>> {
+    linearised(p, linear_solver, false)
+        .into_iter()
+        .map(|c| c.map(|c| c.covariance))
+        .collect()
+}
+
+/// One camera's [`intrinsics_sensitivity`].
+#[derive(Clone, Debug)]
+pub struct IntrinsicsSensitivity {
+    /// As [`intrinsics_covariance`] gives it.
+    pub covariance: DMatrix<f64>,
+    /// For each free intrinsic (the covariance's order), each observation's
+    /// influence on it (Hampel's influence function, linearised): moving the
+    /// problem's observed pixels by `b_k` moves the adjusted intrinsic by
+    /// `sum_k influence[k] . b_k` to first order, everything else re-adjusted.
+    /// Indexed like the problem's observations; zero where one does not project.
+    pub influence: Vec<Vec<Vector2<f64>>>,
+}
+
+/// [`intrinsics_covariance`], and how each observation's error moves each free
+/// intrinsic: `H^-1 J^T W` of the adjusted problem (H&Z A6.4), whose rows give the
+/// intrinsics' response to any pattern of errors, systematic ones included
+/// (Förstner 1987, the sensitivity of an estimate to undetected model errors),
+/// where the covariance answers for independent errors only. The same gauge and
+/// damping as [`intrinsics_covariance`]; an intrinsic's influence does not depend
+/// on the gauge.
+pub fn intrinsics_sensitivity(
+    p: &BundleProblem,
+    linear_solver: LinearSolver,
+) -> Vec<Option<IntrinsicsSensitivity>> {
+    linearised(p, linear_solver, true)
+}
+
+/// [`intrinsics_covariance`], with the observations' influence where `influence`.
+fn linearised(
+    p: &BundleProblem,
+    linear_solver: LinearSolver,
+    influence: bool,
+) -> Vec<Option<IntrinsicsSensitivity>> {
     let mut q = p.clone();
-    let mut out = vec![None; p.cameras.len()];
+    let mut out = Linearised {
+        cameras: vec![None; p.cameras.len()],
+        influence,
+    };
     let opt = BundleOptions {
         max_iterations: 1,
         initial_lambda: 0.0,
@@ -293,7 +335,14 @@ pub fn intrinsics_covariance(
         ..Default::default()
     };
     solve_padded(&mut q, &opt, Some(&mut out));
-    out
+    out.cameras
+}
+
+/// What [`solve_padded`] computes instead of a step when asked for the covariance.
+struct Linearised {
+    cameras: Vec<Option<IntrinsicsSensitivity>>,
+    /// Whether the observations' influence is wanted too.
+    influence: bool,
 }
 
 /// The damping, relative to the diagonal, of a reduced camera system that is
@@ -305,7 +354,7 @@ const SINGULAR_DAMPING: f64 = 1e-9;
 fn solve_padded(
     p: &mut BundleProblem,
     opt: &BundleOptions,
-    covariance: Option<&mut Vec<Option<DMatrix<f64>>>>,
+    covariance: Option<&mut Linearised>,
 ) -> BundleSummary {
     // Parameter blocks are padded to a fixed width in the inner products: 6 (a pose)
     // unless some camera refines more intrinsics than that.
@@ -332,7 +381,7 @@ fn solve_padded(
 fn solve_blocks<const K: usize>(
     p: &mut BundleProblem,
     opt: &BundleOptions,
-    mut covariance: Option<&mut Vec<Option<DMatrix<f64>>>>,
+    mut covariance: Option<&mut Linearised>,
 ) -> BundleSummary {
     let layout = Layout::new(p);
     let n = layout.size;
@@ -401,7 +450,6 @@ fn solve_blocks<const K: usize>(
     let mut v: Vec<Matrix3<f64>> = vec![Matrix3::zeros(); np];
     let mut gp: Vec<Vector3<f64>> = vec![Vector3::zeros(); np];
     let mut vinv: Vec<Option<Matrix3<f64>>> = Vec::with_capacity(np);
-    let mut dp: Vec<Vector3<f64>> = Vec::with_capacity(np);
     let (mut old_poses, mut old_cams, mut old_points) =
         (p.poses.clone(), p.cameras.clone(), p.points.clone());
     while iterations < opt.max_iterations {
@@ -679,14 +727,32 @@ fn solve_blocks<const K: usize>(
                 solved = solve_all(&s);
             }
             if let Ok(solved) = solved {
-                for (c, slot) in out.iter_mut().enumerate() {
+                // Each column's influence: J H^-1 e per observation (the points'
+                // part of H^-1 e by back-substitution), unwhitened.
+                let influence: Vec<Vec<Vector2<f64>>> = if out.influence {
+                    solved
+                        .iter()
+                        .map(|x| {
+                            let dp = point_steps(p, &layout, &jac, &obs_of_point, &vinv, x, None);
+                            observation_influence(p, &layout, &jac, x, &dp)
+                        })
+                        .collect()
+                } else {
+                    Vec::new()
+                };
+                for (c, slot) in out.cameras.iter_mut().enumerate() {
                     let k = layout.intr_free[c].len();
                     if k == 0 {
                         continue;
                     }
                     let first = columns.iter().position(|&(cc, _)| cc == c).unwrap();
                     let io = layout.intr_offset[c];
-                    *slot = Some(DMatrix::from_fn(k, k, |i, j| solved[first + j][io + i]));
+                    *slot = Some(IntrinsicsSensitivity {
+                        covariance: DMatrix::from_fn(k, k, |i, j| solved[first + j][io + i]),
+                        influence: influence
+                            .get(first..first + k)
+                            .map_or(Vec::new(), <[_]>::to_vec),
+                    });
                 }
             }
             termination = "covariance";
@@ -704,32 +770,7 @@ fn solve_blocks<const K: usize>(
             }
         };
         // Back-substitution for the points: dp_j = (V_j + lambda D_j)^-1 (-g_j - W_j^T dc).
-        obs_of_point
-            .par_iter()
-            .enumerate()
-            .map(|(jpt, obs)| {
-                let Some(vi) = vinv[jpt] else {
-                    return Vector3::zeros();
-                };
-                let mut t = -gp[jpt];
-                for &k in obs {
-                    let (jk, o) = (&jac[k], &p.observations[k]);
-                    if !jk.valid {
-                        continue;
-                    }
-                    for (off, w, jblk) in camera_blocks(jk, o, p, &layout) {
-                        let Some(off) = off else { continue };
-                        let mut d = SVector::<f64, K>::zeros();
-                        for a in 0..w {
-                            d[a] = dc[off + a];
-                        }
-                        // W^T dc of this block: J_point^T (J_cam d).
-                        t -= jk.point.tr_mul(&(jblk * d));
-                    }
-                }
-                vi * t
-            })
-            .collect_into_vec(&mut dp);
+        let dp = point_steps(p, &layout, &jac, &obs_of_point, &vinv, &dc, Some(&gp));
         let pred = if linear_solver == LinearSolver::ConjugateGradients {
             // An inexact step: evaluate the model, -(g^T d + |J d|^2 / 2).
             model_decrease(p, &layout, &jac, &dc, &dp, &gc, &gp)
@@ -825,6 +866,78 @@ fn solve_blocks<const K: usize>(
         termination,
         linear_solver: linear_solver.name(),
     }
+}
+
+/// The points' part of a step whose camera part is `dc`: `V_j^-1 (-g_j - W_j^T dc)`
+/// for each point `j` (`g` zero where `None`), zero where `V_j` is singular.
+fn point_steps<const K: usize>(
+    p: &BundleProblem,
+    layout: &Layout,
+    jac: &[ObsJacobian<K>],
+    obs_of_point: &[Vec<usize>],
+    vinv: &[Option<Matrix3<f64>>],
+    dc: &[f64],
+    gp: Option<&[Vector3<f64>]>,
+) -> Vec<Vector3<f64>> {
+    obs_of_point
+        .par_iter()
+        .enumerate()
+        .map(|(jpt, obs)| {
+            let Some(vi) = vinv[jpt] else {
+                return Vector3::zeros();
+            };
+            let mut t = gp.map_or(Vector3::zeros(), |g| -g[jpt]);
+            for &k in obs {
+                let (jk, o) = (&jac[k], &p.observations[k]);
+                if !jk.valid {
+                    continue;
+                }
+                for (off, w, jblk) in camera_blocks(jk, o, p, layout) {
+                    let Some(off) = off else { continue };
+                    let mut d = SVector::<f64, K>::zeros();
+                    for a in 0..w {
+                        d[a] = dc[off + a];
+                    }
+                    // W^T dc of this block: J_point^T (J_cam d).
+                    t -= jk.point.tr_mul(&(jblk * d));
+                }
+            }
+            vi * t
+        })
+        .collect()
+}
+
+/// `L_k^T J_k d` for each observation `k`, where `d` is a step (`dc` for the
+/// cameras, `dp` for the points), `J_k` the observation's whitened Jacobian and
+/// `L_k` its whitening (weight, shape and the loss's weight): with `d = H^-1 e`,
+/// how far a pixel error of observation `k` moves the parameter `e` picks.
+fn observation_influence<const K: usize>(
+    p: &BundleProblem,
+    layout: &Layout,
+    jac: &[ObsJacobian<K>],
+    dc: &[f64],
+    dp: &[Vector3<f64>],
+) -> Vec<Vector2<f64>> {
+    jac.par_iter()
+        .zip(&p.observations)
+        .map(|(jk, o)| {
+            if !jk.valid {
+                return Vector2::zeros();
+            }
+            let mut delta = jk.point * dp[o.point];
+            for (off, w, jblk) in camera_blocks(jk, o, p, layout) {
+                let Some(off) = off else { continue };
+                let mut d = SVector::<f64, K>::zeros();
+                for a in 0..w {
+                    d[a] = dc[off + a];
+                }
+                delta += jblk * d;
+            }
+            let r = o.shape * p.residual(o) * o.weight;
+            let lw = p.loss.weight(r.norm_squared()).sqrt() * o.weight;
+            o.shape.transpose() * delta * lw
+        })
+        .collect()
 }
 
 /// After a rejected step: `lambda *= nu`, `nu *= 2` (Nielsen's schedule, as Ceres);

@@ -562,3 +562,101 @@ fn intrinsics_covariance_matches_the_spread_and_ignores_the_gauge() {
     held.camera_free = vec![vec![false; 4]];
     assert_eq!(intrinsics_covariance(&held, LinearSolver::Auto), vec![None]);
 }
+
+/// Each observation's influence on the intrinsics predicts how far a pattern of
+/// errors moves them once everything is adjusted again: a smooth field added to one
+/// image's observations, under unequal weights, anisotropic shapes, a robust loss
+/// and a prior, whichever pose holds the gauge. Exact to first order where the
+/// residuals vanish; with 0.3 px noise the Gauss–Newton influence leaves out the
+/// residuals' curvature, a few percent of the response here.
+#[test]
+fn intrinsics_influence_predicts_the_response_to_a_systematic_error() {
+    for (noise, loss, scale, tolerance) in [
+        (0.0, Loss::Trivial, 0.1, 0.01),
+        (0.3, Loss::Cauchy(2.0), 1.0, 0.08),
+    ] {
+        let (mut p, _) = problem(7, noise, loss);
+        for (k, o) in p.observations.iter_mut().enumerate() {
+            o.weight = 0.5 + (k % 5) as f64 * 0.25;
+            let a = 0.3 * ((k % 7) as f64 - 3.0) / 3.0;
+            let shape = nalgebra::Matrix2::new(1.0 + a, 0.2 * a, 0.2 * a, 1.0 - 0.5 * a);
+            o.shape = shape / shape.determinant().sqrt();
+        }
+        p.camera_priors.push(parallax_bundle::ParameterPrior {
+            camera: 0,
+            parameter: 1,
+            mean: 320.0,
+            sigma: 3.0,
+            loss: Loss::Trivial,
+        });
+        p.camera_free = vec![vec![true; 4]];
+        let tight = BundleOptions {
+            function_tolerance: 1e-15,
+            gradient_tolerance: 1e-14,
+            parameter_tolerance: 1e-14,
+            max_iterations: 100,
+            ..Default::default()
+        };
+        solve(&mut p, &tight);
+        let sensitivity = |p: &BundleProblem| {
+            parallax_bundle::intrinsics_sensitivity(p, LinearSolver::Auto)[0]
+                .clone()
+                .unwrap()
+        };
+        let sens = sensitivity(&p);
+        assert_eq!(sens.influence.len(), 4);
+        assert!(sens
+            .influence
+            .iter()
+            .all(|g| g.len() == p.observations.len()));
+        let cov = intrinsics_covariance(&p, LinearSolver::Auto)[0]
+            .clone()
+            .unwrap();
+        assert!((&cov - &sens.covariance).norm() < 1e-12 * cov.norm());
+        // Another pose holding the gauge.
+        let mut other = p.clone();
+        other.fixed_poses = (0..other.poses.len()).map(|i| i == 5).collect();
+        let sens5 = sensitivity(&other);
+        // A field on image 3: a shift, a zoom and a keystone, up to 0.2 px (times
+        // `scale`).
+        let field = |px: &nalgebra::Vector2<f64>| {
+            let (u, v) = ((px.x - 320.0) / 400.0, (px.y - 240.0) / 400.0);
+            scale
+                * nalgebra::Vector2::new(
+                    0.05 + 0.25 * u + 0.2 * u * u,
+                    -0.03 + 0.25 * v + 0.2 * u * v,
+                )
+        };
+        let mut moved = p.clone();
+        let (mut predicted, mut predicted5) = ([0.0; 4], [0.0; 4]);
+        for (k, o) in moved.observations.iter_mut().enumerate() {
+            if o.image == 3 {
+                let b = field(&o.pixel);
+                o.pixel += b;
+                for a in 0..4 {
+                    predicted[a] += sens.influence[a][k].dot(&b);
+                    predicted5[a] += sens5.influence[a][k].dot(&b);
+                }
+            }
+        }
+        solve(&mut moved, &tight);
+        for a in 0..4 {
+            let actual = moved.cameras[0].params()[a] - p.cameras[0].params()[a];
+            eprintln!(
+                "noise {noise}, parameter {a}: moved {actual:.6e}, predicted {:.6e}",
+                predicted[a]
+            );
+            assert!(
+                (actual - predicted[a]).abs() < tolerance * actual.abs(),
+                "noise {noise}, parameter {a}: moved {actual}, predicted {}",
+                predicted[a]
+            );
+            assert!(
+                (predicted5[a] - predicted[a]).abs() < 1e-6 * predicted[a].abs(),
+                "gauge: {} vs {}",
+                predicted5[a],
+                predicted[a]
+            );
+        }
+    }
+}

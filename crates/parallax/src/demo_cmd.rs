@@ -251,6 +251,7 @@ pub fn run(a: DemoArgs) -> Result<()> {
         let cam = &summary["models"][0]["cameras"][0];
         for key in [
             "focal_relative_uncertainty",
+            "focal_systematic_uncertainty",
             "focal_determined",
             "held_at_prior",
             "principal_point_uncertainty_px",

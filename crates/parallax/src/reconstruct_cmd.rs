@@ -345,8 +345,8 @@ pub fn run(a: ReconstructArgs) -> Result<()> {
 }
 
 /// An estimated focal counts as determined by the model's observations when its
-/// relative standard deviation ([`parallax_sfm::intrinsics_uncertainty`]) is at most
-/// this.
+/// relative standard deviation under independent and smooth per-image errors
+/// ([`parallax_sfm::IntrinsicsUncertainty::focal_total`]) is at most this.
 const MAX_FOCAL_UNCERTAINTY: f64 = 0.01;
 
 /// An estimated principal point counts as determined by the model's observations
@@ -385,7 +385,7 @@ struct IntrinsicsDetermined {
 
 impl IntrinsicsDetermined {
     fn of(u: &parallax_sfm::IntrinsicsUncertainty, cam: &Camera, mopt: &MapperOptions) -> Self {
-        let focal = u.focal <= MAX_FOCAL_UNCERTAINTY;
+        let focal = u.focal_total() <= MAX_FOCAL_UNCERTAINTY;
         Self {
             focal,
             principal_point: u
@@ -396,15 +396,18 @@ impl IntrinsicsDetermined {
 }
 
 /// A camera whose focal prior is the default (1.2 max(w, h)) is held at it only
-/// where its views' formal focal uncertainty exceeds this: that prior is often tens
-/// of percent off (a phone's 26 mm equivalent is 0.72 max(w, h), a telephoto's
-/// several times it), and a formal uncertainty, a lower bound by up to ten times
-/// on photos, of a few percent still beats it (`bench/plane_survey.py`'s survey
-/// through a 3000 px telephoto, the views tilted by up to 0.3°: ±1.3 %, the focal
-/// left free 35.5 % off and the centres 36.6 mm from the truth; held at the prior,
-/// 59 % and 59.2 mm). An EXIF or self-calibrated prior, good to a few percent, is
-/// held wherever the focal is not determined.
-const DEFAULT_PRIOR_HELD_UNCERTAINTY: f64 = 0.05;
+/// where its views fix the focal worse than this (relative standard deviation under
+/// independent and smooth per-image errors,
+/// [`parallax_sfm::IntrinsicsUncertainty::focal_total`]), which is where they leave
+/// it unbounded: that prior is typically tens of percent off (a phone's 26 mm
+/// equivalent is 0.72 max(w, h), an ultra-wide's half that, a telephoto's several
+/// times it), and a focal the views fix to ±30 % is still the better guess. Measured
+/// on `bench/plane_survey.py`'s surveys: looking straight down, unbounded (formally
+/// ±3.1 %), the focal 115 % off left free and 36.5 % held; through a 3000 px telephoto
+/// tilted by up to 0.3°, ±30 % (formally ±2.9 %), 6.1 % off left free and 59 % held.
+/// An EXIF or self-calibrated prior, good to a few percent, is held wherever the
+/// focal is not determined.
+const DEFAULT_PRIOR_HELD_UNCERTAINTY: f64 = 0.5;
 
 /// Holds at its prior each camera of `model` whose focal its views leave free
 /// (`sigmas`, [`IntrinsicsDetermined`]; for the default prior, beyond
@@ -435,8 +438,7 @@ fn hold_uncalibrated_cameras(
                 && u.as_ref().is_some_and(|u| {
                     !IntrinsicsDetermined::of(u, cam, mopt).focal
                         && (priors[c].1 != FocalPrior::Default
-                            || u.focal.is_nan()
-                            || u.focal > DEFAULT_PRIOR_HELD_UNCERTAINTY)
+                            || !(u.focal_total() <= DEFAULT_PRIOR_HELD_UNCERTAINTY))
                 })
         })
         .collect();
@@ -1199,6 +1201,10 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
                         let determined = IntrinsicsDetermined::of(u, c, &mopt);
                         j["focal_relative_uncertainty"] = json!(u.focal.is_finite().then_some(u.focal));
                         j["focal_determined"] = json!(determined.focal);
+                        if let Some(sys) = u.focal_systematic {
+                            j["focal_systematic_uncertainty"] =
+                                json!(sys.is_finite().then_some(sys));
+                        }
                         if let (Some(pp), Some(pp_determined)) =
                             (u.principal_point, determined.principal_point)
                         {
@@ -1373,8 +1379,13 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
             if determined.focal {
                 continue;
             }
-            let how = if u.focal.is_finite() {
-                format!("formal uncertainty {:.1} %", 100.0 * u.focal)
+            let how = if u.focal_total().is_finite() {
+                format!(
+                    "uncertainty {:.1} % under smooth errors of {} px per image, {:.1} % formally",
+                    100.0 * u.focal_total(),
+                    parallax_sfm::SYSTEMATIC_FIELD_PX,
+                    100.0 * u.focal
+                )
             } else {
                 "any focal fits them".to_string()
             };

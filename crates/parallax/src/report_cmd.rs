@@ -96,9 +96,23 @@ fn focal_line(model: &Value) -> Option<String> {
         .map(|(k, c)| {
             let f = c["params"][0].as_f64().unwrap_or(f64::NAN);
             let name = c["model"].as_str().unwrap_or("?");
+            // Older summaries have no systematic uncertainty: the formal one alone.
+            let systematic = match c.get("focal_systematic_uncertainty") {
+                Some(v) => Some(v.as_f64()),
+                None => None,
+            };
+            let how = |u: f64, digits: usize| match systematic {
+                Some(Some(s)) => format!(
+                    "uncertainty {:.digits$} % under smooth per-image errors, {:.digits$} % formally",
+                    100.0 * u.hypot(s),
+                    100.0 * u
+                ),
+                Some(None) => format!("formal uncertainty {:.digits$} %, unbounded under smooth per-image errors", 100.0 * u),
+                None => format!("formal uncertainty {:.digits$} %", 100.0 * u),
+            };
             let line = match (c["focal_relative_uncertainty"].as_f64(), c["focal_determined"].as_bool()) {
-                (Some(u), Some(true)) => format!("{f:.1} px ({name}), formal uncertainty {:.3} % (independent errors only)", 100.0 * u),
-                (Some(u), _) => format!("{f:.1} px ({name}), NOT determined by these views (formal uncertainty {:.1} %)", 100.0 * u),
+                (Some(u), Some(true)) => format!("{f:.1} px ({name}), {}", how(u, 3)),
+                (Some(u), _) => format!("{f:.1} px ({name}), NOT determined by these views ({})", how(u, 1)),
                 (None, _) => format!("{f:.1} px ({name}), NOT determined by these views (any focal fits them)"),
             };
             let line = if c["held_at_prior"] == true {

@@ -143,10 +143,12 @@ fn temple_ring_without_intrinsics_keeps_one_focal_and_is_accurate() {
 
 /// Two neighbouring photos of the ring, at one height and both looking at the
 /// temple: their optical axes meet, which leaves the focal undetermined (Sturm
-/// 1997). The run must say so rather than hand out a confident wrong focal, and
-/// holds the camera at its prior (1.2 x 640 px) instead of where the flat valley
-/// let it drift (557.8 px against the true 1523, formally ±5.4 %, beyond the 5 %
-/// that a default prior is held at).
+/// 1997). The run must say so rather than hand out a confident wrong focal, with an
+/// uncertainty that owns up to the error: the focal drifts to 557.8 px against the
+/// true 1523, formally ±5.4 % (twelve deviations) but ±21.5 % under smooth
+/// per-image errors of 0.05 px. The camera is not held at its default prior (1.2 x
+/// 640 px, itself 50 % off): that prior is held only where the views leave the focal
+/// unbounded.
 #[test]
 fn two_ring_photos_say_their_focal_is_undetermined() {
     let tmp = tempfile::tempdir().unwrap();
@@ -164,11 +166,20 @@ fn two_ring_photos_say_their_focal_is_undetermined() {
     let focal = cam["params"][0].as_f64().unwrap();
     eprintln!("two temple photos: focal {focal:.1} (truth {f_true:.1}), {cam}");
     assert_eq!(cam["focal_determined"], false, "{cam}");
-    assert_eq!(cam["held_at_prior"], true, "{cam}");
-    assert_eq!(focal, 1.2 * 640.0, "{cam}");
+    let formal = cam["focal_relative_uncertainty"].as_f64().unwrap();
+    let systematic = cam["focal_systematic_uncertainty"].as_f64().unwrap();
+    let error = (focal / f_true - 1.0).abs();
     assert!(
-        stderr.contains("is not determined by these views"),
+        error > 8.0 * formal,
+        "the formal uncertainty no longer understates the error: {cam}"
+    );
+    assert!(
+        error < 4.0 * formal.hypot(systematic),
+        "the error is beyond four deviations: {cam}"
+    );
+    assert!(cam.get("held_at_prior").is_none(), "{cam}");
+    assert!(
+        stderr.contains("is not determined by these views (uncertainty"),
         "{stderr}"
     );
-    assert!(stderr.contains("it is held at its prior"), "{stderr}");
 }

@@ -10,6 +10,7 @@ use crate::mapper::{
     adjust_model, median_in_place, Adjustment, MapperImage, MapperOptions, NoiseModel,
     Reconstruction,
 };
+use nalgebra::{DMatrix, DVector, Vector2};
 use parallax_bundle::{LinearSolver, Loss, ParameterPrior};
 use parallax_geometry::{Camera, CameraModel};
 use rayon::prelude::*;
@@ -726,7 +727,32 @@ pub struct IntrinsicsUncertainty {
     /// `k1`, `p1`, `omega`, ...), by its COLMAP name, in the model's order;
     /// `f64::INFINITY` where the views do not determine it. Empty for a pinhole.
     pub distortion: Vec<(&'static str, f64)>,
+    /// Of the focal length, relative to it, under smooth errors of each image's
+    /// keypoints ([`focal_systematic_response`] times [`SYSTEMATIC_FIELD_PX`]):
+    /// what a configuration near a critical one (axes nearly parallel, nearly
+    /// meeting) turns a hundredth of a pixel into. Formal only; `None` for the
+    /// jackknife.
+    pub focal_systematic: Option<f64>,
 }
+
+impl IntrinsicsUncertainty {
+    /// The focal's relative standard deviation under both independent and smooth
+    /// per-image errors: `hypot(focal, focal_systematic)`, the formal one alone where
+    /// there is no systematic one (the jackknife's).
+    pub fn focal_total(&self) -> f64 {
+        self.focal_systematic
+            .map_or(self.focal, |s| self.focal.hypot(s))
+    }
+}
+
+/// The size (RMS over an image's keypoints, pixels) of the smooth per-image errors
+/// that [`IntrinsicsUncertainty::focal_systematic`] assumes: what real lenses and
+/// features leave beside independent noise. Session 9 measured the smooth part of
+/// each Strecha photo's residuals against its reference at 0.11–0.13 px over 16 x
+/// 12 cells (the noise alone 0.05); the quadratic fields here, fitted to our own
+/// residuals, 0.01–0.03 px beyond the noise. A renderer's aliasing left less than
+/// 0.005 px visible and moved a telephoto survey's focal by 35 %.
+pub const SYSTEMATIC_FIELD_PX: f64 = 0.05;
 
 /// How firmly a finished model's observations fix each camera's intrinsics: the
 /// Gauss–Newton covariance of the adjusted model (H&Z §5.2.3, A6.4;
@@ -765,7 +791,7 @@ pub fn intrinsics_uncertainty(
         pr.sigma /= sigma2.sqrt();
         pr.loss = Loss::Trivial;
     }
-    let covariance = parallax_bundle::intrinsics_covariance(&base, LinearSolver::Auto);
+    let sensitivity = parallax_bundle::intrinsics_sensitivity(&base, LinearSolver::Auto);
     (0..base.cameras.len())
         .map(|c| {
             let cam = &base.cameras[c];
@@ -786,7 +812,7 @@ pub fn intrinsics_uncertainty(
                 .filter(|&&k| k >= cam.model.extra_start())
                 .map(|&k| names[k])
                 .collect();
-            let Some(cov) = &covariance[c] else {
+            let Some(sens) = &sensitivity[c] else {
                 return Some(IntrinsicsUncertainty {
                     focal: f64::INFINITY,
                     principal_point: pp_free.then_some([f64::INFINITY; 2]),
@@ -794,8 +820,10 @@ pub fn intrinsics_uncertainty(
                         .iter()
                         .map(|&n| (n, f64::INFINITY))
                         .collect(),
+                    focal_systematic: Some(f64::INFINITY),
                 });
             };
+            let cov = &sens.covariance;
             // The mean focal's variance: the mean of the focal block.
             let n = focal.len() as f64;
             let var: f64 = focal
@@ -816,13 +844,80 @@ pub fn intrinsics_uncertainty(
                         }
                     })
             };
+            // The mean focal's influence.
+            let influence: Vec<Vector2<f64>> = (0..base.observations.len())
+                .map(|k| {
+                    focal
+                        .iter()
+                        .map(|&i| sens.influence[i][k])
+                        .sum::<Vector2<f64>>()
+                        / n
+                })
+                .collect();
+            let systematic = SYSTEMATIC_FIELD_PX * focal_systematic_response(&base, &influence)
+                / cam.mean_focal();
             Some(IntrinsicsUncertainty {
                 focal: if rel <= 0.5 { rel } else { f64::INFINITY },
                 principal_point: pp_free.then(|| [sd("cx"), sd("cy")]),
                 distortion: distortion_free.iter().map(|&n| (n, sd(n))).collect(),
+                focal_systematic: Some(if systematic <= 0.5 {
+                    systematic
+                } else {
+                    f64::INFINITY
+                }),
             })
         })
         .collect()
+}
+
+/// The standard deviation of a parameter, given each observation's `influence` on
+/// it ([`parallax_bundle::IntrinsicsSensitivity`]), under a smooth error field on
+/// each image of unit RMS over its observations, drawn independently per image: a
+/// quadratic in the image coordinates for each axis (12 terms: offset, the linear
+/// terms, which a rotation and the depth take up, and the quadratic ones, of which a
+/// tilt's keystone is made), each with variance 1/12 over an orthonormal basis of
+/// the image's observations. Förstner's (1987) sensitivity to undetected model errors
+/// for one family of them: the formal covariance assumes each keypoint's error
+/// independent, which near a critical configuration hides how far a consistent
+/// pattern too small to see in the residuals moves the intrinsics.
+pub fn focal_systematic_response(
+    p: &parallax_bundle::BundleProblem,
+    influence: &[Vector2<f64>],
+) -> f64 {
+    const TERMS: usize = 12;
+    let mut by_image: Vec<Vec<usize>> = vec![Vec::new(); p.poses.len()];
+    for (k, o) in p.observations.iter().enumerate() {
+        by_image[o.image].push(k);
+    }
+    let mut variance = 0.0;
+    for (i, obs) in by_image.iter().enumerate() {
+        if obs.len() < TERMS {
+            continue;
+        }
+        let cam = &p.cameras[p.image_camera[i]];
+        let (w, h) = (cam.width as f64, cam.height as f64);
+        let scale = 0.5 * w.hypot(h);
+        // Rows: the observations' x then y displacements; columns: the terms.
+        let mut basis = DMatrix::<f64>::zeros(2 * obs.len(), TERMS);
+        let mut g = DVector::<f64>::zeros(2 * obs.len());
+        for (r, &k) in obs.iter().enumerate() {
+            let px = p.observations[k].pixel;
+            let (u, v) = ((px.x - 0.5 * w) / scale, (px.y - 0.5 * h) / scale);
+            let mono = [1.0, u, v, u * u, u * v, v * v];
+            for (m, &x) in mono.iter().enumerate() {
+                basis[(2 * r, m)] = x;
+                basis[(2 * r + 1, 6 + m)] = x;
+            }
+            g[2 * r] = influence[k].x;
+            g[2 * r + 1] = influence[k].y;
+        }
+        // An orthonormal basis of the fields over these observations; a field of
+        // unit RMS per observation is sqrt(N) times a unit vector of it.
+        let q = basis.qr().q();
+        let c = q.tr_mul(&g);
+        variance += obs.len() as f64 * c.norm_squared() / TERMS as f64;
+    }
+    variance.sqrt()
 }
 
 /// The jackknife standard deviations of each camera's mean focal length (relative
@@ -906,6 +1001,7 @@ pub fn intrinsics_jackknife(
                 .map(|(q, (n, _))| (*n, spread(&v.iter().map(|s| s.2[q].1).collect::<Vec<_>>())))
                 .collect();
             Some(IntrinsicsUncertainty {
+                focal_systematic: None,
                 focal: spread(&focals) / cam.mean_focal(),
                 principal_point: pps
                     .map(|p| [0, 1].map(|a| spread(&p.iter().map(|q| q[a]).collect::<Vec<_>>()))),
@@ -1147,15 +1243,27 @@ mod tests {
             parallax_geometry::Rigid3::from_rt(&r, &(-(r * c)))
         };
         let poses: Vec<_> = centres.iter().map(look).collect();
+        posed_model(truth, &poses, 1.0, &mut rng)
+    }
+
+    /// A finished model of cameras at `poses` and around 400 points near the origin
+    /// (a Gaussian of 1.5, times `relief` along z), each seen by at least two,
+    /// through `truth` with 0.3 px noise.
+    fn posed_model(
+        truth: &Camera,
+        poses: &[parallax_geometry::Rigid3],
+        relief: f64,
+        rng: &mut synth::SceneRng,
+    ) -> (Reconstruction, Vec<MapperImage>) {
         let mut images: Vec<MapperImage> = (0..poses.len())
             .map(|i| MapperImage::new(format!("{i}"), 0))
             .collect();
         let mut points = Vec::new();
         while points.len() < 400 {
             let x = Vector3::new(
-                synth::gaussian(&mut rng),
-                synth::gaussian(&mut rng),
-                synth::gaussian(&mut rng),
+                synth::gaussian(rng),
+                synth::gaussian(rng),
+                relief * synth::gaussian(rng),
             ) * 1.5;
             let px: Vec<(usize, Vector2<f64>)> = (poses.iter().enumerate())
                 .filter_map(|(i, p)| Some((i, truth.project(&p.transform_point(&x))?)))
@@ -1165,7 +1273,7 @@ mod tests {
             }
             let mut obs = Vec::new();
             for (i, u) in px {
-                let n = Vector2::new(synth::gaussian(&mut rng), synth::gaussian(&mut rng));
+                let n = Vector2::new(synth::gaussian(rng), synth::gaussian(rng));
                 obs.push((i as u32, images[i].keypoints.len() as u32));
                 images[i].keypoints.push(u + 0.3 * n);
             }
@@ -1182,6 +1290,104 @@ mod tests {
             order: (0..poses.len()).collect(),
         };
         (rec, images)
+    }
+
+    /// `images` with a smooth error field added to each image's keypoints that `rec`
+    /// observes, of `rms` pixels RMS over them, drawn as
+    /// [`focal_systematic_response`] assumes: 12 coefficients of variance 1/12 over
+    /// an orthonormal basis of the offset, linear and quadratic fields of each axis.
+    fn with_smooth_errors(
+        rec: &Reconstruction,
+        images: &[MapperImage],
+        rms: f64,
+        rng: &mut synth::SceneRng,
+    ) -> Vec<MapperImage> {
+        let mut moved = images.to_vec();
+        for (i, im) in moved.iter_mut().enumerate() {
+            let seen: Vec<usize> = (rec.points.iter())
+                .flat_map(|p| p.observations.iter())
+                .filter(|o| o.0 as usize == i)
+                .map(|o| o.1 as usize)
+                .collect();
+            let mut basis = DMatrix::<f64>::zeros(2 * seen.len(), 12);
+            for (r, &k) in seen.iter().enumerate() {
+                let (x, y) = (
+                    (im.keypoints[k].x - 320.0) / 400.0,
+                    (im.keypoints[k].y - 240.0) / 400.0,
+                );
+                for (m, v) in [1.0, x, y, x * x, x * y, y * y].into_iter().enumerate() {
+                    basis[(2 * r, m)] = v;
+                    basis[(2 * r + 1, 6 + m)] = v;
+                }
+            }
+            let a = DVector::from_fn(12, |_, _| synth::gaussian(rng) * rms / 12f64.sqrt());
+            let field = basis.qr().q() * a * (seen.len() as f64).sqrt();
+            for (r, &k) in seen.iter().enumerate() {
+                im.keypoints[k] += Vector2::new(field[2 * r], field[2 * r + 1]);
+            }
+        }
+        moved
+    }
+
+    /// The focal's uncertainty under smooth per-image errors matches its spread over
+    /// such fields (a ring of 12 views at heights ±3), and near a critical
+    /// configuration it says by itself that the views do not fix the focal: nine views
+    /// straight down on flat ground, whose keypoints carry smooth errors of 0.1 px.
+    #[test]
+    fn focal_systematic_uncertainty_matches_smooth_errors_and_flags_parallel_axes() {
+        let opt = MapperOptions {
+            refine_principal_point: true,
+            ..refining()
+        };
+        let truth =
+            Camera::new(CameraModel::SimplePinhole, 640, 480, &[554.0, 326.0, 236.5]).unwrap();
+        let (mut rec, images) = ring_model(&truth, 12, 3.0, 900);
+        adjust(&mut rec, &images, &opt, None);
+        let u = intrinsics_uncertainty(&rec, &images, &opt)[0]
+            .clone()
+            .unwrap();
+        let predicted = u.focal_systematic.unwrap() / SYSTEMATIC_FIELD_PX;
+        let (rms, mut rng) = (0.5, synth::rng(901));
+        const DRAWS: usize = 24;
+        let f0 = rec.cameras[0].mean_focal();
+        let mut sq = 0.0;
+        for _ in 0..DRAWS {
+            let moved = with_smooth_errors(&rec, &images, rms, &mut rng);
+            let mut r = rec.clone();
+            adjust(&mut r, &moved, &opt, None);
+            sq += (r.cameras[0].mean_focal() / f0 - 1.0).powi(2) / DRAWS as f64;
+        }
+        let spread = sq.sqrt() / rms;
+        eprintln!(
+            "focal per px of smooth error: spread {spread:.3e}, predicted {predicted:.3e}; formal {:.3e}",
+            u.focal
+        );
+        // 24 draws estimate a spread to about ±15 %.
+        assert!(
+            spread > 0.65 * predicted && spread < 1.5 * predicted,
+            "spread {spread} vs predicted {predicted}"
+        );
+        assert!(u.focal_total() < 0.01, "{u:?}");
+
+        let down = nalgebra::Matrix3::identity();
+        let poses: Vec<_> = (0..9)
+            .map(|i| {
+                let c = Vector3::new(1.5 * (i % 3) as f64 - 1.5, 1.5 * (i / 3) as f64 - 1.5, -9.0);
+                parallax_geometry::Rigid3::from_rt(&down, &(-(down * c)))
+            })
+            .collect();
+        let (rec, images) = posed_model(&truth, &poses, 0.01, &mut synth::rng(902));
+        let images = with_smooth_errors(&rec, &images, 0.1, &mut synth::rng(903));
+        let mut rec = rec;
+        adjust(&mut rec, &images, &opt, None);
+        let u = intrinsics_uncertainty(&rec, &images, &opt)[0]
+            .clone()
+            .unwrap();
+        eprintln!("parallel axes: {u:?}");
+        // Tens of percent under smooth errors of a twentieth of a pixel alone (16–35 %
+        // over eight draws), and beyond the bound at which a default prior is held.
+        assert!(u.focal_systematic.unwrap() > 0.1, "{u:?}");
+        assert!(!(u.focal_total() <= 0.5), "{u:?}");
     }
 
     /// [`looking_model`] of `views` cameras on a circle of radius 9, at heights spread
