@@ -419,11 +419,12 @@ const DEFAULT_PRIOR_HELD_UNCERTAINTY: f64 = 0.5;
 /// Such views lie in a configuration critical for self-calibration, where the
 /// estimate drifts along the valley the views leave flat, pulled by whatever
 /// their small systematic errors favour, while the formal uncertainty, taken at
-/// the drifted estimate, stays a lower bound (two temple photos whose axes meet:
-/// 63 % off for ±5.4 %; the survey of `bench/plane_survey.py`: 94 % off for
-/// ±11 %). The prior is at least as good a guess and, held, leaves the poses and
-/// points consistent with it: on that survey the centres come 21.8 → 9.1 mm
-/// from the truth with the default prior, 5.9 → 2.8 mm with an EXIF one.
+/// the drifted estimate, is a lower bound (the survey of `bench/plane_survey.py`
+/// looking straight down: 115 % off for ±3.1 %, unbounded under smooth per-image
+/// errors). The prior is at least as good a guess and, held, leaves the poses and
+/// points consistent with it: on that survey the centres come 25.7 → 9.1 mm from the
+/// truth with the default prior; with an EXIF one, 5.9 → 2.8 mm (session 26's
+/// aliased renders).
 fn hold_uncalibrated_cameras(
     model: &mut Reconstruction,
     sigmas: &[Option<parallax_sfm::IntrinsicsUncertainty>],
@@ -438,7 +439,8 @@ fn hold_uncalibrated_cameras(
                 && u.as_ref().is_some_and(|u| {
                     !IntrinsicsDetermined::of(u, cam, mopt).focal
                         && (priors[c].1 != FocalPrior::Default
-                            || !(u.focal_total() <= DEFAULT_PRIOR_HELD_UNCERTAINTY))
+                            || u.focal_total().is_nan()
+                            || u.focal_total() > DEFAULT_PRIOR_HELD_UNCERTAINTY)
                 })
         })
         .collect();

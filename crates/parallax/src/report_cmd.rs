@@ -97,10 +97,9 @@ fn focal_line(model: &Value) -> Option<String> {
             let f = c["params"][0].as_f64().unwrap_or(f64::NAN);
             let name = c["model"].as_str().unwrap_or("?");
             // Older summaries have no systematic uncertainty: the formal one alone.
-            let systematic = match c.get("focal_systematic_uncertainty") {
-                Some(v) => Some(v.as_f64()),
-                None => None,
-            };
+            let systematic = c
+                .get("focal_systematic_uncertainty")
+                .map(|v| v.as_f64());
             let how = |u: f64, digits: usize| match systematic {
                 Some(Some(s)) => format!(
                     "uncertainty {:.digits$} % under smooth per-image errors, {:.digits$} % formally",
@@ -698,4 +697,43 @@ pub fn write_report_with(
         write_exports(out, m, dir)?;
     }
     Ok(path)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use serde_json::json;
+
+    /// The focal line gives both uncertainties where the summary has them, says
+    /// where smooth errors leave the focal unbounded, and reads older summaries.
+    #[test]
+    fn focal_line_gives_the_formal_and_the_systematic_uncertainty() {
+        let model = |c: Value| json!({"cameras": [c]});
+        let line = focal_line(&model(json!({
+            "model": "SIMPLE_PINHOLE", "params": [2758.0, 1536.0, 1024.0],
+            "focal_relative_uncertainty": 3e-5, "focal_systematic_uncertainty": 1e-4,
+            "focal_determined": true
+        })))
+        .unwrap();
+        assert!(
+            line.contains("uncertainty 0.010 % under smooth per-image errors, 0.003 % formally"),
+            "{line}"
+        );
+        let line = focal_line(&model(json!({
+            "model": "SIMPLE_PINHOLE", "params": [1936.0, 519.0, 382.0],
+            "focal_relative_uncertainty": 0.031, "focal_systematic_uncertainty": null,
+            "focal_determined": false
+        })))
+        .unwrap();
+        assert!(
+            line.contains("NOT determined by these views (formal uncertainty 3.1 %, unbounded under smooth per-image errors)"),
+            "{line}"
+        );
+        let line = focal_line(&model(json!({
+            "model": "SIMPLE_PINHOLE", "params": [700.0, 320.0, 240.0],
+            "focal_relative_uncertainty": 0.02, "focal_determined": false
+        })))
+        .unwrap();
+        assert!(line.contains("(formal uncertainty 2.0 %)"), "{line}");
+    }
 }

@@ -1387,7 +1387,7 @@ mod tests {
         // Tens of percent under smooth errors of a twentieth of a pixel alone (16–35 %
         // over eight draws), and beyond the bound at which a default prior is held.
         assert!(u.focal_systematic.unwrap() > 0.1, "{u:?}");
-        assert!(!(u.focal_total() <= 0.5), "{u:?}");
+        assert!(u.focal_total() > 0.5, "{u:?}");
     }
 
     /// [`looking_model`] of `views` cameras on a circle of radius 9, at heights spread
