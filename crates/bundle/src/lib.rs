@@ -19,5 +19,5 @@ pub use problem::{BundleProblem, Loss, Observation, ParameterPrior};
 pub use reduced::{LinearSolver, DENSE_LIMIT, SMALL_SYSTEM, SPARSE_LIMIT};
 pub use solver::{
     intrinsics_covariance, intrinsics_sensitivity, solve, BundleOptions, BundleSummary,
-    IntrinsicsSensitivity,
+    InfluenceReduction, IntrinsicsSensitivity,
 };

@@ -284,7 +284,7 @@ pub fn intrinsics_covariance(
     p: &BundleProblem,
     linear_solver: LinearSolver,
 ) -> Vec<Option<DMatrix<f64>>> {
-    linearised(p, linear_solver, false)
+    linearised(p, linear_solver, None)
         .into_iter()
         .map(|c| c.map(|c| c.covariance))
         .collect()
@@ -295,38 +295,46 @@ pub fn intrinsics_covariance(
 pub struct IntrinsicsSensitivity {
     /// As [`intrinsics_covariance`] gives it.
     pub covariance: DMatrix<f64>,
-    /// For each free intrinsic (the covariance's order), each observation's
-    /// influence on it (Hampel's influence function, linearised): moving the
-    /// problem's observed pixels by `b_k` moves the adjusted intrinsic by
-    /// `sum_k influence[k] . b_k` to first order, everything else re-adjusted.
-    /// Indexed like the problem's observations; zero where one does not project.
-    pub influence: Vec<Vec<Vector2<f64>>>,
+    /// For each free intrinsic (the covariance's order), the caller's reduction of
+    /// the observations' influence on it.
+    pub influence: Vec<Vec<f64>>,
 }
 
-/// [`intrinsics_covariance`], and how each observation's error moves each free
-/// intrinsic: `H^-1 J^T W` of the adjusted problem (H&Z A6.4), whose rows give the
-/// intrinsics' response to any pattern of errors, systematic ones included
-/// (Förstner 1987, the sensitivity of an estimate to undetected model errors),
-/// where the covariance answers for independent errors only. The same gauge and
-/// damping as [`intrinsics_covariance`]; an intrinsic's influence does not depend
-/// on the gauge.
+/// A linear reduction of one free intrinsic's influence: given each observation's
+/// influence `g_k` (indexed like the problem's observations; zero where one does not
+/// project), whatever the caller keeps of it, e.g. `sum_k g_k . b_k` for an error
+/// pattern `b`, the intrinsic's first-order response to it.
+pub type InfluenceReduction<'a> = &'a (dyn Fn(&[Vector2<f64>]) -> Vec<f64> + Sync);
+
+/// [`intrinsics_covariance`], and how the observations' errors move each free
+/// intrinsic: the rows of `H^-1 J^T W` of the adjusted problem (H&Z A6.4), each
+/// observation's influence (Hampel's influence function, linearised): moving the
+/// observed pixels by `b_k` moves the intrinsic by `sum_k g_k . b_k` to first order,
+/// everything else re-adjusted. They give the intrinsics' response to any pattern of
+/// errors, systematic ones included (Förstner 1987, the sensitivity of an estimate
+/// to undetected model errors), where the covariance answers for independent errors
+/// only. Each intrinsic's influence is computed in turn and handed to `reduce`,
+/// whose result alone is kept (the influences of a camera per photo over many
+/// photos would not fit in memory). The same gauge and damping as
+/// [`intrinsics_covariance`]; the influence does not depend on the gauge.
 pub fn intrinsics_sensitivity(
     p: &BundleProblem,
     linear_solver: LinearSolver,
+    reduce: InfluenceReduction,
 ) -> Vec<Option<IntrinsicsSensitivity>> {
-    linearised(p, linear_solver, true)
+    linearised(p, linear_solver, Some(reduce))
 }
 
-/// [`intrinsics_covariance`], with the observations' influence where `influence`.
+/// [`intrinsics_covariance`], with the observations' influence reduced by `reduce`.
 fn linearised(
     p: &BundleProblem,
     linear_solver: LinearSolver,
-    influence: bool,
+    reduce: Option<InfluenceReduction>,
 ) -> Vec<Option<IntrinsicsSensitivity>> {
     let mut q = p.clone();
     let mut out = Linearised {
         cameras: vec![None; p.cameras.len()],
-        influence,
+        reduce,
     };
     let opt = BundleOptions {
         max_iterations: 1,
@@ -339,10 +347,10 @@ fn linearised(
 }
 
 /// What [`solve_padded`] computes instead of a step when asked for the covariance.
-struct Linearised {
+struct Linearised<'a> {
     cameras: Vec<Option<IntrinsicsSensitivity>>,
-    /// Whether the observations' influence is wanted too.
-    influence: bool,
+    /// What to keep of the observations' influence, where it is wanted.
+    reduce: Option<InfluenceReduction<'a>>,
 }
 
 /// The damping, relative to the diagonal, of a reduced camera system that is
@@ -354,7 +362,7 @@ const SINGULAR_DAMPING: f64 = 1e-9;
 fn solve_padded(
     p: &mut BundleProblem,
     opt: &BundleOptions,
-    covariance: Option<&mut Linearised>,
+    covariance: Option<&mut Linearised<'_>>,
 ) -> BundleSummary {
     // Parameter blocks are padded to a fixed width in the inner products: 6 (a pose)
     // unless some camera refines more intrinsics than that.
@@ -381,7 +389,7 @@ fn solve_padded(
 fn solve_blocks<const K: usize>(
     p: &mut BundleProblem,
     opt: &BundleOptions,
-    mut covariance: Option<&mut Linearised>,
+    mut covariance: Option<&mut Linearised<'_>>,
 ) -> BundleSummary {
     let layout = Layout::new(p);
     let n = layout.size;
@@ -729,16 +737,15 @@ fn solve_blocks<const K: usize>(
             if let Ok(solved) = solved {
                 // Each column's influence: J H^-1 e per observation (the points'
                 // part of H^-1 e by back-substitution), unwhitened.
-                let influence: Vec<Vec<Vector2<f64>>> = if out.influence {
-                    solved
+                let influence: Vec<Vec<f64>> = match out.reduce {
+                    Some(reduce) => solved
                         .iter()
                         .map(|x| {
                             let dp = point_steps(p, &layout, &jac, &obs_of_point, &vinv, x, None);
-                            observation_influence(p, &layout, &jac, x, &dp)
+                            reduce(&observation_influence(p, &layout, &jac, x, &dp))
                         })
-                        .collect()
-                } else {
-                    Vec::new()
+                        .collect(),
+                    None => Vec::new(),
                 };
                 for (c, slot) in out.cameras.iter_mut().enumerate() {
                     let k = layout.intr_free[c].len();

@@ -598,17 +598,33 @@ fn intrinsics_influence_predicts_the_response_to_a_systematic_error() {
             ..Default::default()
         };
         solve(&mut p, &tight);
+        // A field on image 3: a shift, a zoom and a keystone, up to 0.2 px (times
+        // `scale`).
+        let field: Vec<nalgebra::Vector2<f64>> = (p.observations.iter())
+            .map(|o| {
+                let (u, v) = ((o.pixel.x - 320.0) / 400.0, (o.pixel.y - 240.0) / 400.0);
+                let b = nalgebra::Vector2::new(
+                    0.05 + 0.25 * u + 0.2 * u * u,
+                    -0.03 + 0.25 * v + 0.2 * u * v,
+                );
+                if o.image == 3 {
+                    scale * b
+                } else {
+                    nalgebra::Vector2::zeros()
+                }
+            })
+            .collect();
+        let response = |g: &[nalgebra::Vector2<f64>]| {
+            assert_eq!(g.len(), field.len());
+            vec![g.iter().zip(&field).map(|(g, b)| g.dot(b)).sum::<f64>()]
+        };
         let sensitivity = |p: &BundleProblem| {
-            parallax_bundle::intrinsics_sensitivity(p, LinearSolver::Auto)[0]
+            parallax_bundle::intrinsics_sensitivity(p, LinearSolver::Auto, &response)[0]
                 .clone()
                 .unwrap()
         };
         let sens = sensitivity(&p);
         assert_eq!(sens.influence.len(), 4);
-        assert!(sens
-            .influence
-            .iter()
-            .all(|g| g.len() == p.observations.len()));
         let cov = intrinsics_covariance(&p, LinearSolver::Auto)[0]
             .clone()
             .unwrap();
@@ -617,27 +633,11 @@ fn intrinsics_influence_predicts_the_response_to_a_systematic_error() {
         let mut other = p.clone();
         other.fixed_poses = (0..other.poses.len()).map(|i| i == 5).collect();
         let sens5 = sensitivity(&other);
-        // A field on image 3: a shift, a zoom and a keystone, up to 0.2 px (times
-        // `scale`).
-        let field = |px: &nalgebra::Vector2<f64>| {
-            let (u, v) = ((px.x - 320.0) / 400.0, (px.y - 240.0) / 400.0);
-            scale
-                * nalgebra::Vector2::new(
-                    0.05 + 0.25 * u + 0.2 * u * u,
-                    -0.03 + 0.25 * v + 0.2 * u * v,
-                )
-        };
+        let predicted: Vec<f64> = sens.influence.iter().map(|r| r[0]).collect();
+        let predicted5: Vec<f64> = sens5.influence.iter().map(|r| r[0]).collect();
         let mut moved = p.clone();
-        let (mut predicted, mut predicted5) = ([0.0; 4], [0.0; 4]);
-        for (k, o) in moved.observations.iter_mut().enumerate() {
-            if o.image == 3 {
-                let b = field(&o.pixel);
-                o.pixel += b;
-                for a in 0..4 {
-                    predicted[a] += sens.influence[a][k].dot(&b);
-                    predicted5[a] += sens5.influence[a][k].dot(&b);
-                }
-            }
+        for (o, b) in moved.observations.iter_mut().zip(&field) {
+            o.pixel += b;
         }
         solve(&mut moved, &tight);
         for a in 0..4 {

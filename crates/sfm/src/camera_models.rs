@@ -728,7 +728,7 @@ pub struct IntrinsicsUncertainty {
     /// `f64::INFINITY` where the views do not determine it. Empty for a pinhole.
     pub distortion: Vec<(&'static str, f64)>,
     /// Of the focal length, relative to it, under smooth errors of each image's
-    /// keypoints ([`focal_systematic_response`] times [`SYSTEMATIC_FIELD_PX`]):
+    /// keypoints of [`SYSTEMATIC_FIELD_PX`] RMS ([`SmoothErrorFields`]):
     /// what a configuration near a critical one (axes nearly parallel, nearly
     /// meeting) turns a hundredth of a pixel into. Formal only; `None` for the
     /// jackknife.
@@ -791,7 +791,9 @@ pub fn intrinsics_uncertainty(
         pr.sigma /= sigma2.sqrt();
         pr.loss = Loss::Trivial;
     }
-    let sensitivity = parallax_bundle::intrinsics_sensitivity(&base, LinearSolver::Auto);
+    let fields = SmoothErrorFields::new(&base);
+    let reduce = |g: &[Vector2<f64>]| fields.responses(g);
+    let sensitivity = parallax_bundle::intrinsics_sensitivity(&base, LinearSolver::Auto, &reduce);
     (0..base.cameras.len())
         .map(|c| {
             let cam = &base.cameras[c];
@@ -844,17 +846,15 @@ pub fn intrinsics_uncertainty(
                         }
                     })
             };
-            // The mean focal's influence.
-            let influence: Vec<Vector2<f64>> = (0..base.observations.len())
-                .map(|k| {
-                    focal
-                        .iter()
-                        .map(|&i| sens.influence[i][k])
-                        .sum::<Vector2<f64>>()
-                        / n
-                })
-                .collect();
-            let systematic = SYSTEMATIC_FIELD_PX * focal_systematic_response(&base, &influence)
+            // The mean focal's responses to the fields, and their spread.
+            let responses = focal.iter().fold(vec![0.0; fields.len()], |mut acc, &i| {
+                acc.iter_mut()
+                    .zip(&sens.influence[i])
+                    .for_each(|(a, r)| *a += r / n);
+                acc
+            });
+            let systematic = SYSTEMATIC_FIELD_PX
+                * responses.iter().map(|r| r * r).sum::<f64>().sqrt()
                 / cam.mean_focal();
             Some(IntrinsicsUncertainty {
                 focal: if rel <= 0.5 { rel } else { f64::INFINITY },
@@ -870,54 +870,84 @@ pub fn intrinsics_uncertainty(
         .collect()
 }
 
-/// The standard deviation of a parameter, given each observation's `influence` on
-/// it ([`parallax_bundle::IntrinsicsSensitivity`]), under a smooth error field on
-/// each image of unit RMS over its observations, drawn independently per image: a
-/// quadratic in the image coordinates for each axis (12 terms: offset, the linear
-/// terms, which a rotation and the depth take up, and the quadratic ones, of which a
-/// tilt's keystone is made), each with variance 1/12 over an orthonormal basis of
-/// the image's observations. Förstner's (1987) sensitivity to undetected model errors
-/// for one family of them: the formal covariance assumes each keypoint's error
-/// independent, which near a critical configuration hides how far a consistent
-/// pattern too small to see in the residuals moves the intrinsics.
-pub fn focal_systematic_response(
-    p: &parallax_bundle::BundleProblem,
-    influence: &[Vector2<f64>],
-) -> f64 {
+/// Smooth error fields on each image's keypoints, of unit RMS over its observations
+/// and drawn independently per image: a quadratic in the image coordinates for each
+/// axis (12 terms: the offset; the linear terms, which a rotation and the depth take
+/// up; and the quadratic ones, of which a tilt's keystone is made), each with
+/// variance 1/12 over an orthonormal basis of the image's observations. A parameter's
+/// responses to the basis fields ([`SmoothErrorFields::responses`], from its
+/// influence, [`parallax_bundle::intrinsics_sensitivity`]) give its standard
+/// deviation under such errors: their norm. Förstner's (1987) sensitivity to
+/// undetected model errors, for one family of them: the formal covariance assumes
+/// each keypoint's error independent, which near a critical configuration hides how
+/// far a consistent pattern too small to see in the residuals moves the intrinsics.
+pub struct SmoothErrorFields {
+    /// Per image with enough observations: their indices in the problem, and the
+    /// basis fields over them (rows: x then y of each; columns: the fields, each
+    /// scaled to its share of the variance).
+    images: Vec<(Vec<usize>, DMatrix<f64>)>,
+}
+
+impl SmoothErrorFields {
     const TERMS: usize = 12;
-    let mut by_image: Vec<Vec<usize>> = vec![Vec::new(); p.poses.len()];
-    for (k, o) in p.observations.iter().enumerate() {
-        by_image[o.image].push(k);
-    }
-    let mut variance = 0.0;
-    for (i, obs) in by_image.iter().enumerate() {
-        if obs.len() < TERMS {
-            continue;
+
+    /// The fields over the observations of `p`, each image's coordinates centred and
+    /// scaled by half its diagonal.
+    pub fn new(p: &parallax_bundle::BundleProblem) -> Self {
+        let mut by_image: Vec<Vec<usize>> = vec![Vec::new(); p.poses.len()];
+        for (k, o) in p.observations.iter().enumerate() {
+            by_image[o.image].push(k);
         }
-        let cam = &p.cameras[p.image_camera[i]];
-        let (w, h) = (cam.width as f64, cam.height as f64);
-        let scale = 0.5 * w.hypot(h);
-        // Rows: the observations' x then y displacements; columns: the terms.
-        let mut basis = DMatrix::<f64>::zeros(2 * obs.len(), TERMS);
-        let mut g = DVector::<f64>::zeros(2 * obs.len());
-        for (r, &k) in obs.iter().enumerate() {
-            let px = p.observations[k].pixel;
-            let (u, v) = ((px.x - 0.5 * w) / scale, (px.y - 0.5 * h) / scale);
-            let mono = [1.0, u, v, u * u, u * v, v * v];
-            for (m, &x) in mono.iter().enumerate() {
-                basis[(2 * r, m)] = x;
-                basis[(2 * r + 1, 6 + m)] = x;
-            }
-            g[2 * r] = influence[k].x;
-            g[2 * r + 1] = influence[k].y;
-        }
-        // An orthonormal basis of the fields over these observations; a field of
-        // unit RMS per observation is sqrt(N) times a unit vector of it.
-        let q = basis.qr().q();
-        let c = q.tr_mul(&g);
-        variance += obs.len() as f64 * c.norm_squared() / TERMS as f64;
+        let images = (by_image.into_iter().enumerate())
+            .filter(|(_, obs)| obs.len() >= Self::TERMS)
+            .map(|(i, obs)| {
+                let cam = &p.cameras[p.image_camera[i]];
+                let (w, h) = (cam.width as f64, cam.height as f64);
+                let scale = 0.5 * w.hypot(h);
+                let mut basis = DMatrix::<f64>::zeros(2 * obs.len(), Self::TERMS);
+                for (r, &k) in obs.iter().enumerate() {
+                    let px = p.observations[k].pixel;
+                    let (u, v) = ((px.x - 0.5 * w) / scale, (px.y - 0.5 * h) / scale);
+                    for (m, x) in [1.0, u, v, u * u, u * v, v * v].into_iter().enumerate() {
+                        basis[(2 * r, m)] = x;
+                        basis[(2 * r + 1, 6 + m)] = x;
+                    }
+                }
+                // An orthonormal basis of the fields over these observations: a field
+                // of unit RMS per observation is sqrt(N) times a unit vector of it,
+                // and each of the 12 carries a twelfth of the variance.
+                let q = basis.qr().q() * (obs.len() as f64 / Self::TERMS as f64).sqrt();
+                (obs, q)
+            })
+            .collect();
+        Self { images }
     }
-    variance.sqrt()
+
+    /// How many basis fields there are (12 per image).
+    pub fn len(&self) -> usize {
+        Self::TERMS * self.images.len()
+    }
+
+    /// Whether no image has enough observations for its fields.
+    pub fn is_empty(&self) -> bool {
+        self.images.is_empty()
+    }
+
+    /// A parameter's first-order responses to each basis field, from each
+    /// observation's influence on it (indexed like the problem's observations).
+    /// Linear in the influence; their norm is the parameter's standard deviation
+    /// under the fields.
+    pub fn responses(&self, influence: &[Vector2<f64>]) -> Vec<f64> {
+        let mut out = Vec::with_capacity(self.len());
+        for (obs, q) in &self.images {
+            let g = DVector::from_iterator(
+                2 * obs.len(),
+                obs.iter().flat_map(|&k| [influence[k].x, influence[k].y]),
+            );
+            out.extend(q.tr_mul(&g).iter());
+        }
+        out
+    }
 }
 
 /// The jackknife standard deviations of each camera's mean focal length (relative
@@ -1294,7 +1324,7 @@ mod tests {
 
     /// `images` with a smooth error field added to each image's keypoints that `rec`
     /// observes, of `rms` pixels RMS over them, drawn as
-    /// [`focal_systematic_response`] assumes: 12 coefficients of variance 1/12 over
+    /// [`SmoothErrorFields`] assumes: 12 coefficients of variance 1/12 over
     /// an orthonormal basis of the offset, linear and quadratic fields of each axis.
     fn with_smooth_errors(
         rec: &Reconstruction,

@@ -18,10 +18,10 @@ pub use calibration::{
     FocalEstimate, FocalSearchOptions,
 };
 pub use camera_models::{
-    convert_camera, corner_distortion, focal_systematic_response, growth_model,
-    intrinsics_jackknife, intrinsics_uncertainty, refit_camera, select_camera_model,
-    CameraModelFit, CameraModelSelection, CameraSelection, IntrinsicsUncertainty, AUTO_CANDIDATES,
-    FISHEYE_TRIAL_MIN_DISTORTION, SYSTEMATIC_FIELD_PX,
+    convert_camera, corner_distortion, growth_model, intrinsics_jackknife, intrinsics_uncertainty,
+    refit_camera, select_camera_model, CameraModelFit, CameraModelSelection, CameraSelection,
+    IntrinsicsUncertainty, SmoothErrorFields, AUTO_CANDIDATES, FISHEYE_TRIAL_MIN_DISTORTION,
+    SYSTEMATIC_FIELD_PX,
 };
 pub use mapper::{
     continue_mapping, incremental_mapping, keypoint_noise, readjust, KeypointNoise, MapperImage,
