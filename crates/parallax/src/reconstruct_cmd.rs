@@ -1215,6 +1215,10 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
                             j["principal_point_uncertainty_px"] =
                                 json!(pp.map(|s| s.is_finite().then_some(s)));
                             j["principal_point_determined"] = json!(pp_determined);
+                            if let Some(sys) = u.principal_point_systematic {
+                                j["principal_point_systematic_uncertainty_px"] =
+                                    json!(sys.map(|s| s.is_finite().then_some(s)));
+                            }
                         }
                         if !u.distortion.is_empty() {
                             j["distortion_uncertainty"] = distortion_json(&u.distortion);

@@ -127,6 +127,18 @@ fn focal_line(model: &Value) -> Option<String> {
                 let formal = c["principal_point_uncertainty_px"][k]
                     .as_f64()
                     .map_or("any".to_string(), |s| format!("±{s:.2} px"));
+                let formal = match (
+                    c["principal_point_uncertainty_px"][k].as_f64(),
+                    c.get("principal_point_systematic_uncertainty_px").map(|v| v[k].as_f64()),
+                ) {
+                    (Some(u), Some(Some(s))) => {
+                        format!("{formal} (±{:.2} px under smooth per-image errors)", u.hypot(s))
+                    }
+                    (Some(_), Some(None)) => {
+                        format!("{formal} (unbounded under smooth per-image errors)")
+                    }
+                    _ => formal,
+                };
                 match c["principal_point_jackknife_px"][k].as_f64() {
                     Some(j) => format!("{formal} (jackknife {j:.2} px)"),
                     None => formal,
@@ -717,6 +729,21 @@ mod tests {
         .unwrap();
         assert!(
             line.contains("uncertainty 0.010 % under smooth per-image errors, 0.003 % formally"),
+            "{line}"
+        );
+        let line = focal_line(&model(json!({
+            "model": "SIMPLE_PINHOLE", "params": [690.0, 381.7, 251.2],
+            "focal_relative_uncertainty": 2.4e-4, "focal_systematic_uncertainty": 1.1e-3,
+            "focal_determined": true, "principal_point_px": [381.7, 251.2],
+            "principal_point_uncertainty_px": [0.22, 0.20],
+            "principal_point_systematic_uncertainty_px": [1.08, 1.05],
+            "principal_point_determined": true
+        })))
+        .unwrap();
+        assert!(
+            line.contains(
+                "cx ±0.22 px (±1.10 px under smooth per-image errors), cy ±0.20 px (±1.07 px"
+            ),
             "{line}"
         );
         let line = focal_line(&model(json!({

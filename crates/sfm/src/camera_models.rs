@@ -733,6 +733,9 @@ pub struct IntrinsicsUncertainty {
     /// meeting) turns a hundredth of a pixel into. Formal only; `None` for the
     /// jackknife.
     pub focal_systematic: Option<f64>,
+    /// Of the principal point, in pixels, under the same smooth errors; `None` where
+    /// the adjustment holds it, and for the jackknife.
+    pub principal_point_systematic: Option<[f64; 2]>,
 }
 
 impl IntrinsicsUncertainty {
@@ -823,6 +826,7 @@ pub fn intrinsics_uncertainty(
                         .map(|&n| (n, f64::INFINITY))
                         .collect(),
                     focal_systematic: Some(f64::INFINITY),
+                    principal_point_systematic: pp_free.then_some([f64::INFINITY; 2]),
                 });
             };
             let cov = &sens.covariance;
@@ -846,6 +850,15 @@ pub fn intrinsics_uncertainty(
                         }
                     })
             };
+            // A parameter's spread under the fields: the norm of its responses.
+            let systematic_sd = |name: &str| {
+                (0..free.len())
+                    .find(|&i| names[free[i]] == name)
+                    .map_or(f64::INFINITY, |i| {
+                        SYSTEMATIC_FIELD_PX
+                            * sens.influence[i].iter().map(|r| r * r).sum::<f64>().sqrt()
+                    })
+            };
             // The mean focal's responses to the fields, and their spread.
             let responses = focal.iter().fold(vec![0.0; fields.len()], |mut acc, &i| {
                 acc.iter_mut()
@@ -865,6 +878,8 @@ pub fn intrinsics_uncertainty(
                 } else {
                     f64::INFINITY
                 }),
+                principal_point_systematic: pp_free
+                    .then(|| [systematic_sd("cx"), systematic_sd("cy")]),
             })
         })
         .collect()
@@ -1032,6 +1047,7 @@ pub fn intrinsics_jackknife(
                 .collect();
             Some(IntrinsicsUncertainty {
                 focal_systematic: None,
+                principal_point_systematic: None,
                 focal: spread(&focals) / cam.mean_focal(),
                 principal_point: pps
                     .map(|p| [0, 1].map(|a| spread(&p.iter().map(|q| q[a]).collect::<Vec<_>>()))),
@@ -1359,12 +1375,13 @@ mod tests {
         moved
     }
 
-    /// The focal's uncertainty under smooth per-image errors matches its spread over
-    /// such fields (a ring of 12 views at heights ±3), and near a critical
+    /// The focal's and the principal point's uncertainties under smooth per-image
+    /// errors match their spread over such fields (a ring of 12 views at heights ±3),
+    /// and near a critical
     /// configuration it says by itself that the views do not fix the focal: nine views
     /// straight down on flat ground, whose keypoints carry smooth errors of 0.1 px.
     #[test]
-    fn focal_systematic_uncertainty_matches_smooth_errors_and_flags_parallel_axes() {
+    fn systematic_uncertainties_match_smooth_errors_and_flag_parallel_axes() {
         let opt = MapperOptions {
             refine_principal_point: true,
             ..refining()
@@ -1379,15 +1396,32 @@ mod tests {
         let predicted = u.focal_systematic.unwrap() / SYSTEMATIC_FIELD_PX;
         let (rms, mut rng) = (0.5, synth::rng(901));
         const DRAWS: usize = 24;
-        let f0 = rec.cameras[0].mean_focal();
-        let mut sq = 0.0;
+        let (f0, pp0) = (
+            rec.cameras[0].mean_focal(),
+            rec.cameras[0].principal_point(),
+        );
+        let (mut sq, mut sq_pp) = (0.0, [0.0; 2]);
         for _ in 0..DRAWS {
             let moved = with_smooth_errors(&rec, &images, rms, &mut rng);
             let mut r = rec.clone();
             adjust(&mut r, &moved, &opt, None);
             sq += (r.cameras[0].mean_focal() / f0 - 1.0).powi(2) / DRAWS as f64;
+            let d = r.cameras[0].principal_point() - pp0;
+            for a in 0..2 {
+                sq_pp[a] += d[a] * d[a] / DRAWS as f64;
+            }
         }
         let spread = sq.sqrt() / rms;
+        let pp_predicted = u.principal_point_systematic.unwrap();
+        for a in 0..2 {
+            let (spread, predicted) =
+                (sq_pp[a].sqrt() / rms, pp_predicted[a] / SYSTEMATIC_FIELD_PX);
+            eprintln!("principal point {a} per px of smooth error: spread {spread:.3}, predicted {predicted:.3}");
+            assert!(
+                spread > 0.65 * predicted && spread < 1.5 * predicted,
+                "principal point {a}: spread {spread} vs predicted {predicted}"
+            );
+        }
         eprintln!(
             "focal per px of smooth error: spread {spread:.3e}, predicted {predicted:.3e}; formal {:.3e}",
             u.focal
