@@ -914,6 +914,29 @@ fn point_steps<const K: usize>(
         .collect()
 }
 
+/// `J_k d` of one observation: its whitened Jacobian times a step `d` (`dc` for the
+/// cameras, `dp` for the points).
+#[inline]
+fn jacobian_times<const K: usize>(
+    jk: &ObsJacobian<K>,
+    o: &Observation,
+    p: &BundleProblem,
+    layout: &Layout,
+    dc: &[f64],
+    dp: &[Vector3<f64>],
+) -> Vector2<f64> {
+    let mut r = jk.point * dp[o.point];
+    for (off, w, jblk) in camera_blocks(jk, o, p, layout) {
+        let Some(off) = off else { continue };
+        let mut d = SVector::<f64, K>::zeros();
+        for a in 0..w {
+            d[a] = dc[off + a];
+        }
+        r += jblk * d;
+    }
+    r
+}
+
 /// `L_k^T J_k d` for each observation `k`, where `d` is a step (`dc` for the
 /// cameras, `dp` for the points), `J_k` the observation's whitened Jacobian and
 /// `L_k` its whitening (weight, shape and the loss's weight): with `d = H^-1 e`,
@@ -931,15 +954,7 @@ fn observation_influence<const K: usize>(
             if !jk.valid {
                 return Vector2::zeros();
             }
-            let mut delta = jk.point * dp[o.point];
-            for (off, w, jblk) in camera_blocks(jk, o, p, layout) {
-                let Some(off) = off else { continue };
-                let mut d = SVector::<f64, K>::zeros();
-                for a in 0..w {
-                    d[a] = dc[off + a];
-                }
-                delta += jblk * d;
-            }
+            let delta = jacobian_times(jk, o, p, layout, dc, dp);
             let r = o.shape * p.residual(o) * o.weight;
             let lw = p.loss.weight(r.norm_squared()).sqrt() * o.weight;
             o.shape.transpose() * delta * lw
@@ -1386,18 +1401,7 @@ fn model_decrease<const K: usize>(
         .iter()
         .zip(&p.observations)
         .filter(|(j, _)| j.valid)
-        .map(|(j, o)| {
-            let mut r = j.point * dp[o.point];
-            for (off, w, jblk) in camera_blocks(j, o, p, layout) {
-                let Some(off) = off else { continue };
-                let mut d = SVector::<f64, K>::zeros();
-                for a in 0..w {
-                    d[a] = dc[off + a];
-                }
-                r += jblk * d;
-            }
-            r.norm_squared()
-        })
+        .map(|(j, o)| jacobian_times(j, o, p, layout, dc, dp).norm_squared())
         .sum();
     let mut prior = 0.0;
     for pr in &p.camera_priors {
