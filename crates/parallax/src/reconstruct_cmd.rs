@@ -1392,6 +1392,12 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
                     parallax_sfm::SYSTEMATIC_FIELD_PX,
                     100.0 * u.focal
                 )
+            } else if u.focal.is_finite() {
+                format!(
+                    "unbounded under smooth errors of {} px per image, {:.1} % formally",
+                    parallax_sfm::SYSTEMATIC_FIELD_PX,
+                    100.0 * u.focal
+                )
             } else {
                 "any focal fits them".to_string()
             };

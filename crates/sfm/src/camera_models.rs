@@ -730,8 +730,8 @@ pub struct IntrinsicsUncertainty {
     /// Of the focal length, relative to it, under smooth errors of each image's
     /// keypoints of [`SYSTEMATIC_FIELD_PX`] RMS ([`SmoothErrorFields`]):
     /// what a configuration near a critical one (axes nearly parallel, nearly
-    /// meeting) turns a hundredth of a pixel into. Formal only; `None` for the
-    /// jackknife.
+    /// meeting) turns a twentieth of a pixel into; `f64::INFINITY` beyond 50 %.
+    /// `None` for the jackknife.
     pub focal_systematic: Option<f64>,
     /// Of the principal point, in pixels, under the same smooth errors; `None` where
     /// the adjustment holds it, and for the jackknife.
@@ -772,8 +772,13 @@ pub const SYSTEMATIC_FIELD_PX: f64 = 0.05;
 /// offset along it to trade with a common tilt. A focal whose relative standard
 /// deviation exceeds 50 % is not determined (`f64::INFINITY`: two views with
 /// coplanar optical axes, forward motion). `None` where the focal is held (given
-/// intrinsics). Formal uncertainties under independent errors: systematic ones (the
-/// reference's disagreement on the Strecha photos, BENCHMARKS.md) come on top.
+/// intrinsics). These are formal, for independent errors. Beside them
+/// (`focal_systematic`, `principal_point_systematic`), the same adjustment's
+/// response to smooth per-image errors ([`SmoothErrorFields`] of
+/// [`SYSTEMATIC_FIELD_PX`]): what near-critical views make of errors too consistent
+/// to show in the residuals. Neither covers every systematic error (the reference's
+/// disagreement on the Strecha photos lies 4–12 of the two together away,
+/// BENCHMARKS.md).
 pub fn intrinsics_uncertainty(
     rec: &Reconstruction,
     images: &[MapperImage],
