@@ -5,7 +5,7 @@ use crate::reduced::{
     BlockPattern, CgOptions, LinearSolver, ReducedMatrix, ReducedSolver, TileColumn, TiledMatrix,
     MAXK,
 };
-use nalgebra::{DMatrix, Matrix2x3, Matrix3, SMatrix, SVector, Vector2, Vector3};
+use nalgebra::{DMatrix, Matrix2, Matrix2x3, Matrix3, SMatrix, SVector, Vector2, Vector3};
 use parallax_geometry::{exp_so3, skew, Rigid3};
 use rayon::prelude::*;
 use std::sync::Arc;
@@ -738,13 +738,17 @@ fn solve_blocks<const K: usize>(
                 // Each column's influence: J H^-1 e per observation (the points'
                 // part of H^-1 e by back-substitution), unwhitened.
                 let influence: Vec<Vec<f64>> = match out.reduce {
-                    Some(reduce) => solved
-                        .iter()
-                        .map(|x| {
-                            let dp = point_steps(p, &layout, &jac, &obs_of_point, &vinv, x, None);
-                            reduce(&observation_influence(p, &layout, &jac, x, &dp))
-                        })
-                        .collect(),
+                    Some(reduce) => {
+                        let whitening = observation_whitening(p);
+                        solved
+                            .iter()
+                            .map(|x| {
+                                let dp =
+                                    point_steps(p, &layout, &jac, &obs_of_point, &vinv, x, None);
+                                reduce(&observation_influence(p, &layout, &jac, &whitening, x, &dp))
+                            })
+                            .collect()
+                    }
                     None => Vec::new(),
                 };
                 for (c, slot) in out.cameras.iter_mut().enumerate() {
@@ -937,27 +941,38 @@ fn jacobian_times<const K: usize>(
     r
 }
 
+/// Each observation's whitening `L_k^T = shape^T * weight * sqrt(loss weight)` at the
+/// current parameters (the loss's weight taken at its whitened residual), as the
+/// Jacobians carry it.
+fn observation_whitening(p: &BundleProblem) -> Vec<Matrix2<f64>> {
+    p.observations
+        .par_iter()
+        .map(|o| {
+            let r = o.shape * p.residual(o) * o.weight;
+            o.shape.transpose() * (p.loss.weight(r.norm_squared()).sqrt() * o.weight)
+        })
+        .collect()
+}
+
 /// `L_k^T J_k d` for each observation `k`, where `d` is a step (`dc` for the
 /// cameras, `dp` for the points), `J_k` the observation's whitened Jacobian and
-/// `L_k` its whitening (weight, shape and the loss's weight): with `d = H^-1 e`,
-/// how far a pixel error of observation `k` moves the parameter `e` picks.
+/// `L_k^T` its whitening's transpose ([`observation_whitening`]): with
+/// `d = H^-1 e`, how far a pixel error of observation `k` moves the parameter `e`
+/// picks.
 fn observation_influence<const K: usize>(
     p: &BundleProblem,
     layout: &Layout,
     jac: &[ObsJacobian<K>],
+    whitening: &[Matrix2<f64>],
     dc: &[f64],
     dp: &[Vector3<f64>],
 ) -> Vec<Vector2<f64>> {
-    jac.par_iter()
-        .zip(&p.observations)
-        .map(|(jk, o)| {
+    (jac.par_iter().zip(&p.observations).zip(whitening))
+        .map(|((jk, o), lt)| {
             if !jk.valid {
                 return Vector2::zeros();
             }
-            let delta = jacobian_times(jk, o, p, layout, dc, dp);
-            let r = o.shape * p.residual(o) * o.weight;
-            let lw = p.loss.weight(r.norm_squared()).sqrt() * o.weight;
-            o.shape.transpose() * delta * lw
+            lt * jacobian_times(jk, o, p, layout, dc, dp)
         })
         .collect()
 }
