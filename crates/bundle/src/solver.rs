@@ -905,12 +905,8 @@ fn point_steps<const K: usize>(
                 }
                 for (off, w, jblk) in camera_blocks(jk, o, p, layout) {
                     let Some(off) = off else { continue };
-                    let mut d = SVector::<f64, K>::zeros();
-                    for a in 0..w {
-                        d[a] = dc[off + a];
-                    }
                     // W^T dc of this block: J_point^T (J_cam d).
-                    t -= jk.point.tr_mul(&(jblk * d));
+                    t -= jk.point.tr_mul(&(jblk * block_step::<K>(dc, off, w)));
                 }
             }
             vi * t
@@ -932,13 +928,17 @@ fn jacobian_times<const K: usize>(
     let mut r = jk.point * dp[o.point];
     for (off, w, jblk) in camera_blocks(jk, o, p, layout) {
         let Some(off) = off else { continue };
-        let mut d = SVector::<f64, K>::zeros();
-        for a in 0..w {
-            d[a] = dc[off + a];
-        }
-        r += jblk * d;
+        r += jblk * block_step::<K>(dc, off, w);
     }
     r
+}
+
+/// The `w` entries of the camera-side step `dc` at `off`, padded to `K`.
+#[inline]
+fn block_step<const K: usize>(dc: &[f64], off: usize, w: usize) -> SVector<f64, K> {
+    let mut d = SVector::<f64, K>::zeros();
+    d.as_mut_slice()[..w].copy_from_slice(&dc[off..off + w]);
+    d
 }
 
 /// Each observation's whitening `L_k^T = shape^T * weight * sqrt(loss weight)` at the

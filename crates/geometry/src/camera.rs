@@ -147,15 +147,21 @@ impl CameraModel {
         )
     }
 
+    /// How many focal lengths lead the parameters: 1, or 2 (`fx`, `fy`).
+    #[inline]
+    pub fn focal_count(self) -> usize {
+        if self.single_focal() {
+            1
+        } else {
+            2
+        }
+    }
+
     /// Index of the first distortion parameter (after the focal lengths and the
     /// principal point).
     #[inline]
     pub fn extra_start(self) -> usize {
-        if self.single_focal() {
-            3
-        } else {
-            4
-        }
+        self.focal_count() + 2
     }
 }
 
@@ -415,13 +421,13 @@ impl Camera {
 
     /// Sets the focal length (both of them for two-focal models).
     pub fn set_focal(&mut self, f: f64) {
-        let n = if self.model.single_focal() { 1 } else { 2 };
+        let n = self.model.focal_count();
         self.params_mut()[..n].iter_mut().for_each(|p| *p = f);
     }
 
     /// Sets the principal point `(cx, cy)`.
     pub fn set_principal_point(&mut self, c: Vector2<f64>) {
-        let i = if self.model.single_focal() { 1 } else { 2 };
+        let i = self.model.focal_count();
         self.params[i] = c.x;
         self.params[i + 1] = c.y;
     }
@@ -804,7 +810,8 @@ mod tests {
     use rand_chacha::ChaCha8Rng;
 
     /// Setting the principal point moves it alone, in every model, and the
-    /// distortion parameters start where `extra_start` says.
+    /// focal lengths and distortion parameters lie where `focal_count` and
+    /// `extra_start` say.
     #[test]
     fn principal_point_is_set_and_distortion_follows_it() {
         for cam in cameras() {
@@ -814,9 +821,11 @@ mod tests {
             assert_eq!((moved.fx(), moved.fy()), (cam.fx(), cam.fy()));
             assert_eq!(moved.extra_params(), cam.extra_params());
             let names = cam.model.param_names();
-            assert!(names[..cam.model.extra_start()]
+            let focals = cam.model.focal_count();
+            assert!(names[..focals]
                 .iter()
-                .all(|n| matches!(*n, "f" | "fx" | "fy" | "cx" | "cy")));
+                .all(|n| matches!(*n, "f" | "fx" | "fy")));
+            assert_eq!(&names[focals..cam.model.extra_start()], &["cx", "cy"]);
             assert!(names[cam.model.extra_start()..]
                 .iter()
                 .all(|n| !matches!(*n, "f" | "fx" | "fy" | "cx" | "cy")));

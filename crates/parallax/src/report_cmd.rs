@@ -124,20 +124,19 @@ fn focal_line(model: &Value) -> Option<String> {
                 None => line,
             };
             let sd = |k: usize| {
-                let formal = c["principal_point_uncertainty_px"][k]
-                    .as_f64()
-                    .map_or("any".to_string(), |s| format!("±{s:.2} px"));
-                let formal = match (
-                    c["principal_point_uncertainty_px"][k].as_f64(),
-                    c.get("principal_point_systematic_uncertainty_px").map(|v| v[k].as_f64()),
-                ) {
+                let u = c["principal_point_uncertainty_px"][k].as_f64();
+                let systematic = c
+                    .get("principal_point_systematic_uncertainty_px")
+                    .map(|v| v[k].as_f64());
+                let formal = match (u, systematic) {
                     (Some(u), Some(Some(s))) => {
-                        format!("{formal} (±{:.2} px under smooth per-image errors)", u.hypot(s))
+                        format!("±{u:.2} px (±{:.2} px under smooth per-image errors)", u.hypot(s))
                     }
-                    (Some(_), Some(None)) => {
-                        format!("{formal} (unbounded under smooth per-image errors)")
+                    (Some(u), Some(None)) => {
+                        format!("±{u:.2} px (unbounded under smooth per-image errors)")
                     }
-                    _ => formal,
+                    (Some(u), None) => format!("±{u:.2} px"),
+                    (None, _) => "any".to_string(),
                 };
                 match c["principal_point_jackknife_px"][k].as_f64() {
                     Some(j) => format!("{formal} (jackknife {j:.2} px)"),

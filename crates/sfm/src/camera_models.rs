@@ -811,7 +811,7 @@ pub fn intrinsics_uncertainty(
                 .filter(|&k| base.camera_free[c][k])
                 .collect();
             let focal: Vec<usize> = (0..free.len())
-                .filter(|&i| matches!(names[free[i]], "f" | "fx" | "fy"))
+                .filter(|&i| free[i] < cam.model.focal_count())
                 .collect();
             if focal.is_empty() || !base.image_camera.contains(&c) {
                 return None;
@@ -843,37 +843,31 @@ pub fn intrinsics_uncertainty(
                 .sum::<f64>()
                 / (n * n);
             let rel = (sigma2 * var).sqrt() / cam.mean_focal();
+            // A free parameter's index in the covariance, by name.
+            let index = |name: &str| (0..free.len()).find(|&i| names[free[i]] == name);
             let sd = |name: &str| {
-                (0..free.len())
-                    .find(|&i| names[free[i]] == name)
-                    .map_or(f64::INFINITY, |i| {
-                        let s = (sigma2 * cov[(i, i)]).sqrt();
-                        if s.is_finite() {
-                            s
-                        } else {
-                            f64::INFINITY
-                        }
-                    })
+                index(name).map_or(f64::INFINITY, |i| {
+                    let s = (sigma2 * cov[(i, i)]).sqrt();
+                    if s.is_finite() {
+                        s
+                    } else {
+                        f64::INFINITY
+                    }
+                })
             };
-            // A parameter's spread under the fields: the norm of its responses.
-            let systematic_sd = |name: &str| {
-                (0..free.len())
-                    .find(|&i| names[free[i]] == name)
-                    .map_or(f64::INFINITY, |i| {
-                        SYSTEMATIC_FIELD_PX
-                            * sens.influence[i].iter().map(|r| r * r).sum::<f64>().sqrt()
-                    })
-            };
-            // The mean focal's responses to the fields, and their spread.
+            // A spread under the fields: the norm of the responses to them.
+            let spread =
+                |r: &[f64]| SYSTEMATIC_FIELD_PX * r.iter().map(|r| r * r).sum::<f64>().sqrt();
+            let systematic_sd =
+                |name: &str| index(name).map_or(f64::INFINITY, |i| spread(&sens.influence[i]));
+            // The mean focal's responses to the fields.
             let responses = focal.iter().fold(vec![0.0; fields.len()], |mut acc, &i| {
                 acc.iter_mut()
                     .zip(&sens.influence[i])
                     .for_each(|(a, r)| *a += r / n);
                 acc
             });
-            let systematic = SYSTEMATIC_FIELD_PX
-                * responses.iter().map(|r| r * r).sum::<f64>().sqrt()
-                / cam.mean_focal();
+            let systematic = spread(&responses) / cam.mean_focal();
             Some(IntrinsicsUncertainty {
                 focal: if rel <= 0.5 { rel } else { f64::INFINITY },
                 principal_point: pp_free.then(|| [sd("cx"), sd("cy")]),

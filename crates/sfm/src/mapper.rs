@@ -1172,11 +1172,7 @@ pub(crate) fn adjust_model<'p>(
             if refine_intrinsics && used && opt.refines_camera(k) {
                 let mut free = crate::camera_models::free_intrinsics(c, pp);
                 if opt.holds_focal(k) {
-                    for (f, n) in free.iter_mut().zip(c.model.param_names()) {
-                        if matches!(*n, "f" | "fx" | "fy") {
-                            *f = false;
-                        }
-                    }
+                    free[..c.model.focal_count()].fill(false);
                 }
                 free
             } else {
