@@ -12,6 +12,7 @@ use faer::sparse::linalg::solvers::{Llt as SparseLlt, SymbolicLlt};
 use faer::sparse::{SparseColMatRef, SymbolicSparseColMatRef};
 use faer::{Mat, Side};
 use nalgebra::{DMatrix, SMatrix};
+use rayon::prelude::*;
 use std::sync::Arc;
 
 /// How the reduced camera system is solved.
@@ -108,29 +109,66 @@ pub(crate) struct BlockPattern {
 
 impl BlockPattern {
     /// The pattern of blocks `blocks` (`(offset, width)`, covering `0..n` without
-    /// gaps) with the block pairs `pairs` (scalar offsets, any order, repeats
-    /// allowed) non-zero besides the diagonal blocks.
-    pub(crate) fn new(n: usize, mut blocks: Vec<(usize, usize)>, pairs: &[(usize, usize)]) -> Self {
+    /// gaps) in which the blocks of each clique (`(offset, width)` in any order: the
+    /// blocks one point touches) are pairwise non-zero besides the diagonal blocks.
+    ///
+    /// Each block column gathers its rows from the cliques that hold it, deduplicated
+    /// by a marker, so no list of every pair (a track seen in `L` views has `L²/2`)
+    /// is ever stored or sorted.
+    pub(crate) fn new(
+        n: usize,
+        mut blocks: Vec<(usize, usize)>,
+        cliques: &[&[(usize, usize)]],
+    ) -> Self {
         blocks.sort_unstable();
         let mut block_of = vec![0; n];
         for (b, &(off, w)) in blocks.iter().enumerate() {
             block_of[off..off + w].iter_mut().for_each(|x| *x = b);
         }
-        let mut below: Vec<Vec<(usize, usize)>> = vec![Vec::new(); blocks.len()];
-        for &(oa, ob) in pairs {
-            let (a, b) = (block_of[oa], block_of[ob]);
-            let (hi, lo) = if a > b { (a, b) } else { (b, a) };
-            if hi != lo {
-                below[lo].push((hi, 0));
+        // The cliques that hold each block, in compressed rows.
+        let mut holds_start = vec![0usize; blocks.len() + 1];
+        for clique in cliques {
+            for &(off, _) in clique.iter() {
+                holds_start[block_of[off] + 1] += 1;
             }
         }
+        for b in 0..blocks.len() {
+            holds_start[b + 1] += holds_start[b];
+        }
+        let mut fill = holds_start.clone();
+        let mut holds = vec![0usize; holds_start[blocks.len()]];
+        for (q, clique) in cliques.iter().enumerate() {
+            for &(off, _) in clique.iter() {
+                let b = block_of[off];
+                holds[fill[b]] = q;
+                fill[b] += 1;
+            }
+        }
+        let mut below: Vec<Vec<(usize, usize)>> = (0..blocks.len())
+            .into_par_iter()
+            .map_init(
+                || vec![usize::MAX; blocks.len()],
+                |mark, b| {
+                    let mut list = Vec::new();
+                    for &q in &holds[holds_start[b]..holds_start[b + 1]] {
+                        for &(off, _) in cliques[q] {
+                            let a = block_of[off];
+                            if a > b && mark[a] != b {
+                                mark[a] = b;
+                                list.push((a, 0));
+                            }
+                        }
+                    }
+                    list.sort_unstable();
+                    list
+                },
+            )
+            .collect();
         let mut col_ptr = Vec::with_capacity(n + 1);
         let mut row_idx = Vec::new();
         let mut diag = vec![0; n];
         col_ptr.push(0);
         for (b, list) in below.iter_mut().enumerate() {
-            list.sort_unstable();
-            list.dedup();
             let mut prefix = 0;
             for e in list.iter_mut() {
                 e.1 = prefix;
@@ -1043,7 +1081,10 @@ mod tests {
         let blocks = vec![(0, 6), (6, 6), (12, 3), (15, 6), (21, 6)];
         let pairs = [(6, 0), (12, 0), (12, 6), (21, 15), (15, 6), (12, 21)];
         let n = 27;
-        let pattern = Arc::new(BlockPattern::new(n, blocks.clone(), &pairs));
+        let cliques: Vec<[(usize, usize); 2]> =
+            pairs.iter().map(|&(oa, ob)| [(oa, 0), (ob, 0)]).collect();
+        let cliques: Vec<&[(usize, usize)]> = cliques.iter().map(|c| &c[..]).collect();
+        let pattern = Arc::new(BlockPattern::new(n, blocks.clone(), &cliques));
         let mut dense = ReducedMatrix::dense(n, &blocks);
         let mut sparse = ReducedMatrix::sparse(pattern);
         let mut seed = 12345u64;
@@ -1186,6 +1227,67 @@ mod tests {
         assert!(solver
             .solve(&sparse, &b, LinearSolver::SparseCholesky, cg)
             .is_err());
+    }
+
+    #[test]
+    fn pattern_from_cliques_holds_every_pair_and_no_other() {
+        // Blocks of widths 6 and 3 in shuffled order; tracks of 1–9 blocks.
+        let mut seed = 99u64;
+        let mut blocks = Vec::new();
+        let mut off = 0;
+        for b in 0..40 {
+            let w = if b % 7 == 3 { 3 } else { 6 };
+            blocks.push((off, w));
+            off += w;
+        }
+        let n = off;
+        let mut shuffled = blocks.clone();
+        shuffled.reverse();
+        let cliques: Vec<Vec<(usize, usize)>> = (0..200)
+            .map(|_| {
+                let len = 1 + ((uniform(&mut seed) + 0.5) * 9.0) as usize;
+                let mut c: Vec<(usize, usize)> = (0..len)
+                    .map(|_| blocks[((uniform(&mut seed) + 0.5) * 40.0) as usize])
+                    .collect();
+                c.dedup();
+                c
+            })
+            .collect();
+        let refs: Vec<&[(usize, usize)]> = cliques.iter().map(|c| &c[..]).collect();
+        let pattern = BlockPattern::new(n, shuffled, &refs);
+        let mut expected = std::collections::BTreeSet::new();
+        for c in &cliques {
+            for &(a, _) in c {
+                for &(b, _) in c {
+                    if a > b {
+                        expected.insert((a, b));
+                    }
+                }
+            }
+        }
+        let mut found = std::collections::BTreeSet::new();
+        let mut nnz = 0;
+        for (lo, list) in pattern.below.iter().enumerate() {
+            let (ob, wb) = pattern.blocks[lo];
+            let mut prefix = 0;
+            for &(hi, at) in list {
+                assert_eq!(at, prefix, "rows laid out in block order");
+                assert!(hi > lo);
+                found.insert((pattern.blocks[hi].0, ob));
+                prefix += pattern.blocks[hi].1;
+            }
+            nnz += wb * (wb + 1) / 2 + wb * prefix;
+        }
+        assert_eq!(found, expected);
+        assert_eq!(pattern.nnz(), nnz);
+        for &(a, b) in &expected {
+            let k = pattern.below[pattern.block_of[b]]
+                .iter()
+                .find(|e| e.0 == pattern.block_of[a])
+                .unwrap()
+                .1;
+            assert_eq!(pattern.prefix(a, b), k);
+        }
     }
 
     #[test]

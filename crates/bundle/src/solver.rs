@@ -1365,14 +1365,9 @@ impl PointBlocks {
             }
         }
         // (An observation's pose and intrinsics are both among its point's blocks.)
-        let mut pairs = Vec::new();
-        for j in 0..self.start.len() - 1 {
-            let mine = self.blocks(j);
-            for (i, &(a, _)) in mine.iter().enumerate() {
-                pairs.extend(mine[..i].iter().map(|&(b, _)| (a, b)));
-            }
-        }
-        BlockPattern::new(layout.size, all, &pairs)
+        let cliques: Vec<&[(usize, usize)]> =
+            (0..self.start.len() - 1).map(|j| self.blocks(j)).collect();
+        BlockPattern::new(layout.size, all, &cliques)
     }
 
     /// Records where each point's block pairs lie in `pattern`'s values.
