@@ -350,10 +350,11 @@ pub fn run(a: ReconstructArgs) -> Result<()> {
 const MAX_FOCAL_UNCERTAINTY: f64 = 0.01;
 
 /// An estimated principal point counts as determined by the model's observations
-/// when both its coordinates' standard deviations
-/// ([`parallax_sfm::intrinsics_uncertainty`], the prior counted) are at most this
-/// fraction of its prior's: the views then carry at least three quarters of the
-/// information that fixes it, the prior the rest.
+/// when both its coordinates' standard deviations under independent and smooth
+/// per-image errors ([`parallax_sfm::IntrinsicsUncertainty::principal_point_total`],
+/// the prior counted) are at most this fraction of its prior's: the views then
+/// carry at least three quarters of the information that fixes it, the prior the
+/// rest.
 const PRINCIPAL_POINT_DETERMINED: f64 = 0.5;
 
 /// The standard deviation (pixels) of the prior that holds `cam`'s principal point.
@@ -389,7 +390,7 @@ impl IntrinsicsDetermined {
         Self {
             focal,
             principal_point: u
-                .principal_point
+                .principal_point_total()
                 .map(|pp| focal && principal_point_determined(&pp, cam, mopt)),
         }
     }
@@ -1357,9 +1358,9 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
         for (c, (cam, u)) in m.cameras.iter().zip(sigmas).enumerate() {
             let Some(u) = u else { continue };
             let determined = IntrinsicsDetermined::of(u, cam, &mopt);
-            if let Some(pp) = u.principal_point {
+            if let Some(pp) = u.principal_point_total() {
                 // With the focal free the warning below covers the principal point.
-                if determined.focal && !principal_point_determined(&pp, cam, &mopt) {
+                if determined.focal && determined.principal_point == Some(false) {
                     let prior = principal_point_prior_px(cam, &mopt);
                     let px = |s: f64| {
                         if s.is_finite() {
@@ -1370,7 +1371,7 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
                     };
                     let worst = pp[0].max(pp[1]);
                     eprintln!(
-                        "warning: the principal point of camera {} is held by its prior more than by these views (standard deviations cx {}, cy {}, against the prior's {prior:.1} px), so the rotations may share a common tilt (about {} for one standard deviation); give the intrinsics with --camera if they are known",
+                        "warning: the principal point of camera {} is held by its prior more than by these views (standard deviations cx {}, cy {} under independent and smooth per-image errors, against the prior's {prior:.1} px), so the rotations may share a common tilt (about {} for one standard deviation); give the intrinsics with --camera if they are known",
                         c + 1,
                         px(pp[0]),
                         px(pp[1]),
@@ -1685,6 +1686,29 @@ fn spaced_names_warning<'a>(names: impl Iterator<Item = &'a str>) -> Option<Stri
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_principal_point_counts_as_determined_by_both_kinds_of_error() {
+        // 768 px wide: the prior's deviation is 7.68 px, so at most 3.84 px counts.
+        let cam =
+            Camera::new(CameraModel::SimplePinhole, 768, 512, &[900.0, 384.0, 256.0]).unwrap();
+        let mopt = MapperOptions::default();
+        let u = |pp: [f64; 2], sys: Option<[f64; 2]>| parallax_sfm::IntrinsicsUncertainty {
+            focal: 1e-4,
+            principal_point: Some(pp),
+            distortion: vec![],
+            focal_systematic: Some(3e-4),
+            principal_point_systematic: sys,
+        };
+        let of = |pp, sys| IntrinsicsDetermined::of(&u(pp, sys), &cam, &mopt).principal_point;
+        assert_eq!(of([0.3, 1.0], Some([1.0, 3.0])), Some(true));
+        // Formally fixed, but smooth errors move it as far as the prior allows.
+        assert_eq!(of([0.3, 1.0], Some([1.0, 3.8])), Some(false));
+        assert_eq!(of([0.3, 1.0], None), Some(true));
+        assert_eq!(of([0.3, 3.9], None), Some(false));
+        let total = u([3.0, 1.0], Some([4.0, 0.0])).principal_point_total();
+        assert_eq!(total, Some([5.0, 1.0]));
+    }
 
     #[test]
     fn names_with_spaces_are_warned_about() {

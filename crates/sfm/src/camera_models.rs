@@ -746,6 +746,17 @@ impl IntrinsicsUncertainty {
         self.focal_systematic
             .map_or(self.focal, |s| self.focal.hypot(s))
     }
+
+    /// The principal point's standard deviations (pixels) under both kinds of
+    /// error, `hypot` per coordinate as [`Self::focal_total`]; `None` where the
+    /// adjustment holds it.
+    pub fn principal_point_total(&self) -> Option<[f64; 2]> {
+        self.principal_point
+            .map(|pp| match self.principal_point_systematic {
+                Some(s) => [pp[0].hypot(s[0]), pp[1].hypot(s[1])],
+                None => pp,
+            })
+    }
 }
 
 /// The size (RMS over an image's keypoints, pixels) of the smooth per-image errors
