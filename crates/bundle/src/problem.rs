@@ -105,6 +105,10 @@ pub struct BundleProblem {
     /// Images whose pose is held fixed (the gauge, for SfM problems).
     pub fixed_poses: Vec<bool>,
     pub points: Vec<Vector3<f64>>,
+    /// Points held fixed, by index (empty: none). A held point's observations
+    /// still pull on the poses and intrinsics; it is not eliminated and does not
+    /// move (a local adjustment's well-seen points, as COLMAP holds them).
+    pub fixed_points: Vec<bool>,
     pub observations: Vec<Observation>,
     pub loss: Loss,
     /// Priors on camera parameters, e.g. a principal point that should stay near
@@ -150,6 +154,12 @@ impl ParameterPrior {
 }
 
 impl BundleProblem {
+    /// Whether point `j` is held fixed ([`Self::fixed_points`]).
+    #[inline]
+    pub fn point_fixed(&self, j: usize) -> bool {
+        self.fixed_points.get(j).copied().unwrap_or(false)
+    }
+
     /// The pixel residual `projected - observed` of one observation at the current
     /// parameters, (1e6, 0) for a point at the camera's centre.
     pub fn residual(&self, o: &Observation) -> Vector2<f64> {

@@ -568,9 +568,13 @@ fn solve_blocks<const K: usize>(
             v.par_iter_mut()
                 .zip(gp.par_iter_mut())
                 .zip(&obs_of_point)
-                .for_each(|((vj, gj), obs)| {
+                .enumerate()
+                .for_each(|(j, ((vj, gj), obs))| {
                     *vj = Matrix3::zeros();
                     *gj = Vector3::zeros();
+                    if p.point_fixed(j) {
+                        return;
+                    }
                     for &k in obs {
                         let jk = &jac[k];
                         if jk.valid {
@@ -597,8 +601,13 @@ fn solve_blocks<const K: usize>(
         for (i, d) in diag_u.iter().enumerate() {
             s.add_diagonal(i, lambda * d);
         }
+        // A held point has no block: it is neither eliminated nor moved.
         v.par_iter()
-            .map(|vj| {
+            .enumerate()
+            .map(|(j, vj)| {
+                if p.point_fixed(j) {
+                    return None;
+                }
                 let mut d = *vj;
                 for k in 0..3 {
                     d[(k, k)] += lambda * vj[(k, k)].clamp(1e-6, 1e32);

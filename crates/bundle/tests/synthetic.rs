@@ -81,6 +81,7 @@ fn sized_problem(
             image_camera: vec![0; views],
             fixed_poses: fixed,
             points,
+            fixed_points: Vec::new(),
             observations,
             loss,
             camera_priors: vec![],
@@ -433,6 +434,7 @@ fn full_opencv_intrinsics_are_refined_with_every_term() {
         image_camera: vec![0; 6],
         fixed_poses: fixed,
         points,
+        fixed_points: Vec::new(),
         observations,
         loss: Loss::Trivial,
         camera_priors: vec![],
@@ -659,4 +661,62 @@ fn intrinsics_influence_predicts_the_response_to_a_systematic_error() {
             );
         }
     }
+}
+
+/// Held points (`fixed_points`, as a local adjustment holds its long tracks) do not
+/// move and do not need a held pose: at their true positions they fix the gauge,
+/// scale included, and the poses, the other points and the focal come back to the
+/// truth from a perturbed start.
+#[test]
+fn held_points_stay_and_fix_the_gauge() {
+    let (mut p, s) = problem(11, 0.0, Loss::Trivial);
+    let held: Vec<bool> = (0..p.points.len()).map(|j| j % 3 == 0).collect();
+    for (j, x) in p.points.iter_mut().enumerate() {
+        if held[j] {
+            *x = s.points[j];
+        }
+    }
+    p.fixed_poses = vec![false; p.poses.len()];
+    p.fixed_points = held.clone();
+    let start = p.points.clone();
+    let sum = solve(
+        &mut p,
+        &BundleOptions {
+            function_tolerance: 1e-14,
+            max_iterations: 100,
+            ..Default::default()
+        },
+    );
+    for (j, x) in p.points.iter().enumerate() {
+        if held[j] {
+            assert_eq!(*x, start[j], "held point {j} moved");
+        } else {
+            assert!(
+                (x - s.points[j]).norm() < 1e-6,
+                "point {j}: {x} vs {}",
+                s.points[j]
+            );
+        }
+    }
+    for (i, (q, t)) in p.poses.iter().zip(&s.cam_from_world).enumerate() {
+        assert!((q.center() - t.center()).norm() < 1e-6, "pose {i}: {sum:?}");
+    }
+    assert!((p.cameras[0].params()[0] - 554.0).abs() < 1e-5, "{sum:?}");
+    assert!(sum.final_rmse_px < 1e-6, "{sum:?}");
+    // Left free, the same points move.
+    let (mut free, _) = problem(11, 0.0, Loss::Trivial);
+    for (j, x) in free.points.iter_mut().enumerate() {
+        if held[j] {
+            *x = s.points[j] + Vector3::new(0.01, 0.0, 0.0);
+        }
+    }
+    free.fixed_points = held.clone();
+    let before: Vec<_> = free.points.clone();
+    solve(&mut free, &BundleOptions::default());
+    free.fixed_points.clear();
+    solve(&mut free, &BundleOptions::default());
+    let moved = (0..free.points.len())
+        .filter(|&j| held[j] && (free.points[j] - before[j]).norm() > 1e-4)
+        .count();
+    assert!(moved > held.iter().filter(|h| **h).count() / 2, "{moved}");
 }

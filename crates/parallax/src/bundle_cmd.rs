@@ -59,6 +59,7 @@ pub fn problem_from_bal(b: &parallax_io::bal::BalProblem, loss: Loss) -> Result<
             .iter()
             .map(|p| Vector3::new(p[0], p[1], p[2]))
             .collect(),
+        fixed_points: Vec::new(),
         observations: b
             .observations
             .iter()

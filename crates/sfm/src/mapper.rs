@@ -154,6 +154,12 @@ pub struct MapperOptions {
     pub global_ba_growth: f64,
     /// Images moved with a new one in its local adjustment (COLMAP's 6). Default 6.
     pub local_ba_images: usize,
+    /// A local adjustment holds the points seen in more images than this, with
+    /// only their observations in the moving images (COLMAP's `kMaxTrackLength`,
+    /// 15): so many views fix such a point already, and its observations in the
+    /// held images would dominate the adjustment's cost. Video tracks span tens of
+    /// frames. Default 15; `usize::MAX` moves every point the moving images see.
+    pub local_ba_max_free_track: usize,
     /// Levenberg–Marquardt iterations of the global adjustments while the model
     /// grows (the final ones run to convergence). Default 10: under the robust loss
     /// the cost then still falls by ~1e-4 per iteration, and the final adjustments
@@ -251,6 +257,7 @@ impl Default for MapperOptions {
             global_ba_every_image_up_to: 30,
             global_ba_growth: 1.1,
             local_ba_images: 6,
+            local_ba_max_free_track: 15,
             growth_ba_iterations: 10,
             min_model_size: 2,
             init_trials: 5,
@@ -712,9 +719,15 @@ impl<'a> State<'a> {
             })
             .collect();
         let mut involved = vec![false; n];
+        let mut any_held = false;
         for (p, _) in self.points.iter().zip(&selected).filter(|x| *x.1) {
-            for &(i, _) in &p.as_ref().unwrap().observations {
-                involved[i as usize] = true;
+            let p = p.as_ref().unwrap();
+            let held = p.observations.len() > self.opt.local_ba_max_free_track;
+            any_held |= held;
+            for &(i, _) in &p.observations {
+                if !held || free[i as usize] {
+                    involved[i as usize] = true;
+                }
             }
         }
         // Fixed images first (keeps the problem's gauge well defined), in model order.
@@ -730,7 +743,8 @@ impl<'a> State<'a> {
                 .copied()
                 .filter(|&i| involved[i] && free[i]),
         );
-        if order.len() < 2 || !order.iter().any(|&i| !free[i]) {
+        // The gauge: a held image, or held points.
+        if order.is_empty() || !(any_held || order.iter().any(|&i| !free[i])) {
             return;
         }
         adjust_model(
@@ -1135,8 +1149,17 @@ pub(crate) fn adjust_model<'p>(
         Some(n) => (n.scale.clone(), n.shape.clone()),
         None => estimate_noise(images, cameras, poses, &points, opt),
     };
+    // A local adjustment holds its long tracks' points, with their observations
+    // in the moving images only (`local_ba_max_free_track`).
+    let held: Vec<bool> = points
+        .iter()
+        .map(|p| run.free_poses.is_some() && p.observations.len() > opt.local_ba_max_free_track)
+        .collect();
     for (k, p) in points.iter().enumerate() {
         for &(i, f) in &p.observations {
+            if held[k] && !run.free_poses.is_some_and(|free| free[i as usize]) {
+                continue;
+            }
             let im = &images[i as usize];
             observations.push(Observation {
                 image: index[i as usize],
@@ -1199,6 +1222,7 @@ pub(crate) fn adjust_model<'p>(
         image_camera: order.iter().map(|&i| images[i].camera).collect(),
         fixed_poses: fixed,
         points: points.iter().map(|p| p.xyz).collect(),
+        fixed_points: held,
         observations,
         loss: LOSS,
         camera_priors,
