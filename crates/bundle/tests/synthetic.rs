@@ -703,17 +703,14 @@ fn held_points_stay_and_fix_the_gauge() {
     }
     assert!((p.cameras[0].params()[0] - 554.0).abs() < 1e-5, "{sum:?}");
     assert!(sum.final_rmse_px < 1e-6, "{sum:?}");
-    // Left free, the same points move.
+    // Not held, the same points move from the same start.
     let (mut free, _) = problem(11, 0.0, Loss::Trivial);
     for (j, x) in free.points.iter_mut().enumerate() {
         if held[j] {
-            *x = s.points[j] + Vector3::new(0.01, 0.0, 0.0);
+            *x = s.points[j];
         }
     }
-    free.fixed_points = held.clone();
     let before: Vec<_> = free.points.clone();
-    solve(&mut free, &BundleOptions::default());
-    free.fixed_points.clear();
     solve(&mut free, &BundleOptions::default());
     let moved = (0..free.points.len())
         .filter(|&j| held[j] && (free.points[j] - before[j]).norm() > 1e-4)
