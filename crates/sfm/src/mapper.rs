@@ -234,6 +234,11 @@ impl MapperOptions {
     pub fn holds_focal(&self, c: usize) -> bool {
         self.focal_held.get(c).copied().unwrap_or(false)
     }
+
+    /// Whether a local adjustment holds point `p` (`local_ba_max_free_track`).
+    fn holds_in_local_adjustment(&self, p: &Point3D) -> bool {
+        p.observations.len() > self.local_ba_max_free_track
+    }
 }
 
 impl Default for MapperOptions {
@@ -722,7 +727,7 @@ impl<'a> State<'a> {
         let mut any_held = false;
         for (p, _) in self.points.iter().zip(&selected).filter(|x| *x.1) {
             let p = p.as_ref().unwrap();
-            let held = p.observations.len() > self.opt.local_ba_max_free_track;
+            let held = self.opt.holds_in_local_adjustment(p);
             any_held |= held;
             for &(i, _) in &p.observations {
                 if !held || free[i as usize] {
@@ -1153,7 +1158,7 @@ pub(crate) fn adjust_model<'p>(
     // in the moving images only (`local_ba_max_free_track`).
     let held: Vec<bool> = points
         .iter()
-        .map(|p| run.free_poses.is_some() && p.observations.len() > opt.local_ba_max_free_track)
+        .map(|p| run.free_poses.is_some() && opt.holds_in_local_adjustment(p))
         .collect();
     for (k, p) in points.iter().enumerate() {
         for &(i, f) in &p.observations {
