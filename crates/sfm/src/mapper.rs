@@ -724,11 +724,11 @@ impl<'a> State<'a> {
             })
             .collect();
         let mut involved = vec![false; n];
-        let mut any_held = false;
+        let mut held_points = 0;
         for (p, _) in self.points.iter().zip(&selected).filter(|x| *x.1) {
             let p = p.as_ref().unwrap();
             let held = self.opt.holds_in_local_adjustment(p);
-            any_held |= held;
+            held_points += usize::from(held);
             for &(i, _) in &p.observations {
                 if !held || free[i as usize] {
                     involved[i as usize] = true;
@@ -748,8 +748,9 @@ impl<'a> State<'a> {
                 .copied()
                 .filter(|&i| involved[i] && free[i]),
         );
-        // The gauge: a held image, or held points.
-        if order.is_empty() || !(any_held || order.iter().any(|&i| !free[i])) {
+        // The gauge: a held image, or at least three held points (fewer leave a
+        // rotation about them free).
+        if order.is_empty() || !(held_points >= 3 || order.iter().any(|&i| !free[i])) {
             return;
         }
         adjust_model(
