@@ -7,7 +7,9 @@ use anyhow::{bail, Result};
 use clap::Args;
 use parallax_geometry::{angle_between_deg, Camera, CameraModel};
 use parallax_io::strecha::GroundTruthCamera;
-use parallax_synthetic::render::{demo_cameras, orbit_cameras, survey_cameras, Scene};
+use parallax_synthetic::render::{
+    courtyard_cameras, demo_cameras, orbit_cameras, survey_cameras, Scene,
+};
 use rayon::prelude::*;
 use serde_json::json;
 use std::path::PathBuf;
@@ -45,8 +47,14 @@ pub struct DemoArgs {
     /// forth, as a drone surveys: parallel optical axes over a plane, which fix
     /// neither the focal length nor the principal point, so that with
     /// `--uncalibrated` the run must report them as undetermined.
-    #[arg(long)]
+    #[arg(long, conflicts_with = "orbit")]
     pub survey: bool,
+    /// Views from within a courtyard whose four walls repeat one pattern (rows of
+    /// identical windows), each looking out at the walls, on a circle walked once:
+    /// repeated structure, where descriptors match the wrong repeat or the wrong
+    /// wall, as in the Strecha castle sets.
+    #[arg(long, conflicts_with_all = ["orbit", "survey"])]
+    pub courtyard: bool,
 }
 
 pub fn run(a: DemoArgs) -> Result<()> {
@@ -77,6 +85,8 @@ pub fn run(a: DemoArgs) -> Result<()> {
         (Scene::without_wall(), orbit_cameras(a.views, 7.0))
     } else if a.survey {
         (Scene::ground_only(), survey_cameras(a.views, 12.0))
+    } else if a.courtyard {
+        (Scene::courtyard(), courtyard_cameras(a.views, 2.5))
     } else {
         (Scene::default(), demo_cameras(a.views, 80.0))
     };
@@ -237,7 +247,15 @@ pub fn run(a: DemoArgs) -> Result<()> {
         "mean_reprojection_error_px": model.mean_reprojection_error_px,
         "intrinsics": if a.uncalibrated { "estimated" } else { "given" },
         "lens": if a.fisheye.is_some() { "fisheye" } else { "pinhole" },
-        "path": if a.orbit { "orbit" } else if a.survey { "survey" } else { "arc" },
+        "path": if a.orbit {
+            "orbit"
+        } else if a.survey {
+            "survey"
+        } else if a.courtyard {
+            "courtyard"
+        } else {
+            "arc"
+        },
         "camera_model": model.cameras.first().map(|(_, c)| c.model.to_string()),
         "max_focal_rel_error": focal_err,
         "max_principal_point_error_px": pp_err,
@@ -329,10 +347,17 @@ pub fn run(a: DemoArgs) -> Result<()> {
             );
         }
     }
-    // Gross failures only: 1 % of the camera path, 1 % of the focal, 10 px.
-    if model.poses.len() < a.views
-        || (!undetermined && (mean > 0.01 * extent || focal_err > 0.01 || pp_err > 10.0))
-    {
+    // Gross failures only: 1 % of the camera path, 1 % of the focal, 10 px. In
+    // the courtyard, whose alike walls can make a view's place ambiguous, a view
+    // may be left out (the mapper waits rather than guesses), but none may be
+    // placed wrong: its check is on the largest error, not the mean.
+    let missing = model.poses.len() < a.views && !a.courtyard;
+    let wrong = if a.courtyard {
+        max > 0.01 * extent
+    } else {
+        mean > 0.01 * extent
+    };
+    if missing || (!undetermined && (wrong || focal_err > 0.01 || pp_err > 10.0)) {
         bail!(
             "demo: the reconstruction is worse than expected (see {})",
             a.output.join("demo.json").display()

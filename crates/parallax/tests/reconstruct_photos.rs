@@ -1556,3 +1556,26 @@ fn exif_mended_after_extraction_is_read_again() {
     );
     assert_eq!(exif.focal_length_35mm, Some(24.0), "{exif:?}");
 }
+
+/// Repeated structure: the courtyard's four walls repeat one pattern, so that
+/// about half of the verified pairs join views of different walls, with as many
+/// inliers as true neighbours have, and wrong matches to the model can agree with
+/// a wrong pose. No view may be placed there: before registrations had to stand
+/// out from a rival pose, the primary model held 31 of the 36 views, half of
+/// them turned 140° from the truth (mean centre error 2.0 for a path 5.0 long).
+#[test]
+fn demo_courtyard_of_alike_walls_places_no_view_wrong() {
+    let tmp = tempfile::tempdir().unwrap();
+    let j = run_demo(
+        &tmp.path().join("courtyard"),
+        &["--courtyard", "--views", "36"],
+    );
+    eprintln!("{j}");
+    assert_eq!(j["path"], "courtyard", "{j}");
+    let extent = j["camera_extent"].as_f64().unwrap();
+    assert!(
+        j["max_center_error"].as_f64().unwrap() < 0.01 * extent,
+        "{j}"
+    );
+    assert!(j["registered"].as_u64().unwrap() >= 12, "{j}");
+}

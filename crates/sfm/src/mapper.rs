@@ -103,6 +103,13 @@ pub struct MapperOptions {
     pub abs_pose_threshold: f64,
     /// Inliers a registration needs. Default 30.
     pub abs_pose_min_inliers: usize,
+    /// Leave an image out while a second pose, found by RANSAC among the first
+    /// one's outliers, fits about as many of its correspondences (the first must
+    /// lead by two standard deviations): on repeated structure wrong matches to
+    /// the model agree with a wrong pose, and an image whose true neighbours are
+    /// not yet placed would be put where its look-alike is. The image is tried
+    /// again as the model grows. Default true.
+    pub reject_ambiguous_registration: bool,
     /// Largest reprojection error of a triangulated or kept observation (pixels). Default 4.
     pub max_reproj_error: f64,
     /// Smallest triangulation angle of a new point (degrees). Default 1.5.
@@ -249,6 +256,7 @@ impl Default for MapperOptions {
             init_min_angle_floor_deg: 1.0,
             abs_pose_threshold: 8.0,
             abs_pose_min_inliers: 30,
+            reject_ambiguous_registration: true,
             max_reproj_error: 4.0,
             min_tri_angle_deg: 1.5,
             refine_intrinsics: false,
@@ -651,6 +659,9 @@ impl<'a> State<'a> {
                 rep.inliers.len()
             ));
         }
+        if self.opt.reject_ambiguous_registration {
+            self.unambiguous(i, &est, &rep)?;
+        }
         self.poses[i] = Some(rep.model);
         // Extend the points with this image's inlier observations (a feature whose
         // track has several points joins the first it agrees with).
@@ -664,6 +675,53 @@ impl<'a> State<'a> {
         }
         self.order.push(i);
         Ok(rep.num_inliers)
+    }
+
+    /// Whether image `i`'s pose from RANSAC (`rep`) stands out: no other pose
+    /// explains about as many of its correspondences. On repeated structure (rows
+    /// of identical windows, alike walls) wrong matches to the model agree with a
+    /// wrong pose, and while the image's true neighbours are not yet in the model
+    /// they can outnumber the right ones. A second RANSAC over the first one's
+    /// outliers finds the rival, and the first must have clearly more inliers
+    /// ([`clearly_more`]); else the registration waits until more of the model
+    /// tells the two apart.
+    fn unambiguous(
+        &self,
+        i: usize,
+        est: &AbsolutePoseEstimator,
+        rep: &parallax_robust::RansacReport<Rigid3>,
+    ) -> Result<(), String> {
+        let rest: Vec<usize> = (0..rep.inliers.len())
+            .filter(|&k| !rep.inliers[k])
+            .collect();
+        // Not even all the outliers together could rival the pose.
+        if rest.len() < 3 || clearly_more(rep.num_inliers, rest.len()) {
+            return Ok(());
+        }
+        let rival = AbsolutePoseEstimator::new(
+            rest.iter().map(|&k| est.points[k]).collect(),
+            rest.iter().map(|&k| est.pixels[k]).collect(),
+            est.camera.clone(),
+        )
+        .ok()
+        .and_then(|e| {
+            ransac(
+                &e,
+                &RansacOptions {
+                    threshold: self.opt.abs_pose_threshold,
+                    seed: self.opt.seed ^ i as u64 ^ 0x5EED,
+                    ..Default::default()
+                },
+            )
+            .ok()
+        });
+        match rival {
+            Some(r) if !clearly_more(rep.num_inliers, r.num_inliers) => Err(format!(
+                "two poses fit its correspondences about equally ({} and {} inliers): repeated structure may match it to more than one place",
+                rep.num_inliers, r.num_inliers
+            )),
+            _ => Ok(()),
+        }
     }
 
     fn bundle_adjust(&mut self, iterations: usize) {
@@ -2051,6 +2109,14 @@ fn mapping(
         models,
         unregistered,
     }
+}
+
+/// Whether `a` exceeds `b` by more than chance: by two standard deviations of
+/// the difference were each count as likely to be the other's (`a - b >= 2
+/// sqrt(a + b)`).
+fn clearly_more(a: usize, b: usize) -> bool {
+    let (a, b) = (a as f64, b as f64);
+    a - b >= 2.0 * (a + b).sqrt()
 }
 
 /// Marks a model's images as placed; their reasons for not registering, left by

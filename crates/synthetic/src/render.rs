@@ -1,6 +1,7 @@
 //! A small ray caster for synthetic photographs: a ground plane, a back wall and
 //! two boxes covered with multi-octave value noise (texture rich enough for SIFT),
-//! seen by pinhole cameras. Used by `parallax demo` and by tests.
+//! or a courtyard whose four walls repeat one pattern, seen by pinhole cameras.
+//! Used by `parallax demo` and by tests.
 
 use nalgebra::{Vector2, Vector3};
 use parallax_geometry::{Camera, Rigid3};
@@ -54,6 +55,14 @@ pub struct Scene {
     /// The back wall's plane `z = wall_z` (infinite: no wall).
     pub wall_z: f64,
     pub boxes: Vec<SceneBox>,
+    /// A courtyard: the inside of this box's four vertical walls (open above
+    /// `min.y`, standing on the ground), seen from within.
+    pub courtyard: Option<SceneBox>,
+    /// The courtyard walls' texture repeats with this period (metres) along and up
+    /// every wall, the same pattern on all four, as rows of identical windows do;
+    /// a fainter texture of their own (a fifth of the contrast) is all that tells
+    /// the walls and the repeats apart.
+    pub courtyard_period: f64,
 }
 
 impl Default for Scene {
@@ -71,6 +80,8 @@ impl Default for Scene {
                     max: Vector3::new(1.8, 1.5, 1.4),
                 },
             ],
+            courtyard: None,
+            courtyard_period: 1.5,
         }
     }
 }
@@ -89,6 +100,23 @@ impl Scene {
         Self {
             wall_z: f64::INFINITY,
             boxes: Vec::new(),
+            ..Self::default()
+        }
+    }
+
+    /// A courtyard 16 x 12 wide with walls 6 high, its texture repeating every
+    /// 2 along and up each wall and the same on all four
+    /// ([`courtyard_cameras`]): repeated structure, where descriptors match the
+    /// wrong repeat or the wrong wall, as in the Strecha castle sets.
+    pub fn courtyard() -> Self {
+        Self {
+            wall_z: f64::INFINITY,
+            boxes: Vec::new(),
+            courtyard: Some(SceneBox {
+                min: Vector3::new(-8.0, -4.5, -6.0),
+                max: Vector3::new(8.0, 1.5, 6.0),
+            }),
+            courtyard_period: 2.0,
             ..Self::default()
         }
     }
@@ -120,6 +148,28 @@ impl Scene {
             let p = o + d * t;
             if p.y <= self.ground_y {
                 consider(t, Vector2::new(p.x, p.y), Vector3::new(0.0, 0.0, -1.0), 2);
+            }
+        }
+        if let Some(c) = &self.courtyard {
+            // From inside: the ray leaves through the nearest wall (x or z).
+            let (mut t, mut axis) = (f64::INFINITY, 0);
+            for a in [0, 2] {
+                if d[a].abs() > 1e-12 {
+                    let wall = if d[a] > 0.0 { c.max[a] } else { c.min[a] };
+                    let ta = (wall - o[a]) / d[a];
+                    if ta > 0.0 && ta < t {
+                        (t, axis) = (ta, a);
+                    }
+                }
+            }
+            let p = o + d * t;
+            if t.is_finite() && p.y >= c.min.y && p.y <= self.ground_y {
+                let mut n = Vector3::zeros();
+                n[axis] = -d[axis].signum();
+                // Along the wall, then up it; each wall its own surface id.
+                let along = if axis == 0 { p.z } else { p.x };
+                let id = 100 + axis as u64 + u64::from(d[axis] > 0.0);
+                consider(t, Vector2::new(along, p.y), n, id);
             }
         }
         for (k, b) in self.boxes.iter().enumerate() {
@@ -177,7 +227,7 @@ impl Scene {
                     acc += match self.intersect(&o, &d) {
                         Some((_, uv, n, id)) => {
                             let shade = 0.55 + 0.45 * n.dot(&-light).max(0.0);
-                            (0.1 + 0.85 * texture(uv, id)) * shade
+                            (0.1 + 0.85 * self.albedo(uv, id)) * shade
                         }
                         None => 0.9, // sky
                     };
@@ -187,6 +237,37 @@ impl Scene {
         }
         out
     }
+}
+
+impl Scene {
+    /// The texture of surface `id` at `uv`: the courtyard walls' (ids from 100)
+    /// one repeating pattern over a faint one of their own, every other surface its
+    /// own noise.
+    fn albedo(&self, uv: Vector2<f64>, id: u64) -> f64 {
+        if id < 100 {
+            return texture(uv, id);
+        }
+        let p = self.courtyard_period;
+        let tile = Vector2::new(uv.x.rem_euclid(p), uv.y.rem_euclid(p));
+        0.8 * texture(tile, 99) + 0.2 * texture(uv, id)
+    }
+}
+
+/// `n` cameras in [`Scene::courtyard`], on a circle of radius `radius` about its
+/// centre, 1.6 above the ground (eye level), each looking out at the walls (5°
+/// down, the ground in the lower third), the circle walked once: a loop whose views of the four alike walls descriptors
+/// confuse.
+pub fn courtyard_cameras(n: usize, radius: f64) -> Vec<Rigid3> {
+    (0..n)
+        .map(|i| {
+            let a = i as f64 / n.max(1) as f64 * std::f64::consts::TAU;
+            let (s, c) = a.sin_cos();
+            let centre = Vector3::new(radius * s, -0.1, radius * c);
+            let down = 5f64.to_radians().tan();
+            let target = centre + Vector3::new(s, down, c);
+            look_at(&centre, &target)
+        })
+        .collect()
 }
 
 /// The pose (world to camera) of a camera at `c` looking at `target`, its x axis
