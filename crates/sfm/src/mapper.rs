@@ -710,6 +710,8 @@ impl<'a> State<'a> {
                 &RansacOptions {
                     threshold: self.opt.abs_pose_threshold,
                     seed: self.opt.seed ^ i as u64 ^ 0x5EED,
+                    // A weaker rival could not make the pose ambiguous.
+                    min_useful_inliers: least_rival(rep.num_inliers),
                     ..Default::default()
                 },
             )
@@ -2113,10 +2115,26 @@ fn mapping(
 
 /// Whether `a` exceeds `b` by more than chance: by two standard deviations of
 /// the difference were each count as likely to be the other's (`a - b >= 2
-/// sqrt(a + b)`).
+/// sqrt(a + b)`, and `a > b`).
 fn clearly_more(a: usize, b: usize) -> bool {
     let (a, b) = (a as f64, b as f64);
-    a - b >= 2.0 * (a + b).sqrt()
+    a > b && a - b >= 2.0 * (a + b).sqrt()
+}
+
+/// The fewest inliers with which a rival keeps `a` from being
+/// [`clearly_more`]: the smallest `b` with `a - b < 2 sqrt(a + b)`, i.e.
+/// `b > (sqrt(1 + 2a) - 1)^2 - a`.
+fn least_rival(a: usize) -> usize {
+    let bound = ((1.0 + 2.0 * a as f64).sqrt() - 1.0).powi(2) - a as f64;
+    // The closed form, made exact against rounding.
+    let mut b = (bound.floor().max(-1.0) as i64 + 1) as usize;
+    while b > 0 && !clearly_more(a, b - 1) {
+        b -= 1;
+    }
+    while clearly_more(a, b) {
+        b += 1;
+    }
+    b
 }
 
 /// Marks a model's images as placed; their reasons for not registering, left by
@@ -2553,6 +2571,20 @@ pub(crate) mod tests {
 
     /// The early-stopping check decides as the largest angle over all pairs does,
     /// on tracks whose widest pair is anywhere, and at the threshold's edge.
+    /// `least_rival` is the boundary of `clearly_more`, and a pose leads a rival
+    /// clearly only by a margin that grows as the square root of their counts.
+    #[test]
+    fn a_rival_needs_as_many_inliers_as_chance_allows() {
+        for a in 0..2000 {
+            let b = least_rival(a);
+            assert!(!clearly_more(a, b), "{a} {b}");
+            assert!(b == 0 || clearly_more(a, b - 1), "{a} {b}");
+        }
+        assert!(clearly_more(30, 16) && !clearly_more(30, 17));
+        assert!(clearly_more(119, 90) && !clearly_more(118, 90));
+        assert!(!clearly_more(32, 32) && !clearly_more(0, 0));
+    }
+
     #[test]
     fn rays_span_decides_as_the_largest_angle() {
         let mut rng = synth::rng(5);

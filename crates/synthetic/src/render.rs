@@ -255,8 +255,8 @@ impl Scene {
 
 /// `n` cameras in [`Scene::courtyard`], on a circle of radius `radius` about its
 /// centre, 1.6 above the ground (eye level), each looking out at the walls (5°
-/// down, the ground in the lower third), the circle walked once: a loop whose views of the four alike walls descriptors
-/// confuse.
+/// down, the ground in the lower third), the circle walked once: a loop whose
+/// views of the four alike walls descriptors confuse.
 pub fn courtyard_cameras(n: usize, radius: f64) -> Vec<Rigid3> {
     (0..n)
         .map(|i| {
@@ -389,6 +389,39 @@ mod tests {
         assert!(p.is_some_and(|p| (p.y - scene.ground_y).abs() < 1e-9 && p.z < -200.0));
         let with_wall = Scene::default().surface_point(&back, &Vector3::new(0.0, 0.01, -1.0));
         assert!(with_wall.is_some_and(|p| (p.z - 4.0).abs() < 1e-9));
+    }
+
+    /// The courtyard's cameras stand inside it at eye level and look out at its
+    /// walls; the four walls wear one pattern, repeated every period, under a
+    /// fainter texture of each wall's own.
+    #[test]
+    fn courtyard_cameras_look_out_at_alike_walls() {
+        let scene = Scene::courtyard();
+        let c = scene.courtyard.unwrap();
+        for (i, cam) in courtyard_cameras(36, 2.5).iter().enumerate() {
+            let centre = cam.center();
+            assert!((scene.ground_y - centre.y - 1.6).abs() < 1e-12, "{i}");
+            assert!((centre.x.hypot(centre.z) - 2.5).abs() < 1e-12, "{i}");
+            // The optical axis, outwards and 5 degrees down, meets a wall.
+            let axis = cam.rotation_matrix().transpose() * Vector3::new(0.0, 0.0, 1.0);
+            let flat = Vector2::new(axis.x, axis.z).normalize();
+            let out = Vector2::new(centre.x, centre.z).normalize();
+            assert!(flat.dot(&out) > 1.0 - 1e-12, "{i}");
+            assert!((axis.y.atan2(axis.x.hypot(axis.z)).to_degrees() - 5.0).abs() < 1e-9);
+            let p = scene.surface_point(&centre, &axis).unwrap();
+            let on_wall = (p.x.abs() - c.max.x).abs() < 1e-9 || (p.z.abs() - c.max.z).abs() < 1e-9;
+            assert!(on_wall, "{i}: {p}");
+        }
+        // One period apart, along a wall or from wall to wall, the pattern is
+        // the same up to the fainter texture's fifth.
+        let (a, b) = (Vector2::new(0.3, -1.1), Vector2::new(2.3, -3.1));
+        let (p, q) = (scene.albedo(a, 100), scene.albedo(b, 103));
+        assert!((p - q).abs() <= 0.2, "{p} {q}");
+        let differs = (0..50).any(|k| {
+            let u = Vector2::new(0.1 * k as f64, 0.37);
+            (scene.albedo(u, 100) - scene.albedo(u, 101)).abs() > 1e-3
+        });
+        assert!(differs, "the walls' own textures tell them apart");
     }
 
     /// The survey looks straight down from one height, rows flown back and forth,
