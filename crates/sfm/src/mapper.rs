@@ -105,7 +105,7 @@ pub struct MapperOptions {
     pub abs_pose_min_inliers: usize,
     /// Leave an image out while a second pose, found by RANSAC among the first
     /// one's outliers, fits about as many of its correspondences (the first must
-    /// lead by two standard deviations): on repeated structure wrong matches to
+    /// lead by three standard deviations): on repeated structure wrong matches to
     /// the model agree with a wrong pose, and an image whose true neighbours are
     /// not yet placed would be put where its look-alike is. The image is tried
     /// again as the model grows. Default true.
@@ -2113,19 +2113,21 @@ fn mapping(
     }
 }
 
-/// Whether `a` exceeds `b` by more than chance: by two standard deviations of
-/// the difference were each count as likely to be the other's (`a - b >= 2
-/// sqrt(a + b)`, and `a > b`).
-fn clearly_more(a: usize, b: usize) -> bool {
+/// Whether `a` exceeds `b` by more than chance: by three standard deviations of
+/// the difference were each count as likely to be the other's (`a - b >= 3
+/// sqrt(a + b)`, and `a > b`). Three, not two: a model tries tens to hundreds
+/// of registrations, and a 2.3 % chance of a wrong lead per try is too much
+/// (a courtyard of 48 alike views placed one wrong at two, none at three).
+pub(crate) fn clearly_more(a: usize, b: usize) -> bool {
     let (a, b) = (a as f64, b as f64);
-    a > b && a - b >= 2.0 * (a + b).sqrt()
+    a > b && a - b >= 3.0 * (a + b).sqrt()
 }
 
 /// The fewest inliers with which a rival keeps `a` from being
-/// [`clearly_more`]: the smallest `b` with `a - b < 2 sqrt(a + b)`, i.e.
-/// `b > (sqrt(1 + 2a) - 1)^2 - a`.
-fn least_rival(a: usize) -> usize {
-    let bound = ((1.0 + 2.0 * a as f64).sqrt() - 1.0).powi(2) - a as f64;
+/// [`clearly_more`]: the smallest `b` with `a - b < 3 sqrt(a + b)`, i.e.
+/// `b > (sqrt(9/4 + 2a) - 3/2)^2 - a`.
+pub(crate) fn least_rival(a: usize) -> usize {
+    let bound = ((2.25 + 2.0 * a as f64).sqrt() - 1.5).powi(2) - a as f64;
     // The closed form, made exact against rounding.
     let mut b = (bound.floor().max(-1.0) as i64 + 1) as usize;
     while b > 0 && !clearly_more(a, b - 1) {
@@ -2580,8 +2582,8 @@ pub(crate) mod tests {
             assert!(!clearly_more(a, b), "{a} {b}");
             assert!(b == 0 || clearly_more(a, b - 1), "{a} {b}");
         }
-        assert!(clearly_more(30, 16) && !clearly_more(30, 17));
-        assert!(clearly_more(119, 90) && !clearly_more(118, 90));
+        assert!(clearly_more(30, 10) && !clearly_more(30, 11));
+        assert!(clearly_more(118, 76) && !clearly_more(118, 77));
         assert!(!clearly_more(32, 32) && !clearly_more(0, 0));
     }
 

@@ -659,6 +659,33 @@ impl Builder<'_> {
         if rep.num_inliers < self.opt.min_inliers {
             return None;
         }
+        // As the metric mapper does: a resection that a rival camera among the
+        // outliers fits about as well waits (repeated structure).
+        let rest: Vec<usize> = (0..rep.inliers.len())
+            .filter(|&k| !rep.inliers[k])
+            .collect();
+        if rest.len() >= est.sample_size()
+            && !crate::mapper::clearly_more(rep.num_inliers, rest.len())
+        {
+            let rival = ResectionEstimator {
+                points: rest.iter().map(|&k| est.points[k]).collect(),
+                homogeneous: rest.iter().map(|&k| est.homogeneous[k]).collect(),
+                image: rest.iter().map(|&k| est.image[k]).collect(),
+                scale: est.scale,
+            };
+            let r = ransac(
+                &rival,
+                &RansacOptions {
+                    threshold: self.opt.threshold,
+                    seed: self.opt.seed ^ (i as u64).wrapping_mul(0x9E37_79B9) ^ 0x5EED,
+                    min_useful_inliers: crate::mapper::least_rival(rep.num_inliers),
+                    ..Default::default()
+                },
+            );
+            if r.is_ok_and(|r| !crate::mapper::clearly_more(rep.num_inliers, r.num_inliers)) {
+                return None;
+            }
+        }
         self.cameras[i] = Some(rep.model);
         for (k, &(f, pid)) in which.iter().enumerate() {
             if rep.inliers[k] {
