@@ -694,35 +694,26 @@ impl<'a> State<'a> {
         let rest: Vec<usize> = (0..rep.inliers.len())
             .filter(|&k| !rep.inliers[k])
             .collect();
-        // Not even all the outliers together could rival the pose.
-        if rest.len() < 3 || clearly_more(rep.num_inliers, rest.len()) {
-            return Ok(());
-        }
-        let rival = AbsolutePoseEstimator::new(
-            rest.iter().map(|&k| est.points[k]).collect(),
-            rest.iter().map(|&k| est.pixels[k]).collect(),
-            est.camera.clone(),
-        )
-        .ok()
-        .and_then(|e| {
-            ransac(
-                &e,
-                &RansacOptions {
-                    threshold: self.opt.abs_pose_threshold,
-                    seed: self.opt.seed ^ i as u64 ^ 0x5EED,
-                    // A weaker rival could not make the pose ambiguous.
-                    min_useful_inliers: least_rival(rep.num_inliers),
-                    ..Default::default()
-                },
-            )
-            .ok()
-        });
+        let rival = tying_rival(
+            rep.num_inliers,
+            &rest,
+            |rest| {
+                AbsolutePoseEstimator::new(
+                    rest.iter().map(|&k| est.points[k]).collect(),
+                    rest.iter().map(|&k| est.pixels[k]).collect(),
+                    est.camera.clone(),
+                )
+                .ok()
+            },
+            self.opt.abs_pose_threshold,
+            self.opt.seed ^ i as u64 ^ 0x5EED,
+        );
         match rival {
-            Some(r) if !clearly_more(rep.num_inliers, r.num_inliers) => Err(format!(
-                "two poses fit its correspondences about equally ({} and {} inliers): repeated structure may match it to more than one place",
-                rep.num_inliers, r.num_inliers
+            Some(r) => Err(format!(
+                "two poses fit its correspondences about equally ({} and {r} inliers): repeated structure may match it to more than one place",
+                rep.num_inliers
             )),
-            _ => Ok(()),
+            None => Ok(()),
         }
     }
 
@@ -2118,15 +2109,47 @@ fn mapping(
 /// sqrt(a + b)`, and `a > b`). Three, not two: a model tries tens to hundreds
 /// of registrations, and a 2.3 % chance of a wrong lead per try is too much
 /// (a courtyard of 48 alike views placed one wrong at two, none at three).
-pub(crate) fn clearly_more(a: usize, b: usize) -> bool {
+fn clearly_more(a: usize, b: usize) -> bool {
     let (a, b) = (a as f64, b as f64);
     a > b && a - b >= 3.0 * (a + b).sqrt()
+}
+
+/// The inliers of a rival model among a RANSAC result's outliers `rest` (the
+/// model `rival` builds from them, searched with `threshold` and `seed`) when
+/// the result's `best` inliers are not [`clearly_more`] than the rival's; `None`
+/// when the result stands out, or when even all the outliers could not rival it.
+pub(crate) fn tying_rival<E: parallax_robust::Estimator>(
+    best: usize,
+    rest: &[usize],
+    rival: impl FnOnce(&[usize]) -> Option<E>,
+    threshold: f64,
+    seed: u64,
+) -> Option<usize> {
+    if clearly_more(best, rest.len()) {
+        return None;
+    }
+    let est = rival(rest)?;
+    if rest.len() < est.sample_size() {
+        return None;
+    }
+    let r = ransac(
+        &est,
+        &RansacOptions {
+            threshold,
+            seed,
+            // A weaker rival could not make the result ambiguous.
+            min_useful_inliers: least_rival(best),
+            ..Default::default()
+        },
+    )
+    .ok()?;
+    (!clearly_more(best, r.num_inliers)).then_some(r.num_inliers)
 }
 
 /// The fewest inliers with which a rival keeps `a` from being
 /// [`clearly_more`]: the smallest `b` with `a - b < 3 sqrt(a + b)`, i.e.
 /// `b > (sqrt(9/4 + 2a) - 3/2)^2 - a`.
-pub(crate) fn least_rival(a: usize) -> usize {
+fn least_rival(a: usize) -> usize {
     let bound = ((2.25 + 2.0 * a as f64).sqrt() - 1.5).powi(2) - a as f64;
     // The closed form, made exact against rounding.
     let mut b = (bound.floor().max(-1.0) as i64 + 1) as usize;
@@ -2571,8 +2594,6 @@ pub(crate) mod tests {
         );
     }
 
-    /// The early-stopping check decides as the largest angle over all pairs does,
-    /// on tracks whose widest pair is anywhere, and at the threshold's edge.
     /// `least_rival` is the boundary of `clearly_more`, and a pose leads a rival
     /// clearly only by a margin that grows as the square root of their counts.
     #[test]
@@ -2587,6 +2608,8 @@ pub(crate) mod tests {
         assert!(!clearly_more(32, 32) && !clearly_more(0, 0));
     }
 
+    /// The early-stopping check decides as the largest angle over all pairs does,
+    /// on tracks whose widest pair is anywhere, and at the threshold's edge.
     #[test]
     fn rays_span_decides_as_the_largest_angle() {
         let mut rng = synth::rng(5);

@@ -664,27 +664,22 @@ impl Builder<'_> {
         let rest: Vec<usize> = (0..rep.inliers.len())
             .filter(|&k| !rep.inliers[k])
             .collect();
-        if rest.len() >= est.sample_size()
-            && !crate::mapper::clearly_more(rep.num_inliers, rest.len())
-        {
-            let rival = ResectionEstimator {
-                points: rest.iter().map(|&k| est.points[k]).collect(),
-                homogeneous: rest.iter().map(|&k| est.homogeneous[k]).collect(),
-                image: rest.iter().map(|&k| est.image[k]).collect(),
-                scale: est.scale,
-            };
-            let r = ransac(
-                &rival,
-                &RansacOptions {
-                    threshold: self.opt.threshold,
-                    seed: self.opt.seed ^ (i as u64).wrapping_mul(0x9E37_79B9) ^ 0x5EED,
-                    min_useful_inliers: crate::mapper::least_rival(rep.num_inliers),
-                    ..Default::default()
-                },
-            );
-            if r.is_ok_and(|r| !crate::mapper::clearly_more(rep.num_inliers, r.num_inliers)) {
-                return None;
-            }
+        let rival = crate::mapper::tying_rival(
+            rep.num_inliers,
+            &rest,
+            |rest| {
+                Some(ResectionEstimator {
+                    points: rest.iter().map(|&k| est.points[k]).collect(),
+                    homogeneous: rest.iter().map(|&k| est.homogeneous[k]).collect(),
+                    image: rest.iter().map(|&k| est.image[k]).collect(),
+                    scale: est.scale,
+                })
+            },
+            self.opt.threshold,
+            self.opt.seed ^ (i as u64).wrapping_mul(0x9E37_79B9) ^ 0x5EED,
+        );
+        if rival.is_some() {
+            return None;
         }
         self.cameras[i] = Some(rep.model);
         for (k, &(f, pid)) in which.iter().enumerate() {
