@@ -52,7 +52,8 @@ pub struct DemoArgs {
     /// Views from within a courtyard whose four walls repeat one pattern (rows of
     /// identical windows), each looking out at the walls, on a circle walked once:
     /// repeated structure, where descriptors match the wrong repeat or the wrong
-    /// wall, as in the Strecha castle sets.
+    /// wall, as in the Strecha castle sets. Use `--views 36` or more: 12 views,
+    /// 30° apart, overlap too little.
     #[arg(long, conflicts_with_all = ["orbit", "survey"])]
     pub courtyard: bool,
 }
@@ -192,6 +193,14 @@ pub fn run(a: DemoArgs) -> Result<()> {
         est.push(pose.center());
         gt.push(truth[i].center());
         pairs.push((*pose, truth[i]));
+    }
+    if est.len() < 3 {
+        bail!(
+            "demo: only {} of the {} views registered, too few to compare with the truth (see {})",
+            est.len(),
+            a.views,
+            a.output.join("summary.json").display()
+        );
     }
     let sim = parallax_solvers::umeyama(&est, &gt, true)
         .ok_or_else(|| anyhow::anyhow!("demo: degenerate camera layout"))?;
