@@ -691,12 +691,9 @@ impl<'a> State<'a> {
         est: &AbsolutePoseEstimator,
         rep: &parallax_robust::RansacReport<Rigid3>,
     ) -> Result<(), String> {
-        let rest: Vec<usize> = (0..rep.inliers.len())
-            .filter(|&k| !rep.inliers[k])
-            .collect();
         let rival = tying_rival(
             rep.num_inliers,
-            &rest,
+            &rep.inliers,
             |rest| {
                 AbsolutePoseEstimator::new(
                     rest.iter().map(|&k| est.points[k]).collect(),
@@ -2114,21 +2111,23 @@ fn clearly_more(a: usize, b: usize) -> bool {
     a > b && a - b >= 3.0 * (a + b).sqrt()
 }
 
-/// The inliers of a rival model among a RANSAC result's outliers `rest` (the
-/// model `rival` builds from them, searched with `threshold` and `seed`) when
-/// the result's `best` inliers are not [`clearly_more`] than the rival's; `None`
-/// when the result stands out, or when even all the outliers could not rival it.
+/// The inliers of a rival model among a RANSAC result's outliers (the model
+/// `rival` builds from their indices, searched with `threshold` and `seed`) when
+/// the result's `best` of its `inliers` are not [`clearly_more`] than the
+/// rival's; `None` when the result stands out, or when even all the outliers
+/// could not rival it.
 pub(crate) fn tying_rival<E: parallax_robust::Estimator>(
     best: usize,
-    rest: &[usize],
+    inliers: &[bool],
     rival: impl FnOnce(&[usize]) -> Option<E>,
     threshold: f64,
     seed: u64,
 ) -> Option<usize> {
-    if clearly_more(best, rest.len()) {
+    if clearly_more(best, inliers.len() - best) {
         return None;
     }
-    let est = rival(rest)?;
+    let rest: Vec<usize> = (0..inliers.len()).filter(|&k| !inliers[k]).collect();
+    let est = rival(&rest)?;
     if rest.len() < est.sample_size() {
         return None;
     }

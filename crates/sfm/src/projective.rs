@@ -661,12 +661,9 @@ impl Builder<'_> {
         }
         // As the metric mapper does: a resection that a rival camera among the
         // outliers fits about as well waits (repeated structure).
-        let rest: Vec<usize> = (0..rep.inliers.len())
-            .filter(|&k| !rep.inliers[k])
-            .collect();
         let rival = crate::mapper::tying_rival(
             rep.num_inliers,
-            &rest,
+            &rep.inliers,
             |rest| {
                 Some(ResectionEstimator {
                     points: rest.iter().map(|&k| est.points[k]).collect(),

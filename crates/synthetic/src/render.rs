@@ -41,6 +41,10 @@ fn texture(p: Vector2<f64>, seed: u64) -> f64 {
     sum / norm
 }
 
+/// Surface id of the first courtyard wall (the four are this and the next three);
+/// the ids below are the ground's, the back wall's and the boxes' faces.
+const COURTYARD_WALLS: u64 = 100;
+
 /// An axis-aligned box.
 #[derive(Clone, Copy, Debug)]
 pub struct SceneBox {
@@ -81,7 +85,7 @@ impl Default for Scene {
                 },
             ],
             courtyard: None,
-            courtyard_period: 1.5,
+            courtyard_period: 2.0,
         }
     }
 }
@@ -116,7 +120,6 @@ impl Scene {
                 min: Vector3::new(-8.0, -4.5, -6.0),
                 max: Vector3::new(8.0, 1.5, 6.0),
             }),
-            courtyard_period: 2.0,
             ..Self::default()
         }
     }
@@ -168,7 +171,7 @@ impl Scene {
                 n[axis] = -d[axis].signum();
                 // Along the wall, then up it; each wall its own surface id.
                 let along = if axis == 0 { p.z } else { p.x };
-                let id = 100 + axis as u64 + u64::from(d[axis] > 0.0);
+                let id = COURTYARD_WALLS + axis as u64 + u64::from(d[axis] > 0.0);
                 consider(t, Vector2::new(along, p.y), n, id);
             }
         }
@@ -207,6 +210,18 @@ impl Scene {
         best
     }
 
+    /// The texture of surface `id` at `uv`: the courtyard walls' (ids from [`COURTYARD_WALLS`])
+    /// one repeating pattern over a faint one of their own, every other surface its
+    /// own noise.
+    fn albedo(&self, uv: Vector2<f64>, id: u64) -> f64 {
+        if id < COURTYARD_WALLS {
+            return texture(uv, id);
+        }
+        let p = self.courtyard_period;
+        let tile = Vector2::new(uv.x.rem_euclid(p), uv.y.rem_euclid(p));
+        0.8 * texture(tile, COURTYARD_WALLS - 1) + 0.2 * texture(uv, id)
+    }
+
     /// Renders a grey image (row-major, [0, 1]) of `width x height` from `cam_from_world`,
     /// with 2x2 supersampling.
     pub fn render(&self, camera: &Camera, cam_from_world: &Rigid3) -> Vec<f32> {
@@ -236,20 +251,6 @@ impl Scene {
             }
         }
         out
-    }
-}
-
-impl Scene {
-    /// The texture of surface `id` at `uv`: the courtyard walls' (ids from 100)
-    /// one repeating pattern over a faint one of their own, every other surface its
-    /// own noise.
-    fn albedo(&self, uv: Vector2<f64>, id: u64) -> f64 {
-        if id < 100 {
-            return texture(uv, id);
-        }
-        let p = self.courtyard_period;
-        let tile = Vector2::new(uv.x.rem_euclid(p), uv.y.rem_euclid(p));
-        0.8 * texture(tile, 99) + 0.2 * texture(uv, id)
     }
 }
 
