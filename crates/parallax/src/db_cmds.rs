@@ -2,7 +2,8 @@
 //! SQLite store, resumable (work already in the store is skipped).
 
 use crate::extract::{
-    available_memory, extract_file, extraction_peak_bytes, positions, ExtractOptions, MemoryGate,
+    available_memory, extract_file, extraction_peak_bytes, map_within_memory, positions,
+    ExtractOptions,
 };
 use crate::FirstOctave;
 use anyhow::{bail, Context, Result};
@@ -212,15 +213,14 @@ pub fn extract_all(
     let skipped = images.len() - todo.len();
     let pb = bar(todo.len() as u64, "features");
     // Extractions run one per thread, each holding its image's scale space: on big
-    // photos and many cores, they wait for memory instead (60 % of what is available).
-    let gate = MemoryGate::new(available_memory().map_or(usize::MAX, |m| m / 10 * 6));
-    let failures: Vec<(String, String)> = todo
-        .par_iter()
-        .filter_map(|&(p, source)| {
+    // photos and many cores, fewer at once (within 60 % of the memory available).
+    let budget = available_memory().map_or(usize::MAX, |m| m / 10 * 6);
+    let results = map_within_memory(
+        &todo,
+        budget,
+        |&(p, _)| parallax_io::image_size(p).map_or(0, |(w, h)| extraction_peak_bytes(w, h, opt)),
+        |&(p, source)| {
             let name = parallax_io::image_name(image_dir, p);
-            let need =
-                parallax_io::image_size(p).map_or(0, |(w, h)| extraction_peak_bytes(w, h, opt));
-            let ticket = gate.acquire(need);
             let r = extract_file(p, opt).and_then(|e| {
                 let exif = parallax_io::exif::read_exif(p);
                 db.lock().unwrap().put_image_features(
@@ -234,14 +234,11 @@ pub fn extract_all(
                 )?;
                 Ok(e.features.len())
             });
-            drop(ticket);
             pb.inc(1);
-            match r {
-                Ok(_) => None,
-                Err(e) => Some((name, format!("{e:#}"))),
-            }
-        })
-        .collect();
+            r.err().map(|e| (name, format!("{e:#}")))
+        },
+    );
+    let failures: Vec<(String, String)> = results.into_iter().flatten().collect();
     pb.finish_and_clear();
     if failures.len() == images.len() {
         bail!(

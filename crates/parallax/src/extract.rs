@@ -3,7 +3,9 @@
 
 use anyhow::{bail, Result};
 use parallax_features::{extract_sift, Features, GrayImage, SiftOptions};
+use rayon::prelude::*;
 use std::path::Path;
+use std::sync::Mutex;
 
 /// Extraction settings shared by `features`, `match` and `two-view`.
 #[derive(Clone, Debug)]
@@ -113,54 +115,93 @@ pub fn available_memory() -> Option<usize> {
     Some(kb * 1024)
 }
 
-/// Bounds the memory that concurrent extractions hold: each asks for its estimated
-/// peak and waits while those running would exceed the budget together (one always
-/// runs). Photos of 24 MP on 16 threads would otherwise ask for ~40 GB at once.
-pub struct MemoryGate {
-    budget: usize,
-    used: std::sync::Mutex<(usize, usize)>,
-    freed: std::sync::Condvar,
+/// Runs `work` on every item on the current rayon pool, at most one item per thread,
+/// while the estimated peak memories (`need`) of the items running together stay
+/// within `budget` (one always runs); the results come in item order. Photos of
+/// 24 MP on 16 threads would otherwise ask for ~40 GB at once.
+///
+/// No worker ever waits for memory: items are admitted in order, and each finished
+/// item admits the next ones itself. (A worker blocked on a condition variable while
+/// it held memory could hang the pool: waiting for its own nested parallel work,
+/// rayon lets it take up another item, which then waits for the memory that the
+/// worker itself holds.)
+pub fn map_within_memory<T, R, N, W>(items: &[T], budget: usize, need: N, work: W) -> Vec<R>
+where
+    T: Sync,
+    R: Send,
+    N: Fn(&T) -> usize + Sync,
+    W: Fn(&T) -> R + Sync,
+{
+    let run = Admissions {
+        items,
+        needs: items.par_iter().map(&need).collect(),
+        budget,
+        most: rayon::current_num_threads().max(1),
+        work: &work,
+        state: Mutex::new(Admitted::default()),
+        results: items.iter().map(|_| Mutex::new(None)).collect(),
+    };
+    rayon::scope(|s| run.admit(s));
+    run.results
+        .into_iter()
+        .map(|r| {
+            r.into_inner()
+                .unwrap_or_else(|e| e.into_inner())
+                .expect("every admitted item ran")
+        })
+        .collect()
 }
 
-/// Memory held from a [`MemoryGate`] until dropped.
-pub struct MemoryTicket<'a> {
-    gate: &'a MemoryGate,
+/// What [`map_within_memory`] has admitted so far.
+#[derive(Default)]
+struct Admitted {
+    /// The first item not yet admitted.
+    next: usize,
+    /// Estimated bytes of the items admitted and not finished.
     bytes: usize,
+    /// Items admitted and not finished.
+    running: usize,
 }
 
-impl MemoryGate {
-    pub fn new(budget: usize) -> Self {
-        Self {
-            budget,
-            used: std::sync::Mutex::new((0, 0)),
-            freed: std::sync::Condvar::new(),
-        }
-    }
-
-    /// Waits until `bytes` fit in the budget beside what is held (or nothing is held).
-    pub fn acquire(&self, bytes: usize) -> MemoryTicket<'_> {
-        let mut used = self.used.lock().unwrap_or_else(|e| e.into_inner());
-        while used.1 > 0 && used.0 + bytes > self.budget {
-            used = self.freed.wait(used).unwrap_or_else(|e| e.into_inner());
-        }
-        used.0 += bytes;
-        used.1 += 1;
-        MemoryTicket { gate: self, bytes }
-    }
-
-    /// `(bytes, extractions)` held now.
-    #[cfg(test)]
-    pub fn held(&self) -> (usize, usize) {
-        *self.used.lock().unwrap_or_else(|e| e.into_inner())
-    }
+/// The shared state of one [`map_within_memory`].
+struct Admissions<'a, T, R, W> {
+    items: &'a [T],
+    needs: Vec<usize>,
+    budget: usize,
+    most: usize,
+    work: &'a W,
+    state: Mutex<Admitted>,
+    results: Vec<Mutex<Option<R>>>,
 }
 
-impl Drop for MemoryTicket<'_> {
-    fn drop(&mut self) {
-        let mut used = self.gate.used.lock().unwrap_or_else(|e| e.into_inner());
-        used.0 -= self.bytes;
-        used.1 -= 1;
-        self.gate.freed.notify_all();
+impl<'a, T, R, W> Admissions<'a, T, R, W>
+where
+    T: Sync,
+    R: Send,
+    W: Fn(&T) -> R + Sync,
+{
+    /// Spawns the next items while they fit beside those running.
+    fn admit<'s>(&'s self, s: &rayon::Scope<'s>) {
+        let mut st = self.state.lock().unwrap_or_else(|e| e.into_inner());
+        while st.next < self.items.len()
+            && st.running < self.most
+            && (st.running == 0 || st.bytes + self.needs[st.next] <= self.budget)
+        {
+            let i = st.next;
+            st.next += 1;
+            st.bytes += self.needs[i];
+            st.running += 1;
+            s.spawn(move |s| {
+                let r = (self.work)(&self.items[i]);
+                *self.results[i].lock().unwrap_or_else(|e| e.into_inner()) = Some(r);
+                {
+                    let mut st = self.state.lock().unwrap_or_else(|e| e.into_inner());
+                    st.bytes -= self.needs[i];
+                    st.running -= 1;
+                }
+                self.admit(s);
+            });
+        }
     }
 }
 
@@ -169,29 +210,93 @@ mod tests {
     use super::*;
     use std::sync::atomic::{AtomicUsize, Ordering};
 
+    /// Fine-grained nested parallel work (one job per outer index, many to steal).
+    fn nested_sum(k: u64, parallel: bool) -> u64 {
+        let inner = |j: u32| (0..2000u64).map(|i| (i * j as u64 * k) % 7).sum::<u64>();
+        if parallel {
+            (0..256u32).into_par_iter().with_max_len(1).map(inner).sum()
+        } else {
+            (0..256u32).map(inner).sum()
+        }
+    }
+
+    /// Items that fit two at a time, each with nested parallel work, on six
+    /// threads: every result in order, never more than two running, and no hang.
+    /// Workers that blocked for memory (a condition variable inside the pool, the
+    /// scheduling before) hung in each of 9 runs of this workload, within 20 rounds.
     #[test]
-    fn the_gate_keeps_concurrent_holders_within_the_budget() {
-        // Budget for two at a time; eight threads ask.
-        let gate = MemoryGate::new(250);
-        let running = AtomicUsize::new(0);
-        let most = AtomicUsize::new(0);
-        std::thread::scope(|s| {
-            for _ in 0..8 {
-                s.spawn(|| {
-                    let _t = gate.acquire(100);
-                    let now = running.fetch_add(1, Ordering::SeqCst) + 1;
-                    most.fetch_max(now, Ordering::SeqCst);
-                    std::thread::sleep(std::time::Duration::from_millis(20));
-                    running.fetch_sub(1, Ordering::SeqCst);
-                });
-            }
+    fn admission_keeps_the_budget_and_never_hangs_on_nested_work() {
+        let (done, finished) = std::sync::mpsc::channel();
+        std::thread::spawn(move || {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(6)
+                .build()
+                .unwrap();
+            let most = pool.install(|| {
+                let mut most = 0;
+                for round in 0..200 {
+                    let running = AtomicUsize::new(0);
+                    let peak = AtomicUsize::new(0);
+                    let items: Vec<usize> = (0..16).collect();
+                    let sums = map_within_memory(
+                        &items,
+                        130,
+                        |_| 60,
+                        |&i| {
+                            let now = running.fetch_add(1, Ordering::SeqCst) + 1;
+                            peak.fetch_max(now, Ordering::SeqCst);
+                            let s = nested_sum(i as u64 + round, true);
+                            running.fetch_sub(1, Ordering::SeqCst);
+                            s
+                        },
+                    );
+                    for (i, s) in sums.iter().enumerate() {
+                        assert_eq!(*s, nested_sum(i as u64 + round, false));
+                    }
+                    most = most.max(peak.load(Ordering::SeqCst));
+                }
+                most
+            });
+            done.send(most).unwrap();
         });
-        assert_eq!(most.load(Ordering::SeqCst), 2);
-        assert_eq!(gate.held(), (0, 0));
-        // One larger than the whole budget still runs, alone.
-        let t = gate.acquire(1000);
-        assert_eq!(gate.held(), (1000, 1));
-        drop(t);
+        let most = finished
+            .recv_timeout(std::time::Duration::from_secs(120))
+            .expect("the admitted extractions hung");
+        assert!((1..=2).contains(&most), "{most} ran at once");
+    }
+
+    /// An item larger than the whole budget still runs, alone; an unbounded budget
+    /// runs as many as there are threads.
+    #[test]
+    fn an_item_beyond_the_budget_runs_alone() {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(4)
+            .build()
+            .unwrap();
+        for (budget, needs, allowed) in [(100, 1000, 1), (usize::MAX, 1000, 4)] {
+            let running = AtomicUsize::new(0);
+            let peak = AtomicUsize::new(0);
+            let items: Vec<usize> = (0..12).collect();
+            let out = pool.install(|| {
+                map_within_memory(
+                    &items,
+                    budget,
+                    |_| needs,
+                    |&i| {
+                        let now = running.fetch_add(1, Ordering::SeqCst) + 1;
+                        peak.fetch_max(now, Ordering::SeqCst);
+                        std::thread::sleep(std::time::Duration::from_millis(10));
+                        running.fetch_sub(1, Ordering::SeqCst);
+                        i * 2
+                    },
+                )
+            });
+            assert_eq!(out, (0..12).map(|i| i * 2).collect::<Vec<_>>());
+            assert!(peak.load(Ordering::SeqCst) <= allowed);
+            if allowed == 1 {
+                assert_eq!(peak.load(Ordering::SeqCst), 1);
+            }
+        }
     }
 
     #[test]

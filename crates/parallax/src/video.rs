@@ -9,7 +9,7 @@
 
 use crate::db_cmds::{bar, verify_pairs, FeatureRun};
 use crate::extract::{
-    available_memory, extract_file, extraction_peak_bytes, ExtractOptions, MemoryGate,
+    available_memory, extract_file, extraction_peak_bytes, map_within_memory, ExtractOptions,
 };
 use anyhow::{bail, Context, Result};
 use parallax_features::{Features, GrayImage, Keypoint, ISOTROPIC};
@@ -424,22 +424,22 @@ fn describe_keyframes(
     let sift = &opt.keyframe_features;
     let pb = bar(todo.len() as u64, "keyframes");
     // As `features`: one extraction per thread, within 60 % of the memory.
-    let gate = MemoryGate::new(available_memory().map_or(usize::MAX, |m| m / 10 * 6));
-    let done: Vec<Result<()>> = todo
-        .par_iter()
-        .map(|&(id, (_, path))| {
-            let need =
-                parallax_io::image_size(path).map_or(0, |(w, h)| extraction_peak_bytes(w, h, sift));
-            let ticket = gate.acquire(need);
+    let budget = available_memory().map_or(usize::MAX, |m| m / 10 * 6);
+    let done: Vec<Result<()>> = map_within_memory(
+        &todo,
+        budget,
+        |&(_, (_, path))| {
+            parallax_io::image_size(path).map_or(0, |(w, h)| extraction_peak_bytes(w, h, sift))
+        },
+        |&(id, (_, path))| {
             let e = extract_file(path, sift);
-            drop(ticket);
             pb.inc(1);
             let e = e?;
             let mut db = db.lock().unwrap();
             db.add_described_keypoints(id, &e.features)?;
             Ok(())
-        })
-        .collect();
+        },
+    );
     pb.finish_and_clear();
     let mut ok = 0;
     for (r, (_, k)) in done.into_iter().zip(&todo) {
