@@ -145,11 +145,27 @@ const SIGMA0: f32 = 1.6;
 const ASSUMED_BLUR: f32 = 0.5;
 const BORDER: usize = 5;
 
+/// One octave of the Gaussian scale space. Its differences of Gaussians are not
+/// stored: each is read as the difference of two Gaussian images where needed
+/// (the same subtraction, so the same bits), which halves an extraction's peak
+/// memory.
 struct Octave {
     /// Octave index relative to the input (`o + first_octave`): pixel size 2^index.
     index: i32,
     gauss: Vec<GrayImage>,
-    dog: Vec<GrayImage>,
+}
+
+impl Octave {
+    /// Difference of Gaussians `si` (`gauss[si + 1] - gauss[si]`) at pixel index `i`.
+    #[inline(always)]
+    fn dog(&self, si: usize, i: usize) -> f32 {
+        self.gauss[si + 1].data[i] - self.gauss[si].data[i]
+    }
+
+    #[inline(always)]
+    fn dog_at(&self, si: usize, x: usize, y: usize) -> f32 {
+        self.dog(si, y * self.gauss[0].width + x)
+    }
 }
 
 /// Gradient magnitude and angle of a Gaussian image, precomputed once because
@@ -218,8 +234,10 @@ impl GradientMap {
     }
 }
 
-fn build_octaves(image: &GrayImage, first_octave: i32, s: usize) -> Vec<Octave> {
-    let mut base = match first_octave {
+/// The first octave's base image: the input upsampled by 2 (`first_octave` -1) or
+/// halved `first_octave` times, blurred to `SIGMA0`.
+fn first_base(image: &GrayImage, first_octave: i32) -> GrayImage {
+    let base = match first_octave {
         -1 => image.upsample2(),
         _ => {
             let mut b = image.clone();
@@ -230,32 +248,25 @@ fn build_octaves(image: &GrayImage, first_octave: i32, s: usize) -> Vec<Octave> 
         }
     };
     let sigma_in = ASSUMED_BLUR * 2f32.powi(-first_octave);
-    base = base.gaussian_blur((SIGMA0 * SIGMA0 - sigma_in * sigma_in).max(0.01).sqrt());
-    let k = 2f32.powf(1.0 / s as f32);
-    let mut octaves = Vec::new();
-    let mut index = first_octave;
-    while base.width >= 2 * BORDER + 8 && base.height >= 2 * BORDER + 8 {
-        let mut gauss = Vec::with_capacity(s + 3);
-        gauss.push(base);
-        for i in 1..s + 3 {
-            let prev = SIGMA0 * k.powi(i as i32 - 1);
-            let cur = prev * k;
-            let g = gauss[i - 1].gaussian_blur((cur * cur - prev * prev).sqrt());
-            gauss.push(g);
-        }
-        let dog: Vec<GrayImage> = (0..s + 2)
-            .into_par_iter()
-            .map(|i| {
-                let (a, b) = (&gauss[i], &gauss[i + 1]);
-                let data = b.data.iter().zip(&a.data).map(|(x, y)| x - y).collect();
-                GrayImage::from_data(a.width, a.height, data).expect("same size")
-            })
-            .collect();
-        base = gauss[s].decimate();
-        octaves.push(Octave { index, gauss, dog });
-        index += 1;
+    base.gaussian_blur((SIGMA0 * SIGMA0 - sigma_in * sigma_in).max(0.01).sqrt())
+}
+
+/// The `s + 3` Gaussian images of the octave whose base (blurred to `SIGMA0`) is
+/// `base`, or `None` once the base is too small for an octave.
+fn octave_from(base: GrayImage, index: i32, s: usize) -> Option<Octave> {
+    if base.width < 2 * BORDER + 8 || base.height < 2 * BORDER + 8 {
+        return None;
     }
-    octaves
+    let k = 2f32.powf(1.0 / s as f32);
+    let mut gauss = Vec::with_capacity(s + 3);
+    gauss.push(base);
+    for i in 1..s + 3 {
+        let prev = SIGMA0 * k.powi(i as i32 - 1);
+        let cur = prev * k;
+        let g = gauss[i - 1].gaussian_blur((cur * cur - prev * prev).sqrt());
+        gauss.push(g);
+    }
+    Some(Octave { index, gauss })
 }
 
 /// A refined extremum in octave coordinates.
@@ -271,16 +282,11 @@ struct Extremum {
     shape: [f32; 3],
 }
 
-fn is_extremum(dog: &[GrayImage], si: usize, x: usize, y: usize, v: f32) -> bool {
-    let w = dog[si].width;
-    for d in &dog[si - 1..=si + 1] {
-        let rows = [
-            &d.data[(y - 1) * w..],
-            &d.data[y * w..],
-            &d.data[(y + 1) * w..],
-        ];
-        for r in rows {
-            for &n in &r[x - 1..=x + 1] {
+fn is_extremum(oct: &Octave, si: usize, x: usize, y: usize, v: f32) -> bool {
+    for d in si - 1..=si + 1 {
+        for yy in y - 1..=y + 1 {
+            for xx in x - 1..=x + 1 {
+                let n = oct.dog_at(d, xx, yy);
                 if (v > 0.0 && n > v) || (v < 0.0 && n < v) {
                     return false;
                 }
@@ -288,9 +294,8 @@ fn is_extremum(dog: &[GrayImage], si: usize, x: usize, y: usize, v: f32) -> bool
         }
     }
     // Strictly the extreme value: reject plateaus equal to a neighbour at the same scale.
-    let c = &dog[si];
     for (dx, dy) in [(0, 1), (2, 1), (1, 0), (1, 2)] {
-        if c.at(x + dx - 1, y + dy - 1) == v {
+        if oct.dog_at(si, x + dx - 1, y + dy - 1) == v {
             return false;
         }
     }
@@ -306,12 +311,14 @@ fn refine(
     s: usize,
     opt: &SiftOptions,
 ) -> Option<Extremum> {
-    let dog = &oct.dog;
-    let (w, h) = (dog[0].width, dog[0].height);
+    let (w, h) = (oct.gauss[0].width, oct.gauss[0].height);
     for _ in 0..5 {
         let d = |ds: isize, dx: isize, dy: isize| {
-            dog[(si as isize + ds) as usize]
-                .at((x as isize + dx) as usize, (y as isize + dy) as usize)
+            oct.dog_at(
+                (si as isize + ds) as usize,
+                (x as isize + dx) as usize,
+                (y as isize + dy) as usize,
+            )
         };
         let v = d(0, 0, 0);
         let gx = 0.5 * (d(0, 1, 0) - d(0, -1, 0));
@@ -387,25 +394,28 @@ fn refine(
     None
 }
 
-fn detect(octaves: &[Octave], s: usize, opt: &SiftOptions) -> Vec<Extremum> {
+/// Refined extrema of one octave (index `o`), scale by scale and row by row: the
+/// order is that of a serial scan, whatever the thread count.
+fn detect(oct: &Octave, o: usize, s: usize, opt: &SiftOptions) -> Vec<Extremum> {
+    const ROWS: usize = 64;
     let prefilter = 0.8 * opt.peak_threshold;
-    let mut tasks = Vec::new();
-    for (o, oct) in octaves.iter().enumerate() {
-        for si in 1..=s {
-            tasks.push((o, oct, si));
-        }
-    }
+    let (w, h) = (oct.gauss[0].width, oct.gauss[0].height);
+    let bands = (h - 2 * BORDER).div_ceil(ROWS);
+    let tasks: Vec<(usize, usize)> = (1..=s)
+        .flat_map(|si| (0..bands).map(move |b| (si, b)))
+        .collect();
     tasks
         .into_par_iter()
-        .flat_map_iter(|(o, oct, si)| {
-            let d = &oct.dog[si];
-            let (w, h) = (d.width, d.height);
+        .flat_map_iter(|(si, b)| {
+            let y0 = BORDER + b * ROWS;
+            let y1 = (y0 + ROWS).min(h - BORDER);
+            let (lo, hi) = (&oct.gauss[si].data, &oct.gauss[si + 1].data);
             let mut out = Vec::new();
-            for y in BORDER..h - BORDER {
-                let row = d.row(y);
+            for y in y0..y1 {
                 for x in BORDER..w - BORDER {
-                    let v = row[x];
-                    if v.abs() > prefilter && is_extremum(&oct.dog, si, x, y, v) {
+                    let i = y * w + x;
+                    let v = hi[i] - lo[i];
+                    if v.abs() > prefilter && is_extremum(oct, si, x, y, v) {
                         if let Some(e) = refine(oct, o, x, y, si, s, opt) {
                             out.push(e);
                         }
@@ -686,12 +696,22 @@ pub fn extract_sift(image: &GrayImage, opt: &SiftOptions) -> Features {
         } else {
             0
         });
-    let mut octaves = build_octaves(image, first, s);
-    let extrema = detect(&octaves, s, opt);
-    // The differences of Gaussians are done with; freeing them early keeps the
-    // peak memory (and with it the page faults of a fresh process) down.
-    for o in &mut octaves {
-        o.dog = Vec::new();
+    // Octave by octave: its extrema, then only the Gaussians that orientations and
+    // descriptors read (scales 1..=s) are kept, so one octave's full stack is held
+    // at a time.
+    let mut octaves: Vec<Octave> = Vec::new();
+    let mut extrema = Vec::new();
+    let mut next = Some(first_base(image, first));
+    let mut index = first;
+    while let Some(oct) = next.take().and_then(|b| octave_from(b, index, s)) {
+        extrema.extend(detect(&oct, octaves.len(), s, opt));
+        next = Some(oct.gauss[s].decimate());
+        let mut oct = oct;
+        for si in [0].into_iter().chain(s + 1..s + 3) {
+            oct.gauss[si] = GrayImage::new(0, 0);
+        }
+        octaves.push(oct);
+        index += 1;
     }
     // Input-image coordinates: octave pixel u sits at input array coordinate
     // pix * u + offset (the offset comes from 2x2 box halving when the first octave
@@ -715,76 +735,57 @@ pub fn extract_sift(image: &GrayImage, opt: &SiftOptions) -> Features {
         image.width as f32,
         image.height as f32,
     );
-    // Gradient maps of the scales that hold keypoints.
-    let mut needed = vec![vec![false; s + 1]; octaves.len()];
-    for (e, ..) in &located {
-        needed[e.octave][(e.s.round() as usize).clamp(1, s)] = true;
+    // Orientations and descriptors on the Gaussian image nearest in scale, one
+    // gradient map at a time; each octave's Gaussians go once its maps are done.
+    let scale_of = |e: &Extremum| (e.s.round() as usize).clamp(1, s);
+    let mut by_scale: Vec<Vec<Vec<usize>>> = vec![vec![Vec::new(); s + 1]; octaves.len()];
+    for (i, (e, ..)) in located.iter().enumerate() {
+        by_scale[e.octave][scale_of(e)].push(i);
     }
-    // Orientations and descriptors read only these, so each octave's Gaussians go
-    // as soon as its maps exist.
-    let grads: Vec<Vec<Option<GradientMap>>> = octaves
-        .iter_mut()
-        .zip(&needed)
-        .map(|(oct, need)| {
-            let maps = (0..=s)
-                .map(|si| need[si].then(|| GradientMap::new(&oct.gauss[si])))
+    let mut described: Vec<Vec<(Keypoint, [u8; DESCRIPTOR_SIZE])>> =
+        vec![Vec::new(); located.len()];
+    for (oct, groups) in octaves.iter_mut().zip(&by_scale) {
+        let pix = 2f32.powi(oct.index);
+        for (si, members) in groups.iter().enumerate() {
+            if members.is_empty() {
+                continue;
+            }
+            let grad = GradientMap::new(&oct.gauss[si]);
+            let results: Vec<Vec<(Keypoint, [u8; DESCRIPTOR_SIZE])>> = members
+                .par_iter()
+                .map(|&i| {
+                    let (e, ix, iy, _) = located[i];
+                    let sigma = SIGMA0 * 2f32.powf(e.s / s as f32);
+                    orientations(&grad, e.x, e.y, sigma, opt.max_orientations)
+                        .into_iter()
+                        .map(|a| {
+                            let mut d = [0u8; DESCRIPTOR_SIZE];
+                            descriptor(&grad, e.x, e.y, sigma, a, opt.root_sift, &mut d);
+                            let k = Keypoint {
+                                x: ix,
+                                y: iy,
+                                scale: sigma * pix,
+                                orientation: a,
+                                response: e.response,
+                                shape: e.shape,
+                            };
+                            (k, d)
+                        })
+                        .collect()
+                })
                 .collect();
-            oct.gauss = Vec::new();
-            maps
-        })
-        .collect();
-    let grad = |o: usize, si: usize| {
-        grads[o][si]
-            .as_ref()
-            .expect("gradient map of a scale with keypoints")
-    };
-    // Orientation assignment on the Gaussian image nearest in scale.
-    let oriented: Vec<(Extremum, f32, f32, f32)> = located
-        .par_iter()
-        .flat_map_iter(|&(e, ix, iy, _)| {
-            let si = (e.s.round() as usize).clamp(1, s);
-            let sigma = SIGMA0 * 2f32.powf(e.s / s as f32);
-            orientations(grad(e.octave, si), e.x, e.y, sigma, opt.max_orientations)
-                .into_iter()
-                .map(move |a| (e, ix, iy, a))
-                .collect::<Vec<_>>()
-        })
-        .collect();
-    let computed: Vec<(Keypoint, [u8; DESCRIPTOR_SIZE])> = oriented
-        .par_iter()
-        .map(|(e, ix, iy, a)| {
-            let oct = &octaves[e.octave];
-            let si = (e.s.round() as usize).clamp(1, s);
-            let sigma = SIGMA0 * 2f32.powf(e.s / s as f32);
-            let mut d = [0u8; DESCRIPTOR_SIZE];
-            descriptor(
-                grad(e.octave, si),
-                e.x,
-                e.y,
-                sigma,
-                *a,
-                opt.root_sift,
-                &mut d,
-            );
-            let pix = 2f32.powi(oct.index);
-            (
-                Keypoint {
-                    x: *ix,
-                    y: *iy,
-                    scale: sigma * pix,
-                    orientation: *a,
-                    response: e.response,
-                    shape: e.shape,
-                },
-                d,
-            )
-        })
-        .collect();
+            for (&i, r) in members.iter().zip(results) {
+                described[i] = r;
+            }
+        }
+        oct.gauss = Vec::new();
+    }
+    let n: usize = described.iter().map(Vec::len).sum();
     let mut f = Features {
-        keypoints: Vec::with_capacity(computed.len()),
-        descriptors: Vec::with_capacity(computed.len() * DESCRIPTOR_SIZE),
+        keypoints: Vec::with_capacity(n),
+        descriptors: Vec::with_capacity(n * DESCRIPTOR_SIZE),
     };
-    for (k, d) in computed {
+    for (k, d) in described.into_iter().flatten() {
         f.keypoints.push(k);
         f.descriptors.extend_from_slice(&d);
     }

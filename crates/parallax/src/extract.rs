@@ -89,9 +89,10 @@ pub fn positions(f: &Features) -> Vec<nalgebra::Vector2<f64>> {
         .collect()
 }
 
-/// Peak memory of one extraction (bytes), from the image size: about 90 bytes per
-/// pixel of the image SIFT runs on (measured: 1.15 GB for two 3072x2048 photos), four
-/// times that where its first octave is the upsampled image (up to 2000 pixels).
+/// Peak memory of one extraction (bytes), from the image size: about 45 bytes per
+/// pixel of the image SIFT runs on (measured, one thread: 245 MB above the process's
+/// own for a 3072x2048 photo, 1.57 GB for 8000x5333), four times that where its first
+/// octave is the upsampled image (up to 2000 pixels).
 pub fn extraction_peak_bytes(width: usize, height: usize, opt: &ExtractOptions) -> usize {
     let (mut w, mut h) = (width as f64, height as f64);
     let side = w.max(h);
@@ -103,7 +104,7 @@ pub fn extraction_peak_bytes(width: usize, height: usize, opt: &ExtractOptions) 
         Some(o) => o < 0,
         None => w.max(h) <= 2000.0,
     };
-    let per_pixel = if upsampled { 360.0 } else { 90.0 };
+    let per_pixel = if upsampled { 180.0 } else { 45.0 };
     (w * h * per_pixel) as usize
 }
 
@@ -118,7 +119,7 @@ pub fn available_memory() -> Option<usize> {
 /// Runs `work` on every item on the current rayon pool, at most one item per thread,
 /// while the estimated peak memories (`need`) of the items running together stay
 /// within `budget` (one always runs); the results come in item order. Photos of
-/// 24 MP on 16 threads would otherwise ask for ~40 GB at once.
+/// 24 MP on 16 threads would otherwise ask for ~17 GB at once.
 ///
 /// No worker ever waits for memory: items are admitted in order, and each finished
 /// item admits the next ones itself. (A worker blocked on a condition variable while
@@ -306,16 +307,16 @@ mod tests {
             sift: parallax_features::SiftOptions::default(),
         };
         let big = extraction_peak_bytes(3072, 2048, &opt);
-        assert!((500_000_000..650_000_000).contains(&big), "{big}");
+        assert!((250_000_000..320_000_000).contains(&big), "{big}");
         // 640x480 runs on the upsampled image: four times the bytes per pixel.
-        assert_eq!(extraction_peak_bytes(640, 480, &opt), 640 * 480 * 360);
+        assert_eq!(extraction_peak_bytes(640, 480, &opt), 640 * 480 * 180);
         let capped = ExtractOptions {
             max_image_size: 1536,
             ..opt
         };
         assert_eq!(
             extraction_peak_bytes(3072, 2048, &capped),
-            1536 * 1024 * 360
+            1536 * 1024 * 180
         );
     }
 }
