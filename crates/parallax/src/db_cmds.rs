@@ -472,6 +472,7 @@ pub fn matches(a: MatchArgs) -> Result<()> {
     let verify = TwoViewOptions {
         threshold: a.threshold,
         guided_rounds: a.guided_rounds,
+        focal_known: camera.is_some(),
         ..Default::default()
     };
     let choice = parse_pairs(&a.pairs)?;

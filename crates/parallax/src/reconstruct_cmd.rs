@@ -603,6 +603,7 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
         requested_pairs.unwrap_or_else(|| crate::db_cmds::auto_pairs(images_db.len()));
     let verify = parallax_sfm::TwoViewOptions {
         guided_rounds: a.guided_rounds,
+        focal_known: known,
         ..Default::default()
     };
     let (verified_now, video_pairs) = match &tracking {
@@ -1274,8 +1275,25 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
         && verified
             .iter()
             .all(|p| p.configuration == Configuration::Panoramic);
-    let hint = if rotation_only {
-        "; every verified pair is a pure rotation, as when photos are taken from one point (a panorama): there is no parallax to triangulate, and structure from motion needs the camera to move between photos".to_string()
+    // Models that did start but kept too few points once adjusted.
+    let collapsed_only = !rotation_only && primary.is_none() && mapped.collapsed > 0;
+    let no_model = if collapsed_only {
+        format!(
+            "{} model(s) started, but none kept enough points to triangulate once adjusted",
+            mapped.collapsed
+        )
+    } else {
+        "no image pair had enough verified inliers and triangulation angle to start from".into()
+    };
+    let hint = if rotation_only || collapsed_only {
+        format!(
+            "; {}, as when photos are taken from one point (a panorama): there is no parallax to triangulate, and structure from motion needs the camera to move between photos",
+            if rotation_only {
+                "every verified pair is a pure rotation"
+            } else {
+                "the views have too little parallax"
+            }
+        )
     } else if critical {
         format!(
             "; these views do not determine the focal length (forward motion or another critical motion), so their parallax is measured through the prior focal ({:.0} px), which may be far off: give the intrinsics with --camera",
@@ -1297,7 +1315,7 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
         "skipped": fr.failures.iter().map(|(n, why)| json!({"name": n, "reason": why})).collect::<Vec<_>>(),
         "not_images": fr.not_images,
         "images": images_db.iter().map(|(_, n, w, h)| json!({"name": n, "width": w, "height": h})).collect::<Vec<_>>(),
-        "no_model_reason": if primary.is_none() { json!(format!("no image pair had enough verified inliers and triangulation angle to start from ({} images, {} verified pairs){hint}", images.len(), verified.len())) } else { json!(null) },
+        "no_model_reason": if primary.is_none() { json!(format!("{no_model} ({} images, {} verified pairs){hint}", images.len(), verified.len())) } else { json!(null) },
         "command_line": command_line(),
         "version": env!("CARGO_PKG_VERSION"),
         "threads": rayon::current_num_threads(),
@@ -1349,7 +1367,7 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
             t_mapping
         ),
         None => println!(
-            "reconstruct: no model — no image pair had enough verified inliers and parallax to start from ({} images){hint}; see {} for the reasons.",
+            "reconstruct: no model — {no_model} ({} images){hint}; see {} for the reasons.",
             images.len(),
             a.output.join("summary.json").display()
         ),

@@ -80,6 +80,7 @@ pub fn run(a: TwoViewArgs) -> Result<()> {
     let topt = TwoViewOptions {
         threshold: a.threshold,
         seed: a.seed,
+        focal_known: cameras.is_some(),
         ..Default::default()
     };
     let g = estimate_two_view(

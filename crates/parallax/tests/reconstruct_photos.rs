@@ -770,6 +770,55 @@ fn photos_from_one_point_are_reported_as_a_panorama() {
     );
 }
 
+/// Views that a camera turned about its centre would take (each pixel of a 640x480
+/// view, focal 700 px, sampled from fountain-P11's photo through `K_photo R
+/// K_view^-1`, the homography of a rotation): through the focal prior (1.2 x 640,
+/// 10 % long) the homographies' decompositions read as translations with parallax.
+/// The run makes no model, and says that every verified pair is a pure rotation.
+/// Before, the run kept a model of two of the views and 9 points.
+#[test]
+fn photos_turned_about_one_point_are_reported_as_a_panorama() {
+    let set = shared().join("strecha-quarter/fountain-P11");
+    let k = common::strecha_k(&set);
+    let src = image::open(set.join("images/0005.jpg")).unwrap().to_rgb8();
+    let (w, h) = src.dimensions();
+    let tmp = tempfile::tempdir().unwrap();
+    let images = tmp.path().join("images");
+    std::fs::create_dir_all(&images).unwrap();
+    let photo_k = nalgebra::Matrix3::new(k[0], 0.0, k[2], 0.0, k[4], k[5], 0.0, 0.0, 1.0);
+    let view_k = nalgebra::Matrix3::new(700.0, 0.0, 319.5, 0.0, 700.0, 239.5, 0.0, 0.0, 1.0);
+    for (n, yaw) in [-0.15f64, -0.075, 0.0, 0.075, 0.15].into_iter().enumerate() {
+        let r = nalgebra::Rotation3::from_euler_angles(0.02 * n as f64, yaw, 0.0);
+        let map = photo_k * r.matrix() * view_k.try_inverse().unwrap();
+        let view = image::RgbImage::from_fn(640, 480, |u, v| {
+            let q = map * nalgebra::Vector3::new(u as f64, v as f64, 1.0);
+            let (x, y) = (q.x / q.z, q.y / q.z);
+            if x < 0.0 || y < 0.0 || x > (w - 1) as f64 || y > (h - 1) as f64 {
+                return image::Rgb([0, 0, 0]);
+            }
+            let (x0, y0) = (x.floor() as u32, y.floor() as u32);
+            let (x1, y1) = ((x0 + 1).min(w - 1), (y0 + 1).min(h - 1));
+            let (a, b) = (x - x0 as f64, y - y0 as f64);
+            let c = |ch: usize| {
+                let p = |xx, yy| src.get_pixel(xx, yy)[ch] as f64;
+                let top = p(x0, y0) * (1.0 - a) + p(x1, y0) * a;
+                let bottom = p(x0, y1) * (1.0 - a) + p(x1, y1) * a;
+                (top * (1.0 - b) + bottom * b).round() as u8
+            };
+            image::Rgb([c(0), c(1), c(2)])
+        });
+        view.save(images.join(format!("turn_{n}.png"))).unwrap();
+    }
+    let out = tmp.path().join("out");
+    let (ok, stdout, err) = reconstruct(&images, &out, &[]);
+    assert!(ok, "{err}");
+    assert!(stdout.contains("no model"), "{stdout}");
+    assert!(
+        stdout.contains("every verified pair is a pure rotation"),
+        "{stdout}"
+    );
+}
+
 /// Writes every photo of `set` as seen through a lens that puts the point at
 /// normalised image position `(xu, yu)` (through the set's K) at `(xd, yd)`:
 /// each output pixel samples the photo (bilinear) at `undistort(xd, yd)`.

@@ -382,6 +382,9 @@ impl Reconstruction {
 pub struct MapperReport {
     pub models: Vec<Reconstruction>,
     pub unregistered: Vec<(usize, String)>,
+    /// Models given up because they kept too few points (see `unregistered` for
+    /// their images): views with too little parallax to triangulate.
+    pub collapsed: usize,
 }
 
 struct State<'a> {
@@ -1912,6 +1915,10 @@ fn mapping(
     let mut used = vec![false; n];
     let mut reasons: Vec<Option<String>> = vec![None; n];
     let mut models = Vec::new();
+    // Images of models given up as collapsed: used, so not tried again, and
+    // reported unregistered.
+    let mut dropped = vec![false; n];
+    let mut collapsed_models = 0;
     let mut cams = cameras.to_vec();
     // Initial pairs tried for the model being built, and its largest trial so far.
     let mut tried: Vec<(usize, usize)> = Vec::new();
@@ -1980,8 +1987,16 @@ fn mapping(
                 match best_trial.take() {
                     Some(rec) => {
                         accept(&rec.order, &mut used, &mut reasons);
-                        cams = rec.cameras.clone();
-                        models.push(rec);
+                        if let Some(why) = collapsed(&rec, opt) {
+                            for &i in &rec.order {
+                                reasons[i] = Some(why.clone());
+                                dropped[i] = true;
+                            }
+                            collapsed_models += 1;
+                        } else {
+                            cams = rec.cameras.clone();
+                            models.push(rec);
+                        }
                         tried.clear();
                         continue;
                     }
@@ -2050,8 +2065,10 @@ fn mapping(
         // Final global adjustment with track completion and re-triangulation.
         st.finish();
         let trial = st.into_reconstruction();
+        // A trial that kept too few points loses to any that did not.
+        let rank = |r: &Reconstruction| (collapsed(r, opt).is_none(), r.num_registered());
         let best = match best_trial.take() {
-            Some(b) if b.num_registered() >= trial.num_registered() => b,
+            Some(b) if rank(&b) >= rank(&trial) => b,
             _ => trial,
         };
         if let Some(pair) = init_pair {
@@ -2065,7 +2082,13 @@ fn mapping(
         }
         tried.clear();
         accept(&best.order, &mut used, &mut reasons);
-        if best.num_registered() >= opt.min_model_size {
+        if let Some(why) = collapsed(&best, opt) {
+            for &i in &best.order {
+                reasons[i] = Some(why.clone());
+                dropped[i] = true;
+            }
+            collapsed_models += 1;
+        } else if best.num_registered() >= opt.min_model_size {
             cams = best.cameras.clone();
             models.push(best);
         } else {
@@ -2082,7 +2105,7 @@ fn mapping(
         })
         .collect();
     for i in 0..n {
-        if !used[i] {
+        if !used[i] || dropped[i] {
             let why = if images[i].keypoints.is_empty() {
                 "no features".to_string()
             } else if !has_pair[i] {
@@ -2098,6 +2121,7 @@ fn mapping(
     MapperReport {
         models,
         unregistered,
+        collapsed: collapsed_models,
     }
 }
 
@@ -2163,6 +2187,22 @@ fn least_rival(a: usize) -> usize {
 
 /// Marks a model's images as placed; their reasons for not registering, left by
 /// earlier trials, no longer apply.
+/// Why a finished model is no reconstruction, if it is not: it kept fewer points
+/// than one registration needs (`abs_pose_min_inliers`). Views with no parallax
+/// between them (a rotation about one point, a panorama) can be registered from
+/// points triangulated under a wrong focal, and the adjustment then finds the pure
+/// rotation, leaves every point without parallax, and the filter removes them.
+fn collapsed(rec: &Reconstruction, opt: &MapperOptions) -> Option<String> {
+    (rec.points.len() < opt.abs_pose_min_inliers).then(|| {
+        format!(
+            "its model of {} images kept only {} points (at least {} needed): the views have too little parallax to triangulate, as in photos turned about one point (a panorama)",
+            rec.num_registered(),
+            rec.points.len(),
+            opt.abs_pose_min_inliers
+        )
+    })
+}
+
 fn accept(order: &[usize], used: &mut [bool], reasons: &mut [Option<String>]) {
     for &i in order {
         used[i] = true;
@@ -2739,6 +2779,92 @@ pub(crate) mod tests {
             mean_centre_error(&extended, &s.cam_from_world)
                 <= mean_centre_error(&plain, &s.cam_from_world) * 1.05
         );
+    }
+
+    /// Views turned about one centre, with pairs that claim a translation (as the
+    /// decomposition of a rotation's homography gives through a wrong focal):
+    /// the adjustment finds the rotation, no point keeps its parallax, and the
+    /// mapper gives the model up and says why, instead of reporting views placed
+    /// from a handful of points.
+    #[test]
+    fn a_model_without_parallax_is_given_up() {
+        let mut rng = synth::rng(31);
+        let n = 5;
+        let camera = synth::default_camera();
+        let poses: Vec<Rigid3> = (0..n)
+            .map(|i| {
+                let r = nalgebra::Rotation3::from_euler_angles(0.0, 0.06 * i as f64, 0.0);
+                Rigid3::from_rt(r.matrix(), &Vector3::zeros())
+            })
+            .collect();
+        let mut obs: Vec<Vec<Vector2<f64>>> = Vec::new();
+        while obs.len() < 800 {
+            let x = Vector3::new(
+                6.0 * (synth::gaussian(&mut rng) * 0.5).clamp(-1.0, 1.0),
+                4.0 * (synth::gaussian(&mut rng) * 0.5).clamp(-1.0, 1.0),
+                4.0 + 8.0 * synth::gaussian(&mut rng).abs().min(1.0),
+            );
+            let px: Option<Vec<Vector2<f64>>> = poses
+                .iter()
+                .map(|p| {
+                    camera.project(&p.transform_point(&x)).map(|q| {
+                        q + Vector2::new(synth::gaussian(&mut rng), synth::gaussian(&mut rng)) * 0.3
+                    })
+                })
+                .collect();
+            if let Some(px) = px.filter(|v| {
+                v.iter()
+                    .all(|q| q.x > 0.0 && q.y > 0.0 && q.x < 640.0 && q.y < 480.0)
+            }) {
+                obs.push(px);
+            }
+        }
+        let images: Vec<MapperImage> = (0..n)
+            .map(|i| MapperImage {
+                name: format!("{i}"),
+                camera: 0,
+                keypoints: obs.iter().map(|o| o[i]).collect(),
+                scales: vec![1.6; obs.len()],
+                shapes: Vec::new(),
+                descriptors: Vec::new(),
+            })
+            .collect();
+        let tracks: Vec<Track> = (0..obs.len())
+            .map(|j| (0..n).map(|i| (i as u32, j as u32)).collect())
+            .collect();
+        // Each pair: its true rotation and a sideways translation it does not have.
+        let mut pairs = Vec::new();
+        for i in 0..n {
+            for k in i + 1..n {
+                let rel = poses[k].compose(&poses[i].inverse());
+                pairs.push(VerifiedPair {
+                    i,
+                    j: k,
+                    inliers: (0..obs.len() as u32).map(|j| [j, j]).collect(),
+                    configuration: Configuration::Calibrated,
+                    pose: Some(Rigid3::from_rt(
+                        &rel.rotation_matrix(),
+                        &Vector3::new(1.0, 0.0, 0.0),
+                    )),
+                    median_triangulation_angle_deg: Some(5.0),
+                });
+            }
+        }
+        let rep = incremental_mapping(
+            &images,
+            std::slice::from_ref(&camera),
+            &pairs,
+            &tracks,
+            &MapperOptions::default(),
+        );
+        assert!(rep.models.is_empty(), "{} models", rep.models.len());
+        assert!(rep.collapsed >= 1);
+        let given_up = rep
+            .unregistered
+            .iter()
+            .filter(|(_, why)| why.contains("too little parallax"))
+            .count();
+        assert!(given_up >= 2, "{:?}", rep.unregistered);
     }
 
     /// A planar scene (a wall seen from 8 views): every verified pair is planar, so

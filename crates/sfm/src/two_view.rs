@@ -55,6 +55,11 @@ pub struct TwoViewOptions {
     pub min_triangulation_angle_deg: f64,
     pub guided_rounds: usize,
     pub guided_ratio: f32,
+    /// The cameras' focal lengths are known (given), not priors. A homography pair
+    /// is then panoramic by its triangulation angle alone; otherwise a pure
+    /// rotation is also tried with the focal free ([`rotation_fit`]), since
+    /// through a wrong focal a rotation shows parallax. Default false.
+    pub focal_known: bool,
     pub seed: u64,
 }
 
@@ -68,6 +73,7 @@ impl Default for TwoViewOptions {
             min_triangulation_angle_deg: 1.0,
             guided_rounds: 4,
             guided_ratio: 0.9,
+            focal_known: false,
             seed: 0,
         }
     }
@@ -557,7 +563,7 @@ pub fn estimate_two_view(
             }
         }
     } else if nh >= opt.min_inliers {
-        g.inliers = h_rep.unwrap().1;
+        g.inliers = h_rep.as_ref().expect("H is significant").1.clone();
         g.configuration = Configuration::Planar;
     } else {
         g.configuration = if nf == 0 && nh == 0 {
@@ -570,8 +576,175 @@ pub fn estimate_two_view(
             opt.min_inliers
         ));
     }
+    // Through a prior focal that is off, a pure rotation decomposes into a motion
+    // with translation and apparent parallax: test the rotation itself, with the
+    // focal free. A pair found panoramic takes the fit's rotation too, which does
+    // not depend on the focal being right.
+    let homography_pair = matches!(
+        g.configuration,
+        Configuration::Planar | Configuration::Panoramic
+    );
+    let focal_free = homography_pair && !opt.focal_known;
+    if let (true, Some((h, hinl)), Some((c1, c2))) = (focal_free, &h_rep, cameras) {
+        let (a, b) = pick(hinl, p1, p2);
+        let k = (c1.calibration_matrix(), c2.calibration_matrix());
+        if let Some(fit) = rotation_fit(h, &a, &b, &k.0, &k.1, opt.threshold) {
+            let fitted = fit.inliers as f64 >= opt.min_e_f_inlier_ratio * hinl.len() as f64;
+            // The rotation's 4 parameters fit nearly as well as the homography's 8:
+            // the lens's distortion, which neither models, costs a real panorama's
+            // rotation up to 1.5 times the homography's error (fountain-P11 turned
+            // in place); a survey's translation across the ground, 3.4 to 5.8 times.
+            if fitted && fit.rms_px <= 1.6 * fit.homography_rms_px + 0.05 {
+                if g.configuration == Configuration::Planar {
+                    g.configuration = Configuration::Panoramic;
+                    g.inliers = hinl.clone();
+                    g.points = vec![];
+                    g.angles_deg = vec![];
+                    g.warnings.push(format!(
+                        "a pure rotation explains the homography's inliers (with the focal length {:.2} times the camera's): the motion is (nearly) a pure rotation and the translation is not determined",
+                        fit.focal_scale
+                    ));
+                }
+                g.pose = Some(Rigid3::from_rt(&fit.rotation, &Vector3::zeros()));
+            }
+        }
+    }
     g.warnings.extend(chance);
     g
+}
+
+/// A pure rotation fitted to a homography's inliers.
+#[derive(Clone, Debug)]
+pub struct RotationFit {
+    /// `cam2_from_cam1` rotation matrix.
+    pub rotation: Matrix3<f64>,
+    /// The factor on both cameras' focal lengths under which the rotation fits.
+    pub focal_scale: f64,
+    /// Matches within the threshold of the rotation's homography.
+    pub inliers: usize,
+    /// RMS transfer error (pixels) of the rotation's homography over the matches
+    /// within the threshold of either.
+    pub rms_px: f64,
+    /// The same of the homography `h`.
+    pub homography_rms_px: f64,
+}
+
+/// The pure rotation that best explains the matches `x1 -> x2` (pixels) of a
+/// homography `h`, with the focal lengths of both calibration matrices scaled by
+/// one free factor in [1/3, 3]: a rotation about the camera centre induces `H =
+/// K2 R K1^-1` (Hartley & Zisserman §8.4.2), which under a wrong focal is no
+/// rotation. For each factor the rotation is the least-squares alignment of the
+/// bearings (Kabsch); the factor minimises the truncated squared transfer error
+/// (a grid in log scale, then golden-section search). `None` without matches, or
+/// where the best factor lies on the border of the range.
+pub fn rotation_fit(
+    h: &Matrix3<f64>,
+    x1: &[Vector2<f64>],
+    x2: &[Vector2<f64>],
+    k1: &Matrix3<f64>,
+    k2: &Matrix3<f64>,
+    threshold: f64,
+) -> Option<RotationFit> {
+    if x1.is_empty() || x1.len() != x2.len() {
+        return None;
+    }
+    let scaled = |k: &Matrix3<f64>, s: f64| {
+        let mut k = *k;
+        k[(0, 0)] *= s;
+        k[(0, 1)] *= s;
+        k[(1, 1)] *= s;
+        k
+    };
+    let t2 = threshold * threshold;
+    // Rotation and per-match squared errors under focal factor s.
+    let solve = |s: f64| -> Option<(Matrix3<f64>, Vec<f64>)> {
+        let (k1s, k2s) = (scaled(k1, s), scaled(k2, s));
+        let (i1, i2) = (k1s.try_inverse()?, k2s.try_inverse()?);
+        let mut m = Matrix3::zeros();
+        for (a, b) in x1.iter().zip(x2) {
+            let b1 = (i1 * a.push(1.0)).normalize();
+            let b2 = (i2 * b.push(1.0)).normalize();
+            m += b2 * b1.transpose();
+        }
+        let r = solvers::linalg::nearest_rotation(&m)?;
+        let hr = k2s * r * i1;
+        let errors = x1
+            .iter()
+            .zip(x2)
+            .map(|(a, b)| {
+                let q = hr * a.push(1.0);
+                if q.z.abs() < 1e-12 {
+                    f64::INFINITY
+                } else {
+                    (q.xy() / q.z - b).norm_squared()
+                }
+            })
+            .collect();
+        Some((r, errors))
+    };
+    let cost = |s: f64| {
+        solve(s).map_or(f64::INFINITY, |(_, e)| {
+            e.iter().map(|&e| e.min(t2)).sum::<f64>()
+        })
+    };
+    let (lo, hi) = ((1.0f64 / 3.0).ln(), 3f64.ln());
+    const STEPS: usize = 40;
+    let step = (hi - lo) / STEPS as f64;
+    let node = |k: usize| lo + step * k as f64;
+    let best = (0..=STEPS)
+        .map(|k| (cost(node(k).exp()), k))
+        .min_by(|a, b| a.0.total_cmp(&b.0))?
+        .1;
+    // An optimum on the border is no estimate: a translation across a plane seen
+    // straight on (a survey) is a rotation with an ever longer focal.
+    if best == 0 || best == STEPS {
+        return None;
+    }
+    // Golden-section search between the best node's neighbours.
+    let (mut a, mut b) = (node(best.saturating_sub(1)), node((best + 1).min(STEPS)));
+    let g = (5f64.sqrt() - 1.0) / 2.0;
+    let (mut c, mut d) = (b - g * (b - a), a + g * (b - a));
+    let (mut fc, mut fd) = (cost(c.exp()), cost(d.exp()));
+    for _ in 0..40 {
+        if fc < fd {
+            (b, d, fd) = (d, c, fc);
+            c = b - g * (b - a);
+            fc = cost(c.exp());
+        } else {
+            (a, c, fc) = (c, d, fd);
+            d = a + g * (b - a);
+            fd = cost(d.exp());
+        }
+    }
+    let focal_scale = (0.5 * (a + b)).exp();
+    let (r, errors) = solve(focal_scale)?;
+    let h_errors: Vec<f64> = x1
+        .iter()
+        .zip(x2)
+        .map(|(a, b)| {
+            let q = h * a.push(1.0);
+            (q.xy() / q.z - b).norm_squared()
+        })
+        .collect();
+    let inliers = errors.iter().filter(|&&e| e <= t2).count();
+    // Both RMS over the matches within the threshold of either, so neither
+    // model's own outliers decide.
+    let (mut sr, mut sh, mut n) = (0.0, 0.0, 0usize);
+    for (&e, &eh) in errors.iter().zip(&h_errors) {
+        if e <= t2 || eh <= t2 {
+            sr += e.min(t2);
+            sh += eh.min(t2);
+            n += 1;
+        }
+    }
+    let n = n.max(1) as f64;
+    Some(RotationFit {
+        rotation: r,
+        focal_scale,
+        inliers,
+        rms_px: (sr / n).sqrt(),
+        homography_rms_px: (sh / n).sqrt(),
+    })
 }
 
 #[cfg(test)]
@@ -650,6 +823,75 @@ mod tests {
             g.configuration
         );
         assert!(g.inliers.is_empty(), "{}", g.inliers.len());
+    }
+
+    /// A pure rotation seen through a focal 30 % off (a prior, not the truth) still
+    /// reads as a rotation, though the homography's decomposition through that
+    /// focal gives it a translation and parallax; planes seen from two places stay
+    /// planar.
+    #[test]
+    fn pure_rotation_reads_as_panoramic_under_a_wrong_focal() {
+        let wrong = Camera::pinhole(554.0 * 1.3, 554.0 * 1.3, 320.0, 240.0);
+        for seed in [9, 10, 11] {
+            for (layout, baseline, expected) in [
+                (synth::Layout::General, 0.0, Configuration::Panoramic),
+                (synth::Layout::Planar, 0.0, Configuration::Panoramic),
+                (synth::Layout::Planar, 1.0, Configuration::Planar),
+                (synth::Layout::Planar, 0.3, Configuration::Planar),
+            ] {
+                let s = synth::two_view(
+                    &mut synth::rng(seed),
+                    &synth::TwoViewOptions {
+                        num_points: 800,
+                        noise_px: 0.5,
+                        outlier_ratio: 0.3,
+                        layout,
+                        baseline,
+                        ..Default::default()
+                    },
+                );
+                let m: Vec<[u32; 2]> = (0..s.x1.len() as u32).map(|i| [i, i]).collect();
+                let g = estimate_two_view(
+                    &s.x1,
+                    &s.x2,
+                    &m,
+                    None,
+                    Some((&wrong, &wrong)),
+                    &TwoViewOptions::default(),
+                );
+                let case = format!("seed {seed}, {layout:?}, baseline {baseline}");
+                assert_eq!(g.configuration, expected, "{case}: {:?}", g.warnings);
+                if expected == Configuration::Panoramic {
+                    let r = g.pose.unwrap().rotation_matrix();
+                    let err = angle_between_deg(&r, &s.cam2_from_cam1.rotation_matrix());
+                    assert!(err < 0.1, "{case}: rotation {err} deg off");
+                }
+            }
+        }
+        // The fit itself finds the focal's factor.
+        let s = synth::two_view(
+            &mut synth::rng(9),
+            &synth::TwoViewOptions {
+                num_points: 400,
+                noise_px: 0.3,
+                baseline: 0.0,
+                ..Default::default()
+            },
+        );
+        let (a, b): (Vec<_>, Vec<_>) = (s.x1.clone(), s.x2.clone());
+        let k = wrong.calibration_matrix();
+        let h = s.camera2.calibration_matrix()
+            * s.cam2_from_cam1.rotation_matrix()
+            * s.camera1.calibration_matrix().try_inverse().unwrap();
+        let fit = rotation_fit(&h, &a, &b, &k, &k, 4.0).unwrap();
+        assert!(
+            (fit.focal_scale * 1.3 - 1.0).abs() < 0.03,
+            "{}",
+            fit.focal_scale
+        );
+        assert_eq!(fit.inliers, 400);
+        // Transfer errors of 0.3 px noise in both images.
+        assert!(fit.rms_px < 0.8 && fit.homography_rms_px < 0.8, "{fit:?}");
     }
 
     /// Random matches between unrelated images: some F always collects a few
