@@ -2325,6 +2325,25 @@ pub(crate) mod tests {
             / truth.len() as f64
     }
 
+    /// Images of `n` views whose feature `j` is point `j`'s observation
+    /// `obs[j][i]`, and the tracks of points seen in every view.
+    fn seen_in_every_view(obs: &[Vec<Vector2<f64>>], n: usize) -> (Vec<MapperImage>, Vec<Track>) {
+        let images = (0..n)
+            .map(|i| MapperImage {
+                name: format!("{i}"),
+                camera: 0,
+                keypoints: obs.iter().map(|o| o[i]).collect(),
+                scales: vec![1.6; obs.len()],
+                shapes: Vec::new(),
+                descriptors: Vec::new(),
+            })
+            .collect();
+        let tracks = (0..obs.len())
+            .map(|j| (0..n).map(|i| (i as u32, j as u32)).collect())
+            .collect();
+        (images, tracks)
+    }
+
     /// Point `j` seen as feature `j` in the `len` views `j, j + 1, ...` (mod `n`).
     fn wrapping_tracks(points: usize, n: usize, len: usize) -> Vec<Track> {
         (0..points)
@@ -2819,19 +2838,7 @@ pub(crate) mod tests {
                 obs.push(px);
             }
         }
-        let images: Vec<MapperImage> = (0..n)
-            .map(|i| MapperImage {
-                name: format!("{i}"),
-                camera: 0,
-                keypoints: obs.iter().map(|o| o[i]).collect(),
-                scales: vec![1.6; obs.len()],
-                shapes: Vec::new(),
-                descriptors: Vec::new(),
-            })
-            .collect();
-        let tracks: Vec<Track> = (0..obs.len())
-            .map(|j| (0..n).map(|i| (i as u32, j as u32)).collect())
-            .collect();
+        let (images, tracks) = seen_in_every_view(&obs, n);
         // Each pair: its true rotation and a sideways translation it does not have.
         let mut pairs = Vec::new();
         for i in 0..n {
@@ -2897,19 +2904,7 @@ pub(crate) mod tests {
                 obs.push(px);
             }
         }
-        let images: Vec<MapperImage> = (0..n)
-            .map(|i| MapperImage {
-                name: format!("{i}"),
-                camera: 0,
-                keypoints: obs.iter().map(|o| o[i]).collect(),
-                scales: vec![1.6; obs.len()],
-                shapes: Vec::new(),
-                descriptors: Vec::new(),
-            })
-            .collect();
-        let tracks: Vec<Track> = (0..points.len())
-            .map(|j| (0..n).map(|i| (i as u32, j as u32)).collect())
-            .collect();
+        let (images, tracks) = seen_in_every_view(&obs, n);
         let mut pairs = Vec::new();
         for i in 0..n {
             for k in i + 1..n {

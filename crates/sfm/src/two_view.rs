@@ -753,13 +753,15 @@ mod tests {
     use parallax_geometry::angle_between_deg;
     use parallax_synthetic as synth;
 
-    fn run(
+    /// 800 points seen from two views (0.5 px noise, 30 % outliers), and their
+    /// matches.
+    fn scene(
+        seed: u64,
         layout: synth::Layout,
         baseline: f64,
-        calibrated: bool,
-    ) -> (TwoViewGeometry, synth::TwoViewScene) {
+    ) -> (synth::TwoViewScene, Vec<[u32; 2]>) {
         let s = synth::two_view(
-            &mut synth::rng(9),
+            &mut synth::rng(seed),
             &synth::TwoViewOptions {
                 num_points: 800,
                 noise_px: 0.5,
@@ -770,6 +772,15 @@ mod tests {
             },
         );
         let m: Vec<[u32; 2]> = (0..s.x1.len() as u32).map(|i| [i, i]).collect();
+        (s, m)
+    }
+
+    fn run(
+        layout: synth::Layout,
+        baseline: f64,
+        calibrated: bool,
+    ) -> (TwoViewGeometry, synth::TwoViewScene) {
+        let (s, m) = scene(9, layout, baseline);
         let cams = (&s.camera1, &s.camera2);
         let g = estimate_two_view(
             &s.x1,
@@ -839,18 +850,7 @@ mod tests {
                 (synth::Layout::Planar, 1.0, Configuration::Planar),
                 (synth::Layout::Planar, 0.3, Configuration::Planar),
             ] {
-                let s = synth::two_view(
-                    &mut synth::rng(seed),
-                    &synth::TwoViewOptions {
-                        num_points: 800,
-                        noise_px: 0.5,
-                        outlier_ratio: 0.3,
-                        layout,
-                        baseline,
-                        ..Default::default()
-                    },
-                );
-                let m: Vec<[u32; 2]> = (0..s.x1.len() as u32).map(|i| [i, i]).collect();
+                let (s, m) = scene(seed, layout, baseline);
                 let g = estimate_two_view(
                     &s.x1,
                     &s.x2,
