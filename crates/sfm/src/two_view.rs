@@ -656,8 +656,8 @@ pub fn rotation_fit(
         k
     };
     let t2 = threshold * threshold;
-    // Rotation and per-match squared errors under focal factor s.
-    let solve = |s: f64| -> Option<(Matrix3<f64>, Vec<f64>)> {
+    // The rotation under focal factor s, and its homography.
+    let solve = |s: f64| -> Option<(Matrix3<f64>, Matrix3<f64>)> {
         let (k1s, k2s) = (scaled(k1, s), scaled(k2, s));
         let (i1, i2) = (k1s.try_inverse()?, k2s.try_inverse()?);
         let mut m = Matrix3::zeros();
@@ -667,24 +667,22 @@ pub fn rotation_fit(
             m += b2 * b1.transpose();
         }
         let r = solvers::linalg::nearest_rotation(&m)?;
-        let hr = k2s * r * i1;
-        let errors = x1
-            .iter()
-            .zip(x2)
-            .map(|(a, b)| {
-                let q = hr * a.push(1.0);
-                if q.z.abs() < 1e-12 {
-                    f64::INFINITY
-                } else {
-                    (q.xy() / q.z - b).norm_squared()
-                }
-            })
-            .collect();
-        Some((r, errors))
+        Some((r, k2s * r * i1))
+    };
+    // Squared transfer errors of a homography, match by match.
+    let errors = move |hm: Matrix3<f64>| {
+        x1.iter().zip(x2).map(move |(a, b)| {
+            let q = hm * a.push(1.0);
+            if q.z.abs() < 1e-12 {
+                f64::INFINITY
+            } else {
+                (q.xy() / q.z - b).norm_squared()
+            }
+        })
     };
     let cost = |s: f64| {
-        solve(s).map_or(f64::INFINITY, |(_, e)| {
-            e.iter().map(|&e| e.min(t2)).sum::<f64>()
+        solve(s).map_or(f64::INFINITY, |(_, hr)| {
+            errors(hr).map(|e| e.min(t2)).sum::<f64>()
         })
     };
     let (lo, hi) = ((1.0f64 / 3.0).ln(), 3f64.ln());
@@ -717,20 +715,12 @@ pub fn rotation_fit(
         }
     }
     let focal_scale = (0.5 * (a + b)).exp();
-    let (r, errors) = solve(focal_scale)?;
-    let h_errors: Vec<f64> = x1
-        .iter()
-        .zip(x2)
-        .map(|(a, b)| {
-            let q = h * a.push(1.0);
-            (q.xy() / q.z - b).norm_squared()
-        })
-        .collect();
-    let inliers = errors.iter().filter(|&&e| e <= t2).count();
+    let (r, hr) = solve(focal_scale)?;
     // Both RMS over the matches within the threshold of either, so neither
     // model's own outliers decide.
-    let (mut sr, mut sh, mut n) = (0.0, 0.0, 0usize);
-    for (&e, &eh) in errors.iter().zip(&h_errors) {
+    let (mut sr, mut sh, mut n, mut inliers) = (0.0, 0.0, 0usize, 0usize);
+    for (e, eh) in errors(hr).zip(errors(*h)) {
+        inliers += (e <= t2) as usize;
         if e <= t2 || eh <= t2 {
             sr += e.min(t2);
             sh += eh.min(t2);
