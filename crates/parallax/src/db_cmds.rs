@@ -2,7 +2,7 @@
 //! SQLite store, resumable (work already in the store is skipped).
 
 use crate::extract::{
-    available_memory, extract_file, extraction_peak_bytes, map_within_memory, positions,
+    extract_file, extraction_budget, extraction_peak_bytes, map_within_memory, positions,
     ExtractOptions,
 };
 use crate::FirstOctave;
@@ -214,7 +214,7 @@ pub fn extract_all(
     let pb = bar(todo.len() as u64, "features");
     // Extractions run one per thread, each holding its image's scale space: on big
     // photos and many cores, fewer at once (within 60 % of the memory available).
-    let budget = available_memory().map_or(usize::MAX, |m| m / 10 * 6);
+    let budget = extraction_budget();
     let results = map_within_memory(
         &todo,
         budget,

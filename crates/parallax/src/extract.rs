@@ -116,6 +116,12 @@ pub fn available_memory() -> Option<usize> {
     Some(kb * 1024)
 }
 
+/// The memory that extractions side by side may hold: 60 % of what the system
+/// can give without swapping (unbounded where that is not known).
+pub fn extraction_budget() -> usize {
+    available_memory().map_or(usize::MAX, |m| m / 10 * 6)
+}
+
 /// Runs `work` on every item on the current rayon pool, at most one item per thread,
 /// while the estimated peak memories (`need`) of the items running together stay
 /// within `budget` (one always runs); the results come in item order. Photos of

@@ -9,7 +9,7 @@
 
 use crate::db_cmds::{bar, verify_pairs, FeatureRun};
 use crate::extract::{
-    available_memory, extract_file, extraction_peak_bytes, map_within_memory, ExtractOptions,
+    extract_file, extraction_budget, extraction_peak_bytes, map_within_memory, ExtractOptions,
 };
 use anyhow::{bail, Context, Result};
 use parallax_features::{Features, GrayImage, Keypoint, ISOTROPIC};
@@ -424,7 +424,7 @@ fn describe_keyframes(
     let sift = &opt.keyframe_features;
     let pb = bar(todo.len() as u64, "keyframes");
     // As `features`: one extraction per thread, within 60 % of the memory.
-    let budget = available_memory().map_or(usize::MAX, |m| m / 10 * 6);
+    let budget = extraction_budget();
     let done: Vec<Result<()>> = map_within_memory(
         &todo,
         budget,

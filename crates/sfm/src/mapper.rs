@@ -1988,10 +1988,7 @@ fn mapping(
                     Some(rec) => {
                         accept(&rec.order, &mut used, &mut reasons);
                         if let Some(why) = collapsed(&rec, opt) {
-                            for &i in &rec.order {
-                                reasons[i] = Some(why.clone());
-                                dropped[i] = true;
-                            }
+                            give_up(&rec.order, &why, &mut reasons, &mut dropped);
                             collapsed_models += 1;
                         } else {
                             cams = rec.cameras.clone();
@@ -2083,10 +2080,7 @@ fn mapping(
         tried.clear();
         accept(&best.order, &mut used, &mut reasons);
         if let Some(why) = collapsed(&best, opt) {
-            for &i in &best.order {
-                reasons[i] = Some(why.clone());
-                dropped[i] = true;
-            }
+            give_up(&best.order, &why, &mut reasons, &mut dropped);
             collapsed_models += 1;
         } else if best.num_registered() >= opt.min_model_size {
             cams = best.cameras.clone();
@@ -2185,8 +2179,6 @@ fn least_rival(a: usize) -> usize {
     b
 }
 
-/// Marks a model's images as placed; their reasons for not registering, left by
-/// earlier trials, no longer apply.
 /// Why a finished model is no reconstruction, if it is not: it kept fewer points
 /// than one registration needs (`abs_pose_min_inliers`). Views with no parallax
 /// between them (a rotation about one point, a panorama) can be registered from
@@ -2203,6 +2195,17 @@ fn collapsed(rec: &Reconstruction, opt: &MapperOptions) -> Option<String> {
     })
 }
 
+/// Records a model given up as [`collapsed`]: its images stay placed (so that no
+/// other model tries them again) but are reported unregistered, with `why`.
+fn give_up(order: &[usize], why: &str, reasons: &mut [Option<String>], dropped: &mut [bool]) {
+    for &i in order {
+        reasons[i] = Some(why.to_string());
+        dropped[i] = true;
+    }
+}
+
+/// Marks a model's images as placed; their reasons for not registering, left by
+/// earlier trials, no longer apply.
 fn accept(order: &[usize], used: &mut [bool], reasons: &mut [Option<String>]) {
     for &i in order {
         used[i] = true;
