@@ -157,6 +157,7 @@ struct Octave {
 
 impl Octave {
     /// Difference of Gaussians `si` (`gauss[si + 1] - gauss[si]`) at pixel index `i`.
+    /// Read only while the octave holds its whole stack (during detection).
     #[inline(always)]
     fn dog(&self, si: usize, i: usize) -> f32 {
         self.gauss[si + 1].data[i] - self.gauss[si].data[i]
@@ -164,7 +165,7 @@ impl Octave {
 
     #[inline(always)]
     fn dog_at(&self, si: usize, x: usize, y: usize) -> f32 {
-        self.dog(si, y * self.gauss[0].width + x)
+        self.dog(si, y * self.gauss[si].width + x)
     }
 }
 
