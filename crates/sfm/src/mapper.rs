@@ -1915,9 +1915,8 @@ fn mapping(
     let mut used = vec![false; n];
     let mut reasons: Vec<Option<String>> = vec![None; n];
     let mut models = Vec::new();
-    // Images of models given up as collapsed: used, so not tried again, and
-    // reported unregistered.
-    let mut dropped = vec![false; n];
+    // Models given up as collapsed: their images stay used, so that no other
+    // model tries them again, and are reported unregistered.
     let mut collapsed_models = 0;
     let mut cams = cameras.to_vec();
     // Initial pairs tried for the model being built, and its largest trial so far.
@@ -1988,7 +1987,7 @@ fn mapping(
                     Some(rec) => {
                         accept(&rec.order, &mut used, &mut reasons);
                         if let Some(why) = collapsed(&rec, opt) {
-                            give_up(&rec.order, &why, &mut reasons, &mut dropped);
+                            give_up(&rec.order, &why, &mut reasons);
                             collapsed_models += 1;
                         } else {
                             cams = rec.cameras.clone();
@@ -2080,7 +2079,7 @@ fn mapping(
         tried.clear();
         accept(&best.order, &mut used, &mut reasons);
         if let Some(why) = collapsed(&best, opt) {
-            give_up(&best.order, &why, &mut reasons, &mut dropped);
+            give_up(&best.order, &why, &mut reasons);
             collapsed_models += 1;
         } else if best.num_registered() >= opt.min_model_size {
             cams = best.cameras.clone();
@@ -2098,8 +2097,15 @@ fn mapping(
                 .any(|p| (p.i == i || p.j == i) && p.inliers.len() >= 15)
         })
         .collect();
+    // Registered: in a model kept (a used image may be in one given up).
+    let mut placed = vec![false; n];
+    for m in &models {
+        for &i in &m.order {
+            placed[i] = true;
+        }
+    }
     for i in 0..n {
-        if !used[i] || dropped[i] {
+        if !placed[i] {
             let why = if images[i].keypoints.is_empty() {
                 "no features".to_string()
             } else if !has_pair[i] {
@@ -2195,12 +2201,10 @@ fn collapsed(rec: &Reconstruction, opt: &MapperOptions) -> Option<String> {
     })
 }
 
-/// Records a model given up as [`collapsed`]: its images stay placed (so that no
-/// other model tries them again) but are reported unregistered, with `why`.
-fn give_up(order: &[usize], why: &str, reasons: &mut [Option<String>], dropped: &mut [bool]) {
+/// Records why the images of a model given up as [`collapsed`] are not registered.
+fn give_up(order: &[usize], why: &str, reasons: &mut [Option<String>]) {
     for &i in order {
         reasons[i] = Some(why.to_string());
-        dropped[i] = true;
     }
 }
 
