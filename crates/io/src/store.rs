@@ -151,9 +151,39 @@ impl Database {
             .map_err(|e| self.sql(e))
     }
 
-    /// Stores an image and its features in one transaction (replacing older ones).
+    /// Stores an image and its features in one transaction (replacing older ones);
+    /// an image new to the database gets the next free id.
     pub fn put_image_features(
         &mut self,
+        name: &str,
+        width: usize,
+        height: usize,
+        exif: Option<&crate::ExifInfo>,
+        settings: &str,
+        source: &str,
+        features: &Features,
+    ) -> Result<i64, StoreError> {
+        self.put_image_features_as(None, name, width, height, exif, settings, source, features)
+    }
+
+    /// The first image id not yet used: ids handed out from it in a fixed order make
+    /// the database the same whatever order parallel extractions finish in.
+    pub fn next_image_id(&self) -> Result<i64, StoreError> {
+        self.conn
+            .query_row(
+                "SELECT COALESCE(MAX(image_id), 0) + 1 FROM images",
+                [],
+                |r| r.get(0),
+            )
+            .map_err(|e| self.sql(e))
+    }
+
+    /// [`Self::put_image_features`], with the id `new_id` (when given) for an image
+    /// new to the database; an image already stored keeps its id. The caller hands
+    /// out ids from [`Self::next_image_id`], each once.
+    pub fn put_image_features_as(
+        &mut self,
+        new_id: Option<i64>,
         name: &str,
         width: usize,
         height: usize,
@@ -198,8 +228,8 @@ impl Database {
             }
             None => {
                 tx.execute(
-                    "INSERT INTO images (name, width, height, make, model, focal_length_mm, focal_length_35mm, settings, focal_plane_width_mm, source) VALUES (?1,?2,?3,?4,?5,?6,?7,?8,?9,?10)",
-                    params![name, width as i64, height as i64, e.make, e.model, e.focal_length_mm, e.focal_length_35mm, settings, e.focal_plane_width_mm, source],
+                    "INSERT INTO images (image_id, name, width, height, make, model, focal_length_mm, focal_length_35mm, settings, focal_plane_width_mm, source) VALUES (?11,?1,?2,?3,?4,?5,?6,?7,?8,?9,?10)",
+                    params![name, width as i64, height as i64, e.make, e.model, e.focal_length_mm, e.focal_length_35mm, settings, e.focal_plane_width_mm, source, new_id],
                 )
                 .map_err(sql)?;
                 tx.last_insert_rowid()
@@ -648,6 +678,36 @@ mod tests {
             };
             n
         ]
+    }
+
+    #[test]
+    fn new_images_take_the_ids_handed_out_whatever_order_they_are_stored_in() {
+        let dir = tempfile::tempdir().unwrap();
+        let feats = Features {
+            keypoints: keypoints(2, [1.0, 0.0, 1.0]),
+            descriptors: vec![7; 2 * 128],
+        };
+        let mut db = Database::open(&dir.path().join("db.sqlite")).unwrap();
+        assert_eq!(db.next_image_id().unwrap(), 1);
+        let first = db.next_image_id().unwrap();
+        // Stored in the order extractions might finish: c, a, b.
+        for (k, name) in [(2, "c.jpg"), (0, "a.jpg"), (1, "b.jpg")] {
+            let id =
+                (db.put_image_features_as(Some(first + k), name, 8, 8, None, "s", "f", &feats))
+                    .unwrap();
+            assert_eq!(id, first + k);
+        }
+        assert_eq!(db.image_with_features("a.jpg", "s", "f").unwrap(), Some(1));
+        assert_eq!(db.image_with_features("c.jpg", "s", "f").unwrap(), Some(3));
+        // A stored image keeps its id under new settings; the next free id follows.
+        let again = db.put_image_features_as(Some(9), "b.jpg", 8, 8, None, "t", "f", &feats);
+        assert_eq!(again.unwrap(), 2);
+        assert_eq!(db.next_image_id().unwrap(), 4);
+        assert_eq!(
+            db.put_image_features("d.jpg", 8, 8, None, "s", "f", &feats)
+                .unwrap(),
+            4
+        );
     }
 
     #[test]

@@ -211,6 +211,12 @@ pub fn extract_all(
         v
     };
     let skipped = images.len() - todo.len();
+    // An image new to the database gets its id by its place in name order, not by
+    // when its extraction finishes: the same folder gives the same database.
+    let first_id = db.lock().unwrap().next_image_id()?;
+    let todo: Vec<(&PathBuf, &str, i64)> = (todo.into_iter().enumerate())
+        .map(|(k, (p, source))| (p, source, first_id + k as i64))
+        .collect();
     let pb = bar(todo.len() as u64, "features");
     // Extractions run one per thread, each holding its image's scale space: on big
     // photos and many cores, fewer at once (within 60 % of the memory available).
@@ -218,12 +224,15 @@ pub fn extract_all(
     let results = map_within_memory(
         &todo,
         budget,
-        |&(p, _)| parallax_io::image_size(p).map_or(0, |(w, h)| extraction_peak_bytes(w, h, opt)),
-        |&(p, source)| {
+        |&(p, _, _)| {
+            parallax_io::image_size(p).map_or(0, |(w, h)| extraction_peak_bytes(w, h, opt))
+        },
+        |&(p, source, id)| {
             let name = parallax_io::image_name(image_dir, p);
             let r = extract_file(p, opt).and_then(|e| {
                 let exif = parallax_io::exif::read_exif(p);
-                db.lock().unwrap().put_image_features(
+                db.lock().unwrap().put_image_features_as(
+                    Some(id),
                     &name,
                     e.width,
                     e.height,

@@ -212,6 +212,20 @@ fn same_output_at_one_and_two_threads_and_unknown_intrinsics() {
             "{f}"
         );
     }
+    // The database too: image ids by name, whatever order extractions finished in.
+    let rows = |out: &std::path::Path, sql: &str| -> Vec<(i64, String)> {
+        let db = rusqlite::Connection::open(out.join("database.db")).unwrap();
+        let mut q = db.prepare(sql).unwrap();
+        let r = q.query_map([], |r| Ok((r.get(0)?, r.get(1)?)));
+        r.unwrap().map(|r| r.unwrap()).collect()
+    };
+    let images = "SELECT image_id, name FROM images ORDER BY image_id";
+    let ids = rows(&a, images);
+    assert_eq!(ids, rows(&b, images));
+    let by_name: Vec<(i64, String)> = (1..=4).map(|k| (k, format!("{:04}.jpg", k - 1))).collect();
+    assert_eq!(ids, by_name);
+    let pairs = "SELECT pair_id, hex(data) FROM two_view_geometries ORDER BY pair_id";
+    assert_eq!(rows(&a, pairs), rows(&b, pairs));
     let s = summary(&a);
     assert_eq!(s["num_registered"], 4, "{s}");
     // Without --camera the focal starts at 1.2 max(w, h) and is refined towards the truth (690).
