@@ -783,6 +783,80 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
             });
         }
     }
+    // Photos of one size and device without an EXIF focal share a camera; where
+    // their fundamental matrices say a zoom was turned between them, each focal
+    // gets a camera of its own (not for video frames, nor with `--cameras single`).
+    let mut camera_splits = Vec::new();
+    let splittable = !known
+        && tracking.is_none()
+        && matches!(grouping, CameraGrouping::Auto | CameraGrouping::PerFolder);
+    for c in 0..if splittable { cameras.len() } else { 0 } {
+        if priors[c].1 != FocalPrior::Default {
+            continue;
+        }
+        let members: Vec<usize> = (0..images.len())
+            .filter(|&k| images[k].camera == c)
+            .collect();
+        let mut local = vec![usize::MAX; images.len()];
+        members.iter().enumerate().for_each(|(l, &k)| local[k] = l);
+        let within: Vec<(usize, usize, nalgebra::Matrix3<f64>)> = (pairs_f.iter())
+            .filter(|(i, j, _)| local[*i] != usize::MAX && local[*j] != usize::MAX)
+            .map(|(i, j, f)| (local[*i], local[*j], *f))
+            .collect();
+        let cam = cameras[c].clone();
+        let calibration_camera = parallax_sfm::CalibrationCamera {
+            principal_point: cam.principal_point(),
+            long_side: cam.width.max(cam.height) as f64,
+            known_focal: None,
+        };
+        let groups = parallax_sfm::split_by_focal(
+            &calibration_camera,
+            members.len(),
+            &within,
+            &Default::default(),
+        );
+        if groups.len() < 2 {
+            continue;
+        }
+        let mut described = Vec::new();
+        for (g, group) in groups.iter().enumerate() {
+            let index = if g == 0 {
+                c
+            } else {
+                cameras.push(cam.clone());
+                priors.push(priors[c]);
+                cameras.len() - 1
+            };
+            for &l in &group.images {
+                images[members[l]].camera = index;
+            }
+            described.push(format!(
+                "camera {}: {} photo(s){}",
+                index + 1,
+                group.images.len(),
+                group
+                    .focal
+                    .map_or(String::new(), |f| format!(" near {f:.0} px"))
+            ));
+            camera_splits.push(json!({
+                "from_camera": c + 1,
+                "camera": index + 1,
+                "images": group.images.iter().map(|&l| images[members[l]].name.clone()).collect::<Vec<_>>(),
+                "focal_px": group.focal,
+                "cost_shared": group.cost_shared,
+                "cost_split": group.cost_split,
+            }));
+        }
+        println!(
+            "cameras: the {} photos of camera {} ({}x{}, no EXIF focal) were taken at {} focal lengths, by their fundamental matrices: {} (--cameras single keeps one camera)",
+            members.len(),
+            c + 1,
+            cam.width,
+            cam.height,
+            groups.len(),
+            described.join("; ")
+        );
+    }
     // Self-calibration of the focal from the view graph where EXIF gave none: all
     // such cameras at once, from the pairs within each and between them, with the
     // cameras of known focal (EXIF) held as anchors.
@@ -1332,6 +1406,7 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
         "focal_priors": camera_priors,
         "camera_model": if known { json!("given") } else { match a.camera_model.0 { Some(m) => json!({"requested": m.name()}), None => json!({"requested": "auto", "selection": model_selection, "fisheye_growth": fisheye_growth}) } },
         "self_calibration": self_calibration,
+        "camera_splits": camera_splits,
         "projective": projective,
         "keypoint_refinement": refinement,
         "seed": a.seed,

@@ -1114,6 +1114,70 @@ fn photos_in_subfolders() {
     );
 }
 
+/// Photos of one size without EXIF taken at two zoom settings: seven fountain
+/// photos at quarter size, the odd ones cut to their central 80 % and enlarged back
+/// (the focal 1.25 times longer). They would share a camera; their fundamental
+/// matrices say they were taken at two focals, and each focal gets its camera.
+/// Measured: 7.6 mm, the focals within 0.3 % (the seven photos as they are, 1.7 mm;
+/// each camera's principal point is fixed by three or four photos here). Kept as
+/// one camera, 823 mm and 22° (the same photos enlarged by PIL: 822 mm, and split,
+/// 2.0 mm).
+#[test]
+fn photos_at_two_zoom_settings_get_a_camera_each() {
+    let set = shared().join("strecha-quarter/fountain-P11");
+    let tmp = tempfile::tempdir().unwrap();
+    let images = tmp.path().join("images");
+    std::fs::create_dir(&images).unwrap();
+    for k in 0..7 {
+        let photo = image::open(set.join(format!("images/{k:04}.jpg"))).unwrap();
+        let (w, h) = (photo.width(), photo.height());
+        let photo = if k % 2 == 1 {
+            let (cw, ch) = (w * 4 / 5, h * 4 / 5);
+            let crop = photo.crop_imm((w - cw) / 2, (h - ch) / 2, cw, ch);
+            crop.resize_exact(w, h, image::imageops::FilterType::CatmullRom)
+        } else {
+            photo
+        };
+        photo.save(images.join(format!("{k:04}.png"))).unwrap();
+    }
+    let out = tmp.path().join("out");
+    let (ok, stdout, err) = reconstruct(&images, &out, &[]);
+    assert!(ok, "{err}");
+    assert!(stdout.contains("7 of 7 images registered"), "{stdout}");
+    assert!(stdout.contains("taken at 2 focal lengths"), "{stdout}");
+    let s = summary(&out);
+    let splits = s["camera_splits"].as_array().unwrap();
+    let names = |g: &Value| -> Vec<String> {
+        (g["images"].as_array().unwrap().iter())
+            .map(|n| n.as_str().unwrap().to_string())
+            .collect()
+    };
+    assert_eq!(splits.len(), 2, "{s}");
+    assert_eq!(
+        names(&splits[0]),
+        ["0000.png", "0002.png", "0004.png", "0006.png"]
+    );
+    assert_eq!(names(&splits[1]), ["0001.png", "0003.png", "0005.png"]);
+    // The adjusted focal of each camera against the truth (690.5 px, and 1.25 times it).
+    let truth = common::strecha_k(&set)[0];
+    let cameras = s["models"][0]["cameras"].as_array().unwrap();
+    assert_eq!(cameras.len(), 2, "{s}");
+    for (c, scale) in cameras.iter().zip([1.0, 1.25]) {
+        let f = c["params"][0].as_f64().unwrap();
+        assert!((f / (truth * scale) - 1.0).abs() < 0.01, "{c}");
+    }
+    let mean = common::mean(&centre_errors_named(&out.join("sparse/0"), &set, |n| {
+        n.replace(".png", ".jpg")
+    }));
+    eprintln!("two zoom settings: mean centre error {:.2} mm", mean * 1e3);
+    assert!(mean < 0.012, "{mean} m");
+    // Told that the photos share a camera, they keep one.
+    let single = tmp.path().join("single");
+    let (ok, stdout, err) = reconstruct(&images, &single, &["--cameras", "single"]);
+    assert!(ok && !stdout.contains("focal lengths"), "{stdout}{err}");
+    assert_eq!(summary(&single)["camera_splits"], serde_json::json!([]));
+}
+
 /// `--cameras per-folder` gives each subfolder its own camera (a rig's cameras), and
 /// `per-image` each photo; `auto` shares one among photos of one size and device.
 #[test]

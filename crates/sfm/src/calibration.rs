@@ -23,6 +23,10 @@ pub struct FocalSearchOptions {
     pub max_relative_uncertainty: f64,
     /// Fewest pairs for an estimate. Default 2.
     pub min_pairs: usize,
+    /// Whether a joint solve also measures how far each focal can move (its
+    /// restarts and jackknife, ten more solves). Default true; without it a
+    /// `relative_uncertainty` is the curvature's alone, a lower bound.
+    pub measure_spread: bool,
 }
 
 impl Default for FocalSearchOptions {
@@ -33,6 +37,7 @@ impl Default for FocalSearchOptions {
             cost_cap: 0.25,
             max_relative_uncertainty: 0.1,
             min_pairs: 2,
+            measure_spread: true,
         }
     }
 }
@@ -624,10 +629,14 @@ fn joint_focals(
     // focal_from_fundamentals).
     let h = 1.5f64.ln();
     let groups = JACKKNIFE_GROUPS.min(problem.in_component.len());
-    let jobs: Vec<Option<usize>> = [None, None]
-        .into_iter()
-        .chain((0..if groups >= 2 { groups } else { 0 }).map(Some))
-        .collect();
+    let jobs: Vec<Option<usize>> = if opt.measure_spread {
+        [None, None]
+            .into_iter()
+            .chain((0..if groups >= 2 { groups } else { 0 }).map(Some))
+            .collect()
+    } else {
+        Vec::new()
+    };
     let solved: Vec<Vec<f64>> = jobs
         .par_iter()
         .enumerate()
@@ -653,13 +662,16 @@ fn joint_focals(
         })
         .collect();
     let mut spread = vec![0f64; cameras.len()];
-    for t in &solved[..2] {
+    for t in solved.iter().take(2) {
         for &c in members {
             spread[c] = spread[c].max((t[c] - theta[c]).abs());
         }
     }
-    let replicates = &solved[2..];
+    let replicates = solved.get(2..).unwrap_or_default();
     let jackknife = |c: usize| {
+        if !opt.measure_spread {
+            return 0.0;
+        }
         if replicates.len() < 2 {
             return f64::INFINITY;
         }
@@ -745,6 +757,196 @@ fn joint_focals(
             )
         })
         .collect()
+}
+
+/// Options of [`split_by_focal`]; defaults in [`Default`].
+#[derive(Clone, Debug)]
+pub struct FocalSplitOptions {
+    /// Smallest ratio between the per-image focals on the two sides of a split.
+    /// Default 1.03: on the photos of one focal measured, the widest gap between
+    /// the sorted per-image focals was below it, or its split failed the cost test.
+    pub min_focal_ratio: f64,
+    /// How many times lower the median cost of the pairs that touch the smaller
+    /// side must be with a focal for each side than with one shared focal.
+    /// Default 3: on photos of one focal such a split fitted those pairs at most
+    /// 1.03 times better, and on repeated structure 0.35 times; zooms of 6 to 25 %
+    /// fitted them 9 to 35 times better (BENCHMARKS.md, "Photos of one size at two
+    /// zoom settings").
+    pub min_cost_ratio: f64,
+    /// Fewest pairs that touch the smaller side. Default 3.
+    pub min_pairs: usize,
+    /// The searches of the per-image and the shared focals. Default: those of
+    /// [`FocalSearchOptions`], without measuring the spread (only the estimates
+    /// are compared).
+    pub search: FocalSearchOptions,
+}
+
+impl Default for FocalSplitOptions {
+    fn default() -> Self {
+        Self {
+            min_focal_ratio: 1.03,
+            min_cost_ratio: 3.0,
+            min_pairs: 3,
+            search: FocalSearchOptions {
+                measure_spread: false,
+                ..Default::default()
+            },
+        }
+    }
+}
+
+/// One side of [`split_by_focal`]: images taken at one focal length.
+#[derive(Clone, Debug, PartialEq)]
+pub struct FocalGroup {
+    /// The images (indices of the caller's), in increasing order.
+    pub images: Vec<usize>,
+    /// The group's focal from the split that made it; `None` for an unsplit camera.
+    pub focal: Option<f64>,
+    /// Median cost of the pairs touching the smaller side of that split, with one
+    /// shared focal and with a focal for each side (0 for an unsplit camera).
+    pub cost_shared: f64,
+    pub cost_split: f64,
+}
+
+/// The images of one camera (`camera`, images `0..num_images`) grouped by the focal
+/// length their fundamental matrices (`(i, j, F)`, `x_jᵀ F x_i = 0`) say they were
+/// taken at: photos of one size and device without an EXIF focal share a camera,
+/// and a zoom turned between them makes that camera wrong for all of them. Each
+/// image's own focal is solved from the view graph ([`focals_from_view_graph`] with
+/// a camera per image); a group is cut at the widest gap between its sorted focals
+/// when that gap is a ratio of at least `min_focal_ratio` and a focal for each side
+/// lowers the median cost ([`essential_cost_between`]) of the pairs touching the
+/// smaller side at least `min_cost_ratio` times from one shared focal's (a model
+/// comparison on those pairs alone, so that a single zoomed photo among many is
+/// found too); the sides are cut again in turn.
+/// Images without an estimate of their own stay with the larger side. Groups are
+/// returned in the order of their first image; one group is no split.
+pub fn split_by_focal(
+    camera: &CalibrationCamera,
+    num_images: usize,
+    pairs: &[(usize, usize, Matrix3<f64>)],
+    opt: &FocalSplitOptions,
+) -> Vec<FocalGroup> {
+    let unsplit = |images: Vec<usize>| FocalGroup {
+        images,
+        focal: None,
+        cost_shared: 0.0,
+        cost_split: 0.0,
+    };
+    let all: Vec<usize> = (0..num_images).collect();
+    let pairs: Vec<&(usize, usize, Matrix3<f64>)> = pairs
+        .iter()
+        .filter(|p| p.0 < num_images && p.1 < num_images && p.0 != p.1)
+        .collect();
+    if num_images < 2 || pairs.len() < opt.min_pairs || camera.known_focal.is_some() {
+        return vec![unsplit(all)];
+    }
+    let own_camera = CalibrationCamera {
+        known_focal: None,
+        ..camera.clone()
+    };
+    // Each image its own camera: its focal from its pairs, the others' free too.
+    let per_image = focals_from_view_graph(
+        &vec![own_camera.clone(); num_images],
+        &(pairs.iter())
+            .map(|&&(i, j, f)| CameraPairFundamental {
+                first: i,
+                second: j,
+                f,
+            })
+            .collect::<Vec<_>>(),
+        &opt.search,
+    );
+    let own: Vec<Option<f64>> = per_image
+        .iter()
+        .map(|e| e.as_ref().map(|e| e.focal))
+        .collect();
+    // The focal of each side (`side[image]`, 0 or 1) of `images`, solved jointly
+    // from the pairs within them.
+    let within = |images: &[usize]| {
+        let mut inside = vec![false; num_images];
+        images.iter().for_each(|&i| inside[i] = true);
+        pairs
+            .iter()
+            .copied()
+            .filter(move |p| inside[p.0] && inside[p.1])
+    };
+    let solve = |images: &[usize], side: &[u8], sides: usize| -> Vec<Option<f64>> {
+        let cams = vec![own_camera.clone(); sides];
+        let sided: Vec<CameraPairFundamental> = within(images)
+            .map(|&(i, j, f)| CameraPairFundamental {
+                first: side[i] as usize,
+                second: side[j] as usize,
+                f,
+            })
+            .collect();
+        let est = focals_from_view_graph(&cams, &sided, &opt.search);
+        est.iter().map(|e| e.as_ref().map(|e| e.focal)).collect()
+    };
+    // The median cost, under the focal of each image, of the pairs within
+    // `images` that touch side 1 (a median: the wrong F of look-alike views fit
+    // no focal, and a mean lets a split that fits them a little better win);
+    // and how many there are.
+    let touching_cost = |images: &[usize], side: &[u8], focal_of: &dyn Fn(usize) -> Option<f64>| {
+        let pp = &camera.principal_point;
+        let mut costs: Vec<f64> = within(images)
+            .filter(|p| side[p.0] == 1 || side[p.1] == 1)
+            .filter_map(|&(i, j, f)| {
+                let (fi, fj) = (focal_of(i)?, focal_of(j)?);
+                Some(essential_cost_between(&(f / f.norm()), (fi, pp), (fj, pp)))
+            })
+            .collect();
+        costs.sort_by(f64::total_cmp);
+        let n = costs.len();
+        let median = (n > 0).then(|| 0.5 * (costs[(n - 1) / 2] + costs[n / 2]));
+        (median, n)
+    };
+    let mut done = Vec::new();
+    let mut todo = vec![unsplit(all)];
+    while let Some(group) = todo.pop() {
+        let mut known: Vec<(f64, usize)> = (group.images.iter())
+            .filter_map(|&i| own[i].map(|f| (f.ln(), i)))
+            .collect();
+        known.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+        let cut = (1..known.len())
+            .map(|k| (known[k].0 - known[k - 1].0, k))
+            .max_by(|a, b| a.0.total_cmp(&b.0).then(b.1.cmp(&a.1)));
+        let Some((_, k)) = cut.filter(|c| c.0 >= opt.min_focal_ratio.ln()) else {
+            done.push(group);
+            continue;
+        };
+        // Side 1: the images above the cut, or below it where those are fewer;
+        // images without a focal of their own stay with the larger side (0).
+        let upper_is_smaller = known.len() - k <= k;
+        let mut side = vec![0u8; num_images];
+        for (rank, &(_, i)) in known.iter().enumerate() {
+            side[i] = u8::from((rank >= k) == upper_is_smaller);
+        }
+        let shared = solve(&group.images, &vec![0; num_images], 1);
+        let split = solve(&group.images, &side, 2);
+        let (cost_shared, _) = touching_cost(&group.images, &side, &|_| shared[0]);
+        let (cost_split, count) = touching_cost(&group.images, &side, &|i| split[side[i] as usize]);
+        let accepted = match (cost_shared, cost_split) {
+            (Some(a), Some(b)) => count >= opt.min_pairs && a >= opt.min_cost_ratio * b,
+            _ => false,
+        };
+        if !accepted {
+            done.push(group);
+            continue;
+        }
+        for s in [0, 1] {
+            todo.push(FocalGroup {
+                images: (group.images.iter().copied())
+                    .filter(|&i| side[i] == s)
+                    .collect(),
+                focal: split[s as usize],
+                cost_shared: cost_shared.unwrap_or(0.0),
+                cost_split: cost_split.unwrap_or(0.0),
+            });
+        }
+    }
+    done.sort_by_key(|g| g.images[0]);
+    done
 }
 
 #[cfg(test)]
@@ -839,6 +1041,78 @@ mod tests {
             assert!(e.determined && e.relative_uncertainty < 0.05, "{e:?}");
             assert!((e.focal / focal - 1.0).abs() < 0.03, "focal {focal}: {e:?}");
         }
+    }
+
+    /// Every pair of `focals.len()` images, each with a random motion and its own
+    /// focal, F from 200 projections with 0.5 px noise; `i < j`, `x_jᵀ F x_i = 0`.
+    fn pairs_of(rng: &mut synth::SceneRng, focals: &[f64]) -> Vec<(usize, usize, Matrix3<f64>)> {
+        let mut pairs = Vec::new();
+        for i in 0..focals.len() {
+            for j in i + 1..focals.len() {
+                let r = synth::random_rotation_of_angle(rng, 0.25);
+                let t = synth::random_unit_vector(rng);
+                pairs.push((
+                    i,
+                    j,
+                    pair_f_between(rng, (focals[i], focals[j]), &r, &t, 0.5),
+                ));
+            }
+        }
+        pairs
+    }
+
+    fn split(focals: &[f64], pairs: &[(usize, usize, Matrix3<f64>)]) -> Vec<FocalGroup> {
+        let camera = CalibrationCamera {
+            principal_point: Vector2::new(640.0, 480.0),
+            long_side: 1280.0,
+            known_focal: None,
+        };
+        split_by_focal(&camera, focals.len(), pairs, &FocalSplitOptions::default())
+    }
+
+    /// Photos of one size at two zoom settings (900 and 1150 px), and one zoomed
+    /// photo among eight: each focal gets its group, near its truth. Photos of one
+    /// focal, on random motions or on a turntable (optical axes meeting, where a
+    /// photo's own focal is weakly fixed), stay one group.
+    #[test]
+    fn photos_are_grouped_by_the_focal_they_were_taken_at() {
+        let mut rng = synth::rng(21);
+        let two: Vec<f64> = (0..10)
+            .map(|i| if i % 3 == 0 && i > 0 { 1150.0 } else { 900.0 })
+            .collect();
+        let groups = split(&two, &pairs_of(&mut rng, &two));
+        assert_eq!(groups.len(), 2, "{groups:?}");
+        assert_eq!(groups[0].images, vec![0, 1, 2, 4, 5, 7, 8]);
+        assert_eq!(groups[1].images, vec![3, 6, 9]);
+        for (g, truth) in groups.iter().zip([900.0, 1150.0]) {
+            let f = g.focal.unwrap();
+            assert!((f / truth - 1.0).abs() < 0.05, "{truth}: {g:?}");
+            assert!(g.cost_shared > 5.0 * g.cost_split, "{g:?}");
+        }
+        let one_zoomed: Vec<f64> = (0..9)
+            .map(|i| if i == 4 { 1100.0 } else { 900.0 })
+            .collect();
+        let groups = split(&one_zoomed, &pairs_of(&mut rng, &one_zoomed));
+        assert_eq!(groups.len(), 2, "{groups:?}");
+        assert_eq!(groups[1].images, vec![4]);
+        for seed in 0..6 {
+            let mut rng = synth::rng(100 + seed);
+            let same = vec![900.0; 10];
+            let groups = split(&same, &pairs_of(&mut rng, &same));
+            assert_eq!(groups.len(), 1, "seed {seed}: {groups:?}");
+            assert_eq!(groups[0].images, (0..10).collect::<Vec<_>>());
+        }
+        // A turntable: 12 photos 30° apart, each with its next three.
+        use std::f64::consts::FRAC_PI_6;
+        let mut turntable = Vec::new();
+        for i in 0..12 {
+            for d in 1..=3 {
+                let j = (i + d) % 12;
+                let (r, t) = turntable_pair(i as f64 * FRAC_PI_6, j as f64 * FRAC_PI_6);
+                turntable.push((i, j, pair_f_between(&mut rng, (900.0, 900.0), &r, &t, 0.5)));
+            }
+        }
+        assert_eq!(split(&[900.0; 12], &turntable).len(), 1);
     }
 
     #[test]

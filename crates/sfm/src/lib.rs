@@ -14,8 +14,8 @@ pub mod two_view;
 pub mod video;
 
 pub use calibration::{
-    focal_from_fundamentals, focals_from_view_graph, CalibrationCamera, CameraPairFundamental,
-    FocalEstimate, FocalSearchOptions,
+    focal_from_fundamentals, focals_from_view_graph, split_by_focal, CalibrationCamera,
+    CameraPairFundamental, FocalEstimate, FocalGroup, FocalSearchOptions, FocalSplitOptions,
 };
 pub use camera_models::{
     convert_camera, corner_distortion, growth_model, intrinsics_jackknife, intrinsics_uncertainty,
