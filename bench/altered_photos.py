@@ -22,6 +22,10 @@ set's K with the distortion below:
   resize s [all]: odd-numbered (or all) photos resized by s (INTER_AREA) to round(s w) x round(s h),
                   their K scaled per axis (c' = (c + 0.5) s' - 0.5), so that a size
                   whose rounding changes the aspect ratio gives fy/fx != 1
+  zoom s:         odd-numbered photos cut to their central s w x s h and enlarged back to
+                  w x h (bicubic, about the image centre (w - 1) / 2, (h - 1) / 2), as a
+                  zoom turned by 1 / s: one size, two focal lengths, no EXIF; their K
+                  is f / s with the principal point scaled about that centre
   resize-exif s F: as resize s, and the even-numbered photos (kept at their size, their
                   JPEG bytes unchanged) get an EXIF block with FocalLengthIn35mmFilm F
                   (piexif): one camera with a focal prior, one without
@@ -67,6 +71,10 @@ VARIANTS = [
     ("qh-resize-0.8", QH, ("resize", 0.8)),
     ("qh-resize-0.75", QH, ("resize", 0.75)),
     ("qf-half", QF, ("resize", 0.5, "all")),
+    ("qf-zoom-0.8", QF, ("zoom", 0.8)),
+    ("qh-zoom-0.8", QH, ("zoom", 0.8)),
+    ("qf-zoom-0.94", QF, ("zoom", 0.94)),
+    ("qh-zoom-0.94", QH, ("zoom", 0.94)),
     ("qf-resize-0.8-exif", QF, ("resize-exif", 0.8, 32)),
     ("qh-resize-0.8-exif", QH, ("resize-exif", 0.8, 32)),
     # The lens of OpenCV's chessboard samples (left_intrinsics.yml), at this focal.
@@ -107,6 +115,14 @@ def make(src, dst, how):
                 Kn[0, 0], Kn[1, 1] = fx * sx, fy * sy
                 Kn[0, 2], Kn[1, 2] = (cx + 0.5) * sx - 0.5, (cy + 0.5) * sy - 0.5
                 size = f"{nw} {nh}"
+        elif how[0] == "zoom":
+            out, Kn, size = im, K.copy(), f"{w} {h}"
+            if int(os.path.splitext(name)[0]) % 2 == 1:
+                z, x0, y0 = 1 / how[1], (w - 1) / 2, (h - 1) / 2
+                A = np.array([[z, 0, x0 * (1 - z)], [0, z, y0 * (1 - z)]])
+                out = cv2.warpAffine(im, A, (w, h), flags=cv2.INTER_CUBIC, borderMode=cv2.BORDER_REFLECT)
+                Kn[0, 0], Kn[1, 1] = fx * z, fy * z
+                Kn[0, 2], Kn[1, 2] = (cx - x0) * z + x0, (cy - y0) * z + y0
         else:
             u, v = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
             xd, yd = (u - cx) / fx, (v - cy) / fy
@@ -146,7 +162,7 @@ def make(src, dst, how):
             out_name = os.path.splitext(name)[0] + ".png"
             cv2.imwrite(os.path.join(dst, "images", out_name), out)
         open(os.path.join(dst, "gt", out_name + ".camera"), "w").write("\n".join(lines))
-    if how[0] == "resize-exif" or (how[0] == "resize" and len(how) == 2):  # the photos kept at their size
+    if how[0] in ("resize-exif", "zoom") or (how[0] == "resize" and len(how) == 2):  # the photos kept at their size
         Kn, out = K, im
     np.savetxt(os.path.join(dst, "K.txt"), Kn, fmt="%.6f")
     if how[0] == "opencv5":

@@ -1036,6 +1036,7 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
     let mut mapped =
         mapped.unwrap_or_else(|| incremental_mapping(&images, &cameras, &pairs, &tracks, &mopt));
     metric_bar.finish_and_clear();
+    let camera_reassignments = reassign_zoomed_images(&mut mapped, &mut images, &tracks, &mopt);
     // A requested model with two focals was grown with one: now fitted, with the
     // mapper's final adjustment.
     if let Some(m) = a
@@ -1407,6 +1408,7 @@ pub fn reconstruct(a: &ReconstructArgs) -> Result<Option<PrimaryModel>> {
         "camera_model": if known { json!("given") } else { match a.camera_model.0 { Some(m) => json!({"requested": m.name()}), None => json!({"requested": "auto", "selection": model_selection, "fisheye_growth": fisheye_growth}) } },
         "self_calibration": self_calibration,
         "camera_splits": camera_splits,
+        "camera_reassignments": camera_reassignments,
         "projective": projective,
         "keypoint_refinement": refinement,
         "seed": a.seed,
@@ -1774,6 +1776,109 @@ fn spaced_names_warning<'a>(names: impl Iterator<Item = &'a str>) -> Option<Stri
          name at its first space; rename the photos if such a tool will read the model",
         spaced.len()
     ))
+}
+
+/// Photos that share a camera but whose own focal, from the model's points, is at
+/// least 1 % and ten standard deviations from their camera's
+/// ([`parallax_sfm::image_focal_factors`]; on photos of one focal the largest seen
+/// was 4.3 deviations): a zoom setting that the view graph's split
+/// ([`parallax_sfm::split_by_focal`]) put on the wrong side. Such a photo is tried
+/// on the other estimated camera of its size in the model whose focal lies on the
+/// same side and nearest to its own (the model, adjusted with the wrong focal,
+/// shows only part of the difference); the moves are kept if the adjusted model's
+/// mean reprojection error drops by at least 2 %. A photo with no such camera, or
+/// whose move does not pay, gets a warning. Returns the photos found, for
+/// `summary.json`.
+fn reassign_zoomed_images(
+    mapped: &mut parallax_sfm::MapperReport,
+    images: &mut [MapperImage],
+    tracks: &[parallax_sfm::Track],
+    mopt: &MapperOptions,
+) -> Vec<serde_json::Value> {
+    const MIN_OFFSET: f64 = 0.01;
+    const MIN_DEVIATIONS: f64 = 10.0;
+    const MIN_GAIN: f64 = 0.02;
+    let mut record = Vec::new();
+    for model in mapped.models.iter_mut() {
+        let fits = parallax_sfm::image_focal_factors(model, images);
+        let in_model = |c: usize, images: &[MapperImage]| {
+            (model.order.iter())
+                .filter(|&&k| images[k].camera == c)
+                .count()
+        };
+        let mut moves = Vec::new();
+        let mut found = Vec::new();
+        for (i, fit) in fits.iter().enumerate() {
+            let c = images[i].camera;
+            let Some(fit) = fit.as_ref().filter(|_| mopt.refines_camera(c)) else {
+                continue;
+            };
+            let offset = fit.factor.ln();
+            if in_model(c, images) < 2 || offset.abs() < MIN_OFFSET.max(MIN_DEVIATIONS * fit.sigma)
+            {
+                continue;
+            }
+            let cam = &model.cameras[c];
+            let target = cam.mean_focal() * fit.factor;
+            let toward =
+                |d: usize| (model.cameras[d].mean_focal() / cam.mean_focal()).ln() * offset > 0.0;
+            let off_target = |d: usize| (model.cameras[d].mean_focal() / target).ln().abs();
+            let other = (0..model.cameras.len())
+                .filter(|&d| d != c && mopt.refines_camera(d) && in_model(d, images) > 0)
+                .filter(|&d| {
+                    let o = &model.cameras[d];
+                    o.width == cam.width && o.height == cam.height && toward(d)
+                })
+                .min_by(|&a, &b| off_target(a).total_cmp(&off_target(b)));
+            if let Some(d) = other {
+                moves.push((i, c, d));
+            }
+            found.push((i, c, fit.clone(), other));
+        }
+        let mut kept = false;
+        if !moves.is_empty() {
+            let before = model.mean_reprojection_error(images);
+            for &(i, _, d) in &moves {
+                images[i].camera = d;
+            }
+            let trial = parallax_sfm::readjust(images, tracks, mopt, model.clone());
+            let after = trial.mean_reprojection_error(images);
+            kept = after <= (1.0 - MIN_GAIN) * before;
+            if kept {
+                *model = trial;
+            } else {
+                for &(i, c, _) in &moves {
+                    images[i].camera = c;
+                }
+            }
+        }
+        for (i, c, fit, other) in found {
+            let moved = other.filter(|_| kept);
+            let percent = 100.0 * (fit.factor - 1.0);
+            let sigma = 100.0 * fit.sigma;
+            match moved {
+                Some(d) => println!(
+                    "cameras: {}'s own focal is {percent:+.1} % from camera {}'s (±{sigma:.2} %): it was taken at camera {}'s zoom setting and moves there",
+                    images[i].name,
+                    c + 1,
+                    d + 1
+                ),
+                None => eprintln!(
+                    "warning: {}'s own focal is {percent:+.1} % from camera {}'s (±{sigma:.2} %): it may have been taken at another zoom setting (--cameras per-image gives each photo its own camera)",
+                    images[i].name,
+                    c + 1
+                ),
+            }
+            record.push(json!({
+                "image": images[i].name,
+                "camera": c + 1,
+                "focal_factor": fit.factor,
+                "focal_factor_sigma": fit.sigma,
+                "moved_to_camera": moved.map(|d| d + 1),
+            }));
+        }
+    }
+    record
 }
 
 #[cfg(test)]

@@ -1114,25 +1114,20 @@ fn photos_in_subfolders() {
     );
 }
 
-/// Photos of one size without EXIF taken at two zoom settings: seven fountain
-/// photos at quarter size, the odd ones cut to their central 80 % and enlarged back
-/// (the focal 1.25 times longer). They would share a camera; their fundamental
-/// matrices say they were taken at two focals, and each focal gets its camera.
-/// Measured: 7.6 mm, the focals within 0.3 % (the seven photos as they are, 1.7 mm;
-/// each camera's principal point is fixed by three or four photos here). Kept as
-/// one camera, 823 mm and 22° (the same photos enlarged by PIL: 822 mm, and split,
-/// 2.0 mm).
-#[test]
-fn photos_at_two_zoom_settings_get_a_camera_each() {
-    let set = shared().join("strecha-quarter/fountain-P11");
-    let tmp = tempfile::tempdir().unwrap();
-    let images = tmp.path().join("images");
+/// The first `count` photos of a Strecha quarter-size set as PNG, the odd ones cut
+/// to their central `zoom` (a fraction of each side) and enlarged back: one size,
+/// two focal lengths (the second about 1 / `zoom` times the first), no EXIF.
+fn zoomed_photos(set: &Path, count: usize, zoom: f64, dir: &Path) -> PathBuf {
+    let images = dir.join("images");
     std::fs::create_dir(&images).unwrap();
-    for k in 0..7 {
+    for k in 0..count {
         let photo = image::open(set.join(format!("images/{k:04}.jpg"))).unwrap();
         let (w, h) = (photo.width(), photo.height());
         let photo = if k % 2 == 1 {
-            let (cw, ch) = (w * 4 / 5, h * 4 / 5);
+            let (cw, ch) = (
+                (w as f64 * zoom).round() as u32,
+                (h as f64 * zoom).round() as u32,
+            );
             let crop = photo.crop_imm((w - cw) / 2, (h - ch) / 2, cw, ch);
             crop.resize_exact(w, h, image::imageops::FilterType::CatmullRom)
         } else {
@@ -1140,42 +1135,88 @@ fn photos_at_two_zoom_settings_get_a_camera_each() {
         };
         photo.save(images.join(format!("{k:04}.png"))).unwrap();
     }
-    let out = tmp.path().join("out");
-    let (ok, stdout, err) = reconstruct(&images, &out, &[]);
-    assert!(ok, "{err}");
-    assert!(stdout.contains("7 of 7 images registered"), "{stdout}");
-    assert!(stdout.contains("taken at 2 focal lengths"), "{stdout}");
-    let s = summary(&out);
-    let splits = s["camera_splits"].as_array().unwrap();
-    let names = |g: &Value| -> Vec<String> {
-        (g["images"].as_array().unwrap().iter())
-            .map(|n| n.as_str().unwrap().to_string())
-            .collect()
-    };
-    assert_eq!(splits.len(), 2, "{s}");
-    assert_eq!(
-        names(&splits[0]),
-        ["0000.png", "0002.png", "0004.png", "0006.png"]
-    );
-    assert_eq!(names(&splits[1]), ["0001.png", "0003.png", "0005.png"]);
-    // The adjusted focal of each camera against the truth (690.5 px, and 1.25 times it).
-    let truth = common::strecha_k(&set)[0];
-    let cameras = s["models"][0]["cameras"].as_array().unwrap();
-    assert_eq!(cameras.len(), 2, "{s}");
-    for (c, scale) in cameras.iter().zip([1.0, 1.25]) {
-        let f = c["params"][0].as_f64().unwrap();
-        assert!((f / (truth * scale) - 1.0).abs() < 0.01, "{c}");
+    images
+}
+
+/// The camera id of each registered image of a COLMAP text model, by name.
+fn camera_of_image(model: &Path) -> Vec<(String, String)> {
+    let text = std::fs::read_to_string(model.join("images.txt")).unwrap();
+    let lines: Vec<&str> = text.lines().filter(|l| !l.starts_with('#')).collect();
+    let mut v: Vec<(String, String)> = (lines.chunks(2))
+        .map(|c| {
+            let f: Vec<&str> = c[0].split_whitespace().collect();
+            (f[9].to_string(), f[8].to_string())
+        })
+        .collect();
+    v.sort();
+    v
+}
+
+/// Photos of one size without EXIF taken at two zoom settings.
+/// - Seven fountain photos, the odd ones zoomed 1.25 times: they would share a
+///   camera; their fundamental matrices say they were taken at two focals, and each
+///   focal gets its camera. Measured 2.6 mm, the focals within 0.3 % (the seven
+///   photos as they are: 1.7 mm; kept as one camera: about 820 mm and 20°).
+/// - Herz-Jesus-P8, the odd photos zoomed 1.064 times: the view graph's per-photo
+///   focals scatter as much, and its split leaves the last photo with the even
+///   ones; the model's points put that photo's own focal 2.4 % (some 40
+///   deviations) off its camera's, and it moves. Measured 9.4 mm (on
+///   `bench/altered_photos.py`'s qh-zoom-0.94: 5.4 mm, without the move 123, as
+///   one camera 397). Four photos a camera fix its principal point less well.
+#[test]
+fn photos_at_two_zoom_settings_get_a_camera_each() {
+    let tmp = tempfile::tempdir().unwrap();
+    let fountain = shared().join("strecha-quarter/fountain-P11");
+    let herz = shared().join("strecha-quarter/Herz-Jesus-P8");
+    for (set, count, zoom, bound) in [(&fountain, 7, 0.8, 0.008), (&herz, 8, 0.94, 0.016)] {
+        let dir = tmp.path().join(format!("{count}"));
+        std::fs::create_dir(&dir).unwrap();
+        let images = zoomed_photos(set, count, zoom, &dir);
+        let out = dir.join("out");
+        let (ok, stdout, err) = reconstruct(&images, &out, &[]);
+        assert!(ok, "{err}");
+        assert!(
+            stdout.contains(&format!("{count} of {count} images registered")),
+            "{stdout}"
+        );
+        assert!(stdout.contains("taken at 2 focal lengths"), "{stdout}");
+        // Even photos on one camera, odd ones on another.
+        let ids = camera_of_image(&out.join("sparse/0"));
+        let even = &ids[0].1;
+        let odd = &ids[1].1;
+        assert_ne!(even, odd, "{ids:?}");
+        for (k, (_, c)) in ids.iter().enumerate() {
+            assert_eq!(c, if k % 2 == 0 { even } else { odd }, "{ids:?}\n{stdout}");
+        }
+        // The adjusted focal of each camera against the truth (and 1 / zoom times it).
+        let truth = common::strecha_k(set)[0];
+        let cameras = std::fs::read_to_string(out.join("sparse/0/cameras.txt")).unwrap();
+        for line in cameras.lines().filter(|l| !l.starts_with('#')) {
+            let f: Vec<&str> = line.split_whitespace().collect();
+            let scale = if f[0] == odd { 1.0 / zoom } else { 1.0 };
+            let focal: f64 = f[4].parse().unwrap();
+            assert!((focal / (truth * scale) - 1.0).abs() < 0.01, "{line}");
+        }
+        let mean = common::mean(&centre_errors_named(&out.join("sparse/0"), set, |n| {
+            n.replace(".png", ".jpg")
+        }));
+        let said: Vec<&str> = stdout
+            .lines()
+            .filter(|l| l.starts_with("cameras:"))
+            .collect();
+        eprintln!(
+            "zoom {zoom}: mean centre error {:.2} mm; {said:?}",
+            mean * 1e3
+        );
+        assert!(mean < bound, "zoom {zoom}: {mean} m");
+        if count == 7 {
+            // Told that the photos share a camera, they keep one.
+            let single = dir.join("single");
+            let (ok, stdout, err) = reconstruct(&images, &single, &["--cameras", "single"]);
+            assert!(ok && !stdout.contains("focal lengths"), "{stdout}{err}");
+            assert_eq!(summary(&single)["camera_splits"], serde_json::json!([]));
+        }
     }
-    let mean = common::mean(&centre_errors_named(&out.join("sparse/0"), &set, |n| {
-        n.replace(".png", ".jpg")
-    }));
-    eprintln!("two zoom settings: mean centre error {:.2} mm", mean * 1e3);
-    assert!(mean < 0.012, "{mean} m");
-    // Told that the photos share a camera, they keep one.
-    let single = tmp.path().join("single");
-    let (ok, stdout, err) = reconstruct(&images, &single, &["--cameras", "single"]);
-    assert!(ok && !stdout.contains("focal lengths"), "{stdout}{err}");
-    assert_eq!(summary(&single)["camera_splits"], serde_json::json!([]));
 }
 
 /// `--cameras per-folder` gives each subfolder its own camera (a rig's cameras), and

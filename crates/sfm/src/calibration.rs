@@ -795,6 +795,9 @@ impl Default for FocalSplitOptions {
     }
 }
 
+/// Rounds of [`split_by_focal`]'s reassignment of images to the sides, at most.
+const MAX_REASSIGNMENTS: usize = 10;
+
 /// One side of [`split_by_focal`]: images taken at one focal length.
 #[derive(Clone, Debug, PartialEq)]
 pub struct FocalGroup {
@@ -922,8 +925,56 @@ pub fn split_by_focal(
         for (rank, &(_, i)) in known.iter().enumerate() {
             side[i] = u8::from((rank >= k) == upper_is_smaller);
         }
+        // Each image then goes to the side whose focal fits its pairs better (by
+        // their median cost, its partners at their sides' focals), the sides'
+        // focals are solved again, until no image moves: the per-image focals only
+        // start it, since where they scatter (few or weak pairs) the gap between
+        // two zoom settings need not be their widest.
+        let mut split = solve(&group.images, &side, 2);
+        for _ in 0..MAX_REASSIGNMENTS {
+            let pp = &camera.principal_point;
+            let mut moved = false;
+            let mut next = side.clone();
+            for &i in &group.images {
+                let cost_at = |focal: f64| {
+                    let mut c: Vec<f64> = within(&group.images)
+                        .filter(|p| p.0 == i || p.1 == i)
+                        .filter_map(|&(a, b, f)| {
+                            let at = |k: usize| {
+                                if k == i {
+                                    Some(focal)
+                                } else {
+                                    split[side[k] as usize]
+                                }
+                            };
+                            let (fa, fb) = (at(a)?, at(b)?);
+                            Some(essential_cost_between(&(f / f.norm()), (fa, pp), (fb, pp)))
+                        })
+                        .collect();
+                    c.sort_by(f64::total_cmp);
+                    let n = c.len();
+                    (n > 0).then(|| 0.5 * (c[(n - 1) / 2] + c[n / 2]))
+                };
+                if let (Some(f0), Some(f1)) = (split[0], split[1]) {
+                    if let (Some(c0), Some(c1)) = (cost_at(f0), cost_at(f1)) {
+                        let better = u8::from(c1 < c0);
+                        moved |= better != side[i];
+                        next[i] = better;
+                    }
+                }
+            }
+            let ones = group.images.iter().filter(|&&i| next[i] == 1).count();
+            if !moved || ones == 0 || ones == group.images.len() {
+                break;
+            }
+            // Side 1 stays the smaller one.
+            if 2 * ones > group.images.len() {
+                group.images.iter().for_each(|&i| next[i] = 1 - next[i]);
+            }
+            side = next;
+            split = solve(&group.images, &side, 2);
+        }
         let shared = solve(&group.images, &vec![0; num_images], 1);
-        let split = solve(&group.images, &side, 2);
         let (cost_shared, _) = touching_cost(&group.images, &side, &|_| shared[0]);
         let (cost_split, count) = touching_cost(&group.images, &side, &|i| split[side[i] as usize]);
         let accepted = match (cost_shared, cost_split) {

@@ -3,6 +3,7 @@
 
 pub mod calibration;
 pub mod camera_models;
+pub mod image_focal;
 pub mod lines;
 pub mod mapper;
 pub mod planes;
@@ -23,6 +24,7 @@ pub use camera_models::{
     IntrinsicsUncertainty, SmoothErrorFields, AUTO_CANDIDATES, FISHEYE_TRIAL_MIN_DISTORTION,
     SYSTEMATIC_FIELD_PX,
 };
+pub use image_focal::{image_focal_factors, ImageFocalFit};
 pub use mapper::{
     continue_mapping, incremental_mapping, keypoint_noise, readjust, KeypointNoise, MapperImage,
     MapperOptions, MapperReport, MappingProgress, Point3D, Reconstruction, VerifiedPair,
