@@ -22,7 +22,7 @@ set's K with the distortion below:
   resize s [all]: odd-numbered (or all) photos resized by s (INTER_AREA) to round(s w) x round(s h),
                   their K scaled per axis (c' = (c + 0.5) s' - 0.5), so that a size
                   whose rounding changes the aspect ratio gives fy/fx != 1
-  zoom s:         odd-numbered photos cut to their central s w x s h and enlarged back to
+  zoom s [k]:     odd-numbered photos (or photo k alone) cut to their central s w x s h and enlarged back to
                   w x h (bicubic, about the image centre (w - 1) / 2, (h - 1) / 2), as a
                   zoom turned by 1 / s: one size, two focal lengths, no EXIF; their K
                   is f / s with the principal point scaled about that centre
@@ -75,6 +75,7 @@ VARIANTS = [
     ("qh-zoom-0.8", QH, ("zoom", 0.8)),
     ("qf-zoom-0.94", QF, ("zoom", 0.94)),
     ("qh-zoom-0.94", QH, ("zoom", 0.94)),
+    ("qf-zoom-0.94-one", QF, ("zoom", 0.94, 5)),
     ("qf-resize-0.8-exif", QF, ("resize-exif", 0.8, 32)),
     ("qh-resize-0.8-exif", QH, ("resize-exif", 0.8, 32)),
     # The lens of OpenCV's chessboard samples (left_intrinsics.yml), at this focal.
@@ -117,7 +118,8 @@ def make(src, dst, how):
                 size = f"{nw} {nh}"
         elif how[0] == "zoom":
             out, Kn, size = im, K.copy(), f"{w} {h}"
-            if int(os.path.splitext(name)[0]) % 2 == 1:
+            k = int(os.path.splitext(name)[0])
+            if (k == how[2]) if len(how) > 2 else (k % 2 == 1):
                 z, x0, y0 = 1 / how[1], (w - 1) / 2, (h - 1) / 2
                 A = np.array([[z, 0, x0 * (1 - z)], [0, z, y0 * (1 - z)]])
                 out = cv2.warpAffine(im, A, (w, h), flags=cv2.INTER_CUBIC, borderMode=cv2.BORDER_REFLECT)
