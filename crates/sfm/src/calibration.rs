@@ -795,6 +795,13 @@ impl Default for FocalSplitOptions {
     }
 }
 
+/// The median of `v`; `None` when empty.
+fn median_of(mut v: Vec<f64>) -> Option<f64> {
+    v.sort_by(f64::total_cmp);
+    let n = v.len();
+    (n > 0).then(|| 0.5 * (v[(n - 1) / 2] + v[n / 2]))
+}
+
 /// Rounds of [`split_by_focal`]'s reassignment of images to the sides, at most.
 const MAX_REASSIGNMENTS: usize = 10;
 
@@ -892,17 +899,15 @@ pub fn split_by_focal(
     // and how many there are.
     let touching_cost = |images: &[usize], side: &[u8], focal_of: &dyn Fn(usize) -> Option<f64>| {
         let pp = &camera.principal_point;
-        let mut costs: Vec<f64> = within(images)
+        let costs: Vec<f64> = within(images)
             .filter(|p| side[p.0] == 1 || side[p.1] == 1)
             .filter_map(|&(i, j, f)| {
                 let (fi, fj) = (focal_of(i)?, focal_of(j)?);
                 Some(essential_cost_between(&(f / f.norm()), (fi, pp), (fj, pp)))
             })
             .collect();
-        costs.sort_by(f64::total_cmp);
         let n = costs.len();
-        let median = (n > 0).then(|| 0.5 * (costs[(n - 1) / 2] + costs[n / 2]));
-        (median, n)
+        (median_of(costs), n)
     };
     let mut done = Vec::new();
     let mut todo = vec![unsplit(all)];
@@ -930,6 +935,11 @@ pub fn split_by_focal(
         // focals are solved again, until no image moves: the per-image focals only
         // start it, since where they scatter (few or weak pairs) the gap between
         // two zoom settings need not be their widest.
+        let mut of_image: Vec<Vec<&(usize, usize, Matrix3<f64>)>> = vec![Vec::new(); num_images];
+        for p in within(&group.images) {
+            of_image[p.0].push(p);
+            of_image[p.1].push(p);
+        }
         let mut split = solve(&group.images, &side, 2);
         for _ in 0..MAX_REASSIGNMENTS {
             let pp = &camera.principal_point;
@@ -937,23 +947,21 @@ pub fn split_by_focal(
             let mut next = side.clone();
             for &i in &group.images {
                 let cost_at = |focal: f64| {
-                    let mut c: Vec<f64> = within(&group.images)
-                        .filter(|p| p.0 == i || p.1 == i)
-                        .filter_map(|&(a, b, f)| {
-                            let at = |k: usize| {
-                                if k == i {
-                                    Some(focal)
-                                } else {
-                                    split[side[k] as usize]
-                                }
-                            };
-                            let (fa, fb) = (at(a)?, at(b)?);
-                            Some(essential_cost_between(&(f / f.norm()), (fa, pp), (fb, pp)))
-                        })
-                        .collect();
-                    c.sort_by(f64::total_cmp);
-                    let n = c.len();
-                    (n > 0).then(|| 0.5 * (c[(n - 1) / 2] + c[n / 2]))
+                    let at = |k: usize| {
+                        if k == i {
+                            Some(focal)
+                        } else {
+                            split[side[k] as usize]
+                        }
+                    };
+                    median_of(
+                        (of_image[i].iter())
+                            .filter_map(|&&(a, b, f)| {
+                                let (fa, fb) = (at(a)?, at(b)?);
+                                Some(essential_cost_between(&(f / f.norm()), (fa, pp), (fb, pp)))
+                            })
+                            .collect(),
+                    )
                 };
                 if let (Some(f0), Some(f1)) = (split[0], split[1]) {
                     if let (Some(c0), Some(c1)) = (cost_at(f0), cost_at(f1)) {
