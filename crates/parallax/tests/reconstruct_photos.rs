@@ -1235,25 +1235,12 @@ fn cameras_per_folder_and_per_image() {
             std::fs::copy(set.join("images").join(n), images.join(sub).join(n)).unwrap();
         }
     }
-    // The camera of each registered image, by name, from images.txt.
-    let camera_ids = |model: &Path| -> Vec<(String, String)> {
-        let text = std::fs::read_to_string(model.join("images.txt")).unwrap();
-        let lines: Vec<&str> = text.lines().filter(|l| !l.starts_with('#')).collect();
-        let mut v: Vec<(String, String)> = (lines.chunks(2))
-            .map(|c| {
-                let f: Vec<&str> = c[0].split_whitespace().collect();
-                (f[9].to_string(), f[8].to_string())
-            })
-            .collect();
-        v.sort();
-        v
-    };
     for (grouping, cameras) in [("auto", 1), ("per-folder", 2), ("per-image", 8)] {
         let out = tmp.path().join(format!("out-{grouping}"));
         let (ok, stdout, err) = reconstruct(&images, &out, &["--cameras", grouping]);
         assert!(ok, "{err}");
         assert!(stdout.contains("8 of 8 images registered"), "{stdout}");
-        let ids = camera_ids(&out.join("sparse/0"));
+        let ids = camera_of_image(&out.join("sparse/0"));
         let mut distinct: Vec<&String> = ids.iter().map(|(_, c)| c).collect();
         distinct.sort();
         distinct.dedup();
