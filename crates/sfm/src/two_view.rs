@@ -588,7 +588,15 @@ pub fn estimate_two_view(
     if let (true, Some((h, hinl)), Some((c1, c2))) = (focal_free, &h_rep, cameras) {
         let (a, b) = pick(hinl, p1, p2);
         let k = (c1.calibration_matrix(), c2.calibration_matrix());
-        if let Some(fit) = rotation_fit(h, &a, &b, &k.0, &k.1, opt.threshold) {
+        // A rotation maps every match by one homography, whatever its depth: the
+        // homography must hold (nearly) all the epipolar inliers too. A wall seen
+        // across a short baseline fits a rotation as well as its translation, but
+        // the points off the wall (the ground) do not.
+        let on_h = hinl.len() as f64 >= opt.min_e_f_inlier_ratio * nf.max(ne) as f64;
+        let fit = on_h
+            .then(|| rotation_fit(h, &a, &b, &k.0, &k.1, opt.threshold))
+            .flatten();
+        if let Some(fit) = fit {
             let fitted = fit.inliers as f64 >= opt.min_e_f_inlier_ratio * hinl.len() as f64;
             // The rotation's 4 parameters fit nearly as well as the homography's 8:
             // the lens's distortion, which neither models, costs a real panorama's
@@ -882,6 +890,71 @@ mod tests {
         assert_eq!(fit.inliers, 400);
         // Transfer errors of 0.3 px noise in both images.
         assert!(fit.rms_px < 0.8 && fit.homography_rms_px < 0.8, "{fit:?}");
+    }
+
+    /// A view turned 6° on a circle of radius 2.5 looking out (the courtyard's
+    /// walk): a wall 8 ahead fills most of the image, and the ground the rest. A
+    /// rotation explains the wall's homography as well as the short translation
+    /// does, under a focal prior 30 % off; the ground's points do not fit that
+    /// homography, so the pair is no panorama. Before the ground was counted, such
+    /// pairs went panoramic and the 60-view courtyard without intrinsics lost 8
+    /// views.
+    #[test]
+    fn a_wall_and_the_ground_across_a_short_baseline_is_no_panorama() {
+        let truth = Camera::pinhole(554.0, 554.0, 320.0, 240.0);
+        let wrong = Camera::pinhole(554.0 * 1.3, 554.0 * 1.3, 320.0, 240.0);
+        let angle = 6f64.to_radians();
+        // Camera 2 on the circle: turned about the vertical, moved along the tangent.
+        let r = Matrix3::new(
+            angle.cos(),
+            0.0,
+            -angle.sin(),
+            0.0,
+            1.0,
+            0.0,
+            angle.sin(),
+            0.0,
+            angle.cos(),
+        );
+        let centre = Vector3::new(2.5 * angle.sin(), 0.0, 2.5 * (angle.cos() - 1.0));
+        let cam2 = Rigid3::from_rt(&r, &(-(r * centre)));
+        let mut rng = synth::rng(4);
+        let (mut x1, mut x2) = (Vec::new(), Vec::new());
+        while x1.len() < 600 {
+            let u = |rng: &mut synth::SceneRng| synth::gaussian(rng);
+            let p = if x1.len() % 4 == 3 {
+                // The ground, 1.6 below the eye.
+                Vector3::new(u(&mut rng) * 2.0, 1.6, 3.0 + (u(&mut rng).abs() * 3.0))
+            } else {
+                Vector3::new(u(&mut rng) * 3.0, u(&mut rng) * 1.5 - 1.0, 8.0)
+            };
+            let (Some(a), Some(b)) = (truth.project(&p), truth.project(&cam2.transform_point(&p)))
+            else {
+                continue;
+            };
+            let inside = |q: &Vector2<f64>| q.x > 0.0 && q.x < 640.0 && q.y > 0.0 && q.y < 480.0;
+            if inside(&a) && inside(&b) {
+                let n = |rng: &mut synth::SceneRng| Vector2::new(u(rng), u(rng)) * 0.5;
+                x1.push(a + n(&mut rng));
+                x2.push(b + n(&mut rng));
+            }
+        }
+        let m: Vec<[u32; 2]> = (0..x1.len() as u32).map(|i| [i, i]).collect();
+        let g = estimate_two_view(
+            &x1,
+            &x2,
+            &m,
+            None,
+            Some((&wrong, &wrong)),
+            &TwoViewOptions::default(),
+        );
+        assert_ne!(
+            g.configuration,
+            Configuration::Panoramic,
+            "{:?}",
+            g.warnings
+        );
+        assert!(g.inliers.len() > 500, "{}", g.inliers.len());
     }
 
     /// Random matches between unrelated images: some F always collects a few
