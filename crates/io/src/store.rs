@@ -151,21 +151,6 @@ impl Database {
             .map_err(|e| self.sql(e))
     }
 
-    /// Stores an image and its features in one transaction (replacing older ones);
-    /// an image new to the database gets the next free id.
-    pub fn put_image_features(
-        &mut self,
-        name: &str,
-        width: usize,
-        height: usize,
-        exif: Option<&crate::ExifInfo>,
-        settings: &str,
-        source: &str,
-        features: &Features,
-    ) -> Result<i64, StoreError> {
-        self.put_image_features_as(None, name, width, height, exif, settings, source, features)
-    }
-
     /// The first image id not yet used: ids handed out from it in a fixed order make
     /// the database the same whatever order parallel extractions finish in.
     pub fn next_image_id(&self) -> Result<i64, StoreError> {
@@ -178,10 +163,11 @@ impl Database {
             .map_err(|e| self.sql(e))
     }
 
-    /// [`Self::put_image_features`], with the id `new_id` (when given) for an image
-    /// new to the database; an image already stored keeps its id. The caller hands
-    /// out ids from [`Self::next_image_id`], each once.
-    pub fn put_image_features_as(
+    /// Stores an image and its features in one transaction (replacing older ones).
+    /// An image new to the database gets the id `new_id` when given (the caller
+    /// hands them out from [`Self::next_image_id`], each once), else the next free
+    /// one; an image already stored keeps its id.
+    pub fn put_image_features(
         &mut self,
         new_id: Option<i64>,
         name: &str,
@@ -692,19 +678,18 @@ mod tests {
         let first = db.next_image_id().unwrap();
         // Stored in the order extractions might finish: c, a, b.
         for (k, name) in [(2, "c.jpg"), (0, "a.jpg"), (1, "b.jpg")] {
-            let id =
-                (db.put_image_features_as(Some(first + k), name, 8, 8, None, "s", "f", &feats))
-                    .unwrap();
+            let id = (db.put_image_features(Some(first + k), name, 8, 8, None, "s", "f", &feats))
+                .unwrap();
             assert_eq!(id, first + k);
         }
         assert_eq!(db.image_with_features("a.jpg", "s", "f").unwrap(), Some(1));
         assert_eq!(db.image_with_features("c.jpg", "s", "f").unwrap(), Some(3));
         // A stored image keeps its id under new settings; the next free id follows.
-        let again = db.put_image_features_as(Some(9), "b.jpg", 8, 8, None, "t", "f", &feats);
+        let again = db.put_image_features(Some(9), "b.jpg", 8, 8, None, "t", "f", &feats);
         assert_eq!(again.unwrap(), 2);
         assert_eq!(db.next_image_id().unwrap(), 4);
         assert_eq!(
-            db.put_image_features("d.jpg", 8, 8, None, "s", "f", &feats)
+            db.put_image_features(None, "d.jpg", 8, 8, None, "s", "f", &feats)
                 .unwrap(),
             4
         );
@@ -722,10 +707,10 @@ mod tests {
         {
             let mut db = Database::open(&path).unwrap();
             a = db
-                .put_image_features("a.jpg", 640, 480, None, "s1", "f1", &feats)
+                .put_image_features(None, "a.jpg", 640, 480, None, "s1", "f1", &feats)
                 .unwrap();
             b = db
-                .put_image_features("b.jpg", 640, 480, None, "s1", "f2", &feats)
+                .put_image_features(None, "b.jpg", 640, 480, None, "s1", "f2", &feats)
                 .unwrap();
             let rec = TwoViewRecord {
                 config: "calibrated".into(),
@@ -777,8 +762,8 @@ mod tests {
             keypoints: keypoints(6, ISOTROPIC),
             descriptors: (0..2 * 128).map(|i| (i % 7) as u8).collect(),
         };
-        let a = (db.put_image_features("f0.png", 64, 48, None, "v", "x", &corners)).unwrap();
-        let k = (db.put_image_features("f1.png", 64, 48, None, "v", "y", &corners)).unwrap();
+        let a = (db.put_image_features(None, "f0.png", 64, 48, None, "v", "x", &corners)).unwrap();
+        let k = (db.put_image_features(None, "f1.png", 64, 48, None, "v", "y", &corners)).unwrap();
         db.put_frame_tracks(a, &[0, 1, 2, 3]).unwrap();
         db.put_frame_tracks(k, &[1, 2, 3, 5]).unwrap();
         let rec = TwoViewRecord {
@@ -856,7 +841,7 @@ mod tests {
             descriptors: vec![1; 128],
         };
         let id = db
-            .put_image_features("new.jpg", 640, 480, Some(&e), "s1", "f3", &feats)
+            .put_image_features(None, "new.jpg", 640, 480, Some(&e), "s1", "f3", &feats)
             .unwrap();
         drop(db);
         let db = Database::open(&path).unwrap();
@@ -875,7 +860,7 @@ mod tests {
         };
         let mut db = Database::open(&path).unwrap();
         let a = db
-            .put_image_features("a.jpg", 640, 480, None, "s1", "f1", &feats)
+            .put_image_features(None, "a.jpg", 640, 480, None, "s1", "f1", &feats)
             .unwrap();
         let old: Vec<u8> = [1.5f32, 2.5, 3.0, 0.5]
             .repeat(2)

@@ -231,7 +231,7 @@ pub fn extract_all(
             let name = parallax_io::image_name(image_dir, p);
             let r = extract_file(p, opt).and_then(|e| {
                 let exif = parallax_io::exif::read_exif(p);
-                db.lock().unwrap().put_image_features_as(
+                db.lock().unwrap().put_image_features(
                     Some(id),
                     &name,
                     e.width,

@@ -348,6 +348,7 @@ pub fn track_frames(image_dir: &Path, database: &Path, opt: &VideoOptions) -> Re
             let (w, h) = frame.size;
             let source = source_of[frame.name];
             let id = db.put_image_features(
+                None,
                 frame.name,
                 w,
                 h,

@@ -180,7 +180,7 @@ const GRID_STEPS: usize = 240;
 /// The minimiser of `cost` over `[lo, hi]`: the best of `steps + 1` grid nodes, then
 /// golden-section search between its neighbours. Also says whether the best node
 /// lies inside the range (an optimum on its border is not an estimate).
-fn line_search(
+pub(crate) fn line_search(
     lo: f64,
     hi: f64,
     steps: usize,

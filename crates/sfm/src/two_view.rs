@@ -585,18 +585,17 @@ pub fn estimate_two_view(
         Configuration::Planar | Configuration::Panoramic
     );
     let focal_free = homography_pair && !opt.focal_known;
-    if let (true, Some((h, hinl)), Some((c1, c2))) = (focal_free, &h_rep, cameras) {
+    // A rotation maps every match by one homography, whatever its depth: the
+    // homography must hold (nearly) all the epipolar inliers too. A wall seen
+    // across a short baseline fits a rotation as well as its translation, but the
+    // points off the wall (the ground) do not.
+    let on_h = h_rep
+        .as_ref()
+        .is_some_and(|(_, hinl)| hinl.len() as f64 >= opt.min_e_f_inlier_ratio * nf.max(ne) as f64);
+    if let (true, Some((h, hinl)), Some((c1, c2))) = (focal_free && on_h, &h_rep, cameras) {
         let (a, b) = pick(hinl, p1, p2);
         let k = (c1.calibration_matrix(), c2.calibration_matrix());
-        // A rotation maps every match by one homography, whatever its depth: the
-        // homography must hold (nearly) all the epipolar inliers too. A wall seen
-        // across a short baseline fits a rotation as well as its translation, but
-        // the points off the wall (the ground) do not.
-        let on_h = hinl.len() as f64 >= opt.min_e_f_inlier_ratio * nf.max(ne) as f64;
-        let fit = on_h
-            .then(|| rotation_fit(h, &a, &b, &k.0, &k.1, opt.threshold))
-            .flatten();
-        if let Some(fit) = fit {
+        if let Some(fit) = rotation_fit(h, &a, &b, &k.0, &k.1, opt.threshold) {
             let fitted = fit.inliers as f64 >= opt.min_e_f_inlier_ratio * hinl.len() as f64;
             // The rotation's 4 parameters fit nearly as well as the homography's 8:
             // the lens's distortion, which neither models, costs a real panorama's
@@ -693,36 +692,14 @@ pub fn rotation_fit(
             errors(hr).map(|e| e.min(t2)).sum::<f64>()
         })
     };
-    let (lo, hi) = ((1.0f64 / 3.0).ln(), 3f64.ln());
-    const STEPS: usize = 40;
-    let step = (hi - lo) / STEPS as f64;
-    let node = |k: usize| lo + step * k as f64;
-    let best = (0..=STEPS)
-        .map(|k| (cost(node(k).exp()), k))
-        .min_by(|a, b| a.0.total_cmp(&b.0))?
-        .1;
     // An optimum on the border is no estimate: a translation across a plane seen
     // straight on (a survey) is a rotation with an ever longer focal.
-    if best == 0 || best == STEPS {
+    let (log_scale, inside) =
+        crate::calibration::line_search((1.0f64 / 3.0).ln(), 3f64.ln(), 40, 40, |t| cost(t.exp()));
+    if !inside {
         return None;
     }
-    // Golden-section search between the best node's neighbours.
-    let (mut a, mut b) = (node(best.saturating_sub(1)), node((best + 1).min(STEPS)));
-    let g = (5f64.sqrt() - 1.0) / 2.0;
-    let (mut c, mut d) = (b - g * (b - a), a + g * (b - a));
-    let (mut fc, mut fd) = (cost(c.exp()), cost(d.exp()));
-    for _ in 0..40 {
-        if fc < fd {
-            (b, d, fd) = (d, c, fc);
-            c = b - g * (b - a);
-            fc = cost(c.exp());
-        } else {
-            (a, c, fc) = (c, d, fd);
-            d = a + g * (b - a);
-            fd = cost(d.exp());
-        }
-    }
-    let focal_scale = (0.5 * (a + b)).exp();
+    let focal_scale = log_scale.exp();
     let (r, hr) = solve(focal_scale)?;
     // Both RMS over the matches within the threshold of either, so neither
     // model's own outliers decide.
@@ -876,12 +853,11 @@ mod tests {
                 ..Default::default()
             },
         );
-        let (a, b): (Vec<_>, Vec<_>) = (s.x1.clone(), s.x2.clone());
         let k = wrong.calibration_matrix();
         let h = s.camera2.calibration_matrix()
             * s.cam2_from_cam1.rotation_matrix()
             * s.camera1.calibration_matrix().try_inverse().unwrap();
-        let fit = rotation_fit(&h, &a, &b, &k, &k, 4.0).unwrap();
+        let fit = rotation_fit(&h, &s.x1, &s.x2, &k, &k, 4.0).unwrap();
         assert!(
             (fit.focal_scale * 1.3 - 1.0).abs() < 0.03,
             "{}",
@@ -905,17 +881,7 @@ mod tests {
         let wrong = Camera::pinhole(554.0 * 1.3, 554.0 * 1.3, 320.0, 240.0);
         let angle = 6f64.to_radians();
         // Camera 2 on the circle: turned about the vertical, moved along the tangent.
-        let r = Matrix3::new(
-            angle.cos(),
-            0.0,
-            -angle.sin(),
-            0.0,
-            1.0,
-            0.0,
-            angle.sin(),
-            0.0,
-            angle.cos(),
-        );
+        let r = *nalgebra::Rotation3::from_euler_angles(0.0, -angle, 0.0).matrix();
         let centre = Vector3::new(2.5 * angle.sin(), 0.0, 2.5 * (angle.cos() - 1.0));
         let cam2 = Rigid3::from_rt(&r, &(-(r * centre)));
         let mut rng = synth::rng(4);
